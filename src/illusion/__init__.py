@@ -1,0 +1,56 @@
+"""illusion: sensor-induced illusions on robotic agents (Medici, LaValle, Sakcak).
+
+The loop of the paper, one module per role::
+
+    Universe (universe.py) --h-bar^r--> Receiver ITF (receivers.py, sensing.py)
+        ^                                   | pi^r
+        |  omega^t via eq. Istate_to_intensity v
+    Producer (producers/) <--omega-- UTF: omega^r += u^r
+
+``simulate`` runs it; ``load_scenario`` reads a TOML scenario; ``plausibility`` holds the
+definitions checked on every stage.
+"""
+
+from illusion.errors import IllusionError, InfeasibleError, NumericalError, ScenarioError
+from illusion.plausibility import corresponds, in_reality, is_illusion, is_plausible
+from illusion.producers.lqr import LQRPolicy, solve_dare
+from illusion.producers.model import StageConstraint, check_controllable, producer_model
+from illusion.producers.producer import Producer
+from illusion.receivers import AdvancedReceiver, MotionAwareReceiver, Receiver
+from illusion.run import Run
+from illusion.scenario import Scenario, load_scenario, scenario_from_dict
+from illusion.sensing import CalibratedSensor, received_intensity
+from illusion.simulate import build_producer, build_receiver, simulate
+from illusion.universe import Universe
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AdvancedReceiver",
+    "CalibratedSensor",
+    "IllusionError",
+    "InfeasibleError",
+    "LQRPolicy",
+    "MotionAwareReceiver",
+    "NumericalError",
+    "Producer",
+    "Receiver",
+    "Run",
+    "Scenario",
+    "ScenarioError",
+    "StageConstraint",
+    "Universe",
+    "build_producer",
+    "build_receiver",
+    "check_controllable",
+    "corresponds",
+    "in_reality",
+    "is_illusion",
+    "is_plausible",
+    "load_scenario",
+    "producer_model",
+    "received_intensity",
+    "scenario_from_dict",
+    "simulate",
+    "solve_dare",
+]

@@ -1,0 +1,98 @@
+"""The ``illusion`` command line.
+
+Exit codes: 0 success (a run that ends early is a result), 2 bad input with one line
+``error: FILE: field.path: what is wrong``, 1 a run that could not be carried out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from illusion.errors import NumericalError, ScenarioError
+
+
+def _trajectory_rows(run):
+    n = run.positions.shape[0]
+    for k in range(n):
+        action = run.actions[k] if k < run.stages else [float("nan")] * 2
+        yield [k + 1, *run.positions[k], *run.istates[k], *action, *run.intensities[k]]
+
+
+def write_run(run, out: Path) -> None:
+    """``run.json``, ``trajectory.csv`` and ``trajectory.png`` of INTERFACE.md."""
+    from illusion.io import write_csv, write_json
+    from illusion.plots import figure_run, save_figure
+
+    write_json(out / "run.json", run.to_json())
+    n_towers = run.intensities.shape[1]
+    header = ["stage", "position_1", "position_2", "istate_1", "istate_2", "action_1", "action_2",
+              *[f"intensity_{i + 1}" for i in range(n_towers)]]
+    write_csv(out / "trajectory.csv", header, _trajectory_rows(run))
+    save_figure(figure_run(run), out / "trajectory.png")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from illusion.scenario import load_scenario
+    from illusion.simulate import simulate
+
+    run = simulate(load_scenario(args.scenario))
+    write_run(run, Path(args.out))
+    print(repr(run))
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from illusion.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    print(f"{args.scenario}: ok ({scenario.receiver.model} receiver, {scenario.producer.policy} producer)")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from illusion.io import write_json
+    from illusion.plots import figure_run, save_figure
+    from illusion.reproduce import reproduce_runs, summary, table
+
+    out = Path(args.out)
+    runs = reproduce_runs()
+    for name, run in runs.items():
+        save_figure(figure_run(run), out / f"{name}.png")
+    write_json(out / "summary.json", summary(runs))
+    print(table(runs))
+    print(f"\nwrote {out / 'summary.json'} and one figure per run in {out}/")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="illusion", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="one closed-loop run of a scenario")
+    r.add_argument("scenario")
+    r.add_argument("--out", required=True, help="folder for run.json, trajectory.csv/png")
+    r.set_defaults(func=cmd_run)
+    c = sub.add_parser("check", help="validate a scenario file only")
+    c.add_argument("scenario")
+    c.set_defaults(func=cmd_check)
+    rp = sub.add_parser("reproduce", help="the paper's examples, paper beside ours")
+    rp.add_argument("--out", default="out/paper")
+    rp.set_defaults(func=cmd_reproduce)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"error: {exc.line()}", file=sys.stderr)
+        return 2
+    except NumericalError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,126 @@
+"""The producer's linear model, eq. (lin_model_AB), and stage constraints on its actions.
+
+The producer's state is ``w' = (omega^r, e)`` with ``e = x_G^r - iota^r`` (eq. lin_model).
+With the producer goal ``x_G^p`` anywhere (PAPER-NOTES item 7) we use the shifted state
+``z = (omega^r - x_G^p, e)``: the dynamics are unchanged because ``A`` acts on ``omega^r``
+only through a translation, so ``z = 0`` is the equilibrium the producer regulates to.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from illusion.errors import ScenarioError
+
+N_STATE = 4  # (omega^r, e) in R^2 x R^2
+N_ACTION = 2  # u^p in R^2
+
+
+def producer_model(gain: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A, B`` of eq. (lin_model_AB): ``w'_{k+1} = A w'_k + B u^p_k`` (PAPER-NOTES item 6).
+
+    Parameters
+    ----------
+    gain : float
+        The receiver's proportional gain ``K_r`` of eq. (receiver_policy).
+
+    Returns
+    -------
+    A : (4, 4) array
+        ``[[I, K_r I], [0, I]]``.
+    B : (4, 2) array
+        ``[[0], [-I]]``.
+    """
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    A = np.block([[eye, gain * eye], [zero, eye]])
+    B = np.vstack([zero, -eye])
+    return A, B
+
+
+def controllability_matrix(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``Co = (B | AB | A^2 B | A^3 B)``, the paper's controllability matrix, ``(4, 8)`` array."""
+    blocks = [B]
+    for _ in range(A.shape[0] - 1):
+        blocks.append(A @ blocks[-1])
+    return np.hstack(blocks)
+
+
+def check_controllable(gain: float) -> None:
+    """Raise :class:`ScenarioError` on ``receiver.gain`` unless ``(A, B)`` is controllable.
+
+    ``Co`` has full rank iff ``K_r != 0``; the rank is computed, not assumed.
+    """
+    A, B = producer_model(gain)
+    rank = np.linalg.matrix_rank(controllability_matrix(A, B))
+    if rank < N_STATE:
+        raise ScenarioError(
+            "receiver.gain",
+            f"K_r = {gain:g} makes (A, B) uncontrollable (rank Co = {rank} < 4); "
+            "the gain must be non-zero",
+        )
+
+
+@dataclass(frozen=True)
+class StageConstraint:
+    """Linear plausibility constraint on one stage: ``lower <= F z_i + G u_i <= upper``.
+
+    A receiver derives it from its own ITF (the producer is omniscient and asks for it):
+    the advanced receiver's gate ``iota_{i+1} - iota_i = u_i in Theta`` is ``F = 0, G = I``;
+    the motion-aware gate ``u_i - K_r e_i in Theta`` is ``F = [0, -K_r I], G = I``.
+
+    Attributes
+    ----------
+    F : (m, 4) array
+        Coefficients on the producer state ``z_i = (omega^r_i - x_G^p, e_i)``.
+    G : (m, 2) array
+        Coefficients on the action ``u^p_i``.
+    lower, upper : (m,) arrays
+        Bounds, ``lower <= upper``.
+    """
+
+    F: np.ndarray
+    G: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def residual(self, z: np.ndarray, u: np.ndarray) -> float:
+        """Largest violation ``max(lower - v, v - upper, 0)`` with ``v = F z + G u``."""
+        v = self.F @ z + self.G @ u
+        return float(max(np.max(self.lower - v), np.max(v - self.upper), 0.0))
+
+
+def weight_matrix(value, n: int, path: str) -> np.ndarray:
+    """A symmetric positive definite ``(n, n)`` weight from a diagonal or a full matrix.
+
+    Parameters
+    ----------
+    value : (n,) or (n, n) array_like
+        The diagonal of the weight, or the weight itself (``Q`` of eq. cost_func has
+        ``n = 4``, ``R`` has ``n = 2``).
+    path : str
+        The scenario field it came from, named in the error (``"producer.Q"``).
+
+    Raises
+    ------
+    ScenarioError
+        Wrong shape, non-finite entries, not symmetric, or not positive definite.
+    """
+    W = np.array(value, dtype=float)
+    if W.shape == (n,):
+        W = np.diag(W)
+    if W.shape != (n, n):
+        raise ScenarioError(
+            path, f"expected {n} numbers (the diagonal) or a {n}x{n} matrix, got shape {W.shape}"
+        )
+    if not np.all(np.isfinite(W)):
+        raise ScenarioError(path, "entries must be finite numbers")
+    if not np.allclose(W, W.T, rtol=1e-12, atol=1e-12 * max(1.0, float(np.max(np.abs(W))))):
+        raise ScenarioError(path, "must be symmetric")
+    eig_min = float(np.min(np.linalg.eigvalsh(W)))
+    if eig_min <= 0:
+        raise ScenarioError(
+            path, f"must be positive definite (smallest eigenvalue {eig_min:.3g})"
+        )
+    return W

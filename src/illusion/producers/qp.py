@@ -1,0 +1,393 @@
+"""Dense QP back-ends for the producer's C-OPT(k, N), eq. (C-OPT), in condensed form.
+
+Every back-end solves
+
+    minimize    1/2 x' H x + f' x
+    subject to  lo <= C x <= hi
+
+with ``H`` and ``C`` fixed when the back-end is made and ``(f, lo, hi)`` given per call:
+in receding-horizon control only the current state moves, and it moves only these vectors.
+``lo`` and ``hi`` may hold ``-inf`` / ``+inf``; a row with ``lo == hi`` is an equality.
+
+The protocol is :class:`QPSolver`: ``solver.solve(f, lo, hi) -> x``. It raises
+:class:`~illusion.errors.InfeasibleError` when the feasible set is empty and
+:class:`~illusion.errors.NumericalError` on any other failure; it never returns an ``x``
+the solver did not certify, and every ``x`` is re-checked against the constraints here.
+
+Back-ends (``make_qp_solver(name, H, C)``):
+
+* ``"daqp"`` (``"auto"``): DAQP, a dual active-set solver for small dense QPs. One
+  ``daqp.Model`` per problem keeps ``H``'s factorisation and the last working set, so each
+  stage is warm-started from the previous stage's active set.
+* ``"osqp"``: OSQP (ADMM) with ``update(q, l, u)``, warm starting, tolerances ``1e-10`` and
+  solution polishing, so that it agrees with the active-set answer to ``1e-6``.
+* ``"cvxopt"``: ``cvxopt.solvers.qp`` (interior point), the tool the paper used.
+
+OSQP and CVXOPT are optional extras (``pip install illusion[osqp]``, ``illusion[cvxopt]``)
+and are imported only when asked for.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import os
+import sys
+from collections.abc import Iterator
+from types import ModuleType
+from typing import Protocol
+
+import numpy as np
+import scipy.linalg
+
+from illusion.errors import InfeasibleError, NumericalError, ScenarioError
+
+#: Relative primal-feasibility tolerance of the post-solve check, scaled by ``1 + max|bound|``.
+FEASIBILITY_TOL = 1e-6
+
+#: The pip extra that provides each optional back-end's package.
+_EXTRAS = {"osqp": "osqp", "cvxopt": "cvxopt"}
+
+
+class QPSolver(Protocol):
+    """A QP back-end for fixed ``H (n, n)`` and ``C (m, n)``, called once per stage."""
+
+    name: str
+    H: np.ndarray
+    C: np.ndarray
+
+    def solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Minimiser ``x : (n,) array`` of ``1/2 x'Hx + f'x`` s.t. ``lo <= C x <= hi``."""
+        ...
+
+
+def _import_optional(module: str) -> ModuleType:
+    """Import an optional back-end, or say which pip extra provides it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise ScenarioError(
+            "producer.solver",
+            f"solver '{module}' needs the package '{module}': "
+            f"pip install illusion[{_EXTRAS[module]}] ({exc})",
+        ) from None
+
+
+@contextlib.contextmanager
+def _quiet_c_stdout() -> Iterator[None]:
+    """Send file descriptor 1 to the null device for the duration of the block.
+
+    OSQP 1.1's C polishing routine prints "Polishing not needed ..." straight to the
+    process's stdout whenever no constraint is active, whatever ``verbose`` says.
+    """
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (AttributeError, OSError, ValueError):  # no real stdout: nothing to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+class _DenseQP:
+    """Checks shared by every back-end; subclasses implement :meth:`_solve`.
+
+    Parameters
+    ----------
+    H : (n, n) array_like
+        Symmetric positive-definite Hessian.
+    C : (m, n) array_like
+        Constraint matrix; ``m = 0`` is allowed (an unconstrained QP).
+    """
+
+    name = "base"
+
+    def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
+        H = np.array(H, dtype=float)
+        C = np.array(C, dtype=float)
+        n = H.shape[0] if H.ndim == 2 else -1
+        if H.shape != (n, n) or n < 1:
+            raise ValueError(f"H must be a square (n, n) array, got shape {H.shape}")
+        if C.ndim != 2 or C.shape[1] != n:
+            raise ValueError(f"C must be an (m, {n}) array, got shape {C.shape}")
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(C))):
+            raise ValueError("H and C must be finite")
+        self.H = 0.5 * (H + H.T)  # solvers read one triangle; make both agree
+        self.C = C
+        self.n, self.m = n, C.shape[0]
+        if self.m == 0:  # no constraints: the KKT system is H x = -f
+            try:
+                self._chol = scipy.linalg.cho_factor(self.H)
+            except np.linalg.LinAlgError:
+                raise NumericalError("H is not positive definite") from None
+
+    def solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Minimiser of ``1/2 x'Hx + f'x`` subject to ``lo <= C x <= hi``.
+
+        Parameters
+        ----------
+        f : (n,) array_like
+            Linear term.
+        lo, hi : (m,) array_like
+            Bounds on ``C x``; entries may be infinite.
+
+        Returns
+        -------
+        x : (n,) array
+            The minimiser, checked to satisfy the constraints.
+
+        Raises
+        ------
+        InfeasibleError
+            The constraints have no common point.
+        NumericalError
+            The solver failed for another reason or returned an unusable point.
+        """
+        f = np.asarray(f, dtype=float).reshape(self.n)
+        lo = np.asarray(lo, dtype=float).reshape(self.m)
+        hi = np.asarray(hi, dtype=float).reshape(self.m)
+        if self.m == 0:
+            return scipy.linalg.cho_solve(self._chol, -f)
+        # Crossed bounds are infeasible before any solver sees them (DAQP's update with
+        # lo > hi returned a wrong "optimal" point in testing).
+        crossed = np.flatnonzero(lo > hi)
+        if crossed.size:
+            raise InfeasibleError(f"{self.name}: bounds cross on rows {crossed.tolist()}")
+        x = np.asarray(self._solve(f, lo, hi), dtype=float).reshape(self.n)
+        self._check_feasible(x, lo, hi)
+        return x
+
+    def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _check_feasible(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Raise :class:`NumericalError` unless ``x`` is finite and ``lo <= C x <= hi``."""
+        if not np.all(np.isfinite(x)):
+            raise NumericalError(f"{self.name}: solver returned a non-finite point")
+        v = self.C @ x
+        bounds = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)], [0.0]])
+        tol = FEASIBILITY_TOL * (1.0 + np.max(np.abs(bounds)))
+        violation = max(np.max(lo - v), np.max(v - hi), 0.0)
+        if violation > tol:
+            raise NumericalError(
+                f"{self.name}: solver reported success but violates a constraint by "
+                f"{violation:.3g} (tolerance {tol:.3g})"
+            )
+
+
+class DaqpQP(_DenseQP):
+    """DAQP back-end: one ``daqp.Model``, updated with ``(f, lo, hi)`` per call.
+
+    Leading rows of ``C`` equal to the identity are passed as DAQP's *simple bounds*
+    (bounds on ``x`` itself), which it handles without a constraint row; the box of the
+    advanced receiver is exactly that.
+
+    DAQP exit flags: ``1`` optimal, ``2`` optimal with soft constraints relaxed (not used
+    here), ``-1`` infeasible, ``-2`` cycling, ``-3`` unbounded, ``-4`` iteration limit,
+    ``-5`` non-convex, ``-6`` overdetermined initial active set. Only ``1`` is accepted.
+    """
+
+    name = "daqp"
+
+    def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
+        super().__init__(H, C)
+        if self.m == 0:
+            return
+        self._daqp = importlib.import_module("daqp")
+        n = self.n
+        simple = self.m >= n and np.array_equal(self.C[:n], np.eye(n))
+        self._A = np.ascontiguousarray(self.C[n:] if simple else self.C)
+        self._model = None  # set up on the first call, when the first bounds are known
+
+    def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        if self._model is None:
+            self._model = self._daqp.Model()
+            flag, _ = self._model.setup(self.H, f, self._A, hi, lo)
+        else:
+            flag = self._model.update(f=f, bupper=hi, blower=lo)
+        if flag < 0:
+            self._model = None  # a failed setup leaves no usable workspace
+            raise NumericalError(f"daqp: setup/update failed with exit flag {flag}")
+        x, _, exitflag, _ = self._model.solve()
+        if exitflag == -1:
+            raise InfeasibleError("daqp: the QP is infeasible (exit flag -1)")
+        if exitflag != 1:
+            raise NumericalError(f"daqp: solver failed with exit flag {exitflag}")
+        return x
+
+
+class OsqpQP(_DenseQP):
+    """OSQP back-end: set up once, then ``update(q, l, u)`` and a warm-started solve.
+
+    Tight tolerances (``eps_abs = eps_rel = 1e-10``) and polishing make the answer agree
+    with an active-set solver to about ``1e-6``. Status ``solved`` is the only success;
+    ``primal infeasible`` (accurate or not) is :class:`InfeasibleError`, the rest
+    (``solved inaccurate``, iteration limit, ...) :class:`NumericalError`.
+    """
+
+    name = "osqp"
+    SETTINGS = dict(
+        eps_abs=1e-10,
+        eps_rel=1e-10,
+        eps_prim_inf=1e-9,
+        eps_dual_inf=1e-9,
+        polishing=True,
+        polish_refine_iter=10,
+        warm_starting=True,
+        max_iter=200_000,
+        verbose=False,
+    )
+
+    def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
+        super().__init__(H, C)
+        if self.m == 0:
+            return
+        self._osqp = _import_optional("osqp")
+        import scipy.sparse as sp
+
+        self._P = sp.csc_matrix(np.triu(self.H))  # OSQP reads the upper triangle
+        self._Acsc = sp.csc_matrix(self.C)
+        self._solver = None
+
+    def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        osqp = self._osqp
+        if self._solver is None:
+            self._solver = osqp.OSQP()
+            self._solver.setup(self._P, f, self._Acsc, lo, hi, **self.SETTINGS)
+        else:
+            self._solver.update(q=f, l=lo, u=hi)
+        with _quiet_c_stdout():
+            result = self._solver.solve(raise_error=False)
+        status = osqp.SolverStatus(result.info.status_val)
+        if status in (
+            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
+            osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+        ):
+            raise InfeasibleError(f"osqp: the QP is infeasible ({result.info.status})")
+        if status != osqp.SolverStatus.OSQP_SOLVED:
+            raise NumericalError(f"osqp: solver failed ({result.info.status})")
+        return result.x
+
+
+class CvxoptQP(_DenseQP):
+    """``cvxopt.solvers.qp`` back-end, as in the paper, with tolerances ``1e-10``.
+
+    ``lo <= C x <= hi`` becomes ``G x <= h`` with ``G = [C; -C]`` over the finite bounds,
+    and rows with ``lo == hi`` become ``A x = b`` (an interior-point method needs an
+    interior). CVXOPT's QP solver reports only ``optimal`` or ``unknown`` and detects no
+    infeasibility, so on failure a phase-1 LP ``min t s.t. G x - t <= h, A x = b`` decides:
+    ``t* > 0`` (or an infeasible LP) is :class:`InfeasibleError`, anything else
+    :class:`NumericalError`.
+    """
+
+    name = "cvxopt"
+    OPTIONS = dict(
+        show_progress=False, abstol=1e-10, reltol=1e-10, feastol=1e-10, maxiters=200
+    )
+
+    def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
+        super().__init__(H, C)
+        self._cvxopt = _import_optional("cvxopt")
+        self._solvers = importlib.import_module("cvxopt.solvers")
+
+    def _split(
+        self, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(G, h, A, b)`` of CVXOPT's form for the current bounds."""
+        eq = lo == hi
+        up = np.isfinite(hi) & ~eq
+        down = np.isfinite(lo) & ~eq
+        G = np.vstack([self.C[up], -self.C[down]])
+        h = np.concatenate([hi[up], -lo[down]])
+        return G, h, self.C[eq], lo[eq]
+
+    def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        G, h, A, b = self._split(lo, hi)
+        matrix = self._cvxopt.matrix
+        args = [matrix(self.H), matrix(f)]
+        args += [matrix(G), matrix(h)] if G.shape[0] else [None, None]
+        args += [matrix(A), matrix(b)] if A.shape[0] else [None, None]
+        try:
+            sol = self._solvers.qp(*args, options=self.OPTIONS)
+        except (ValueError, ArithmeticError) as exc:  # rank-deficient / singular KKT
+            self._raise_failure(G, h, A, b, f"raised {exc!r}")
+        if sol["status"] != "optimal":
+            self._raise_failure(G, h, A, b, f"status '{sol['status']}'")
+        return np.array(sol["x"]).ravel()
+
+    def _raise_failure(
+        self, G: np.ndarray, h: np.ndarray, A: np.ndarray, b: np.ndarray, why: str
+    ) -> None:
+        """Raise :class:`InfeasibleError` if phase 1 proves infeasibility, else NumericalError."""
+        matrix = self._cvxopt.matrix
+        n = self.n
+        # min t  s.t.  G x - t <= h,  -t <= 1 (keeps the LP bounded),  A x = b
+        c = np.zeros(n + 1)
+        c[-1] = 1.0
+        G1 = np.vstack([np.hstack([G, -np.ones((G.shape[0], 1))]), np.eye(1, n + 1, n) * -1])
+        h1 = np.concatenate([h, [1.0]])
+        eq = {}
+        if A.shape[0]:
+            eq = dict(A=matrix(np.hstack([A, np.zeros((A.shape[0], 1))])), b=matrix(b))
+        try:
+            lp = self._solvers.lp(
+                matrix(c), matrix(G1), matrix(h1), **eq, options=self.OPTIONS
+            )
+        except (ValueError, ArithmeticError):
+            lp = {"status": "failed"}
+        if lp["status"] == "primal infeasible":
+            raise InfeasibleError(f"cvxopt: the equality constraints are inconsistent ({why})")
+        if lp["status"] == "optimal":
+            t = float(np.array(lp["x"])[-1, 0])
+            scale = 1.0 + (np.max(np.abs(h)) if h.size else 0.0)
+            if t > FEASIBILITY_TOL * scale:
+                raise InfeasibleError(
+                    f"cvxopt: the QP is infeasible (phase 1: max violation {t:.3g}; qp {why})"
+                )
+        raise NumericalError(f"cvxopt: solver failed ({why})")
+
+
+#: Registered back-ends; ``"auto"`` is DAQP.
+SOLVERS: dict[str, type[_DenseQP]] = {"daqp": DaqpQP, "osqp": OsqpQP, "cvxopt": CvxoptQP}
+
+
+def make_qp_solver(name: str, H: np.ndarray, C: np.ndarray) -> QPSolver:
+    """Make the back-end ``name`` for the QP ``min 1/2 x'Hx + f'x s.t. lo <= C x <= hi``.
+
+    Parameters
+    ----------
+    name : str
+        ``"auto"`` (DAQP), ``"daqp"``, ``"osqp"`` or ``"cvxopt"``.
+    H : (n, n) array_like
+        Symmetric positive-definite Hessian, fixed for the back-end's life.
+    C : (m, n) array_like
+        Constraint matrix, fixed for the back-end's life.
+
+    Returns
+    -------
+    solver : QPSolver
+        Call ``solver.solve(f, lo, hi)`` once per stage.
+
+    Raises
+    ------
+    ScenarioError
+        On ``producer.solver``: an unknown name, or an optional package not installed.
+    """
+    key = "daqp" if name == "auto" else name
+    if key not in SOLVERS:
+        expected = ", ".join(repr(s) for s in ["auto", *SOLVERS])
+        raise ScenarioError("producer.solver", f"unknown solver {name!r}; expected one of {expected}")
+    if key == "daqp":
+        try:
+            importlib.import_module("daqp")
+        except ImportError as exc:
+            raise ScenarioError(
+                "producer.solver", f"solver 'daqp' needs the package 'daqp' ({exc})"
+            ) from None
+    return SOLVERS[key](H, C)
