@@ -1,0 +1,26 @@
+"""Shared fixtures: the paper's example as a plain dictionary, to vary per test."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "scenarios"
+
+PAPER_TOWERS = [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]
+
+PAPER_LQR = {
+    "name": "paper-lqr",
+    "towers": {"positions": PAPER_TOWERS, "calibration": [1.0, 1.0, 1.0]},
+    "receiver": {"model": "simple", "gain": 0.3, "goal": [40.0, 40.0], "start": [20.0, 30.0]},
+    "producer": {"policy": "lqr", "goal": [0.0, 0.0], "Q": [1, 1, 1, 1], "R": [1, 1]},
+    "run": {"tolerance": 0.005, "max_stages": 1000},
+}
+
+
+@pytest.fixture
+def paper_lqr() -> dict:
+    return copy.deepcopy(PAPER_LQR)
