@@ -98,7 +98,7 @@ def test_paper_cost_has_the_standard_lqr_gain():
     Ps = scipy.linalg.solve_discrete_are(A, B, Qs, Rs, s=S)
     Ks = np.linalg.solve(Rs + B.T @ Ps @ B, B.T @ Ps @ A + S.T)
     np.testing.assert_allclose(Ks, K, atol=1e-10)
-    # The paper's K_p (2 decimals) is -K here: it writes pi = -K_p w with K_p's sign flipped.
+    # and they are the paper's K_p (reported to 2 decimals), pi^p = -K_p w'
     np.testing.assert_allclose(np.round(K, 2), [[-0.54, 0, -0.87, 0], [0, -0.54, 0, -0.87]])
 
 
@@ -290,8 +290,8 @@ def test_qp_equality_rows(solver):
     """lo == hi rows are equalities (the paper's literal Theta = [1 1] x [1 1])."""
     qp = make_qp_solver(solver, np.eye(2), np.array([[1.0, 1.0], [1.0, -1.0]]))
     x = qp.solve(np.array([1.0, 2.0]), np.array([1.0, -np.inf]), np.array([1.0, 0.0]))
-    # min 1/2|x|^2 + x1 + 2 x2 on x1 + x2 = 1: x = (1, 0) + ..., i.e. x = (1, 0); x1 - x2 = 1 > 0
-    # violates x1 - x2 <= 0, so that row binds too: x = (0.5, 0.5).
+    # On x1 + x2 = 1 the minimiser is (1, 0), which breaks x1 - x2 <= 0; so that row binds
+    # too and x = (0.5, 0.5).
     np.testing.assert_allclose(x, [0.5, 0.5], atol=1e-7)
 
 
@@ -304,8 +304,10 @@ def test_call_returns_first_action_and_keeps_solution():
     U = policy.solve(Z1)
     u = policy(Z1)
     assert U.shape == (11, 2) and u.shape == (2,)
-    np.testing.assert_array_equal(u, U[0])
-    np.testing.assert_array_equal(policy.last_solution, U)
+    np.testing.assert_array_equal(u, policy.last_solution[0])  # the same solve's first row
+    np.testing.assert_allclose(policy.last_solution, U, atol=1e-12)  # warm start: same point
+    U[:] = 0.0  # solve() hands out a copy, not the kept array
+    assert np.all(policy.last_solution != 0.0)
     assert policy.H.shape == (22, 22)
     np.testing.assert_allclose(policy.H, policy.H.T)
 

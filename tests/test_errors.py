@@ -1,0 +1,116 @@
+"""Every bad input: exit code 2 and one line ``error: FILE: field.path: what is wrong``."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from illusion.cli import main
+
+from .conftest import PAPER_LQR
+from .tomlwrite import dumps
+
+NAN, INF = float("nan"), float("inf")
+EYE4_ASYM = [[1, 2, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+
+
+def _set(section, **values):
+    def apply(d):
+        d[section].update(values)
+
+    return apply
+
+
+def _pop(section, key=None):
+    def apply(d):
+        if key is None:
+            d.pop(section)
+        else:
+            d[section].pop(key)
+
+    return apply
+
+
+CASES = [
+    # (id, change, "field.path: message")
+    ("unknown-section", lambda d: d.update(recever={}),
+     "recever: unknown key 'recever'; did you mean 'receiver'?"),
+    ("unknown-key", _set("receiver", gian=0.3),
+     "receiver.gian: unknown key 'gian'; did you mean 'gain'?"),
+    ("missing-key", _pop("receiver", "gain"), "receiver.gain: missing required key"),
+    ("missing-section", _pop("towers"), "towers: missing required key"),
+    ("wrong-type", _set("receiver", gain="fast"),
+     "receiver.gain: input should be a valid number, unable to parse string as a number"),
+    ("nan", _set("receiver", gain=NAN),
+     "receiver.gain: must be a finite number (not NaN or infinite)"),
+    ("infinite", _set("receiver", goal=[INF, 1.0]),
+     "receiver.goal.0: must be a finite number (not NaN or infinite)"),
+    ("vector-length", _set("receiver", goal=[1.0, 2.0, 3.0]),
+     "receiver.goal: expected 2 items, got 3"),
+    ("two-towers", _set("towers", positions=[[0, 0], [1, 1]], calibration=[1, 1]),
+     "towers.positions: at least 3 towers are needed for trilateration, got 2"),
+    ("collinear", _set("towers", positions=[[0, 0], [1, 1], [2, 2]]),
+     "towers.positions: towers are collinear; trilateration needs towers in general position"),
+    ("coincident", _set("towers", positions=[[0, 0], [5, 0], [0, 0]]),
+     "towers.positions: towers 0 and 2 coincide at [0.0, 0.0]"),
+    ("calibration-not-positive", _set("towers", calibration=[1, -1, 1]),
+     "towers.calibration.1: input should be greater than 0"),
+    ("calibration-length", _set("towers", calibration=[1, 1]),
+     "towers.calibration: expected 3 numbers (one per tower), got 2"),
+    ("zero-gain", _set("receiver", gain=0.0),
+     "receiver.gain: K_r = 0 makes (A, B) uncontrollable (rank Co = 2 < 4); "
+     "the gain must be non-zero"),
+    ("Q-not-positive", _set("producer", Q=[1, 1, 1, -1]),
+     "producer.Q: must be positive definite (smallest eigenvalue -1)"),
+    ("Q-not-symmetric", _set("producer", Q=EYE4_ASYM), "producer.Q: must be symmetric"),
+    ("Q-shape", _set("producer", Q=[1, 1, 1]),
+     "producer.Q: expected 4 numbers (the diagonal) or a 4x4 matrix, got shape (3,)"),
+    ("R-not-positive", _set("producer", R=[1, 0]),
+     "producer.R: must be positive definite (smallest eigenvalue 0)"),
+    ("horizon-negative", _set("producer", horizon=-1),
+     "producer.horizon: input should be greater than or equal to 0"),
+    ("theta-min-above-max",
+     _set("receiver", model="advanced", disturbance=[[1, -1], [-1, 1]]),
+     "receiver.disturbance: axis 0: min 1 > max -1"),
+    ("theta-missing", _set("receiver", model="advanced"),
+     "receiver.disturbance: the 'advanced' receiver model needs Theta, [[min, max], [min, max]]"),
+    ("unknown-model", _set("receiver", model="clever"),
+     "receiver.model: input should be 'simple', 'advanced' or 'motion-aware'"),
+    ("tolerance-zero", _set("run", tolerance=0), "run.tolerance: input should be greater than 0"),
+]
+
+
+@pytest.mark.parametrize(("change", "expected"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_scenario(tmp_path, capsys, change, expected):
+    data = copy.deepcopy(PAPER_LQR)
+    change(data)
+    path = tmp_path / "bad.toml"
+    path.write_text(dumps(data))
+    for command in ("check", "run"):
+        argv = [command, str(path)] + (["--out", str(tmp_path / "out")] if command == "run" else [])
+        assert main(argv) == 2
+        captured = capsys.readouterr()
+        assert captured.err == f"error: {path}: {expected}\n"
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_file(tmp_path, capsys):
+    path = tmp_path / "nope.toml"
+    assert main(["check", str(path)]) == 2
+    assert capsys.readouterr().err == f"error: {path}: no such file\n"
+
+
+def test_invalid_toml(tmp_path, capsys):
+    path = tmp_path / "broken.toml"
+    path.write_text("[towers\npositions = 1\n")
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: invalid TOML: ") and err.count("\n") == 1
+
+
+def test_good_scenario_checks(tmp_path, capsys):
+    path = tmp_path / "good.toml"
+    path.write_text(dumps(PAPER_LQR))
+    assert main(["check", str(path)]) == 0
+    assert "ok" in capsys.readouterr().out
