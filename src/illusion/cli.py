@@ -7,6 +7,7 @@ Exit codes: 0 success (a run that ends early is a result), 2 bad input with one 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
 
@@ -66,6 +67,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Modules that add their own subcommands: each has ``register(subparsers)``.
+PLUGIN_COMMANDS = ("illusion.report", "illusion.sweep", "illusion.bench")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="illusion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -79,6 +84,14 @@ def parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("reproduce", help="the paper's examples, paper beside ours")
     rp.add_argument("--out", default="out/paper")
     rp.set_defaults(func=cmd_reproduce)
+    for module in PLUGIN_COMMANDS:
+        try:
+            register = importlib.import_module(module).register
+        except ModuleNotFoundError as exc:
+            if exc.name != module:  # a missing dependency inside the module is a real error
+                raise
+            continue
+        register(sub)
     return p
 
 

@@ -19,6 +19,9 @@ from illusion.errors import ScenarioError
 #: off by more than a millionth of the scene's size are inconsistent.
 CIRCLE_RTOL = 1e-6
 
+#: ``r^(i) > s_c^(i) (1 + CALIBRATION_RTOL)`` is "above calibration"; closer is round-off.
+CALIBRATION_RTOL = 1e-12
+
 #: Towers whose layout has a singular value below this fraction of its largest are collinear.
 GENERAL_POSITION_RTOL = 1e-9
 
@@ -130,15 +133,17 @@ class CalibratedSensor:
         """Perceived distances ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` of Prop. (circles).
 
         Returns ``None`` when some ``r^(i) > s_c^(i)`` (or is not positive and finite): no
-        point of the plane has a negative squared distance, the preimage is empty.
+        point of the plane has a negative squared distance, the preimage is empty. A reading at
+        a tower itself comes back as ``s_c (1 + 1e-16)``; ratios within
+        :data:`CALIBRATION_RTOL` of ``s_c`` count as distance 0.
         """
         y = np.asarray(y, dtype=float)
         if y.shape != (self.n_towers,) or not np.all(np.isfinite(y)) or np.any(y <= 0):
             return None
         d2 = self.calibration / y - 1.0
-        if np.any(d2 < 0):
+        if np.any(d2 < -CALIBRATION_RTOL):
             return None
-        return np.sqrt(d2)
+        return np.sqrt(np.maximum(d2, 0.0))
 
     def preimage(self, y: np.ndarray) -> np.ndarray | None:
         """``(h^r)^{-1}(y)``, eq. (ITF_simple_rec) by Prop. (circles): one point or empty.

@@ -80,10 +80,11 @@ def condense(
     for _ in range(steps):
         powers.append(A @ powers[-1])
     Phi = np.vstack(powers)
+    impulse = [P @ B for P in powers[:-1]]  # A^d B: the effect of u_l on z_{l+1+d}
     Gamma = np.zeros(((steps + 1) * n, steps * m))
     for j in range(1, steps + 1):
         for col in range(j):
-            Gamma[j * n : (j + 1) * n, col * m : (col + 1) * m] = powers[j - 1 - col] @ B
+            Gamma[j * n : (j + 1) * n, col * m : (col + 1) * m] = impulse[j - 1 - col]
     return Phi, Gamma
 
 

@@ -121,11 +121,10 @@ class _DenseQP:
         self.H = 0.5 * (H + H.T)  # solvers read one triangle; make both agree
         self.C = C
         self.n, self.m = n, C.shape[0]
-        if self.m == 0:  # no constraints: the KKT system is H x = -f
-            try:
-                self._chol = scipy.linalg.cho_factor(self.H)
-            except np.linalg.LinAlgError:
-                raise NumericalError("H is not positive definite") from None
+        try:  # H x = -f is the whole problem when no constraint is active
+            self._chol = scipy.linalg.cho_factor(self.H)
+        except np.linalg.LinAlgError:
+            raise NumericalError("H is not positive definite") from None
 
     def solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """Minimiser of ``1/2 x'Hx + f'x`` subject to ``lo <= C x <= hi``.
@@ -153,7 +152,7 @@ class _DenseQP:
         lo = np.asarray(lo, dtype=float).reshape(self.m)
         hi = np.asarray(hi, dtype=float).reshape(self.m)
         if self.m == 0:
-            return scipy.linalg.cho_solve(self._chol, -f)
+            return self._unconstrained(f)
         # Crossed bounds are infeasible before any solver sees them (DAQP's update with
         # lo > hi returned a wrong "optimal" point in testing).
         crossed = np.flatnonzero(lo > hi)
@@ -162,6 +161,10 @@ class _DenseQP:
         x = np.asarray(self._solve(f, lo, hi), dtype=float).reshape(self.n)
         self._check_feasible(x, lo, hi)
         return x
+
+    def _unconstrained(self, f: np.ndarray) -> np.ndarray:
+        """The unconstrained minimiser ``-H^{-1} f``."""
+        return scipy.linalg.cho_solve(self._chol, -f)
 
     def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -229,6 +232,12 @@ class OsqpQP(_DenseQP):
     with an active-set solver to about ``1e-6``. Status ``solved`` is the only success;
     ``primal infeasible`` (accurate or not) is :class:`InfeasibleError`, the rest
     (``solved inaccurate``, iteration limit, ...) :class:`NumericalError`.
+
+    When no constraint is active OSQP skips polishing (``status_polish == 2``) and its
+    iterate is only as good as the residual test, which scales with ``||f||``: about
+    ``1e-4`` off at ``N = 200`` (``cond(H) ~ 1e7``). An unpolished answer is therefore
+    replaced by the exact unconstrained minimiser ``-H^{-1} f`` whenever that is feasible
+    (then it is the optimum).
     """
 
     name = "osqp"
@@ -272,6 +281,11 @@ class OsqpQP(_DenseQP):
             raise InfeasibleError(f"osqp: the QP is infeasible ({result.info.status})")
         if status != osqp.SolverStatus.OSQP_SOLVED:
             raise NumericalError(f"osqp: solver failed ({result.info.status})")
+        if result.info.status_polish != 1:
+            x = self._unconstrained(f)
+            v = self.C @ x
+            if np.all(v >= lo) and np.all(v <= hi):
+                return x
         return result.x
 
 
