@@ -57,8 +57,11 @@ def test_paper_gain_to_two_decimals():
     [
         (0.3, np.eye(4), np.eye(2)),
         (0.7, np.diag([2.0, 0.5, 3.0, 1.0]), np.diag([0.1, 4.0])),
-        (-0.2, np.array([[2, 0.5, 0, 0], [0.5, 1, 0, 0.1], [0, 0, 1, 0], [0, 0.1, 0, 3]]),
-         np.array([[1.0, 0.3], [0.3, 2.0]])),
+        (
+            -0.2,
+            np.array([[2, 0.5, 0, 0], [0.5, 1, 0, 0.1], [0, 0, 1, 0], [0, 0.1, 0, 3]]),
+            np.array([[1.0, 0.3], [0.3, 2.0]]),
+        ),
     ],
 )
 def test_gain_against_value_iteration(gain, Q, R):
@@ -76,8 +79,12 @@ def test_gain_against_value_iteration(gain, Q, R):
     ("Q", "R", "path", "message"),
     [
         ([1, 1, 1, -1], [1, 1], "producer.Q", "must be positive definite"),
-        ([[1, 2, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], [1, 1], "producer.Q",
-         "must be symmetric"),
+        (
+            [[1, 2, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+            [1, 1],
+            "producer.Q",
+            "must be symmetric",
+        ),
         ([1, 1, 1, 1], [1, 0], "producer.R", "must be positive definite"),
         ([1, 1, 1], [1, 1], "producer.Q", "expected 4 numbers"),
     ],

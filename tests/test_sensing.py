@@ -1,4 +1,4 @@
-"""Sensor model and trilateration: eq. intensity_calibrated, Prop. circles, eq. Istate_to_intensity."""
+"""Sensor model and trilateration: eq. intensity_calibrated, Prop. circles, Istate_to_intensity."""
 
 from __future__ import annotations
 

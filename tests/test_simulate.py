@@ -40,8 +40,9 @@ def test_paper_lqr_reproduces_the_paper():
 def test_physics_matches_the_linear_model(paper_lqr, goal_p):
     paper_lqr["producer"]["goal"] = goal_p
     run = simulate(scenario_from_dict(paper_lqr))
-    pos, ist = linear_model_run(0.3, run.gain, [20, 30], np.array([40.0, 40.0]),
-                                np.array(goal_p), 0.005)
+    pos, ist = linear_model_run(
+        0.3, run.gain, [20, 30], np.array([40.0, 40.0]), np.array(goal_p), 0.005
+    )
     assert run.stages == pos.shape[0] - 1
     np.testing.assert_allclose(run.positions, pos, atol=1e-8)
     np.testing.assert_allclose(run.istates, ist, atol=1e-8)
@@ -69,7 +70,9 @@ def test_trajectory_is_self_consistent():
     for position, istate, s in zip(run.positions, run.istates, run.intensities, strict=True):
         y = received_intensity(towers, s, position)
         np.testing.assert_allclose(sensor.preimage(y), istate, atol=1e-8)
-        by_hand = (1 + np.sum((towers - position) ** 2, 1)) / (1 + np.sum((towers - istate) ** 2, 1))
+        by_hand = (1 + np.sum((towers - position) ** 2, 1)) / (
+            1 + np.sum((towers - istate) ** 2, 1)
+        )
         np.testing.assert_allclose(s, by_hand, rtol=1e-9)
 
 

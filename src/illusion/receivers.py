@@ -98,15 +98,37 @@ class Receiver:
         """The gate as ``lower <= F z_i + G u^p_i <= upper`` on the producer (none here)."""
         return None
 
+    def why_empty(
+        self,
+        istate_prev: np.ndarray | None,
+        action_prev: np.ndarray | None,
+        y: np.ndarray,
+    ) -> str:
+        """Which condition of Prop. (circles) or of the gate made :meth:`itf` return empty."""
+        d = self.sensor.radii(y)
+        if d is None:
+            return "some measured intensity exceeds its calibration (r > s_c): no preimage"
+        x = self.sensor.preimage(y)
+        if x is None:
+            return "the circles of the trilateration do not meet at one point: no preimage"
+        low, high = self.gate(istate_prev, action_prev)
+        return (
+            f"the preimage {np.round(x, 6).tolist()} lies outside the gate "
+            f"[{low[0]:.6g}, {high[0]:.6g}] x [{low[1]:.6g}, {high[1]:.6g}]"
+        )
+
 
 def _theta(disturbance: np.ndarray | None, model: str) -> np.ndarray:
     theta = None if disturbance is None else np.array(disturbance, dtype=float)
     if theta is None:
         raise ScenarioError(
-            "receiver.disturbance", f"the {model!r} receiver model needs Theta, [[min, max], [min, max]]"
+            "receiver.disturbance",
+            f"the {model!r} receiver model needs Theta, [[min, max], [min, max]]",
         )
     if theta.shape != (2, 2) or not np.all(np.isfinite(theta)):
-        raise ScenarioError("receiver.disturbance", "expected [[min, max], [min, max]] of finite numbers")
+        raise ScenarioError(
+            "receiver.disturbance", "expected [[min, max], [min, max]] of finite numbers"
+        )
     if np.any(theta[:, 0] > theta[:, 1]):
         raise ScenarioError("receiver.disturbance", "Theta needs min <= max on each axis")
     theta.setflags(write=False)
@@ -153,7 +175,10 @@ class AdvancedReceiver(Receiver):
     def stage_constraint(self) -> StageConstraint:
         """``theta_min <= u^p_i <= theta_max``: ``iota_{i+1} - iota_i = u^p_i`` must be in Theta."""
         return StageConstraint(
-            F=np.zeros((2, 4)), G=np.eye(2), lower=self.theta_min.copy(), upper=self.theta_max.copy()
+            F=np.zeros((2, 4)),
+            G=np.eye(2),
+            lower=self.theta_min.copy(),
+            upper=self.theta_max.copy(),
         )
 
 

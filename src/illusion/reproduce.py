@@ -77,12 +77,16 @@ def table(runs: dict[str, Run]) -> str:
         rows.append(["", "||x_G^r - iota||", "", _fmt(run.belief_error)])
         rows.append(["", "illusion", "", _fmt(run.illusion)])
         rows.append(["", "all_plausible", "", _fmt(run.all_plausible)])
-        rows.append(["", "max |u^p| per axis", "", str([round(float(v), 6) for v in run.max_abs_action])])
+        rows.append(
+            ["", "max |u^p| per axis", "", str([round(float(v), 6) for v in run.max_abs_action])]
+        )
         if run.reason:
             rows.append(["", "reason", "", run.reason])
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(3)]
     lines = ["  ".join(h.ljust(w) for h, w in zip(header[:3], widths, strict=True)) + "  ours"]
     lines.append("-" * (sum(widths) + 6 + 30))
     for r in rows:
-        lines.append("  ".join(c.ljust(w) for c, w in zip(r[:3], widths, strict=True)) + "  " + r[3])
+        lines.append(
+            "  ".join(c.ljust(w) for c, w in zip(r[:3], widths, strict=True)) + "  " + r[3]
+        )
     return "\n".join(lines)

@@ -53,7 +53,8 @@ class Towers(_Section):
         elif len(self.calibration) != len(self.positions):
             raise _FieldError(
                 "calibration",
-                f"expected {len(self.positions)} numbers (one per tower), got {len(self.calibration)}",
+                f"expected {len(self.positions)} numbers (one per tower), "
+                f"got {len(self.calibration)}",
             )
         return self
 
@@ -91,7 +92,8 @@ class ReceiverSection(_Section):
     def _needs_theta(self) -> ReceiverSection:
         if self.model != "simple" and self.disturbance is None:
             raise _FieldError(
-                "disturbance", f"the {self.model!r} receiver model needs Theta, [[min, max], [min, max]]"
+                "disturbance",
+                f"the {self.model!r} receiver model needs Theta, [[min, max], [min, max]]",
             )
         return self
 
@@ -209,7 +211,9 @@ def _first_error(exc: ValidationError) -> ScenarioError:
     path = _path(err["loc"])
     if err["type"] == "value_error" and isinstance(ctx.get("error"), _FieldError):
         path = ".".join([p for p in (path, ctx["error"].field) if p])
-    if err["type"] == "nan" or (err["type"] in ("float_parsing", "float_type") and _is_nan(err.get("input"))):
+    if err["type"] == "nan" or (
+        err["type"] in ("float_parsing", "float_type") and _is_nan(err.get("input"))
+    ):
         return ScenarioError(path, "must be a finite number (not NaN or infinite)")
     return ScenarioError(path, _message(err))
 
@@ -218,7 +222,9 @@ def _is_nan(value: Any) -> bool:
     return isinstance(value, float) and not math.isfinite(value)
 
 
-def scenario_from_dict(data: dict[str, Any], *, file: str | None = None, name: str | None = None) -> Scenario:
+def scenario_from_dict(
+    data: dict[str, Any], *, file: str | None = None, name: str | None = None
+) -> Scenario:
     """Validate a scenario given as a dictionary (as parsed from TOML).
 
     Raises

@@ -26,9 +26,7 @@ CALIBRATION_RTOL = 1e-12
 GENERAL_POSITION_RTOL = 1e-9
 
 
-def received_intensity(
-    towers: np.ndarray, source: np.ndarray, position: np.ndarray
-) -> np.ndarray:
+def received_intensity(towers: np.ndarray, source: np.ndarray, position: np.ndarray) -> np.ndarray:
     """Intensity measured at ``position`` from sources of intensity ``source``.
 
     ``r^(i) = s^(i) / (1 + ||t^(i) - x||^2)``: eq. (intensity_calibrated) when ``source`` is
@@ -126,7 +124,10 @@ class CalibratedSensor:
         return int(self.towers.shape[0])
 
     def h(self, x: np.ndarray) -> np.ndarray:
-        """Eq. (intensity_calibrated): ``r^(i) = s_c^(i) / (1 + ||t^(i) - x||^2)``, ``(n_towers,)``."""
+        """Eq. (intensity_calibrated): ``r^(i) = s_c^(i) / (1 + ||t^(i) - x||^2)``.
+
+        ``x : (2,) array`` -> ``r : (n_towers,) array``.
+        """
         return received_intensity(self.towers, self.calibration, np.asarray(x, dtype=float))
 
     def radii(self, y: np.ndarray) -> np.ndarray | None:

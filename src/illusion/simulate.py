@@ -93,7 +93,8 @@ def simulate(
         intensities.append(universe.intensity)
         istates.append(np.full(2, np.nan) if istate is None else istate)
         if istate is None:
-            reason = f"the receiver's I-state became empty (implausible) at stage {k}"
+            why = receiver.why_empty(istate_prev, u_r_prev, y)
+            reason = f"the receiver's I-state became empty (implausible) at stage {k}: {why}"
             break
         if np.linalg.norm(receiver.goal - istate) < tolerance:
             terminated = True

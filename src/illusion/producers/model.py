@@ -120,7 +120,5 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
         raise ScenarioError(path, "must be symmetric")
     eig_min = float(np.min(np.linalg.eigvalsh(W)))
     if eig_min <= 0:
-        raise ScenarioError(
-            path, f"must be positive definite (smallest eigenvalue {eig_min:.3g})"
-        )
+        raise ScenarioError(path, f"must be positive definite (smallest eigenvalue {eig_min:.3g})")
     return W

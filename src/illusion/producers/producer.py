@@ -40,9 +40,7 @@ class Producer:
         """``z = (omega^r - x_G^p, x_G^r - iota^r)``, ``(4,)`` array (PAPER-NOTES item 7)."""
         return np.concatenate([position - self.goal, self.receiver.goal - istate])
 
-    def act(
-        self, position: np.ndarray, intensity: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def act(self, position: np.ndarray, intensity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One producer step from the universe state ``(omega^r_k, omega^t_k)``.
 
         Parameters
