@@ -32,6 +32,14 @@ MOTION_AWARE = StageConstraint(
     lower=-np.ones(2),
     upper=np.ones(2),
 )
+# A floor omega^r_i >= (10, 10) on the state alone (G = 0): the rows at i = k, k+1 cannot
+# depend on U (omega_{k+1} = omega_k + K_r e_k) and the unconstrained run crosses it at k+6.
+FLOOR = StageConstraint(
+    F=np.hstack([np.eye(2), np.zeros((2, 2))]),
+    G=np.zeros((2, 2)),
+    lower=np.full(2, 10.0),
+    upper=np.full(2, np.inf),
+)
 STATES = [Z1, np.array([-3.0, 1.0, 0.5, -2.0]), np.array([0.1, 0.0, 0.0, 0.2])]
 
 
@@ -60,9 +68,7 @@ def cost_gradient(z: np.ndarray, U: np.ndarray) -> np.ndarray:
     return grad.ravel()
 
 
-def stage_map(
-    z: np.ndarray, constraint: StageConstraint, N: int
-) -> tuple[np.ndarray, np.ndarray]:
+def stage_map(z: np.ndarray, constraint: StageConstraint, N: int) -> tuple[np.ndarray, np.ndarray]:
     """``(J, c)`` with ``(F z_i + G u_i)_{i=k..k+N} = J U + c``, by simulating unit inputs."""
 
     def values(U: np.ndarray) -> np.ndarray:
@@ -148,8 +154,8 @@ def test_unconstrained_sequence_is_finite_horizon_riccati(N):
 @pytest.mark.parametrize("solver", BACKENDS)
 @pytest.mark.parametrize(
     "constraint, z",
-    [(BOX, Z1), (MOTION_AWARE, Z1), (BOX, np.array([-5.0, 2.0, -4.0, 3.0]))],
-    ids=["box-z1", "motion-aware-z1", "box-other"],
+    [(BOX, Z1), (MOTION_AWARE, Z1), (BOX, np.array([-5.0, 2.0, -4.0, 3.0])), (FLOOR, Z1)],
+    ids=["box-z1", "motion-aware-z1", "box-other", "floor-z1"],
 )
 def test_kkt_conditions_hold(solver, constraint, z):
     """Stationarity, primal feasibility, dual sign and complementary slackness at the
@@ -172,8 +178,9 @@ def test_kkt_conditions_hold(solver, constraint, z):
     rows = np.vstack([J[at_upper], -J[at_lower]])
     nu = np.linalg.lstsq(rows.T, -grad, rcond=None)[0]
 
-    # stationarity: grad + rows' nu = 0 (grad itself is O(10))
-    assert np.linalg.norm(grad + rows.T @ nu) < 1e-6
+    # stationarity: grad + rows' nu = 0, relative to |grad| (O(100) here; cvxopt's
+    # interior point leaves ~1e-8 relative, an active-set solver ~1e-14)
+    assert np.linalg.norm(grad + rows.T @ nu) < 1e-7 * (1.0 + np.linalg.norm(grad))
     # dual sign
     assert np.all(nu >= -1e-6)
     # complementary slackness over all rows (nu = 0 off the active set)
@@ -335,10 +342,10 @@ def test_missing_optional_package_names_the_extra(monkeypatch, name):
 @pytest.mark.parametrize(
     "kwargs, path, message",
     [
-        (dict(Q=np.eye(3)), "producer.Q", r"expected shape \(4, 4\)"),
+        (dict(Q=np.eye(3)), "producer.Q", r"or a 4x4 matrix, got shape \(3, 3\)"),
         (dict(Q=np.triu(np.ones((4, 4)))), "producer.Q", "symmetric"),
         (dict(Q=np.diag([1.0, 1.0, 1.0, 0.0])), "producer.Q", "positive definite"),
-        (dict(R=np.eye(4)), "producer.R", r"expected shape \(2, 2\)"),
+        (dict(R=np.eye(4)), "producer.R", r"or a 2x2 matrix, got shape \(4, 4\)"),
         (dict(R=-np.eye(2)), "producer.R", "positive definite"),
         (dict(R=np.full((2, 2), np.nan)), "producer.R", "finite"),
         (dict(horizon=-1), "producer.horizon", ">= 0"),

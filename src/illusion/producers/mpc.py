@@ -23,11 +23,13 @@ from __future__ import annotations
 import numpy as np
 
 from illusion.errors import InfeasibleError, ScenarioError
-from illusion.producers.model import StageConstraint
+from illusion.producers.model import StageConstraint, weight_matrix
 from illusion.producers.qp import QPSolver, make_qp_solver
 
 #: Rows of the condensed constraint matrix with a norm below this do not depend on ``U``.
 _ZERO_ROW_TOL = 1e-12
+#: Relative slack allowed on those rows, which the state alone decides.
+_FIXED_ROW_TOL = 1e-9
 
 
 def _matrix(value: object, shape: tuple[int, int], path: str) -> np.ndarray:
@@ -40,21 +42,7 @@ def _matrix(value: object, shape: tuple[int, int], path: str) -> np.ndarray:
     return arr
 
 
-def _spd(value: object, size: int, path: str) -> np.ndarray:
-    """A symmetric positive-definite ``(size, size)`` array, or a ScenarioError on ``path``."""
-    arr = _matrix(value, (size, size), path)
-    if not np.allclose(arr, arr.T, rtol=0.0, atol=1e-12 * (1.0 + np.max(np.abs(arr)))):
-        raise ScenarioError(path, "must be symmetric")
-    try:
-        np.linalg.cholesky(arr)
-    except np.linalg.LinAlgError:
-        raise ScenarioError(path, "must be positive definite") from None
-    return arr
-
-
-def condense(
-    A: np.ndarray, B: np.ndarray, horizon: int
-) -> tuple[np.ndarray, np.ndarray]:
+def condense(A: np.ndarray, B: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Prediction matrices of ``z_{i+1} = A z_i + B u_i`` over ``N + 1`` steps.
 
     Parameters
@@ -110,12 +98,12 @@ class MPCPolicy:
 
     Attributes
     ----------
-    H : (N + 1) m x (N + 1) m array
+    H : ((N + 1) m, (N + 1) m) array
         Hessian ``Gamma' Qbar Gamma + Rbar`` of the condensed cost ``1/2 U'HU + f(z)'U``.
     C : (p, (N + 1) m) array
         Condensed stage-constraint matrix, ``lo(z) <= C U <= hi(z)``; rows that cannot
         depend on ``U`` are checked directly against the state and left out.
-    last_solution : ((N + 1), m) array or None
+    last_solution : (N + 1, m) array or None
         The sequence of the last successful :meth:`solve`. The back-end itself warm-starts
         from its previous solve (DAQP's working set, OSQP's iterate).
     """
@@ -136,8 +124,8 @@ class MPCPolicy:
         n, m = B.shape
         self.A = _matrix(A, (n, n), "producer.A")
         self.B = _matrix(B, (n, m), "producer.B")
-        self.Q = _spd(Q, n, "producer.Q")
-        self.R = _spd(R, m, "producer.R")
+        self.Q = weight_matrix(Q, n, "producer.Q")
+        self.R = weight_matrix(R, m, "producer.R")
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
             raise ScenarioError("producer.horizon", f"must be an integer, got {horizon!r}")
         if horizon < 0:
@@ -181,7 +169,7 @@ class MPCPolicy:
         self.last_solution: np.ndarray | None = None
 
     def _check_constraint(self, constraint: StageConstraint | None) -> StageConstraint | None:
-        """Shape-check ``constraint`` against ``(n, m)``; ScenarioError on ``producer.constraint``."""
+        """``constraint`` shape-checked against ``(n, m)``; errors on ``producer.constraint``."""
         if constraint is None:
             return None
         n, m = self.n_state, self.n_action
@@ -220,11 +208,14 @@ class MPCPolicy:
         NumericalError
             The QP back-end failed.
         """
-        z = np.asarray(z, dtype=float).reshape(self.n_state)
+        z = np.asarray(z, dtype=float)
+        if z.shape != (self.n_state,) or not np.all(np.isfinite(z)):
+            raise ValueError(f"z must be a finite ({self.n_state},) array, got {z!r}")
         if self._fixed is not None:
             E, lower, upper = self._fixed
             v = E @ z
-            if np.any(v < lower) or np.any(v > upper):
+            slack = _FIXED_ROW_TOL * (1.0 + np.abs(v))  # round-off in A^j z only
+            if np.any(v < lower - slack) or np.any(v > upper + slack):
                 raise InfeasibleError(
                     "a stage constraint that no action can change is violated by the state"
                 )

@@ -35,7 +35,7 @@ import os
 import sys
 from collections.abc import Iterator
 from types import ModuleType
-from typing import Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import scipy.linalg
@@ -45,8 +45,12 @@ from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 #: Relative primal-feasibility tolerance of the post-solve check, scaled by ``1 + max|bound|``.
 FEASIBILITY_TOL = 1e-6
 
-#: The pip extra that provides each optional back-end's package.
-_EXTRAS = {"osqp": "osqp", "cvxopt": "cvxopt"}
+#: How to install each back-end's package: DAQP is a dependency, the others are extras.
+_INSTALL = {
+    "daqp": "pip install daqp",
+    "osqp": "pip install illusion[osqp]",
+    "cvxopt": "pip install illusion[cvxopt]",
+}
 
 
 class QPSolver(Protocol):
@@ -61,15 +65,14 @@ class QPSolver(Protocol):
         ...
 
 
-def _import_optional(module: str) -> ModuleType:
-    """Import an optional back-end, or say which pip extra provides it."""
+def _import_backend(module: str) -> ModuleType:
+    """Import a back-end's package, or say how to install it (lazily: extras are optional)."""
     try:
         return importlib.import_module(module)
     except ImportError as exc:
         raise ScenarioError(
             "producer.solver",
-            f"solver '{module}' needs the package '{module}': "
-            f"pip install illusion[{_EXTRAS[module]}] ({exc})",
+            f"solver '{module}' needs the package '{module}': {_INSTALL[module]} ({exc})",
         ) from None
 
 
@@ -200,15 +203,16 @@ class DaqpQP(_DenseQP):
 
     def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
         super().__init__(H, C)
-        if self.m == 0:
-            return
-        self._daqp = importlib.import_module("daqp")
+        self._daqp = _import_backend("daqp")
         n = self.n
         simple = self.m >= n and np.array_equal(self.C[:n], np.eye(n))
         self._A = np.ascontiguousarray(self.C[n:] if simple else self.C)
         self._model = None  # set up on the first call, when the first bounds are known
 
     def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        if not hasattr(self._daqp, "Model"):  # daqp < 0.6: no workspace, no warm start
+            x, _, exitflag, _ = self._daqp.solve(self.H, f, self._A, hi, lo)
+            return self._check_exitflag(x, exitflag)
         if self._model is None:
             self._model = self._daqp.Model()
             flag, _ = self._model.setup(self.H, f, self._A, hi, lo)
@@ -218,6 +222,10 @@ class DaqpQP(_DenseQP):
             self._model = None  # a failed setup leaves no usable workspace
             raise NumericalError(f"daqp: setup/update failed with exit flag {flag}")
         x, _, exitflag, _ = self._model.solve()
+        return self._check_exitflag(x, exitflag)
+
+    @staticmethod
+    def _check_exitflag(x: np.ndarray, exitflag: int) -> np.ndarray:
         if exitflag == -1:
             raise InfeasibleError("daqp: the QP is infeasible (exit flag -1)")
         if exitflag != 1:
@@ -241,7 +249,7 @@ class OsqpQP(_DenseQP):
     """
 
     name = "osqp"
-    SETTINGS = dict(
+    SETTINGS: ClassVar[dict[str, Any]] = dict(
         eps_abs=1e-10,
         eps_rel=1e-10,
         eps_prim_inf=1e-9,
@@ -255,9 +263,13 @@ class OsqpQP(_DenseQP):
 
     def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
         super().__init__(H, C)
-        if self.m == 0:
-            return
-        self._osqp = _import_optional("osqp")
+        self._osqp = _import_backend("osqp")
+        if not hasattr(self._osqp, "SolverStatus"):  # the 0.6 API names settings otherwise
+            raise ScenarioError(
+                "producer.solver",
+                f"solver 'osqp' needs osqp >= 1.0, found {self._osqp.__version__}: "
+                "pip install -U illusion[osqp]",
+            )
         import scipy.sparse as sp
 
         self._P = sp.csc_matrix(np.triu(self.H))  # OSQP reads the upper triangle
@@ -301,13 +313,13 @@ class CvxoptQP(_DenseQP):
     """
 
     name = "cvxopt"
-    OPTIONS = dict(
+    OPTIONS: ClassVar[dict[str, Any]] = dict(
         show_progress=False, abstol=1e-10, reltol=1e-10, feastol=1e-10, maxiters=200
     )
 
     def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
         super().__init__(H, C)
-        self._cvxopt = _import_optional("cvxopt")
+        self._cvxopt = _import_backend("cvxopt")
         self._solvers = importlib.import_module("cvxopt.solvers")
 
     def _split(
@@ -350,9 +362,7 @@ class CvxoptQP(_DenseQP):
         if A.shape[0]:
             eq = dict(A=matrix(np.hstack([A, np.zeros((A.shape[0], 1))])), b=matrix(b))
         try:
-            lp = self._solvers.lp(
-                matrix(c), matrix(G1), matrix(h1), **eq, options=self.OPTIONS
-            )
+            lp = self._solvers.lp(matrix(c), matrix(G1), matrix(h1), **eq, options=self.OPTIONS)
         except (ValueError, ArithmeticError):
             lp = {"status": "failed"}
         if lp["status"] == "primal infeasible":
@@ -396,12 +406,7 @@ def make_qp_solver(name: str, H: np.ndarray, C: np.ndarray) -> QPSolver:
     key = "daqp" if name == "auto" else name
     if key not in SOLVERS:
         expected = ", ".join(repr(s) for s in ["auto", *SOLVERS])
-        raise ScenarioError("producer.solver", f"unknown solver {name!r}; expected one of {expected}")
-    if key == "daqp":
-        try:
-            importlib.import_module("daqp")
-        except ImportError as exc:
-            raise ScenarioError(
-                "producer.solver", f"solver 'daqp' needs the package 'daqp' ({exc})"
-            ) from None
+        raise ScenarioError(
+            "producer.solver", f"unknown solver {name!r}; expected one of {expected}"
+        )
     return SOLVERS[key](H, C)
