@@ -1,0 +1,280 @@
+"""``illusion sweep``: many closed loops of one scenario, resumable, on one machine or a cluster.
+
+    illusion sweep SWEEP --out DIR [--workers N] [--scheduler ADDRESS] [--batch-size B]
+                   [--quiet] [--no-plots]
+
+writes ``DIR/results.csv`` (one row per case, appended as batches finish), ``DIR/summary.json``,
+``DIR/sweep.json`` (the definition, to refuse resuming a changed sweep) and the figures of
+:mod:`illusion.sweeps.plots`. Running the same command again on the same DIR resumes.
+
+Python::
+
+    from illusion.sweep import load_sweep, run_sweep
+    sweep = load_sweep("scenarios/sweeps/start-map.toml")
+    len(sweep), sweep.case(0), sweep.scenario_dict(0)
+    done = run_sweep(sweep, "out/start-map", workers=2)           # or scheduler="local"
+    done.summary, done.ran, done.rate                              # summary.json, cases/s
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from illusion.errors import ScenarioError
+from illusion.io import write_json
+from illusion.sweeps.cases import run_batch, run_case
+from illusion.sweeps.executors import SweepError, auto_batch_size, make_executor
+from illusion.sweeps.spec import Field, Sweep, load_sweep, sweep_from_dict
+from illusion.sweeps.store import ResultsFile
+from illusion.sweeps.summary import load_results, summarise
+
+__all__ = [
+    "Field",
+    "Sweep",
+    "SweepError",
+    "SweepRun",
+    "load_sweep",
+    "run_batch",
+    "run_case",
+    "run_sweep",
+    "summarise_folder",
+    "sweep_from_dict",
+]
+
+
+def _batches(pending, size: int):
+    batch: list[int] = []
+    for i in pending:
+        batch.append(i)
+        if len(batch) == size:
+            yield batch
+            batch = []
+    if batch:
+        yield batch
+
+
+def _progress(total: int, initial: int, name: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        initial=initial,
+        unit="case",
+        desc=name,
+        file=sys.stderr,
+        disable=not enabled,
+        dynamic_ncols=True,
+        smoothing=0.1,
+    )
+
+
+def summarise_folder(sweep: Sweep, out: str | Path, *, plots: bool = True) -> dict[str, Any]:
+    """Recompute ``summary.json`` (and the figures) of ``out`` from its ``results.csv``."""
+    from illusion.sweeps.plots import START, map_columns
+
+    out = Path(out)
+    fields = START if map_columns(sweep) else ()
+    results = load_results(out / "results.csv", fields)
+    summary = summarise(results, sweep)
+    write_json(out / "summary.json", summary)
+    if plots:
+        from illusion.sweeps.plots import write_plots
+
+        write_plots(results, sweep, out)
+    return summary
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """What :func:`run_sweep` did.
+
+    Attributes
+    ----------
+    summary : dict
+        The ``summary.json`` document (all rows present, not only this call's).
+    ran : int
+        Cases run by this call (the others were already in results.csv).
+    seconds : float
+        Wall time of running them: from starting the executor to the last row written.
+    executor : str
+        Where they ran (``in-process``, ``process pool (2 workers)``, ``dask tcp://...``).
+    """
+
+    summary: dict[str, Any]
+    ran: int
+    seconds: float
+    executor: str
+
+    @property
+    def rate(self) -> float:
+        """Cases per second of this call (0 when nothing ran)."""
+        return self.ran / self.seconds if self.seconds > 0 else 0.0
+
+
+def run_sweep(
+    sweep: Sweep,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    batch_size: int | None = None,
+    progress: bool = False,
+    plots: bool = True,
+) -> SweepRun:
+    """Run the cases of ``sweep`` not yet in ``out/results.csv``; write the summary and figures.
+
+    Parameters
+    ----------
+    sweep : Sweep
+    out : path
+        The sweep's folder; an existing one is resumed (its definition must be the same).
+    workers : int, optional
+        Local processes (default ``os.cpu_count()``; 1 runs in this process), or the
+        ``LocalCluster``'s workers with ``scheduler="local"``.
+    scheduler : str, optional
+        ``"local"`` for a new Dask ``LocalCluster``, or ``"tcp://HOST:PORT"`` of a running
+        scheduler. Needs the ``dask`` extra.
+    batch_size : int, optional
+        Cases per task; by default ``ceil(pending / (8 workers))`` within 1..100.
+    progress : bool
+        Show a progress bar on stderr (cases done, rate, time left).
+    plots : bool
+        Write the figures.
+
+    Returns
+    -------
+    SweepRun
+        The summary, and how many cases this call ran, in how long, where.
+
+    Raises
+    ------
+    ScenarioError
+        Bad arguments, a changed definition, or a damaged results.csv.
+    SweepError
+        The machinery failed (a worker died, the scheduler is unreachable); the rows written
+        so far stay, and running again resumes.
+    """
+    if batch_size is not None and batch_size < 1:
+        raise ScenarioError("--batch-size", f"must be at least 1, got {batch_size}")
+    if workers is not None and workers < 1:
+        raise ScenarioError("--workers", f"must be at least 1, got {workers}")
+    store = ResultsFile(out, sweep).open()
+    ran, seconds, where = 0, 0.0, "nothing to run"
+    try:
+        pending = len(sweep) - store.n_done
+        if pending:
+            start = time.perf_counter()
+            where = _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress)
+            seconds = time.perf_counter() - start
+            ran = pending
+    finally:
+        store.close()
+    return SweepRun(summarise_folder(sweep, out, plots=plots), ran, seconds, where)
+
+
+def _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress) -> str:
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if scheduler is None:
+        size = batch_size or auto_batch_size(pending, workers)
+        workers = min(workers, -(-pending // size))  # no idle processes for a small rest
+    executor = make_executor(sweep, workers, scheduler)
+    try:
+        size = batch_size or auto_batch_size(pending, executor.workers)
+        bar = _progress(len(sweep), store.n_done, sweep.name, progress)
+        try:
+            for rows in executor.run(_batches(store.pending(), size)):
+                store.append(rows)
+                bar.update(len(rows))
+        except (KeyboardInterrupt, ScenarioError, SweepError):
+            raise
+        except Exception as exc:
+            raise SweepError(
+                f"the sweep stopped after {store.n_done} of {len(sweep)} cases "
+                f"({executor.name}): {type(exc).__name__}: {exc}; rerun to resume"
+            ) from exc
+        finally:
+            bar.close()
+    finally:
+        executor.close()
+    return executor.name
+
+
+# -- command line -------------------------------------------------------------------------------
+
+
+def register(subparsers) -> None:
+    """Add ``illusion sweep`` to the command line."""
+    p = subparsers.add_parser(
+        "sweep",
+        help="many runs of a scenario with fields varied (grid and random), resumable",
+        description="Run a sweep file's cases; rerunning on the same --out resumes.",
+    )
+    p.add_argument("sweep", help="the sweep file (TOML)")
+    p.add_argument("--out", required=True, help="folder for results.csv, summary.json, figures")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local processes, or LocalCluster workers (default: the CPU count; "
+        "1 runs in this process)",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask: 'local' starts a LocalCluster, tcp://HOST:PORT joins one "
+        "(needs the dask extra)",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        help="cases per task (default: pending / (8 workers), within 1..100)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="do not write the figures")
+    p.set_defaults(func=handler)
+
+
+def handler(args: argparse.Namespace) -> int:
+    sweep = load_sweep(args.sweep)
+    try:
+        done = run_sweep(
+            sweep,
+            args.out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            batch_size=args.batch_size,
+            progress=not args.quiet,
+            plots=not args.no_plots,
+        )
+    except KeyboardInterrupt:
+        print(f"interrupted; rerun the same command to resume ({args.out})", file=sys.stderr)
+        return 130
+    except SweepError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    summary = done.summary
+    if done.ran:
+        print(
+            f"ran {done.ran} cases in {done.seconds:.1f} s ({done.rate:.1f} cases/s, "
+            f"{done.executor})"
+        )
+    else:
+        print(f"all {summary['cases']} cases were already in {args.out}")
+    print(
+        f"{sweep.name}: {summary['cases']} cases ({summary['failed']} failed): "
+        f"{summary['terminated']} terminated, {summary['all_plausible']} plausible throughout, "
+        f"{summary['producer_goal_reached']} reached the producer goal "
+        f"(< {summary['goal_radius']:g}), {summary['success']} successes"
+    )
+    extra = "" if args.no_plots else " and the figures"
+    print(f"wrote {Path(args.out) / 'results.csv'}, summary.json{extra}")
+    return 0

@@ -1,0 +1,209 @@
+"""Where batches of cases run: in this process, a local process pool, or Dask distributed.
+
+Every executor has one verb, ``run(batches)``: it takes an iterator of lists of case ids and
+yields each batch's rows as the batch finishes (completion order), keeping only a bounded
+number of batches in flight, so neither the case list nor the results are ever held whole.
+The rows of a case depend on the case id alone (:mod:`illusion.sweeps.spec`), so every
+executor and every number of workers gives the same rows.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import signal
+from collections.abc import Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+
+from illusion.errors import IllusionError, ScenarioError
+from illusion.sweeps.cases import run_batch
+from illusion.sweeps.spec import Sweep
+
+#: Batches kept in flight per worker: enough to keep each busy while results are written.
+IN_FLIGHT_PER_WORKER = 2
+#: Largest automatic batch; small enough for progress and resume, large enough that a task's
+#: scheduling cost (about a millisecond on Dask) is lost in its run time.
+MAX_BATCH = 100
+#: Aim for at least this many batches per worker, for balance at the end of a sweep.
+BATCHES_PER_WORKER = 8
+
+
+class SweepError(IllusionError):
+    """A sweep could not be carried out (a worker died, the scheduler is unreachable)."""
+
+
+def auto_batch_size(pending: int, workers: int) -> int:
+    """Cases per task: ``ceil(pending / (8 workers))``, within ``1 .. 100``."""
+    want = -(-pending // max(1, workers * BATCHES_PER_WORKER))
+    return max(1, min(MAX_BATCH, want))
+
+
+class InProcess:
+    """Run the batches one after the other in this process (``--workers 1``)."""
+
+    name = "in-process"
+
+    def __init__(self, sweep: Sweep) -> None:
+        self.sweep = sweep
+        self.workers = 1
+
+    def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
+        for ids in batches:
+            yield run_batch(self.sweep, ids)
+
+    def close(self) -> None:
+        pass
+
+
+# -- local process pool -------------------------------------------------------------------------
+
+_WORKER_SWEEP: Sweep | None = None
+
+
+def _init_worker(sweep: Sweep) -> None:
+    global _WORKER_SWEEP
+    _WORKER_SWEEP = sweep
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
+def _run_in_worker(ids: list[int]) -> list[list[str]]:
+    assert _WORKER_SWEEP is not None
+    return run_batch(_WORKER_SWEEP, ids)
+
+
+#: Set in the pool's workers (unless already set), as Dask's nanny does: the parallelism is
+#: over cases, and BLAS threads spinning beside the other workers only slow tiny matrices.
+WORKER_ENVIRON = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class LocalPool:
+    """A pool of ``workers`` local processes (started by ``spawn``; each gets the sweep once).
+
+    The workers start with one BLAS thread each (:data:`WORKER_ENVIRON`); this process's
+    environment carries those variables while the pool is open (new workers inherit it).
+    """
+
+    def __init__(self, sweep: Sweep, workers: int) -> None:
+        self.workers = workers
+        self.name = f"process pool of {workers}"
+        self._saved = {k: os.environ.get(k) for k in WORKER_ENVIRON}
+        for key, value in WORKER_ENVIRON.items():
+            os.environ.setdefault(key, value)
+        self._pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(sweep,),
+        )
+
+    def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
+        window = self.workers * IN_FLIGHT_PER_WORKER
+        running: set[Future] = set()
+        try:
+            for ids in batches:
+                while len(running) >= window:
+                    finished, running = wait(running, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        yield future.result()
+                running.add(self._pool.submit(_run_in_worker, ids))
+            while running:
+                finished, running = wait(running, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    yield future.result()
+        finally:
+            for future in running:
+                future.cancel()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        for key, value in self._saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+# -- Dask distributed ---------------------------------------------------------------------------
+
+
+def _distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ScenarioError(
+            "--scheduler",
+            "needs Dask distributed, the optional 'dask' extra: pip install 'illusion[dask]'",
+        ) from None
+    return distributed
+
+
+class DaskCluster:
+    """Dask distributed: an existing cluster (``tcp://HOST:PORT``) or a new ``LocalCluster``.
+
+    Workers of an existing cluster need :mod:`illusion` installed (the same version) to
+    unpickle the tasks.
+    """
+
+    def __init__(self, sweep: Sweep, scheduler: str, workers: int) -> None:
+        distributed = _distributed()
+        self._cluster = None
+        try:
+            if scheduler == "local":
+                self._cluster = distributed.LocalCluster(
+                    n_workers=workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":0",  # any free port: never clash with 8787
+                    silence_logs=logging.ERROR,
+                )
+                self.client = distributed.Client(self._cluster)
+            else:
+                self.client = distributed.Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError) as exc:
+            self.close()
+            raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+        self.address = self.client.scheduler.address
+        info = self.client.scheduler_info()
+        self.workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
+        kind = "LocalCluster" if self._cluster is not None else "cluster"
+        self.name = f"dask {kind} {self.address}, {self.workers} worker threads"
+        self._sweep = self.client.scatter(sweep, broadcast=True, hash=False)
+        self._as_completed = distributed.as_completed
+
+    def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
+        window = self.workers * IN_FLIGHT_PER_WORKER
+        finished = self._as_completed()
+        running = 0
+        try:
+            for ids in batches:
+                while running >= window:
+                    future = next(finished)
+                    running -= 1
+                    yield future.result()
+                finished.add(self.client.submit(run_batch, self._sweep, ids, pure=False))
+                running += 1
+            for future in finished:
+                yield future.result()
+        finally:
+            finished.clear()
+
+    def close(self) -> None:
+        client = getattr(self, "client", None)
+        if client is not None:
+            client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+def make_executor(sweep: Sweep, workers: int | None = None, scheduler: str | None = None):
+    """The executor for ``--workers`` and ``--scheduler`` (see the module docstring)."""
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers < 1:
+        raise ScenarioError("--workers", f"must be at least 1, got {workers}")
+    if scheduler is not None:
+        return DaskCluster(sweep, scheduler, workers)
+    if workers == 1:
+        return InProcess(sweep)
+    return LocalPool(sweep, workers)

@@ -1,0 +1,489 @@
+"""Sweep files (TOML): the schema, validation, and the expansion of case ids into scenarios.
+
+A sweep varies fields of one base scenario, named by dotted paths into the scenario as loaded
+(``receiver.gain``, ``producer.goal``, ``towers.positions.2``, ``receiver.start.0``)::
+
+    scenario = "../paper-lqr.toml"     # base scenario, relative to this file
+    seed = 7                           # fixes every random draw; required with [random]
+    goal_radius = 0.01                 # optional: "producer goal reached" is error < radius
+    [grid]                             # full factorial, first field slowest
+    "receiver.gain" = [0.2, 0.3, 0.4]
+    [random]                           # n draws, uniform per component in [low, high)
+    n = 100
+    "receiver.start" = {low = [-20.0, -20.0], high = [60.0, 60.0]}
+
+Case ids are ``0 .. len(sweep) - 1``; case ``i`` is grid point ``i // n`` (row-major over the
+grid fields in file order) combined with random draw ``i % n``, so every grid point meets the
+same draws (common random numbers). Draw ``r`` of field ``path`` comes from its own generator,
+``default_rng(SeedSequence(seed, spawn_key=(r, crc32(path))))``: a case's values depend on the
+seed, the draw index and the path only -- not on the executor, the order cases are run in, or
+the other fields -- and no list of cases is ever built.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from illusion.errors import ScenarioError
+from illusion.scenario import load_scenario, scenario_from_dict
+
+#: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
+FORMAT = "illusion-sweep/1"
+#: The result columns of results.csv, after ``case`` and the varied fields (INTERFACE.md).
+RESULT_COLUMNS = (
+    "stages",
+    "terminated",
+    "all_plausible",
+    "producer_goal_error",
+    "belief_error",
+    "reason",
+)
+#: Default radius of "producer goal reached": ``producer_goal_error < goal_radius``.
+DEFAULT_GOAL_RADIUS = 0.01
+
+_TOP_KEYS = ("scenario", "seed", "goal_radius", "name", "grid", "random")
+
+
+@dataclass(frozen=True)
+class Field:
+    """One varied scenario field.
+
+    Attributes
+    ----------
+    path : str
+        Dotted path into the scenario (``receiver.start``); list items by index.
+    table : {"grid", "random"}
+    shape : tuple of int
+        ``()`` for a scalar, ``(2,)`` for a point, ``(3, 2)`` for three towers.
+    values : tuple, grid only
+        The listed values, as given in the file.
+    low, high : nested lists of float, random only
+        Bounds per component, of ``shape``.
+    """
+
+    path: str
+    table: str
+    shape: tuple[int, ...]
+    values: tuple[Any, ...] = ()
+    low: Any = None
+    high: Any = None
+
+    @property
+    def columns(self) -> list[str]:
+        """The results.csv columns of this field: ``path`` or ``path.i[.j]`` per component."""
+        if not self.shape:
+            return [self.path]
+        return [".".join([self.path, *map(str, idx)]) for idx in np.ndindex(*self.shape)]
+
+    def cells(self, value: Any) -> list[Any]:
+        """``value``'s components in the order of :attr:`columns`."""
+        return _leaves(value)
+
+    def draw(self, seed: int, index: int) -> Any:
+        """Draw ``index`` of this (random) field: a float, or nested lists of ``shape``."""
+        key = (index, zlib.crc32(self.path.encode("utf-8")))
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+        low, high = np.asarray(self.low, dtype=float), np.asarray(self.high, dtype=float)
+        return rng.uniform(low, high, size=low.shape).tolist()
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.table == "grid":
+            return {"path": self.path, "values": list(self.values)}
+        return {"path": self.path, "low": self.low, "high": self.high}
+
+
+@dataclass(frozen=True, eq=False)
+class Sweep:
+    """A validated sweep: a base scenario, the varied fields and the seed.
+
+    Build one with :func:`load_sweep` or :func:`sweep_from_dict`. ``len(sweep)`` is the number
+    of cases; :meth:`case` and :meth:`scenario_dict` compute case ``i`` from ``i`` alone.
+    """
+
+    name: str
+    base: dict[str, Any]
+    grid: tuple[Field, ...] = ()
+    random: tuple[Field, ...] = ()
+    n: int = 0
+    seed: int | None = None
+    goal_radius: float = DEFAULT_GOAL_RADIUS
+    file: str | None = None
+    scenario_file: str | None = None
+
+    @property
+    def fields(self) -> tuple[Field, ...]:
+        return self.grid + self.random
+
+    @property
+    def grid_shape(self) -> tuple[int, ...]:
+        return tuple(len(f.values) for f in self.grid)
+
+    @property
+    def draws(self) -> int:
+        """Random draws per grid point (1 without ``[random]``)."""
+        return self.n if self.random else 1
+
+    def __len__(self) -> int:
+        return math.prod(self.grid_shape) * self.draws
+
+    @property
+    def columns(self) -> list[str]:
+        """The header of results.csv."""
+        return ["case", *(c for f in self.fields for c in f.columns), *RESULT_COLUMNS]
+
+    def case(self, i: int) -> dict[str, Any]:
+        """The overrides of case ``i``: ``{path: value}``, grid fields first."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"case {i} out of range 0..{len(self) - 1}")
+        point, draw = divmod(i, self.draws)
+        index = np.unravel_index(point, self.grid_shape) if self.grid else ()
+        out = {f.path: f.values[int(k)] for f, k in zip(self.grid, index, strict=True)}
+        for f in self.random:
+            out[f.path] = f.draw(self.seed, draw)
+        return out
+
+    def scenario_dict(self, i: int, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The base scenario (as loaded, defaults filled) with case ``i``'s overrides applied."""
+        data = copy.deepcopy(self.base)
+        for path, value in (overrides if overrides is not None else self.case(i)).items():
+            _set(data, path, copy.deepcopy(value))
+        return data
+
+    def cells(self, overrides: dict[str, Any]) -> list[Any]:
+        """The varied-field cells of a row, in :attr:`columns` order."""
+        return [c for f in self.fields for c in f.cells(overrides[f.path])]
+
+    def definition(self) -> dict[str, Any]:
+        """Everything that decides the rows (JSON-able); its hash is :attr:`digest`."""
+        return {
+            "format": FORMAT,
+            "scenario": self.base,
+            "seed": self.seed,
+            "grid": [f.to_dict() for f in self.grid],
+            "random": {"n": self.n, "fields": [f.to_dict() for f in self.random]},
+        }
+
+    @property
+    def digest(self) -> str:
+        """SHA-256 of the canonical JSON of :meth:`definition`."""
+        text = json.dumps(self.definition(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+    def __repr__(self) -> str:
+        varied = ", ".join(f.path for f in self.fields) or "nothing"
+        base = self.base.get("name")
+        return f"<Sweep {self.name!r}: {len(self)} cases of {base!r}, varying {varied}>"
+
+
+# -- loading ----------------------------------------------------------------------------------
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and validate a sweep TOML file (its ``scenario`` is relative to the file).
+
+    Raises
+    ------
+    ScenarioError
+        The first problem found, naming the file and the field (``grid.receiver.gain``); a bad
+        base scenario names the scenario file and its field.
+    """
+    path = Path(path)
+    file = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError("", "no such file", file) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError("", f"cannot read the file ({exc.__class__.__name__})", file) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("", f"invalid TOML: {exc}", file) from None
+    return sweep_from_dict(data, base_dir=path.parent, file=file, name=path.stem)
+
+
+def sweep_from_dict(
+    data: dict[str, Any],
+    *,
+    base_dir: str | Path = ".",
+    file: str | None = None,
+    name: str | None = None,
+    base: dict[str, Any] | None = None,
+) -> Sweep:
+    """Validate a sweep given as a dictionary (as parsed from TOML).
+
+    Parameters
+    ----------
+    data : dict
+        The sweep file's tables.
+    base_dir : path
+        The folder ``data["scenario"]`` is relative to.
+    file, name : str, optional
+        The sweep file (for error messages) and the sweep's name.
+    base : dict, optional
+        A base scenario dictionary to use instead of loading ``data["scenario"]``.
+    """
+    try:
+        return _parse(data, Path(base_dir), name or "sweep", base, file)
+    except ScenarioError as exc:
+        raise (exc if exc.file or not file else exc.with_file(file)) from None
+
+
+def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
+    for key in data:
+        if key not in _TOP_KEYS:
+            raise ScenarioError(str(key), f"unknown key {key!r}{_hint(str(key), _TOP_KEYS)}")
+    scenario_file = None
+    if base is None:
+        if "scenario" not in data:
+            raise ScenarioError("scenario", "missing required key (the base scenario file)")
+        if not isinstance(data["scenario"], str):
+            raise ScenarioError("scenario", "expected a file name (a string)")
+        scenario_path = base_dir / data["scenario"]
+        if not scenario_path.is_file():
+            raise ScenarioError("scenario", f"no such file: {scenario_path}")
+        scenario_file = str(scenario_path)
+        base = load_scenario(scenario_path).to_dict()  # its errors name the scenario file
+    else:
+        base = scenario_from_dict(base).to_dict()
+
+    name = data.get("name", name)
+    if not isinstance(name, str):
+        raise ScenarioError("name", "expected a string")
+    goal_radius = data.get("goal_radius", DEFAULT_GOAL_RADIUS)
+    if not _is_number(goal_radius) or not math.isfinite(goal_radius) or goal_radius <= 0:
+        raise ScenarioError("goal_radius", f"must be a positive finite number, got {goal_radius!r}")
+
+    valid = _valid_paths(base)
+    grid = _grid(data.get("grid", {}), base, valid)
+    random_table = data.get("random", {})
+    if not isinstance(random_table, dict):
+        raise ScenarioError("random", "expected a table: [random] with n and the fields")
+    n, random = _random(random_table, base, valid)
+    _check_overlaps(grid + random)
+
+    seed = data.get("seed")
+    if seed is None and random:
+        raise ScenarioError("seed", "missing required key (it fixes every random draw)")
+    if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+        raise ScenarioError("seed", f"must be a non-negative integer, got {seed!r}")
+    return Sweep(
+        name=name,
+        base=base,
+        grid=grid,
+        random=random,
+        n=n,
+        seed=seed,
+        goal_radius=float(goal_radius),
+        file=file,
+        scenario_file=scenario_file,
+    )
+
+
+def _grid(table: Any, base: dict, valid: list[str]) -> tuple[Field, ...]:
+    if not isinstance(table, dict):
+        raise ScenarioError("grid", 'expected a table: [grid] with "field.path" = [values]')
+    fields = []
+    for path, values in _dotted(table, stop=lambda v: not isinstance(v, dict)):
+        where = f"grid.{path}"
+        current = _check_path(path, valid, where, base)
+        if not isinstance(values, list) or not values:
+            raise ScenarioError(where, "expected a non-empty list of values")
+        shapes = [_shape(v) for v in values]
+        for k, s in enumerate(shapes):
+            if s is None:
+                raise ScenarioError(f"{where}.{k}", "a ragged list (rows of unequal length)")
+        if current is not None and len(shapes[0]) != len(_shape(current) or ()):
+            raise ScenarioError(where, _depth_message(current, values))
+        for k, s in enumerate(shapes):
+            if s != shapes[0]:
+                raise ScenarioError(
+                    f"{where}.{k}",
+                    f"shape {s} differs from value 0's {shapes[0]}: every value of a field "
+                    "gets the same columns",
+                )
+        fields.append(Field(path=path, table="grid", shape=shapes[0], values=tuple(values)))
+    return tuple(fields)
+
+
+def _random(table: dict, base: dict, valid: list[str]) -> tuple[int, tuple[Field, ...]]:
+    body = {k: v for k, v in table.items() if k != "n"}
+    is_bounds = lambda v: not isinstance(v, dict) or "low" in v or "high" in v  # noqa: E731
+    fields = []
+    for path, spec in _dotted(body, stop=is_bounds):
+        where = f"random.{path}"
+        current = _check_path(path, valid, where, base)
+        if not isinstance(spec, dict):
+            raise ScenarioError(where, "expected {low = ..., high = ...}")
+        for key in spec:
+            if key not in ("low", "high"):
+                raise ScenarioError(f"{where}.{key}", f"unknown key {key!r}; expected low and high")
+        for key in ("low", "high"):
+            if key not in spec:
+                raise ScenarioError(f"{where}.{key}", "missing required key")
+        low, high = spec["low"], spec["high"]
+        for key, bound in (("low", low), ("high", high)):
+            leaves = _leaves(bound)
+            if _shape(bound) is None or not all(_is_number(x) for x in leaves):
+                raise ScenarioError(f"{where}.{key}", "expected a number or a list of numbers")
+            if not all(math.isfinite(x) for x in leaves):
+                raise ScenarioError(f"{where}.{key}", "must be finite (not NaN or infinite)")
+        if _shape(low) != _shape(high):
+            raise ScenarioError(
+                where, f"low has shape {_shape(low)} but high has shape {_shape(high)}"
+            )
+        for idx, (lo, hi) in enumerate(zip(_leaves(low), _leaves(high), strict=True)):
+            if lo > hi:
+                at = f"[{idx}]" if _shape(low) else ""
+                raise ScenarioError(where, f"low{at} = {lo!r} > high{at} = {hi!r}")
+        if current is not None:
+            if any(isinstance(x, str) for x in _leaves(current)):
+                raise ScenarioError(where, f"cannot draw numbers for a text field ({current!r})")
+            if any(isinstance(x, int) and not isinstance(x, bool) for x in _leaves(current)):
+                raise ScenarioError(
+                    where, "an integer field cannot be drawn uniformly; list its values in [grid]"
+                )
+            if len(_shape(low)) != len(_shape(current) or ()):
+                raise ScenarioError(where, _depth_message(current, [low], bounds=True))
+        low = _floats(low)
+        high = _floats(high)
+        fields.append(Field(path=path, table="random", shape=_shape(low), low=low, high=high))
+    n = table.get("n")
+    if not fields:
+        if n is not None:
+            raise ScenarioError(
+                "random", 'no fields to draw; add e.g. "receiver.gain" = {low = 0.1, high = 0.6}'
+            )
+        return 0, ()
+    if n is None:
+        raise ScenarioError("random.n", "missing required key (the number of draws)")
+    if not isinstance(n, int) or isinstance(n, bool):
+        raise ScenarioError("random.n", f"expected an integer, got {n!r}")
+    if n < 1:
+        raise ScenarioError("random.n", f"must be at least 1, got {n}")
+    return n, tuple(fields)
+
+
+def _check_overlaps(fields: tuple[Field, ...]) -> None:
+    seen: dict[str, str] = {}
+    for f in fields:
+        for path, table in seen.items():
+            if f.path == path:
+                raise ScenarioError(
+                    f"{f.table}.{f.path}",
+                    f"varied in both [{table}] and [{f.table}]; vary each field in one table",
+                )
+            if f.path.startswith(path + ".") or path.startswith(f.path + "."):
+                raise ScenarioError(
+                    f"{f.table}.{f.path}", f"overlaps {table}.{path}: vary a field or its parts"
+                )
+        seen[f.path] = f.table
+
+
+# -- helpers ----------------------------------------------------------------------------------
+
+
+def _dotted(table: dict, stop, prefix: str = ""):
+    """``(dotted path, value)`` of a table whose keys may be quoted paths or nested tables."""
+    for key, value in table.items():
+        path = f"{prefix}{key}"
+        if stop(value):
+            yield path, value
+        else:
+            yield from _dotted(value, stop, path + ".")
+
+
+def _valid_paths(base: dict) -> list[str]:
+    """Every path a sweep may vary: the scenario's keys and list items, but not ``name``."""
+    out: list[str] = []
+
+    def walk(node: Any, prefix: str) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                out.append(prefix + key)
+                walk(value, prefix + key + ".")
+        elif isinstance(node, list):
+            for k, value in enumerate(node):
+                out.append(prefix + str(k))
+                walk(value, prefix + str(k) + ".")
+
+    walk({k: v for k, v in base.items() if k != "name"}, "")
+    return out
+
+
+def _check_path(path: str, valid: list[str], where: str, base: dict) -> Any:
+    """The base value at ``path`` (``None`` if unset), or an error naming the nearest path."""
+    if path not in valid:
+        raise ScenarioError(where, f"unknown scenario field {path!r}{_hint(path, valid)}")
+    return _get(base, path)
+
+
+def _hint(key: str, valid) -> str:
+    near = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.0)
+    return f"; did you mean {near[0]!r}?" if near else ""
+
+
+def _get(data: Any, path: str) -> Any:
+    for part in path.split("."):
+        data = data[int(part)] if isinstance(data, list) else data[part]
+    return data
+
+
+def _set(data: Any, path: str, value: Any) -> None:
+    *parents, last = path.split(".")
+    for part in parents:
+        data = data[int(part)] if isinstance(data, list) else data[part]
+    if isinstance(data, list):
+        data[int(last)] = value
+    else:
+        data[last] = value
+
+
+def _shape(value: Any) -> tuple[int, ...] | None:
+    """The array shape of a scalar or nested lists; ``None`` if ragged."""
+    if not isinstance(value, list):
+        return ()
+    if not value:
+        return (0,)
+    inner = [_shape(v) for v in value]
+    if any(s is None or s != inner[0] for s in inner):
+        return None
+    return (len(value), *inner[0])
+
+
+def _leaves(value: Any) -> list[Any]:
+    if isinstance(value, list):
+        return [x for v in value for x in _leaves(v)]
+    return [value]
+
+
+def _floats(value: Any) -> Any:
+    if isinstance(value, list):
+        return [_floats(v) for v in value]
+    return float(value)
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _depth_message(current: Any, values: list[Any], bounds: bool = False) -> str:
+    want = len(_shape(current) or ())
+    kind = {0: "a number", 1: "a list of numbers"}.get(want, f"nested lists of depth {want}")
+    if bounds:
+        return f"low and high must each be {kind}, like the base scenario's {current!r}"
+    hint = ""
+    if want == 1 and all(not isinstance(v, list) for v in values):
+        hint = f"; to list one value, write [{values!r}]"
+    return f"each value must be {kind}, like the base scenario's {current!r}{hint}"

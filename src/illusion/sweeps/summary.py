@@ -1,0 +1,162 @@
+"""``summary.json`` of a sweep, computed from ``results.csv`` (so a resumed sweep is counted whole).
+
+Counts, over the rows present:
+
+* ``failed``: no run was carried out (invalid scenario, or the run raised); the run columns
+  are empty and the ``reason`` says why. The other counts and distributions are over the
+  cases that ran.
+* ``terminated``: ``||e|| < tolerance`` was reached (the receiver believes it is at its goal).
+* ``all_plausible``: every I-state along the run was plausible (Definition Plausibility).
+* ``producer_goal_reached``: ``producer_goal_error < goal_radius``.
+* ``success``: all three at once: the illusion worked.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from illusion.sweeps.spec import Sweep
+
+#: Percentiles reported in each distribution.
+PERCENTILES = (5, 25, 50, 75, 95)
+#: At most this many reason patterns are listed; the rest are counted as "other".
+MAX_REASONS = 20
+
+
+@dataclass
+class Results:
+    """The columns of a results.csv, as arrays (rows sorted by case).
+
+    ``stages``, ``producer_goal_error`` and ``belief_error`` are float arrays with NaN where
+    the cell is empty; ``fields`` holds the varied numeric columns asked for.
+    """
+
+    case: np.ndarray
+    stages: np.ndarray
+    terminated: np.ndarray
+    all_plausible: np.ndarray
+    producer_goal_error: np.ndarray
+    belief_error: np.ndarray
+    failed: np.ndarray
+    reasons: Counter
+    fields: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.case.shape[0])
+
+    def goal_reached(self, radius: float) -> np.ndarray:
+        return ~self.failed & (np.nan_to_num(self.producer_goal_error, nan=np.inf) < radius)
+
+    def success(self, radius: float) -> np.ndarray:
+        return self.terminated & self.all_plausible & self.goal_reached(radius)
+
+
+def _float(text: str) -> float:
+    return float(text) if text else np.nan
+
+
+def _pattern(reason: str) -> str:
+    """A reason with its numbers replaced by ``#`` (so runs ending alike are counted together)."""
+    return re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", reason)
+
+
+def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
+    """Read ``results.csv`` column-wise (streaming its rows; only numbers are kept)."""
+    cols: dict[str, list[float]] = {k: [] for k in ("case", "stages", "pge", "be")}
+    flags: dict[str, list[bool]] = {k: [] for k in ("terminated", "all_plausible", "failed")}
+    extra: dict[str, list[float]] = {k: [] for k in fields}
+    reasons: Counter = Counter()
+    with open(path, newline="", encoding="utf-8") as handle:
+        for row in csv.DictReader(handle):
+            cols["case"].append(int(row["case"]))
+            cols["stages"].append(_float(row["stages"]))
+            cols["pge"].append(_float(row["producer_goal_error"]))
+            cols["be"].append(_float(row["belief_error"]))
+            flags["terminated"].append(row["terminated"] == "true")
+            flags["all_plausible"].append(row["all_plausible"] == "true")
+            flags["failed"].append(row["stages"] == "")
+            if row["reason"]:
+                reasons[_pattern(row["reason"])] += 1
+            for k in fields:
+                try:
+                    extra[k].append(float(row[k]))
+                except ValueError:
+                    extra[k].append(np.nan)
+    case = np.array(cols["case"], dtype=np.int64)
+    order = np.argsort(case, kind="stable")  # by case: sums do not depend on completion order
+    return Results(
+        case=case[order],
+        stages=np.array(cols["stages"], dtype=float)[order],
+        terminated=np.array(flags["terminated"], dtype=bool)[order],
+        all_plausible=np.array(flags["all_plausible"], dtype=bool)[order],
+        producer_goal_error=np.array(cols["pge"], dtype=float)[order],
+        belief_error=np.array(cols["be"], dtype=float)[order],
+        failed=np.array(flags["failed"], dtype=bool)[order],
+        reasons=reasons,
+        fields={k: np.array(v, dtype=float)[order] for k, v in extra.items()},
+    )
+
+
+def distribution(values: np.ndarray) -> dict[str, Any]:
+    """``count``, ``min``, percentiles, ``median``, ``mean`` and ``max`` of the finite values
+    (``non_finite`` counts the others; every statistic is ``None`` when none is finite)."""
+    finite = values[np.isfinite(values)]
+    out: dict[str, Any] = {"count": int(finite.size), "non_finite": int(values.size - finite.size)}
+    names = ["min", *(f"p{p}" for p in PERCENTILES), "mean", "max"]
+    if finite.size == 0:
+        return {**out, **dict.fromkeys([*names, "median"])}
+    pct = np.percentile(finite, PERCENTILES)
+    out["min"] = float(finite.min())
+    out.update({f"p{p}": float(v) for p, v in zip(PERCENTILES, pct, strict=True)})
+    out["median"] = float(np.median(finite))
+    out["mean"] = float(finite.mean())
+    out["max"] = float(finite.max())
+    return out
+
+
+def summarise(results: Results, sweep: Sweep) -> dict[str, Any]:
+    """The ``summary.json`` document of ``results`` (the rows present) of ``sweep``."""
+    radius = sweep.goal_radius
+    ran = ~results.failed
+    reasons = sorted(results.reasons.items(), key=lambda kv: (-kv[1], kv[0]))
+    listed = dict(reasons[:MAX_REASONS])
+    if len(reasons) > MAX_REASONS:
+        listed["other"] = sum(n for _, n in reasons[MAX_REASONS:])
+    return {
+        "sweep": sweep.name,
+        "sweep_file": sweep.file,
+        "scenario": sweep.base.get("name"),
+        "scenario_file": sweep.scenario_file,
+        "digest": sweep.digest,
+        "seed": sweep.seed,
+        "varied": [f.path for f in sweep.fields],
+        "goal_radius": radius,
+        "cases": len(sweep),
+        "done": len(results),
+        "complete": len(results) == len(sweep),
+        "failed": int(results.failed.sum()),
+        "ran": int(ran.sum()),
+        "terminated": int(results.terminated.sum()),
+        "all_plausible": int(results.all_plausible.sum()),
+        "producer_goal_reached": int(results.goal_reached(radius).sum()),
+        "success": int(results.success(radius).sum()),
+        "definitions": {
+            "failed": "no run: the case's scenario is invalid or its run raised (see reason)",
+            "terminated": "||e|| < tolerance was reached",
+            "all_plausible": "every I-state along the run was plausible",
+            "producer_goal_reached": f"producer_goal_error < goal_radius ({radius:g})",
+            "success": "terminated and all_plausible and producer_goal_reached",
+            "distributions": "over the cases that ran",
+        },
+        "reasons": listed,
+        "stages": distribution(results.stages[ran]),
+        "producer_goal_error": distribution(results.producer_goal_error[ran]),
+        "belief_error": distribution(results.belief_error[ran]),
+    }
