@@ -40,6 +40,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     run = simulate(load_scenario(args.scenario))
     write_run(run, Path(args.out))
+    if args.animate:
+        from illusion.animate import write_animations
+
+        for path in write_animations(run, Path(args.out)):
+            print(f"wrote {path}")
     print(repr(run))
     return 0
 
@@ -54,16 +59,31 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from illusion.io import write_json
-    from illusion.plots import figure_run, save_figure
+    from illusion.plots import (
+        figure_run,
+        figure_scene,
+        figure_sensor_model,
+        save_all,
+        sensor_example,
+    )
+    from illusion.report import reproduce_report, write_report
     from illusion.reproduce import reproduce_runs, summary, table
 
     out = Path(args.out)
     runs = reproduce_runs()
     for name, run in runs.items():
-        save_figure(figure_run(run), out / f"{name}.png")
+        write_json(out / f"{name}.run.json", run.to_json())
+        save_all(figure_run(run), out / name)  # NAME.png, NAME.svg, NAME.pdf
+        save_all(figure_scene(run), out / f"{name}-scene")
+    example = sensor_example(next(iter(runs.values()))) if runs else None
+    save_all(figure_sensor_model(example), out / "sensor-model")
     write_json(out / "summary.json", summary(runs))
+    write_report(out / "report.html", reproduce_report(out))
     print(table(runs))
-    print(f"\nwrote {out / 'summary.json'} and one figure per run in {out}/")
+    print(
+        f"\nwrote {out / 'summary.json'}, {out / 'report.html'}, and per run NAME.run.json and "
+        f"the figures NAME and NAME-scene (png, svg, pdf) in {out}/"
+    )
     return 0
 
 
@@ -77,6 +97,11 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="one closed-loop run of a scenario")
     r.add_argument("scenario")
     r.add_argument("--out", required=True, help="folder for run.json, trajectory.csv/png")
+    r.add_argument(
+        "--animate",
+        action="store_true",
+        help="also write trajectory.gif (and trajectory.mp4 when ffmpeg is on the PATH)",
+    )
     r.set_defaults(func=cmd_run)
     c = sub.add_parser("check", help="validate a scenario file only")
     c.add_argument("scenario")

@@ -1,0 +1,230 @@
+"""An animation of a run: the scene of Fig. 1a stage by stage.
+
+Each frame shows the paths so far, the true position ``omega^r_k`` with the circles of its
+true distances (dotted), and the I-state ``iota^r_k`` with the circles of the trilateration the
+receiver computes from what it measures (dashed). A GIF is always written (with Pillow, which
+comes with matplotlib); an MP4 too when ``ffmpeg`` is on the PATH.
+
+Frames are drawn by blitting: the towers, goals, axes and legend are rendered once, and each
+frame redraws only the paths, points, circles and title over that background. Long runs are
+subsampled to at most ``max_frames`` frames, so an animation takes a second or two.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle
+
+from illusion.plots import COLOURS, _draw_towers_and_goals, _limits, _map_axes, sensor_of
+from illusion.run import Run
+from illusion.sensing import received_intensity
+
+#: Frames per second of the animation.
+FPS = 8
+#: At most this many stages are drawn (evenly spread, always the first and the last).
+MAX_FRAMES = 120
+#: Resolution: 5.6 x 5.8 inches at 80 dpi is 448 x 464 pixels (even, as H.264 wants).
+DPI = 80
+#: The last frame is shown this many seconds before a GIF loops.
+HOLD_SECONDS = 1.5
+
+
+def frame_rows(rows: int, max_frames: int = MAX_FRAMES) -> np.ndarray:
+    """Row indices to draw: all of ``0 .. rows - 1`` or ``max_frames`` of them, evenly spread."""
+    if rows <= max_frames:
+        return np.arange(rows)
+    return np.unique(np.round(np.linspace(0, rows - 1, max(max_frames, 2))).astype(int))
+
+
+def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
+    """The animation's figure, its moving artists and ``update(row)`` that moves them."""
+    fig = Figure(figsize=(5.6, 5.8), dpi=DPI, layout="constrained")
+    ax = fig.add_subplot()
+    sensor = sensor_of(run)
+    towers = sensor.towers
+    (x0, x1), (y0, y1) = _limits(run)
+    _draw_towers_and_goals(ax, run)
+    (true_path,) = ax.plot(
+        [], [], "-", color=COLOURS["position"], lw=1.6, label=r"position $\omega^r_k$"
+    )
+    (belief_path,) = ax.plot(
+        [], [], "-", color=COLOURS["istate"], lw=1.6, label=r"I-state $\iota^r_k$"
+    )
+    (true_dot,) = ax.plot([], [], "o", color=COLOURS["position"], ms=8, mec="white", zorder=7)
+    (belief_dot,) = ax.plot([], [], "o", color=COLOURS["istate"], ms=8, mec="white", zorder=7)
+    actual = [Circle(t, 1.0, fill=False, ls=":", lw=1.0, color=COLOURS["position"]) for t in towers]
+    perceived = [
+        Circle(t, 1.0, fill=False, ls="--", lw=1.3, color=COLOURS["istate"]) for t in towers
+    ]
+    for patch in (*actual, *perceived):
+        ax.add_patch(patch)
+    _map_axes(ax, adjustable="box")
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=3, fontsize=8, frameon=False)
+    rows = run.positions.shape[0]
+    # A title of the longest form, so the layout leaves room for every frame's title.
+    title = ax.set_title(f"{run.name}: stage {rows} of {rows}: I-state empty", fontsize=9)
+
+    def update(j: int) -> None:
+        true_path.set_data(run.positions[: j + 1, 0], run.positions[: j + 1, 1])
+        belief_path.set_data(run.istates[: j + 1, 0], run.istates[: j + 1, 1])
+        position, istate = run.positions[j], run.istates[j]
+        true_dot.set_data([position[0]], [position[1]])
+        belief_dot.set_data([istate[0]], [istate[1]])
+        for circle, t in zip(actual, towers, strict=True):
+            circle.set_radius(float(np.linalg.norm(t - position)))
+        radii = sensor.radii(received_intensity(towers, run.intensities[j], position))
+        for i, circle in enumerate(perceived):
+            circle.set_visible(radii is not None)
+            if radii is not None:
+                circle.set_radius(float(radii[i]))
+        state = "" if np.all(np.isfinite(istate)) else ": I-state empty"
+        title.set_text(f"{run.name}: stage {j + 1} of {rows}{state}")
+
+    moving = [*actual, *perceived, true_path, belief_path, true_dot, belief_dot, title]
+    return fig, moving, update
+
+
+def frames(run: Run, *, max_frames: int = MAX_FRAMES) -> Iterator[np.ndarray]:
+    """The animation's frames, ``(height, width, 3)`` uint8 RGB arrays, one per drawn stage."""
+    fig, moving, update = _scene(run)
+    canvas = FigureCanvasAgg(fig)
+    for artist in moving:
+        artist.set_animated(True)
+    canvas.draw()  # the layout and the static background, once
+    fig.set_layout_engine("none")
+    background = canvas.copy_from_bbox(fig.bbox)
+    for j in frame_rows(run.positions.shape[0], max_frames):
+        update(int(j))
+        canvas.restore_region(background)
+        for artist in moving:
+            fig.draw_artist(artist)
+        yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+def _atomic_path(path: Path, write: Callable[[str], None]) -> None:
+    """``write(tmp)`` a temporary file beside ``path`` (same suffix), then rename it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a figure is not
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _write_gif(images: list[np.ndarray], path: str, fps: int) -> None:
+    from PIL import Image
+
+    # One palette for every frame, from the first and the last (which hold every colour drawn):
+    # quantizing each frame alone is slower and makes colours flicker.
+    palette = Image.fromarray(np.vstack([images[0], images[-1]])).quantize(
+        colors=128, method=Image.Quantize.MEDIANCUT
+    )
+    pictures = [
+        Image.fromarray(a).quantize(palette=palette, dither=Image.Dither.NONE) for a in images
+    ]
+    durations = [round(1000 / fps)] * len(pictures)
+    durations[-1] = max(durations[-1], round(1000 * HOLD_SECONDS))
+    pictures[0].save(
+        path, format="GIF", save_all=True, append_images=pictures[1:], duration=durations, loop=0
+    )
+
+
+def _write_mp4(images: list[np.ndarray], path: str, fps: int) -> None:
+    ffmpeg = shutil.which("ffmpeg")
+    if ffmpeg is None:
+        raise RuntimeError("writing an MP4 needs ffmpeg on the PATH")
+    height, width = images[0].shape[:2]
+    hold = [images[-1]] * max(0, round(HOLD_SECONDS * fps) - 1)
+    raw = b"".join(a.tobytes() for a in [*images, *hold])
+    cmd = [
+        ffmpeg,
+        "-y",
+        "-loglevel",
+        "error",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgb24",
+        "-s",
+        f"{width}x{height}",
+        "-r",
+        str(fps),
+        "-i",
+        "-",
+        "-an",
+        "-c:v",
+        "libx264",
+        "-pix_fmt",
+        "yuv420p",
+        "-f",
+        "mp4",
+        path,
+    ]
+    proc = subprocess.run(cmd, input=raw, capture_output=True, check=False)
+    if proc.returncode != 0:
+        message = proc.stderr.decode(errors="replace").strip().splitlines()
+        raise RuntimeError(f"ffmpeg failed: {message[-1] if message else proc.returncode}")
+
+
+def save_animation(
+    run: Run, path: str | Path, *, max_frames: int = MAX_FRAMES, fps: int = FPS
+) -> Path:
+    """Write the animation of ``run`` to ``path``, a ``.gif`` or (with ffmpeg) an ``.mp4``.
+
+    Raises
+    ------
+    RuntimeError
+        An ``.mp4`` was asked for and ``ffmpeg`` is missing or failed.
+    ValueError
+        ``path`` ends neither in ``.gif`` nor in ``.mp4``.
+    """
+    path = Path(path)
+    writers = {".gif": _write_gif, ".mp4": _write_mp4}
+    writer = writers.get(path.suffix.lower())
+    if writer is None:
+        raise ValueError(f"an animation is a .gif or an .mp4, not {path.name!r}")
+    if writer is _write_mp4 and shutil.which("ffmpeg") is None:
+        raise RuntimeError("writing an MP4 needs ffmpeg on the PATH")
+    images = list(frames(run, max_frames=max_frames))
+    _atomic_path(path, lambda tmp: writer(images, tmp, fps))
+    return path
+
+
+def write_animations(
+    run: Run, out: str | Path, stem: str = "trajectory", *, max_frames: int = MAX_FRAMES
+) -> list[Path]:
+    """``out/trajectory.gif``, and ``out/trajectory.mp4`` when ffmpeg is on the PATH.
+
+    A failing ffmpeg is a warning, not an error: the GIF is the animation that is promised.
+    """
+    out = Path(out)
+    images = list(frames(run, max_frames=max_frames))
+    gif = out / f"{stem}.gif"
+    _atomic_path(gif, lambda tmp: _write_gif(images, tmp, FPS))
+    paths = [gif]
+    if shutil.which("ffmpeg") is not None:
+        mp4 = out / f"{stem}.mp4"
+        try:
+            _atomic_path(mp4, lambda tmp: _write_mp4(images, tmp, FPS))
+            paths.append(mp4)
+        except RuntimeError as exc:
+            warnings.warn(f"no MP4 written: {exc}", RuntimeWarning, stacklevel=2)
+    return paths
