@@ -111,6 +111,19 @@ class ProducerSection(_Section):
     horizon: int = Field(default=10, ge=0, description="mpc: N of C-OPT(k, N)")
     solver: str = Field(default="auto", description="mpc: the QP back-end")
 
+    @field_validator("solver")
+    @classmethod
+    def _solver(cls, solver: str) -> str:
+        from illusion.producers.mpc import MPC_SOLVERS
+
+        if solver not in MPC_SOLVERS:
+            near = difflib.get_close_matches(solver, MPC_SOLVERS, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise ValueError(
+                f"unknown solver {solver!r}, expected one of {', '.join(MPC_SOLVERS)}{hint}"
+            )
+        return solver
+
     @field_validator("Q")
     @classmethod
     def _q(cls, Q: Weight) -> Weight:

@@ -46,10 +46,10 @@ def build_producer(scenario: Scenario, receiver: Receiver) -> Producer:
     if px.policy == "lqr":
         policy = LQRPolicy(A, B, px.Q, px.R)
     else:
-        from illusion.producers.mpc import MPCPolicy
+        from illusion.producers.mpc import make_mpc_policy
 
-        policy = MPCPolicy(
-            A, B, px.Q, px.R, px.horizon, receiver.stage_constraint(), solver=px.solver
+        policy = make_mpc_policy(
+            A, B, px.Q, px.R, px.horizon, receiver.stage_constraint(), px.solver
         )
     return Producer(receiver, policy, np.array(px.goal))
 

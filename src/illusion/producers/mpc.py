@@ -238,3 +238,41 @@ class MPCPolicy:
             First action of the optimal sequence of :meth:`solve`.
         """
         return self.solve(z)[0]
+
+
+#: C-OPT solvers: the project's own (``riccati``, see :mod:`illusion.producers.fastmpc`) and
+#: the general-purpose QP back-ends of :mod:`illusion.producers.qp`.
+MPC_SOLVERS = ("auto", "riccati", "daqp", "osqp", "cvxopt")
+
+
+def riccati_applies(constraint: StageConstraint | None, n_action: int) -> bool:
+    """Whether the structured solver handles this constraint: none, or ``G`` square invertible."""
+    if constraint is None:
+        return True
+    G = np.asarray(constraint.G, dtype=float)
+    return G.shape == (n_action, n_action) and np.linalg.cond(G) < 1e12
+
+
+def make_mpc_policy(A, B, Q, R, horizon: int, constraint: StageConstraint | None, solver: str):
+    """The C-OPT(k, N) policy of Algorithm 1 with the chosen solver.
+
+    ``"auto"`` is the project's own ``riccati`` solver where it applies (both receiver gates
+    of the paper), DAQP otherwise. ``"daqp"``, ``"osqp"`` and ``"cvxopt"`` solve the
+    condensed QP with that library (cvxopt is the paper's tool, kept as the reference).
+    """
+    if solver not in MPC_SOLVERS:
+        raise ScenarioError(
+            "producer.solver",
+            f"unknown solver {solver!r}; expected one of {', '.join(map(repr, MPC_SOLVERS))}",
+        )
+    n_action = np.asarray(B).shape[1]
+    if solver == "riccati" and not riccati_applies(constraint, n_action):
+        raise ScenarioError(
+            "producer.solver",
+            "'riccati' needs one stage-constraint row per action with G invertible",
+        )
+    if solver == "riccati" or (solver == "auto" and riccati_applies(constraint, n_action)):
+        from illusion.producers.fastmpc import RiccatiMPC
+
+        return RiccatiMPC(A, B, Q, R, horizon, constraint)
+    return MPCPolicy(A, B, Q, R, horizon, constraint, solver="daqp" if solver == "auto" else solver)

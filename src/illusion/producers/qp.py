@@ -302,7 +302,8 @@ class OsqpQP(_DenseQP):
 
 
 class CvxoptQP(_DenseQP):
-    """``cvxopt.solvers.qp`` back-end, as in the paper, with tolerances ``1e-10``.
+    """``cvxopt.solvers.qp`` back-end, as in the paper, with tolerances ``1e-13`` (at 1e-10
+    its plans are off by up to 1e-3 at the flat far end of the horizon).
 
     ``lo <= C x <= hi`` becomes ``G x <= h`` with ``G = [C; -C]`` over the finite bounds,
     and rows with ``lo == hi`` become ``A x = b`` (an interior-point method needs an
@@ -314,6 +315,10 @@ class CvxoptQP(_DenseQP):
 
     name = "cvxopt"
     OPTIONS: ClassVar[dict[str, Any]] = dict(
+        show_progress=False, abstol=1e-13, reltol=1e-13, feastol=1e-13, maxiters=200
+    )
+    #: Phase 1 only decides feasibility: ordinary tolerances suffice (and converge).
+    LP_OPTIONS: ClassVar[dict[str, Any]] = dict(
         show_progress=False, abstol=1e-10, reltol=1e-10, feastol=1e-10, maxiters=200
     )
 
@@ -362,7 +367,9 @@ class CvxoptQP(_DenseQP):
         if A.shape[0]:
             eq = dict(A=matrix(np.hstack([A, np.zeros((A.shape[0], 1))])), b=matrix(b))
         try:
-            lp = self._solvers.lp(matrix(c), matrix(G1), matrix(h1), **eq, options=self.OPTIONS)
+            lp = self._solvers.lp(
+                matrix(c), matrix(G1), matrix(h1), **eq, options=self.LP_OPTIONS
+            )
         except (ValueError, ArithmeticError):
             lp = {"status": "failed"}
         if lp["status"] == "primal infeasible":

@@ -1,0 +1,827 @@
+"""The project's own C-OPT(k, N) solver: a primal active-set method on Riccati recursions.
+
+C-OPT (eq. C-OPT) with a stage constraint ``lower <= F z_i + G u_i <= upper`` whose ``G`` is
+square and invertible (both gates of :mod:`illusion.receivers`) is a box-constrained LQ
+problem in the variables ``v_i = F z_i + G u_i``::
+
+    u_i = G^{-1} (v_i - F z_i),
+    z_{i+1} = Abar z_i + Bbar v_i,        Abar = A - B G^{-1} F,   Bbar = B G^{-1},
+    u_i' R u_i = (v_i - F z_i)' Rbar (v_i - F z_i),                 Rbar = G^{-T} R G^{-1},
+    lower <= v_i <= upper.
+
+Three facts make it fast while staying exact:
+
+* **Riccati, not dense algebra.** For a fixed working set (which ``v_i`` components sit on a
+  bound) the equality-constrained problem is a time-varying LQ problem: one backward Riccati
+  recursion and one forward pass, ``O(N)`` work (a dense condensed QP costs ``O(N^3)``). The
+  gradient that gives the bound multipliers is one adjoint (costate) pass, also ``O(N)``.
+* **Warm start.** Receding-horizon problems at consecutive stages share most of their active
+  set: the previous solution shifted by one stage starts the next solve, usually one or two
+  active-set changes from the optimum.
+* **Separable axes.** With diagonal ``Q`` and ``R`` (the paper's) the two axes of the plane do
+  not interact at all; the problem splits into independent blocks (found from the sparsity
+  of the matrices, not assumed), each with a scalar input.
+
+The kernels are compiled with numba. Every solve ends with a KKT check (stationarity on free
+components, multiplier signs on bound ones, feasibility); a solve that fails it raises
+:class:`~illusion.errors.NumericalError` rather than returning an action.
+"""
+
+from __future__ import annotations
+
+import numba
+import numba.experimental
+import numpy as np
+import scipy.linalg
+
+from illusion.errors import NumericalError, ScenarioError
+from illusion.producers.model import StageConstraint, weight_matrix
+
+#: Up to this many decision variables per block, the condensed (dense Cholesky) step is
+#: faster than the Riccati recursion; beyond it the Riccati step's O(N) cost wins.
+DENSE_MAX_VARIABLES = 40
+
+#: Relative tolerance of the KKT check and of the multiplier signs (scaled by the gradient).
+KKT_RTOL = 1e-9
+
+
+@numba.njit(cache=True, inline="always")
+def _cholesky(M, L, n):
+    """Factor ``M[:n, :n] = L L'`` in place into ``L``; False if not positive definite."""
+    for j in range(n):
+        s = M[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = np.sqrt(s)
+        inv = 1.0 / L[j, j]  # one division per column: divisions dominate tiny factorisations
+        for i in range(j + 1, n):
+            t = M[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t * inv
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _cholesky_solve(L, x, n):
+    """Overwrite ``x[:n]`` with ``(L L')^{-1} x[:n]``."""
+    for i in range(n):
+        t = x[i]
+        for k in range(i):
+            t -= L[i, k] * x[k]
+        x[i] = t / L[i, i]
+    for i in range(n - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, n):
+            t -= L[k, i] * x[k]
+        x[i] = t / L[i, i]
+
+
+@numba.njit(cache=True, inline="always")
+def _eqp(
+    Ab,
+    Bb,
+    Qs,
+    Qt,
+    S,
+    Rb,
+    n,
+    m,
+    z0,
+    v,
+    W,
+    v_out,
+    Z,
+    K,
+    kk,
+    P,
+    p,
+    Mzz,
+    Mzv,
+    Mvv,
+    Mff,
+    Lff,
+    rhs,
+    cz,
+    cv,
+    free,
+):
+    """Equality-constrained LQ step: minimise over free ``v`` with ``v[W != 0]`` fixed.
+
+    Backward Riccati recursion with affine terms (``V_i(z) = z'P_i z / 2 + p_i'z``), then a
+    forward pass. Writes the minimiser into ``v_out`` (fixed components copied from ``v``) and
+    the states into ``Z``. The trailing arguments are workspaces. Returns False if a reduced
+    Hessian is not positive definite. Explicit loops: the matrices are tiny (n <= 4, m <= 2).
+    """
+    T = v.shape[0]
+    for r in range(n):
+        p[r] = 0.0
+        for c in range(n):
+            P[r, c] = Qt[r, c]
+    for i in range(T - 1, -1, -1):
+        # Mzz = Qs_i + Ab' P Ab, Mzv = S + Ab' P Bb, Mvv = Rb + Bb' P Bb (P symmetric).
+        for r in range(n):
+            for c in range(n):
+                t = Qs[i, r, c]
+                for a in range(n):
+                    pa = 0.0
+                    for b in range(n):
+                        pa += P[a, b] * Ab[b, c]
+                    t += Ab[a, r] * pa
+                Mzz[r, c] = t
+            for c in range(m):
+                t = S[r, c]
+                for a in range(n):
+                    pb = 0.0
+                    for b in range(n):
+                        pb += P[a, b] * Bb[b, c]
+                    t += Ab[a, r] * pb
+                Mzv[r, c] = t
+        for r in range(m):
+            for c in range(m):
+                t = Rb[r, c]
+                for a in range(n):
+                    pb = 0.0
+                    for b in range(n):
+                        pb += P[a, b] * Bb[b, c]
+                    t += Bb[a, r] * pb
+                Mvv[r, c] = t
+        # Linear terms: cz = Ab'p + Mzv[:, c] v_c, cv = Bb'p + Mvv[:, c] v_c (fixed c).
+        nf = 0
+        for j in range(m):
+            if W[i, j] == 0:
+                free[nf] = j
+                nf += 1
+        for r in range(n):
+            t = 0.0
+            for a in range(n):
+                t += Ab[a, r] * p[a]
+            cz[r] = t
+        for r in range(m):
+            t = 0.0
+            for a in range(n):
+                t += Bb[a, r] * p[a]
+            cv[r] = t
+        for j in range(m):
+            if W[i, j] != 0:
+                vj = v[i, j]
+                for r in range(n):
+                    cz[r] += Mzv[r, j] * vj
+                for r in range(m):
+                    cv[r] += Mvv[r, j] * vj
+        for j in range(m):
+            kk[i, j] = 0.0
+            for c in range(n):
+                K[i, j, c] = 0.0
+        if nf > 0:
+            for a in range(nf):
+                for b in range(nf):
+                    Mff[a, b] = Mvv[free[a], free[b]]
+            if not _cholesky(Mff, Lff, nf):
+                return False
+            # K_f = -Mff^{-1} Mfz and k_f = -Mff^{-1} cv_f, one right-hand side at a time.
+            for r in range(n + 1):
+                for a in range(nf):
+                    rhs[a] = Mzv[r, free[a]] if r < n else cv[free[a]]
+                _cholesky_solve(Lff, rhs, nf)
+                for a in range(nf):
+                    if r < n:
+                        K[i, free[a], r] = -rhs[a]
+                    else:
+                        kk[i, free[a]] = -rhs[a]
+        # P_i = Mzz + Mzf K_f, p_i = cz + Mzf k_f; symmetrised against round-off.
+        for r in range(n):
+            t = cz[r]
+            for a in range(nf):
+                t += Mzv[r, free[a]] * kk[i, free[a]]
+            p[r] = t
+            for c in range(n):
+                t = Mzz[r, c]
+                for a in range(nf):
+                    t += Mzv[r, free[a]] * K[i, free[a], c]
+                P[r, c] = t
+        for r in range(n):
+            for c in range(r + 1, n):
+                t = 0.5 * (P[r, c] + P[c, r])
+                P[r, c] = t
+                P[c, r] = t
+    for r in range(n):
+        Z[0, r] = z0[r]
+    for i in range(T):
+        for j in range(m):
+            if W[i, j] == 0:
+                t = kk[i, j]
+                for c in range(n):
+                    t += K[i, j, c] * Z[i, c]
+                v_out[i, j] = t
+            else:
+                v_out[i, j] = v[i, j]
+        for r in range(n):
+            t = 0.0
+            for c in range(n):
+                t += Ab[r, c] * Z[i, c]
+            for c in range(m):
+                t += Bb[r, c] * v_out[i, c]
+            Z[i + 1, r] = t
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _gradient(Ab, Bb, Qs, Qt, S, Rb, n, m, v, Z, g, lam, lam_next):
+    """``g[i] = dJ/dv_i`` by the adjoint recursion (costates ``lambda_i``), ``O(N)``.
+
+    ``lambda_{N+1} = Q z_{N+1}``; ``g_i = S'z_i + Rb v_i + Bb' lambda_{i+1}``;
+    ``lambda_i = Qs_i z_i + S v_i + Ab' lambda_{i+1}``.
+    """
+    T = v.shape[0]
+    for r in range(n):
+        t = 0.0
+        for c in range(n):
+            t += Qt[r, c] * Z[T, c]
+        lam_next[r] = t
+    for i in range(T - 1, -1, -1):
+        for j in range(m):
+            t = 0.0
+            for r in range(n):
+                t += S[r, j] * Z[i, r] + Bb[r, j] * lam_next[r]
+            for c in range(m):
+                t += Rb[j, c] * v[i, c]
+            g[i, j] = t
+        for r in range(n):
+            t = 0.0
+            for c in range(n):
+                t += Qs[i, r, c] * Z[i, c] + Ab[c, r] * lam_next[c]
+            for c in range(m):
+                t += S[r, c] * v[i, c]
+            lam[r] = t
+        for r in range(n):
+            lam_next[r] = lam[r]
+
+
+@numba.njit(cache=True, inline="always")
+def _eqp_dense(Hinv, f, m, v, W, v_out, g, GAA, LAA, y, nu, act, act_i, act_j):
+    """The same step on the condensed problem ``min x'Hx/2 + f'x``, ``x = vec(v)``.
+
+    With ``G = H^{-1}`` precomputed, the working set ``A`` (components fixed at ``xbar_A``)
+    costs one ``|A| x |A|`` factorisation: stationarity ``Hx + f + E_A nu = 0`` and
+    ``x_A = xbar_A`` give ``nu = -G_AA^{-1} (xbar_A + (G f)_A)``, ``x = -G f - G_{:A} nu``,
+    and the gradient ``g = Hx + f = -E_A nu`` comes for free (zero on the free components).
+    """
+    T = v.shape[0]
+    k = T * m
+    # (No integer division in the loops below: it costs more than the arithmetic here.)
+    na = 0
+    for i in range(T):
+        for j in range(m):
+            if W[i, j] != 0:
+                act[na] = i * m + j
+                act_i[na] = i
+                act_j[na] = j
+                na += 1
+    for r in range(k):
+        t = 0.0
+        for c in range(k):
+            t += Hinv[r, c] * f[c]
+        y[r] = t
+    for a in range(na):
+        ia = act[a]
+        nu[a] = -(v[act_i[a], act_j[a]] + y[ia])
+        for b in range(na):
+            GAA[a, b] = Hinv[ia, act[b]]
+    if na > 0:
+        if not _cholesky(GAA, LAA, na):
+            return False
+        _cholesky_solve(LAA, nu, na)
+    for i in range(T):
+        for j in range(m):
+            g[i, j] = 0.0
+    r = 0
+    for i in range(T):
+        for j in range(m):
+            t = -y[r]
+            for a in range(na):
+                t -= Hinv[r, act[a]] * nu[a]
+            v_out[i, j] = t
+            r += 1
+    for a in range(na):
+        i, j = act_i[a], act_j[a]
+        v_out[i, j] = v[i, j]  # exactly on the bound
+        g[i, j] = -nu[a]
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, H, f):
+    """Primal active-set method for the box-constrained LQ problem of one block.
+
+    ``v`` (a feasible start) and ``W`` (its working set: -1 at ``lo``, +1 at ``hi``, 0 free)
+    are updated in place to the optimum, ``Z`` to its states (Riccati steps only). With a
+    non-empty ``H`` (the inverse of the condensed Hessian) and linear term ``f`` the steps
+    are dense ones instead. ``ws`` holds the workspaces
+    (allocated once per policy, so a solve allocates nothing). Returns ``(status,
+    iterations)``: status 0 optimal, 1 iteration limit, 2 a reduced Hessian not positive
+    definite, 3 the optimum fails the stationarity check.
+    """
+    T = v.shape[0]
+    # Workspaces are padded to the largest block; every loop below runs to n and m only.
+    vt, g, K, kk = ws.vt, ws.g, ws.K, ws.kk
+    P, p, Mzz, Mzv, Mvv, Mff, Lff = ws.P, ws.p, ws.Mzz, ws.Mzv, ws.Mvv, ws.Mff, ws.Lff
+    rhs, cz, cv, free, lam, lam_next = ws.rhs, ws.cz, ws.cv, ws.free, ws.lam, ws.lam2
+    dense = H.shape[0] > 0
+    for it in range(max_iter):
+        if dense:
+            ok = _eqp_dense(
+                H, f, m, v, W, vt, g, ws.Hff, ws.Lhh, ws.xr, ws.nu, ws.freed, ws.act_i, ws.act_j
+            )
+        else:
+            ok = _eqp(
+                Ab,
+                Bb,
+                Qs,
+                Qt,
+                S,
+                Rb,
+                n,
+                m,
+                z0,
+                v,
+                W,
+                vt,
+                Z,
+                K,
+                kk,
+                P,
+                p,
+                Mzz,
+                Mzv,
+                Mvv,
+                Mff,
+                Lff,
+                rhs,
+                cz,
+                cv,
+                free,
+            )
+        if not ok:
+            return 2, it
+        # Longest step toward the EQP minimiser that stays inside the box.
+        alpha = 1.0
+        bi = -1
+        bj = 0
+        bs = 0
+        for i in range(T):
+            for j in range(m):
+                if W[i, j] != 0:
+                    continue
+                d = vt[i, j] - v[i, j]
+                if d < 0.0 and vt[i, j] < lo[j]:
+                    a = (lo[j] - v[i, j]) / d
+                    if a < alpha:
+                        alpha, bi, bj, bs = a, i, j, -1
+                elif d > 0.0 and vt[i, j] > hi[j]:
+                    a = (hi[j] - v[i, j]) / d
+                    if a < alpha:
+                        alpha, bi, bj, bs = a, i, j, 1
+        if bi >= 0:
+            for i in range(T):
+                for j in range(m):
+                    if W[i, j] == 0:
+                        v[i, j] += alpha * (vt[i, j] - v[i, j])
+            v[bi, bj] = lo[bj] if bs < 0 else hi[bj]
+            W[bi, bj] = bs
+            continue
+        for i in range(T):
+            for j in range(m):
+                v[i, j] = vt[i, j]
+        # Minimiser on this working set: drop the bound with the most negative multiplier.
+        if not dense:  # the dense step returned the gradient already
+            _gradient(Ab, Bb, Qs, Qt, S, Rb, n, m, v, Z, g, lam, lam_next)
+        scale = 1.0
+        for i in range(T):
+            for j in range(m):
+                scale = max(scale, abs(g[i, j]))
+        worst = -KKT_RTOL * scale
+        wi = -1
+        wj = 0
+        for i in range(T):
+            for j in range(m):
+                if W[i, j] != 0:
+                    mu = -g[i, j] * W[i, j]  # >= 0 at an optimum
+                    if mu < worst:
+                        worst, wi, wj = mu, i, j
+        if wi < 0:
+            # KKT check: stationarity on the free components (bounds hold by construction).
+            for i in range(T):
+                for j in range(m):
+                    if W[i, j] == 0 and abs(g[i, j]) > 1e3 * KKT_RTOL * scale:
+                        return 3, it + 1
+            return 0, it + 1
+        W[wi, wj] = 0
+    return 1, max_iter
+
+
+@numba.njit(cache=True, inline="always")
+def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, ws, Hd, Fd, Mu, Nu):
+    """Solve every block from ``z``, write ``U``, shift each warm start by one stage.
+
+    Packed per block ``b`` (padded to the largest block): ``mats[b]`` holds ``Abar, Bbar,
+    Q (terminal), S, Rbar, G^{-1}, G^{-1} F`` in slots 0..6; ``Qs[b]`` the stage weights;
+    ``bounds[b]`` lower and upper; ``index[b] = (n_b, m_b, state indices.., input indices..)``.
+    Dense mode (``Hd`` non-empty): ``Hd[b] = H^{-1}`` and ``Fd[b]`` of the condensed cost
+    ``x'Hx/2 + (F z_b)'x`` and ``Mu[b], Nu[b]`` the actions ``vec(u_b) = Mu x + Nu z_b``.
+    Returns ``(status, iterations)``; the first non-zero block status stops the solve.
+    """
+    T = U.shape[0]
+    dense = Hd.shape[1] > 0
+    fd = ws.fd
+    total = 0
+    nx = mats.shape[2]
+    for b in range(mats.shape[0]):
+        n = index[b, 0]
+        m = index[b, 1]
+        M = mats[b]
+        Z = ws.Z
+        z0 = ws.z0
+        for r in range(n):
+            z0[r] = z[index[b, 2 + r]]
+        vb = v[b]
+        Wb = W[b]
+        Tm = T * m if dense else 0
+        Hb = Hd[b, :Tm, :Tm]
+        for r in range(Tm):
+            t = 0.0
+            for c in range(n):
+                t += Fd[b, r, c] * z0[c]
+            fd[r] = t
+        status, its = _active_set(
+            M[0],
+            M[1],
+            Qs[b],
+            M[2],
+            M[3],
+            M[4],
+            n,
+            m,
+            bounds[b, 0],
+            bounds[b, 1],
+            z0,
+            vb,
+            Wb,
+            Z,
+            max_iter,
+            ws,
+            Hb,
+            fd,
+        )
+        total += its
+        if status != 0:
+            return status, total
+        if dense:
+            # vec(u) = Mu vec(v) + Nu z_b
+            r = 0
+            for i in range(T):
+                for j in range(m):
+                    t = 0.0
+                    c = 0
+                    for i2 in range(T):
+                        for j2 in range(m):
+                            t += Mu[b, r, c] * vb[i2, j2]
+                            c += 1
+                    for c2 in range(n):
+                        t += Nu[b, r, c2] * z0[c2]
+                    U[i, index[b, 2 + nx + j]] = t
+                    r += 1
+        else:
+            # u_i = G^{-1} v_i - G^{-1} F z_i along the states of the forward pass
+            for i in range(T):
+                for j in range(m):
+                    t = 0.0
+                    for c in range(m):
+                        t += M[5, j, c] * vb[i, c]
+                    for c in range(n):
+                        t -= M[6, j, c] * Z[i, c]
+                    U[i, index[b, 2 + nx + j]] = t
+        # Receding horizon: the next problem starts from this plan, one stage on.
+        for i in range(T - 1):
+            for j in range(m):
+                vb[i, j] = vb[i + 1, j]
+                Wb[i, j] = Wb[i + 1, j]
+    return 0, total
+
+
+_WORKSPACE_SPEC = [
+    ("vt", numba.float64[:, :]),
+    ("g", numba.float64[:, :]),
+    ("K", numba.float64[:, :, :]),
+    ("kk", numba.float64[:, :]),
+    ("P", numba.float64[:, :]),
+    ("p", numba.float64[:]),
+    ("Mzz", numba.float64[:, :]),
+    ("Mzv", numba.float64[:, :]),
+    ("Mvv", numba.float64[:, :]),
+    ("Mff", numba.float64[:, :]),
+    ("Lff", numba.float64[:, :]),
+    ("rhs", numba.float64[:]),
+    ("cz", numba.float64[:]),
+    ("cv", numba.float64[:]),
+    ("free", numba.int64[:]),
+    ("lam", numba.float64[:]),
+    ("lam2", numba.float64[:]),
+    ("Z", numba.float64[:, :]),
+    ("z0", numba.float64[:]),
+    ("Hff", numba.float64[:, :]),
+    ("Lhh", numba.float64[:, :]),
+    ("xr", numba.float64[:]),
+    ("freed", numba.int64[:]),
+    ("fd", numba.float64[:]),
+    ("nu", numba.float64[:]),
+    ("act_i", numba.int64[:]),
+    ("act_j", numba.int64[:]),
+]
+
+
+@numba.experimental.jitclass(_WORKSPACE_SPEC)
+class _Workspace:
+    """Every scratch array of a solve, sized for the largest block, allocated once."""
+
+    def __init__(self, T, n, m, dense):
+        self.vt = np.zeros((T, m))
+        self.g = np.zeros((T, m))
+        self.K = np.zeros((T, m, n))
+        self.kk = np.zeros((T, m))
+        self.P = np.zeros((n, n))
+        self.p = np.zeros(n)
+        self.Mzz = np.zeros((n, n))
+        self.Mzv = np.zeros((n, m))
+        self.Mvv = np.zeros((m, m))
+        self.Mff = np.zeros((m, m))
+        self.Lff = np.zeros((m, m))
+        self.rhs = np.zeros(m)
+        self.cz = np.zeros(n)
+        self.cv = np.zeros(m)
+        self.free = np.zeros(m, np.int64)
+        self.lam = np.zeros(n)
+        self.lam2 = np.zeros(n)
+        self.Z = np.zeros((T + 1, n))
+        self.z0 = np.zeros(n)
+        self.Hff = np.zeros((dense, dense))
+        self.Lhh = np.zeros((dense, dense))
+        self.xr = np.zeros(dense)
+        self.freed = np.zeros(dense, np.int64)
+        self.fd = np.zeros(dense)
+        self.nu = np.zeros(dense)
+        self.act_i = np.zeros(dense, np.int64)
+        self.act_j = np.zeros(dense, np.int64)
+
+
+def _condensed_block(M: np.ndarray, Qs: np.ndarray, n: int, m: int):
+    """Condensed form of one block's box-constrained LQ problem in ``x = vec(v)``.
+
+    With ``Z = Phi z_0 + Gamma x`` (stages 0 .. T), the cost
+    ``sum_i z_i'Qs_i z_i / 2 + z_i'S v_i + v_i'Rbar v_i / 2 + z_T'Q z_T / 2`` is
+    ``x'Hx/2 + (Fz z_0)'x + const``, and the actions are ``vec(u) = Mu x + Nu z_0``.
+
+    Returns
+    -------
+    H : (T m, T m) array
+    Fz : (T m, n) array
+    Mu : (T m, T m) array
+    Nu : (T m, n) array
+    """
+    Ab, Bb, Qt, S, Rb, Gi, GiF = (
+        M[k, :r, :c]
+        for k, (r, c) in enumerate([(n, n), (n, m), (n, n), (n, m), (m, m), (m, m), (m, n)])
+    )
+    T = Qs.shape[0]
+    Phi = np.zeros(((T + 1) * n, n))
+    Gamma = np.zeros(((T + 1) * n, T * m))
+    power = np.eye(n)
+    for i in range(T + 1):
+        Phi[i * n : (i + 1) * n] = power
+        power = Ab @ power
+        for l in range(i):
+            Gamma[i * n : (i + 1) * n, l * m : (l + 1) * m] = (
+                np.linalg.matrix_power(Ab, i - 1 - l) @ Bb
+            )
+    Qbig = scipy.linalg.block_diag(*[Qs[i, :n, :n] for i in range(T)], Qt)
+    Sbig = np.zeros(((T + 1) * n, T * m))
+    for i in range(T):
+        Sbig[i * n : (i + 1) * n, i * m : (i + 1) * m] = S
+    Rbig = np.kron(np.eye(T), Rb)
+    H = Gamma.T @ Qbig @ Gamma + Gamma.T @ Sbig + Sbig.T @ Gamma + Rbig
+    Fz = (Gamma.T @ Qbig + Sbig.T) @ Phi
+    GiFbig = np.kron(np.eye(T), GiF)
+    Mu = np.kron(np.eye(T), Gi) - GiFbig @ Gamma[: T * n]
+    Nu = -GiFbig @ Phi[: T * n]
+    return 0.5 * (H + H.T), Fz, Mu, Nu
+
+
+def _components(coupling: np.ndarray, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Connected components of a symmetric coupling pattern over ``n`` states + inputs."""
+    size = coupling.shape[0]
+    label = -np.ones(size, dtype=int)
+    comps = []
+    for seed in range(size):
+        if label[seed] >= 0:
+            continue
+        stack, members = [seed], []
+        label[seed] = seed
+        while stack:
+            a = stack.pop()
+            members.append(a)
+            for b in np.nonzero(coupling[a])[0]:
+                if label[b] < 0:
+                    label[b] = seed
+                    stack.append(b)
+        members = np.array(sorted(members))
+        comps.append((members[members < n], members[members >= n] - n))
+    return comps
+
+
+class RiccatiMPC:
+    """C-OPT(k, N) by a warm-started primal active-set method on Riccati recursions.
+
+    Same problem and interface as :class:`~illusion.producers.mpc.MPCPolicy` (cost of eq.
+    C-OPT pairing ``z_{i+1}`` with ``u_i``, ``N + 1`` decision steps, Algorithm 1), for stage
+    constraints with a square invertible ``G`` (or none).
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+    B : (n, m) array_like
+    Q : (n,) or (n, n) array_like
+        Symmetric positive definite weight on ``z_{i+1}``.
+    R : (m,) or (m, m) array_like
+        Symmetric positive definite weight on ``u_i``.
+    horizon : int
+        ``N >= 0``.
+    constraint : StageConstraint or None
+        ``lower <= F z_i + G u_i <= upper`` with ``G`` of shape ``(m, m)``, invertible.
+    method : {"auto", "condensed", "riccati"}
+        How each active-set step is solved: a precomputed inverse of the condensed Hessian
+        (fastest for short horizons), or a Riccati recursion (``O(N)``, for long ones).
+        ``"auto"`` picks by size (:data:`DENSE_MAX_VARIABLES`). Both give the same answer.
+
+    Attributes
+    ----------
+    blocks : int
+        How many independent parts the problem split into (2 for the paper's).
+    method : str
+        ``"condensed"`` or ``"riccati"``, as chosen.
+    iterations : int
+        Active-set iterations of the last solve (all blocks).
+    """
+
+    def __init__(
+        self,
+        A,
+        B,
+        Q,
+        R,
+        horizon: int,
+        constraint: StageConstraint | None = None,
+        method: str = "auto",
+    ):
+        A = np.asarray(A, dtype=float)
+        B = np.asarray(B, dtype=float)
+        n, m = B.shape
+        if A.shape != (n, n):
+            raise ScenarioError("producer.A", f"expected shape {(n, n)}, got {A.shape}")
+        Q = weight_matrix(Q, n, "producer.Q")
+        R = weight_matrix(R, m, "producer.R")
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
+            raise ScenarioError("producer.horizon", f"must be an integer >= 0, got {horizon!r}")
+        self.horizon = int(horizon)
+        self.n_state, self.n_action = n, m
+        steps = self.horizon + 1
+        if constraint is None:
+            F, G = np.zeros((m, n)), np.eye(m)
+            lo, hi = np.full(m, -np.inf), np.full(m, np.inf)
+        else:
+            F = np.asarray(constraint.F, dtype=float)
+            G = np.asarray(constraint.G, dtype=float)
+            lo = np.asarray(constraint.lower, dtype=float)
+            hi = np.asarray(constraint.upper, dtype=float)
+            if G.shape != (m, m) or F.shape != (m, n) or lo.shape != (m,) or hi.shape != (m,):
+                raise ScenarioError(
+                    "producer.solver",
+                    "the 'riccati' solver needs one constraint row per action (G square)",
+                )
+            if np.linalg.cond(G) > 1e12:
+                raise ScenarioError("producer.solver", "the 'riccati' solver needs G invertible")
+            if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+                raise ScenarioError("producer.constraint", "lower must be <= upper")
+        self.constraint = constraint
+        Gi = np.linalg.inv(G)
+        Ab = A - B @ Gi @ F
+        Bb = B @ Gi
+        Rb = Gi.T @ R @ Gi
+        S = -F.T @ Rb
+        QF = F.T @ Rb @ F
+        # Stage i weighs z_i with Q for i >= 1 (the term of z_{i} from step i-1), and always
+        # with F' Rbar F from u_i; z_{N+1} gets Q alone.
+        Qs = np.array([QF + (Q if i > 0 else 0.0) for i in range(steps)])
+        coupling = np.zeros((n + m, n + m), dtype=bool)
+        coupling[:n, :n] = (Ab != 0) | (Ab.T != 0) | (Q != 0) | (QF != 0)
+        coupling[:n, n:] = (Bb != 0) | (S != 0) | ((Gi @ F).T != 0)
+        coupling[n:, :n] = coupling[:n, n:].T
+        coupling[n:, n:] = (Rb != 0) | (Gi != 0) | (Gi.T != 0)
+        comps = [(xs, us) for xs, us in _components(coupling, n) if len(us) > 0]
+        self.blocks = len(comps)
+        self._pack(comps, Ab, Bb, Qs, Q, S, Rb, Gi, Gi @ F, lo, hi, steps, method)
+        self._max_iter = 20 * steps * m + 50
+        self.iterations = 0
+        self.last_solution: np.ndarray | None = None
+
+    def _pack(self, comps, Ab, Bb, Qs, Qt, S, Rb, Gi, GiF, lo, hi, steps, method) -> None:
+        """Pad every block's matrices into a few arrays, for one compiled call per solve."""
+        nb = len(comps)
+        nx = max(max(len(xs), len(us)) for xs, us in comps)
+        self._mats = np.zeros((nb, 7, nx, nx))
+        self._Qs = np.zeros((nb, steps, nx, nx))
+        self._bounds = np.zeros((nb, 2, nx))
+        self._index = np.zeros((nb, 2 + 2 * nx), dtype=np.int64)
+        slots = ((Ab, "xx"), (Bb, "xu"), (Qt, "xx"), (S, "xu"), (Rb, "uu"), (Gi, "uu"), (GiF, "ux"))
+        for b, (xs, us) in enumerate(comps):
+            rows = {"x": xs, "u": us}
+            for k, (full, (r, c)) in enumerate(slots):
+                block = full[np.ix_(rows[r], rows[c])]
+                self._mats[b, k, : block.shape[0], : block.shape[1]] = block
+            self._Qs[b, :, : len(xs), : len(xs)] = Qs[:, xs][:, :, xs]
+            self._bounds[b, 0, : len(us)] = lo[us]
+            self._bounds[b, 1, : len(us)] = hi[us]
+            self._index[b, :2] = len(xs), len(us)
+            self._index[b, 2 : 2 + len(xs)] = xs
+            self._index[b, 2 + nx : 2 + nx + len(us)] = us
+        # Short horizons: condensed per-block problems (dense Cholesky); long: Riccati.
+        if method == "auto":
+            method = "condensed" if steps * nx <= DENSE_MAX_VARIABLES else "riccati"
+        if method not in ("condensed", "riccati"):
+            raise ScenarioError("producer.solver", f"unknown method {method!r}")
+        self.method = method
+        size = steps * nx if self.method == "condensed" else 0
+        self._Hd = np.zeros((nb, size, size))
+        self._Fd = np.zeros((nb, size, nx))
+        self._Mu = np.zeros((nb, size, size))
+        self._Nu = np.zeros((nb, size, nx))
+        if size:
+            for b, (xs, us) in enumerate(comps):
+                H, Fz, Mu, Nu = _condensed_block(self._mats[b], self._Qs[b], len(xs), len(us))
+                k, n_b = H.shape[0], len(xs)
+                self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = np.linalg.inv(H), Fz
+                self._Mu[b, :k, :k], self._Nu[b, :k, :n_b] = Mu, Nu
+        self._ws = _Workspace(steps, nx, nx, size)
+        # Warm start: the last optimum and its working set (shifted one stage per solve).
+        self._v = np.zeros((nb, steps, nx))
+        self._W = np.zeros((nb, steps, nx), dtype=np.int8)
+        self.reset()
+
+    def solve(self, z: np.ndarray) -> np.ndarray:
+        """Solve C-OPT(k, N) from ``z_k``; ``z : (n,) array`` -> ``U : (N + 1, m) array``.
+
+        Raises
+        ------
+        NumericalError
+            The active-set method did not converge or its answer fails the KKT check.
+        """
+        if not (isinstance(z, np.ndarray) and z.dtype == np.float64):
+            z = np.asarray(z, dtype=float)
+        if z.shape != (self.n_state,):
+            raise ValueError(f"z must be a ({self.n_state},) array, got shape {z.shape}")
+        U = np.empty((self.horizon + 1, self.n_action))
+        status, self.iterations = _solve_blocks(
+            self._mats,
+            self._Qs,
+            self._bounds,
+            self._index,
+            self._v,
+            self._W,
+            z,
+            U,
+            self._max_iter,
+            self._ws,
+            self._Hd,
+            self._Fd,
+            self._Mu,
+            self._Nu,
+        )
+        if status != 0:
+            why = {
+                1: "no convergence",
+                2: "a reduced Hessian is not positive definite",
+                3: "the KKT check failed",
+            }[status]
+            raise NumericalError(f"the riccati C-OPT solver failed ({why})")
+        self.last_solution = U
+        return U
+
+    def __call__(self, z: np.ndarray) -> np.ndarray:
+        """The action ``u_k`` of Algorithm 1, ``(m,)`` array."""
+        return self.solve(z)[0]
+
+    def reset(self) -> None:
+        """Forget the warm start (the next solve starts from an empty working set)."""
+        self._v[:] = np.clip(0.0, self._bounds[:, :1, :], self._bounds[:, 1:, :])
+        self._W[:] = 0
