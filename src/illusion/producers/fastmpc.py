@@ -30,7 +30,6 @@ components, multiplier signs on bound ones, feasibility); a solve that fails it 
 from __future__ import annotations
 
 import numba
-import numba.experimental
 import numpy as np
 import scipy.linalg
 
@@ -326,15 +325,39 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
     """
     T = v.shape[0]
     # Workspaces are padded to the largest block; every loop below runs to n and m only.
-    vt, g, K, kk = ws.vt, ws.g, ws.K, ws.kk
-    P, p, Mzz, Mzv, Mvv, Mff, Lff = ws.P, ws.p, ws.Mzz, ws.Mzv, ws.Mvv, ws.Mff, ws.Lff
-    rhs, cz, cv, free, lam, lam_next = ws.rhs, ws.cz, ws.cv, ws.free, ws.lam, ws.lam2
+    (
+        vt,
+        g,
+        K,
+        kk,
+        P,
+        p,
+        Mzz,
+        Mzv,
+        Mvv,
+        Mff,
+        Lff,
+        rhs,
+        cz,
+        cv,
+        lam,
+        lam_next,
+        _Z,
+        _z0,
+        GAA,
+        LAA,
+        y,
+        nu,
+        _fd,
+        free,
+        act,
+        act_i,
+        act_j,
+    ) = ws
     dense = H.shape[0] > 0
     for it in range(max_iter):
         if dense:
-            ok = _eqp_dense(
-                H, f, m, v, W, vt, g, ws.Hff, ws.Lhh, ws.xr, ws.nu, ws.freed, ws.act_i, ws.act_j
-            )
+            ok = _eqp_dense(H, f, m, v, W, vt, g, GAA, LAA, y, nu, act, act_i, act_j)
         else:
             ok = _eqp(
                 Ab,
@@ -423,7 +446,7 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
 
 
 @numba.njit(cache=True, inline="always")
-def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, ws, Hd, Fd, Mu, Nu):
+def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, wf, wi, Hd, Fd, Mu, Nu):
     """Solve every block from ``z``, write ``U``, shift each warm start by one stage.
 
     Packed per block ``b`` (padded to the largest block): ``mats[b]`` holds ``Abar, Bbar,
@@ -434,16 +457,15 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, ws, Hd, Fd, Mu,
     Returns ``(status, iterations)``; the first non-zero block status stops the solve.
     """
     T = U.shape[0]
-    dense = Hd.shape[1] > 0
-    fd = ws.fd
-    total = 0
     nx = mats.shape[2]
+    dense = Hd.shape[1] > 0
+    ws = _carve(wf, wi, T, nx, Hd.shape[1])
+    Z, z0, fd = ws[16], ws[17], ws[22]
+    total = 0
     for b in range(mats.shape[0]):
         n = index[b, 0]
         m = index[b, 1]
         M = mats[b]
-        Z = ws.Z
-        z0 = ws.z0
         for r in range(n):
             z0[r] = z[index[b, 2 + r]]
         vb = v[b]
@@ -511,69 +533,99 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, ws, Hd, Fd, Mu,
     return 0, total
 
 
-_WORKSPACE_SPEC = [
-    ("vt", numba.float64[:, :]),
-    ("g", numba.float64[:, :]),
-    ("K", numba.float64[:, :, :]),
-    ("kk", numba.float64[:, :]),
-    ("P", numba.float64[:, :]),
-    ("p", numba.float64[:]),
-    ("Mzz", numba.float64[:, :]),
-    ("Mzv", numba.float64[:, :]),
-    ("Mvv", numba.float64[:, :]),
-    ("Mff", numba.float64[:, :]),
-    ("Lff", numba.float64[:, :]),
-    ("rhs", numba.float64[:]),
-    ("cz", numba.float64[:]),
-    ("cv", numba.float64[:]),
-    ("free", numba.int64[:]),
-    ("lam", numba.float64[:]),
-    ("lam2", numba.float64[:]),
-    ("Z", numba.float64[:, :]),
-    ("z0", numba.float64[:]),
-    ("Hff", numba.float64[:, :]),
-    ("Lhh", numba.float64[:, :]),
-    ("xr", numba.float64[:]),
-    ("freed", numba.int64[:]),
-    ("fd", numba.float64[:]),
-    ("nu", numba.float64[:]),
-    ("act_i", numba.int64[:]),
-    ("act_j", numba.int64[:]),
-]
+def _workspace_sizes(T: int, n: int, dense: int) -> tuple[int, int]:
+    """Lengths of the float and int buffers :func:`_carve` cuts a solve's workspaces from."""
+    floats = 3 * T * n + T * n * n + 6 * n * n + 7 * n + (T + 1) * n + 2 * dense * dense
+    return floats + 3 * dense, n + 3 * dense
 
 
-@numba.experimental.jitclass(_WORKSPACE_SPEC)
-class _Workspace:
-    """Every scratch array of a solve, sized for the largest block, allocated once."""
+@numba.njit(cache=True)
+def _carve(wf, wi, T, n, dense):
+    """Every scratch array of a solve as views of two buffers allocated once per policy.
 
-    def __init__(self, T, n, m, dense):
-        self.vt = np.zeros((T, m))
-        self.g = np.zeros((T, m))
-        self.K = np.zeros((T, m, n))
-        self.kk = np.zeros((T, m))
-        self.P = np.zeros((n, n))
-        self.p = np.zeros(n)
-        self.Mzz = np.zeros((n, n))
-        self.Mzv = np.zeros((n, m))
-        self.Mvv = np.zeros((m, m))
-        self.Mff = np.zeros((m, m))
-        self.Lff = np.zeros((m, m))
-        self.rhs = np.zeros(m)
-        self.cz = np.zeros(n)
-        self.cv = np.zeros(m)
-        self.free = np.zeros(m, np.int64)
-        self.lam = np.zeros(n)
-        self.lam2 = np.zeros(n)
-        self.Z = np.zeros((T + 1, n))
-        self.z0 = np.zeros(n)
-        self.Hff = np.zeros((dense, dense))
-        self.Lhh = np.zeros((dense, dense))
-        self.xr = np.zeros(dense)
-        self.freed = np.zeros(dense, np.int64)
-        self.fd = np.zeros(dense)
-        self.nu = np.zeros(dense)
-        self.act_i = np.zeros(dense, np.int64)
-        self.act_j = np.zeros(dense, np.int64)
+    (One buffer, not many arrays or a jitclass: compiled code taking it can be cached on
+    disk, and a solve allocates nothing.)
+    """
+    o = 0
+    vt = wf[o : o + T * n].reshape((T, n))
+    o += T * n
+    g = wf[o : o + T * n].reshape((T, n))
+    o += T * n
+    K = wf[o : o + T * n * n].reshape((T, n, n))
+    o += T * n * n
+    kk = wf[o : o + T * n].reshape((T, n))
+    o += T * n
+    P = wf[o : o + n * n].reshape((n, n))
+    o += n * n
+    p = wf[o : o + n]
+    o += n
+    Mzz = wf[o : o + n * n].reshape((n, n))
+    o += n * n
+    Mzv = wf[o : o + n * n].reshape((n, n))
+    o += n * n
+    Mvv = wf[o : o + n * n].reshape((n, n))
+    o += n * n
+    Mff = wf[o : o + n * n].reshape((n, n))
+    o += n * n
+    Lff = wf[o : o + n * n].reshape((n, n))
+    o += n * n
+    rhs = wf[o : o + n]
+    o += n
+    cz = wf[o : o + n]
+    o += n
+    cv = wf[o : o + n]
+    o += n
+    lam = wf[o : o + n]
+    o += n
+    lam2 = wf[o : o + n]
+    o += n
+    Z = wf[o : o + (T + 1) * n].reshape((T + 1, n))
+    o += (T + 1) * n
+    z0 = wf[o : o + n]
+    o += n
+    GAA = wf[o : o + dense * dense].reshape((dense, dense))
+    o += dense * dense
+    LAA = wf[o : o + dense * dense].reshape((dense, dense))
+    o += dense * dense
+    y = wf[o : o + dense]
+    o += dense
+    nu = wf[o : o + dense]
+    o += dense
+    fd = wf[o : o + dense]
+    o += dense
+    free = wi[:n]
+    act = wi[n : n + dense]
+    act_i = wi[n + dense : n + 2 * dense]
+    act_j = wi[n + 2 * dense : n + 3 * dense]
+    return (
+        vt,
+        g,
+        K,
+        kk,
+        P,
+        p,
+        Mzz,
+        Mzv,
+        Mvv,
+        Mff,
+        Lff,
+        rhs,
+        cz,
+        cv,
+        lam,
+        lam2,
+        Z,
+        z0,
+        GAA,
+        LAA,
+        y,
+        nu,
+        fd,
+        free,
+        act,
+        act_i,
+        act_j,
+    )
 
 
 def _condensed_block(M: np.ndarray, Qs: np.ndarray, n: int, m: int):
@@ -772,7 +824,9 @@ class RiccatiMPC:
                 k, n_b = H.shape[0], len(xs)
                 self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = np.linalg.inv(H), Fz
                 self._Mu[b, :k, :k], self._Nu[b, :k, :n_b] = Mu, Nu
-        self._ws = _Workspace(steps, nx, nx, size)
+        floats, ints = _workspace_sizes(steps, nx, size)
+        self._wf = np.zeros(floats)
+        self._wi = np.zeros(ints, dtype=np.int64)
         # Warm start: the last optimum and its working set (shifted one stage per solve).
         self._v = np.zeros((nb, steps, nx))
         self._W = np.zeros((nb, steps, nx), dtype=np.int8)
@@ -801,7 +855,8 @@ class RiccatiMPC:
             z,
             U,
             self._max_iter,
-            self._ws,
+            self._wf,
+            self._wi,
             self._Hd,
             self._Fd,
             self._Mu,
