@@ -34,11 +34,25 @@ def write_run(run, out: Path) -> None:
     save_figure(figure_run(run), out / "trajectory.png")
 
 
+def _load(path: str, solver: str | None = None):
+    """Load a scenario; ``--solver`` replaces ``producer.solver`` (validated like the file)."""
+    from illusion.scenario import load_scenario, scenario_from_dict
+
+    scenario = load_scenario(path)
+    if solver is not None:
+        data = scenario.to_dict()
+        data["producer"]["solver"] = solver
+        scenario = scenario_from_dict(data, file=f"{path} (--solver)")
+    return scenario
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    from illusion.scenario import load_scenario
     from illusion.simulate import simulate
 
-    run = simulate(load_scenario(args.scenario))
+    try:
+        run = simulate(_load(args.scenario, args.solver))
+    except ScenarioError as exc:  # raised while building the parts: still this file's fault
+        raise exc if exc.file else exc.with_file(args.scenario) from None
     write_run(run, Path(args.out))
     if args.animate:
         from illusion.animate import write_animations
@@ -97,6 +111,11 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="one closed-loop run of a scenario")
     r.add_argument("scenario")
     r.add_argument("--out", required=True, help="folder for run.json, trajectory.csv/png")
+    r.add_argument(
+        "--solver",
+        help="C-OPT solver of an MPC producer, replacing producer.solver "
+        "(auto, riccati, daqp, osqp, cvxopt)",
+    )
     r.add_argument(
         "--animate",
         action="store_true",
