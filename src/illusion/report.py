@@ -27,6 +27,7 @@ from typing import Any
 from matplotlib.figure import Figure
 
 from illusion.errors import ScenarioError
+from illusion.reproduce import paper_rows
 from illusion.run import Run
 
 #: Figures of a run in a report, by file stem, with their captions.
@@ -250,35 +251,6 @@ def run_report(run: Run, figures: Mapping[str, Figure | bytes] | None = None) ->
         f'<section id="scenario"><h2>Scenario</h2>{_scenario_html(run.scenario)}</section>',
     ]
     return _page(f"illusion report: {run.name}", "\n".join(body))
-
-
-def paper_rows(name: str, ours: Mapping[str, Any], paper: Mapping[str, Any]) -> list[list[str]]:
-    """The rows of ``illusion reproduce``'s table for one scenario: paper beside ours."""
-    rows = [[name, "stages", _fmt(paper.get("stages")), _fmt(ours.get("stages"))]]
-    if ours.get("gain") is not None and "gain" in paper:
-        gain = [[round(float(v), 2) + 0.0 for v in row] for row in ours["gain"]]
-        rows.append(["", "K_p (2 dp)", str(paper["gain"]), str(gain)])
-    rows += [
-        ["", "terminated", "", _fmt(ours.get("terminated"))],
-        ["", "||omega - x_G^p||", "", _fmt(ours.get("producer_goal_error"))],
-        ["", "||x_G^r - iota||", "", _fmt(ours.get("belief_error"))],
-        ["", "illusion", "", _fmt(ours.get("illusion"))],
-        ["", "all_plausible", "", _fmt(ours.get("all_plausible"))],
-    ]
-    if ours.get("max_abs_action") is not None:
-        rows.append(
-            [
-                "",
-                "max |u^p| per axis",
-                "",
-                str([round(float(v), 6) for v in ours["max_abs_action"]]),
-            ]
-        )
-    if ours.get("reason"):
-        rows.append(["", "reason", "", str(ours["reason"])])
-    if paper.get("note"):
-        rows.append(["", "note", str(paper["note"]), ""])
-    return rows
 
 
 def _read_json(path: Path) -> Any:

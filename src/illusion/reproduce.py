@@ -15,17 +15,34 @@ PAPER: dict[str, dict[str, Any]] = {
     "paper-lqr": {
         "stages": 31,
         "gain": [[-0.54, 0.0, -0.87, 0.0], [0.0, -0.54, 0.0, -0.87]],
-        "note": "K_p reported to 2 decimals",
+        "terminated": True,
+        "illusion": True,
+        "all_plausible": True,
+        "note": "K_p reported to 2 decimals; 'any I-state along the trajectory is plausible'",
     },
-    "paper-mpc": {"stages": 64, "note": "advanced receiver, N = 10, Theta = [-1, 1]^2"},
+    "paper-mpc": {
+        "stages": 64,
+        "terminated": True,
+        "illusion": True,
+        "all_plausible": True,
+        "max_abs_action": "<= 1 (u^p in Theta)",
+        "note": "advanced receiver, N = 10, Theta read as [-1, 1]^2; see the README for "
+        "which reading of the text gives which count",
+    },
     "paper-mpc-motion-aware": {
         "stages": 64,
-        "note": "the paper's one MPC example; this receiver is our motion-aware reading",
+        "terminated": True,
+        "illusion": True,
+        "all_plausible": True,
+        "note": "the paper's one MPC example with the gate centred on iota + u^r "
+        "(our motion-aware reading of XTF_advanced)",
     },
     "paper-lqr-vs-advanced": {
         "stages": None,
-        "note": "not in the paper: the LQR producer of Sec. prop_soln must be caught "
-        "implausible by the advanced receiver",
+        "terminated": False,
+        "all_plausible": False,
+        "note": "not in the paper: the unconstrained LQR producer facing the advanced "
+        "receiver must be caught implausible at once",
     },
 }
 
@@ -62,31 +79,44 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def paper_rows(name: str, ours: dict[str, Any], paper: dict[str, Any]) -> list[list[str]]:
+    """The rows of the table for one scenario: ``[scenario, quantity, paper, ours]``.
+
+    ``ours`` is a run's summary (run.json without the trajectory), ``paper`` its entry of
+    :data:`PAPER`; quantities the paper does not report show ``-``.
+    """
+    rows = [[name, "stages", _fmt(paper.get("stages")), _fmt(ours.get("stages"))]]
+    if ours.get("gain") is not None and "gain" in paper:
+        gain = [[round(float(v), 2) + 0.0 for v in row] for row in ours["gain"]]
+        rows.append(["", "K_p (2 dp)", str(paper["gain"]), str(gain)])
+    for key, label in (
+        ("terminated", "terminated"),
+        ("producer_goal_error", "||omega - x_G^p||"),
+        ("belief_error", "||x_G^r - iota||"),
+        ("illusion", "illusion"),
+        ("all_plausible", "all_plausible"),
+    ):
+        rows.append(["", label, _fmt(paper.get(key)), _fmt(ours.get(key))])
+    if ours.get("max_abs_action") is not None:
+        ours_max = str([round(float(v), 6) for v in ours["max_abs_action"]])
+        rows.append(["", "max |u^p| per axis", _fmt(paper.get("max_abs_action")), ours_max])
+    if ours.get("reason"):
+        rows.append(["", "reason", "-", str(ours["reason"])])
+    return rows
+
+
 def table(runs: dict[str, Run]) -> str:
     """The paper-beside-ours table printed by ``illusion reproduce``."""
-    header = ["scenario", "quantity", "paper", "ours"]
-    rows: list[list[str]] = []
+    rows = [["scenario", "quantity", "paper", "ours"]]
     for name, run in runs.items():
-        paper = PAPER[name]
-        rows.append([name, "stages", _fmt(paper["stages"]), _fmt(run.stages)])
-        if run.gain is not None and "gain" in paper:
-            ours = [[round(float(v), 2) + 0.0 for v in row] for row in run.gain]
-            rows.append(["", "K_p (2 dp)", str(paper["gain"]), str(ours)])
-        rows.append(["", "terminated", "", _fmt(run.terminated)])
-        rows.append(["", "||omega - x_G^p||", "", _fmt(run.producer_goal_error)])
-        rows.append(["", "||x_G^r - iota||", "", _fmt(run.belief_error)])
-        rows.append(["", "illusion", "", _fmt(run.illusion)])
-        rows.append(["", "all_plausible", "", _fmt(run.all_plausible)])
-        rows.append(
-            ["", "max |u^p| per axis", "", str([round(float(v), 6) for v in run.max_abs_action])]
-        )
-        if run.reason:
-            rows.append(["", "reason", "", run.reason])
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(3)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(header[:3], widths, strict=True)) + "  ours"]
-    lines.append("-" * (sum(widths) + 6 + 30))
-    for r in rows:
+        rows += paper_rows(name, run.summary(), PAPER[name])
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    lines = []
+    for i, r in enumerate(rows):
         lines.append(
             "  ".join(c.ljust(w) for c, w in zip(r[:3], widths, strict=True)) + "  " + r[3]
         )
-    return "\n".join(lines)
+        if i == 0:
+            lines.append("-" * len(lines[0]))
+    notes = [f"  {name}: {PAPER[name]['note']}" for name in runs if PAPER[name].get("note")]
+    return "\n".join([*lines, "", "notes:", *notes])
