@@ -137,9 +137,9 @@ def test_reproduce_report_puts_the_paper_beside_ours(tmp_path, runs, reproduce_f
         "[[-0.54, 0.0, -0.87, 0.0], [0.0, -0.54, 0.0, -0.87]]",
     ] in cells
     assert ["paper-lqr-vs-advanced", "stages", "-", "1"] in cells
-    assert ["", "all_plausible", "", "False"] in cells
+    assert ["", "all_plausible", "False", "False"] in cells
     reason = runs["paper-lqr-vs-advanced"].reason
-    assert ["", "reason", "", reason.replace("'", "&#x27;")] in cells
+    assert ["", "reason", "-", reason.replace("'", "&#x27;")] in cells
     for name in runs:
         assert f'<section id="run-{name}">' in text
     _assert_offline(text)
