@@ -218,8 +218,10 @@ def _path(loc: tuple[Any, ...]) -> str:
 
 def _first_error(exc: ValidationError) -> ScenarioError:
     errors = exc.errors(include_url=False)
-    # Prefer an error of a real field over the alternatives of a union.
-    err = errors[0]
+    # A misspelt key shows up twice, as unknown and as missing: name the misspelling first,
+    # with its nearest valid key, which tells the user what to fix.
+    extra = [e for e in errors if e["type"] == "extra_forbidden"]
+    err = extra[0] if extra else errors[0]
     ctx = err.get("ctx") or {}
     path = _path(err["loc"])
     if err["type"] == "value_error" and isinstance(ctx.get("error"), _FieldError):

@@ -1,0 +1,93 @@
+"""docs/tutorial.md, run as written: its files, commands and the numbers it quotes."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from illusion.cli import main
+
+from .conftest import ROOT
+
+TUTORIAL = (ROOT / "docs" / "tutorial.md").read_text(encoding="utf-8")
+
+
+def blocks(lang: str) -> list[str]:
+    """The fenced code blocks of the tutorial whose info string is ``lang``."""
+    found, current, info = [], None, None
+    for line in TUTORIAL.splitlines(keepends=True):
+        if line.startswith("```"):
+            if current is None:
+                current, info = [], line[3:].strip()
+            else:
+                if info == lang:
+                    found.append("".join(current))
+                current = None
+        elif current is not None:
+            current.append(line)
+    return found
+
+
+@pytest.fixture
+def workdir(tmp_path):
+    old = os.getcwd()
+    os.chdir(tmp_path)
+    towers, sweep = blocks("toml")
+    (tmp_path / "my-towers.toml").write_text(towers)
+    (tmp_path / "my-sweep.toml").write_text(sweep)
+    yield tmp_path
+    os.chdir(old)
+
+
+def commands() -> list[list[str]]:
+    lines = [line for block in blocks("") for line in block.splitlines()]
+    return [line.split()[1:] for line in lines if line.startswith("illusion ")]
+
+
+def test_the_tutorial_runs_as_written(workdir, capsys):
+    cmds = {c[0] + (" " + c[1] if c[0] != "sweep" else ""): c for c in commands()}
+    assert main(cmds["check my-towers.toml"]) == 0
+    assert "my-towers.toml: ok (advanced receiver, mpc producer)" in capsys.readouterr().out
+
+    assert main(cmds["run my-towers.toml"]) == 0
+    out = capsys.readouterr().out
+    assert "<Run 'my-towers': 75 stages, terminated; producer goal error 0.00447" in out
+    doc = json.loads((workdir / "out/my-towers/run.json").read_text())
+    assert doc["all_plausible"] and doc["illusion"]
+    assert max(doc["max_abs_action"]) <= 2.0 + 1e-7
+
+    assert main(cmds["plot out/my-towers/run.json"]) == 0
+    assert (workdir / "out/my-towers/scene.pdf").exists()
+    assert main(cmds["report out/my-towers/run.json"]) == 0
+    assert (workdir / "out/my-towers/report.html").exists()
+
+    # Step 4: the LQR variant, made as the text says.
+    text = (workdir / "my-towers.toml").read_text().replace('policy = "mpc"', 'policy = "lqr"')
+    (workdir / "my-towers-lqr.toml").write_text(text)
+    assert main(cmds["run my-towers-lqr.toml"]) == 0
+    lqr = json.loads((workdir / "out/my-towers-lqr/run.json").read_text())
+    assert lqr["terminated"] is False and lqr["all_plausible"] is False
+    assert "outside the gate [8, 12] x [18, 22]" in lqr["reason"]
+
+    # The typo of step 2 gets the line the tutorial shows.
+    (workdir / "typo.toml").write_text(text.replace("gain =", "gian ="))
+    capsys.readouterr()
+    assert main(["check", "typo.toml"]) == 2
+    expected = "receiver.gian: unknown key 'gian'; did you mean 'gain'?"
+    assert capsys.readouterr().err == f"error: typo.toml: {expected}\n"
+    assert f"error: my-towers.toml: {expected}" in TUTORIAL
+
+    # Step 5: the Python snippet.
+    (python,) = blocks("python")
+    exec(compile(python, "tutorial", "exec"), {})
+    assert (workdir / "scene.pdf").exists()
+
+
+def test_the_tutorial_sweep(workdir):
+    (sweep,) = [c for c in commands() if c[0] == "sweep"]
+    argv = [*sweep[: sweep.index("--workers")], "--workers", "1", "--quiet"]
+    assert main(argv) == 0
+    rows = (workdir / "out/my-sweep/results.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * 20
