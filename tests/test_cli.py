@@ -52,3 +52,29 @@ def test_console_script_exit_code(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+
+
+def test_long_run_shows_progress_unless_quiet(tmp_path):
+    """A run of many stages shows a progress bar on stderr after a second; --quiet shows none."""
+    import copy
+
+    from .conftest import PAPER_LQR
+    from .tomlwrite import dumps
+
+    data = copy.deepcopy(PAPER_LQR)
+    data["run"] = {"tolerance": 1e-300, "max_stages": 40000}  # never terminates: 40000 stages
+    path = tmp_path / "long.toml"
+    path.write_text(dumps(data))
+    for quiet, shown in ((False, True), (True, False)):
+        argv = [
+            sys.executable,
+            "-m",
+            "illusion.cli",
+            "run",
+            str(path),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+        proc = subprocess.run(argv + (["--quiet"] if quiet else []), capture_output=True, text=True)
+        assert proc.returncode == 0
+        assert ("stages" in proc.stderr) is shown

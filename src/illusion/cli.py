@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from illusion.errors import NumericalError, ScenarioError
@@ -28,8 +29,16 @@ def write_run(run, out: Path) -> None:
 
     write_json(out / "run.json", run.to_json())
     n_towers = run.intensities.shape[1]
-    header = ["stage", "position_1", "position_2", "istate_1", "istate_2", "action_1", "action_2",
-              *[f"intensity_{i + 1}" for i in range(n_towers)]]
+    header = [
+        "stage",
+        "position_1",
+        "position_2",
+        "istate_1",
+        "istate_2",
+        "action_1",
+        "action_2",
+        *[f"intensity_{i + 1}" for i in range(n_towers)],
+    ]
     write_csv(out / "trajectory.csv", header, _trajectory_rows(run))
     save_figure(figure_run(run), out / "trajectory.png")
 
@@ -46,13 +55,27 @@ def _load(path: str, solver: str | None = None):
     return scenario
 
 
+@contextmanager
+def _stage_progress(name: str, quiet: bool):
+    """A progress bar of stages on stderr, shown only for runs that take more than a second."""
+    if quiet:
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(desc=name, unit=" stages", delay=1.0, leave=False, file=sys.stderr) as bar:
+        yield lambda k: bar.update(1)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from illusion.simulate import simulate
 
-    try:
-        run = simulate(_load(args.scenario, args.solver))
-    except ScenarioError as exc:  # raised while building the parts: still this file's fault
-        raise exc if exc.file else exc.with_file(args.scenario) from None
+    scenario = _load(args.scenario, args.solver)
+    with _stage_progress(scenario.name, args.quiet) as on_stage:
+        try:
+            run = simulate(scenario, on_stage=on_stage)
+        except ScenarioError as exc:  # raised while building the parts: this file's fault
+            raise exc if exc.file else exc.with_file(args.scenario) from None
     write_run(run, Path(args.out))
     if args.animate:
         from illusion.animate import write_animations
@@ -67,7 +90,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     from illusion.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    print(f"{args.scenario}: ok ({scenario.receiver.model} receiver, {scenario.producer.policy} producer)")
+    kinds = f"{scenario.receiver.model} receiver, {scenario.producer.policy} producer"
+    print(f"{args.scenario}: ok ({kinds})")
     return 0
 
 
@@ -111,6 +135,7 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="one closed-loop run of a scenario")
     r.add_argument("scenario")
     r.add_argument("--out", required=True, help="folder for run.json, trajectory.csv/png")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument(
         "--solver",
         help="C-OPT solver of an MPC producer, replacing producer.solver "
