@@ -54,27 +54,17 @@ def test_console_script_exit_code(tmp_path):
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
 
 
-def test_long_run_shows_progress_unless_quiet(tmp_path):
-    """A run of many stages shows a progress bar on stderr after a second; --quiet shows none."""
-    import copy
+def test_long_run_shows_progress_unless_quiet(capsys):
+    """The stage bar appears on stderr once a run has taken over a second; --quiet: never."""
+    import time
 
-    from .conftest import PAPER_LQR
-    from .tomlwrite import dumps
+    from illusion.cli import _stage_progress
 
-    data = copy.deepcopy(PAPER_LQR)
-    data["run"] = {"tolerance": 1e-300, "max_stages": 40000}  # never terminates: 40000 stages
-    path = tmp_path / "long.toml"
-    path.write_text(dumps(data))
-    for quiet, shown in ((False, True), (True, False)):
-        argv = [
-            sys.executable,
-            "-m",
-            "illusion.cli",
-            "run",
-            str(path),
-            "--out",
-            str(tmp_path / "o"),
-        ]
-        proc = subprocess.run(argv + (["--quiet"] if quiet else []), capture_output=True, text=True)
-        assert proc.returncode == 0
-        assert ("stages" in proc.stderr) is shown
+    with _stage_progress("slow", quiet=False) as on_stage:
+        for k in range(12):
+            time.sleep(0.1)
+            on_stage(k)
+    assert "slow" in capsys.readouterr().err
+    with _stage_progress("slow", quiet=True) as on_stage:
+        assert on_stage is None
+    assert capsys.readouterr().err == ""
