@@ -140,3 +140,16 @@ def _sensor(scenario):
     from illusion import build_receiver
 
     return build_receiver(scenario).sensor
+
+
+def test_theta_read_literally_is_a_single_point():
+    """PAPER-NOTES item 1: Theta = [1 1] x [1 1] taken literally leaves the producer one
+    action, u = (1, 1), at every stage; e = (20 - k, 10 - k) never reaches 0, and the run
+    stops at its stage budget. (We read Theta as [-1, 1]^2.)"""
+    data = load_scenario(SCENARIOS / "paper-mpc.toml").to_dict()
+    data["receiver"]["disturbance"] = [[1.0, 1.0], [1.0, 1.0]]
+    data["run"]["max_stages"] = 40
+    run = simulate(scenario_from_dict(data))
+    assert not run.terminated and run.stages == 40 and run.all_plausible
+    np.testing.assert_allclose(run.actions, 1.0, atol=1e-9)
+    np.testing.assert_allclose(run.istates[-1], [20.0 + 40, 30.0 + 40], atol=1e-6)
