@@ -325,35 +325,10 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
     """
     T = v.shape[0]
     # Workspaces are padded to the largest block; every loop below runs to n and m only.
-    (
-        vt,
-        g,
-        K,
-        kk,
-        P,
-        p,
-        Mzz,
-        Mzv,
-        Mvv,
-        Mff,
-        Lff,
-        rhs,
-        cz,
-        cv,
-        lam,
-        lam_next,
-        _Z,
-        _z0,
-        GAA,
-        LAA,
-        y,
-        nu,
-        _fd,
-        free,
-        act,
-        act_i,
-        act_j,
-    ) = ws
+    # fmt: off
+    (vt, g, K, kk, P, p, Mzz, Mzv, Mvv, Mff, Lff, rhs, cz, cv, lam, lam_next, _Z, _z0,
+     GAA, LAA, y, nu, _fd, free, act, act_i, act_j) = ws
+    # fmt: on
     dense = H.shape[0] > 0
     for it in range(max_iter):
         if dense:
@@ -597,35 +572,10 @@ def _carve(wf, wi, T, n, dense):
     act = wi[n : n + dense]
     act_i = wi[n + dense : n + 2 * dense]
     act_j = wi[n + 2 * dense : n + 3 * dense]
-    return (
-        vt,
-        g,
-        K,
-        kk,
-        P,
-        p,
-        Mzz,
-        Mzv,
-        Mvv,
-        Mff,
-        Lff,
-        rhs,
-        cz,
-        cv,
-        lam,
-        lam2,
-        Z,
-        z0,
-        GAA,
-        LAA,
-        y,
-        nu,
-        fd,
-        free,
-        act,
-        act_i,
-        act_j,
-    )
+    # fmt: off
+    return (vt, g, K, kk, P, p, Mzz, Mzv, Mvv, Mff, Lff, rhs, cz, cv, lam, lam2, Z, z0,
+            GAA, LAA, y, nu, fd, free, act, act_i, act_j)
+    # fmt: on
 
 
 def _condensed_block(M: np.ndarray, Qs: np.ndarray, n: int, m: int):
