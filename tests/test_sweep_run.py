@@ -22,6 +22,7 @@ from illusion.cli import main
 from illusion.errors import ScenarioError
 from illusion.sweep import load_sweep, run_sweep
 from illusion.sweeps.executors import make_executor
+from illusion.sweeps.store import ResultsFile
 
 from .test_sweep import rows_by_case, write_sweep
 
@@ -179,6 +180,17 @@ def test_changed_definition_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"error: {out / 'sweep.json'}: grid: the sweep definition changed")
     assert err.count("\n") == 1
+
+
+def test_one_writer_per_folder(tmp_path, capsys):
+    file = write_sweep(tmp_path, {"grid": {"receiver.gain": [0.2, 0.3]}})
+    out = tmp_path / "out"
+    with ResultsFile(out, load_sweep(file)):  # another sweep is writing to the folder
+        assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {out}: another illusion sweep is writing to this folder")
+    assert err.count("\n") == 1
+    assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 0
 
 
 def _count(rows, pred):

@@ -103,7 +103,7 @@ class SweepRun:
     seconds : float
         Wall time of running them: from starting the executor to the last row written.
     executor : str
-        Where they ran (``in-process``, ``process pool (2 workers)``, ``dask tcp://...``).
+        Where they ran: ``in-process``, ``process pool of 2``, ``dask LocalCluster tcp://...``.
     """
 
     summary: dict[str, Any]

@@ -9,6 +9,7 @@ executor and every number of workers gives the same rows.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -39,6 +40,19 @@ def auto_batch_size(pending: int, workers: int) -> int:
     return max(1, min(MAX_BATCH, want))
 
 
+def one_blas_thread():
+    """A context limiting this process's BLAS to one thread, if ``threadpoolctl`` is installed.
+
+    numpy's BLAS is already loaded here, so the variables of :data:`WORKER_ENVIRON` cannot act;
+    ``threadpoolctl`` (optional) can. Results do not depend on it, only the speed does.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 class InProcess:
     """Run the batches one after the other in this process (``--workers 1``)."""
 
@@ -50,7 +64,9 @@ class InProcess:
 
     def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
         for ids in batches:
-            yield run_batch(self.sweep, ids)
+            with one_blas_thread():
+                rows = run_batch(self.sweep, ids)
+            yield rows
 
     def close(self) -> None:
         pass

@@ -9,6 +9,9 @@ last line (no newline). On opening an existing folder:
 * the header must be the sweep's columns;
 * a torn last line is cut off; every complete line must be a row of a distinct case in range;
 * the finished case ids are returned, to be skipped.
+
+While a sweep runs it holds an exclusive lock on ``DIR/.lock`` (POSIX advisory lock), so a
+second command on the same folder is refused instead of writing the same cases twice.
 """
 
 from __future__ import annotations
@@ -20,6 +23,11 @@ import os
 from pathlib import Path
 from typing import Any
 
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None
+
 from illusion import __version__
 from illusion.errors import ScenarioError
 from illusion.io import write_json
@@ -27,6 +35,7 @@ from illusion.sweeps.spec import Sweep
 
 RESULTS = "results.csv"
 SWEEP_JSON = "sweep.json"
+LOCK = ".lock"
 
 
 def _csv_line(row: list[str]) -> str:
@@ -56,19 +65,25 @@ class ResultsFile:
         self.done = bytearray(len(sweep))
         self.n_done = 0
         self._handle: Any = None
+        self._lock_handle: Any = None
 
     def open(self) -> ResultsFile:
         """Check the folder, read what is finished, and open the CSV for appending."""
         self.out.mkdir(parents=True, exist_ok=True)
         self._check_definition()
-        if self.path.exists():
-            self._read_existing()
-        else:
-            with open(self.path, "wb") as handle:
-                handle.write(_csv_line(self.sweep.columns).encode("utf-8"))
-                handle.flush()
-                os.fsync(handle.fileno())
-        self._handle = open(self.path, "ab")  # held open for the whole sweep
+        self._lock()
+        try:
+            if self.path.exists():
+                self._read_existing()
+            else:
+                with open(self.path, "wb") as handle:
+                    handle.write(_csv_line(self.sweep.columns).encode("utf-8"))
+                    handle.flush()
+                    os.fsync(handle.fileno())
+            self._handle = open(self.path, "ab")  # held open for the whole sweep
+        except BaseException:
+            self.close()
+            raise
         return self
 
     def append(self, rows: list[list[str]]) -> None:
@@ -85,6 +100,25 @@ class ResultsFile:
         if self._handle is not None:
             self._handle.close()
             self._handle = None
+        if self._lock_handle is not None:
+            self._lock_handle.close()  # releases the lock
+            self._lock_handle = None
+
+    def _lock(self) -> None:
+        """Hold an exclusive lock on ``DIR/.lock`` while open: one writer per folder."""
+        self._lock_handle = open(self.out / LOCK, "a")  # held while open
+        if fcntl is None:  # no advisory locks on this platform
+            return
+        try:
+            fcntl.flock(self._lock_handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._lock_handle.close()
+            self._lock_handle = None
+            raise ScenarioError(
+                "",
+                "another illusion sweep is writing to this folder; wait for it or stop it",
+                str(self.out),
+            ) from None
 
     def __enter__(self) -> ResultsFile:
         return self.open()
