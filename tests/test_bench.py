@@ -196,6 +196,7 @@ def test_bench_command_writes_bench_json(tmp_path, capsys, monkeypatch):
         "threads",
         "ratios",
         "targets",
+        "load_average",
     ):
         assert key in result, key
     assert result["ours"]["stand_in"] is True

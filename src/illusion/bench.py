@@ -171,16 +171,20 @@ def run_bench(cfg, skip: tuple[str, ...] = (), log=_log) -> dict[str, Any]:
             name: describe(name, ours) for name in ORDER if name in cfg.solvers or name == "ours"
         },
     }
+    loads: dict[str, Any] = {}
     try:
         for part in PARTS:
             if part in skip:
                 continue
+            before = load_average()
             result[part] = getattr(suites, part)(cfg, ours, log)
+            loads[part] = {"before": before, "after": load_average()}
         threads.libraries = blas_libraries()
     finally:
         threads.restore()
     result["machine"] = machine_info(PACKAGES)
     result["machine"]["load_average_before"] = load_before
+    result["load_average"] = loads
     result["threads"] = threads.to_json()
     result["ratios"] = ratios(result)
     result["targets"] = targets(result)
@@ -354,6 +358,7 @@ def table(result: dict[str, Any]) -> str:
             rows.append(cells)
         lines.append(_rows(header, rows))
     tp = result.get("throughput")
+    tp_load = result.get("load_average", {}).get("throughput", {})
     if tp:
         lines += [
             "",
@@ -372,6 +377,8 @@ def table(result: dict[str, Any]) -> str:
             ),
             f"speed-up {tp['speedup']:.2f}, same results on both: {_f(tp['same_results'])}, "
             f"outcomes {tp['outcomes']}",
+            f"load average (1, 5, 15 min) before / after: {_f(tp_load.get('before'))} / "
+            f"{_f(tp_load.get('after'))} (other work on the machine skews these numbers)",
         ]
     tg = result.get("targets", {})
     if tg:

@@ -87,7 +87,10 @@ class Config:
     workers : int
         Processes of the parallel throughput measurement.
     chunks_per_worker : int
-        Batches per worker process.
+        Batches per worker process and segment.
+    segments : int
+        The throughput starts are split into this many segments, each timed on 1 core and
+        on the pool in turn.
     solvers : tuple of str
         Which solvers to time (``ours`` is always timed, the reference always computed).
     """
@@ -102,7 +105,8 @@ class Config:
     seed: int = 0
     start_box: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 40.0), (0.0, 40.0))
     workers: int = 2
-    chunks_per_worker: int = 8
+    chunks_per_worker: int = 4
+    segments: int = 4
     solvers: tuple[str, ...] = ORDER
     quick: bool = False
 
@@ -120,6 +124,7 @@ class Config:
             "start_box": [list(b) for b in self.start_box],
             "workers": self.workers,
             "chunks_per_worker": self.chunks_per_worker,
+            "segments": self.segments,
             "solvers": list(self.solvers),
         }
 
@@ -134,6 +139,7 @@ QUICK = replace(
     scaling_budget_s=0.2,
     runs=200,
     chunks_per_worker=2,
+    segments=2,
     quick=True,
 )
 
@@ -470,8 +476,10 @@ def throughput(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]
     Starts: ``numpy.random.default_rng(cfg.seed).uniform`` in ``cfg.start_box``. One core:
     an in-process loop. Two cores: ``ProcessPoolExecutor(cfg.workers)`` (spawned workers
     that inherit the one-thread BLAS settings and are warmed before the clock starts) fed
-    ``cfg.workers * cfg.chunks_per_worker`` batches. Both include each case's scenario
-    validation, producer set-up and run; both must give the same results.
+    ``cfg.workers * cfg.chunks_per_worker`` batches per segment. The starts are split into
+    ``cfg.segments`` segments, each run both ways in alternating order, so that drift hits
+    both alike. Both include each case's scenario validation, producer set-up and run; both
+    must give the same results.
     """
     scenario = load_named("paper-mpc")
     solver = ours.closed_loop_solver
@@ -481,17 +489,14 @@ def throughput(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]
     (x0, x1), (y0, y1) = cfg.start_box
     starts = np.column_stack([rng.uniform(x0, x1, cfg.runs), rng.uniform(y0, y1, cfg.runs)])
 
-    log(f"throughput: {cfg.runs} closed loops on 1 core ...")
-    run_cases(base, starts[:2], via_scenario)  # warm
-    with quiet_stdout(), no_gc():
-        t0 = time.perf_counter_ns()
-        serial = run_cases(base, starts, via_scenario)
-        t1 = time.perf_counter_ns()
-    one_s = (t1 - t0) / 1e9
-
-    log(f"throughput: {cfg.runs} closed loops on {cfg.workers} worker processes ...")
-    chunks = np.array_split(starts, cfg.workers * cfg.chunks_per_worker)
+    segments = [seg for seg in np.array_split(starts, cfg.segments) if len(seg)]
+    n_chunks = cfg.workers * cfg.chunks_per_worker
     context = multiprocessing.get_context("spawn")
+    log(f"throughput: starting {cfg.workers} worker processes (they warm up untimed) ...")
+    run_cases(base, starts[:2], via_scenario)  # warm this process too
+    serial: list[tuple[int, bool, str | None]] = []
+    parallel: list[tuple[int, bool, str | None]] = []
+    one_ns = par_ns = 0
     with concurrent.futures.ProcessPoolExecutor(
         cfg.workers,
         mp_context=context,
@@ -503,11 +508,35 @@ def throughput(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]
             pids.update(f.result() for f in [pool.submit(_ping, 0.1) for _ in range(cfg.workers)])
             if len(pids) >= cfg.workers:
                 break
-        t0 = time.perf_counter_ns()
-        futures = [pool.submit(run_cases, base, chunk, via_scenario) for chunk in chunks]
-        parallel = [r for f in futures for r in f.result()]
-        t1 = time.perf_counter_ns()
-    par_s = (t1 - t0) / 1e9
+
+        def one_core(seg: np.ndarray) -> int:
+            with quiet_stdout(), no_gc():
+                t0 = time.perf_counter_ns()
+                serial.extend(run_cases(base, seg, via_scenario))
+                return time.perf_counter_ns() - t0
+
+        def two_cores(seg: np.ndarray) -> int:
+            t0 = time.perf_counter_ns()
+            futures = [
+                pool.submit(run_cases, base, chunk, via_scenario)
+                for chunk in np.array_split(seg, n_chunks)
+                if len(chunk)
+            ]
+            parallel.extend(r for f in futures for r in f.result())
+            return time.perf_counter_ns() - t0
+
+        for i, seg in enumerate(segments):
+            log(
+                f"throughput: segment {i + 1}/{len(segments)}: {len(seg)} closed loops on 1 "
+                f"core and on {cfg.workers} processes ..."
+            )
+            if i % 2 == 0:
+                one_ns += one_core(seg)
+                par_ns += two_cores(seg)
+            else:
+                par_ns += two_cores(seg)
+                one_ns += one_core(seg)
+    one_s, par_s = one_ns / 1e9, par_ns / 1e9
 
     stages = np.array([s for s, _, _ in serial if s >= 0])
     kinds = Counter(_reason_kind(None if t else (r or "other")) for _, t, r in serial)
@@ -520,10 +549,13 @@ def throughput(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]
         "start_box": [list(b) for b in cfg.start_box],
         "timer_includes": "per case: scenario_from_dict (validation), simulate (receiver and "
         "producer set-up, every stage to termination)",
+        "segments": len(segments),
+        "interleaving": "the starts in segments; each segment on 1 core then on the pool "
+        "(reversed every other segment), so drift hits both alike",
         "one_core": {"seconds": round(one_s, 3), "cases_per_s": round(cfg.runs / one_s, 1)},
         "two_cores": {
             "workers": cfg.workers,
-            "chunks": len(chunks),
+            "chunks_per_segment": n_chunks,
             "worker_processes_seen": len(pids),
             "seconds": round(par_s, 3),
             "cases_per_s": round(cfg.runs / par_s, 1),
