@@ -421,7 +421,7 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
 
 
 @numba.njit(cache=True, inline="always")
-def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, wf, wi, Hd, Fd, Mu, Nu):
+def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi, Hd, Fd, Mu, Nu):
     """Solve every block from ``z``, write ``U``, shift each warm start by one stage.
 
     Packed per block ``b`` (padded to the largest block): ``mats[b]`` holds ``Abar, Bbar,
@@ -434,7 +434,7 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, wf, wi, Hd, Fd,
     T = U.shape[0]
     nx = mats.shape[2]
     dense = Hd.shape[1] > 0
-    ws = _carve(wf, wi, T, nx, Hd.shape[1])
+    ws = _carve(w1, w2, w3, wi, T, nx, Hd.shape[1])
     Z, z0, fd = ws[16], ws[17], ws[22]
     total = 0
     for b in range(mats.shape[0]):
@@ -508,66 +508,65 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, wf, wi, Hd, Fd,
     return 0, total
 
 
-def _workspace_sizes(T: int, n: int, dense: int) -> tuple[int, int]:
-    """Lengths of the float and int buffers :func:`_carve` cuts a solve's workspaces from."""
-    floats = 3 * T * n + T * n * n + 6 * n * n + 7 * n + (T + 1) * n + 2 * dense * dense
-    return floats + 3 * dense, n + 3 * dense
+def _workspaces(T: int, n: int, dense: int) -> tuple[np.ndarray, ...]:
+    """The buffers :func:`_carve` cuts a solve's scratch arrays from (allocated once).
+
+    Returns ``(w1, w2, w3, wi)``: vectors, matrices (rows stacked, ``max(n, dense)``
+    columns), the gains ``K`` of shape ``(T, n, n)`` and integer indices.
+    """
+    cols = max(n, dense, 1)
+    rows = 3 * T + (T + 1) + 6 * n + 2 * dense
+    return (
+        np.zeros(7 * n + 3 * dense),
+        np.zeros((rows, cols)),
+        np.zeros((T, n, n)),
+        np.zeros(n + 3 * dense, dtype=np.int64),
+    )
 
 
 @numba.njit(cache=True)
-def _carve(wf, wi, T, n, dense):
-    """Every scratch array of a solve as views of two buffers allocated once per policy.
+def _carve(w1, w2, w3, wi, T, n, dense):
+    """Every scratch array of a solve as slices of buffers allocated once per policy.
 
-    (One buffer, not many arrays or a jitclass: compiled code taking it can be cached on
-    disk, and a solve allocates nothing.)
+    (Slices, not reshapes: a reshape costs more than a small solve's arithmetic. A few
+    buffers, not many arrays or a jitclass: compiled code taking them can be cached on disk,
+    and a solve allocates nothing.)
     """
-    o = 0
-    vt = wf[o : o + T * n].reshape((T, n))
-    o += T * n
-    g = wf[o : o + T * n].reshape((T, n))
-    o += T * n
-    K = wf[o : o + T * n * n].reshape((T, n, n))
-    o += T * n * n
-    kk = wf[o : o + T * n].reshape((T, n))
-    o += T * n
-    P = wf[o : o + n * n].reshape((n, n))
-    o += n * n
-    p = wf[o : o + n]
-    o += n
-    Mzz = wf[o : o + n * n].reshape((n, n))
-    o += n * n
-    Mzv = wf[o : o + n * n].reshape((n, n))
-    o += n * n
-    Mvv = wf[o : o + n * n].reshape((n, n))
-    o += n * n
-    Mff = wf[o : o + n * n].reshape((n, n))
-    o += n * n
-    Lff = wf[o : o + n * n].reshape((n, n))
-    o += n * n
-    rhs = wf[o : o + n]
-    o += n
-    cz = wf[o : o + n]
-    o += n
-    cv = wf[o : o + n]
-    o += n
-    lam = wf[o : o + n]
-    o += n
-    lam2 = wf[o : o + n]
-    o += n
-    Z = wf[o : o + (T + 1) * n].reshape((T + 1, n))
-    o += (T + 1) * n
-    z0 = wf[o : o + n]
-    o += n
-    GAA = wf[o : o + dense * dense].reshape((dense, dense))
-    o += dense * dense
-    LAA = wf[o : o + dense * dense].reshape((dense, dense))
-    o += dense * dense
-    y = wf[o : o + dense]
-    o += dense
-    nu = wf[o : o + dense]
-    o += dense
-    fd = wf[o : o + dense]
-    o += dense
+    r = 0
+    vt = w2[r : r + T, :n]
+    r += T
+    g = w2[r : r + T, :n]
+    r += T
+    kk = w2[r : r + T, :n]
+    r += T
+    Z = w2[r : r + T + 1, :n]
+    r += T + 1
+    P = w2[r : r + n, :n]
+    r += n
+    Mzz = w2[r : r + n, :n]
+    r += n
+    Mzv = w2[r : r + n, :n]
+    r += n
+    Mvv = w2[r : r + n, :n]
+    r += n
+    Mff = w2[r : r + n, :n]
+    r += n
+    Lff = w2[r : r + n, :n]
+    r += n
+    GAA = w2[r : r + dense, :dense]
+    r += dense
+    LAA = w2[r : r + dense, :dense]
+    p = w1[0:n]
+    rhs = w1[n : 2 * n]
+    cz = w1[2 * n : 3 * n]
+    cv = w1[3 * n : 4 * n]
+    lam = w1[4 * n : 5 * n]
+    lam2 = w1[5 * n : 6 * n]
+    z0 = w1[6 * n : 7 * n]
+    y = w1[7 * n : 7 * n + dense]
+    nu = w1[7 * n + dense : 7 * n + 2 * dense]
+    fd = w1[7 * n + 2 * dense : 7 * n + 3 * dense]
+    K = w3
     free = wi[:n]
     act = wi[n : n + dense]
     act_i = wi[n + dense : n + 2 * dense]
@@ -774,9 +773,7 @@ class RiccatiMPC:
                 k, n_b = H.shape[0], len(xs)
                 self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = np.linalg.inv(H), Fz
                 self._Mu[b, :k, :k], self._Nu[b, :k, :n_b] = Mu, Nu
-        floats, ints = _workspace_sizes(steps, nx, size)
-        self._wf = np.zeros(floats)
-        self._wi = np.zeros(ints, dtype=np.int64)
+        self._work = _workspaces(steps, nx, size)
         # Warm start: the last optimum and its working set (shifted one stage per solve).
         self._v = np.zeros((nb, steps, nx))
         self._W = np.zeros((nb, steps, nx), dtype=np.int8)
@@ -805,8 +802,7 @@ class RiccatiMPC:
             z,
             U,
             self._max_iter,
-            self._wf,
-            self._wi,
+            *self._work,
             self._Hd,
             self._Fd,
             self._Mu,
