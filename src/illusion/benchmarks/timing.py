@@ -122,13 +122,13 @@ def _memory_bytes() -> int | None:
     return None
 
 
-def _git_commit() -> str | None:
+def _git(*args: str) -> str | None:
     root = Path(__file__).resolve().parents[3]
     if not (root / ".git").exists():
         return None
     try:
         out = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            ["git", "-C", str(root), *args],
             capture_output=True,
             text=True,
             timeout=10,
@@ -136,7 +136,17 @@ def _git_commit() -> str | None:
         )
     except (OSError, subprocess.SubprocessError):
         return None
-    return out.stdout.strip() or None
+    return out.stdout.strip()
+
+
+def _git_commit() -> str | None:
+    return _git("rev-parse", "HEAD") or None
+
+
+def _git_dirty() -> bool | None:
+    """Whether tracked files differ from the commit (the numbers are then not of it alone)."""
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    return None if status is None else bool(status)
 
 
 def machine_info(packages: Sequence[str]) -> dict[str, Any]:
@@ -158,6 +168,7 @@ def machine_info(packages: Sequence[str]) -> dict[str, Any]:
         "numpy": np.__version__,
         "versions": {p: package_version(p) for p in sorted(set(packages))},
         "illusion_commit": _git_commit(),
+        "illusion_tree_modified": _git_dirty(),
         "load_average": load_average(),
     }
 
