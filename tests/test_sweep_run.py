@@ -14,6 +14,7 @@ import sys
 import time
 
 import numpy as np
+import psutil
 import pytest
 from distributed import LocalCluster
 
@@ -86,48 +87,53 @@ def test_missing_dask_names_the_extra(tmp_path, monkeypatch):
     assert info.value.path == "--scheduler"
 
 
-def test_kill_and_resume(tmp_path):
-    """SIGKILL a sweep part way, rerun the same command: every case once, rows as uninterrupted."""
-    file = write_sweep(
-        tmp_path,
-        {
-            "seed": 11,
-            "random": {"n": 400, "receiver.start": {"low": [-20.0, -20.0], "high": [60.0, 60.0]}},
-        },
-    )
-    out = tmp_path / "killed"
-    cmd = [
-        sys.executable,
-        "-m",
-        "illusion.cli",
-        "sweep",
-        str(file),
-        "--out",
-        str(out),
-        "--workers",
-        "2",
-        "--batch-size",
-        "4",
-        "--quiet",
-        "--no-plots",
-    ]
+def _rows(results) -> int:
+    return results.read_bytes().count(b"\n") - 1 if results.exists() else 0
+
+
+def _start_and_wait(cmd, results, more_than: int) -> subprocess.Popen:
+    """Start the sweep command; return once results.csv has more than ``more_than`` rows."""
     proc = subprocess.Popen(
-        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
-    results = out / "results.csv"
     deadline = time.monotonic() + 60
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if results.exists() and results.read_bytes().count(b"\n") > 1 + 16:
-                break
-            time.sleep(0.01)
-        assert proc.poll() is None, f"the sweep ended before it was killed: {proc.stderr.read()}"
-        os.killpg(proc.pid, signal.SIGKILL)  # the command and its pool workers
-    finally:
-        proc.wait()
-        proc.stderr.close()
-    partial = results.read_bytes().count(b"\n") - 1
-    assert 16 <= partial < 400
+    while time.monotonic() < deadline and proc.poll() is None and _rows(results) <= more_than:
+        time.sleep(0.01)
+    if proc.poll() is not None:
+        raise AssertionError(f"the sweep ended before it was stopped: {proc.stderr.read()}")
+    return proc
+
+
+def test_stop_kill_and_resume(tmp_path):
+    """Stop a sweep part way (SIGTERM), then kill it part way (SIGKILL), then rerun the same
+    command: every case once, rows identical to an uninterrupted run, no worker left behind."""
+    start = {"low": [-20.0, -20.0], "high": [60.0, 60.0]}
+    file = write_sweep(tmp_path, {"seed": 11, "random": {"n": 400, "receiver.start": start}})
+    out = tmp_path / "killed"
+    results = out / "results.csv"
+    cmd = [sys.executable, "-m", "illusion.cli", "sweep", str(file), "--out", str(out)]
+    cmd += ["--workers", "2", "--batch-size", "4", "--quiet", "--no-plots"]
+
+    proc = _start_and_wait(cmd, results, 16)
+    proc.terminate()  # SIGTERM: a clean stop, like Ctrl-C
+    assert proc.wait(timeout=30) == 130
+    assert "interrupted; rerun the same command to resume" in proc.stderr.read()
+    proc.stderr.close()
+    stopped = _rows(results)
+    assert 16 < stopped < 400
+
+    proc = _start_and_wait(cmd, results, stopped + 16)
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    assert workers
+    os.kill(proc.pid, signal.SIGKILL)  # the command only: its workers must notice and go
+    proc.wait()
+    proc.stderr.close()
+    _, alive = psutil.wait_procs(workers, timeout=15)
+    for p in alive:
+        p.kill()
+    assert not alive, "pool workers outlived their killed parent"
+    assert stopped < _rows(results) < 400
+
     resumed = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stderr
     header, rows = rows_by_case(results)

@@ -19,7 +19,7 @@ Python::
 from __future__ import annotations
 
 import argparse
-import os
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -29,7 +29,12 @@ from typing import Any
 from illusion.errors import ScenarioError
 from illusion.io import write_json
 from illusion.sweeps.cases import run_batch, run_case
-from illusion.sweeps.executors import SweepError, auto_batch_size, make_executor
+from illusion.sweeps.executors import (
+    SweepError,
+    auto_batch_size,
+    default_workers,
+    make_executor,
+)
 from illusion.sweeps.spec import Field, Sweep, load_sweep, sweep_from_dict
 from illusion.sweeps.store import ResultsFile
 from illusion.sweeps.summary import load_results, summarise
@@ -135,7 +140,7 @@ def run_sweep(
     out : path
         The sweep's folder; an existing one is resumed (its definition must be the same).
     workers : int, optional
-        Local processes (default ``os.cpu_count()``; 1 runs in this process), or the
+        Local processes (default: the CPUs this process may use; 1 runs in this process), or the
         ``LocalCluster``'s workers with ``scheduler="local"``.
     scheduler : str, optional
         ``"local"`` for a new Dask ``LocalCluster``, or ``"tcp://HOST:PORT"`` of a running
@@ -180,7 +185,7 @@ def run_sweep(
 
 def _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress) -> str:
     if workers is None:
-        workers = os.cpu_count() or 1
+        workers = default_workers()
     if scheduler is None:
         size = batch_size or auto_batch_size(pending, workers)
         workers = min(workers, -(-pending // size))  # no idle processes for a small rest
@@ -243,8 +248,13 @@ def register(subparsers) -> None:
     p.set_defaults(func=handler)
 
 
+def _stop(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # SIGTERM (kill, a batch system) stops like Ctrl-C: cleanly
+
+
 def handler(args: argparse.Namespace) -> int:
     sweep = load_sweep(args.sweep)
+    previous = signal.signal(signal.SIGTERM, _stop)
     try:
         done = run_sweep(
             sweep,
@@ -261,6 +271,8 @@ def handler(args: argparse.Namespace) -> int:
     except SweepError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     summary = done.summary
     if done.ran:
         print(

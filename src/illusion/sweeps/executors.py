@@ -14,6 +14,8 @@ import logging
 import multiprocessing
 import os
 import signal
+import threading
+import time
 from collections.abc import Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
@@ -32,6 +34,14 @@ BATCHES_PER_WORKER = 8
 
 class SweepError(IllusionError):
     """A sweep could not be carried out (a worker died, the scheduler is unreachable)."""
+
+
+def default_workers() -> int:
+    """The CPUs this process may run on (``os.cpu_count()`` where affinity is unknown)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def auto_batch_size(pending: int, workers: int) -> int:
@@ -81,6 +91,14 @@ def _init_worker(sweep: Sweep) -> None:
     global _WORKER_SWEEP
     _WORKER_SWEEP = sweep
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    parent = os.getppid()
+
+    def watch() -> None:  # a parent killed outright (SIGKILL) would leave idle workers behind
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _run_in_worker(ids: list[int]) -> list[list[str]]:
@@ -215,7 +233,7 @@ class DaskCluster:
 def make_executor(sweep: Sweep, workers: int | None = None, scheduler: str | None = None):
     """The executor for ``--workers`` and ``--scheduler`` (see the module docstring)."""
     if workers is None:
-        workers = os.cpu_count() or 1
+        workers = default_workers()
     if workers < 1:
         raise ScenarioError("--workers", f"must be at least 1, got {workers}")
     if scheduler is not None:
