@@ -260,13 +260,14 @@ def _gradient(Ab, Bb, Qs, Qt, S, Rb, n, m, v, Z, g, lam, lam_next):
 
 
 @numba.njit(cache=True, inline="always")
-def _eqp_dense(Hinv, f, m, v, W, v_out, g, GAA, LAA, y, nu, act, act_i, act_j):
+def _eqp_dense(Hinv, y, m, v, W, v_out, g, GAA, LAA, nu, act, act_i, act_j):
     """The same step on the condensed problem ``min x'Hx/2 + f'x``, ``x = vec(v)``.
 
-    With ``G = H^{-1}`` precomputed, the working set ``A`` (components fixed at ``xbar_A``)
-    costs one ``|A| x |A|`` factorisation: stationarity ``Hx + f + E_A nu = 0`` and
-    ``x_A = xbar_A`` give ``nu = -G_AA^{-1} (xbar_A + (G f)_A)``, ``x = -G f - G_{:A} nu``,
-    and the gradient ``g = Hx + f = -E_A nu`` comes for free (zero on the free components).
+    With ``G = H^{-1}`` and ``y = G f`` computed once per solve, the working set ``A``
+    (components fixed at ``xbar_A``) costs one ``|A| x |A|`` factorisation: stationarity
+    ``Hx + f + E_A nu = 0`` and ``x_A = xbar_A`` give ``nu = -G_AA^{-1} (xbar_A + y_A)``,
+    ``x = -y - G_{:A} nu``, and the gradient ``g = Hx + f = -E_A nu`` comes for free (zero
+    on the free components).
     """
     T = v.shape[0]
     k = T * m
@@ -279,11 +280,6 @@ def _eqp_dense(Hinv, f, m, v, W, v_out, g, GAA, LAA, y, nu, act, act_i, act_j):
                 act_i[na] = i
                 act_j[na] = j
                 na += 1
-    for r in range(k):
-        t = 0.0
-        for c in range(k):
-            t += Hinv[r, c] * f[c]
-        y[r] = t
     for a in range(na):
         ia = act[a]
         nu[a] = -(v[act_i[a], act_j[a]] + y[ia])
@@ -317,8 +313,8 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
 
     ``v`` (a feasible start) and ``W`` (its working set: -1 at ``lo``, +1 at ``hi``, 0 free)
     are updated in place to the optimum, ``Z`` to its states (Riccati steps only). With a
-    non-empty ``H`` (the inverse of the condensed Hessian) and linear term ``f`` the steps
-    are dense ones instead. ``ws`` holds the workspaces
+    non-empty ``H`` (the inverse ``G`` of the condensed Hessian) and ``f = G (F z_0)`` the
+    steps are dense ones instead. ``ws`` holds the workspaces
     (allocated once per policy, so a solve allocates nothing). Returns ``(status,
     iterations)``: status 0 optimal, 1 iteration limit, 2 a reduced Hessian not positive
     definite, 3 the optimum fails the stationarity check.
@@ -332,7 +328,7 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
     dense = H.shape[0] > 0
     for it in range(max_iter):
         if dense:
-            ok = _eqp_dense(H, f, m, v, W, vt, g, GAA, LAA, y, nu, act, act_i, act_j)
+            ok = _eqp_dense(H, f, m, v, W, vt, g, GAA, LAA, nu, act, act_i, act_j)
         else:
             ok = _eqp(
                 Ab,
@@ -427,8 +423,8 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi,
     Packed per block ``b`` (padded to the largest block): ``mats[b]`` holds ``Abar, Bbar,
     Q (terminal), S, Rbar, G^{-1}, G^{-1} F`` in slots 0..6; ``Qs[b]`` the stage weights;
     ``bounds[b]`` lower and upper; ``index[b] = (n_b, m_b, state indices.., input indices..)``.
-    Dense mode (``Hd`` non-empty): ``Hd[b] = H^{-1}`` and ``Fd[b]`` of the condensed cost
-    ``x'Hx/2 + (F z_b)'x`` and ``Mu[b], Nu[b]`` the actions ``vec(u_b) = Mu x + Nu z_b``.
+    Dense mode (``Hd`` non-empty): ``Hd[b] = G = H^{-1}`` and ``Fd[b] = G F`` of the
+    condensed cost ``x'Hx/2 + (F z_b)'x`` (so ``G f = Fd[b] z_b``) and ``Mu[b], Nu[b]`` the actions ``vec(u_b) = Mu x + Nu z_b``.
     Returns ``(status, iterations)``; the first non-zero block status stops the solve.
     """
     T = U.shape[0]
@@ -477,12 +473,13 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi,
             return status, total
         if dense:
             # vec(u) = Mu vec(v) + Nu z_b
+            # (u_i depends on v_0 .. v_i only: Mu is block lower triangular.)
             r = 0
             for i in range(T):
                 for j in range(m):
                     t = 0.0
                     c = 0
-                    for i2 in range(T):
+                    for i2 in range(i + 1):
                         for j2 in range(m):
                             t += Mu[b, r, c] * vb[i2, j2]
                             c += 1
@@ -771,7 +768,8 @@ class RiccatiMPC:
             for b, (xs, us) in enumerate(comps):
                 H, Fz, Mu, Nu = _condensed_block(self._mats[b], self._Qs[b], len(xs), len(us))
                 k, n_b = H.shape[0], len(xs)
-                self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = np.linalg.inv(H), Fz
+                G = np.linalg.inv(H)
+                self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = G, G @ Fz
                 self._Mu[b, :k, :k], self._Nu[b, :k, :n_b] = Mu, Nu
         self._work = _workspaces(steps, nx, size)
         # Warm start: the last optimum and its working set (shifted one stage per solve).
