@@ -94,7 +94,7 @@ def test_every_solver_answers_the_reference_problem(name):
 
 
 def test_interleave_turns_rounds_and_failures():
-    """Round-robin: every solver at every state, per its round count; a failure is recorded."""
+    """By rounds: every solver at every state, per its round count; a failure is recorded."""
     calls: list[tuple[str, float]] = []
 
     def solver(tag, fail_at=None):
@@ -116,8 +116,11 @@ def test_interleave_turns_rounds_and_failures():
     assert timed.times["b"].shape == (1, 4)
     assert "c" in timed.failures and "stage 3" in timed.failures["c"]
     assert [float(o[0]) for o in timed.outputs["a"]] == [0.0, 1.0, 2.0, 3.0]
-    # The order rotates: at stage 0 "a" goes first, at stage 1 "b" does.
-    assert calls[0][0] == "a" and calls[3][0] == "b"
+    # Round 0: "a" solves the four states in order, then "b", then "c" (which fails at the
+    # third); round 1 starts with the second solver still running.
+    assert calls[:4] == [("a", 0.0), ("a", 1.0), ("a", 2.0), ("a", 3.0)]
+    assert [tag for tag, _ in calls[4:10]] == ["b"] * 4 + ["c"] * 2
+    assert calls[10][0] == "a"  # round 1: only "a" is left (b ran 1 round, c failed)
     assert sum(1 for tag, _ in calls if tag == "a") == 12
 
 

@@ -156,9 +156,9 @@ def run_bench(cfg, skip: tuple[str, ...] = (), log=_log) -> dict[str, Any]:
         "method": {
             "clock": "time.perf_counter_ns around one call",
             "gc": "collected before, disabled during every timing loop",
-            "interleaving": "round-robin: at every state each solver takes its turn, in an "
-            "order rotated by (round + stage); each solver sees the states in closed-loop "
-            "order (its own warm start), one untimed warm-up pass first",
+            "interleaving": "by round: in each round every solver solves all the states in "
+            "closed-loop order (its own warm start and caches, as online), solvers in an "
+            "order rotated from round to round; one untimed warm-up pass first",
             "peer_timer_includes": PEER_TIMER,
             "peer_tolerance": PEER_TOL,
             "accuracy": "max |U - U_ref| over all stages and all N + 1 actions of the "

@@ -1,10 +1,12 @@
 """Interleaved timing, its statistics, and the facts about the machine the numbers came from.
 
 Clock: :func:`time.perf_counter_ns` around one call. The garbage collector is off inside
-the timing loops (collected just before). Solvers take turns at every state, in an order
-rotated from one state to the next and from one round to the next, so that slow drift
-(frequency scaling, a neighbour's load) hits every solver alike; each solver still sees the
-states in the closed loop's order, so its warm start is the one it would have online.
+the timing loops (collected just before). Solvers take turns by round: in each round every
+solver solves the closed loop's states one after another, as a producer does online (its
+warm start and its caches are the ones it would have), in an order of solvers rotated from
+one round to the next, so that slow drift (frequency scaling, a neighbour's load) hits every
+solver alike. (Turns at every single state would make each solve follow nine other solvers'
+code and data through the caches, which no online producer meets.)
 """
 
 from __future__ import annotations
@@ -282,11 +284,12 @@ def warm_up(
 
 
 def interleave(solvers: dict[str, Solve], states: np.ndarray, rounds: dict[str, int]) -> Timed:
-    """Time every solver at every state, round-robin, ``rounds[name]`` times over.
+    """Time every solver at every state, by rounds, ``rounds[name]`` times over.
 
-    In round ``r`` at state ``k`` the solvers still running take turns in the order of
-    ``solvers`` rotated by ``r + k``. Solver ``name`` takes part in rounds ``0 ..
-    rounds[name] - 1``; one that raises is dropped and reported in ``failures``.
+    In round ``r`` the solvers still running take turns in the order of ``solvers`` rotated
+    by ``r``; each solves all the states in closed-loop order on its turn. Solver ``name``
+    takes part in rounds ``0 .. rounds[name] - 1``; one that raises is dropped and reported
+    in ``failures``.
     """
     names = list(solvers)
     K = len(states)
@@ -299,13 +302,12 @@ def interleave(solvers: dict[str, Solve], states: np.ndarray, rounds: dict[str, 
             active = [n for n in names if rounds[n] > r and n not in failures]
             if not active:
                 break
-            for k in range(K):
-                z = states[k]
-                shift = (r + k) % len(active)
-                for name in active[shift:] + active[:shift]:
-                    if name in failures:
-                        continue
-                    solve = solvers[name]
+            shift = r % len(active)
+            for name in active[shift:] + active[:shift]:
+                solve = solvers[name]
+                row = times[name][r]
+                for k in range(K):
+                    z = states[k]
                     try:
                         t0 = clock()
                         out = solve(z)
@@ -313,8 +315,8 @@ def interleave(solvers: dict[str, Solve], states: np.ndarray, rounds: dict[str, 
                     except Exception as exc:
                         failures[name] = f"failed in round {r + 1} at stage {k + 1}: {exc}"
                         times[name] = times[name][:r]
-                        continue
-                    times[name][r, k] = t1 - t0
+                        break
+                    row[k] = t1 - t0
                     if r == rounds[name] - 1:
                         outputs[name][k] = out
     return Timed(times=times, outputs=outputs, failures=failures)
