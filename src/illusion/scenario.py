@@ -257,18 +257,22 @@ def scenario_from_dict(
         raise err.with_file(file) if file else err from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file; ``name`` defaults to the file's stem."""
-    path = Path(path)
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; a missing, unreadable or invalid file is a :class:`ScenarioError`."""
     file = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError("", "no such file", file) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError("", f"cannot read the file ({exc.__class__.__name__})", file) from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"invalid TOML: {exc}", file) from None
-    return scenario_from_dict(data, file=file, name=path.stem)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; ``name`` defaults to the file's stem."""
+    path = Path(path)
+    return scenario_from_dict(read_toml(path), file=str(path), name=path.stem)

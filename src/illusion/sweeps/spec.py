@@ -27,7 +27,6 @@ import difflib
 import hashlib
 import json
 import math
-import tomllib
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from illusion.errors import ScenarioError
-from illusion.scenario import load_scenario, scenario_from_dict
+from illusion.scenario import load_scenario, read_toml, scenario_from_dict
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
 FORMAT = "illusion-sweep/1"
@@ -199,18 +198,7 @@ def load_sweep(path: str | Path) -> Sweep:
         base scenario names the scenario file and its field.
     """
     path = Path(path)
-    file = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError("", "no such file", file) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError("", f"cannot read the file ({exc.__class__.__name__})", file) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError("", f"invalid TOML: {exc}", file) from None
-    return sweep_from_dict(data, base_dir=path.parent, file=file, name=path.stem)
+    return sweep_from_dict(read_toml(path), base_dir=path.parent, file=str(path), name=path.stem)
 
 
 def sweep_from_dict(
