@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from illusion.benchmarks import peers
-from illusion.benchmarks.peers import ORDER, OursInfo, PeerUnavailable, make_peer, ours_info
+from illusion.benchmarks.peers import ORDER, OursInfo, make_peer, ours_info
 from illusion.benchmarks.problem import (
     CondensedQP,
     MPCData,
@@ -25,8 +25,6 @@ from illusion.benchmarks.timing import fit_exponent, interleave, stats
 from illusion.cli import main
 from illusion.producers.mpc import MPCPolicy
 from illusion.simulate import simulate
-
-pytest.importorskip("cvxopt", reason="the benchmark's reference answers come from cvxopt")
 
 
 def _small(name: str, horizon: int = 4, max_stages: int = 12):
@@ -81,10 +79,8 @@ def test_every_solver_answers_the_reference_problem(name):
     ref = record_reference(_small("paper-mpc-motion-aware"))
     data = MPCData.from_scenario(ref.scenario)
     qp = CondensedQP.build(data)
-    try:
-        peer = make_peer(name, data, qp, ours_info())
-    except PeerUnavailable as exc:
-        pytest.skip(str(exc))
+    # `make test` installs the bench extra: a peer that is missing is a failure, not a skip.
+    peer = make_peer(name, data, qp, ours_info())
     answers = [peer.solve(z) for z in ref.states]
     for U, U_ref in zip(answers, ref.sequences, strict=True):
         assert U.shape == U_ref.shape
