@@ -270,7 +270,6 @@ def _eqp_dense(Hinv, y, m, v, W, v_out, g, GAA, LAA, nu, act, act_i, act_j):
     on the free components).
     """
     T = v.shape[0]
-    k = T * m
     # (No integer division in the loops below: it costs more than the arithmetic here.)
     na = 0
     for i in range(T):
@@ -323,7 +322,7 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
     # Workspaces are padded to the largest block; every loop below runs to n and m only.
     # fmt: off
     (vt, g, K, kk, P, p, Mzz, Mzv, Mvv, Mff, Lff, rhs, cz, cv, lam, lam_next, _Z, _z0,
-     GAA, LAA, y, nu, _fd, free, act, act_i, act_j) = ws
+     GAA, LAA, _y, nu, _fd, free, act, act_i, act_j) = ws
     # fmt: on
     dense = H.shape[0] > 0
     for it in range(max_iter):
@@ -424,7 +423,8 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi,
     Q (terminal), S, Rbar, G^{-1}, G^{-1} F`` in slots 0..6; ``Qs[b]`` the stage weights;
     ``bounds[b]`` lower and upper; ``index[b] = (n_b, m_b, state indices.., input indices..)``.
     Dense mode (``Hd`` non-empty): ``Hd[b] = G = H^{-1}`` and ``Fd[b] = G F`` of the
-    condensed cost ``x'Hx/2 + (F z_b)'x`` (so ``G f = Fd[b] z_b``) and ``Mu[b], Nu[b]`` the actions ``vec(u_b) = Mu x + Nu z_b``.
+    condensed cost ``x'Hx/2 + (F z_b)'x`` (so ``G f = Fd[b] z_b``) and ``Mu[b], Nu[b]``
+    the actions ``vec(u_b) = Mu x + Nu z_b``.
     Returns ``(status, iterations)``; the first non-zero block status stops the solve.
     """
     T = U.shape[0]
@@ -730,6 +730,10 @@ class RiccatiMPC:
         self.blocks = len(comps)
         self._pack(comps, Ab, Bb, Qs, Q, S, Rb, Gi, Gi @ F, lo, hi, steps, method)
         self._max_iter = 20 * steps * m + 50
+        # The kernel's arguments around (z, U), gathered once: a solve is a few microseconds.
+        self._head = (self._mats, self._Qs, self._bounds, self._index, self._v, self._W)
+        self._tail = (self._max_iter, *self._work, self._Hd, self._Fd, self._Mu, self._Nu)
+        self._z_shape, self._U_shape = (n,), (steps, m)
         self.iterations = 0
         self.last_solution: np.ndarray | None = None
 
@@ -787,25 +791,10 @@ class RiccatiMPC:
         """
         if not (isinstance(z, np.ndarray) and z.dtype == np.float64):
             z = np.asarray(z, dtype=float)
-        if z.shape != (self.n_state,):
+        if z.shape != self._z_shape:
             raise ValueError(f"z must be a ({self.n_state},) array, got shape {z.shape}")
-        U = np.empty((self.horizon + 1, self.n_action))
-        status, self.iterations = _solve_blocks(
-            self._mats,
-            self._Qs,
-            self._bounds,
-            self._index,
-            self._v,
-            self._W,
-            z,
-            U,
-            self._max_iter,
-            *self._work,
-            self._Hd,
-            self._Fd,
-            self._Mu,
-            self._Nu,
-        )
+        U = np.empty(self._U_shape)
+        status, self.iterations = _solve_blocks(*self._head, z, U, *self._tail)
         if status != 0:
             why = {
                 1: "no convergence",
