@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from illusion.producers.qp import quiet_c_stdout
+
 #: Environment variables that decide how many threads BLAS and OpenMP use.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 #: Variables recorded as found and left alone (OpenBLAS kernel choice on some CPUs).
@@ -175,34 +177,17 @@ def machine_info(packages: Sequence[str]) -> dict[str, Any]:
     }
 
 
+#: File descriptor 1 to the null device for a block (OSQP's C code prints there); used once
+#: around a whole timing loop, never per call, so it costs no solver anything.
+quiet_stdout = quiet_c_stdout
+
+
 def load_average() -> list[float] | None:
     """The 1, 5 and 15 minute load averages (other work on the machine skews the numbers)."""
     try:
         return [round(v, 2) for v in os.getloadavg()]
     except (AttributeError, OSError):
         return None
-
-
-@contextlib.contextmanager
-def quiet_stdout() -> Iterator[None]:
-    """File descriptor 1 to the null device for the block (OSQP's C code prints there).
-
-    Done once around a whole timing loop, never per call, so it costs no solver anything.
-    """
-    try:
-        sys.stdout.flush()
-        saved = os.dup(1)
-    except (AttributeError, OSError, ValueError):
-        yield
-        return
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
 
 
 @contextlib.contextmanager

@@ -77,7 +77,7 @@ def _import_backend(module: str) -> ModuleType:
 
 
 @contextlib.contextmanager
-def _quiet_c_stdout() -> Iterator[None]:
+def quiet_c_stdout() -> Iterator[None]:
     """Send file descriptor 1 to the null device for the duration of the block.
 
     OSQP 1.1's C polishing routine prints "Polishing not needed ..." straight to the
@@ -94,6 +94,7 @@ def _quiet_c_stdout() -> Iterator[None]:
             os.dup2(null.fileno(), 1)
             yield
     finally:
+        sys.stdout.flush()
         os.dup2(saved, 1)
         os.close(saved)
 
@@ -283,7 +284,7 @@ class OsqpQP(_DenseQP):
             self._solver.setup(self._P, f, self._Acsc, lo, hi, **self.SETTINGS)
         else:
             self._solver.update(q=f, l=lo, u=hi)
-        with _quiet_c_stdout():
+        with quiet_c_stdout():
             result = self._solver.solve(raise_error=False)
         status = osqp.SolverStatus(result.info.status_val)
         if status in (
@@ -367,9 +368,7 @@ class CvxoptQP(_DenseQP):
         if A.shape[0]:
             eq = dict(A=matrix(np.hstack([A, np.zeros((A.shape[0], 1))])), b=matrix(b))
         try:
-            lp = self._solvers.lp(
-                matrix(c), matrix(G1), matrix(h1), **eq, options=self.LP_OPTIONS
-            )
+            lp = self._solvers.lp(matrix(c), matrix(G1), matrix(h1), **eq, options=self.LP_OPTIONS)
         except (ValueError, ArithmeticError):
             lp = {"status": "failed"}
         if lp["status"] == "primal infeasible":
