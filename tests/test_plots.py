@@ -343,6 +343,7 @@ def test_run_animate_writes_the_gif(tmp_path, capsys):
 
 def test_to_dataframe(lqr):
     import pandas as pd  # the dev extra has it; the error without it is tested below
+
     df = lqr.to_dataframe()
     assert isinstance(df, pd.DataFrame) and df.index.name == "stage"
     assert list(df.index) == list(range(1, 33))
