@@ -15,31 +15,15 @@ from pathlib import Path
 from illusion.errors import NumericalError, ScenarioError
 
 
-def _trajectory_rows(run):
-    n = run.positions.shape[0]
-    for k in range(n):
-        action = run.actions[k] if k < run.stages else [float("nan")] * 2
-        yield [k + 1, *run.positions[k], *run.istates[k], *action, *run.intensities[k]]
-
-
 def write_run(run, out: Path) -> None:
     """``run.json``, ``trajectory.csv`` and ``trajectory.png`` of INTERFACE.md."""
     from illusion.io import write_csv, write_json
     from illusion.plots import figure_run, save_figure
 
     write_json(out / "run.json", run.to_json())
-    n_towers = run.intensities.shape[1]
-    header = [
-        "stage",
-        "position_1",
-        "position_2",
-        "istate_1",
-        "istate_2",
-        "action_1",
-        "action_2",
-        *[f"intensity_{i + 1}" for i in range(n_towers)],
-    ]
-    write_csv(out / "trajectory.csv", header, _trajectory_rows(run))
+    columns = run.trajectory_columns()
+    rows = ([k + 1, *row] for k, row in enumerate(zip(*columns.values(), strict=True)))
+    write_csv(out / "trajectory.csv", ["stage", *columns], rows)
     save_figure(figure_run(run), out / "trajectory.png")
 
 

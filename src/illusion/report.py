@@ -27,7 +27,7 @@ from typing import Any
 from matplotlib.figure import Figure
 
 from illusion.errors import ScenarioError
-from illusion.reproduce import paper_rows
+from illusion.reproduce import fmt_cell, paper_rows
 from illusion.run import Run
 
 #: Figures of a run in a report, by file stem, with their captions.
@@ -52,18 +52,6 @@ REPORT_DPI = 110
 
 # ---------------------------------------------------------------------------------------------
 # Small pieces: values, TOML, images
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, bool):
-        return str(value)
-    if isinstance(value, float):
-        return f"{value:.4g}"
-    if isinstance(value, list):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
-    return str(value)
 
 
 def _toml_key(key: str) -> str:
@@ -203,17 +191,17 @@ def _page(title: str, body: str) -> str:
 
 def _run_rows(summary: Mapping[str, Any]) -> list[list[str]]:
     rows = [
-        ["stages", _fmt(summary.get("stages"))],
-        ["terminated (\u2016e\u2016 < tolerance)", _fmt(summary.get("terminated"))],
-        ["reason", _fmt(summary.get("reason"))],
-        ["final position \u03c9\u02b3", _fmt(summary.get("final_position"))],
-        ["final I-state \u03b9\u02b3", _fmt(summary.get("final_istate"))],
-        ["\u2016\u03c9\u02b3 \u2212 x_G^p\u2016", _fmt(summary.get("producer_goal_error"))],
-        ["\u2016x_G^r \u2212 \u03b9\u02b3\u2016", _fmt(summary.get("belief_error"))],
-        ["illusion", _fmt(summary.get("illusion"))],
-        ["all plausible", _fmt(summary.get("all_plausible"))],
-        ["K_p", _fmt(summary.get("gain"))],
-        ["max |u^p| per axis", _fmt(summary.get("max_abs_action"))],
+        ["stages", fmt_cell(summary.get("stages"))],
+        ["terminated (\u2016e\u2016 < tolerance)", fmt_cell(summary.get("terminated"))],
+        ["reason", fmt_cell(summary.get("reason"))],
+        ["final position \u03c9\u02b3", fmt_cell(summary.get("final_position"))],
+        ["final I-state \u03b9\u02b3", fmt_cell(summary.get("final_istate"))],
+        ["\u2016\u03c9\u02b3 \u2212 x_G^p\u2016", fmt_cell(summary.get("producer_goal_error"))],
+        ["\u2016x_G^r \u2212 \u03b9\u02b3\u2016", fmt_cell(summary.get("belief_error"))],
+        ["illusion", fmt_cell(summary.get("illusion"))],
+        ["all plausible", fmt_cell(summary.get("all_plausible"))],
+        ["K_p", fmt_cell(summary.get("gain"))],
+        ["max |u^p| per axis", fmt_cell(summary.get("max_abs_action"))],
     ]
     return rows
 
@@ -320,7 +308,7 @@ def reproduce_report(folder: str | Path) -> str:
         body.append(f'<section id="{html.escape(_anchor(name))}"><h2>{html.escape(name)}</h2>')
         status = "terminated" if ours.get("terminated") else f"ended: {ours.get('reason')}"
         body.append(
-            f"<p>{html.escape(_fmt(ours.get('stages')))} stages, {html.escape(status)}.</p>"
+            f"<p>{html.escape(fmt_cell(ours.get('stages')))} stages, {html.escape(status)}.</p>"
         )
         for fig_name, fig in _reproduce_figures(folder, name).items():
             body.append(_figure_html(fig_name, fig, name))

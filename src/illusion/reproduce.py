@@ -71,11 +71,16 @@ def summary(runs: dict[str, Run]) -> dict[str, Any]:
     }
 
 
-def _fmt(value: Any) -> str:
+def fmt_cell(value: Any) -> str:
+    """A table cell: ``-`` for nothing, floats to 4 significant digits, lists element-wise."""
     if value is None:
         return "-"
+    if isinstance(value, bool):
+        return str(value)
     if isinstance(value, float):
         return f"{value:.4g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(fmt_cell(v) for v in value) + "]"
     return str(value)
 
 
@@ -85,7 +90,7 @@ def paper_rows(name: str, ours: dict[str, Any], paper: dict[str, Any]) -> list[l
     ``ours`` is a run's summary (run.json without the trajectory), ``paper`` its entry of
     :data:`PAPER`; quantities the paper does not report show ``-``.
     """
-    rows = [[name, "stages", _fmt(paper.get("stages")), _fmt(ours.get("stages"))]]
+    rows = [[name, "stages", fmt_cell(paper.get("stages")), fmt_cell(ours.get("stages"))]]
     if ours.get("gain") is not None and "gain" in paper:
         gain = [[round(float(v), 2) + 0.0 for v in row] for row in ours["gain"]]
         rows.append(["", "K_p (2 dp)", str(paper["gain"]), str(gain)])
@@ -96,10 +101,10 @@ def paper_rows(name: str, ours: dict[str, Any], paper: dict[str, Any]) -> list[l
         ("illusion", "illusion"),
         ("all_plausible", "all_plausible"),
     ):
-        rows.append(["", label, _fmt(paper.get(key)), _fmt(ours.get(key))])
+        rows.append(["", label, fmt_cell(paper.get(key)), fmt_cell(ours.get(key))])
     if ours.get("max_abs_action") is not None:
         ours_max = str([round(float(v), 6) for v in ours["max_abs_action"]])
-        rows.append(["", "max |u^p| per axis", _fmt(paper.get("max_abs_action")), ours_max])
+        rows.append(["", "max |u^p| per axis", fmt_cell(paper.get("max_abs_action")), ours_max])
     if ours.get("reason"):
         rows.append(["", "reason", "-", str(ours["reason"])])
     return rows

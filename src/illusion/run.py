@@ -209,6 +209,27 @@ class Run:
             ) from None
         return cls.from_json(doc, file=file)
 
+    def trajectory_columns(self) -> dict[str, np.ndarray]:
+        """The per-stage table of ``trajectory.csv``: ``{column: (stages + 1,) array}``.
+
+        Columns ``position_1, position_2, istate_1, istate_2, action_1, action_2,
+        intensity_1, ..``; the last row has no action (NaN).
+        """
+        n = self.positions.shape[0]
+        actions = np.full((n, 2), np.nan)
+        actions[: self.stages] = self.actions
+        columns = {
+            "position_1": self.positions[:, 0],
+            "position_2": self.positions[:, 1],
+            "istate_1": self.istates[:, 0],
+            "istate_2": self.istates[:, 1],
+            "action_1": actions[:, 0],
+            "action_2": actions[:, 1],
+        }
+        for i in range(self.intensities.shape[1]):
+            columns[f"intensity_{i + 1}"] = self.intensities[:, i]
+        return columns
+
     def to_dataframe(self):
         """The trajectory as a :class:`pandas.DataFrame`, one row per stage (index ``stage``).
 
@@ -222,19 +243,8 @@ class Run:
             raise ImportError(
                 "Run.to_dataframe() needs pandas, an optional extra: pip install 'illusion[pandas]'"
             ) from exc
+        columns: dict[str, Any] = self.trajectory_columns()
         n = self.positions.shape[0]
-        actions = np.full((n, 2), np.nan)
-        actions[: self.stages] = self.actions
-        columns: dict[str, Any] = {
-            "position_1": self.positions[:, 0],
-            "position_2": self.positions[:, 1],
-            "istate_1": self.istates[:, 0],
-            "istate_2": self.istates[:, 1],
-            "action_1": actions[:, 0],
-            "action_2": actions[:, 1],
-        }
-        for i in range(self.intensities.shape[1]):
-            columns[f"intensity_{i + 1}"] = self.intensities[:, i]
         columns["plausible"] = self.plausible
         columns["illusion"] = self.illusions
         index = pd.RangeIndex(1, n + 1, name="stage")

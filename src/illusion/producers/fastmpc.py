@@ -34,7 +34,7 @@ import numpy as np
 import scipy.linalg
 
 from illusion.errors import NumericalError, ScenarioError
-from illusion.producers.model import StageConstraint, weight_matrix
+from illusion.producers.model import StageConstraint, check_horizon, weight_matrix
 
 #: Up to this many decision variables per block, the condensed (dense Cholesky) step is
 #: faster than the Riccati recursion; beyond it the Riccati step's O(N) cost wins.
@@ -689,9 +689,7 @@ class RiccatiMPC:
             raise ScenarioError("producer.A", f"expected shape {(n, n)}, got {A.shape}")
         Q = weight_matrix(Q, n, "producer.Q")
         R = weight_matrix(R, m, "producer.R")
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 0:
-            raise ScenarioError("producer.horizon", f"must be an integer >= 0, got {horizon!r}")
-        self.horizon = int(horizon)
+        self.horizon = check_horizon(horizon)
         self.n_state, self.n_action = n, m
         steps = self.horizon + 1
         if constraint is None:

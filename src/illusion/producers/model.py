@@ -91,6 +91,16 @@ class StageConstraint:
         return float(max(np.max(self.lower - v), np.max(v - self.upper), 0.0))
 
 
+def check_horizon(horizon) -> int:
+    """``N`` of C-OPT(k, N) as an ``int >= 0``; a :class:`ScenarioError` on ``producer.horizon``
+    otherwise."""
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
+        raise ScenarioError("producer.horizon", f"must be an integer, got {horizon!r}")
+    if horizon < 0:
+        raise ScenarioError("producer.horizon", f"must be >= 0, got {horizon}")
+    return int(horizon)
+
+
 def weight_matrix(value, n: int, path: str) -> np.ndarray:
     """A symmetric positive definite ``(n, n)`` weight from a diagonal or a full matrix.
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from illusion.errors import InfeasibleError, ScenarioError
-from illusion.producers.model import StageConstraint, weight_matrix
+from illusion.producers.model import StageConstraint, check_horizon, weight_matrix
 from illusion.producers.qp import QPSolver, make_qp_solver
 
 #: Rows of the condensed constraint matrix with a norm below this do not depend on ``U``.
@@ -126,11 +126,7 @@ class MPCPolicy:
         self.B = _matrix(B, (n, m), "producer.B")
         self.Q = weight_matrix(Q, n, "producer.Q")
         self.R = weight_matrix(R, m, "producer.R")
-        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
-            raise ScenarioError("producer.horizon", f"must be an integer, got {horizon!r}")
-        if horizon < 0:
-            raise ScenarioError("producer.horizon", f"must be >= 0, got {horizon}")
-        self.horizon = int(horizon)
+        self.horizon = check_horizon(horizon)
         self.n_state, self.n_action = n, m
         steps = self.horizon + 1
 
