@@ -44,6 +44,34 @@ class ScenarioError(IllusionError, ValueError):
         return ScenarioError(self.path, self.message, file)
 
 
+class ScenarioWarning(UserWarning):
+    """A scenario field that is valid but does not apply (e.g. ``horizon`` with LQR).
+
+    Raised through :func:`warnings.warn` at load, so one base scenario can serve sweeps over
+    the model; the CLI prints ``warning: FILE: field.path: what does not apply``.
+
+    Parameters
+    ----------
+    path : str
+        Dotted field path, e.g. ``"producer.horizon"``.
+    message : str
+        Why it does not apply, in one line.
+    file : str, optional
+        The file the field came from, when there is one.
+    """
+
+    def __init__(self, path: str, message: str, file: str | None = None) -> None:
+        self.path = path
+        self.message = message
+        self.file = file
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        """The one-line form ``FILE: field.path: what does not apply`` (without ``warning:``)."""
+        parts = [p for p in (self.file, self.path) if p]
+        return ": ".join([*parts, self.message])
+
+
 class NumericalError(IllusionError, ArithmeticError):
     """A numerical method failed (no stabilising DARE solution, a QP solver error)."""
 

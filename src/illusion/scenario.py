@@ -144,10 +144,16 @@ def _spd(value: Weight, n: int) -> Weight:
 
 
 class RunSection(_Section):
-    """``[run]``: termination ``||e_k|| < tolerance`` and a stage budget."""
+    """``[run]``: termination ``||e_k|| < tolerance``, a stage budget and the goal radius.
+
+    ``goal_radius`` decides ``producer_goal_reached``: ``||omega^r - x_G^p|| < goal_radius``.
+    """
 
     tolerance: float = Field(default=0.005, gt=0)
     max_stages: int = Field(default=1000, ge=1)
+    goal_radius: float = Field(
+        default=0.01, gt=0, description="producer_goal_reached: ||omega^r - x_G^p|| < goal_radius"
+    )
 
 
 class Scenario(_Section):
