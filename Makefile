@@ -1,11 +1,18 @@
-# The README's two commands are `make demo` and `make test`; both create .venv/ if missing.
+# The README's two commands are `make demo` and `make test`; both create .venv/ if missing,
+# and install the Debian packages they need through apt-get when missing (.ci/system-packages;
+# where that cannot be done, they stop before anything else with one line naming them).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+# Debian packages: python3-venv for the virtual environment; for the tests, chromium (the
+# HTML report in a headless browser, tests/test_browser.py) and ffmpeg (the MP4 animation).
+SYSTEM_PACKAGES := python3-venv
+TEST_SYSTEM_PACKAGES := chromium ffmpeg
 
-.PHONY: install install-dev demo test lint bench clean
+.PHONY: install install-dev demo test test-system-packages lint bench clean
 
 $(BIN)/python:
+	@PYTHON=$(PYTHON) sh .ci/system-packages $(SYSTEM_PACKAGES)
 	$(PYTHON) -m venv $(VENV)
 
 # Stamps make a second run reuse .venv/; they are redone when pyproject.toml changes.
@@ -30,7 +37,10 @@ install-dev: $(VENV)/.installed-dev
 demo: install
 	$(BIN)/illusion reproduce --out out/paper
 
-test: install-dev
+test-system-packages:
+	@PYTHON=$(PYTHON) sh .ci/system-packages $(TEST_SYSTEM_PACKAGES)
+
+test: test-system-packages install-dev
 	$(BIN)/python -m pytest -q
 
 lint: install-dev
