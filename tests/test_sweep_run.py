@@ -104,6 +104,28 @@ def _start_and_wait(cmd, results, more_than: int) -> subprocess.Popen:
     return proc
 
 
+def _wait_exited(procs: list[psutil.Process], timeout: float) -> list[psutil.Process]:
+    """Wait until every process has exited; return those still running after ``timeout``.
+
+    A process counts as exited once it is a zombie: its parent was killed, so it is init's to
+    reap, and init in a container may reap late or never (``psutil.wait_procs`` would wait on
+    such a zombie until the timeout, which made this test flaky).
+    """
+    deadline = time.monotonic() + timeout
+    alive = list(procs)
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.05)
+        alive = [p for p in alive if _running(p)]
+    return alive
+
+
+def _running(p: psutil.Process) -> bool:
+    try:
+        return p.is_running() and p.status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def test_stop_kill_and_resume(tmp_path):
     """Stop a sweep part way (SIGTERM), then kill it part way (SIGKILL), then rerun the same
     command: every case once, rows identical to an uninterrupted run, no worker left behind."""
@@ -128,10 +150,10 @@ def test_stop_kill_and_resume(tmp_path):
     os.kill(proc.pid, signal.SIGKILL)  # the command only: its workers must notice and go
     proc.wait()
     proc.stderr.close()
-    _, alive = psutil.wait_procs(workers, timeout=15)
+    alive = _wait_exited(workers, timeout=15)
     for p in alive:
         p.kill()
-    assert not alive, "pool workers outlived their killed parent"
+    assert not alive, f"pool workers outlived their killed parent: {alive}"
     assert stopped < _rows(results) < 400
 
     resumed = subprocess.run(cmd, capture_output=True, text=True, timeout=120)

@@ -19,6 +19,7 @@ Python::
 from __future__ import annotations
 
 import argparse
+import shutil
 import signal
 import sys
 import time
@@ -32,14 +33,17 @@ from illusion.sweeps.cases import run_batch, run_case
 from illusion.sweeps.executors import (
     SweepError,
     auto_batch_size,
+    check_scheduler,
+    check_workers,
     default_workers,
     make_executor,
 )
-from illusion.sweeps.spec import Field, Sweep, load_sweep, sweep_from_dict
-from illusion.sweeps.store import ResultsFile
+from illusion.sweeps.spec import ROW_BYTES, Field, Sweep, load_sweep, sweep_from_dict
+from illusion.sweeps.store import DamagedOutputError, ResultsFile
 from illusion.sweeps.summary import load_results, summarise
 
 __all__ = [
+    "DamagedOutputError",
     "Field",
     "Sweep",
     "SweepError",
@@ -167,12 +171,13 @@ def run_sweep(
     """
     if batch_size is not None and batch_size < 1:
         raise ScenarioError("--batch-size", f"must be at least 1, got {batch_size}")
-    if workers is not None and workers < 1:
-        raise ScenarioError("--workers", f"must be at least 1, got {workers}")
+    check_workers(workers)
+    check_scheduler(scheduler)
     store = ResultsFile(out, sweep).open()
     ran, seconds, where = 0, 0.0, "nothing to run"
     try:
         pending = len(sweep) - store.n_done
+        _check_disk(Path(out), pending)
         if pending:
             start = time.perf_counter()
             where = _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress)
@@ -181,6 +186,19 @@ def run_sweep(
     finally:
         store.close()
     return SweepRun(summarise_folder(sweep, out, plots=plots), ran, seconds, where)
+
+
+def _check_disk(out: Path, pending: int) -> None:
+    """Refuse to start when the disk of ``out`` cannot hold the pending rows of results.csv."""
+    need = pending * ROW_BYTES
+    free = shutil.disk_usage(out).free
+    if need > free:
+        raise ScenarioError(
+            "--out",
+            f"results.csv needs about {need / 1e6:,.0f} MB for {pending:,} cases but the disk "
+            f"has {free / 1e6:,.0f} MB free",
+            str(out),
+        )
 
 
 def _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress) -> str:
@@ -268,8 +286,11 @@ def handler(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"interrupted; rerun the same command to resume ({args.out})", file=sys.stderr)
         return 130
+    except DamagedOutputError as exc:  # the folder cannot be resumed: a usage error
+        print(f"error: {exc.line()}", file=sys.stderr)
+        return 2
     except SweepError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -7,14 +7,15 @@ what went wrong. Only the machinery failing (a worker dying) stops a sweep.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
-from illusion.errors import ScenarioError
+from illusion.errors import ScenarioError, ScenarioWarning
 from illusion.scenario import scenario_from_dict
 from illusion.simulate import simulate
-from illusion.sweeps.spec import RESULT_COLUMNS, Sweep
+from illusion.sweeps.spec import Sweep
 
 #: ``reason`` prefix of a case whose scenario did not validate.
 INVALID = "invalid scenario: "
@@ -40,24 +41,33 @@ def run_case(sweep: Sweep, i: int) -> list[str]:
     """Case ``i`` of ``sweep``, run: its row of results.csv as strings."""
     overrides = sweep.case(i)
     head = [i, *sweep.cells(overrides)]
-    blank = [None] * (len(RESULT_COLUMNS) - 1)
+    later = sweep.result_columns[len(RUN_COLUMNS) + 1 :]
     try:
-        scenario = scenario_from_dict(sweep.scenario_dict(i, overrides))
+        # A field the case's model ignores is warned about once, for the base scenario, when
+        # the sweep is loaded; not again for each of thousands of cases.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)
+            scenario = scenario_from_dict(sweep.scenario_dict(i, overrides))
     except ScenarioError as exc:
-        return [cell(v) for v in (*head, *blank, INVALID + exc.line())]
+        return failed_row(sweep, i, INVALID + exc.line())
     try:
         run = simulate(scenario)
-        result = (
-            run.stages,
-            run.terminated,
-            run.all_plausible,
-            run.producer_goal_error,
-            run.belief_error,
-            run.reason,
-        )
+        result = [getattr(run, name) for name in RUN_COLUMNS]
+        result += [run.reason, *(getattr(run, name) for name in later)]
     except Exception as exc:  # a case that raises is a result of the sweep, not its end
-        result = (*blank, f"{FAILED}{type(exc).__name__}: {exc}")
+        return failed_row(sweep, i, f"{FAILED}{type(exc).__name__}: {exc}")
     return [cell(v) for v in (*head, *result)]
+
+
+#: The result columns read off the run before ``reason``.
+RUN_COLUMNS = ("stages", "terminated", "all_plausible", "producer_goal_error", "belief_error")
+
+
+def failed_row(sweep: Sweep, i: int, reason: str) -> list[str]:
+    """The row of case ``i`` when no run was carried out: run columns empty, the reason."""
+    blank = [None] * len(RUN_COLUMNS)
+    later = [None] * (len(sweep.result_columns) - len(RUN_COLUMNS) - 1)
+    return [cell(v) for v in (i, *sweep.cells(sweep.case(i)), *blank, reason, *later)]
 
 
 def run_batch(sweep: Sweep, ids: list[int]) -> list[list[str]]:

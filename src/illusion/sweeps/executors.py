@@ -36,6 +36,60 @@ class SweepError(IllusionError):
     """A sweep could not be carried out (a worker died, the scheduler is unreachable)."""
 
 
+#: Most local worker processes per CPU: past that they only queue for the cores.
+WORKERS_PER_CPU = 4
+#: Memory of one worker process (numpy, scipy and a scenario loaded), for the bound on workers.
+WORKER_BYTES = 256 * 2**20
+#: How long to try reaching a ``tcp://`` scheduler before giving up.
+CONNECT_TIMEOUT = "5s"
+
+
+def max_workers() -> int:
+    """The most workers this machine runs: :data:`WORKERS_PER_CPU` per CPU, and no more than
+    its memory holds at :data:`WORKER_BYTES` each."""
+    cpus = default_workers()
+    bound = WORKERS_PER_CPU * cpus
+    try:
+        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return bound
+    return max(1, min(bound, memory // WORKER_BYTES))
+
+
+def check_workers(workers: int | None) -> None:
+    """Refuse ``--workers`` below 1 or above :func:`max_workers`."""
+    if workers is None:
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int):
+        raise ScenarioError("--workers", f"expected a whole number, got {workers!r}")
+    if workers < 1:
+        raise ScenarioError("--workers", f"must be at least 1, got {workers}")
+    bound = max_workers()
+    if workers > bound:
+        raise ScenarioError(
+            "--workers",
+            f"at most {bound} on this machine ({WORKERS_PER_CPU} per CPU on "
+            f"{default_workers()} CPUs, about {WORKER_BYTES // 2**20} MiB of memory each), "
+            f"got {workers}",
+        )
+
+
+def check_scheduler(scheduler: str | None) -> None:
+    """Refuse a ``--scheduler`` that is neither ``local`` nor ``tcp://HOST:PORT``."""
+    if scheduler is None or scheduler == "local":
+        return
+    usage = f"expected 'local' or tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786), got {scheduler!r}"
+    if not isinstance(scheduler, str) or not scheduler.startswith("tcp://"):
+        raise ScenarioError("--scheduler", usage)
+    host, sep, port = scheduler[len("tcp://") :].rpartition(":")
+    if host.startswith("[") and host.endswith("]"):  # tcp://[::1]:8786
+        host = host[1:-1]
+    if not sep or not host or any(c in host for c in "/[]@ ?#") or not host.isprintable():
+        raise ScenarioError("--scheduler", f"no host: {usage}")
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ScenarioError("--scheduler", f"the port must be 1..65535: {usage}")
+
+
 def default_workers() -> int:
     """The CPUs this process may run on (``os.cpu_count()`` where affinity is unknown)."""
     try:
@@ -87,15 +141,22 @@ class InProcess:
 _WORKER_SWEEP: Sweep | None = None
 
 
-def _init_worker(sweep: Sweep) -> None:
+def _init_worker(sweep: Sweep, parent: int) -> None:
+    """Set up a pool worker: the sweep, no SIGINT, and a watch on the parent ``parent``.
+
+    The parent's pid is passed in, not read here: a worker still importing when its parent is
+    killed outright (SIGKILL) has already been handed to init, and ``os.getppid()`` read now
+    would name init, so the watch would never fire and the worker would outlive the sweep.
+    """
     global _WORKER_SWEEP
     _WORKER_SWEEP = sweep
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    parent = os.getppid()
+    if os.getppid() != parent:  # the parent died while this worker was starting
+        os._exit(1)
 
     def watch() -> None:  # a parent killed outright (SIGKILL) would leave idle workers behind
         while os.getppid() == parent:
-            time.sleep(1.0)
+            time.sleep(0.2)
         os._exit(1)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
@@ -128,7 +189,7 @@ class LocalPool:
             max_workers=workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(sweep,),
+            initargs=(sweep, os.getpid()),
         )
 
     def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
@@ -193,10 +254,17 @@ class DaskCluster:
                 )
                 self.client = distributed.Client(self._cluster)
             else:
-                self.client = distributed.Client(scheduler, timeout="20s")
-        except (OSError, TimeoutError) as exc:
+                self.client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as exc:
             self.close()
-            raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+            if self._cluster is not None:
+                raise SweepError(f"cannot start a Dask LocalCluster: {exc}") from None
+            reason = " ".join(str(exc).split()) or type(exc).__name__
+            raise ScenarioError(
+                "--scheduler",
+                f"cannot reach the Dask scheduler at {scheduler!r} within {CONNECT_TIMEOUT}: "
+                f"{reason}",
+            ) from None
         self.address = self.client.scheduler.address
         info = self.client.scheduler_info()
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
@@ -232,10 +300,10 @@ class DaskCluster:
 
 def make_executor(sweep: Sweep, workers: int | None = None, scheduler: str | None = None):
     """The executor for ``--workers`` and ``--scheduler`` (see the module docstring)."""
+    check_workers(workers)
+    check_scheduler(scheduler)
     if workers is None:
         workers = default_workers()
-    if workers < 1:
-        raise ScenarioError("--workers", f"must be at least 1, got {workers}")
     if scheduler is not None:
         return DaskCluster(sweep, scheduler, workers)
     if workers == 1:

@@ -48,10 +48,30 @@ RESULT_COLUMNS = (
     "belief_error",
     "reason",
 )
+#: Later result columns, after :data:`RESULT_COLUMNS`, each written when the run has it.
+LATER_COLUMNS = ("outcome", "producer_goal_reached")
 #: Default radius of "producer goal reached": ``producer_goal_error < goal_radius``.
 DEFAULT_GOAL_RADIUS = 0.01
+#: Most cases in one sweep. A row of results.csv takes about 200 bytes and a case about
+#: 10 ms of one core, so 10^7 cases are a 2 GB results.csv and some 14 hours on 2 cores: the
+#: most this machine (2 cores, 24 GiB) sensibly runs in one folder. Split a bigger study.
+MAX_CASES = 10_000_000
+#: Bytes of results.csv per row, for the free-disk check before a sweep starts.
+ROW_BYTES = 200
 
 _TOP_KEYS = ("scenario", "seed", "goal_radius", "name", "grid", "random")
+#: Top-level tables of a scenario file: a file with these is a scenario, not a sweep.
+_SCENARIO_KEYS = ("towers", "receiver", "producer", "run", "world")
+
+
+def later_columns() -> tuple[str, ...]:
+    """The :data:`LATER_COLUMNS` that :class:`illusion.run.Run` provides."""
+    import dataclasses
+
+    from illusion.run import Run
+
+    names = {f.name for f in dataclasses.fields(Run)} if dataclasses.is_dataclass(Run) else set()
+    return tuple(c for c in LATER_COLUMNS if c in names or hasattr(Run, c))
 
 
 @dataclass(frozen=True)
@@ -137,9 +157,14 @@ class Sweep:
         return math.prod(self.grid_shape) * self.draws
 
     @property
+    def result_columns(self) -> tuple[str, ...]:
+        """The run's columns of results.csv: :data:`RESULT_COLUMNS`, then the later ones."""
+        return (*RESULT_COLUMNS, *later_columns())
+
+    @property
     def columns(self) -> list[str]:
         """The header of results.csv."""
-        return ["case", *(c for f in self.fields for c in f.columns), *RESULT_COLUMNS]
+        return ["case", *(c for f in self.fields for c in f.columns), *self.result_columns]
 
     def case(self, i: int) -> dict[str, Any]:
         """The overrides of case ``i``: ``{path: value}``, grid fields first."""
@@ -229,7 +254,21 @@ def sweep_from_dict(
 
 
 def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
+    if any(key in data for key in _SCENARIO_KEYS) and not any(
+        key in data for key in ("scenario", "grid", "random")
+    ):
+        raise ScenarioError(
+            "",
+            "this is a scenario file (use `illusion run`); a sweep file names its base "
+            '`scenario = "FILE.toml"` and varies fields in [grid] and [random]',
+        )
     for key in data:
+        if key in _SCENARIO_KEYS:
+            raise ScenarioError(
+                str(key),
+                f"[{key}] is a table of a scenario file, not of a sweep file; vary the base "
+                f'scenario\'s fields in [grid] or [random] (e.g. "{key}.FIELD" = [...])',
+            )
         if key not in _TOP_KEYS:
             raise ScenarioError(str(key), f"unknown key {key!r}{_hint(str(key), _TOP_KEYS)}")
     scenario_file = None
@@ -260,6 +299,16 @@ def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
         raise ScenarioError("random", "expected a table: [random] with n and the fields")
     n, random = _random(random_table, base, valid)
     _check_overlaps(grid + random)
+    _check_size(grid, n if random else 1)
+    if "goal_radius" in base.get("run", {}):  # the sweep's goal_radius sets run.goal_radius
+        if "goal_radius" in data and any(f.path == "run.goal_radius" for f in grid + random):
+            raise ScenarioError(
+                "goal_radius", "run.goal_radius is varied too; set one or the other"
+            )
+        if "goal_radius" in data:
+            base["run"]["goal_radius"] = float(goal_radius)
+        else:
+            goal_radius = base["run"]["goal_radius"]
 
     seed = data.get("seed")
     if seed is None and random:
@@ -361,6 +410,22 @@ def _random(table: dict, base: dict, valid: list[str]) -> tuple[int, tuple[Field
     if n < 1:
         raise ScenarioError("random.n", f"must be at least 1, got {n}")
     return n, tuple(fields)
+
+
+def _check_size(grid: tuple[Field, ...], draws: int) -> None:
+    """Refuse a sweep of more than :data:`MAX_CASES` cases, naming the table that makes it."""
+    bound = f"at most {MAX_CASES:,} cases in one sweep (about {MAX_CASES * ROW_BYTES / 1e9:g} GB"
+    bound += " of results.csv and hours of 2 cores); split the study into several sweeps"
+    points = math.prod(len(f.values) for f in grid)
+    if draws > MAX_CASES:
+        raise ScenarioError("random.n", f"{draws:,} draws: {bound}")
+    if points > MAX_CASES:
+        sizes = " x ".join(str(len(f.values)) for f in grid)
+        raise ScenarioError("grid", f"{sizes} = {points:,} grid points: {bound}")
+    if points * draws > MAX_CASES:
+        raise ScenarioError(
+            "random.n", f"{points:,} grid points x {draws:,} draws = {points * draws:,}: {bound}"
+        )
 
 
 def _check_overlaps(fields: tuple[Field, ...]) -> None:

@@ -5,10 +5,18 @@ by ``case`` to compare two files). Each batch is written with one ``write``, flu
 fsync'd, so a kill loses at most the batches still running and can leave at most one torn
 last line (no newline). On opening an existing folder:
 
+* the lock ``DIR/.lock`` is taken first (before anything in the folder is read or written);
 * ``sweep.json``'s digest must equal the sweep's (the definition has not changed);
 * the header must be the sweep's columns;
-* a torn last line is cut off; every complete line must be a row of a distinct case in range;
+* a torn last line is cut off; every complete line must be a row of a distinct case in range,
+  whose varied cells are exactly the case's values recomputed from the sweep definition and
+  whose result cells are well formed;
 * the finished case ids are returned, to be skipped.
+
+A row that fails these checks (hand-edited, or damaged) is not re-run silently: opening the
+folder raises :class:`DamagedOutputError` naming the file and the line, and the message says
+how to recover (delete that line, and the next run re-runs its case). A ``ScenarioError`` is
+for bad input; a damaged file in the output folder is this separate kind.
 
 While a sweep runs it holds an exclusive lock on ``DIR/.lock`` (POSIX advisory lock), so a
 second command on the same folder is refused instead of writing the same cases twice.
@@ -29,13 +37,39 @@ except ImportError:  # Windows
     fcntl = None
 
 from illusion import __version__
-from illusion.errors import ScenarioError
+from illusion.errors import IllusionError, ScenarioError
 from illusion.io import write_json
+from illusion.sweeps.cases import FAILED, INVALID, cell
 from illusion.sweeps.spec import Sweep
 
 RESULTS = "results.csv"
 SWEEP_JSON = "sweep.json"
 LOCK = ".lock"
+
+
+class DamagedOutputError(IllusionError):
+    """A file in a sweep's output folder is damaged or was edited (not bad input).
+
+    Parameters
+    ----------
+    file : str
+        The file (``DIR/results.csv``, ``DIR/sweep.json``).
+    message : str
+        What is wrong and how to recover, in one line.
+    line : int, optional
+        The 1-based line of the file, when one line is at fault.
+    """
+
+    def __init__(self, file: str, message: str, line: int | None = None) -> None:
+        self.file = file
+        self.message = message
+        self.lineno = line
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        """``FILE: line N: what is wrong`` (without ``error:``)."""
+        where = [self.file, *([f"line {self.lineno}"] if self.lineno is not None else [])]
+        return ": ".join([*where, " ".join(self.message.split())])
 
 
 def _csv_line(row: list[str]) -> str:
@@ -69,10 +103,18 @@ class ResultsFile:
 
     def open(self) -> ResultsFile:
         """Check the folder, read what is finished, and open the CSV for appending."""
-        self.out.mkdir(parents=True, exist_ok=True)
-        self._check_definition()
-        self._lock()
+        if self.out.exists() and not self.out.is_dir():
+            raise ScenarioError("--out", "is a file, not a folder", str(self.out))
         try:
+            self.out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            message = f"cannot create the folder: {exc.strerror}"
+            raise ScenarioError("--out", message, str(self.out)) from None
+        if not os.access(self.out, os.W_OK | os.X_OK):
+            raise ScenarioError("--out", "the folder is not writable", str(self.out))
+        self._lock()  # first: nothing in the folder is read or written without it
+        try:
+            self._check_definition()
             if self.path.exists():
                 self._read_existing()
             else:
@@ -106,7 +148,11 @@ class ResultsFile:
 
     def _lock(self) -> None:
         """Hold an exclusive lock on ``DIR/.lock`` while open: one writer per folder."""
-        self._lock_handle = open(self.out / LOCK, "a")  # held while open
+        try:
+            self._lock_handle = open(self.out / LOCK, "a")  # held while open
+        except OSError as exc:
+            message = f"cannot write {LOCK}: {exc.strerror}"
+            raise ScenarioError("--out", message, str(self.out)) from None
         if fcntl is None:  # no advisory locks on this platform
             return
         try:
@@ -159,8 +205,8 @@ class ResultsFile:
             old = json.loads(meta.read_text(encoding="utf-8"))
             old_digest, old_def = old["digest"], old["definition"]
         except (OSError, ValueError, KeyError, TypeError):
-            message = "unreadable; delete the folder to start over"
-            raise ScenarioError("", message, str(meta)) from None
+            message = "unreadable or not a sweep.json; delete the folder to start over"
+            raise DamagedOutputError(str(meta), message) from None
         if old_digest == self.sweep.digest:
             return
         new_def = record["definition"]
@@ -185,14 +231,17 @@ class ResultsFile:
                 os.fsync(handle.fileno())
                 return
             if _parse_line(header.decode("utf-8", "replace")) != columns:
-                raise ScenarioError(
-                    "", "the header is not this sweep's columns; use a new --out folder", file
+                raise DamagedOutputError(
+                    file,
+                    "the header is not this sweep's columns (edited, or written by another "
+                    "version); use a new --out folder",
+                    1,
                 )
             good_end = handle.tell()
             for lineno, line in enumerate(handle, start=2):
                 if not line.endswith(b"\n"):
                     break  # the torn last line of a killed run
-                case = self._check_row(line, lineno, len(columns), file)
+                case = self._check_row(line, lineno, file)
                 self.done[case] = 1
                 self.n_done += 1
                 good_end += len(line)
@@ -202,16 +251,55 @@ class ResultsFile:
                 handle.flush()
                 os.fsync(handle.fileno())
 
-    def _check_row(self, line: bytes, lineno: int, width: int, file: str) -> int:
+    def _check_row(self, line: bytes, lineno: int, file: str) -> int:
+        """The case id of one complete line, after checking the whole row (see the module)."""
+        fix = f"delete line {lineno} to run its case again, or use a new --out folder"
         try:
             row = _parse_line(line.decode("utf-8"))
-            case = int(row[0])
-        except (UnicodeDecodeError, ValueError, IndexError, StopIteration):
+            case = int(row[0]) if row[0].isdigit() else -1
+        except (UnicodeDecodeError, ValueError, IndexError, StopIteration, csv.Error):
             row, case = [], -1
+        width = len(self.sweep.columns)
         if len(row) != width or not 0 <= case < len(self.done):
-            raise ScenarioError(
-                f"line {lineno}", "not a row of this sweep; the file was edited or damaged", file
-            )
+            raise DamagedOutputError(file, f"not a row of this sweep; {fix}", lineno)
         if self.done[case]:
-            raise ScenarioError(f"line {lineno}", f"case {case} appears twice", file)
+            raise DamagedOutputError(file, f"case {case} appears twice; {fix}", lineno)
+        varied = row[1 : width - len(self.sweep.result_columns)]
+        expected = [cell(v) for v in self.sweep.cells(self.sweep.case(case))]
+        for name, got, want in zip(self.sweep.columns[1:], varied, expected, strict=False):
+            if got != want:
+                raise DamagedOutputError(
+                    file,
+                    f"case {case}: {name} is {got!r} but the sweep gives {want!r}; {fix}",
+                    lineno,
+                )
+        results = row[len(varied) + 1 :]
+        problem = _result_problem(dict(zip(self.sweep.result_columns, results, strict=True)))
+        if problem:
+            raise DamagedOutputError(file, f"case {case}: {problem}; {fix}", lineno)
         return case
+
+
+def _result_problem(cells: dict[str, str]) -> str | None:
+    """What is wrong with a row's result cells (``None`` if they are well formed)."""
+    failed = cells["stages"] == ""
+    if failed != cells["reason"].startswith((INVALID, FAILED)):
+        return "stages is empty exactly when the reason says the case failed"
+    booleans = [k for k in ("terminated", "all_plausible", "producer_goal_reached") if k in cells]
+    for key in booleans:
+        if cells[key] not in (("",) if failed else ("true", "false")):
+            return f"{key} is {cells[key]!r}"
+    if failed:
+        empty = [k for k in ("producer_goal_error", "belief_error") if cells[k] != ""]
+        return f"{empty[0]} is set for a case that did not run" if empty else None
+    if not cells["stages"].isdigit():
+        return f"stages is {cells['stages']!r}, not a count"
+    for key in ("producer_goal_error", "belief_error"):
+        text = cells[key]
+        try:
+            value = float(text) if text else 0.0
+        except ValueError:
+            return f"{key} is {text!r}, not a number"
+        if not value >= 0.0 or (key == "producer_goal_error" and not text):
+            return f"{key} is {text!r}"
+    return None

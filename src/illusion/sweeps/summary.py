@@ -7,7 +7,9 @@ Counts, over the rows present:
   cases that ran.
 * ``terminated``: ``||e|| < tolerance`` was reached (the receiver believes it is at its goal).
 * ``all_plausible``: every I-state along the run was plausible (Definition Plausibility).
-* ``producer_goal_reached``: ``producer_goal_error < goal_radius``.
+* ``producer_goal_reached``: the run's own ``producer_goal_reached`` column where results.csv
+  has it (each case with its ``run.goal_radius``, which the sweep's ``goal_radius`` sets),
+  else ``producer_goal_error < goal_radius``.
 * ``success``: all three at once: the illusion worked.
 """
 
@@ -47,11 +49,15 @@ class Results:
     failed: np.ndarray
     reasons: Counter
     fields: dict[str, np.ndarray] = field(default_factory=dict)
+    reached: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.case.shape[0])
 
     def goal_reached(self, radius: float) -> np.ndarray:
+        """Per row: the run's ``producer_goal_reached`` if recorded, else error < ``radius``."""
+        if self.reached is not None:
+            return ~self.failed & self.reached
         return ~self.failed & (np.nan_to_num(self.producer_goal_error, nan=np.inf) < radius)
 
     def success(self, radius: float) -> np.ndarray:
@@ -68,27 +74,48 @@ def _pattern(reason: str) -> str:
 
 
 def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
-    """Read ``results.csv`` column-wise (streaming its rows; only numbers are kept)."""
+    """Read ``results.csv`` column-wise (streaming its rows; only numbers are kept).
+
+    Raises
+    ------
+    DamagedOutputError
+        The file is missing, unreadable, or a row is not one of a sweep's (naming the line).
+    """
+    from illusion.sweeps.store import DamagedOutputError
+
     cols: dict[str, list[float]] = {k: [] for k in ("case", "stages", "pge", "be")}
-    flags: dict[str, list[bool]] = {k: [] for k in ("terminated", "all_plausible", "failed")}
+    flags: dict[str, list[bool]] = {
+        k: [] for k in ("terminated", "all_plausible", "failed", "reached")
+    }
     extra: dict[str, list[float]] = {k: [] for k in fields}
     reasons: Counter = Counter()
-    with open(path, newline="", encoding="utf-8") as handle:
-        for row in csv.DictReader(handle):
-            cols["case"].append(int(row["case"]))
-            cols["stages"].append(_float(row["stages"]))
-            cols["pge"].append(_float(row["producer_goal_error"]))
-            cols["be"].append(_float(row["belief_error"]))
-            flags["terminated"].append(row["terminated"] == "true")
-            flags["all_plausible"].append(row["all_plausible"] == "true")
-            flags["failed"].append(row["stages"] == "")
-            if row["reason"]:
-                reasons[_pattern(row["reason"])] += 1
-            for k in fields:
-                try:
-                    extra[k].append(float(row[k]))
-                except ValueError:
-                    extra[k].append(np.nan)
+    file = str(path)
+    lineno = 1
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            reader = csv.DictReader(handle)
+            has_reached = "producer_goal_reached" in (reader.fieldnames or ())
+            for lineno, row in enumerate(reader, start=2):  # noqa: B007 (read in the except)
+                cols["case"].append(int(row["case"]))
+                cols["stages"].append(_float(row["stages"]))
+                cols["pge"].append(_float(row["producer_goal_error"]))
+                cols["be"].append(_float(row["belief_error"]))
+                flags["terminated"].append(row["terminated"] == "true")
+                flags["all_plausible"].append(row["all_plausible"] == "true")
+                flags["failed"].append(row["stages"] == "")
+                flags["reached"].append(row.get("producer_goal_reached") == "true")
+                if row["reason"]:
+                    reasons[_pattern(row["reason"])] += 1
+                for k in fields:
+                    try:
+                        extra[k].append(float(row[k]))
+                    except ValueError:
+                        extra[k].append(np.nan)
+    except OSError as exc:
+        raise DamagedOutputError(file, f"cannot read it: {exc.strerror}") from None
+    except (ValueError, KeyError, TypeError, UnicodeDecodeError, csv.Error):
+        message = "not a row of a sweep's results.csv (edited or damaged); delete the line"
+        raise DamagedOutputError(file, message, lineno) from None
     case = np.array(cols["case"], dtype=np.int64)
     order = np.argsort(case, kind="stable")  # by case: sums do not depend on completion order
     return Results(
@@ -101,6 +128,7 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
         failed=np.array(flags["failed"], dtype=bool)[order],
         reasons=reasons,
         fields={k: np.array(v, dtype=float)[order] for k, v in extra.items()},
+        reached=np.array(flags["reached"], dtype=bool)[order] if has_reached else None,
     )
 
 
@@ -151,7 +179,7 @@ def summarise(results: Results, sweep: Sweep) -> dict[str, Any]:
             "failed": "no run: the case's scenario is invalid or its run raised (see reason)",
             "terminated": "||e|| < tolerance was reached",
             "all_plausible": "every I-state along the run was plausible",
-            "producer_goal_reached": f"producer_goal_error < goal_radius ({radius:g})",
+            "producer_goal_reached": f"producer_goal_error < run.goal_radius ({radius:g})",
             "success": "terminated and all_plausible and producer_goal_reached",
             "distributions": "over the cases that ran",
         },
