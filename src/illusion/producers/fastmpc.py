@@ -40,8 +40,19 @@ from illusion.producers.model import StageConstraint, check_horizon, weight_matr
 #: faster than the Riccati recursion; beyond it the Riccati step's O(N) cost wins.
 DENSE_MAX_VARIABLES = 40
 
-#: Relative tolerance of the KKT check and of the multiplier signs (scaled by the gradient).
+#: Above this condition number of a block's condensed Hessian, ``"auto"`` takes the Riccati
+#: step even for short horizons: with ``|1 - K_r| > 1`` the closed-loop matrix ``Abar`` of the
+#: motion-aware gate has powers growing like ``|1 - K_r|^N`` and the condensed inverse loses
+#: ``log10(cond)`` digits.
+DENSE_COND_MAX = 1e6
+
+#: Relative tolerance of the active-set method's multiplier signs (scaled by the gradient).
 KKT_RTOL = 1e-9
+
+#: Relative tolerance of the certificate (:func:`_certify`): residuals are compared with
+#: ``CERT_RTOL`` times the size of the terms they are computed from (the problem's data at
+#: this solve: no absolute floor, so the weights' common scale does not matter).
+CERT_RTOL = 1e-9
 
 
 @numba.njit(cache=True, inline="always")
@@ -315,8 +326,9 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
     non-empty ``H`` (the inverse ``G`` of the condensed Hessian) and ``f = G (F z_0)`` the
     steps are dense ones instead. ``ws`` holds the workspaces
     (allocated once per policy, so a solve allocates nothing). Returns ``(status,
-    iterations)``: status 0 optimal, 1 iteration limit, 2 a reduced Hessian not positive
-    definite, 3 the optimum fails the stationarity check.
+    iterations)``: status 0 optimal on its working set, 1 iteration limit, 2 a reduced
+    Hessian not positive definite. (Status 0 is not yet a certified answer: see
+    :func:`_certify`.)
     """
     T = v.shape[0]
     # Workspaces are padded to the largest block; every loop below runs to n and m only.
@@ -391,7 +403,9 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
         # Minimiser on this working set: drop the bound with the most negative multiplier.
         if not dense:  # the dense step returned the gradient already
             _gradient(Ab, Bb, Qs, Qt, S, Rb, n, m, v, Z, g, lam, lam_next)
-        scale = 1.0
+        # Multipliers below round-off of the gradient's size count as zero (relative: no
+        # floor, so that the weights' common scale does not change the working set).
+        scale = 0.0
         for i in range(T):
             for j in range(m):
                 scale = max(scale, abs(g[i, j]))
@@ -405,14 +419,154 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
                     if mu < worst:
                         worst, wi, wj = mu, i, j
         if wi < 0:
-            # KKT check: stationarity on the free components (bounds hold by construction).
-            for i in range(T):
-                for j in range(m):
-                    if W[i, j] == 0 and abs(g[i, j]) > 1e3 * KKT_RTOL * scale:
-                        return 3, it + 1
+            # Optimal on this working set; the KKT conditions of the whole problem are
+            # certified afterwards, in the original variables (:func:`_certify`).
             return 0, it + 1
         W[wi, wj] = 0
     return 1, max_iter
+
+
+@numba.njit(cache=True)
+def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va):
+    """Certify a plan ``U`` of C-OPT(k, N) by its KKT conditions in the original variables.
+
+    Independent of how ``U`` was found (either step, any back-end): the states are simulated
+    with ``A, B`` (``z_{i+1} = A z_i + B u_i``), the stage values ``v_i = F z_i + G u_i``
+    recomputed, and the multipliers ``mu_i`` of ``lower <= v_i <= upper`` follow from
+    stationarity of the Lagrangian, one backward (costate) pass (``G`` is invertible)::
+
+        lambda_{N+1} = Q z_{N+1},
+        mu_i = -G^{-T} (R u_i + B' lambda_{i+1}),
+        lambda_i = Q z_i + F' mu_i + A' lambda_{i+1}.
+
+    Then primal feasibility (``v`` in the box), dual feasibility and complementarity
+    (``mu_ij > 0`` only where ``v_ij`` sits on its upper bound, ``< 0`` only on its lower
+    one) are checked. Every tolerance is :data:`CERT_RTOL` times the size of the terms the
+    quantity is computed from (the same recursions in absolute values), so it is relative to
+    the problem's data.
+
+    Shapes: ``A (n, n)``, ``B (n, m)``, ``Q (n, n)``, ``R (m, m)``, ``F (m, n)``,
+    ``G, Gi (m, m)``, ``lo, hi (m,)``, ``z (n,)``, ``U (T, m)``; workspaces ``Z, Za
+    (T + 1, n)``, ``V, Va (T, m)``.
+
+    Returns
+    -------
+    ratio : float
+        The largest residual over its tolerance (``<= 1``: certified; NaN counts as fail).
+    """
+    T, m = U.shape
+    n = z.shape[0]
+    for r in range(n):
+        Z[0, r] = z[r]
+        Za[0, r] = abs(z[r])
+    for i in range(T):
+        for j in range(m):
+            t = 0.0
+            ta = 0.0
+            for c in range(n):
+                t += F[j, c] * Z[i, c]
+                ta += abs(F[j, c]) * Za[i, c]
+            for c in range(m):
+                t += G[j, c] * U[i, c]
+                ta += abs(G[j, c]) * abs(U[i, c])
+            V[i, j] = t
+            Va[i, j] = ta
+        for r in range(n):
+            t = 0.0
+            ta = 0.0
+            for c in range(n):
+                t += A[r, c] * Z[i, c]
+                ta += abs(A[r, c]) * Za[i, c]
+            for c in range(m):
+                t += B[r, c] * U[i, c]
+                ta += abs(B[r, c]) * abs(U[i, c])
+            Z[i + 1, r] = t
+            Za[i + 1, r] = ta
+    ratio = 0.0
+    # Primal feasibility, per component (thin gates: relative to that component's terms).
+    for i in range(T):
+        for j in range(m):
+            if np.isfinite(lo[j]):
+                tol = CERT_RTOL * (Va[i, j] + abs(lo[j]))
+                if lo[j] - V[i, j] > 0.0:
+                    ratio = max(ratio, (lo[j] - V[i, j]) / tol)
+            if np.isfinite(hi[j]):
+                tol = CERT_RTOL * (Va[i, j] + abs(hi[j]))
+                if V[i, j] - hi[j] > 0.0:
+                    ratio = max(ratio, (V[i, j] - hi[j]) / tol)
+    # Multipliers by the backward pass; their size scale, then signs and complementarity.
+    lam = np.empty(n)
+    la = np.empty(n)
+    lam2 = np.empty(n)
+    la2 = np.empty(n)
+    mu = np.empty((T, m))
+    mua = np.empty((T, m))
+    r_ = np.empty(m)
+    ra = np.empty(m)
+    for r in range(n):
+        t = 0.0
+        ta = 0.0
+        for c in range(n):
+            t += Q[r, c] * Z[T, c]
+            ta += abs(Q[r, c]) * Za[T, c]
+        lam[r] = t
+        la[r] = ta
+    scale = 0.0
+    for i in range(T - 1, -1, -1):
+        for j in range(m):
+            t = 0.0
+            ta = 0.0
+            for c in range(m):
+                t += R[j, c] * U[i, c]
+                ta += abs(R[j, c]) * abs(U[i, c])
+            for c in range(n):
+                t += B[c, j] * lam[c]
+                ta += abs(B[c, j]) * la[c]
+            r_[j] = t
+            ra[j] = ta
+        for j in range(m):
+            t = 0.0
+            ta = 0.0
+            for c in range(m):
+                t -= Gi[c, j] * r_[c]
+                ta += abs(Gi[c, j]) * ra[c]
+            mu[i, j] = t
+            mua[i, j] = ta
+            scale = max(scale, ta)
+        for r in range(n):
+            t = 0.0
+            ta = 0.0
+            for c in range(n):
+                t += Q[r, c] * Z[i, c] + A[c, r] * lam[c]
+                ta += abs(Q[r, c]) * Za[i, c] + abs(A[c, r]) * la[c]
+            for c in range(m):
+                t += F[c, r] * mu[i, c]
+                ta += abs(F[c, r]) * mua[i, c]
+            lam2[r] = t
+            la2[r] = ta
+        for r in range(n):
+            lam[r] = lam2[r]
+            la[r] = la2[r]
+    tol_mu = CERT_RTOL * scale
+    for i in range(T):
+        for j in range(m):
+            if mu[i, j] > tol_mu:  # pushes v_ij down: only allowed on the upper bound
+                gap = hi[j] - V[i, j]
+                tol = CERT_RTOL * (Va[i, j] + (abs(hi[j]) if np.isfinite(hi[j]) else 0.0))
+                if not gap <= tol:
+                    ratio = max(ratio, min(mu[i, j] / tol_mu, gap / tol))
+            elif mu[i, j] < -tol_mu:  # pushes v_ij up: only on the lower bound
+                gap = V[i, j] - lo[j]
+                tol = CERT_RTOL * (Va[i, j] + (abs(lo[j]) if np.isfinite(lo[j]) else 0.0))
+                if not gap <= tol:
+                    ratio = max(ratio, min(-mu[i, j] / tol_mu, gap / tol))
+            elif not abs(mu[i, j]) <= tol_mu:  # NaN
+                ratio = np.inf
+    for i in range(T + 1):
+        for r in range(n):
+            if not np.isfinite(Z[i, r]):
+                ratio = np.inf
+    return ratio
 
 
 @numba.njit(cache=True, inline="always")
@@ -689,6 +843,10 @@ class RiccatiMPC:
             raise ScenarioError("producer.A", f"expected shape {(n, n)}, got {A.shape}")
         Q = weight_matrix(Q, n, "producer.Q")
         R = weight_matrix(R, m, "producer.R")
+        # The argmin does not depend on the weights' common scale: divide it out by a power
+        # of two (exact), so that every tolerance below sees weights of size ~1.
+        weight_scale = _power_of_two(max(np.linalg.norm(Q, 2), np.linalg.norm(R, 2)))
+        Q, R = Q / weight_scale, R / weight_scale
         self.horizon = check_horizon(horizon)
         self.n_state, self.n_action = n, m
         steps = self.horizon + 1
@@ -711,6 +869,12 @@ class RiccatiMPC:
                 raise ScenarioError("producer.constraint", "lower must be <= upper")
         self.constraint = constraint
         Gi = np.linalg.inv(G)
+        # The original problem, for the certificate and for the fallbacks.
+        self._problem = (A, B, Q, R, F, G, Gi, lo, hi)
+        self._cert_work = (np.empty((steps + 1, n)), np.empty((steps + 1, n)))
+        self._cert_work += (np.empty((steps, m)), np.empty((steps, m)))
+        self._fallbacks: list | None = None  # made on the first certificate failure
+        self.answered_by = ""
         Ab = A - B @ Gi @ F
         Bb = B @ Gi
         Rb = Gi.T @ R @ Gi
@@ -755,11 +919,20 @@ class RiccatiMPC:
             self._index[b, :2] = len(xs), len(us)
             self._index[b, 2 : 2 + len(xs)] = xs
             self._index[b, 2 + nx : 2 + nx + len(us)] = us
-        # Short horizons: condensed per-block problems (dense Cholesky); long: Riccati.
-        if method == "auto":
-            method = "condensed" if steps * nx <= DENSE_MAX_VARIABLES else "riccati"
-        if method not in ("condensed", "riccati"):
+        if method not in ("auto", "condensed", "riccati"):
             raise ScenarioError("producer.solver", f"unknown method {method!r}")
+        # Short, well-conditioned horizons: condensed per-block problems (dense Cholesky);
+        # long or ill-conditioned ones: the Riccati recursion.
+        condensed = []
+        if method == "condensed" or (method == "auto" and steps * nx <= DENSE_MAX_VARIABLES):
+            condensed = [
+                _condensed_block(self._mats[b], self._Qs[b], len(xs), len(us))
+                for b, (xs, us) in enumerate(comps)
+            ]
+        if method == "auto":
+            conds = [np.linalg.cond(H) for H, *_ in condensed]
+            well = bool(condensed) and max(conds) <= DENSE_COND_MAX
+            method = "condensed" if well else "riccati"
         self.method = method
         size = steps * nx if self.method == "condensed" else 0
         self._Hd = np.zeros((nb, size, size))
@@ -767,8 +940,8 @@ class RiccatiMPC:
         self._Mu = np.zeros((nb, size, size))
         self._Nu = np.zeros((nb, size, nx))
         if size:
-            for b, (xs, us) in enumerate(comps):
-                H, Fz, Mu, Nu = _condensed_block(self._mats[b], self._Qs[b], len(xs), len(us))
+            for b, (xs, _us) in enumerate(comps):
+                H, Fz, Mu, Nu = condensed[b]
                 k, n_b = H.shape[0], len(xs)
                 G = np.linalg.inv(H)
                 self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = G, G @ Fz
@@ -782,26 +955,76 @@ class RiccatiMPC:
     def solve(self, z: np.ndarray) -> np.ndarray:
         """Solve C-OPT(k, N) from ``z_k``; ``z : (n,) array`` -> ``U : (N + 1, m) array``.
 
+        Every answer is certified (:func:`_certify`: stationarity, primal and dual
+        feasibility, complementarity, in the original variables). An answer that fails is
+        not returned: the Riccati step (after a condensed one), then DAQP on the condensed
+        QP in the actions, are tried in turn, each certified the same way.
+        :attr:`answered_by` names the one that answered.
+
         Raises
         ------
         NumericalError
-            The active-set method did not converge or its answer fails the KKT check.
+            No method gave a certified answer.
         """
         if not (isinstance(z, np.ndarray) and z.dtype == np.float64):
             z = np.asarray(z, dtype=float)
         if z.shape != self._z_shape:
             raise ValueError(f"z must be a ({self.n_state},) array, got shape {z.shape}")
+        if not np.all(np.isfinite(z)):
+            raise NumericalError(f"the riccati C-OPT solver got a non-finite state {z}")
         U = np.empty(self._U_shape)
         status, self.iterations = _solve_blocks(*self._head, z, U, *self._tail)
-        if status != 0:
-            why = {
-                1: "no convergence",
-                2: "a reduced Hessian is not positive definite",
-                3: "the KKT check failed",
-            }[status]
-            raise NumericalError(f"the riccati C-OPT solver failed ({why})")
-        self.last_solution = U
-        return U
+        if status == 0:
+            ratio = _certify(*self._problem, z, U, *self._cert_work)
+            if ratio <= 1.0:
+                self.answered_by = self.method
+                self.last_solution = U
+                return U
+            why = f"{self.method} step: KKT residual {ratio:.3g} x tolerance"
+        else:
+            why = (
+                f"{self.method} step: "
+                + {
+                    1: "no convergence",
+                    2: "a reduced Hessian is not positive definite",
+                }[status]
+            )
+        self.reset()  # the failed working set must not warm-start the next solve
+        return self._fall_back(z, [why])
+
+    def _fall_back(self, z: np.ndarray, failures: list[str]) -> np.ndarray:
+        """The first certified answer of the fallbacks, or a NumericalError naming all."""
+        if self._fallbacks is None:
+            self._fallbacks = self._make_fallbacks()
+        for name, policy in self._fallbacks:
+            try:
+                U = np.asarray(policy.solve(z), dtype=float).reshape(self._U_shape)
+            except NumericalError as exc:  # InfeasibleError too: G invertible, never real
+                failures.append(f"{name}: {exc}")
+                continue
+            ratio = _certify(*self._problem, z, U, *self._cert_work)
+            if ratio <= 1.0:
+                self.answered_by = name
+                self.last_solution = U
+                return U
+            failures.append(f"{name}: KKT residual {ratio:.3g} x tolerance")
+        raise NumericalError(
+            "the riccati C-OPT solver found no certified answer (" + "; ".join(failures) + ")"
+        )
+
+    def _make_fallbacks(self) -> list[tuple[str, object]]:
+        """The Riccati step (if this one is condensed), then DAQP in the actions."""
+        from illusion.producers.mpc import MPCPolicy
+
+        A, B, Q, R, F, G, _, lo, hi = self._problem
+        constraint = None if self.constraint is None else StageConstraint(F, G, lo, hi)
+        fallbacks: list[tuple[str, object]] = []
+        if self.method == "condensed":
+            fallbacks.append(
+                ("riccati", _Step(A, B, Q, R, self.horizon, constraint, method="riccati"))
+            )
+        fallbacks.append(("daqp", MPCPolicy(A, B, Q, R, self.horizon, constraint, "daqp")))
+        return fallbacks
 
     def __call__(self, z: np.ndarray) -> np.ndarray:
         """The action ``u_k`` of Algorithm 1, ``(m,)`` array."""
@@ -811,3 +1034,22 @@ class RiccatiMPC:
         """Forget the warm start (the next solve starts from an empty working set)."""
         self._v[:] = np.clip(0.0, self._bounds[:, :1, :], self._bounds[:, 1:, :])
         self._W[:] = 0
+
+
+class _Step(RiccatiMPC):
+    """One step method alone: its answers are not certified here (the caller certifies)."""
+
+    def solve(self, z: np.ndarray) -> np.ndarray:
+        U = np.empty(self._U_shape)
+        status, self.iterations = _solve_blocks(*self._head, z, U, *self._tail)
+        if status != 0:
+            self.reset()
+            raise NumericalError(f"{self.method} step failed (status {status})")
+        return U
+
+
+def _power_of_two(x: float) -> float:
+    """The power of two nearest ``x > 0`` (dividing by it is exact)."""
+    if not (np.isfinite(x) and x > 0.0):
+        raise ScenarioError("producer.Q", f"weights must be finite and positive, got size {x}")
+    return float(np.ldexp(1.0, int(np.frexp(x)[1]) - 1))

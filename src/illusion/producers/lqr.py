@@ -32,6 +32,7 @@ def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np
     B : (n, m) array
     Q : (n, n) array, symmetric positive definite
     R : (m, m) array, symmetric positive definite
+        Both pass :func:`~illusion.producers.model.weight_matrix` (its symmetry rule).
 
     Returns
     -------
@@ -43,6 +44,10 @@ def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np
         When the solver fails or its answer does not satisfy the equation to
         :data:`DARE_RTOL` (relative to ``||Q|| + ||P||``).
     """
+    # The project's one symmetry rule (round-off asymmetry is removed, more is an error):
+    # scipy's DARE demands exact symmetry.
+    Q = weight_matrix(Q, A.shape[0], "producer.Q")
+    R = weight_matrix(R, B.shape[1], "producer.R")
     try:
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:

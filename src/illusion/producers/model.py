@@ -101,8 +101,19 @@ def check_horizon(horizon) -> int:
     return int(horizon)
 
 
+#: Symmetry rule of every weight (one rule throughout: the scenario check, the DARE, MPC): a
+#: matrix is symmetric when ``||W - W'||_F <= SYMMETRY_RTOL ||W||_F`` (round-off of a few
+#: hundred operations); it is then replaced by ``(W + W') / 2`` once, here, and every consumer
+#: uses that exactly symmetric matrix. Anything more asymmetric is rejected.
+SYMMETRY_RTOL = 1e3 * np.finfo(float).eps
+
+
 def weight_matrix(value, n: int, path: str) -> np.ndarray:
     """A symmetric positive definite ``(n, n)`` weight from a diagonal or a full matrix.
+
+    The one symmetry rule of the project (:data:`SYMMETRY_RTOL`): asymmetry within round-off
+    of ``||W||`` is removed by returning ``(W + W') / 2`` (exactly symmetric); more is an
+    error. Every solver (the DARE, both C-OPT solvers) takes its weights through here.
 
     Parameters
     ----------
@@ -111,6 +122,11 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
         ``n = 4``, ``R`` has ``n = 2``).
     path : str
         The scenario field it came from, named in the error (``"producer.Q"``).
+
+    Returns
+    -------
+    W : (n, n) array
+        Exactly symmetric, positive definite.
 
     Raises
     ------
@@ -126,8 +142,12 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
         )
     if not np.all(np.isfinite(W)):
         raise ScenarioError(path, "entries must be finite numbers")
-    if not np.allclose(W, W.T, rtol=1e-12, atol=1e-12 * max(1.0, float(np.max(np.abs(W))))):
-        raise ScenarioError(path, "must be symmetric")
+    asymmetry = float(np.linalg.norm(W - W.T))
+    if asymmetry > SYMMETRY_RTOL * float(np.linalg.norm(W)):
+        raise ScenarioError(
+            path, f"must be symmetric (||W - W'|| = {asymmetry:.3g} relative to ||W||)"
+        )
+    W = 0.5 * (W + W.T)
     eig_min = float(np.min(np.linalg.eigvalsh(W)))
     if eig_min <= 0:
         raise ScenarioError(path, f"must be positive definite (smallest eigenvalue {eig_min:.3g})")
