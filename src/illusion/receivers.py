@@ -18,11 +18,25 @@ import numpy as np
 
 from illusion.errors import ScenarioError
 from illusion.producers.model import StageConstraint
-from illusion.sensing import CalibratedSensor
+from illusion.sensing import EPS, ROUNDOFF_STEPS, CalibratedSensor, Fix
 
-#: Absolute slack of the gate test ``iota in box``: the trilateration round trip reproduces
-#: an I-state to ~1e-12, so an action on the gate's boundary must not read as outside it.
-GATE_ATOL = 1e-8
+#: Relative slack of the gate test ``iota in box``, as a fraction of the box's largest width:
+#: an action the producer's solver put on the gate's boundary (to its own relative accuracy)
+#: must not read as outside it. At the paper's Theta = [-1, 1]^2 it is 1e-8.
+GATE_RTOL = 5e-9
+
+
+def gate_slack(low: np.ndarray, high: np.ndarray, error_bound: float) -> float:
+    """How far outside the box ``[low, high]`` a fix may lie and still be inside it.
+
+    ``GATE_RTOL * max(high - low)`` for the producer's solver, plus the fix's round-off bound
+    (:attr:`illusion.sensing.Fix.error_bound`), plus the rounding of the box's corners
+    themselves (``ROUNDOFF_STEPS * eps * max |corner|``). Relative to the data throughout: a
+    translation or a change of unit of the whole scene changes no decision.
+    """
+    corners = float(np.max(np.abs(np.concatenate([low, high]))))
+    width = float(np.max(high - low))
+    return GATE_RTOL * width + error_bound + ROUNDOFF_STEPS * EPS * corners
 
 
 @dataclass(frozen=True)
@@ -84,13 +98,24 @@ class Receiver:
         -------
         iota : (2,) array, or None for the empty (implausible) I-state.
         """
-        x = self.sensor.preimage(y)
+        return self.itf_fix(istate_prev, action_prev, self.sensor.trilaterate(y))
+
+    def itf_fix(
+        self, istate_prev: np.ndarray | None, action_prev: np.ndarray | None, fix: Fix
+    ) -> np.ndarray | None:
+        """:meth:`itf` from a trilateration already made (its point and round-off bound).
+
+        The gate test allows :func:`gate_slack`: a point outside the box by more than that is
+        outside it for real, not by round-off.
+        """
+        x = fix.point
         if x is None or istate_prev is None:
             return x
         box = self.gate(istate_prev, action_prev)
         if box is not None:
             low, high = box
-            if np.any(x < low - GATE_ATOL) or np.any(x > high + GATE_ATOL):
+            slack = gate_slack(low, high, fix.error_bound)
+            if np.any(x < low - slack) or np.any(x > high + slack):
                 return None
         return x
 
@@ -105,16 +130,24 @@ class Receiver:
         y: np.ndarray,
     ) -> str:
         """Which condition of Prop. (circles) or of the gate made :meth:`itf` return empty."""
-        d = self.sensor.radii(y)
-        if d is None:
-            return "some measured intensity exceeds its calibration (r > s_c): no preimage"
-        x = self.sensor.preimage(y)
-        if x is None:
-            return "the circles of the trilateration do not meet at one point: no preimage"
+        fix = self.sensor.trilaterate(y)
+        if fix.point is None:
+            return fix.why
         low, high = self.gate(istate_prev, action_prev)
+        x = fix.point
+        excess = float(np.max(np.concatenate([low - x, x - high])))
+        width = float(np.max(high - low))
+        unit = min(v for v in (width, excess, float("inf")) if v > 0)
+        decimals = 6 if not np.isfinite(unit) else int(np.clip(2 - np.floor(np.log10(unit)), 6, 20))
+
+        def num(v: float) -> str:
+            text = f"{v:.{decimals}f}".rstrip("0").rstrip(".")
+            return "0" if text in ("-0", "") else text
+
+        point = ", ".join(repr(round(float(v), decimals) + 0.0) for v in x)
         return (
-            f"the preimage {np.round(x, 6).tolist()} lies outside the gate "
-            f"[{low[0]:.6g}, {high[0]:.6g}] x [{low[1]:.6g}, {high[1]:.6g}]"
+            f"the preimage [{point}] lies outside the gate "
+            f"[{num(low[0])}, {num(high[0])}] x [{num(low[1])}, {num(high[1])}]"
         )
 
 

@@ -20,6 +20,8 @@ SUMMARY_KEYS = (
     "stages",
     "terminated",
     "reason",
+    "outcome",
+    "producer_goal_reached",
     "final_position",
     "final_istate",
     "producer_goal_error",
@@ -29,6 +31,29 @@ SUMMARY_KEYS = (
     "gain",
     "max_abs_action",
 )
+
+
+#: How a run ends (INTERFACE.md): the paper's test met, the receiver's I-state empty, the
+#: producer's problem infeasible, a detector's alarm (with ``stop_on_alarm``), the stage budget
+#: spent, or a numerical failure (non-finite values, precision lost, a solver error).
+OUTCOMES = ("terminated", "implausible", "infeasible", "detected", "budget", "numerical")
+
+#: ``run.goal_radius`` when the scenario does not say (INTERFACE.md's default).
+DEFAULT_GOAL_RADIUS = 0.01
+
+
+def _outcome_from_reason(terminated: bool, reason: str | None) -> str:
+    """The outcome of a run recorded before ``outcome`` existed, read off its reason."""
+    if terminated:
+        return "terminated"
+    text = reason or ""
+    if "(implausible)" in text:
+        return "implausible"
+    if "infeasible" in text:
+        return "infeasible"
+    if text.startswith("max_stages"):
+        return "budget"
+    return "numerical"
 
 
 def _point(row: np.ndarray) -> list[float] | None:
@@ -56,6 +81,9 @@ class Run:
         ``||e|| < tolerance`` was reached.
     reason : str or None
         Why the run ended otherwise.
+    outcome : str
+        One of :data:`OUTCOMES`; ``terminated`` iff ``outcome == "terminated"``. Left out, it
+        is read off ``terminated`` and ``reason`` (runs recorded before it existed).
     receiver_goal, producer_goal : (2,) arrays
         ``x_G^r`` and ``x_G^p``.
     gain : (2, 4) array or None
@@ -74,6 +102,27 @@ class Run:
     producer_goal: np.ndarray
     gain: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    outcome: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.outcome is None:
+            object.__setattr__(
+                self, "outcome", _outcome_from_reason(bool(self.terminated), self.reason)
+            )
+        elif self.outcome not in OUTCOMES:
+            raise ValueError(f"outcome must be one of {', '.join(OUTCOMES)}, got {self.outcome!r}")
+
+    @property
+    def goal_radius(self) -> float:
+        """``run.goal_radius`` of the scenario (``producer_goal_reached``'s radius)."""
+        section = self.scenario.get("run") if isinstance(self.scenario, dict) else None
+        value = section.get("goal_radius") if isinstance(section, dict) else None
+        return DEFAULT_GOAL_RADIUS if value is None else float(value)
+
+    @property
+    def producer_goal_reached(self) -> bool:
+        """``||omega^r - x_G^p|| < goal_radius`` at the end: the producer's success."""
+        return bool(self.producer_goal_error < self.goal_radius)
 
     @property
     def stages(self) -> int:
@@ -135,6 +184,8 @@ class Run:
             "stages": self.stages,
             "terminated": self.terminated,
             "reason": self.reason,
+            "outcome": self.outcome,
+            "producer_goal_reached": self.producer_goal_reached,
             "final_position": _point(self.final_position),
             "final_istate": None if self.final_istate is None else _point(self.final_istate),
             "producer_goal_error": self.producer_goal_error,
@@ -278,27 +329,69 @@ class Run:
         )
 
     def __repr__(self) -> str:
-        goal = f"{self.producer_goal_error:.3g}"
-        belief = "empty" if self.belief_error is None else f"{self.belief_error:.3g}"
-        end = "terminated" if self.terminated else f"ended: {self.reason}"
-        return (
-            f"<Run {self.name!r}: {self.stages} stages, {end}; producer goal error {goal}, "
-            f"belief error {belief}, illusion={self.illusion}, all_plausible={self.all_plausible}>"
+        return f"<Run {self.name!r}: {self.headline()}>"
+
+    def headline(self) -> str:
+        """The run in one line: stages, outcome, whether the producer's goal was reached.
+
+        E.g. ``31 stages, terminated (the receiver believes it reached its goal); producer
+        goal reached (0.00326 from it, radius 0.01); belief error 0.00459; illusion``.
+        """
+        stages = f"{self.stages} stage" + ("" if self.stages == 1 else "s")
+        if self.outcome == "terminated":
+            end = "terminated (the receiver believes it reached its goal)"
+        else:
+            end = f"{self.outcome}: {self.reason}" if self.reason else str(self.outcome)
+        error = _num(self.producer_goal_error)
+        radius = _num(self.goal_radius)
+        goal = (
+            f"producer goal reached ({error} from it, radius {radius})"
+            if self.producer_goal_reached
+            else f"producer goal NOT reached ({error} from it, radius {radius})"
         )
+        belief = "empty" if self.belief_error is None else _num(self.belief_error)
+        illusion = "illusion" if self.illusion else "no illusion"
+        plausible = "" if self.all_plausible else ", not all plausible"
+        return f"{stages}, {end}; {goal}; belief error {belief}; {illusion}{plausible}"
+
+
+def _num(value: float) -> str:
+    """A length for a summary line, to 6 significant digits (never rounded to 0)."""
+    return f"{value:.6g}"
 
 
 def _istate(row: np.ndarray) -> np.ndarray | None:
     return row if np.all(np.isfinite(row)) else None
 
 
-def _array(doc: dict[str, Any], key: str, file: str | None, *, cols: int | None, rows: int | None):
-    path = f"trajectory.{key}"
+def _array(
+    doc: dict[str, Any],
+    key: str,
+    file: str | None,
+    *,
+    cols: int | None,
+    rows: int | None,
+    prefix: str = "trajectory.",
+):
+    """``doc[key]`` as a finite ``(rows, cols)`` float array, or a ScenarioError naming it."""
+    path = f"{prefix}{key}"
     if key not in doc:
         raise ScenarioError(path, "missing required key", file)
-    try:
-        a = np.array(doc[key], dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError(path, "expected a list of rows of numbers", file) from None
+    value = doc[key]
+    if not isinstance(value, list) or not all(isinstance(row, list) for row in value):
+        raise ScenarioError(path, "expected a list of rows of numbers", file)
+    for i, row in enumerate(value):
+        for j, v in enumerate(row):
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ScenarioError(
+                    f"{path}.{i}.{j}", f"expected a number, got {_json_kind(v)}", file
+                )
+            if not np.isfinite(v):
+                raise ScenarioError(f"{path}.{i}.{j}", f"must be a finite number, got {v}", file)
+    lengths = {len(row) for row in value}
+    if len(lengths) > 1:
+        raise ScenarioError(path, "rows of different lengths", file)
+    a = np.array(value, dtype=float)
     if a.size == 0 and rows == 0:
         return a.reshape(0, cols if cols is not None else 0)
     if a.ndim != 2 or (cols is not None and a.shape[1] != cols):
@@ -307,6 +400,36 @@ def _array(doc: dict[str, Any], key: str, file: str | None, *, cols: int | None,
     if rows is not None and a.shape[0] != rows:
         raise ScenarioError(path, f"expected {rows} rows, got {a.shape[0]}", file)
     return a
+
+
+def _json_kind(value: Any) -> str:
+    """The JSON name of a value's type, for messages."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, str):
+        return "a string"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, dict):
+        return "a table"
+    return type(value).__name__
+
+
+def _scenario_of(scenario: dict[str, Any], file: str | None):
+    """The run's scenario validated as :func:`illusion.scenario.scenario_from_dict` does."""
+    import warnings
+
+    from illusion.scenario import scenario_from_dict
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return scenario_from_dict(scenario)
+    except ScenarioError as exc:
+        path = ".".join(p for p in ("scenario", exc.path) if p)
+        raise ScenarioError(path, exc.message, file) from None
 
 
 def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
@@ -330,7 +453,7 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
     raw_istates = trajectory.get("istate")
     if not isinstance(raw_istates, list):
         raise ScenarioError("trajectory.istate", "missing or not a list", file)
-    nan_row = [float("nan")] * 2
+    nan_row = [0.0, 0.0]
     istates = _array(
         {"istate": [nan_row if r is None else r for r in raw_istates]},
         "istate",
@@ -338,39 +461,65 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
         cols=2,
         rows=n,
     )
+    istates[[r is None for r in raw_istates]] = np.nan
     actions = _array(trajectory, "action", file, cols=2, rows=n - 1)
     intensities = _array(trajectory, "intensity", file, cols=None, rows=n)
-    try:
-        towers = scenario["towers"]["positions"]
-        receiver_goal = np.array(scenario["receiver"]["goal"], dtype=float)
-        producer_goal = np.array(scenario.get("producer", {}).get("goal", [0.0, 0.0]), dtype=float)
-    except (KeyError, TypeError, ValueError):
+    terminated = doc["terminated"]
+    if not isinstance(terminated, bool):
         raise ScenarioError(
-            "scenario", "expected towers.positions and receiver.goal", file
-        ) from None
-    if intensities.shape[1] != len(towers):
+            "terminated", f"expected true or false, got {_json_kind(terminated)}", file
+        )
+    reason = doc.get("reason")
+    if reason is not None and not isinstance(reason, str):
+        raise ScenarioError("reason", f"expected a string or null, got {_json_kind(reason)}", file)
+    name = doc.get("name", scenario.get("name", "run"))
+    if not isinstance(name, str):
+        raise ScenarioError("name", f"expected a string, got {_json_kind(name)}", file)
+    stages = doc.get("stages", n - 1)
+    if isinstance(stages, bool) or not isinstance(stages, int):
+        raise ScenarioError("stages", f"expected an integer, got {_json_kind(stages)}", file)
+    if stages != n - 1:
+        raise ScenarioError(
+            "stages",
+            f"says {stages} but the trajectory has {n - 1} actions ({n} rows of positions)",
+            file,
+        )
+    outcome = doc.get("outcome")
+    if outcome is not None:
+        if outcome not in OUTCOMES:
+            raise ScenarioError(
+                "outcome", f"expected one of {', '.join(OUTCOMES)}, got {outcome!r}", file
+            )
+        if (outcome == "terminated") != terminated:
+            raise ScenarioError(
+                "outcome",
+                f"{outcome!r} disagrees with terminated = {str(terminated).lower()}",
+                file,
+            )
+    validated = _scenario_of(scenario, file)
+    n_towers = len(validated.towers.positions)
+    if intensities.shape[1] != n_towers:
         raise ScenarioError(
             "trajectory.intensity",
-            f"expected {len(towers)} columns (one per tower), got {intensities.shape[1]}",
+            f"expected {n_towers} columns (one per tower), got {intensities.shape[1]}",
             file,
         )
     gain = doc.get("gain")
-    try:
-        gain = None if gain is None else np.array(gain, dtype=float)
-    except (TypeError, ValueError):
-        raise ScenarioError("gain", "expected a matrix of numbers or null", file) from None
+    if gain is not None:
+        gain = _array({"gain": gain}, "gain", file, cols=4, rows=2, prefix="")
     extra = {k: v for k, v in doc.items() if k not in SUMMARY_KEYS and k != "trajectory"}
     return cls(
-        name=str(doc.get("name", scenario.get("name", "run"))),
+        name=name,
         scenario=scenario,
         positions=positions,
         istates=istates,
         actions=actions,
         intensities=intensities,
-        terminated=bool(doc["terminated"]),
-        reason=doc.get("reason"),
-        receiver_goal=receiver_goal,
-        producer_goal=producer_goal,
+        terminated=terminated,
+        reason=reason,
+        receiver_goal=np.array(validated.receiver.goal, dtype=float),
+        producer_goal=np.array(validated.producer.goal, dtype=float),
         gain=gain,
         extra=extra,
+        outcome=outcome,
     )

@@ -14,16 +14,35 @@ import numpy as np
 from illusion.errors import ScenarioError
 
 #: Relative tolerance of the circle test of Prop. (circles): an intersection point ``x`` is
-#: accepted when every ``| ||x - t^(i)|| - d_i |`` is at most ``CIRCLE_RTOL * (1 + max_i d_i)``.
-#: Round-off in the exact round trip is ~1e-13 of the scale; spoofed observations that are
-#: off by more than a millionth of the scene's size are inconsistent.
+#: accepted when every ``| ||x - t^(i)|| - d_i |`` is at most ``CIRCLE_RTOL * S`` plus the
+#: round-off bound of the fix, ``S`` the scene's scale (the largest of the perceived distances
+#: and of the towers' distances to their centroid; no absolute floor). Spoofed observations
+#: that are off by more than a millionth of the scene's size are inconsistent.
 CIRCLE_RTOL = 1e-6
 
 #: ``r^(i) > s_c^(i) (1 + CALIBRATION_RTOL)`` is "above calibration"; closer is round-off.
 CALIBRATION_RTOL = 1e-12
 
-#: Towers whose layout has a singular value below this fraction of its largest are collinear.
-GENERAL_POSITION_RTOL = 1e-9
+#: Tower layouts whose centred positions have ``sigma_min / sigma_max`` below this are refused
+#: as (nearly) collinear. Round-off in the perceived squared distances reaches the fix
+#: amplified by ``sigma_max / sigma_min`` (see :attr:`Fix.error_bound`); at 1e-4 a point
+#: within the towers' extent comes back to ~1e-11 of that extent, five orders of magnitude
+#: below the circle test's :data:`CIRCLE_RTOL`, so the simulator's gate and termination tests
+#: see round-off, never geometry. Towers 1e-6 (relative) off a line lose ~1e-9 of the scene
+#: and are refused.
+GENERAL_POSITION_RTOL = 1e-4
+
+#: Two towers closer than this fraction of the towers' extent coincide.
+COINCIDENCE_RTOL = 1e-9
+
+#: Machine epsilon of float64.
+EPS = float(np.finfo(float).eps)
+
+#: Rounding steps counted in the round-off bound of a fix: each perceived squared distance
+#: ``d_i^2 = s_c / r - 1`` carries ``<= ROUNDOFF_STEPS * eps * (1 + d_i^2)`` from the chain
+#: iota -> s (eq. Istate_to_intensity) -> r (eq. extr_sensor_map) -> d_i^2 (about 8 roundings),
+#: with a factor 2 of margin.
+ROUNDOFF_STEPS = 16.0
 
 
 def received_intensity(towers: np.ndarray, source: np.ndarray, position: np.ndarray) -> np.ndarray:
@@ -47,16 +66,52 @@ def received_intensity(towers: np.ndarray, source: np.ndarray, position: np.ndar
     return source / (1.0 + d2)
 
 
-def check_general_position(towers: np.ndarray, path: str = "towers.positions") -> None:
-    """Refuse tower layouts for which Prop. (circles) does not give a unique point.
-
-    Raises :class:`ScenarioError` when fewer than 3 towers are given, when two towers
-    coincide, or when all towers lie on one line (then two mirror points share every
-    distance, and trilateration is ambiguous).
+def tower_conditioning(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centroid and singular values of the centred tower matrix ``T_c = T - 1 c^T``.
 
     Parameters
     ----------
     towers : (n_towers, 2) array
+
+    Returns
+    -------
+    centroid : (2,) array
+    sv : (2,) array, ``sigma_max >= sigma_min``. ``O(n)``.
+    """
+    centroid = towers.mean(axis=0)
+    return centroid, np.linalg.svd(towers - centroid, compute_uv=False)
+
+
+def _coincident_pair(towers: np.ndarray, tol: float) -> tuple[int, int] | None:
+    """The first pair ``(i, j)``, ``i < j``, of towers within ``tol`` (a k-d tree, O(n log n))."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(towers).query_pairs(tol, output_type="ndarray")
+    if pairs.shape[0] == 0:
+        return None
+    pairs = np.sort(pairs, axis=1)
+    i, j = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))[0]]
+    return int(i), int(j)
+
+
+def check_general_position(towers: np.ndarray, path: str = "towers.positions") -> None:
+    """Refuse tower layouts for which Prop. (circles) does not give a well-conditioned point.
+
+    Raises :class:`ScenarioError` when fewer than 3 towers are given, when two towers
+    coincide (closer than :data:`COINCIDENCE_RTOL` of the towers' extent), or when the towers
+    are collinear or so nearly collinear that round-off is amplified beyond what the
+    simulator tolerates: ``sigma_min / sigma_max < GENERAL_POSITION_RTOL`` for the singular
+    values of the centred tower matrix (a relative, scale- and translation-free criterion).
+    Exactly collinear towers leave two mirror points sharing every distance.
+
+    ``O(n log n)`` in the number of towers (an SVD of the ``(n, 2)`` centred matrix and a k-d
+    tree for coincidences).
+
+    Parameters
+    ----------
+    towers : (n_towers, 2) array
+    path : str
+        The field path for the error.
     """
     towers = np.asarray(towers, dtype=float)
     if towers.ndim != 2 or towers.shape[1] != 2:
@@ -66,16 +121,52 @@ def check_general_position(towers: np.ndarray, path: str = "towers.positions") -
         raise ScenarioError(path, f"at least 3 towers are needed for trilateration, got {n}")
     if not np.all(np.isfinite(towers)):
         raise ScenarioError(path, "tower positions must be finite numbers")
-    scale = float(np.max(np.ptp(towers, axis=0)))
-    for i in range(n):
-        for j in range(i + 1, n):
-            if np.linalg.norm(towers[i] - towers[j]) <= GENERAL_POSITION_RTOL * max(scale, 1.0):
-                raise ScenarioError(path, f"towers {i} and {j} coincide at {towers[i].tolist()}")
-    sv = np.linalg.svd(towers[1:] - towers[0], compute_uv=False)
-    if sv[-1] <= GENERAL_POSITION_RTOL * sv[0]:
+    centroid, sv = tower_conditioning(towers)
+    if not np.all(np.isfinite(sv)):
+        raise ScenarioError(path, "tower positions are too large: their spread overflows")
+    extent = float(np.max(np.linalg.norm(towers - centroid, axis=1)))
+    pair = _coincident_pair(towers, COINCIDENCE_RTOL * extent)
+    if pair is not None:
+        i, j = pair
+        raise ScenarioError(path, f"towers {i} and {j} coincide at {towers[i].tolist()}")
+    if sv[1] == 0.0:
         raise ScenarioError(
             path, "towers are collinear; trilateration needs towers in general position"
         )
+    if sv[1] < GENERAL_POSITION_RTOL * sv[0]:
+        raise ScenarioError(
+            path,
+            f"towers are nearly collinear (sigma_min / sigma_max = {sv[1] / sv[0]:.3g} of the "
+            f"centred positions, below {GENERAL_POSITION_RTOL:g}): trilateration would amplify "
+            f"round-off {sv[0] / sv[1]:.3g}-fold; spread the towers out",
+        )
+
+
+@dataclass(frozen=True)
+class Fix:
+    """The result of one trilateration (Prop. circles) with its round-off bound.
+
+    Attributes
+    ----------
+    point : (2,) array or None
+        The preimage ``(h^r)^{-1}(y)``; ``None`` for the empty set.
+    error_bound : float
+        First-order bound on ``||point - x_exact||`` from floating-point round-off, in the
+        scene's length unit: ``ROUNDOFF_STEPS * eps * (sqrt(n) max_i (1 + d_i^2 + rho_i) /
+        sigma_min + ||c|| + ||x - c||)``, ``c`` the towers' centroid, ``rho_i = ||t^(i) - c||^2``
+        and ``sigma_min`` the smallest singular value of the centred tower matrix (about
+        ``eps D^2 / spread`` for a receiver ``D`` away from towers of a given spread). ``inf``
+        when the observation is not finite.
+    scale : float
+        The scene's scale ``S`` the circle test is relative to.
+    why : str or None
+        Why the preimage is empty.
+    """
+
+    point: np.ndarray | None
+    error_bound: float
+    scale: float
+    why: str | None = None
 
 
 @dataclass(frozen=True)
@@ -95,9 +186,12 @@ class CalibratedSensor:
     towers: np.ndarray
     calibration: np.ndarray
     rtol: float = CIRCLE_RTOL
-    # Precomputed trilateration system (rows i >= 1 minus row 0) and its pseudo-inverse.
-    _M_pinv: np.ndarray = field(init=False, repr=False, compare=False)
-    _t2: np.ndarray = field(init=False, repr=False, compare=False)
+    # The trilateration in centred coordinates: centroid c, pseudo-inverse of T_c (from its
+    # SVD), rho_i = ||t^(i) - c||^2 and the singular values of T_c.
+    _centroid: np.ndarray = field(init=False, repr=False, compare=False)
+    _Tc_pinv: np.ndarray = field(init=False, repr=False, compare=False)
+    _rho: np.ndarray = field(init=False, repr=False, compare=False)
+    _sv: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         towers = np.array(self.towers, dtype=float)
@@ -115,9 +209,13 @@ class CalibratedSensor:
         calibration.setflags(write=False)
         object.__setattr__(self, "towers", towers)
         object.__setattr__(self, "calibration", calibration)
-        M = 2.0 * (towers[1:] - towers[0])
-        object.__setattr__(self, "_M_pinv", np.linalg.pinv(M))
-        object.__setattr__(self, "_t2", np.sum(towers**2, axis=1))
+        centroid = towers.mean(axis=0)
+        Tc = towers - centroid
+        U, sv, Vt = np.linalg.svd(Tc, full_matrices=False)
+        object.__setattr__(self, "_centroid", centroid)
+        object.__setattr__(self, "_Tc_pinv", (Vt.T / sv) @ U.T)
+        object.__setattr__(self, "_rho", np.sum(Tc**2, axis=1))
+        object.__setattr__(self, "_sv", sv)
 
     @property
     def n_towers(self) -> int:
@@ -129,6 +227,11 @@ class CalibratedSensor:
         ``x : (2,) array`` -> ``r : (n_towers,) array``.
         """
         return received_intensity(self.towers, self.calibration, np.asarray(x, dtype=float))
+
+    @property
+    def conditioning(self) -> float:
+        """``sigma_max / sigma_min`` of the centred tower matrix (the layout's amplification)."""
+        return float(self._sv[0] / self._sv[1])
 
     def radii(self, y: np.ndarray) -> np.ndarray | None:
         """Perceived distances ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` of Prop. (circles).
@@ -142,18 +245,91 @@ class CalibratedSensor:
         if y.shape != (self.n_towers,) or not np.all(np.isfinite(y)) or np.any(y <= 0):
             return None
         d2 = self.calibration / y - 1.0
-        if np.any(d2 < -CALIBRATION_RTOL):
+        if np.any(d2 < -CALIBRATION_RTOL) or not np.all(np.isfinite(d2)):
             return None
         return np.sqrt(np.maximum(d2, 0.0))
+
+    def why_no_radii(self, y: np.ndarray) -> str | None:
+        """Which reading makes :meth:`radii` empty, naming the tower (1-based), or ``None``."""
+        y = np.asarray(y, dtype=float)
+        if y.shape != (self.n_towers,):
+            return f"expected {self.n_towers} measured intensities, got shape {y.shape}"
+        for i, r in enumerate(y):
+            if not np.isfinite(r):
+                return f"the measured intensity r^({i + 1}) = {r} is not finite: no preimage"
+            if r <= 0:
+                return f"the measured intensity r^({i + 1}) = {r!r} is not positive: no preimage"
+        d2 = self.calibration / y - 1.0
+        for i, v in enumerate(d2):
+            if not np.isfinite(v):
+                return f"s_c / r^({i + 1}) overflows (r^({i + 1}) = {y[i]!r}): no preimage"
+            if v < -CALIBRATION_RTOL:
+                return (
+                    f"some measured intensity exceeds its calibration (r > s_c): "
+                    f"r^({i + 1}) = {y[i]!r} > s_c^({i + 1}) = {self.calibration[i]!r}: "
+                    "no preimage"
+                )
+        return None
+
+    def trilaterate(self, y: np.ndarray) -> Fix:
+        """``(h^r)^{-1}(y)`` by Prop. (circles), in centred coordinates, with its round-off bound.
+
+        With ``c`` the towers' centroid and ``w = x - c``, the circles
+        ``||w - (t^(i) - c)||^2 = d_i^2`` minus their mean (``sum_i (t^(i) - c) = 0``) give the
+        linear system ``(t^(i) - c)^T w = (rho_i - mean rho - d_i^2 + mean d^2) / 2``, solved in
+        least squares through the SVD of the centred tower matrix (its conditioning is the
+        layout's, independent of where the scene lies). The solution is the preimage only if it
+        lies on every circle to ``rtol * S`` plus its round-off (see :class:`Fix`); otherwise
+        the circles do not meet at one point.
+
+        Parameters
+        ----------
+        y : (n_towers,) array
+            Measured intensities ``r^(i)``.
+        """
+        d = self.radii(y)
+        extent = float(np.sqrt(np.max(self._rho)))
+        if d is None:
+            return Fix(None, float("inf"), extent, self.why_no_radii(y))
+        d2 = d**2
+        rhs = 0.5 * (self._rho - np.mean(self._rho) - d2 + np.mean(d2))
+        w = self._Tc_pinv @ rhs
+        x = self._centroid + w
+        scale = max(extent, float(np.max(d)))
+        n = self.n_towers
+        delta_d2 = ROUNDOFF_STEPS * EPS * (1.0 + d2)
+        error_bound = (
+            ROUNDOFF_STEPS
+            * EPS
+            * (
+                np.sqrt(n) * float(np.max(1.0 + d2 + self._rho)) / float(self._sv[1])
+                + float(np.linalg.norm(self._centroid))
+                + float(np.linalg.norm(w))
+            )
+        )
+        if not np.all(np.isfinite(x)):
+            return Fix(None, float("inf"), scale, "the trilateration overflows: no preimage")
+        # | ||x - t|| - d | from round-off: the fix's own error plus d's, |delta d| <=
+        # delta(d^2) / (d + sqrt(delta(d^2))) (both below sqrt and below delta(d^2) / d).
+        delta_d = delta_d2 / (d + np.sqrt(delta_d2))
+        misfit = np.abs(np.linalg.norm(self.towers - x, axis=1) - d)
+        allowed = self.rtol * scale + error_bound + delta_d
+        if np.any(misfit > allowed):
+            i = int(np.argmax(misfit - allowed))
+            return Fix(
+                None,
+                error_bound,
+                scale,
+                "the circles of the trilateration do not meet at one point "
+                f"(the least-squares point is {misfit[i]:.6g} off circle {i + 1}, allowed "
+                f"{allowed[i]:.3g}): no preimage",
+            )
+        return Fix(x, error_bound, scale)
 
     def preimage(self, y: np.ndarray) -> np.ndarray | None:
         """``(h^r)^{-1}(y)``, eq. (ITF_simple_rec) by Prop. (circles): one point or empty.
 
-        Subtracting the first circle's equation from the others gives the linear system
-        ``2 (t^(i) - t^(1))^T x = ||t^(i)||^2 - ||t^(1)||^2 - d_i^2 + d_1^2``, of full column
-        rank for towers in general position; its least-squares solution is the only candidate.
-        It is the preimage only if it lies on every circle to the relative tolerance
-        ``rtol * (1 + max_i d_i)``; otherwise the circles do not meet at one point.
+        See :meth:`trilaterate` (which also gives the round-off bound).
 
         Parameters
         ----------
@@ -164,16 +340,7 @@ class CalibratedSensor:
         -------
         x : (2,) array, or None for the empty set.
         """
-        d = self.radii(y)
-        if d is None:
-            return None
-        d2 = d**2
-        rhs = self._t2[1:] - self._t2[0] - d2[1:] + d2[0]
-        x = self._M_pinv @ rhs
-        misfit = np.abs(np.linalg.norm(self.towers - x, axis=1) - d)
-        if np.max(misfit) > self.rtol * (1.0 + np.max(d)):
-            return None
-        return x
+        return self.trilaterate(y).point
 
     def intensity_for_istate(self, istate: np.ndarray, position: np.ndarray) -> np.ndarray:
         """Eq. (Istate_to_intensity): source intensities that make ``position`` read as ``istate``.

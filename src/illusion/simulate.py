@@ -13,19 +13,64 @@ Each part does only what it can (the loop of Fig. int-ext):
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from illusion.errors import InfeasibleError
+from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 from illusion.producers.lqr import LQRPolicy
 from illusion.producers.model import producer_model
 from illusion.producers.producer import Producer
 from illusion.receivers import RECEIVER_MODELS, Receiver
 from illusion.run import Run
-from illusion.scenario import Scenario
+from illusion.scenario import Scenario, scenario_from_dict
 from illusion.sensing import CalibratedSensor
 from illusion.universe import Universe
+
+#: The trilateration's round-off bound (:attr:`illusion.sensing.Fix.error_bound`) may be at
+#: most this fraction of the smallest length the run must resolve: the termination tolerance
+#: and the gate's width. Beyond it the run ends with outcome ``"numerical"``: its tests would
+#: read round-off, not the receiver's geometry.
+PRECISION_FRACTION = 1e-3
+
+
+def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
+    """The scenario validated again, as if loaded (``Scenario.model_construct`` or a mutated
+    nested list is caught here). Warnings were given when it was first loaded: not repeated.
+
+    Raises
+    ------
+    ScenarioError
+        The first invalid field, with its dotted path.
+    """
+    if isinstance(scenario, Scenario):
+        try:
+            data = scenario.model_dump()
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise ScenarioError(
+                "", f"not a valid scenario ({exc.__class__.__name__}: {exc})"
+            ) from None
+    elif isinstance(scenario, dict):
+        data = scenario
+    else:
+        raise ScenarioError(
+            "", f"expected a Scenario (see load_scenario), got {type(scenario).__name__}"
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return scenario_from_dict(data)
+
+
+def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
+    """``None`` if every value is finite, else a phrase naming the first bad component."""
+    values = np.asarray(values, dtype=float)
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size == 0:
+        return None
+    i = int(bad[0])
+    return f"{what} is not finite: {symbol}[{i + 1}] = {values.flat[i]} (of {values.tolist()})"
 
 
 def build_receiver(scenario: Scenario) -> Receiver:
@@ -63,9 +108,19 @@ def simulate(
 ) -> Run:
     """Run the closed loop of a scenario until termination, an empty I-state or the budget.
 
+    The run ends with one ``outcome`` (see :data:`illusion.run.OUTCOMES`): ``"terminated"``
+    (the paper's test ``||x_G^r - iota_k|| < tolerance``), ``"implausible"`` (the receiver's
+    ITF gave the empty I-state), ``"infeasible"`` (the producer's C-OPT has no point),
+    ``"budget"`` (``max_stages`` actions applied), or ``"numerical"``: a state, an action or an
+    intensity is not finite, the producer's solver failed, or the trilateration's round-off
+    bound exceeds :data:`PRECISION_FRACTION` of the tolerance or of the gate's width (then
+    the receiver is too far from its towers for this float arithmetic, and an empty I-state
+    would be round-off, not an illusion caught).
+
     Parameters
     ----------
     scenario : Scenario
+        Validated again here (see :func:`revalidate`).
     receiver, producer : optional
         Replace the parts the scenario describes (to study other receivers or producers).
     on_stage : callable, optional
@@ -74,7 +129,13 @@ def simulate(
     Returns
     -------
     Run
+
+    Raises
+    ------
+    ScenarioError
+        The scenario is not valid (e.g. built with ``model_construct`` holding NaN).
     """
+    scenario = revalidate(scenario)
     receiver = receiver if receiver is not None else build_receiver(scenario)
     producer = producer if producer is not None else build_producer(scenario, receiver)
     start = np.array(scenario.receiver.start, dtype=float)
@@ -84,32 +145,63 @@ def simulate(
 
     positions, istates, actions, intensities = [], [], [], []
     istate_prev = u_r_prev = None
-    terminated, reason = False, None
+    outcome, reason = "budget", None
     k = 1
     while True:
+        bad = _not_finite(
+            f"the receiver's true position omega^r at stage {k}", universe.position, "omega^r"
+        ) or _not_finite(f"the tower intensities omega^t at stage {k}", universe.intensity, "s")
+        if bad is not None:
+            positions.append(np.array(universe.position, dtype=float))
+            intensities.append(np.array(universe.intensity, dtype=float))
+            istates.append(np.full(2, np.nan))
+            outcome, reason = "numerical", bad
+            break
         y = universe.sensor_map()
         istate = receiver.itf(istate_prev, u_r_prev, y)
         positions.append(universe.position)
         intensities.append(universe.intensity)
-        istates.append(np.full(2, np.nan) if istate is None else istate)
+        istates.append(np.full(2, np.nan) if istate is None else np.asarray(istate, dtype=float))
+        lost = _precision_lost(receiver, istate_prev, u_r_prev, y, tolerance, k)
+        if lost is not None:
+            outcome, reason = "numerical", lost
+            break
         if istate is None:
             why = receiver.why_empty(istate_prev, u_r_prev, y)
+            outcome = "implausible"
             reason = f"the receiver's I-state became empty (implausible) at stage {k}: {why}"
             break
+        bad = _not_finite(f"the receiver's I-state iota^r at stage {k}", istate, "iota^r")
+        if bad is not None:
+            outcome, reason = "numerical", bad
+            break
         if np.linalg.norm(receiver.goal - istate) < tolerance:
-            terminated = True
+            outcome = "terminated"
             break
         if len(actions) >= max_stages:
-            reason = f"max_stages ({max_stages}) reached before ||e|| < {tolerance:g}"
+            reason = f"max_stages ({max_stages}) reached before ||e|| < {float(tolerance)!r}"
             break
-        u_r = receiver.policy(istate)
+        u_r = np.asarray(receiver.policy(istate), dtype=float)
+        bad = _not_finite(f"the receiver's action u^r at stage {k}", u_r, "u^r")
+        if bad is not None:
+            outcome, reason = "numerical", bad
+            break
         try:
             u_p, intensity_next = producer.act(universe.position, universe.intensity)
         except InfeasibleError as exc:
+            outcome = "infeasible"
             reason = f"the producer's problem is infeasible at stage {k}: {exc}"
             break
-        actions.append(u_p)
-        universe.transition(u_r, intensity_next - universe.intensity)
+        except NumericalError as exc:
+            outcome = "numerical"
+            reason = f"the producer's problem failed numerically at stage {k}: {exc}"
+            break
+        bad = _producer_fault(u_p, intensity_next, universe.intensity.shape, k)
+        if bad is not None:
+            outcome, reason = "numerical", bad
+            break
+        actions.append(np.asarray(u_p, dtype=float))
+        universe.transition(u_r, np.asarray(intensity_next, dtype=float) - universe.intensity)
         istate_prev, u_r_prev = istate, u_r
         if on_stage is not None:
             on_stage(k)
@@ -123,9 +215,71 @@ def simulate(
         istates=np.array(istates),
         actions=np.array(actions).reshape(-1, 2),
         intensities=np.array(intensities),
-        terminated=terminated,
+        terminated=outcome == "terminated",
         reason=reason,
         receiver_goal=receiver.goal,
         producer_goal=producer.goal,
         gain=None if gain is None else np.array(gain),
+        outcome=outcome,
     )
+
+
+def _precision_lost(
+    receiver: Receiver,
+    istate_prev: np.ndarray | None,
+    u_r_prev: np.ndarray | None,
+    y: np.ndarray,
+    tolerance: float,
+    k: int,
+) -> str | None:
+    """Why the fix of ``y`` is too imprecise for the run's tests, or ``None``.
+
+    The round-off bound of the trilateration is compared with :data:`PRECISION_FRACTION` of
+    the termination tolerance and of the gate's largest width (when the receiver has a gate).
+    """
+    fix = receiver.sensor.trilaterate(y)
+    if fix.point is None:
+        return None
+    lengths = [("the termination tolerance", float(tolerance))]
+    if istate_prev is not None:
+        box = receiver.gate(istate_prev, u_r_prev)
+        if box is not None:
+            width = float(np.max(box[1] - box[0]))
+            if width > 0:
+                lengths.append(("the gate's width", width))
+    for what, length in lengths:
+        if fix.error_bound > PRECISION_FRACTION * length:
+            sensor = receiver.sensor
+            distance = float(np.max(np.linalg.norm(sensor.towers - fix.point, axis=1)))
+            return (
+                f"precision lost at stage {k}: the trilateration's round-off bound "
+                f"{fix.error_bound:.3g} exceeds {PRECISION_FRACTION:g} x {what} {length:g} "
+                f"(the fix is {distance:.6g} from the farthest tower, the towers' layout "
+                f"amplifies round-off {sensor.conditioning:.3g}-fold); "
+                "bring the scene closer to its towers"
+            )
+    return None
+
+
+def _producer_fault(u_p: Any, intensity_next: Any, shape: tuple[int, ...], k: int) -> str | None:
+    """What is wrong with a producer's answer (non-finite, wrong shape, not positive)."""
+    u_p = np.asarray(u_p, dtype=float)
+    s = np.asarray(intensity_next, dtype=float)
+    if u_p.shape != (2,):
+        return f"the producer's action u^p at stage {k} has shape {u_p.shape}, expected (2,)"
+    if s.shape != shape:
+        return (
+            f"the producer's intensities for stage {k + 1} have shape {s.shape}, expected {shape}"
+        )
+    bad = _not_finite(f"the producer's action u^p at stage {k}", u_p, "u^p") or _not_finite(
+        f"the producer's intensities for stage {k + 1} (omega^t_{k + 1})", s, "s"
+    )
+    if bad is not None:
+        return bad
+    if np.any(s <= 0):
+        i = int(np.flatnonzero(s <= 0)[0])
+        return (
+            f"the producer's intensities for stage {k + 1} are not positive: "
+            f"s[{i + 1}] = {s[i]!r} (a source cannot transmit a non-positive intensity)"
+        )
+    return None
