@@ -7,12 +7,23 @@ import copy
 import pytest
 
 from illusion.cli import main
+from illusion.errors import ScenarioError
+from illusion.producers.model import weight_matrix
 
 from .conftest import PAPER_LQR
 from .tomlwrite import dumps
 
 NAN, INF = float("nan"), float("inf")
 EYE4_ASYM = [[1, 2, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+
+
+def _weight_line(value, n, path):
+    """The line of the producer's own weight check (the rule the scenario must apply)."""
+    try:
+        weight_matrix(value, n, path)
+    except ScenarioError as exc:
+        return exc.line()
+    raise AssertionError(f"{value} passes weight_matrix")
 
 
 def _set(section, **values):
@@ -49,8 +60,40 @@ CASES = [
     (
         "wrong-type",
         _set("receiver", gain="fast"),
-        "receiver.gain: input should be a valid number, unable to parse string as a number",
+        'receiver.gain: must be a number, not a string "fast"',
     ),
+    # Issue 9: strict types, no silent coercion.
+    (
+        "gain-string",
+        _set("receiver", gain="0.3"),
+        'receiver.gain: must be a number, not a string "0.3"',
+    ),
+    (
+        "gain-bool",
+        _set("receiver", gain=True),
+        "receiver.gain: must be a number, not a boolean true",
+    ),
+    (
+        "start-strings",
+        _set("receiver", start=["20", "30"]),
+        'receiver.start.0: must be a number, not a string "20"',
+    ),
+    (
+        "horizon-string",
+        _set("producer", horizon="10"),
+        'producer.horizon: must be an integer, not a string "10"',
+    ),
+    (
+        "horizon-float",
+        _set("producer", horizon=10.0),
+        "producer.horizon: must be an integer, not a number 10.0",
+    ),
+    (
+        "start-table",
+        _set("receiver", start={"x": 1.0}),
+        "receiver.start: must be an array, not a table",
+    ),
+    ("name-number", lambda d: d.update(name=3), "name: must be a string, not an integer 3"),
     (
         "nan",
         _set("receiver", gain=NAN),
@@ -102,7 +145,8 @@ CASES = [
         _set("producer", Q=[1, 1, 1, -1]),
         "producer.Q: must be positive definite (smallest eigenvalue -1)",
     ),
-    ("Q-not-symmetric", _set("producer", Q=EYE4_ASYM), "producer.Q: must be symmetric"),
+    # The scenario applies the producer's one symmetry rule (weight_matrix), not its own.
+    ("Q-not-symmetric", _set("producer", Q=EYE4_ASYM), _weight_line(EYE4_ASYM, 4, "producer.Q")),
     (
         "Q-shape",
         _set("producer", Q=[1, 1, 1]),
@@ -134,6 +178,40 @@ CASES = [
         "receiver.model: input should be 'simple', 'advanced' or 'motion-aware'",
     ),
     ("tolerance-zero", _set("run", tolerance=0), "run.tolerance: input should be greater than 0"),
+    # Issue 9: sizes bounded by the machine, magnitudes by float64.
+    (
+        "horizon-huge",
+        _set("producer", policy="mpc", horizon=1_000_000_000),
+        "producer.horizon: at most 1000 (each stage's C-OPT(k, N) costs O(N)), got 1000000000",
+    ),
+    (
+        "horizon-condensed",
+        _set("producer", policy="mpc", solver="cvxopt", horizon=101),
+        "producer.horizon: at most 100 with solver 'cvxopt' (a dense QP of 2 (N + 1) variables, "
+        "O(N^3) to set up; 'auto' allows 1000), got 101",
+    ),
+    (
+        "max-stages-huge",
+        _set("run", max_stages=10**9),
+        "run.max_stages: at most 100000, got 1000000000",
+    ),
+    (
+        "start-overflow",
+        _set("receiver", start=[1e308, 1e308]),
+        "receiver.start.0: must be within [-1e+09, 1e+09] so that 1 + d^2 and s_c (1 + d^2) "
+        "stay finite in float64, got 1e+308",
+    ),
+    (
+        "calibration-overflow",
+        _set("towers", calibration=[1, 1, 1e300]),
+        "towers.calibration.2: must be within [1e-100, 1e+100] so that s_c / (1 + d^2) and "
+        "s_c (1 + d^2) stay finite and non-zero in float64, got 1e+300",
+    ),
+    (
+        "sweep-file",
+        lambda d: (d.clear(), d.update(scenario="base.toml", grid={"receiver.gain": [0.1, 0.2]})),
+        "this is a sweep file (use `illusion sweep`)",
+    ),
 ]
 
 

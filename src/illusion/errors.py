@@ -10,6 +10,49 @@
 
 from __future__ import annotations
 
+#: Longest quoted text in a message; longer user text is cut with ``...``.
+QUOTE_MAX_CHARS = 60
+
+
+def quote(text: str, limit: int = QUOTE_MAX_CHARS) -> str:
+    """``text`` as a double-quoted TOML basic string, safe to print on one line.
+
+    Backslash, ``"`` and every non-printable character (newlines, other control characters,
+    Unicode line separators and format characters) are escaped (``\\n``, ``\\u2028``), so
+    what the user wrote can be shown but never forge a second line. Text longer than
+    ``limit`` characters is cut and ends with ``...``.
+    """
+    cut = len(text) > limit
+    out = []
+    for ch in text[:limit] if cut else text:
+        if ch in ('"', "\\"):
+            out.append("\\" + ch)
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\t":
+            out.append("\\t")
+        elif ch == "\r":
+            out.append("\\r")
+        elif ch.isprintable():
+            out.append(ch)
+        elif ord(ch) <= 0xFFFF:
+            out.append(f"\\u{ord(ch):04x}")
+        else:
+            out.append(f"\\U{ord(ch):08x}")
+    return '"' + "".join(out) + ('..."' if cut else '"')
+
+
+def one_line(text: str) -> str:
+    """``text`` with every non-printable character escaped (``\\n``, ``\\u2028``): one line."""
+    if text.isprintable():
+        return text
+    return quote(text, limit=len(text))[1:-1].replace('\\"', '"').replace("\\\\", "\\")
+
+
+def _line(file: str | None, path: str, message: str) -> str:
+    parts = [p for p in (file, path) if p]
+    return one_line(": ".join([*parts, message]))
+
 
 class IllusionError(Exception):
     """Base class of every error raised on purpose by :mod:`illusion`."""
@@ -35,9 +78,11 @@ class ScenarioError(IllusionError, ValueError):
         super().__init__(self.line())
 
     def line(self) -> str:
-        """The one-line form ``FILE: field.path: what is wrong`` (without ``error:``)."""
-        parts = [p for p in (self.file, self.path) if p]
-        return ": ".join([*parts, self.message])
+        """The one-line form ``FILE: field.path: what is wrong`` (without ``error:``).
+
+        Never contains a newline: any non-printable character is escaped (:func:`one_line`).
+        """
+        return _line(self.file, self.path, self.message)
 
     def with_file(self, file: str) -> ScenarioError:
         """The same error, attributed to ``file``."""
@@ -68,8 +113,7 @@ class ScenarioWarning(UserWarning):
 
     def line(self) -> str:
         """The one-line form ``FILE: field.path: what does not apply`` (without ``warning:``)."""
-        parts = [p for p in (self.file, self.path) if p]
-        return ": ".join([*parts, self.message])
+        return _line(self.file, self.path, self.message)
 
 
 class NumericalError(IllusionError, ArithmeticError):

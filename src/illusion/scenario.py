@@ -1,28 +1,214 @@
 """Scenario files (TOML): the schema, validation and loading.
 
-The schema is ``../shared/spec/INTERFACE.md``'s. Validation is pydantic's, with the checks
-the mathematics needs on top (towers in general position, ``K_r != 0``, symmetric positive
-definite ``Q`` and ``R``, ``Theta`` with ``min <= max``). Every failure becomes one
-:class:`~illusion.errors.ScenarioError` naming the file and the dotted field path.
+The schema is the project's INTERFACE (``[towers]``, ``[receiver]``, ``[producer]``,
+``[run]``). Validation is pydantic's, with strict types (a number is a TOML integer or float,
+never a string or a boolean) and the checks the mathematics needs on top (towers in general
+position, ``K_r != 0``, symmetric positive definite ``Q`` and ``R``, ``Theta`` with
+``min <= max``). Every failure becomes one :class:`~illusion.errors.ScenarioError` naming the
+file and the dotted field path; what the user wrote is quoted (:func:`~illusion.errors.quote`).
+
+Sizes and magnitudes are bounded by what the machine (2 cores, 24 GiB) and float64 can do;
+each bound is a module constant, named in the message that refuses a value:
+
+* :data:`MAX_TOWERS`, :data:`MAX_STAGES`, :data:`MAX_TRAJECTORY_VALUES`: memory and time.
+* :data:`MAX_HORIZON`, :data:`MAX_HORIZON_CONDENSED`: the cost of C-OPT(k, N) per stage.
+* :data:`MAX_COORDINATE`, :data:`CALIBRATION_RANGE`, :data:`MAX_GAIN`, :data:`MAX_WEIGHT`:
+  the derived quantities ``1 + d^2``, ``s_c (1 + d^2)``, ``Co`` stay finite in float64.
+* :data:`MAX_NESTING`: arrays and tables nested deeper than the schema are refused in one line.
+
+Fields the chosen model does not use (``disturbance`` with the simple receiver, ``horizon``
+and ``solver`` with LQR) are not errors -- one base scenario serves sweeps over the model --
+but :func:`scenario_from_dict` warns about each (:class:`~illusion.errors.ScenarioWarning`),
+:meth:`Scenario.ignored_fields` lists them and :meth:`Scenario.applied_dict` leaves them out.
 """
 
 from __future__ import annotations
 
+import datetime
 import difflib
 import math
+import re
 import tomllib
+import warnings
+from collections.abc import Iterable
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    StrictFloat,
+    StrictInt,
+    StrictStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
-from illusion.errors import ScenarioError
+from illusion.errors import ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import check_controllable, weight_matrix
 from illusion.sensing import check_general_position
 
-Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
-Interval = Annotated[list[float], Field(min_length=2, max_length=2)]
+# --- Bounds (machine: 2 cores, 24 GiB; arithmetic: float64) -------------------------------
+
+#: Most towers. ``check_general_position`` compares every pair of towers (``O(n^2)``, about
+#: 0.2 s for 256 towers, 3.4 s for 1000), and every scenario of a sweep is validated.
+MAX_TOWERS = 256
+
+#: Most stages of a run (``run.max_stages``). An LQR stage costs well under a millisecond and
+#: a run keeps a few hundred bytes per stage, so 1e5 stages take seconds and tens of MB.
+MAX_STAGES = 100_000
+
+#: Most numbers a run's trajectory may hold, ``(max_stages + 1) * (n_towers + 6)`` (positions,
+#: I-states and actions, 2 each, and one intensity per tower): 1e7 floats are 80 MB in memory
+#: and a few hundred MB of ``trajectory.csv``.
+MAX_TRAJECTORY_VALUES = 10_000_000
+
+#: Longest horizon ``N`` for the structured solvers (``auto``, ``riccati``): a stage costs
+#: ``O(N)``, about 0.1 ms per step of the horizon (0.1 s per stage at ``N = 1000``), memory
+#: ``O(N)``.
+MAX_HORIZON = 1000
+
+#: Longest horizon ``N`` for the condensed QP back-ends (``daqp``, ``osqp``, ``cvxopt``): the
+#: dense QP has ``2 (N + 1)`` variables, costs ``O(N^3)`` to set up and ``O(N^2)`` to
+#: ``O(N^3)`` per stage (at ``N = 100``: cvxopt and OSQP 0.2-0.3 s per stage; at ``N = 1000``
+#: DAQP needs 22 s to set up and 2 s per stage).
+MAX_HORIZON_CONDENSED = 100
+
+#: The solvers that solve the condensed QP (bounded by :data:`MAX_HORIZON_CONDENSED`).
+CONDENSED_SOLVERS = ("daqp", "osqp", "cvxopt")
+
+#: Largest magnitude of a coordinate (tower positions, receiver start and goal, producer
+#: goal) and of a bound of ``Theta``. Then every distance is below ``3e9``, ``1 + d^2`` below
+#: ``1e19`` and ``s_c (1 + d^2)`` below ``1e119`` (see :data:`CALIBRATION_RANGE`), all finite
+#: in float64, and a position keeps an absolute precision of ``eps * 1e9 = 2e-7``.
+MAX_COORDINATE = 1e9
+
+#: ``[smallest, largest]`` calibration intensity ``s_c^(i)``: the received intensities
+#: ``s_c / (1 + d^2)`` stay normal floats (above ``1e-119``) and ``s_c (1 + d^2)`` and its
+#: square stay finite (below ``1e238``).
+CALIBRATION_RANGE = (1e-100, 1e100)
+
+#: Largest ``|K_r|``: the controllability matrix ``Co = [B, AB, A^2 B, A^3 B]`` has entries up
+#: to ``K_r^3`` (1e18), and the receiver's step ``K_r e`` stays below ``1e16``.
+MAX_GAIN = 1e6
+
+#: Largest magnitude of an entry of ``Q`` or ``R``: the stage cost ``z' Q z`` with
+#: ``|z| < 1e10`` stays below ``1e120`` and its square finite.
+MAX_WEIGHT = 1e100
+
+#: Deepest nesting of arrays and tables (the schema needs 4: ``towers.positions[i][j]``).
+MAX_NESTING = 16
+
+#: Longest scenario ``name`` (it titles figures and one-line summaries).
+MAX_NAME_LENGTH = 200
+
+
+# --- Describing what the user wrote --------------------------------------------------------
+
+
+def describe(value: Any) -> str:
+    """What ``value`` is, in TOML's words, quoted: ``a string "0.3"``, ``a boolean true``."""
+    if isinstance(value, bool):
+        return f"a boolean {str(value).lower()}"
+    if isinstance(value, str):
+        return f"a string {quote(value)}"
+    if isinstance(value, int):
+        if abs(value) >= 10**30:
+            return f"an integer of {int(value.bit_length() * math.log10(2)) + 1} digits"
+        return f"an integer {value}"
+    if isinstance(value, float):
+        return f"a number {value!r}"
+    if isinstance(value, (list, tuple)):
+        n = len(value)
+        return f"an array of {n} item{'' if n == 1 else 's'}"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, datetime.datetime):
+        return "a date-time"
+    if isinstance(value, datetime.date):
+        return "a date"
+    if isinstance(value, datetime.time):
+        return "a time"
+    if value is None:
+        return "None"
+    return f"a Python {quote(type(value).__name__)}"
+
+
+def _key(part: Any) -> str:
+    """One component of a dotted path: a bare TOML key as is, an index as digits, else quoted."""
+    if isinstance(part, int) and not isinstance(part, bool):
+        return str(part)
+    text = str(part)
+    return text if re.fullmatch(r"[A-Za-z0-9_-]+", text) else quote(text)
+
+
+def _dotted(parts: Iterable[Any]) -> str:
+    return ".".join(_key(p) for p in parts)
+
+
+# --- Field types ---------------------------------------------------------------------------
+
+
+def _array(value: Any) -> Any:
+    """Before validation: an array is a list or a tuple (not a string, a set or a table)."""
+    if not isinstance(value, (list, tuple)):
+        raise ValueError(f"must be an array, not {describe(value)}")
+    return value
+
+
+def _coordinate(x: float) -> float:
+    if abs(x) > MAX_COORDINATE:
+        raise ValueError(
+            f"must be within [-{MAX_COORDINATE:g}, {MAX_COORDINATE:g}] so that 1 + d^2 and "
+            f"s_c (1 + d^2) stay finite in float64, got {x:g}"
+        )
+    return x
+
+
+def _weight_entry(x: float) -> float:
+    if abs(x) > MAX_WEIGHT:
+        raise ValueError(
+            f"must be within [-{MAX_WEIGHT:g}, {MAX_WEIGHT:g}] so that the cost stays finite "
+            f"in float64, got {x:g}"
+        )
+    return x
+
+
+def _calibration_value(x: float) -> float:
+    lo, hi = CALIBRATION_RANGE
+    if x <= 0:
+        raise ValueError("input should be greater than 0")
+    if not lo <= x <= hi:
+        raise ValueError(
+            f"must be within [{lo:g}, {hi:g}] so that s_c / (1 + d^2) and s_c (1 + d^2) stay "
+            f"finite and non-zero in float64, got {x:g}"
+        )
+    return x
+
+
+Number = StrictFloat
+Coordinate = Annotated[StrictFloat, AfterValidator(_coordinate)]
+Vec2 = Annotated[tuple[Coordinate, Coordinate], BeforeValidator(_array)]
+Interval = Annotated[tuple[Coordinate, Coordinate], BeforeValidator(_array)]
+WeightEntry = Annotated[StrictFloat, AfterValidator(_weight_entry)]
+WeightRow = Annotated[tuple[WeightEntry, ...], BeforeValidator(_array)]
+Weight = Annotated[tuple[WeightEntry, ...] | tuple[WeightRow, ...], BeforeValidator(_array)]
+
+
+def _max_towers(value: Any) -> Any:
+    value = _array(value)
+    if len(value) > MAX_TOWERS:
+        raise ValueError(
+            f"at most {MAX_TOWERS} towers (the general-position check compares every pair), "
+            f"got {len(value)}"
+        )
+    return value
 
 
 class _Section(BaseModel):
@@ -32,14 +218,20 @@ class _Section(BaseModel):
 class Towers(_Section):
     """``[towers]``: positions ``t^(i)`` and calibration intensities ``s_c^(i)``."""
 
-    positions: list[Vec2] = Field(description="t^(i), 3 or more, in general position")
-    calibration: list[Annotated[float, Field(gt=0)]] | None = Field(
-        default=None, description="s_c^(i) > 0, one per tower; 1.0 each by default"
+    positions: Annotated[tuple[Vec2, ...], BeforeValidator(_max_towers)] = Field(
+        description=f"t^(i), 3 to {MAX_TOWERS}, in general position"
     )
+    calibration: (
+        Annotated[
+            tuple[Annotated[StrictFloat, AfterValidator(_calibration_value)], ...],
+            BeforeValidator(_max_towers),
+        ]
+        | None
+    ) = Field(default=None, description="s_c^(i) > 0, one per tower; 1.0 each by default")
 
     @field_validator("positions")
     @classmethod
-    def _general_position(cls, positions: list[list[float]]) -> list[list[float]]:
+    def _general_position(cls, positions: tuple[tuple[float, float], ...]):
         try:
             check_general_position(np.array(positions, dtype=float), path="")
         except ScenarioError as exc:
@@ -49,7 +241,7 @@ class Towers(_Section):
     @model_validator(mode="after")
     def _calibration(self) -> Towers:
         if self.calibration is None:
-            object.__setattr__(self, "calibration", [1.0] * len(self.positions))
+            object.__setattr__(self, "calibration", (1.0,) * len(self.positions))
         elif len(self.calibration) != len(self.positions):
             raise _FieldError(
                 "calibration",
@@ -63,16 +255,21 @@ class ReceiverSection(_Section):
     """``[receiver]``: the receiver model, ``K_r``, ``x_G^r``, ``omega^r_1`` and ``Theta``."""
 
     model: Literal["simple", "advanced", "motion-aware"] = "simple"
-    gain: float = Field(description="K_r, scalar, non-zero")
+    gain: Number = Field(description=f"K_r, scalar, non-zero, |K_r| <= {MAX_GAIN:g}")
     goal: Vec2 = Field(description="x_G^r")
     start: Vec2 = Field(description="omega^r_1 = iota^r_1")
-    disturbance: Annotated[list[Interval], Field(min_length=2, max_length=2)] | None = Field(
+    disturbance: Annotated[tuple[Interval, Interval], BeforeValidator(_array)] | None = Field(
         default=None, description="Theta, [min, max] per axis; advanced and motion-aware only"
     )
 
     @field_validator("gain")
     @classmethod
     def _gain(cls, gain: float) -> float:
+        if abs(gain) > MAX_GAIN:
+            raise ValueError(
+                f"|K_r| must be at most {MAX_GAIN:g} so that Co = [B, AB, A^2 B, A^3 B] "
+                f"(entries up to K_r^3) stays meaningful in float64, got {gain:g}"
+            )
         try:
             check_controllable(gain)
         except ScenarioError as exc:
@@ -81,7 +278,7 @@ class ReceiverSection(_Section):
 
     @field_validator("disturbance")
     @classmethod
-    def _theta(cls, theta: list[list[float]] | None) -> list[list[float]] | None:
+    def _theta(cls, theta):
         if theta is not None:
             for axis, (lo, hi) in enumerate(theta):
                 if lo > hi:
@@ -98,18 +295,20 @@ class ReceiverSection(_Section):
         return self
 
 
-Weight = list[float] | list[list[float]]
-
-
 class ProducerSection(_Section):
     """``[producer]``: the policy, ``x_G^p``, the weights ``Q, R`` and the MPC settings."""
 
     policy: Literal["lqr", "mpc"] = "lqr"
-    goal: Vec2 = Field(default=[0.0, 0.0], description="x_G^p, any point")
-    Q: Weight = Field(default=[1.0, 1.0, 1.0, 1.0], description="4 diagonal numbers or 4x4, SPD")
-    R: Weight = Field(default=[1.0, 1.0], description="2 diagonal numbers or 2x2, SPD")
-    horizon: int = Field(default=10, ge=0, description="mpc: N of C-OPT(k, N)")
-    solver: str = Field(default="auto", description="mpc: the QP back-end")
+    goal: Vec2 = Field(default=(0.0, 0.0), description="x_G^p, any point")
+    Q: Weight = Field(default=(1.0, 1.0, 1.0, 1.0), description="4 diagonal numbers or 4x4, SPD")
+    R: Weight = Field(default=(1.0, 1.0), description="2 diagonal numbers or 2x2, SPD")
+    horizon: StrictInt = Field(
+        default=10,
+        ge=0,
+        description=f"mpc: N of C-OPT(k, N), at most {MAX_HORIZON} "
+        f"({MAX_HORIZON_CONDENSED} with {', '.join(CONDENSED_SOLVERS)})",
+    )
+    solver: StrictStr = Field(default="auto", description="mpc: the QP back-end")
 
     @field_validator("solver")
     @classmethod
@@ -117,25 +316,26 @@ class ProducerSection(_Section):
         from illusion.producers.mpc import MPC_SOLVERS
 
         if solver not in MPC_SOLVERS:
-            near = difflib.get_close_matches(solver, MPC_SOLVERS, n=1)
+            near = difflib.get_close_matches(solver[:100], MPC_SOLVERS, n=1)
             hint = f"; did you mean {near[0]!r}?" if near else ""
             raise ValueError(
-                f"unknown solver {solver!r}, expected one of {', '.join(MPC_SOLVERS)}{hint}"
+                f"unknown solver {quote(solver)}, expected one of {', '.join(MPC_SOLVERS)}{hint}"
             )
         return solver
 
     @field_validator("Q")
     @classmethod
-    def _q(cls, Q: Weight) -> Weight:
+    def _q(cls, Q):
         return _spd(Q, 4)
 
     @field_validator("R")
     @classmethod
-    def _r(cls, R: Weight) -> Weight:
+    def _r(cls, R):
         return _spd(R, 2)
 
 
-def _spd(value: Weight, n: int) -> Weight:
+def _spd(value, n: int):
+    """Symmetric positive definite, by the producer's own rule (:func:`weight_matrix`)."""
     try:
         weight_matrix(value, n, "")
     except ScenarioError as exc:
@@ -149,25 +349,136 @@ class RunSection(_Section):
     ``goal_radius`` decides ``producer_goal_reached``: ``||omega^r - x_G^p|| < goal_radius``.
     """
 
-    tolerance: float = Field(default=0.005, gt=0)
-    max_stages: int = Field(default=1000, ge=1)
-    goal_radius: float = Field(
+    tolerance: Number = Field(default=0.005, gt=0)
+    max_stages: StrictInt = Field(default=1000, ge=1)
+    goal_radius: Number = Field(
         default=0.01, gt=0, description="producer_goal_reached: ||omega^r - x_G^p|| < goal_radius"
     )
 
+    @field_validator("max_stages")
+    @classmethod
+    def _max_stages(cls, max_stages: int) -> int:
+        if max_stages > MAX_STAGES:
+            raise ValueError(f"at most {MAX_STAGES}, got {max_stages}")
+        return max_stages
+
+
+#: Which fields apply only to some models: ``(section, field, applies, why not)``.
+_APPLIES_ONLY: tuple[tuple[str, str, Any, Any], ...] = (
+    (
+        "receiver",
+        "disturbance",
+        lambda s: s.receiver.model != "simple",
+        lambda s: (
+            "ignored: the 'simple' receiver has no gate Theta (advanced and motion-aware only)"
+        ),
+    ),
+    (
+        "producer",
+        "horizon",
+        lambda s: s.producer.policy == "mpc",
+        lambda s: "ignored: the 'lqr' policy has no horizon (mpc only)",
+    ),
+    (
+        "producer",
+        "solver",
+        lambda s: s.producer.policy == "mpc",
+        lambda s: "ignored: the 'lqr' policy solves no QP (mpc only)",
+    ),
+)
+
 
 class Scenario(_Section):
-    """A whole scenario file. Build one with :func:`load_scenario` or :func:`scenario_from_dict`."""
+    """A whole scenario file. Build one with :func:`load_scenario` or :func:`scenario_from_dict`.
 
-    name: str = "scenario"
+    Nested arrays are tuples: a validated scenario cannot be changed behind its back.
+    """
+
+    name: StrictStr = "scenario"
     towers: Towers
     receiver: ReceiverSection
     producer: ProducerSection = ProducerSection()
     run: RunSection = RunSection()
 
+    @field_validator("name")
+    @classmethod
+    def _name(cls, name: str) -> str:
+        if len(name) > MAX_NAME_LENGTH:
+            raise ValueError(f"at most {MAX_NAME_LENGTH} characters, got {len(name)}")
+        if not name.isprintable():
+            raise ValueError(f"must not contain control characters, got {quote(name)}")
+        return name
+
+    @model_validator(mode="after")
+    def _sizes(self) -> Scenario:
+        px = self.producer
+        if px.policy == "mpc" and px.solver in CONDENSED_SOLVERS:
+            if px.horizon > MAX_HORIZON_CONDENSED:
+                raise _FieldError(
+                    "producer.horizon",
+                    f"at most {MAX_HORIZON_CONDENSED} with solver {px.solver!r} (a dense QP of "
+                    f"2 (N + 1) variables, O(N^3) to set up; 'auto' allows {MAX_HORIZON}), "
+                    f"got {px.horizon}",
+                )
+        elif px.horizon > MAX_HORIZON:
+            raise _FieldError(
+                "producer.horizon",
+                f"at most {MAX_HORIZON} (each stage's C-OPT(k, N) costs O(N)), got {px.horizon}",
+            )
+        n_towers = len(self.towers.positions)
+        values = (self.run.max_stages + 1) * (n_towers + 6)
+        if values > MAX_TRAJECTORY_VALUES:
+            limit = MAX_TRAJECTORY_VALUES // (n_towers + 6) - 1
+            raise _FieldError(
+                "run.max_stages",
+                f"at most {limit} with {n_towers} towers (the trajectory keeps "
+                f"(max_stages + 1) x (n_towers + 6) <= {MAX_TRAJECTORY_VALUES:.0e} numbers), "
+                f"got {self.run.max_stages}",
+            )
+        return self
+
     def to_dict(self) -> dict[str, Any]:
-        """The scenario as loaded, defaults filled in (the ``scenario`` of run.json)."""
+        """The scenario as loaded, defaults filled in (the ``scenario`` of run.json).
+
+        Plain lists and dicts (JSON and TOML), not the scenario's tuples.
+        """
         return self.model_dump(mode="json")
+
+    def _not_applying(self) -> list[tuple[str, str, str]]:
+        """``(section, field, why)`` of every field the chosen models do not use."""
+        return [
+            (sec, key, why(self)) for sec, key, applies, why in _APPLIES_ONLY if not applies(self)
+        ]
+
+    def ignored_fields(self) -> tuple[str, ...]:
+        """Dotted paths of the fields that were given but do not apply to the chosen models.
+
+        E.g. ``("producer.horizon",)`` for an LQR producer given a horizon. A field counts as
+        given when the input had it (a dictionary from :meth:`to_dict` has every field).
+        """
+        out = []
+        for section, key, _ in self._not_applying():
+            part = getattr(self, section)
+            if key in part.model_fields_set and getattr(part, key) is not None:
+                out.append(f"{section}.{key}")
+        return tuple(out)
+
+    def applied_dict(self) -> dict[str, Any]:
+        """:meth:`to_dict` without the fields that do not apply to the chosen models.
+
+        Leaves out every field of :meth:`ignored_fields` and the defaults of the same fields
+        (an LQR producer's ``horizon`` and ``solver``, the simple receiver's ``disturbance``),
+        so a report shows only settings that applied.
+        """
+        data = self.to_dict()
+        for section, key, _ in self._not_applying():
+            data[section].pop(key, None)
+        return data
+
+    def warnings(self, file: str | None = None) -> tuple[ScenarioWarning, ...]:
+        """One :class:`ScenarioWarning` per field of :meth:`ignored_fields`."""
+        why = {f"{sec}.{key}": text for sec, key, text in self._not_applying()}
+        return tuple(ScenarioWarning(path, why[path], file) for path in self.ignored_fields())
 
 
 class _FieldError(ValueError):
@@ -186,17 +497,32 @@ _SECTIONS: dict[str, type[BaseModel]] = {
     "run": RunSection,
 }
 
+#: Top-level keys of a sweep file (see :mod:`illusion.sweeps.spec`).
+_SWEEP_KEYS = ("scenario", "grid", "random")
+
+_EXPECTED = {
+    "float_type": "a number",
+    "int_type": "an integer",
+    "string_type": "a string",
+    "tuple_type": "an array",
+    "list_type": "an array",
+    "model_type": "a table",
+    "model_attributes_type": "a table",
+    "dict_type": "a table",
+}
+
 
 def _unknown_key_message(loc: tuple[Any, ...]) -> str:
     parent = ".".join(str(p) for p in loc[:-1])
     model = _SECTIONS.get(parent)
     key = str(loc[-1])
+    shown = repr(key) if len(key) <= 60 and key.isprintable() else quote(key)
     if model is None:
-        return f"unknown key {key!r}"
+        return f"unknown key {shown}"
     valid = list(model.model_fields)
-    near = difflib.get_close_matches(key, valid, n=1, cutoff=0.0)
+    near = difflib.get_close_matches(key[:100], valid, n=1, cutoff=0.0)
     hint = f"; did you mean {near[0]!r}?" if near else ""
-    return f"unknown key {key!r}{hint}"
+    return f"unknown key {shown}{hint}"
 
 
 def _message(err: dict[str, Any]) -> str:
@@ -205,21 +531,27 @@ def _message(err: dict[str, Any]) -> str:
         return _unknown_key_message(err["loc"])
     if kind == "missing":
         return "missing required key"
-    if kind == "finite_number":
+    if kind == "finite_number" or (kind == "float_type" and _is_nan(err.get("input"))):
         return "must be a finite number (not NaN or infinite)"
+    if kind in _EXPECTED:
+        return f"must be {_EXPECTED[kind]}, not {describe(err.get('input'))}"
     ctx = err.get("ctx") or {}
     if kind == "value_error" and "error" in ctx:
-        exc = ctx["error"]
-        return str(exc)
+        return str(ctx["error"])
     if kind in ("too_short", "too_long") and "field_type" in ctx:
         n = ctx.get("min_length") if kind == "too_short" else ctx.get("max_length")
         return f"expected {n} items, got {ctx.get('actual_length')}"
     return err["msg"][0].lower() + err["msg"][1:]
 
 
-def _path(loc: tuple[Any, ...]) -> str:
-    # pydantic adds the union member or validator name to loc ('list[float]', 'function-after').
-    return ".".join(str(p) for p in loc if not (isinstance(p, str) and "[" in p))
+def _loc(err: dict[str, Any]) -> list[Any]:
+    # pydantic adds the union member or validator name to loc ('tuple[float, ...]',
+    # 'function-after[...]'); an unknown key (the last part of extra_forbidden) is the user's.
+    loc = list(err["loc"])
+    keep_last = err["type"] == "extra_forbidden"
+    body = loc[:-1] if keep_last else loc
+    body = [p for p in body if not (isinstance(p, str) and "[" in p)]
+    return [*body, loc[-1]] if keep_last and loc else body
 
 
 def _first_error(exc: ValidationError) -> ScenarioError:
@@ -227,40 +559,96 @@ def _first_error(exc: ValidationError) -> ScenarioError:
     # A misspelt key shows up twice, as unknown and as missing: name the misspelling first,
     # with its nearest valid key, which tells the user what to fix.
     extra = [e for e in errors if e["type"] == "extra_forbidden"]
-    err = extra[0] if extra else errors[0]
+    if extra:
+        err = extra[0]
+    else:
+        # Of the errors of one field (the members of a union like Q's), the deepest is the
+        # most precise: Q = [[1, "a"], ...] is about Q.0.1, not "Q.0 must be a number".
+        field = _loc(errors[0])[:2]
+        err = max((e for e in errors if _loc(e)[:2] == field), key=lambda e: len(_loc(e)))
     ctx = err.get("ctx") or {}
-    path = _path(err["loc"])
+    parts = _loc(err)
     if err["type"] == "value_error" and isinstance(ctx.get("error"), _FieldError):
-        path = ".".join([p for p in (path, ctx["error"].field) if p])
-    if err["type"] == "nan" or (
-        err["type"] in ("float_parsing", "float_type") and _is_nan(err.get("input"))
-    ):
-        return ScenarioError(path, "must be a finite number (not NaN or infinite)")
-    return ScenarioError(path, _message(err))
+        parts = [*parts, *ctx["error"].field.split(".")]
+    return ScenarioError(_dotted(parts), _message(err))
 
 
 def _is_nan(value: Any) -> bool:
     return isinstance(value, float) and not math.isfinite(value)
 
 
+def _check_nesting(data: dict[str, Any]) -> None:
+    """Refuse arrays or tables nested deeper than :data:`MAX_NESTING` (without recursion)."""
+    stack: list[tuple[Any, tuple[Any, ...]]] = [(data, ())]
+    while stack:
+        value, parts = stack.pop()
+        if len(parts) > MAX_NESTING:
+            field = []
+            for p in parts:
+                if not isinstance(p, str) or len(field) == 2:
+                    break
+                field.append(p)
+            raise ScenarioError(
+                _dotted(field), f"arrays or tables nested more than {MAX_NESTING} levels deep"
+            )
+        if isinstance(value, dict):
+            stack.extend((v, (*parts, k)) for k, v in value.items())
+        elif isinstance(value, (list, tuple)):
+            stack.extend((v, (*parts, i)) for i, v in enumerate(value))
+
+
+def _check_kind(data: dict[str, Any]) -> None:
+    """A sweep file is not a scenario: say so, not "unknown key 'grid'"."""
+    keys = set(data)
+    if "scenario" in keys or (keys & {"grid", "random"} and not keys & {"towers", "receiver"}):
+        raise ScenarioError("", "this is a sweep file (use `illusion sweep`)")
+
+
 def scenario_from_dict(
-    data: dict[str, Any], *, file: str | None = None, name: str | None = None
+    data: dict[str, Any],
+    *,
+    file: str | None = None,
+    name: str | None = None,
+    warn: bool = True,
 ) -> Scenario:
     """Validate a scenario given as a dictionary (as parsed from TOML).
+
+    Parameters
+    ----------
+    data : dict
+        The scenario's tables, as parsed from TOML (or :meth:`Scenario.to_dict`).
+    file : str, optional
+        The file it came from, named in errors and warnings.
+    name : str, optional
+        The scenario's ``name`` when ``data`` has none (e.g. the file's stem).
+    warn : bool
+        Emit one :class:`ScenarioWarning` (``warnings.warn``) per field of
+        :meth:`Scenario.ignored_fields`. Pass ``False`` where many scenarios are built from one
+        base (a sweep's cases) or a scenario is re-validated.
 
     Raises
     ------
     ScenarioError
         The first problem found, with its field path (and ``file`` when given).
     """
-    data = dict(data)
-    if name is not None and "name" not in data:
-        data["name"] = name
     try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        err = _first_error(exc)
+        if not isinstance(data, dict):
+            raise ScenarioError("", f"a scenario must be a table, not {describe(data)}")
+        _check_nesting(data)
+        _check_kind(data)
+        data = dict(data)
+        if name is not None and "name" not in data:
+            data["name"] = name
+        try:
+            scenario = Scenario.model_validate(data)
+        except ValidationError as exc:
+            raise _first_error(exc) from None
+    except ScenarioError as err:
         raise err.with_file(file) if file else err from None
+    if warn:
+        for warning in scenario.warnings(file):
+            warnings.warn(warning, stacklevel=2)
+    return scenario
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -270,15 +658,102 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError("", "no such file", file) from None
+    except IsADirectoryError:
+        raise ScenarioError("", "is a directory, not a file", file) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError("", f"cannot read the file ({exc.__class__.__name__})", file) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError("", f"invalid TOML: {exc}", file) from None
+    except RecursionError:
+        line, key = _deepest(text)
+        raise ScenarioError(
+            key,
+            f"invalid TOML: arrays or tables nested too deeply (line {line}; a scenario needs "
+            f"at most {MAX_NESTING} levels)",
+            file,
+        ) from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file; ``name`` defaults to the file's stem."""
+def _deepest(text: str) -> tuple[int, str]:
+    """Line and key (``section.key``) where brackets nest deepest, for the message only.
+
+    A light scan: strings and comments are skipped, ``[`` and ``{`` counted.
+    """
+    depth = best = 0
+    line = best_line = 1
+    section, key, best_key = "", "", ""
+    i, n = 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch == "\n":
+            line += 1
+        elif ch == "#":
+            while i < n and text[i] != "\n":
+                i += 1
+            continue
+        elif ch in "\"'":
+            triple = text.startswith(ch * 3, i)
+            end = text.find(ch * 3 if triple else ch, i + (3 if triple else 1))
+            while ch == '"' and end > 0 and text[end - 1] == "\\":
+                end = text.find(ch * 3 if triple else ch, end + 1)
+            stop = n if end < 0 else end + (3 if triple else 1)
+            line += text.count("\n", i, stop)
+            i = stop
+            continue
+        elif ch in "[{":
+            if depth == 0 and ch == "[" and not _line_before(text, i).strip():
+                m = re.match(r"\[\[?\s*([A-Za-z0-9_.\- ]+?)\s*\]", text[i:])
+                section = m.group(1).replace(" ", "") if m else ""
+            depth += 1
+            if depth > best:
+                best, best_line, best_key = depth, line, ".".join(p for p in (section, key) if p)
+        elif ch in "]}":
+            depth = max(depth - 1, 0)
+        elif depth == 0 and ch == "=":
+            key = _line_before(text, i).strip().strip("\"'")
+        i += 1
+    return best_line, best_key if re.fullmatch(r"[A-Za-z0-9_.\-]*", best_key) else ""
+
+
+def _line_before(text: str, i: int) -> str:
+    return text[text.rfind("\n", 0, i) + 1 : i]
+
+
+def shipped_scenarios() -> tuple[str, ...]:
+    """Names of the scenarios shipped with the package (``load_scenario(name)`` loads one)."""
+    folder = resources.files("illusion") / "scenarios"
+    return tuple(
+        sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    )
+
+
+def load_scenario(path: str | Path, *, warn: bool = True) -> Scenario:
+    """Read and validate a scenario: a TOML file, or the name of a shipped scenario.
+
+    ``load_scenario("scenarios/paper-mpc.toml")`` reads that file; ``load_scenario("paper-mpc")``
+    (when no such file exists) loads the scenario shipped with the package, from anywhere.
+    ``name`` defaults to the file's stem. ``warn`` as in :func:`scenario_from_dict`.
+
+    Raises
+    ------
+    ScenarioError
+        The file is missing (and no shipped scenario has that name: the message lists them),
+        unreadable, invalid TOML, a sweep file, or an invalid scenario.
+    """
     path = Path(path)
-    return scenario_from_dict(read_toml(path), file=str(path), name=path.stem)
+    if not path.exists() and len(path.parts) == 1:
+        # A bare name (no folder): a shipped scenario, if there is one.
+        stem = path.name[: -len(".toml")] if path.name.endswith(".toml") else path.name
+        shipped = shipped_scenarios()
+        if stem not in shipped:
+            raise ScenarioError(
+                "",
+                f"no such file, nor a shipped scenario (shipped: {', '.join(shipped)})",
+                str(path),
+            )
+        resource = resources.files("illusion") / "scenarios" / f"{stem}.toml"
+        with resources.as_file(resource) as real:
+            return scenario_from_dict(read_toml(real), file=str(real), name=stem, warn=warn)
+    return scenario_from_dict(read_toml(path), file=str(path), name=path.stem, warn=warn)
