@@ -14,12 +14,23 @@
 Figures are plain :class:`matplotlib.figure.Figure` objects, not pyplot ones: nothing here
 selects a backend, so they save headless and show inline in a notebook alike. Stage ``k`` is
 row ``k - 1`` of the run's arrays, as in ``run.json``.
+
+What other modules use: :func:`save_figure` / :func:`save_all` to write any figure (the same
+bytes for the same figure: no dates, fixed SVG ids), :func:`literal` for every piece of user
+text (names, reasons) put into a title, label or legend, :func:`plain_text` around the code
+that builds a figure, and :func:`count` for "1 stage" / "2 stages". Figure text writes symbols
+in ASCII (``x``, ``>=``, ``||e||``), as the run's reasons do; formulas are mathtext.
 """
 
 from __future__ import annotations
 
+import functools
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, ParamSpec, TypeVar
 
 import matplotlib as mpl
 import numpy as np
@@ -32,6 +43,9 @@ from illusion.io import write_with
 from illusion.run import Run
 from illusion.sensing import CalibratedSensor, received_intensity
 
+if TYPE_CHECKING:
+    from illusion.receivers import Receiver
+
 #: One colour per role, the same in every figure.
 COLOURS = {
     "position": "#1f77b4",  # the paper's blue: true receiver position
@@ -42,6 +56,8 @@ COLOURS = {
     "measured": "#000000",  # a measured intensity (Fig. 1b's black line)
     "gate": "#7f7f7f",  # the advanced receiver's gate iota_{k-1} + Theta
 }
+#: The white box behind labels drawn over the scene.
+_LABEL_BOX = {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.85}
 #: Tower intensity lines: colours not used for the paths above.
 TOWER_CYCLE = ["#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
 
@@ -50,6 +66,49 @@ FORMATS = ("png", "svg", "pdf")
 
 #: Resolution of PNG output.
 DPI = 150
+
+#: rcParams of building and of saving every figure: user text is never handed to TeX, and
+#: SVG element ids come from a fixed salt (so the same figure gives the same bytes).
+FIGURE_RC = {"text.usetex": False, "svg.hashsalt": "illusion"}
+
+#: Metadata that would differ between identical runs (dates), removed per format.
+NO_DATES = {"svg": {"Date": None}, "pdf": {"CreationDate": None, "ModDate": None}}
+
+_P = ParamSpec("_P")
+_T = TypeVar("_T")
+
+
+def literal(text: object) -> str:
+    """``text`` as matplotlib draws it verbatim: every ``$`` escaped, so none starts mathtext.
+
+    User text (a scenario's name, a run's reason) goes through this wherever it enters a
+    title, label or legend; a name such as ``"a $\\frac$ b"`` would otherwise be parsed as
+    TeX and fail when the figure is drawn. A ``\\$`` the user wrote stays two characters.
+    """
+    return str(text).replace("$", r"\$")
+
+
+def count(n: int, noun: str) -> str:
+    """``"1 stage"``, ``"2 stages"``: the number and the noun in agreement."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+@contextmanager
+def plain_text() -> Iterator[None]:
+    """Within: :data:`FIGURE_RC` (no TeX, fixed SVG salt); the caller's rcParams after."""
+    with mpl.rc_context(FIGURE_RC):
+        yield
+
+
+def _plain(build: Callable[_P, _T]) -> Callable[_P, _T]:
+    """Build a figure within :func:`plain_text`: its texts are made without TeX."""
+
+    @functools.wraps(build)
+    def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _T:
+        with plain_text():
+            return build(*args, **kwargs)
+
+    return wrapper
 
 
 def tower_colour(i: int) -> str:
@@ -107,16 +166,30 @@ def default_stages(run: Run) -> list[int]:
     return sorted({1, (rows + 1) // 2, rows})
 
 
-def _limits(run: Run, margin: float = 0.13) -> tuple[tuple[float, float], tuple[float, float]]:
-    """A square-ish window holding the towers, both goals and both paths."""
-    pts = [_towers(run), run.positions, run.receiver_goal[None], run.producer_goal[None]]
-    finite = run.istates[np.all(np.isfinite(run.istates), axis=1)]
-    pts.append(finite)
+def _limits(
+    run: Run, margin: float = 0.13, extra: tuple[np.ndarray, ...] = ()
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """A square-ish window holding the towers, both goals, both paths and ``extra`` points.
+
+    Non-finite rows (an empty I-state, a run that lost its precision) are left out. The
+    window is never thinner than ``1e-9`` of its distance from the origin, so a scene far
+    from the origin or of any unit still gets finite, distinct limits.
+    """
+    pts = [
+        _towers(run),
+        run.positions,
+        run.istates,
+        run.receiver_goal[None],
+        run.producer_goal[None],
+        *(np.reshape(p, (-1, 2)) for p in extra),
+    ]
     allp = np.vstack([p for p in pts if p.size])
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
     lo, hi = allp.min(axis=0), allp.max(axis=0)
-    span = max(float(np.max(hi - lo)), 1e-9)
     centre = (lo + hi) / 2
-    half = np.maximum((hi - lo) / 2, 0.0) + margin * span
+    span = float(np.max(hi - lo))
+    span = max(span, 1e-9 * float(np.max(np.abs(centre)))) or 1.0
+    half = (hi - lo) / 2 + margin * span
     return (
         (float(centre[0] - half[0]), float(centre[0] + half[0])),
         (float(centre[1] - half[1]), float(centre[1] + half[1])),
@@ -180,9 +253,10 @@ def _map_axes(ax, adjustable: str = "datalim") -> None:
 
 
 def _status(run: Run) -> str:
+    """``terminated`` or ``ended early: REASON`` (the reason as text, never as TeX)."""
     if run.terminated:
         return "terminated"
-    return f"ended early: {run.reason}" if run.reason else "ended early"
+    return f"ended early: {literal(run.reason)}" if run.reason else "ended early"
 
 
 def _empty_rows(run: Run) -> np.ndarray:
@@ -258,12 +332,15 @@ def _plot_intensities(ax, run: Run) -> None:
 # The figures
 
 
+@_plain
 def figure_run(run: Run) -> Figure:
     """The run's figure: paths (left), ``u^p`` per axis and tower intensities (right).
 
     Handles runs of 0 or 1 stages and runs whose last I-state is empty (a NaN row): the
     I-state path stops at the last plausible I-state and a cross marks where the receiver
-    stood when its I-state became empty.
+    stood when its I-state became empty. When a gate caught the producer (:func:`rejection`),
+    the gate ``iota^r_{k-1} + Theta`` (a box) and the preimage it rejected (a cross, reached
+    by a dotted jump from ``iota^r_{k-1}``) are drawn and labelled with their coordinates.
     """
     fig = Figure(figsize=(11, 5.6), layout="constrained")
     grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1])
@@ -313,13 +390,25 @@ def figure_run(run: Run) -> Figure:
             label=f"I-state empty (stage {empty[0] + 1})",
             gid="istate-empty",
         )
+    caught = rejection(run)
+    extra = () if caught is None else (caught.preimage, caught.low, caught.high)
+    window = _limits(run, extra=extra)
+    handles, _ = ax_path.get_legend_handles_labels()
+    if caught is not None:
+        handles += _draw_rejection(ax_path, run, caught, window)
     _map_axes(ax_path)
-    ax_path.update_datalim(np.array(_limits(run)).T)
+    ax_path.update_datalim(np.array(window).T)
+    ax_path.autoscale_view()
     ax_path.legend(
-        loc="upper center", bbox_to_anchor=(0.5, -0.1), ncols=3, fontsize=8, frameon=False
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.1),
+        ncols=3,
+        fontsize=8,
+        frameon=False,
     )
-    plural = "" if run.stages == 1 else "s"
-    fig.suptitle(f"{run.name}: {run.stages} stage{plural}, {_status(run)}", fontsize=10, wrap=True)
+    title = f"{literal(run.name)}: {count(run.stages, 'stage')}, {_status(run)}"
+    fig.suptitle(title, fontsize=10, wrap=True)
 
     _plot_actions(ax_u, run)
     ax_u.tick_params(labelbottom=False)
@@ -327,6 +416,7 @@ def figure_run(run: Run) -> Figure:
     return fig
 
 
+@_plain
 def figure_signals(run: Run) -> Figure:
     """Producer actions ``u^p_k`` (top) and source intensities ``s^(i)_k`` (bottom)."""
     fig = Figure(figsize=(7, 5.2), layout="constrained")
@@ -334,28 +424,232 @@ def figure_signals(run: Run) -> Figure:
     _plot_actions(ax_u, run)
     ax_u.tick_params(labelbottom=False)
     _plot_intensities(ax_s, run)
-    fig.suptitle(f"{run.name}: actions and intensities", fontsize=10)
+    fig.suptitle(f"{literal(run.name)}: actions and intensities", fontsize=10)
     return fig
 
 
-def _gate(run: Run, row: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """The box ``(low, high)`` the receiver's ITF cut row ``row``'s preimage with, if any."""
-    if row == 0 or run.scenario.get("receiver", {}).get("model", "simple") == "simple":
-        return None
-    prev = run.istates[row - 1]
-    if not np.all(np.isfinite(prev)):
-        return None
+def receiver_of(run: Run) -> Receiver | None:
+    """The receiver agent of the run's scenario, rebuilt to redraw its gate; ``None`` if not.
+
+    The one place the figures rebuild a receiver (a run records its I-states, not the gate
+    they passed). ``None`` when the recorded scenario no longer validates (a hand-edited
+    run.json): the figures are then drawn without gates. Warnings of the scenario check (a
+    field the model ignores) were shown when the run was made and are not repeated here.
+    """
     from illusion.errors import ScenarioError
     from illusion.scenario import scenario_from_dict
     from illusion.simulate import build_receiver
 
     try:
-        receiver = build_receiver(scenario_from_dict(run.scenario))
-    except ScenarioError:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return build_receiver(scenario_from_dict(run.scenario))
+    except (ScenarioError, KeyError, TypeError, ValueError):
         return None
-    return receiver.gate(prev, receiver.policy(prev))
 
 
+def gate_of(
+    run: Run, stage: int, receiver: Receiver | None = None
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box ``(low, high)`` the receiver cut stage ``k``'s preimage with, if it has one.
+
+    ``iota^r_{k-1} + Theta`` for the advanced receiver (eq. ITF_advanced),
+    ``iota^r_{k-1} + u^r_{k-1} + Theta`` with ``u^r_{k-1} = K_r (x_G^r - iota^r_{k-1})`` for the
+    motion-aware one. ``None`` at stage 1, for a simple receiver, after an empty I-state, or
+    when the receiver cannot be rebuilt.
+
+    Parameters
+    ----------
+    run : Run
+    stage : int
+        ``k``, 1-based.
+    receiver : Receiver, optional
+        :func:`receiver_of` the run, when the caller already has it.
+
+    Returns
+    -------
+    (low, high) : two (2,) arrays, or None
+    """
+    row = _row(run, stage)
+    if row == 0:
+        return None
+    prev = run.istates[row - 1]
+    if not np.all(np.isfinite(prev)):
+        return None
+    receiver = receiver_of(run) if receiver is None else receiver
+    if receiver is None:
+        return None
+    box = receiver.gate(prev, receiver.policy(prev))
+    if box is None:
+        return None
+    low, high = (np.asarray(b, dtype=float) for b in box)
+    return (low, high) if np.all(np.isfinite(low)) and np.all(np.isfinite(high)) else None
+
+
+def rejected_preimage(run: Run, stage: int) -> np.ndarray | None:
+    """The point the measured circles meet at stage ``k`` when the I-state there is empty.
+
+    ``(h^r)^{-1}(y_k)`` of Prop. (circles) with ``y_k`` what the receiver measured at its
+    recorded position ``omega^r_k`` from the recorded source intensities ``s^(i)_k`` (eq.
+    extr_sensor_map): the preimage its gate rejected. ``None`` when the I-state is not empty
+    or the preimage itself is empty (then no gate was needed to reject it).
+
+    Returns
+    -------
+    x : (2,) array, or None
+    """
+    row = _row(run, stage)
+    if np.all(np.isfinite(run.istates[row])):
+        return None
+    position, source = run.positions[row], run.intensities[row]
+    if not (np.all(np.isfinite(position)) and np.all(np.isfinite(source))):
+        return None
+    sensor = sensor_of(run)
+    point = sensor.preimage(received_intensity(sensor.towers, source, position))
+    return None if point is None or not np.all(np.isfinite(point)) else np.asarray(point)
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """Why the receiver was not fooled at stage ``k``: its preimage fell outside its gate.
+
+    Attributes
+    ----------
+    stage : int
+        ``k``, the first stage whose I-state is empty.
+    preimage : (2,) array
+        :func:`rejected_preimage` at ``k``.
+    low, high : (2,) arrays
+        :func:`gate_of` at ``k``.
+    gate : str
+        The gate as mathtext, ``iota^r_{k-1} + Theta`` or with ``u^r_{k-1}``.
+    """
+
+    stage: int
+    preimage: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    gate: str
+
+    @property
+    def box_text(self) -> str:
+        """``[19, 21] x [29, 31]``, as the run's reason writes it."""
+        (a, c), (b, d) = self.low, self.high
+        return f"[{_num(a)}, {_num(b)}] x [{_num(c)}, {_num(d)}]"
+
+    @property
+    def point_text(self) -> str:
+        return f"({_num(self.preimage[0])}, {_num(self.preimage[1])})"
+
+
+def _num(v: float) -> str:
+    return f"{float(v):.3g}"
+
+
+def rejection(run: Run) -> Rejection | None:
+    """The :class:`Rejection` that ended ``run``, or ``None`` if no gate caught the producer.
+
+    The first stage with an empty I-state whose circles still meet (at
+    :func:`rejected_preimage`) and whose receiver had a gate (:func:`gate_of`).
+    """
+    empty = _empty_rows(run)
+    if not empty.size:
+        return None
+    stage = int(empty[0]) + 1
+    point = rejected_preimage(run, stage)
+    if point is None:
+        return None
+    receiver = receiver_of(run)
+    box = gate_of(run, stage, receiver)
+    if box is None:
+        return None
+    k1 = f"{stage - 1}"
+    motion = getattr(receiver, "model", "") == "motion-aware"
+    gate = rf"\iota^r_{{{k1}}} + u^r_{{{k1}}} + \Theta" if motion else rf"\iota^r_{{{k1}}} + \Theta"
+    return Rejection(stage, point, box[0], box[1], gate)
+
+
+def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
+    """The gate (a box), the rejected preimage (a cross) and the jump to it, labelled.
+
+    Returns the legend handles of what was drawn.
+    """
+    k = caught.stage
+    ax.add_patch(
+        Rectangle(
+            caught.low,
+            *(caught.high - caught.low),
+            fill=False,
+            lw=1.6,
+            color=COLOURS["gate"],
+            zorder=6,
+            gid=f"gate-{k}",
+        )
+    )
+    prev = run.istates[k - 2]
+    ax.plot(
+        [prev[0], caught.preimage[0]],
+        [prev[1], caught.preimage[1]],
+        ":",
+        color=COLOURS["istate"],
+        lw=1.2,
+        zorder=4,
+        gid=f"rejected-jump-{k}",
+    )
+    ax.plot(
+        *caught.preimage,
+        "X",
+        color=COLOURS["istate"],
+        ms=10,
+        mec="black",
+        mew=0.7,
+        zorder=8,
+        gid=f"rejected-{k}",
+    )
+    (x0, x1), (y0, y1) = window
+    centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    for anchor, text, gid in (
+        (caught.preimage, f"rejected preimage\n{caught.point_text}", f"rejected-label-{k}"),
+        (
+            (caught.low + caught.high) / 2,
+            f"gate ${caught.gate}$\n{caught.box_text}",
+            f"gate-label-{k}",
+        ),
+    ):
+        # Labels point away from the other one and towards the window's middle, in the axes.
+        right = anchor[0] <= centre[0]
+        up = anchor[1] <= centre[1]
+        ax.annotate(
+            text,
+            anchor,
+            xytext=(14 if right else -14, 12 if up else -12),
+            textcoords="offset points",
+            ha="left" if right else "right",
+            va="bottom" if up else "top",
+            fontsize=8,
+            color="black",
+            bbox=_LABEL_BOX,
+            arrowprops={"arrowstyle": "-", "color": "0.35", "lw": 0.8},
+            zorder=9,
+            gid=gid,
+        )
+    return [
+        Line2D([], [], color=COLOURS["gate"], lw=1.6, label=f"gate ${caught.gate}$ (stage {k})"),
+        Line2D(
+            [],
+            [],
+            ls=":",
+            marker="X",
+            ms=9,
+            color=COLOURS["istate"],
+            mec="black",
+            mew=0.6,
+            label=f"preimage rejected by the gate (stage {k})",
+        ),
+    ]
+
+
+@_plain
 def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     """The scene of Fig. 1a at chosen stages: what the receiver measures and what it believes.
 
@@ -363,8 +657,9 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     position ``omega^r_k`` with the circles of its true distances (dotted, blue), and the
     circles of the trilateration the receiver computes from what it measured, of radius
     ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` (dashed, orange), which meet at its I-state
-    ``iota^r_k``. For an advanced receiver the gate ``iota_{k-1} + Theta`` is drawn too; when
-    the I-state is empty, the point the circles meet at (rejected by the gate) is marked.
+    ``iota^r_k``. For an advanced receiver the gate ``iota_{k-1} + Theta`` is drawn too; at the
+    stage a gate caught the producer (:func:`rejection`), the point the circles meet at (the
+    preimage the gate rejected) and the gate are marked and labelled with their coordinates.
 
     Parameters
     ----------
@@ -381,7 +676,14 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     axes = fig.subplots(1, n, sharex=True, sharey=True, squeeze=False)[0]
     sensor = sensor_of(run)
     towers = sensor.towers
-    (x0, x1), (y0, y1) = _limits(run)
+    receiver = receiver_of(run)
+    caught = rejection(run)
+    extra = () if caught is None else (caught.preimage, caught.low, caught.high)
+    window = (x0, x1), (y0, y1) = _limits(run, extra=extra)
+    # The scene's size and place: a gap below 1e-9 of it is round-off, drawn as 0.
+    span = max(x1 - x0, y1 - y0, float(np.max(np.abs(window))))
+    motion = getattr(receiver, "model", "") == "motion-aware"
+    gate = r"\iota^r_{k-1} + u^r_{k-1} + \Theta" if motion else r"\iota^r_{k-1} + \Theta"
     handles: dict[str, object] = {}
 
     for ax, k, j in zip(axes, stages, rows, strict=True):
@@ -419,17 +721,20 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
                         gid=f"perceived-{k}-{i + 1}",
                     )
                 )
-        box = _gate(run, j)
+        box = gate_of(run, k, receiver)
         if box is not None:
+            handles.setdefault(
+                "gate", Line2D([], [], color=COLOURS["gate"], lw=1.2, label=f"gate ${gate}$")
+            )
+        if caught is not None and caught.stage == k:
+            _, handles["rejected"] = _draw_rejection(ax, run, caught, window)
+        elif box is not None:
             low, high = box
             ax.add_patch(
                 Rectangle(
                     low, *(high - low), fill=False, lw=1.2, color=COLOURS["gate"], gid=f"gate-{k}"
                 )
             )
-            motion = run.scenario["receiver"].get("model") == "motion-aware"
-            gate = r"\iota^r_{k-1} + u^r_{k-1} + \Theta" if motion else r"\iota^r_{k-1} + \Theta"
-            handles["gate"] = Line2D([], [], color=COLOURS["gate"], lw=1.2, label=f"gate ${gate}$")
         ax.plot(
             *position,
             "o",
@@ -451,34 +756,9 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
                 gid=f"istate-{k}",
             )
             gap = float(np.linalg.norm(istate - position))
-            gap_text = (
-                "0" if gap <= 1e-9 * (1.0 + float(np.max(np.abs(position)))) else f"{gap:.3g}"
-            )
+            gap_text = "0" if gap <= 1e-9 * span else f"{gap:.3g}"
             title = rf"stage $k = {k}$, $\|\iota^r_k - \omega^r_k\| = {gap_text}$"
         else:
-            point = sensor.preimage(y)
-            if point is not None:
-                ax.plot(
-                    *point,
-                    "X",
-                    color=COLOURS["istate"],
-                    ms=9,
-                    mec="black",
-                    mew=0.6,
-                    zorder=7,
-                    gid=f"rejected-{k}",
-                )
-                handles["rejected"] = Line2D(
-                    [],
-                    [],
-                    ls="none",
-                    marker="X",
-                    ms=9,
-                    color=COLOURS["istate"],
-                    mec="black",
-                    mew=0.6,
-                    label="trilateration, outside the gate",
-                )
             title = f"stage $k = {k}$: I-state empty"
         ax.set_title(title, fontsize=9)
         _map_axes(ax, adjustable="box")
@@ -548,7 +828,7 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     fig.legend(
         handles=legend, loc="outside lower center", ncols=min(4, 2 + n), fontsize=8, frameon=False
     )
-    fig.suptitle(f"{run.name}: what the receiver measures and believes", fontsize=10)
+    fig.suptitle(f"{literal(run.name)}: what the receiver measures and believes", fontsize=10)
     return fig
 
 
@@ -589,8 +869,6 @@ class SensorExample:
         return float(np.sqrt(d2)) if d2 >= 0 else float("nan")
 
 
-_LABEL_BOX = {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.85}
-
 #: The example of :func:`figure_sensor_model` without a run: a tower turned down to a fifth.
 DEFAULT_EXAMPLE = SensorExample(calibration=1.0, source=0.2, actual_distance=2.0)
 
@@ -618,6 +896,7 @@ def sensor_example(run: Run) -> SensorExample:
     return best
 
 
+@_plain
 def figure_sensor_model(
     example: SensorExample | None = None, factors: tuple[float, ...] = (0.1, 0.5, 2.0, 10.0)
 ) -> Figure:
@@ -734,7 +1013,7 @@ def figure_sensor_model(
     ax.set_ylabel("received intensity $r$")
     ax.grid(True, alpha=0.3, which="major")
     ax.legend(fontsize=8, loc="upper right")
-    where = [ex.run] if ex.run else []
+    where = [literal(ex.run)] if ex.run else []
     if ex.tower is not None:
         where.append(f"tower $t^{{({ex.tower})}}$")
     if ex.stage is not None:
@@ -761,12 +1040,15 @@ def figures(run: Run) -> dict[str, Figure]:
 def save_figure(fig: Figure, path: str | Path, *, dpi: int = DPI) -> None:
     """Save atomically, in the format of ``path``'s suffix (png, svg, pdf).
 
-    SVG and PDF carry no date and fixed element ids, so the same figure gives the same file.
+    The one saver of every figure of the package (the sweep's too): the same figure gives the
+    same bytes. SVG and PDF carry no date (:data:`NO_DATES`), SVG element ids come from the
+    fixed ``svg.hashsalt`` of :data:`FIGURE_RC`, and no text goes to TeX. These rcParams hold
+    only while saving (an ``rc_context``): the caller's settings are left as they were.
     """
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower() or "png"
-    metadata = {"svg": {"Date": None}, "pdf": {"CreationDate": None}}.get(fmt)
-    with mpl.rc_context({"svg.hashsalt": "illusion"}):
+    metadata = NO_DATES.get(fmt)
+    with plain_text():
         write_with(path, lambda handle: fig.savefig(handle, format=fmt, dpi=dpi, metadata=metadata))
 
 
@@ -794,5 +1076,6 @@ def png_bytes(fig: Figure, *, dpi: int = 110) -> bytes:
     import io
 
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi)
+    with plain_text():
+        fig.savefig(buffer, format="png", dpi=dpi)
     return buffer.getvalue()
