@@ -5,6 +5,9 @@ true distances (dotted), and the I-state ``iota^r_k`` with the circles of the tr
 receiver computes from what it measures (dashed). A GIF is always written (with Pillow, which
 comes with matplotlib); an MP4 too when ``ffmpeg`` is on the PATH.
 
+When a gate caught the producer, the frame of that stage shows the gate and the preimage it
+rejected, as the run's figure does (:func:`illusion.plots.rejection`).
+
 Frames are drawn by blitting: the towers, goals, axes and legend are rendered once, and each
 frame redraws only the paths, points, circles and title over that background. Long runs are
 subsampled to at most ``max_frames`` frames, so an animation takes a second or two.
@@ -23,9 +26,18 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle
+from matplotlib.patches import Circle, Rectangle
 
-from illusion.plots import COLOURS, _draw_towers_and_goals, _limits, _map_axes, sensor_of
+from illusion.plots import (
+    COLOURS,
+    _draw_towers_and_goals,
+    _limits,
+    _map_axes,
+    literal,
+    plain_text,
+    rejection,
+    sensor_of,
+)
 from illusion.run import Run
 from illusion.sensing import received_intensity
 
@@ -52,7 +64,9 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     ax = fig.add_subplot()
     sensor = sensor_of(run)
     towers = sensor.towers
-    (x0, x1), (y0, y1) = _limits(run)
+    caught = rejection(run)
+    extra = () if caught is None else (caught.preimage, caught.low, caught.high)
+    (x0, x1), (y0, y1) = _limits(run, extra=extra)
     _draw_towers_and_goals(ax, run)
     (true_path,) = ax.plot(
         [], [], "-", color=COLOURS["position"], lw=1.6, label=r"position $\omega^r_k$"
@@ -68,13 +82,37 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     ]
     for patch in (*actual, *perceived):
         ax.add_patch(patch)
+    caught_artists = []
+    if caught is not None:
+        gate = Rectangle(
+            caught.low,
+            *(caught.high - caught.low),
+            fill=False,
+            lw=1.6,
+            color=COLOURS["gate"],
+            label=f"gate ${caught.gate}$",
+        )
+        ax.add_patch(gate)
+        (rejected,) = ax.plot(
+            *caught.preimage,
+            "X",
+            color=COLOURS["istate"],
+            ms=10,
+            mec="black",
+            mew=0.7,
+            zorder=8,
+            label="preimage rejected by the gate",
+        )
+        caught_artists = [gate, rejected]
     _map_axes(ax, adjustable="box")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=3, fontsize=8, frameon=False)
     rows = run.positions.shape[0]
     # A title of the longest form, so the layout leaves room for every frame's title.
-    title = ax.set_title(f"{run.name}: stage {rows} of {rows}: I-state empty", fontsize=9)
+    name = literal(run.name)
+    longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
+    title = ax.set_title(longest, fontsize=9)
 
     def update(j: int) -> None:
         true_path.set_data(run.positions[: j + 1, 0], run.positions[: j + 1, 1])
@@ -89,28 +127,49 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
             circle.set_visible(radii is not None)
             if radii is not None:
                 circle.set_radius(float(radii[i]))
+        at_catch = caught is not None and caught.stage == j + 1
+        for artist in caught_artists:
+            artist.set_visible(at_catch)
         state = "" if np.all(np.isfinite(istate)) else ": I-state empty"
-        title.set_text(f"{run.name}: stage {j + 1} of {rows}{state}")
+        if at_catch:
+            state += ", preimage outside the gate"
+        title.set_text(f"{name}: stage {j + 1} of {rows}{state}")
 
-    moving = [*actual, *perceived, true_path, belief_path, true_dot, belief_dot, title]
+    moving = [
+        *actual,
+        *perceived,
+        *caught_artists,
+        true_path,
+        belief_path,
+        true_dot,
+        belief_dot,
+        title,
+    ]
     return fig, moving, update
 
 
 def frames(run: Run, *, max_frames: int = MAX_FRAMES) -> Iterator[np.ndarray]:
-    """The animation's frames, ``(height, width, 3)`` uint8 RGB arrays, one per drawn stage."""
-    fig, moving, update = _scene(run)
-    canvas = FigureCanvasAgg(fig)
-    for artist in moving:
-        artist.set_animated(True)
-    canvas.draw()  # the layout and the static background, once
-    fig.set_layout_engine("none")
-    background = canvas.copy_from_bbox(fig.bbox)
-    for j in frame_rows(run.positions.shape[0], max_frames):
-        update(int(j))
-        canvas.restore_region(background)
+    """The animation's frames, ``(height, width, 3)`` uint8 RGB arrays, one per drawn stage.
+
+    Built and drawn within :func:`illusion.plots.plain_text` (no TeX), entered per frame so
+    that nothing of it holds in the caller's code between frames.
+    """
+    with plain_text():
+        fig, moving, update = _scene(run)
+        canvas = FigureCanvasAgg(fig)
         for artist in moving:
-            fig.draw_artist(artist)
-        yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
+            artist.set_animated(True)
+        canvas.draw()  # the layout and the static background, once
+        fig.set_layout_engine("none")
+        background = canvas.copy_from_bbox(fig.bbox)
+    for j in frame_rows(run.positions.shape[0], max_frames):
+        with plain_text():
+            update(int(j))
+            canvas.restore_region(background)
+            for artist in moving:
+                fig.draw_artist(artist)
+            image = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+        yield image
 
 
 def _atomic_path(path: Path, write: Callable[[str], None]) -> None:
