@@ -15,7 +15,7 @@ from illusion import Run, scenario_from_dict, simulate
 from illusion.cli import main
 from illusion.io import write_json
 from illusion.report import paper_rows, reproduce_report, run_report, scenario_toml
-from illusion.reproduce import PAPER, summary
+from illusion.reproduce import summary
 
 from .conftest import PAPER_LQR
 
@@ -80,7 +80,7 @@ def test_report_of_a_run_has_every_figure_the_table_and_the_scenario(tmp_path, r
         "sensor-model",
     ]
     rows = dict(tuple(r) for r in _cells(text))
-    assert rows["stages"] == "31" and rows["terminated (‖e‖ &lt; tolerance)"] == "True"
+    assert rows["stages"] == "31" and rows["terminated (||e|| &lt; tolerance)"] == "True"
     assert rows["illusion"] == "True" and rows["all plausible"] == "True"
     assert rows["max |u^p| per axis"] == "[28.21, 24.91]"
     assert "[receiver]" in text and "goal = [40.0, 40.0]" in text
@@ -93,8 +93,8 @@ def test_run_report_of_an_early_end_says_why(runs):
     text = run_report(run, figures={"trajectory": blank})
     assert _images(text) == [blank]
     rows = dict(tuple(r) for r in _cells(text))
-    assert rows["terminated (‖e‖ &lt; tolerance)"] == "False"
-    assert rows["final I-state ιʳ"] == "-" and "I-state became empty" in rows["reason"]
+    assert rows["terminated (||e|| &lt; tolerance)"] == "False"
+    assert rows["final I-state iota^r"] == "-" and "I-state became empty" in rows["reason"]
 
 
 def _png(colour: str) -> bytes:
@@ -133,11 +133,11 @@ def test_reproduce_report_puts_the_paper_beside_ours(tmp_path, runs, reproduce_f
     assert [
         "",
         "K_p (2 dp)",
-        str(PAPER["paper-lqr"]["gain"]),
-        "[[-0.54, 0.0, -0.87, 0.0], [0.0, -0.54, 0.0, -0.87]]",
+        "[[-0.54, 0, -0.87, 0], [0, -0.54, 0, -0.87]]",  # the paper's K_p, as it prints it
+        "[[-0.54, 0, -0.87, 0], [0, -0.54, 0, -0.87]]",
     ] in cells
     assert ["paper-lqr-vs-advanced", "stages", "-", "1"] in cells
-    assert ["", "all_plausible", "False", "False"] in cells
+    assert ["", "all plausible", "False", "False"] in cells
     reason = runs["paper-lqr-vs-advanced"].reason
     assert ["", "reason", "-", reason.replace("'", "&#x27;")] in cells
     for name in runs:

@@ -27,7 +27,7 @@ from typing import Any
 from matplotlib.figure import Figure
 
 from illusion.errors import ScenarioError
-from illusion.reproduce import fmt_cell, paper_rows
+from illusion.reproduce import LABELS, fmt_cell, paper_rows, plural
 from illusion.run import Run
 
 #: Figures of a run in a report, by file stem, with their captions.
@@ -190,26 +190,57 @@ def _page(title: str, body: str) -> str:
 
 
 def _run_rows(summary: Mapping[str, Any]) -> list[list[str]]:
-    rows = [
-        ["stages", fmt_cell(summary.get("stages"))],
-        ["terminated (\u2016e\u2016 < tolerance)", fmt_cell(summary.get("terminated"))],
-        ["reason", fmt_cell(summary.get("reason"))],
-        ["final position \u03c9\u02b3", fmt_cell(summary.get("final_position"))],
-        ["final I-state \u03b9\u02b3", fmt_cell(summary.get("final_istate"))],
-        ["\u2016\u03c9\u02b3 \u2212 x_G^p\u2016", fmt_cell(summary.get("producer_goal_error"))],
-        ["\u2016x_G^r \u2212 \u03b9\u02b3\u2016", fmt_cell(summary.get("belief_error"))],
-        ["illusion", fmt_cell(summary.get("illusion"))],
-        ["all plausible", fmt_cell(summary.get("all_plausible"))],
-        ["K_p", fmt_cell(summary.get("gain"))],
-        ["max |u^p| per axis", fmt_cell(summary.get("max_abs_action"))],
+    keys = [
+        "stages",
+        "outcome",
+        "terminated",
+        "producer_goal_reached",
+        "reason",
+        "final_position",
+        "final_istate",
+        "producer_goal_error",
+        "belief_error",
+        "illusion",
+        "all_plausible",
+        "gain",
+        "max_abs_action",
     ]
-    return rows
+    optional = ("outcome", "producer_goal_reached")  # written by newer runs only
+    return [
+        [LABELS[key], fmt_cell(summary.get(key))]
+        for key in keys
+        if key not in optional or key in summary
+    ]
+
+
+def applied(scenario: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The settings of ``scenario`` that applied to its run (none the model ignores).
+
+    Uses :meth:`illusion.scenario.Scenario.applied_dict` where the scenario validates; a
+    scenario that does not (a hand-edited run.json) is shown as it is.
+    """
+    import warnings
+
+    from illusion.scenario import scenario_from_dict
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loaded = scenario_from_dict(dict(scenario))
+    except (ScenarioError, TypeError, ValueError, RecursionError):
+        return scenario
+    to_dict = getattr(loaded, "applied_dict", None)
+    return to_dict() if to_dict is not None else scenario
 
 
 def _scenario_html(scenario: Mapping[str, Any]) -> str:
+    try:
+        text = scenario_toml(applied(scenario))
+    except (TypeError, ValueError, RecursionError):
+        text = "(the scenario cannot be shown as TOML)"
     return (
-        "<details open><summary>Scenario (TOML, defaults filled in)</summary>"
-        f"<pre>{html.escape(scenario_toml(scenario))}</pre></details>"
+        "<details open><summary>Scenario (TOML, the settings that applied, defaults filled "
+        f"in)</summary><pre>{html.escape(text)}</pre></details>"
     )
 
 
@@ -252,19 +283,62 @@ def _read_json(path: Path) -> Any:
         ) from None
     except json.JSONDecodeError as exc:
         raise ScenarioError("", f"invalid JSON ({exc.msg}, line {exc.lineno})", str(path)) from None
+    except RecursionError:
+        raise ScenarioError("", "invalid JSON (nested too deeply)", str(path)) from None
+
+
+def load_run(path: Path) -> Run:
+    """:meth:`Run.load`, with input nested too deeply for Python read as bad input too."""
+    try:
+        return Run.load(path)
+    except RecursionError:
+        raise ScenarioError("", "not a run.json (nested too deeply)", str(path)) from None
+
+
+#: A run name of a summary.json: a file name stem, never a path (no separator, no "..").
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
+
+
+def _check_name(name: Any, file: str) -> str:
+    """A run name read back from ``summary.json``: a plain file stem, or ScenarioError."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name) or ".." in name:
+        shown = json.dumps(name, ensure_ascii=True) if isinstance(name, str) else repr(name)
+        raise ScenarioError(
+            "runs",
+            f"run name {shown[:80]} is not a plain file name (letters, digits, _ . + -)",
+            file,
+        )
+    return name
+
+
+def _inside(folder: Path, name: str) -> Path | None:
+    """``folder / name`` if it is a file inside ``folder`` (no symlink out of it), else None."""
+    path = folder / name
+    try:
+        if not path.is_file():
+            return None
+        root = folder.resolve(strict=True)
+        real = path.resolve(strict=True)
+    except (OSError, RuntimeError):
+        return None
+    return path if real.parent == root else None
 
 
 def _reproduce_figures(folder: Path, name: str) -> dict[str, Figure | bytes]:
-    """A scenario's figures in a reproduce folder: its PNGs, or rendered from its run.json."""
-    wanted = {"trajectory": folder / f"{name}.png", "scene": folder / f"{name}-scene.png"}
-    if all(p.exists() for p in wanted.values()):
-        return {f"{name}/{k}": p.read_bytes() for k, p in wanted.items()}
-    run_json = folder / f"{name}.run.json"
-    if not run_json.exists():
-        return {f"{name}/{k}": p.read_bytes() for k, p in wanted.items() if p.exists()}
+    """A scenario's figures in a reproduce folder: its PNGs, or rendered from its run.json.
+
+    Only files inside ``folder`` are read (``name`` is checked by :func:`_check_name`).
+    """
+    wanted = {"trajectory": f"{name}.png", "scene": f"{name}-scene.png"}
+    found = {k: _inside(folder, f) for k, f in wanted.items()}
+    if all(found.values()):
+        return {f"{name}/{k}": p.read_bytes() for k, p in found.items() if p is not None}
+    run_json = _inside(folder, f"{name}.run.json")
+    if run_json is None:
+        return {f"{name}/{k}": p.read_bytes() for k, p in found.items() if p is not None}
     from illusion.plots import figure_run, figure_scene
 
-    run = Run.load(run_json)
+    run = load_run(run_json)
     return {f"{name}/trajectory": figure_run(run), f"{name}/scene": figure_scene(run)}
 
 
@@ -273,7 +347,8 @@ def reproduce_report(folder: str | Path) -> str:
 
     Reads ``summary.json`` (our numbers and the paper's), each scenario's ``NAME.png`` and
     ``NAME-scene.png`` (or renders them from ``NAME.run.json`` when missing) and
-    ``sensor-model.png``.
+    ``sensor-model.png``. Run names are validated as plain file names and only files inside
+    ``folder`` are read.
 
     Raises
     ------
@@ -282,11 +357,21 @@ def reproduce_report(folder: str | Path) -> str:
     """
     folder = Path(folder)
     summary_path = folder / "summary.json"
+    file = str(summary_path)
     doc = _read_json(summary_path)
     if not isinstance(doc, dict) or not isinstance(doc.get("runs"), dict):
-        raise ScenarioError("runs", "not a summary.json of `illusion reproduce`", str(summary_path))
-    runs: dict[str, Any] = doc["runs"]
-    paper: dict[str, Any] = doc.get("paper") or {}
+        raise ScenarioError("runs", "not a summary.json of `illusion reproduce`", file)
+    paper = doc.get("paper") if doc.get("paper") is not None else {}
+    if not isinstance(paper, dict):
+        raise ScenarioError("paper", "expected a table of the paper's numbers per run", file)
+    runs: dict[str, dict[str, Any]] = {}
+    for name, ours in doc["runs"].items():
+        _check_name(name, file)
+        if not isinstance(ours, dict):
+            raise ScenarioError(f"runs.{name}", "expected a table (a run's summary)", file)
+        if not isinstance(paper.get(name) or {}, dict):
+            raise ScenarioError(f"paper.{name}", "expected a table (the paper's numbers)", file)
+        runs[name] = ours
     rows: list[list[str]] = []
     for name, ours in runs.items():
         rows += paper_rows(name, ours, paper.get(name) or {})
@@ -297,8 +382,8 @@ def reproduce_report(folder: str | Path) -> str:
         _table(["scenario", "quantity", "paper", "ours"], rows, group_col=True),
         "</section>",
     ]
-    sensor = folder / "sensor-model.png"
-    if sensor.exists():
+    sensor = _inside(folder, "sensor-model.png")
+    if sensor is not None:
         body += [
             '<section id="sensor-model"><h2>Sensor model</h2>',
             _figure_html("sensor-model", sensor.read_bytes(), "reproduce"),
@@ -306,10 +391,12 @@ def reproduce_report(folder: str | Path) -> str:
         ]
     for name, ours in runs.items():
         body.append(f'<section id="{html.escape(_anchor(name))}"><h2>{html.escape(name)}</h2>')
-        status = "terminated" if ours.get("terminated") else f"ended: {ours.get('reason')}"
-        body.append(
-            f"<p>{html.escape(fmt_cell(ours.get('stages')))} stages, {html.escape(status)}.</p>"
+        status = (
+            "terminated" if ours.get("terminated") else f"ended: {fmt_cell(ours.get('reason'))}"
         )
+        stages = ours.get("stages")
+        count = plural(stages, "stage") if isinstance(stages, int) else f"{fmt_cell(stages)} stages"
+        body.append(f"<p>{html.escape(count)}, {html.escape(status)}.</p>")
         for fig_name, fig in _reproduce_figures(folder, name).items():
             body.append(_figure_html(fig_name, fig, name))
         if isinstance(ours.get("scenario"), dict):
@@ -332,6 +419,29 @@ def write_report(path: str | Path, text: str) -> Path:
     return path
 
 
+def _source(source: Path) -> tuple[str, Path]:
+    """What ``source`` is: ``("reproduce", folder)`` or ``("run", run.json)``.
+
+    Raises
+    ------
+    ScenarioError
+        ``source`` is missing or none of these.
+    """
+    if source.is_dir():
+        if (source / "summary.json").exists():
+            return "reproduce", source
+        if (source / "run.json").exists():
+            return "run", source / "run.json"
+        raise ScenarioError(
+            "",
+            "not a run folder (no run.json) nor a reproduce folder (no summary.json)",
+            str(source),
+        )
+    if not source.exists():
+        raise ScenarioError("", "no such file or folder", str(source))
+    return "run", source
+
+
 def report(source: str | Path) -> str:
     """The HTML report of ``source``: a run.json, a folder with one, or a reproduce folder.
 
@@ -340,58 +450,92 @@ def report(source: str | Path) -> str:
     ScenarioError
         ``source`` is missing or none of these.
     """
-    source = Path(source)
-    if source.is_dir():
-        if (source / "summary.json").exists():
-            return reproduce_report(source)
-        if (source / "run.json").exists():
-            return run_report(Run.load(source / "run.json"))
-        raise ScenarioError(
-            "",
-            "not a run folder (no run.json) nor a reproduce folder (no summary.json)",
-            str(source),
-        )
-    if not source.exists():
-        raise ScenarioError("", "no such file or folder", str(source))
-    return run_report(Run.load(source))
+    kind, path = _source(Path(source))
+    if kind == "reproduce":
+        return reproduce_report(path)
+    return run_report(load_run(path))
 
 
 # ---------------------------------------------------------------------------------------------
 # The commands
 
 
-def cmd_plot(args: argparse.Namespace) -> int:
-    """``illusion plot RUN.json [--out DIR] [--animate]``."""
-    from illusion.plots import figures, save_all
-
-    source = Path(args.run)
-    run = Run.load(source / "run.json" if source.is_dir() else source)
-    out = Path(args.out) if args.out else (source if source.is_dir() else source.parent)
-    formats = tuple(f.strip().lower() for f in args.formats.split(",") if f.strip())
+def _formats(text: str) -> tuple[str, ...]:
+    formats = tuple(f.strip().lower() for f in text.split(",") if f.strip())
     bad = [f for f in formats if f not in ("png", "svg", "pdf")]
     if bad or not formats:
-        raise ScenarioError("--formats", f"expected some of png, svg, pdf, got {args.formats!r}")
-    written = []
-    for name, fig in figures(run).items():
-        written += save_all(fig, out / name, formats)
-    if args.animate:
-        from illusion.animate import write_animations
+        shown = json.dumps(text, ensure_ascii=True)
+        raise ScenarioError("--formats", f"expected some of png, svg, pdf, got {shown}")
+    return formats
 
-        written += write_animations(run, out)
-    print(f"wrote {len(written)} files in {out}/: " + ", ".join(p.name for p in written))
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """``illusion plot RUN.json [--out DIR] [--animate]``.
+
+    The files are named after the run file (:mod:`illusion.outputs`): ``scene.png`` for a
+    ``run.json``, ``NAME.scene.png`` for ``NAME.run.json``. They are committed as one set.
+    """
+    from illusion.cli import status, wrote
+    from illusion.io import FileSet, check_output_folder
+    from illusion.outputs import animation_files, plot_files, refuse_foreign, run_prefix
+    from illusion.plots import (
+        figure_run,
+        figure_scene,
+        figure_sensor_model,
+        figure_signals,
+        save_all,
+        sensor_example,
+    )
+
+    formats = _formats(args.formats)
+    source = Path(args.run)
+    run_file = source / "run.json" if source.is_dir() else source
+    out = Path(args.out) if args.out else run_file.parent
+    prefix = run_prefix(run_file)
+    names = plot_files(prefix, formats) + (animation_files(prefix) if args.animate else [])
+    run = load_run(run_file)
+    check_output_folder(out)
+    refuse_foreign(out, names, ("run", "plot"), force=args.force)
+    makers = {
+        "trajectory": figure_run,
+        "scene": figure_scene,
+        "signals": figure_signals,
+        "sensor-model": lambda r: figure_sensor_model(sensor_example(r)),
+    }
+    with FileSet(out) as files:
+        for i, (stem, make) in enumerate(makers.items(), 1):
+            status(f"[{i}/{len(makers)}] {prefix}{stem}", args.quiet)
+            save_all(make(run), files.stage / f"{prefix}{stem}", formats)
+        if args.animate:
+            from illusion.animate import write_animations
+
+            status(f"{prefix}trajectory animation", args.quiet)
+            write_animations(run, files.stage, stem=f"{prefix}trajectory")
+    print(wrote(files.written))
     return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """``illusion report SOURCE [--out FILE.html]``."""
-    source = Path(args.source)
-    text = report(source)
-    if args.out:
-        out = Path(args.out)
-        if out.is_dir():
-            out = out / "report.html"
+    """``illusion report SOURCE [--out FILE.html]``.
+
+    By default the report goes beside its source: ``report.html`` for a run folder, its
+    ``run.json`` or a reproduce folder, ``NAME.report.html`` for any other run file (e.g. a
+    reproduce folder's ``NAME.run.json``), so it never replaces reproduce's ``report.html``.
+    """
+    from illusion.io import check_output_file
+    from illusion.outputs import refuse_foreign, report_file, run_prefix
+
+    kind, path = _source(Path(args.source))
+    if kind == "reproduce":
+        default, allowed = path / "report.html", ("reproduce",)
     else:
-        out = (source if source.is_dir() else source.parent) / "report.html"
+        default, allowed = path.parent / report_file(run_prefix(path)), ("report",)
+    out = Path(args.out) if args.out else default
+    if args.out and out.is_dir():
+        out = out / default.name
+    check_output_file(out)
+    refuse_foreign(out.parent, [out.name], allowed, force=args.force or bool(args.out))
+    text = reproduce_report(path) if kind == "reproduce" else run_report(load_run(path))
     write_report(out, text)
     print(f"wrote {out}")
     return 0
@@ -400,10 +544,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``plot`` and ``report`` to the ``illusion`` command line."""
     p = subparsers.add_parser(
-        "plot", help="re-render every figure of a saved run.json (no re-simulation)"
+        "plot",
+        help="re-render every figure of a saved run.json (no re-simulation)",
+        description="Re-render every figure of a saved run (trajectory, scene, signals, "
+        "sensor-model) without simulating again. Files are named after the run file: "
+        "scene.png for DIR/run.json, NAME.scene.png for NAME.run.json.",
     )
     p.add_argument("run", help="a run.json written by `illusion run`, or its folder")
-    p.add_argument("--out", help="folder for the figures (default: the run.json's folder)")
+    p.add_argument("--out", help="folder for the figures (default: the run file's folder)")
     p.add_argument(
         "--formats",
         default="png,svg,pdf",
@@ -414,12 +562,31 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also write trajectory.gif (and .mp4 when ffmpeg is on the PATH)",
     )
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite files another command wrote in the folder (e.g. reproduce's "
+        "sensor-model.png)",
+    )
     p.set_defaults(func=cmd_plot)
     r = subparsers.add_parser(
-        "report", help="a self-contained HTML report of a run.json or a reproduce folder"
+        "report",
+        help="a self-contained HTML report of a run.json or a reproduce folder",
+        description="Write one self-contained HTML file (figures inline, the summary table, "
+        "the scenario) that opens offline.",
     )
     r.add_argument(
         "source", help="a run.json, a folder holding one, or an `illusion reproduce` folder"
     )
-    r.add_argument("--out", help="the HTML file to write (default: SOURCE's folder/report.html)")
+    r.add_argument(
+        "--out",
+        help="the HTML file (or a folder for it) to write; default: beside SOURCE, "
+        "report.html for a run folder or reproduce folder, NAME.report.html for NAME.run.json",
+    )
+    r.add_argument(
+        "--force",
+        action="store_true",
+        help="overwrite a report.html another command wrote",
+    )
     r.set_defaults(func=cmd_report)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -52,15 +53,48 @@ def scenario_dir() -> Path:
     return Path(str(resources.files("illusion") / "scenarios"))
 
 
-def reproduce_runs(names: list[str] | None = None) -> dict[str, Run]:
-    """Run the paper's scenarios that are shipped (all of :data:`PAPER` by default)."""
+def reproduce_runs(
+    names: list[str] | None = None, on_run: Callable[[int, str], None] | None = None
+) -> dict[str, Run]:
+    """Run the paper's scenarios that are shipped (all of :data:`PAPER` by default).
+
+    ``on_run(i, name)`` is called before the ``i``-th run (from 1), for progress.
+    """
     folder = scenario_dir()
     runs = {}
-    for name in names or list(PAPER):
+    for i, name in enumerate(names or list(PAPER), 1):
         path = folder / f"{name}.toml"
         if path.exists():
+            if on_run is not None:
+                on_run(i, name)
             runs[name] = simulate(load_scenario(path))
     return runs
+
+
+def plural(count: int, word: str) -> str:
+    """``1 stage``, ``2 stages``, ``0 stages``."""
+    return f"{count} {word}" if count == 1 else f"{count} {word}s"
+
+
+#: The quantities of the tables of ``illusion reproduce`` and ``illusion report``, in one
+#: style of symbols: plain ASCII, as the paper's names are typed (``||x||`` a norm, ``|x|``
+#: an absolute value, ``x_G^p`` a subscript and superscript).
+LABELS = {
+    "stages": "stages",
+    "outcome": "outcome",
+    "terminated": "terminated (||e|| < tolerance)",
+    "producer_goal_reached": "producer goal reached",
+    "reason": "reason",
+    "final_position": "final position omega^r",
+    "final_istate": "final I-state iota^r",
+    "producer_goal_error": "||omega^r - x_G^p||",
+    "belief_error": "||x_G^r - iota^r||",
+    "illusion": "illusion",
+    "all_plausible": "all plausible",
+    "gain": "K_p",
+    "gain_2dp": "K_p (2 dp)",
+    "max_abs_action": "max |u^p| per axis",
+}
 
 
 def summary(runs: dict[str, Run]) -> dict[str, Any]:
@@ -90,24 +124,37 @@ def paper_rows(name: str, ours: dict[str, Any], paper: dict[str, Any]) -> list[l
     ``ours`` is a run's summary (run.json without the trajectory), ``paper`` its entry of
     :data:`PAPER`; quantities the paper does not report show ``-``.
     """
-    rows = [[name, "stages", fmt_cell(paper.get("stages")), fmt_cell(ours.get("stages"))]]
-    if ours.get("gain") is not None and "gain" in paper:
-        gain = [[round(float(v), 2) + 0.0 for v in row] for row in ours["gain"]]
-        rows.append(["", "K_p (2 dp)", str(paper["gain"]), str(gain)])
-    for key, label in (
-        ("terminated", "terminated"),
-        ("producer_goal_error", "||omega - x_G^p||"),
-        ("belief_error", "||x_G^r - iota||"),
-        ("illusion", "illusion"),
-        ("all_plausible", "all_plausible"),
-    ):
-        rows.append(["", label, fmt_cell(paper.get(key)), fmt_cell(ours.get(key))])
+    rows = [[name, LABELS["stages"], fmt_cell(paper.get("stages")), fmt_cell(ours.get("stages"))]]
+    gain = _gain_2dp(ours.get("gain"))
+    if gain is not None and "gain" in paper:
+        rows.append(["", LABELS["gain_2dp"], fmt_cell(paper["gain"]), gain])
+    for key in ("outcome", "terminated", "producer_goal_reached"):
+        if key in ours or key in paper:
+            rows.append(["", LABELS[key], fmt_cell(paper.get(key)), fmt_cell(ours.get(key))])
+    for key in ("producer_goal_error", "belief_error", "illusion", "all_plausible"):
+        rows.append(["", LABELS[key], fmt_cell(paper.get(key)), fmt_cell(ours.get(key))])
     if ours.get("max_abs_action") is not None:
-        ours_max = str([round(float(v), 6) for v in ours["max_abs_action"]])
-        rows.append(["", "max |u^p| per axis", fmt_cell(paper.get("max_abs_action")), ours_max])
+        rows.append(
+            [
+                "",
+                LABELS["max_abs_action"],
+                fmt_cell(paper.get("max_abs_action")),
+                fmt_cell(ours["max_abs_action"]),
+            ]
+        )
     if ours.get("reason"):
-        rows.append(["", "reason", "-", str(ours["reason"])])
+        rows.append(["", LABELS["reason"], "-", fmt_cell(ours["reason"])])
     return rows
+
+
+def _gain_2dp(gain: Any) -> str | None:
+    """``K_p`` rounded to the paper's 2 decimals, or ``None`` if it is not a matrix of numbers."""
+    if not isinstance(gain, list):
+        return None
+    try:
+        return fmt_cell([[round(float(v), 2) + 0.0 for v in row] for row in gain])
+    except (TypeError, ValueError):
+        return None
 
 
 def table(runs: dict[str, Run]) -> str:
