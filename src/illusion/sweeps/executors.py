@@ -5,6 +5,15 @@ yields each batch's rows as the batch finishes (completion order), keeping only 
 number of batches in flight, so neither the case list nor the results are ever held whole.
 The rows of a case depend on the case id alone (:mod:`illusion.sweeps.spec`), so every
 executor and every number of workers gives the same rows.
+
+A worker process that dies (killed, out of memory) does not stop the sweep. On the local pool
+the cases it was running, and those lost with the broken pool, are run again: first as
+one-case tasks, then, if lost again, each alone with nothing else in flight, so that a loss is
+the case's own; a case whose worker dies :data:`ALONE_LOSSES` times while it runs alone is
+recorded as a failed row (``failed: worker lost ...``). Dask reschedules a lost task itself
+(``distributed.scheduler.allowed-failures`` times, then ``KilledWorker``); a batch killed so is
+rerun one case per task, and a case that still raises ``KilledWorker`` is a failed row. Every
+case appears once either way.
 """
 
 from __future__ import annotations
@@ -16,11 +25,13 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Iterable, Iterator
+from collections import Counter, deque
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 
 from illusion.errors import IllusionError, ScenarioError
-from illusion.sweeps.cases import run_batch
+from illusion.sweeps.cases import FAILED, failed_row, run_batch
 from illusion.sweeps.spec import Sweep
 
 #: Batches kept in flight per worker: enough to keep each busy while results are written.
@@ -30,6 +41,8 @@ IN_FLIGHT_PER_WORKER = 2
 MAX_BATCH = 100
 #: Aim for at least this many batches per worker, for balance at the end of a sweep.
 BATCHES_PER_WORKER = 8
+#: A case whose worker process dies this many times while it runs alone is a failed row.
+ALONE_LOSSES = 2
 
 
 class SweepError(IllusionError):
@@ -162,9 +175,19 @@ def _init_worker(sweep: Sweep, parent: int) -> None:
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
-def _run_in_worker(ids: list[int]) -> list[list[str]]:
-    assert _WORKER_SWEEP is not None
-    return run_batch(_WORKER_SWEEP, ids)
+def _run_in_worker(task: Callable[[Sweep, list[int]], list[list[str]]], ids: list[int]):
+    if _WORKER_SWEEP is None:  # _init_worker always runs first
+        raise RuntimeError("the pool worker was not initialised")
+    return task(_WORKER_SWEEP, ids)
+
+
+def lost_row(sweep: Sweep, i: int, losses: int) -> list[str]:
+    """The failed row of case ``i`` after its worker process died ``losses`` times."""
+    reason = (
+        f"{FAILED}worker lost: the process running this case alone died {losses} times "
+        "(killed, or out of memory)"
+    )
+    return failed_row(sweep, i, reason)
 
 
 #: Set in the pool's workers (unless already set), as Dask's nanny does: the parallelism is
@@ -177,35 +200,97 @@ class LocalPool:
 
     The workers start with one BLAS thread each (:data:`WORKER_ENVIRON`); this process's
     environment carries those variables while the pool is open (new workers inherit it).
+    A worker that dies is replaced and its cases rerun (see the module docstring).
+
+    Parameters
+    ----------
+    sweep : Sweep
+    workers : int
+    task : callable, optional
+        ``task(sweep, ids) -> rows``, run in a worker for each batch: :func:`run_batch`
+        unless given (a module-level function, so that ``spawn`` can import it).
     """
 
-    def __init__(self, sweep: Sweep, workers: int) -> None:
+    def __init__(self, sweep: Sweep, workers: int, task=run_batch) -> None:
+        self.sweep = sweep
         self.workers = workers
         self.name = f"process pool of {workers}"
+        self.restarts = 0
+        self._task = task
         self._saved = {k: os.environ.get(k) for k in WORKER_ENVIRON}
         for key, value in WORKER_ENVIRON.items():
             os.environ.setdefault(key, value)
-        self._pool = ProcessPoolExecutor(
-            max_workers=workers,
+        self._pool = self._start()
+
+    def _start(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(sweep, os.getpid()),
+            initargs=(self.sweep, os.getpid()),
         )
+
+    def _restart(self) -> None:
+        """Replace a broken pool (its processes are ended and reaped first)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = self._start()
+        self.restarts += 1
 
     def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
         window = self.workers * IN_FLIGHT_PER_WORKER
-        running: set[Future] = set()
+        source = iter(batches)
+        retry: deque[int] = deque()  # lost with a batch: rerun as one-case tasks
+        alone: deque[int] = deque()  # lost again: rerun by itself, nothing else in flight
+        losses: Counter = Counter()  # times lost while running alone
+        running: dict[Future, tuple[list[int], str]] = {}
+        exhausted = False
+
+        def submit(ids: list[int], kind: str) -> None:
+            running[self._pool.submit(_run_in_worker, self._task, ids)] = (ids, kind)
+
         try:
-            for ids in batches:
-                while len(running) >= window:
-                    finished, running = wait(running, return_when=FIRST_COMPLETED)
-                    for future in finished:
-                        yield future.result()
-                running.add(self._pool.submit(_run_in_worker, ids))
-            while running:
-                finished, running = wait(running, return_when=FIRST_COMPLETED)
+            while True:
+                if alone:
+                    if not running:
+                        submit([alone[0]], "alone")
+                else:
+                    while len(running) < window and (retry or not exhausted):
+                        if retry:
+                            submit([retry.popleft()], "retry")
+                            continue
+                        ids = next(source, None)
+                        if ids is None:
+                            exhausted = True
+                        else:
+                            submit(ids, "batch")
+                if not running:
+                    break
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                if any(_broken(f) for f in finished):
+                    wait(running)  # the others end with the pool, or had finished
+                    finished = set(running)
+                lost: list[tuple[list[int], str]] = []
                 for future in finished:
+                    ids, kind = running.pop(future)
+                    if _broken(future):
+                        lost.append((ids, kind))
+                        continue
+                    if kind == "alone":
+                        alone.popleft()
                     yield future.result()
+                if not lost:
+                    continue
+                self._restart()
+                for ids, kind in lost:
+                    if kind == "batch":
+                        retry.extend(ids)
+                    elif kind == "retry":
+                        alone.extend(ids)
+                    else:
+                        losses[ids[0]] += 1
+                        if losses[ids[0]] >= ALONE_LOSSES:
+                            alone.popleft()
+                            yield [lost_row(self.sweep, ids[0], losses[ids[0]])]
         finally:
             for future in running:
                 future.cancel()
@@ -217,6 +302,11 @@ class LocalPool:
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = value
+
+
+def _broken(future: Future) -> bool:
+    """Whether ``future`` ended because its pool broke (a worker process died)."""
+    return not future.cancelled() and isinstance(future.exception(), BrokenProcessPool)
 
 
 # -- Dask distributed ---------------------------------------------------------------------------
@@ -270,23 +360,40 @@ class DaskCluster:
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info["workers"].values()))
         kind = "LocalCluster" if self._cluster is not None else "cluster"
         self.name = f"dask {kind} {self.address}, {self.workers} worker threads"
+        self._local_sweep = sweep
         self._sweep = self.client.scatter(sweep, broadcast=True, hash=False)
         self._as_completed = distributed.as_completed
+        self._killed = distributed.KilledWorker
 
     def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
         window = self.workers * IN_FLIGHT_PER_WORKER
         finished = self._as_completed()
-        running = 0
+        ids_of: dict[str, list[int]] = {}  # the tasks in flight
+
+        def submit(ids: list[int]) -> None:
+            future = self.client.submit(run_batch, self._sweep, ids, pure=False)
+            ids_of[future.key] = ids
+            finished.add(future)
+
+        def result(future) -> Iterator[list[list[str]]]:
+            ids = ids_of.pop(future.key)
+            try:
+                yield future.result()
+            except self._killed:  # the scheduler gave up on it: rerun its cases one by one
+                if len(ids) > 1:
+                    for i in ids:
+                        submit([i])
+                    return
+                reason = f"{FAILED}worker lost: KilledWorker (Dask's allowed failures reached)"
+                yield [failed_row(self._local_sweep, ids[0], reason)]
+
         try:
             for ids in batches:
-                while running >= window:
-                    future = next(finished)
-                    running -= 1
-                    yield future.result()
-                finished.add(self.client.submit(run_batch, self._sweep, ids, pure=False))
-                running += 1
-            for future in finished:
-                yield future.result()
+                while len(ids_of) >= window:
+                    yield from result(next(finished))
+                submit(ids)
+            for future in finished:  # as_completed also yields what is added while iterating
+                yield from result(future)
         finally:
             finished.clear()
 
