@@ -11,7 +11,8 @@ Sizes and magnitudes are bounded by what the machine (2 cores, 24 GiB) and float
 each bound is a module constant, named in the message that refuses a value:
 
 * :data:`MAX_TOWERS`, :data:`MAX_STAGES`, :data:`MAX_TRAJECTORY_VALUES`: memory and time.
-* :data:`MAX_HORIZON`, :data:`MAX_HORIZON_CONDENSED`: the cost of C-OPT(k, N) per stage.
+* :data:`MAX_HORIZON`, :data:`MAX_HORIZON_CONDENSED`: the cost of C-OPT(k, N) per stage;
+  :data:`MAX_MPC_STEPS`, :data:`MAX_CONDENSED_STEPS`: the cost of a whole MPC run.
 * :data:`MAX_COORDINATE`, :data:`CALIBRATION_RANGE`, :data:`MAX_GAIN`, :data:`MAX_WEIGHT`:
   the derived quantities ``1 + d^2``, ``s_c (1 + d^2)``, ``Co`` stay finite in float64.
 * :data:`MAX_NESTING`: arrays and tables nested deeper than the schema are refused in one line.
@@ -56,12 +57,13 @@ from illusion.sensing import check_general_position
 
 # --- Bounds (machine: 2 cores, 24 GiB; arithmetic: float64) -------------------------------
 
-#: Most towers. ``check_general_position`` compares every pair of towers (``O(n^2)``, about
-#: 0.2 s for 256 towers, 3.4 s for 1000), and every scenario of a sweep is validated.
-MAX_TOWERS = 256
+#: Most towers. Validation is ``O(n log n)`` (10 ms for 5000 towers); a stage of a run costs
+#: ``O(n)`` (about 30 ms at 5000 towers); and with the default ``max_stages = 1000`` the
+#: trajectory stays within :data:`MAX_TRAJECTORY_VALUES`.
+MAX_TOWERS = 5000
 
-#: Most stages of a run (``run.max_stages``). An LQR stage costs well under a millisecond and
-#: a run keeps a few hundred bytes per stage, so 1e5 stages take seconds and tens of MB.
+#: Most stages of a run (``run.max_stages``). A stage of the paper's runs costs 2-4 ms, so
+#: 1e5 stages take a few minutes at most, and a run keeps a few hundred bytes per stage.
 MAX_STAGES = 100_000
 
 #: Most numbers a run's trajectory may hold, ``(max_stages + 1) * (n_towers + 6)`` (positions,
@@ -79,6 +81,15 @@ MAX_HORIZON = 1000
 #: ``O(N^3)`` per stage (at ``N = 100``: cvxopt and OSQP 0.2-0.3 s per stage; at ``N = 1000``
 #: DAQP needs 22 s to set up and 2 s per stage).
 MAX_HORIZON_CONDENSED = 100
+
+#: Most horizon steps of a whole MPC run with a structured solver,
+#: ``(horizon + 1) * max_stages``: about 0.1 ms each, so at most about 3 minutes.
+MAX_MPC_STEPS = 2_000_000
+
+#: The same for the condensed back-ends, ``(horizon + 1)^2 * max_stages``: a stage costs up to
+#: 30 us per ``(N + 1)^2`` (cvxopt, 0.3 s at ``N = 100``), so at most about 5 minutes. It
+#: admits the longest condensed horizon with the default ``max_stages = 1000``.
+MAX_CONDENSED_STEPS = (MAX_HORIZON_CONDENSED + 1) ** 2 * 1000
 
 #: The solvers that solve the condensed QP (bounded by :data:`MAX_HORIZON_CONDENSED`).
 CONDENSED_SOLVERS = ("daqp", "osqp", "cvxopt")
@@ -119,9 +130,7 @@ def describe(value: Any) -> str:
     if isinstance(value, str):
         return f"a string {quote(value)}"
     if isinstance(value, int):
-        if abs(value) >= 10**30:
-            return f"an integer of {int(value.bit_length() * math.log10(2)) + 1} digits"
-        return f"an integer {value}"
+        return f"an integer {_int_text(value)}"
     if isinstance(value, float):
         return f"a number {value!r}"
     if isinstance(value, (list, tuple)):
@@ -138,6 +147,14 @@ def describe(value: Any) -> str:
     if value is None:
         return "None"
     return f"a Python {quote(type(value).__name__)}"
+
+
+def _int_text(n: int) -> str:
+    """``n`` in digits, or its number of digits when it has more than 30 (Python refuses to
+    print integers of more than 4300 digits)."""
+    if abs(n) < 10**30:
+        return str(n)
+    return f"of about {int(abs(n).bit_length() * math.log10(2)) + 1} digits"
 
 
 def _key(part: Any) -> str:
@@ -205,8 +222,7 @@ def _max_towers(value: Any) -> Any:
     value = _array(value)
     if len(value) > MAX_TOWERS:
         raise ValueError(
-            f"at most {MAX_TOWERS} towers (the general-position check compares every pair), "
-            f"got {len(value)}"
+            f"at most {MAX_TOWERS} towers (a stage costs O(n_towers)), got {len(value)}"
         )
     return value
 
@@ -359,7 +375,7 @@ class RunSection(_Section):
     @classmethod
     def _max_stages(cls, max_stages: int) -> int:
         if max_stages > MAX_STAGES:
-            raise ValueError(f"at most {MAX_STAGES}, got {max_stages}")
+            raise ValueError(f"at most {MAX_STAGES}, got {_int_text(max_stages)}")
         return max_stages
 
 
@@ -411,19 +427,35 @@ class Scenario(_Section):
 
     @model_validator(mode="after")
     def _sizes(self) -> Scenario:
-        px = self.producer
-        if px.policy == "mpc" and px.solver in CONDENSED_SOLVERS:
-            if px.horizon > MAX_HORIZON_CONDENSED:
-                raise _FieldError(
-                    "producer.horizon",
-                    f"at most {MAX_HORIZON_CONDENSED} with solver {px.solver!r} (a dense QP of "
-                    f"2 (N + 1) variables, O(N^3) to set up; 'auto' allows {MAX_HORIZON}), "
-                    f"got {px.horizon}",
-                )
-        elif px.horizon > MAX_HORIZON:
+        px, stages = self.producer, self.run.max_stages
+        condensed = px.policy == "mpc" and px.solver in CONDENSED_SOLVERS
+        if condensed and px.horizon > MAX_HORIZON_CONDENSED:
             raise _FieldError(
                 "producer.horizon",
-                f"at most {MAX_HORIZON} (each stage's C-OPT(k, N) costs O(N)), got {px.horizon}",
+                f"at most {MAX_HORIZON_CONDENSED} with solver {px.solver!r} (a dense QP of "
+                f"2 (N + 1) variables, O(N^3) to set up; 'auto' allows {MAX_HORIZON}), "
+                f"got {_int_text(px.horizon)}",
+            )
+        if px.horizon > MAX_HORIZON:
+            raise _FieldError(
+                "producer.horizon",
+                f"at most {MAX_HORIZON} (each stage's C-OPT(k, N) costs O(N)), "
+                f"got {_int_text(px.horizon)}",
+            )
+        if condensed and (px.horizon + 1) ** 2 * stages > MAX_CONDENSED_STEPS:
+            limit = math.isqrt(MAX_CONDENSED_STEPS // stages) - 1
+            raise _FieldError(
+                "producer.horizon",
+                f"at most {limit} with solver {px.solver!r} and max_stages = {stages} "
+                f"((horizon + 1)^2 x max_stages <= {MAX_CONDENSED_STEPS:.0e}, minutes of "
+                f"solving), got {px.horizon}",
+            )
+        if px.policy == "mpc" and (px.horizon + 1) * stages > MAX_MPC_STEPS:
+            limit = MAX_MPC_STEPS // stages - 1
+            raise _FieldError(
+                "producer.horizon",
+                f"at most {limit} with max_stages = {stages} ((horizon + 1) x max_stages "
+                f"<= {MAX_MPC_STEPS:.0e}, minutes of solving), got {px.horizon}",
             )
         n_towers = len(self.towers.positions)
         values = (self.run.max_stages + 1) * (n_towers + 6)
@@ -531,8 +563,11 @@ def _message(err: dict[str, Any]) -> str:
         return _unknown_key_message(err["loc"])
     if kind == "missing":
         return "missing required key"
-    if kind == "finite_number" or (kind == "float_type" and _is_nan(err.get("input"))):
+    value = err.get("input")
+    if kind == "finite_number" or (kind == "float_type" and _is_nan(value)):
         return "must be a finite number (not NaN or infinite)"
+    if kind == "float_type" and isinstance(value, int) and not isinstance(value, bool):
+        return f"must be a finite number, not {describe(value)} (beyond float64)"
     if kind in _EXPECTED:
         return f"must be {_EXPECTED[kind]}, not {describe(err.get('input'))}"
     ctx = err.get("ctx") or {}
