@@ -138,7 +138,7 @@ class Receiver:
         excess = float(np.max(np.concatenate([low - x, x - high])))
         width = float(np.max(high - low))
         unit = min(v for v in (width, excess, float("inf")) if v > 0)
-        decimals = 6 if not np.isfinite(unit) else int(np.clip(2 - np.floor(np.log10(unit)), 6, 20))
+        decimals = 6 if not np.isfinite(unit) else int(np.clip(6 - np.floor(np.log10(unit)), 6, 20))
 
         def num(v: float) -> str:
             text = f"{v:.{decimals}f}".rstrip("0").rstrip(".")

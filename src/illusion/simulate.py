@@ -45,21 +45,23 @@ def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
     ScenarioError
         The first invalid field, with its dotted path.
     """
-    if isinstance(scenario, Scenario):
-        try:
-            data = scenario.model_dump()
-        except (AttributeError, TypeError, ValueError) as exc:
-            raise ScenarioError(
-                "", f"not a valid scenario ({exc.__class__.__name__}: {exc})"
-            ) from None
-    elif isinstance(scenario, dict):
-        data = scenario
-    else:
-        raise ScenarioError(
-            "", f"expected a Scenario (see load_scenario), got {type(scenario).__name__}"
-        )
     with warnings.catch_warnings():
+        # Warnings were given when the scenario was loaded (and pydantic's serializer warns
+        # about the very values validation is about to refuse): not repeated.
         warnings.simplefilter("ignore")
+        if isinstance(scenario, Scenario):
+            try:
+                data = scenario.model_dump()
+            except (AttributeError, TypeError, ValueError) as exc:
+                raise ScenarioError(
+                    "", f"not a valid scenario ({exc.__class__.__name__}: {exc})"
+                ) from None
+        elif isinstance(scenario, dict):
+            data = scenario
+        else:
+            raise ScenarioError(
+                "", f"expected a Scenario (see load_scenario), got {type(scenario).__name__}"
+            )
         return scenario_from_dict(data)
 
 
@@ -70,7 +72,7 @@ def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
     if bad.size == 0:
         return None
     i = int(bad[0])
-    return f"{what} is not finite: {symbol}[{i + 1}] = {values.flat[i]} (of {values.tolist()})"
+    return f"{what}: not finite, {symbol}[{i + 1}] = {float(values.flat[i])} (of {values.tolist()})"
 
 
 def build_receiver(scenario: Scenario) -> Receiver:
@@ -280,6 +282,6 @@ def _producer_fault(u_p: Any, intensity_next: Any, shape: tuple[int, ...], k: in
         i = int(np.flatnonzero(s <= 0)[0])
         return (
             f"the producer's intensities for stage {k + 1} are not positive: "
-            f"s[{i + 1}] = {s[i]!r} (a source cannot transmit a non-positive intensity)"
+            f"s[{i + 1}] = {float(s[i])!r} (a source cannot transmit a non-positive intensity)"
         )
     return None

@@ -1,0 +1,157 @@
+"""Fuzz: I-state -> intensities -> measurement -> trilateration, against exact arithmetic.
+
+The independent formulation is the textbook one (subtract the first circle from the others,
+normal equations, Cramer's rule), evaluated in 60-digit decimal arithmetic on the very floats
+the code measured, over scene scales 1e-3..1e6, translations up to 1e6, receivers far from
+their towers and nearly collinear layouts. Every answer is either right to its stated bound
+(:attr:`illusion.sensing.Fix.error_bound`, which the simulator compares with what the run
+needs) or the layout is refused by :func:`check_general_position`.
+"""
+
+from __future__ import annotations
+
+from decimal import Decimal, localcontext
+
+import numpy as np
+from hypothesis import assume, event, given, settings
+from hypothesis import strategies as st
+
+from illusion import CalibratedSensor, ScenarioError, received_intensity
+from illusion.sensing import GENERAL_POSITION_RTOL, check_general_position
+
+
+def exact_preimage(towers: np.ndarray, calibration: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Prop. (circles) in 60-digit arithmetic: rows ``2 (t_i - t_0)^T x = |t_i|^2 - |t_0|^2
+    - d_i^2 + d_0^2`` (``d_i^2 = s_c / r - 1``), least squares by the normal equations."""
+    with localcontext() as ctx:
+        ctx.prec = 60
+        t = [[Decimal(float(v)) for v in row] for row in towers]
+        d2 = [
+            Decimal(float(s)) / Decimal(float(r)) - 1 for s, r in zip(calibration, y, strict=True)
+        ]
+        rows, rhs = [], []
+        for i in range(1, len(t)):
+            rows.append([2 * (t[i][0] - t[0][0]), 2 * (t[i][1] - t[0][1])])
+            rhs.append(t[i][0] ** 2 + t[i][1] ** 2 - t[0][0] ** 2 - t[0][1] ** 2 - d2[i] + d2[0])
+        a = sum(r[0] * r[0] for r in rows)
+        b = sum(r[0] * r[1] for r in rows)
+        c = sum(r[1] * r[1] for r in rows)
+        p = sum(r[0] * v for r, v in zip(rows, rhs, strict=True))
+        q = sum(r[1] * v for r, v in zip(rows, rhs, strict=True))
+        det = a * c - b * b
+        return np.array([float((c * p - b * q) / det), float((a * q - b * p) / det)])
+
+
+def sigma_ratio(towers: np.ndarray) -> float:
+    """``sigma_min / sigma_max`` of the centred towers from the 2x2 scatter matrix's
+    eigenvalues in closed form (in decimal arithmetic), independent of numpy's SVD."""
+    with localcontext() as ctx:
+        ctx.prec = 60
+        t = [[Decimal(float(v)) for v in row] for row in towers]
+        n = len(t)
+        mx = sum(r[0] for r in t) / n
+        my = sum(r[1] for r in t) / n
+        sxx = sum((r[0] - mx) ** 2 for r in t)
+        syy = sum((r[1] - my) ** 2 for r in t)
+        sxy = sum((r[0] - mx) * (r[1] - my) for r in t)
+        mean, diff = (sxx + syy) / 2, ((sxx - syy) / 2) ** 2 + sxy**2
+        root = diff.sqrt()
+        lo, hi = mean - root, mean + root
+        return 0.0 if hi == 0 else float((max(lo, Decimal(0)) / hi).sqrt())
+
+
+unit = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@st.composite
+def scenes(draw):
+    n = draw(st.integers(3, 6))
+    scale = 10.0 ** draw(st.floats(-3, 6))
+    shift = np.array([draw(st.floats(-1e6, 1e6)), draw(st.floats(-1e6, 1e6))])
+    flat = 10.0 ** draw(st.floats(-7, 0))  # 1: a fat layout; 1e-7: nearly collinear
+    angle = draw(st.floats(0, np.pi))
+    base = np.array([[draw(unit), flat * draw(unit)] for _ in range(n)])
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    towers = shift + scale * base @ rot.T
+    calibration = np.array([draw(st.floats(0.1, 10.0)) for _ in range(n)])
+    far = 10.0 ** draw(st.floats(0, 3))  # the receiver up to 1000 scene sizes away
+    iota = shift + scale * far * np.array([draw(unit), draw(unit)])
+    omega = shift + scale * far * np.array([draw(unit), draw(unit)])
+    return towers, calibration, iota, omega, scale * far
+
+
+@settings(max_examples=400, deadline=None)
+@given(scenes())
+def test_round_trip_is_right_to_its_bound_or_the_layout_is_refused(scene):
+    towers, calibration, iota, omega, _ = scene
+    ratio = sigma_ratio(towers)
+    # Keep away from the threshold itself, where decimal and float SVDs may round apart.
+    assume(abs(ratio / GENERAL_POSITION_RTOL - 1) > 1e-6)
+    try:
+        check_general_position(towers)
+    except ScenarioError as exc:
+        assert exc.path == "towers.positions"
+        # Refused only for a reason: coincident (nearly) or ill-conditioned.
+        assert ratio < GENERAL_POSITION_RTOL or "coincide" in exc.message
+        event("layout refused")
+        return
+    assert ratio >= GENERAL_POSITION_RTOL
+    sensor = CalibratedSensor(towers, calibration)
+    s = sensor.intensity_for_istate(iota, omega)
+    assume(np.all(np.isfinite(s)) and np.all(s > 0))
+    y = received_intensity(towers, s, omega)
+    fix = sensor.trilaterate(y)
+    # An exact round trip is never read as inconsistent circles (no false "implausible").
+    assert fix.point is not None, fix.why
+    exact = exact_preimage(towers, calibration, y)
+    event(f"fix checked, bound/scene ~ 1e{int(np.floor(np.log10(fix.error_bound / fix.scale)))}")
+    # Right to the stated bound, against the exact preimage of what was measured and against
+    # the I-state the producer meant.
+    assert np.linalg.norm(fix.point - exact) <= fix.error_bound
+    assert np.linalg.norm(fix.point - iota) <= fix.error_bound
+    # The bound is not vacuous for a well-placed receiver: within the towers' extent it is
+    # round-off (<= 1e-9 of the scene) whatever the layout the check lets through. (Below a
+    # unit extent the 1 of the law 1 / (1 + d^2) dominates, and digits are really lost.)
+    extent = float(np.max(np.linalg.norm(towers - towers.mean(axis=0), axis=1)))
+    if np.max(np.linalg.norm(towers - iota, axis=1)) <= 2 * extent and 1.0 <= extent <= 1e3:
+        assert fix.error_bound <= 1e-9 * (extent + np.max(np.abs(towers)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(scenes(), st.floats(1e-4, 1e-1), st.integers(0, 5))
+def test_inconsistent_observations_are_empty(scene, bump, which):
+    """A reading whose circles miss each other by far more than round-off is refused."""
+    towers, calibration, iota, _, _ = scene
+    try:
+        sensor = CalibratedSensor(towers, calibration)
+    except ScenarioError:
+        event("layout refused")
+        return
+    which %= sensor.n_towers
+    d = np.linalg.norm(towers - iota, axis=1)
+    extent = float(np.max(np.linalg.norm(towers - towers.mean(axis=0), axis=1)))
+    scale = max(extent, float(np.max(d)))
+    dd = d.copy()
+    dd[which] += bump * scale
+    y = calibration / (1.0 + dd**2)
+    fix = sensor.trilaterate(y)
+    if fix.point is not None:
+        # Accepted only if the point returned lies on every circle to the relative tolerance
+        # (plus round-off), distances in 60-digit arithmetic.
+        with localcontext() as ctx:
+            ctx.prec = 60
+            x = [Decimal(float(v)) for v in fix.point]
+            dist = [
+                ((x[0] - Decimal(float(a))) ** 2 + (x[1] - Decimal(float(b))) ** 2).sqrt()
+                for a, b in towers
+            ]
+            d_read = [
+                (Decimal(float(c)) / Decimal(float(r)) - 1).sqrt()
+                for c, r in zip(calibration, y, strict=True)
+            ]
+            misfit = max(float(abs(u - v)) for u, v in zip(dist, d_read, strict=True))
+        assert misfit <= 1e-6 * fix.scale + 2 * fix.error_bound + 1e-9 * fix.scale
+        event("accepted")
+    else:
+        event("refused")
+        assert "do not meet" in fix.why
