@@ -89,6 +89,19 @@ def test_integers_are_numbers_but_booleans_are_not():
             "(beyond float64)",
         ),
         ("receiver", "start", {1.0, 2.0}, 'receiver.start: must be an array, not a Python "set"'),
+        (
+            "producer",
+            "Q",
+            [[1, 0, 0, 0], [0, 1, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
+            "producer.Q: expected 4 numbers (the diagonal) or a 4x4 matrix, got rows of "
+            "4, 3, 4, 4 numbers",
+        ),
+        (
+            "towers",
+            "positions",
+            [],
+            "towers.positions: at least 3 towers are needed for trilateration, got 0",
+        ),
     ],
 )
 def test_wrong_types_name_the_field(section, key, value, expected):

@@ -249,7 +249,7 @@ class Towers(_Section):
     @classmethod
     def _general_position(cls, positions: tuple[tuple[float, float], ...]):
         try:
-            check_general_position(np.array(positions, dtype=float), path="")
+            check_general_position(np.array(positions, dtype=float).reshape(-1, 2), path="")
         except ScenarioError as exc:
             raise ValueError(exc.message) from None
         return positions
@@ -352,6 +352,12 @@ class ProducerSection(_Section):
 
 def _spd(value, n: int):
     """Symmetric positive definite, by the producer's own rule (:func:`weight_matrix`)."""
+    if value and isinstance(value[0], tuple) and len({len(row) for row in value}) > 1:
+        lengths = ", ".join(str(len(row)) for row in value[:8])
+        raise ValueError(
+            f"expected {n} numbers (the diagonal) or a {n}x{n} matrix, got rows of "
+            f"{lengths}{', ...' if len(value) > 8 else ''} numbers"
+        )
     try:
         weight_matrix(value, n, "")
     except ScenarioError as exc:
