@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, ParamSpec, TypeVar
 
 import matplotlib as mpl
 import numpy as np
+from matplotlib.axis import Axis
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
@@ -67,6 +68,9 @@ FORMATS = ("png", "svg", "pdf")
 #: Resolution of PNG output.
 DPI = 150
 
+#: Intensities are drawn on a log scale when the largest is more than this times the smallest.
+LOG_SPAN = 2.0
+
 #: rcParams of building and of saving every figure: user text is never handed to TeX, and
 #: SVG element ids come from a fixed salt (so the same figure gives the same bytes).
 FIGURE_RC = {"text.usetex": False, "svg.hashsalt": "illusion"}
@@ -91,6 +95,15 @@ def literal(text: object) -> str:
 def count(n: int, noun: str) -> str:
     """``"1 stage"``, ``"2 stages"``: the number and the noun in agreement."""
     return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+def count_axis(axis: Axis) -> None:
+    """Ticks of a count (stages, cases) at whole numbers only, even when one fits in the view.
+
+    ``MaxNLocator(integer=True)`` alone falls back to 0.1 steps when fewer than two integers
+    are in view (a run of 0 stages); ``min_n_ticks=1`` keeps it to integers.
+    """
+    axis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
 
 
 @contextmanager
@@ -276,7 +289,7 @@ def _plot_actions(ax, run: Run) -> None:
             fontsize=9,
             color="0.4",
         )
-        ax.set_xlim(0.5, 2.5)
+        ax.set_xlim(0.5, 1.5)  # stage 1 alone
     else:
         k = np.arange(1, run.stages + 2)
         for axis, style in ((0, "-"), (1, "--")):
@@ -298,7 +311,8 @@ def _plot_actions(ax, run: Run) -> None:
 
 
 def _plot_intensities(ax, run: Run) -> None:
-    """Each tower's source intensity ``s^(i)_k``, log scale when all are positive."""
+    """Each tower's source intensity ``s^(i)_k``, log scale when all are positive and they
+    span more than :data:`LOG_SPAN` (in a narrower range log ticks would repeat one label)."""
     rows = np.arange(1, run.intensities.shape[0] + 1)
     sensor_cal = run.scenario["towers"].get("calibration")
     for i in range(run.intensities.shape[1]):
@@ -314,18 +328,18 @@ def _plot_intensities(ax, run: Run) -> None:
     if sensor_cal is not None and len(set(sensor_cal)) == 1:
         ax.axhline(sensor_cal[0], color="0.5", lw=0.8, ls=":", zorder=0, label="calibration $s_c$")
     values = run.intensities[np.isfinite(run.intensities)]
-    if values.size and np.all(values > 0):
+    if values.size and np.all(values > 0) and values.max() > LOG_SPAN * values.min():
         ax.set_yscale("log")
         # Plain tick labels (0.01, 0.1, 1): as readable as 10^-2, and no mathtext to lay out.
         ax.yaxis.set_major_formatter(LogFormatter())
         ax.yaxis.set_minor_formatter(LogFormatter(labelOnlyBase=False, minor_thresholds=(1, 0.4)))
     ax.set_xlabel("stage $k$")
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    count_axis(ax.xaxis)
     ax.set_ylabel("source intensity $s^{(i)}_k$")
     ax.grid(True, alpha=0.3, which="both")
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
     if rows.size == 1:
-        ax.set_xlim(0.5, 2.5)
+        ax.set_xlim(0.5, 1.5)  # stage 1 alone
 
 
 # ---------------------------------------------------------------------------------------------
@@ -693,7 +707,7 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
         ax.plot(*run.istates.T, "-", color=COLOURS["istate"], lw=1, alpha=0.35, gid="istate-path")
         _draw_towers_and_goals(ax, run)
         position = run.positions[j]
-        for i, t in enumerate(towers):
+        for i, t in enumerate(towers if np.all(np.isfinite(position)) else ()):
             ax.add_patch(
                 Circle(
                     t,
@@ -864,8 +878,12 @@ class SensorExample:
 
     @property
     def perceived_distance(self) -> float:
-        """``d = sqrt(s_c / r - 1)``, Prop. (circles); NaN when ``r > s_c``."""
-        d2 = self.calibration / self.measured - 1.0
+        """``d = sqrt(s_c / r - 1)``, Prop. (circles); NaN when ``r > s_c`` or ``r`` is not a
+        positive finite number (a run that lost its precision may record such a reading)."""
+        r = self.measured
+        if not (np.isfinite(r) and r > 0 and np.isfinite(self.calibration)):
+            return float("nan")
+        d2 = self.calibration / r - 1.0
         return float(np.sqrt(d2)) if d2 >= 0 else float("nan")
 
 
@@ -880,6 +898,8 @@ def sensor_example(run: Run) -> SensorExample:
     for j in range(run.positions.shape[0]):
         actual = np.linalg.norm(sensor.towers - run.positions[j], axis=1)
         for i in range(sensor.n_towers):
+            if not (np.isfinite(actual[i]) and np.isfinite(run.intensities[j, i])):
+                continue
             ex = SensorExample(
                 float(sensor.calibration[i]),
                 float(run.intensities[j, i]),
