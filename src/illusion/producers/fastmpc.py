@@ -427,7 +427,7 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
 
 
 @numba.njit(cache=True)
-def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va):
+def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC):
     """Certify a plan ``U`` of C-OPT(k, N) by its KKT conditions in the original variables.
 
     Independent of how ``U`` was found (either step, any back-end): the states are simulated
@@ -447,7 +447,7 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va):
 
     Shapes: ``A (n, n)``, ``B (n, m)``, ``Q (n, n)``, ``R (m, m)``, ``F (m, n)``,
     ``G, Gi (m, m)``, ``lo, hi (m,)``, ``z (n,)``, ``U (T, m)``; workspaces ``Z, Za
-    (T + 1, n)``, ``V, Va (T, m)``.
+    (T + 1, n)``, ``V, Va (T, m)``, ``MU (2, T, m)``, ``VEC (6, max(n, m))``.
 
     Returns
     -------
@@ -495,14 +495,9 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va):
                 if V[i, j] - hi[j] > 0.0:
                     ratio = max(ratio, (V[i, j] - hi[j]) / tol)
     # Multipliers by the backward pass; their size scale, then signs and complementarity.
-    lam = np.empty(n)
-    la = np.empty(n)
-    lam2 = np.empty(n)
-    la2 = np.empty(n)
-    mu = np.empty((T, m))
-    mua = np.empty((T, m))
-    r_ = np.empty(m)
-    ra = np.empty(m)
+    lam, la, lam2, la2 = VEC[0, :n], VEC[1, :n], VEC[2, :n], VEC[3, :n]
+    r_, ra = VEC[4, :m], VEC[5, :m]
+    mu, mua = MU[0], MU[1]
     for r in range(n):
         t = 0.0
         ta = 0.0
@@ -657,6 +652,23 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi,
                 vb[i, j] = vb[i + 1, j]
                 Wb[i, j] = Wb[i + 1, j]
     return 0, total
+
+
+@numba.njit(cache=True)
+def _solve_certified(head, z, U, tail, problem, cert):
+    """:func:`_solve_blocks` then :func:`_certify` in one compiled call (a solve is a few
+    microseconds: one dispatch, not two). Returns ``(status, iterations, ratio)``; ``ratio``
+    is ``inf`` when the step failed."""
+    mats, Qs, bounds, index, v, W = head
+    max_iter, w1, w2, w3, wi, Hd, Fd, Mu, Nu = tail
+    status, its = _solve_blocks(
+        mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi, Hd, Fd, Mu, Nu
+    )
+    if status != 0:
+        return status, its, np.inf
+    A, B, Q, R, F, G, Gi, lo, hi = problem
+    Z, Za, V, Va, MU, VEC = cert
+    return status, its, _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC)
 
 
 def _workspaces(T: int, n: int, dense: int) -> tuple[np.ndarray, ...]:
@@ -873,6 +885,7 @@ class RiccatiMPC:
         self._problem = (A, B, Q, R, F, G, Gi, lo, hi)
         self._cert_work = (np.empty((steps + 1, n)), np.empty((steps + 1, n)))
         self._cert_work += (np.empty((steps, m)), np.empty((steps, m)))
+        self._cert_work += (np.empty((2, steps, m)), np.empty((6, max(n, m))))
         self._fallbacks: list | None = None  # made on the first certificate failure
         self.answered_by = ""
         Ab = A - B @ Gi @ F
@@ -970,16 +983,17 @@ class RiccatiMPC:
             z = np.asarray(z, dtype=float)
         if z.shape != self._z_shape:
             raise ValueError(f"z must be a ({self.n_state},) array, got shape {z.shape}")
+        U = np.empty(self._U_shape)
+        status, self.iterations, ratio = _solve_certified(
+            self._head, z, U, self._tail, self._problem, self._cert_work
+        )
+        if ratio <= 1.0:
+            self.answered_by = self.method
+            self.last_solution = U
+            return U
         if not np.all(np.isfinite(z)):
             raise NumericalError(f"the riccati C-OPT solver got a non-finite state {z}")
-        U = np.empty(self._U_shape)
-        status, self.iterations = _solve_blocks(*self._head, z, U, *self._tail)
         if status == 0:
-            ratio = _certify(*self._problem, z, U, *self._cert_work)
-            if ratio <= 1.0:
-                self.answered_by = self.method
-                self.last_solution = U
-                return U
             why = f"{self.method} step: KKT residual {ratio:.3g} x tolerance"
         else:
             why = (
@@ -1041,7 +1055,9 @@ class _Step(RiccatiMPC):
 
     def solve(self, z: np.ndarray) -> np.ndarray:
         U = np.empty(self._U_shape)
-        status, self.iterations = _solve_blocks(*self._head, z, U, *self._tail)
+        status, self.iterations, _ = _solve_certified(
+            self._head, z, U, self._tail, self._problem, self._cert_work
+        )
         if status != 0:
             self.reset()
             raise NumericalError(f"{self.method} step failed (status {status})")

@@ -26,9 +26,11 @@ from illusion.errors import InfeasibleError, ScenarioError
 from illusion.producers.model import StageConstraint, check_horizon, weight_matrix
 from illusion.producers.qp import QPSolver, make_qp_solver
 
-#: Rows of the condensed constraint matrix with a norm below this do not depend on ``U``.
-_ZERO_ROW_TOL = 1e-12
-#: Relative slack allowed on those rows, which the state alone decides.
+#: Rows of the condensed constraint matrix with a norm below this, relative to the largest
+#: row's, do not depend on ``U``.
+_ZERO_ROW_RTOL = 1e-12
+#: Relative slack allowed on those rows, which the state alone decides (round-off in
+#: ``F A^j z_k``, relative to ``|F A^j| |z_k|`` and the bound).
 _FIXED_ROW_TOL = 1e-9
 
 
@@ -155,7 +157,8 @@ class MPCPolicy:
             upper = np.tile(self.constraint.upper, steps)
             # Rows that no action can move (F-only rows at i = k, say) are a condition on
             # z_k alone: test them here instead of handing solvers an empty row.
-            free = np.linalg.norm(C, axis=1) > _ZERO_ROW_TOL
+            norms = np.linalg.norm(C, axis=1)
+            free = norms > _ZERO_ROW_RTOL * np.max(norms, initial=0.0)
             self._fixed = (E[~free], lower[~free], upper[~free]) if not free.all() else None
             self.C, self._E = C[free], E[free]
             self._lower, self._upper = lower[free], upper[free]
@@ -210,7 +213,9 @@ class MPCPolicy:
         if self._fixed is not None:
             E, lower, upper = self._fixed
             v = E @ z
-            slack = _FIXED_ROW_TOL * (1.0 + np.abs(v))  # round-off in A^j z only
+            bound = np.where(np.isfinite(lower), np.abs(lower), 0.0)
+            bound = np.maximum(bound, np.where(np.isfinite(upper), np.abs(upper), 0.0))
+            slack = _FIXED_ROW_TOL * (np.abs(E) @ np.abs(z) + bound)  # round-off in A^j z
             if np.any(v < lower - slack) or np.any(v > upper + slack):
                 raise InfeasibleError(
                     "a stage constraint that no action can change is violated by the state"

@@ -39,10 +39,21 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 
-#: Relative primal-feasibility tolerance of the post-solve check, scaled by ``1 + max|bound|``.
+#: Certificate of every back-end's answer (:meth:`_DenseQP._certify`), all relative to the
+#: problem's data: a row's primal violation against ``FEASIBILITY_RTOL (|C||x| + |bound|)``
+#: (violations below it are round-off; simple-bound rows are clipped into their box); rows
+#: within ``ACTIVE_RTOL`` of that size of a bound count as active; the stationarity residual
+#: ``H x + f + C' nu`` (``nu`` fitted here by non-negative least squares on the active rows,
+#: so dual feasibility and complementarity hold by construction) against
+#: ``STATIONARITY_RTOL (|H||x| + |f| + |C'||nu|)``.
+FEASIBILITY_RTOL = 1e-9
+ACTIVE_RTOL = 1e-6
+STATIONARITY_RTOL = 1e-7
+#: Kept for the phase-1 test of CVXOPT: violations this large (relative) are infeasibility.
 FEASIBILITY_TOL = 1e-6
 
 #: How to install each back-end's package: DAQP is a dependency, the others are extras.
@@ -125,8 +136,19 @@ class _DenseQP:
         self.H = 0.5 * (H + H.T)  # solvers read one triangle; make both agree
         self.C = C
         self.n, self.m = n, C.shape[0]
+        # The argmin does not depend on the cost's scale: back-ends see H / s and f / s with
+        # s a power of two near max diag H (exact), so their absolute tolerances see ~1.
+        diag = float(np.max(np.abs(np.diag(self.H))))
+        if not diag > 0.0:
+            raise NumericalError("H is not positive definite")
+        self._scale = float(np.ldexp(1.0, int(np.frexp(diag)[1]) - 1))
+        self._Hs = self.H / self._scale
+        self._absC = np.abs(C)
+        self._absH = np.abs(self.H)
+        simple = self.m >= n and np.array_equal(C[:n], np.eye(n))
+        self._simple = n if simple else 0  # leading rows that are bounds on x itself
         try:  # H x = -f is the whole problem when no constraint is active
-            self._chol = scipy.linalg.cho_factor(self.H)
+            self._chol = scipy.linalg.cho_factor(self._Hs)
         except np.linalg.LinAlgError:
             raise NumericalError("H is not positive definite") from None
 
@@ -156,36 +178,101 @@ class _DenseQP:
         lo = np.asarray(lo, dtype=float).reshape(self.m)
         hi = np.asarray(hi, dtype=float).reshape(self.m)
         if self.m == 0:
-            return self._unconstrained(f)
+            return self._unconstrained(f / self._scale)
         # Crossed bounds are infeasible before any solver sees them (DAQP's update with
         # lo > hi returned a wrong "optimal" point in testing).
         crossed = np.flatnonzero(lo > hi)
         if crossed.size:
             raise InfeasibleError(f"{self.name}: bounds cross on rows {crossed.tolist()}")
-        x = np.asarray(self._solve(f, lo, hi), dtype=float).reshape(self.n)
-        self._check_feasible(x, lo, hi)
-        return x
+        if not (np.all(np.isfinite(f)) and not np.any(np.isnan(lo)) and not np.any(np.isnan(hi))):
+            raise NumericalError(f"{self.name}: non-finite problem data")
+        fs = f / self._scale
+        try:
+            x = np.asarray(self._solve(fs, lo, hi), dtype=float).reshape(self.n)
+        except InfeasibleError as exc:
+            self._certify_infeasible(lo, hi, exc)
+        return self._certify(x, fs, lo, hi)
 
     def _unconstrained(self, f: np.ndarray) -> np.ndarray:
-        """The unconstrained minimiser ``-H^{-1} f``."""
+        """The unconstrained minimiser ``-H^{-1} f`` (``f`` already scaled by ``1 / s``)."""
         return scipy.linalg.cho_solve(self._chol, -f)
 
     def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """The back-end's minimiser of ``1/2 x'(H/s)x + f'x`` s.t. ``lo <= C x <= hi``."""
         raise NotImplementedError
 
-    def _check_feasible(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Raise :class:`NumericalError` unless ``x`` is finite and ``lo <= C x <= hi``."""
+    def _certify(self, x: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """``x`` if it satisfies the KKT conditions to relative round-off, else NumericalError.
+
+        Primal feasibility per row against :data:`FEASIBILITY_RTOL` (simple-bound rows are
+        clipped into their box first when the violation is within it); the multipliers of
+        the rows within :data:`ACTIVE_RTOL` of a bound fitted by non-negative least squares
+        (dual feasibility, and complementarity: inactive rows carry none); the stationarity
+        residual against :data:`STATIONARITY_RTOL`. ``f`` is the scaled linear term.
+        """
         if not np.all(np.isfinite(x)):
             raise NumericalError(f"{self.name}: solver returned a non-finite point")
+        k = self._simple
+        lo_f = np.where(np.isfinite(lo), lo, 0.0)
+        hi_f = np.where(np.isfinite(hi), hi, 0.0)
+        size = self._absC @ np.abs(x)
+        if k:  # a back-end's tolerance outside a simple bound: onto the bound (then certified)
+            tol = ACTIVE_RTOL * (size[:k] + np.maximum(np.abs(lo_f[:k]), np.abs(hi_f[:k])))
+            out = ((lo[:k] - x > 0) & (lo[:k] - x <= tol)) | (
+                (x - hi[:k] > 0) & (x - hi[:k] <= tol)
+            )
+            if out.any():
+                x = x.copy()
+                x[out] = np.clip(x[out], lo[:k][out], hi[:k][out])
+                size = self._absC @ np.abs(x)
         v = self.C @ x
-        bounds = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)], [0.0]])
-        tol = FEASIBILITY_TOL * (1.0 + np.max(np.abs(bounds)))
-        violation = max(np.max(lo - v), np.max(v - hi), 0.0)
-        if violation > tol:
+        gap_lo, gap_hi = v - lo, hi - v
+        scale_lo = size + np.abs(lo_f)
+        scale_hi = size + np.abs(hi_f)
+        violation = np.max(np.maximum(-gap_lo / scale_lo, -gap_hi / scale_hi), initial=0.0)
+        if not violation <= FEASIBILITY_RTOL:
             raise NumericalError(
                 f"{self.name}: solver reported success but violates a constraint by "
-                f"{violation:.3g} (tolerance {tol:.3g})"
+                f"{violation:.3g} relative (tolerance {FEASIBILITY_RTOL:.3g})"
             )
+        at_lo = gap_lo <= ACTIVE_RTOL * scale_lo
+        at_hi = gap_hi <= ACTIVE_RTOL * scale_hi
+        grad = self._Hs @ x + f
+        rows = np.vstack([self.C[at_hi], -self.C[at_lo]])
+        if rows.shape[0]:
+            nu, _ = scipy.optimize.nnls(rows.T, -grad)
+            residual = grad + rows.T @ nu
+            size_nu = np.abs(rows.T) @ nu
+        else:
+            residual, size_nu = grad, 0.0
+        terms = (self._absH / self._scale) @ np.abs(x) + np.abs(f) + size_nu
+        stat = float(np.max(np.abs(residual)))
+        tol = STATIONARITY_RTOL * float(np.max(terms))
+        if not stat <= tol:
+            raise NumericalError(
+                f"{self.name}: the answer fails stationarity (residual {stat:.3g}, "
+                f"tolerance {tol:.3g}): not a minimiser"
+            )
+        return x
+
+    def _certify_infeasible(self, lo: np.ndarray, hi: np.ndarray, exc: InfeasibleError) -> None:
+        """Re-raise ``exc`` only if an independent LP (HiGHS) finds ``lo <= C x <= hi`` empty.
+
+        Otherwise the back-end's claim was wrong: :class:`NumericalError`.
+        """
+        up, down = np.isfinite(hi), np.isfinite(lo)
+        lp = scipy.optimize.linprog(
+            np.zeros(self.n),
+            A_ub=np.vstack([self.C[up], -self.C[down]]),
+            b_ub=np.concatenate([hi[up], -lo[down]]),
+            bounds=(None, None),
+            method="highs",
+        )
+        if lp.status == 2:
+            raise exc
+        raise NumericalError(
+            f"{self.name} reported the QP infeasible, but an LP finds a feasible point ({exc})"
+        ) from None
 
 
 class DaqpQP(_DenseQP):
@@ -201,28 +288,48 @@ class DaqpQP(_DenseQP):
     """
 
     name = "daqp"
+    #: DAQP's primal tolerance relative to the largest finite bound of the solve.
+    PRIMAL_RTOL = 1e-12
 
     def __init__(self, H: np.ndarray, C: np.ndarray) -> None:
         super().__init__(H, C)
         self._daqp = _import_backend("daqp")
         n = self.n
-        simple = self.m >= n and np.array_equal(self.C[:n], np.eye(n))
-        self._A = np.ascontiguousarray(self.C[n:] if simple else self.C)
+        self._A = np.ascontiguousarray(self.C[n:] if self._simple else self.C)
         self._model = None  # set up on the first call, when the first bounds are known
 
     def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        # DAQP's primal tolerance is absolute (1e-6 by default: the plans broke Theta by
+        # 1e-8): make it relative round-off of this solve's bounds.
+        finite = np.abs(np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]]))
+        size = float(np.max(finite, initial=0.0))
+        primal_tol = self.PRIMAL_RTOL * size if size > 0.0 else None
         if not hasattr(self._daqp, "Model"):  # daqp < 0.6: no workspace, no warm start
-            x, _, exitflag, _ = self._daqp.solve(self.H, f, self._A, hi, lo)
+            extra = {} if primal_tol is None else {"primal_tol": primal_tol}
+            x, _, exitflag, _ = self._daqp.solve(self._Hs, f, self._A, hi, lo, **extra)
             return self._check_exitflag(x, exitflag)
+        try:
+            return self._solve_model(f, lo, hi, primal_tol)
+        except InfeasibleError:  # a warm start gone wrong? once more from scratch
+            self._model = None
+            return self._solve_model(f, lo, hi, primal_tol)
+
+    def _solve_model(self, f, lo, hi, primal_tol: float | None) -> np.ndarray:
         if self._model is None:
             self._model = self._daqp.Model()
-            flag, _ = self._model.setup(self.H, f, self._A, hi, lo)
+            self._default_primal_tol = self._model.settings["primal_tol"]
+            flag, _ = self._model.setup(self._Hs, f, self._A, hi, lo)
         else:
             flag = self._model.update(f=f, bupper=hi, blower=lo)
         if flag < 0:
             self._model = None  # a failed setup leaves no usable workspace
             raise NumericalError(f"daqp: setup/update failed with exit flag {flag}")
+        tol = self._default_primal_tol if primal_tol is None else primal_tol
+        if self._model.settings["primal_tol"] != tol:
+            self._model.settings = dict(self._model.settings, primal_tol=tol)
         x, _, exitflag, _ = self._model.solve()
+        if exitflag == -1:
+            self._model = None
         return self._check_exitflag(x, exitflag)
 
     @staticmethod
@@ -273,7 +380,7 @@ class OsqpQP(_DenseQP):
             )
         import scipy.sparse as sp
 
-        self._P = sp.csc_matrix(np.triu(self.H))  # OSQP reads the upper triangle
+        self._P = sp.csc_matrix(np.triu(self._Hs))  # OSQP reads the upper triangle
         self._Acsc = sp.csc_matrix(self.C)
         self._solver = None
 
@@ -342,16 +449,24 @@ class CvxoptQP(_DenseQP):
     def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         G, h, A, b = self._split(lo, hi)
         matrix = self._cvxopt.matrix
-        args = [matrix(self.H), matrix(f)]
+        args = [matrix(self._Hs), matrix(f)]
         args += [matrix(G), matrix(h)] if G.shape[0] else [None, None]
         args += [matrix(A), matrix(b)] if A.shape[0] else [None, None]
         try:
             sol = self._solvers.qp(*args, options=self.OPTIONS)
         except (ValueError, ArithmeticError) as exc:  # rank-deficient / singular KKT
             self._raise_failure(G, h, A, b, f"raised {exc!r}")
+        x = None if sol["x"] is None else np.array(sol["x"]).ravel()
         if sol["status"] != "optimal":
+            # Tolerances of 1e-13 are not always reached; a point that passes the KKT
+            # certificate is an answer whatever the status says.
+            if x is not None and np.all(np.isfinite(x)):
+                try:
+                    return self._certify(x, f, lo, hi)
+                except NumericalError:
+                    pass
             self._raise_failure(G, h, A, b, f"status '{sol['status']}'")
-        return np.array(sol["x"]).ravel()
+        return x
 
     def _raise_failure(
         self, G: np.ndarray, h: np.ndarray, A: np.ndarray, b: np.ndarray, why: str
@@ -375,7 +490,7 @@ class CvxoptQP(_DenseQP):
             raise InfeasibleError(f"cvxopt: the equality constraints are inconsistent ({why})")
         if lp["status"] == "optimal":
             t = float(np.array(lp["x"])[-1, 0])
-            scale = 1.0 + (np.max(np.abs(h)) if h.size else 0.0)
+            scale = float(np.max(np.abs(h), initial=0.0))  # certified again by HiGHS
             if t > FEASIBILITY_TOL * scale:
                 raise InfeasibleError(
                     f"cvxopt: the QP is infeasible (phase 1: max violation {t:.3g}; qp {why})"
