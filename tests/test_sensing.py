@@ -115,3 +115,96 @@ def test_calibrated_intensities_do_not_move_the_istate(geometry, position):
     sensor = CalibratedSensor(towers, calibration)
     omega = np.array(position)
     np.testing.assert_allclose(sensor.intensity_for_istate(omega, omega), calibration, rtol=1e-14)
+
+
+# --- issue 9: conditioning of the layout, size of the check ---------------------------------
+
+
+@pytest.mark.parametrize(
+    ("offset", "refused"),
+    [(1e-1, False), (1e-3, False), (1e-5, True), (1e-6, True), (1e-9, True)],
+)
+def test_nearly_collinear_towers_are_refused(offset, refused):
+    """Towers ``offset`` (relative) off a line: ``sigma_min / sigma_max`` of the centred
+    positions is about ``offset / sqrt(6)`` here (the third tower off the line through the
+    first two at 100 units), against the documented threshold 1e-4. Before: 1e-6 off a line
+    passed and the round trip lost 1.4e-7 (1e-9 of the scene)."""
+    towers = np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 100.0 * offset]])
+    # By hand: centred y = offset*100*(-1/3, -1/3, 2/3); the residual of y after its
+    # regression on x is offset*100*(1/6, -1/3, 1/6), norm offset*100/sqrt(6); sigma_max ~ 70.7.
+    ratio = (100.0 * offset / np.sqrt(6.0)) / np.sqrt(5000.0)
+    assert bool(ratio < 1e-4) is refused
+    if refused:
+        with pytest.raises(ScenarioError, match="nearly collinear") as info:
+            check_general_position(towers)
+        assert info.value.path == "towers.positions"
+    else:
+        check_general_position(towers)
+
+
+def test_nearly_collinear_is_refused_as_a_scenario_field(paper_lqr):
+    from illusion import scenario_from_dict
+
+    paper_lqr["towers"]["positions"] = [[0.0, 0.0], [50.0, 0.0], [100.0, 1e-4]]
+    with pytest.raises(ScenarioError, match="nearly collinear") as info:
+        scenario_from_dict(paper_lqr)
+    assert info.value.path == "towers.positions"
+
+
+def test_the_criterion_is_scale_and_translation_free():
+    base = np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 1e-3]])  # ratio ~ 5.8e-6: refused
+    fat = np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 1.0]])  # ratio ~ 5.8e-3: accepted
+    for lam, shift in ((1e-6, 0.0), (1.0, 1e6), (1e6, -3e5)):
+        with pytest.raises(ScenarioError, match="nearly collinear"):
+            check_general_position(lam * base + shift)
+        check_general_position(lam * fat + shift)
+
+
+def test_coincident_towers_among_many_are_found():
+    rng = np.random.default_rng(3)
+    towers = rng.uniform(0.0, 100.0, (500, 2))
+    towers[417] = towers[23] + 1e-12
+    with pytest.raises(ScenarioError, match="towers 23 and 417 coincide"):
+        check_general_position(towers)
+
+
+def test_three_thousand_towers_check_in_linear_time():
+    """Before: 13 s for 3,000 towers (a double loop). Now an SVD of the (n, 2) centred matrix
+    and a k-d tree: 3,000 and 30,000 towers both well under a second."""
+    import time
+
+    check_general_position(PAPER_TOWERS)  # imports scipy.spatial once
+    rng = np.random.default_rng(0)
+    for n in (3_000, 30_000):
+        towers = rng.uniform(0.0, 1000.0, (n, 2))
+        start = time.perf_counter()
+        check_general_position(towers)
+        assert time.perf_counter() - start < 1.0, n
+
+
+def test_far_receiver_fix_carries_its_round_off():
+    """``error_bound`` grows like ``eps D^2 / spread``: at D = 1e5 it is ~1e-6, at 1e7 ~1e-2,
+    and the actual error stays below it."""
+    sensor = CalibratedSensor(PAPER_TOWERS, np.ones(3))
+    eps = np.finfo(float).eps
+    for far in (1e3, 1e5, 1e7):
+        x = np.array([far, far])
+        fix = sensor.trilaterate(sensor.h(x))
+        assert fix.point is not None
+        assert np.linalg.norm(fix.point - x) <= fix.error_bound
+        D2 = 2 * far**2
+        assert eps * D2 / 100 <= fix.error_bound <= 1e3 * eps * D2 / 10
+
+
+def test_empty_preimage_names_the_reading():
+    sensor = CalibratedSensor(PAPER_TOWERS, np.array([1.0, 2.0, 1.0]))
+    y = sensor.h(np.array([20.0, 30.0]))
+    y[1] = 2.5
+    assert sensor.trilaterate(y).why == (
+        "some measured intensity exceeds its calibration (r > s_c): r^(2) = 2.5 > s_c^(2) = 2.0: "
+        "no preimage"
+    )
+    y[1] = -1.0
+    assert "r^(2) = -1.0 is not positive" in sensor.trilaterate(y).why
+    y[1] = np.inf
+    assert "r^(2) = inf is not finite" in sensor.trilaterate(y).why

@@ -254,20 +254,20 @@ class CalibratedSensor:
         y = np.asarray(y, dtype=float)
         if y.shape != (self.n_towers,):
             return f"expected {self.n_towers} measured intensities, got shape {y.shape}"
-        for i, r in enumerate(y):
+        for i, r in enumerate(y.tolist()):
             if not np.isfinite(r):
                 return f"the measured intensity r^({i + 1}) = {r} is not finite: no preimage"
             if r <= 0:
                 return f"the measured intensity r^({i + 1}) = {r!r} is not positive: no preimage"
         d2 = self.calibration / y - 1.0
-        for i, v in enumerate(d2):
+        for i, v in enumerate(d2.tolist()):
+            r, s_c = float(y[i]), float(self.calibration[i])
             if not np.isfinite(v):
-                return f"s_c / r^({i + 1}) overflows (r^({i + 1}) = {y[i]!r}): no preimage"
+                return f"s_c / r^({i + 1}) overflows (r^({i + 1}) = {r!r}): no preimage"
             if v < -CALIBRATION_RTOL:
                 return (
-                    f"some measured intensity exceeds its calibration (r > s_c): "
-                    f"r^({i + 1}) = {y[i]!r} > s_c^({i + 1}) = {self.calibration[i]!r}: "
-                    "no preimage"
+                    "some measured intensity exceeds its calibration (r > s_c): "
+                    f"r^({i + 1}) = {r!r} > s_c^({i + 1}) = {s_c!r}: no preimage"
                 )
         return None
 
