@@ -110,6 +110,8 @@ def test_columns_flatten_vectors(tmp_path):
         "receiver.start.1",
         "run.tolerance",
         *RESULT_COLUMNS,
+        "outcome",
+        "producer_goal_reached",
     ]
     row = run_case(sweep, 7)
     assert len(row) == len(sweep.columns)
@@ -149,10 +151,14 @@ def test_grid_only_random_only_and_unquoted_dotted_keys(tmp_path):
 
 def test_invalid_case_is_a_row_with_its_reason(tmp_path):
     sweep = load_sweep(write_sweep(tmp_path, {"grid": {"receiver.gain": [0.3, 0.0]}}))
-    ok, bad = run_case(sweep, 0), run_case(sweep, 1)
-    assert ok[1:3] == ["0.3", "31"] and ok[-1] == ""
-    assert bad[:2] == ["1", "0.0"] and bad[2:7] == [""] * 5
-    assert bad[-1].startswith("invalid scenario: receiver.gain: ")
+    ok = dict(zip(sweep.columns, run_case(sweep, 0), strict=True))
+    bad = dict(zip(sweep.columns, run_case(sweep, 1), strict=True))
+    assert (ok["receiver.gain"], ok["stages"], ok["reason"]) == ("0.3", "31", "")
+    assert (ok["outcome"], ok["producer_goal_reached"]) == ("terminated", "true")
+    assert (bad["case"], bad["receiver.gain"]) == ("1", "0.0")
+    for name in (*RESULT_COLUMNS[:-1], "outcome", "producer_goal_reached"):
+        assert bad[name] == "", name
+    assert bad["reason"].startswith("invalid scenario: receiver.gain: ")
 
 
 def test_shipped_sweeps_load():

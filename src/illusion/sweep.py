@@ -85,11 +85,10 @@ def _progress(total: int, initial: int, name: str, enabled: bool):
 
 def summarise_folder(sweep: Sweep, out: str | Path, *, plots: bool = True) -> dict[str, Any]:
     """Recompute ``summary.json`` (and the figures) of ``out`` from its ``results.csv``."""
-    from illusion.sweeps.plots import START, map_columns
+    from illusion.sweeps.plots import numeric_columns
 
     out = Path(out)
-    fields = START if map_columns(sweep) else ()
-    results = load_results(out / "results.csv", fields)
+    results = load_results(out / "results.csv", numeric_columns(sweep))
     summary = summarise(results, sweep)
     write_json(out / "summary.json", summary)
     if plots:

@@ -1,30 +1,43 @@
-"""Figures of a sweep, written beside results.csv.
+"""Figures of a sweep, written beside results.csv; every varied field is shown, none overplotted.
 
 * ``map.png`` / ``map.svg`` (when ``receiver.start`` varies): one point per case at its
   starting position ``omega^r_1``, in three panels: the outcome (success, goal missed, caught
   implausible, ended otherwise, failed), the stages, and the producer goal error (log
-  colour), with the base scenario's towers and both goals drawn. Cases that differ in other
-  varied fields are drawn over one another.
+  colour), with the towers and both goals drawn. With a ``[grid]`` over other fields there is
+  one row of panels per grid point (facets, labelled with the point's values), so cases that
+  differ in a grid field are never drawn over one another; the facet's own goals and towers
+  are drawn when they are grid fields, and each case's goal (a small cross) when they are
+  random fields.
+* ``fields.png`` / ``.svg`` (when a field other than the start varies): one panel per varied
+  field (each component of a random vector), the field's value against the producer goal
+  error, coloured by outcome; a grid field's values are spread apart (a fixed jitter per case).
 * ``distributions.png`` / ``.svg``: histograms of stages, producer goal error and belief error.
 
-The scatter layers are rasterised in the SVGs, so those stay small for big sweeps. Figures are
-plain :class:`matplotlib.figure.Figure` objects (no pyplot, no backend chosen), as in
-:mod:`illusion.plots`.
+Counts (stages, cases) have integer ticks. The scatter layers are rasterised in the SVGs, so
+those stay small for big sweeps, and :func:`illusion.plots.save_figure` saves every figure, so
+two identical sweeps give byte-identical files. User text (names, grid values) is drawn
+verbatim (:func:`illusion.plots.literal`). Figures are plain
+:class:`matplotlib.figure.Figure` objects (no pyplot, no backend chosen).
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
-from illusion.io import write_with
-from illusion.plots import COLOURS
-from illusion.sweeps.spec import Sweep
+from illusion.plots import COLOURS, literal, plain_text, save_figure
+from illusion.sweeps.spec import Field, Sweep
 from illusion.sweeps.summary import Results
 
 START = ("receiver.start.0", "receiver.start.1")
+#: Most rows of facets in the map; a bigger grid is drawn in its first ``MAX_FACETS`` points,
+#: and the title says so.
+MAX_FACETS = 12
 
 #: Outcome classes of the success map, in drawing order, with their colours.
 OUTCOMES = (
@@ -52,8 +65,63 @@ def map_columns(sweep: Sweep) -> bool:
     return all(c in columns for c in START)
 
 
-def _scene(ax, sweep: Sweep) -> None:
-    towers = np.array(sweep.base["towers"]["positions"], dtype=float)
+def numeric_columns(sweep: Sweep) -> tuple[str, ...]:
+    """Every varied column (text values read as NaN)."""
+    return tuple(c for f in sweep.fields for c in f.columns)
+
+
+def _is_start(f: Field) -> bool:
+    return f.path == "receiver.start" or f.path.startswith("receiver.start.")
+
+
+def facet_fields(sweep: Sweep) -> tuple[Field, ...]:
+    """The grid fields that make facets of the map: all but the start's own."""
+    return tuple(f for f in sweep.grid if not _is_start(f))
+
+
+def _grid_point(sweep: Sweep, case: np.ndarray) -> np.ndarray:
+    """The grid point (row-major index over ``sweep.grid``) of each case id."""
+    return case // sweep.draws
+
+
+def _facets(sweep: Sweep, results: Results) -> list[tuple[str, dict[str, Any], np.ndarray]]:
+    """``(label, {path: value}, row mask)`` per facet of the map, in grid order."""
+    fields = facet_fields(sweep)
+    if not fields:
+        return [("", {}, np.ones(len(results), dtype=bool))]
+    shape = sweep.grid_shape
+    index = np.array(np.unravel_index(_grid_point(sweep, results.case), shape))
+    keep = [k for k, f in enumerate(sweep.grid) if not _is_start(f)]
+    sub = index[keep]
+    out = []
+    for point in np.ndindex(*(len(f.values) for f in fields)):
+        mask = np.all(sub == np.array(point)[:, None], axis=0)
+        values = {f.path: f.values[k] for f, k in zip(fields, point, strict=True)}
+        label = ", ".join(f"{path} = {_text(v)}" for path, v in values.items())
+        out.append((label, values, mask))
+    return out
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_text(v) for v in value) + "]"
+    return str(value)
+
+
+def _value(sweep: Sweep, facet: dict[str, Any], path: str) -> Any:
+    """The base scenario's value at ``path``, or the facet's when it is a grid field."""
+    if path in facet:
+        return facet[path]
+    node: Any = sweep.base
+    for part in path.split("."):
+        node = node[int(part)] if isinstance(node, list) else node[part]
+    return node
+
+
+def _scene(ax, sweep: Sweep, facet: dict[str, Any], results: Results, sel: np.ndarray) -> None:
+    towers = np.array(_value(sweep, facet, "towers.positions"), dtype=float)
     ax.scatter(
         *towers.T,
         marker="^",
@@ -64,24 +132,22 @@ def _scene(ax, sweep: Sweep) -> None:
         linewidths=0.6,
         label="towers",
     )
-    ax.plot(
-        *sweep.base["receiver"]["goal"],
-        "*",
-        ms=15,
-        color=COLOURS["receiver_goal"],
-        mec="white",
-        zorder=5,
-        label=r"receiver goal $x_G^r$",
-    )
-    ax.plot(
-        *sweep.base["producer"]["goal"],
-        "X",
-        ms=11,
-        color=COLOURS["producer_goal"],
-        mec="white",
-        zorder=5,
-        label=r"producer goal $x_G^p$",
-    )
+    for who, marker, size, label in (
+        ("receiver", "*", 15, r"receiver goal $x_G^r$"),
+        ("producer", "X", 11, r"producer goal $x_G^p$"),
+    ):
+        path = f"{who}.goal"
+        colour = COLOURS[f"{who}_goal"]
+        columns = (f"{path}.0", f"{path}.1")
+        if all(c in results.fields for c in columns) and path not in facet:  # random: per case
+            gx, gy = results.fields[columns[0]][sel], results.fields[columns[1]][sel]
+            ax.scatter(
+                gx, gy, marker="x", s=12, color=colour, alpha=0.6, linewidths=0.8, zorder=5,
+                rasterized=True, label=f"{label} (per case)",
+            )  # fmt: skip
+            continue
+        goal = np.asarray(_value(sweep, facet, path), dtype=float)
+        ax.plot(*goal, marker, ms=size, color=colour, mec="white", zorder=5, label=label)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel(r"start $\omega^r_{1,1}$")
     ax.set_ylabel(r"start $\omega^r_{1,2}$")
@@ -92,69 +158,184 @@ def _point_size(n: int) -> float:
     return float(np.clip(6000.0 / max(n, 1), 2.0, 60.0))
 
 
-def figure_map(results: Results, sweep: Sweep):
-    """The three maps over the starting position."""
+def _integer_colorbar(bar) -> None:
+    bar.locator = MaxNLocator(integer=True)
+    bar.update_ticks()
+
+
+def figure_map(results: Results, sweep: Sweep) -> Figure:
+    """The three maps over the starting position, one row per facet (grid point)."""
+    with plain_text():
+        return _figure_map(results, sweep)
+
+
+def _figure_map(results: Results, sweep: Sweep) -> Figure:
     from matplotlib.colors import LogNorm
 
-    x, y = results.fields[START[0]], results.fields[START[1]]
-    s = _point_size(len(results))
+    facets = _facets(sweep, results)
+    shown = facets[:MAX_FACETS]
+    rows = len(shown)
+    fig = Figure(figsize=(17, 1.0 + 4.8 * rows), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(rows, 3, squeeze=False))
+    x_all, y_all = results.fields[START[0]], results.fields[START[1]]
     radius = sweep.goal_radius
-    fig = Figure(figsize=(17, 5.6), layout="constrained")
-    axes = fig.subplots(1, 3)
+    kind_all = outcome(results, radius)
+    ran_all = ~results.failed
+    # One colour scale for every facet, so that rows compare.
+    stages = results.stages[ran_all]
+    stage_range = (np.nanmin(stages), np.nanmax(stages)) if stages.size else (0.0, 1.0)
+    err_all = results.producer_goal_error[ran_all]
+    positive = err_all[np.isfinite(err_all) & (err_all > 0)]
+    for r, (label, facet, sel) in enumerate(shown):
+        x, y, kind = x_all[sel], y_all[sel], kind_all[sel]
+        s = _point_size(int(sel.sum()))
+        where = f"{literal(label)}: " if label else ""
 
-    ax = axes[0]
-    kind = outcome(results, radius)
-    for k in reversed(range(len(OUTCOMES))):  # successes first, the rarer outcomes on top
-        label, colour = OUTCOMES[k]
-        sel = kind == k
-        if sel.any():
-            ax.scatter(
-                x[sel],
-                y[sel],
-                s=s if k == 4 else 3 * s,
-                c=colour,
-                marker="x" if k == 0 else "o",
-                linewidths=0.8 if k == 0 else 0,
-                rasterized=True,
-                label=f"{label} ({int(sel.sum())})",
-            )
-    _scene(ax, sweep)
-    ax.set_title(
-        f"outcome (success: terminated, plausible, producer goal < {radius:g})", fontsize=9
-    )
-    ax.legend(loc="best", fontsize=7, framealpha=0.9)
+        ax = axes[r, 0]
+        for k in reversed(range(len(OUTCOMES))):  # successes first, the rarer outcomes on top
+            name, colour = OUTCOMES[k]
+            pick = kind == k
+            if pick.any():
+                ax.scatter(
+                    x[pick],
+                    y[pick],
+                    s=s if k == 4 else 3 * s,
+                    c=colour,
+                    marker="x" if k == 0 else "o",
+                    linewidths=0.8 if k == 0 else 0,
+                    rasterized=True,
+                    label=f"{name} ({int(pick.sum())})",
+                )
+        _scene(ax, sweep, facet, results, sel)
+        ax.set_title(
+            f"{where}outcome (success: terminated, plausible, producer goal < {radius:g})",
+            fontsize=9,
+        )
+        ax.legend(loc="best", fontsize=7, framealpha=0.9)
 
-    ran = ~results.failed
-    ax = axes[1]
-    sc = ax.scatter(
-        x[ran], y[ran], s=s, c=results.stages[ran], cmap="viridis", linewidths=0, rasterized=True
-    )
-    fig.colorbar(sc, ax=ax, label="stages", shrink=0.85)
-    _scene(ax, sweep)
-    ax.set_title("stages until the run ended", fontsize=9)
+        ran = ran_all[sel]
+        ax = axes[r, 1]
+        sc = ax.scatter(
+            x[ran],
+            y[ran],
+            s=s,
+            c=results.stages[sel][ran],
+            cmap="viridis",
+            vmin=stage_range[0],
+            vmax=stage_range[1],
+            linewidths=0,
+            rasterized=True,
+        )
+        _integer_colorbar(fig.colorbar(sc, ax=ax, label="stages", shrink=0.85))
+        _scene(ax, sweep, facet, results, sel)
+        ax.set_title(f"{where}stages until the run ended", fontsize=9)
 
-    ax = axes[2]
-    err = results.producer_goal_error[ran]
-    positive = err[np.isfinite(err) & (err > 0)]
-    norm, colour = None, err
-    if positive.size:  # log colour; exact zeros drawn as the smallest positive error
-        norm, colour = LogNorm(positive.min(), positive.max()), np.maximum(err, positive.min())
-    top = np.argsort(np.nan_to_num(colour, nan=np.inf), kind="stable")  # large errors on top
-    sc = ax.scatter(
-        x[ran][top],
-        y[ran][top],
-        s=s,
-        c=colour[top],
-        cmap="magma_r",
-        norm=norm,
-        linewidths=0,
-        rasterized=True,
-    )
-    fig.colorbar(sc, ax=ax, label=r"$\|\omega^r - x_G^p\|$ at the end", shrink=0.85)
-    _scene(ax, sweep)
-    ax.set_title("producer goal error", fontsize=9)
+        ax = axes[r, 2]
+        err = results.producer_goal_error[sel][ran]
+        norm, colour = None, err
+        if positive.size:  # log colour; exact zeros drawn as the smallest positive error
+            norm = LogNorm(positive.min(), positive.max())
+            colour = np.maximum(err, positive.min())
+        top = np.argsort(np.nan_to_num(colour, nan=np.inf), kind="stable")  # large on top
+        sc = ax.scatter(
+            x[ran][top],
+            y[ran][top],
+            s=s,
+            c=colour[top],
+            cmap="magma_r",
+            norm=norm,
+            linewidths=0,
+            rasterized=True,
+        )
+        fig.colorbar(sc, ax=ax, label=r"$\|\omega^r - x_G^p\|$ at the end", shrink=0.85)
+        _scene(ax, sweep, facet, results, sel)
+        ax.set_title(f"{where}producer goal error", fontsize=9)
+    more = ""
+    if len(facets) > len(shown):
+        more = f"; the first {len(shown)} of {len(facets)} grid points (see results.csv)"
     fig.suptitle(
-        f"sweep {sweep.name}: {len(results)} cases of {sweep.base.get('name')}", fontsize=11
+        f"sweep {literal(sweep.name)}: {len(results)} cases of "
+        f"{literal(sweep.base.get('name'))}{more}",
+        fontsize=11,
+    )
+    return fig
+
+
+def _jitter(case: np.ndarray) -> np.ndarray:
+    """A fixed spread in [-0.3, 0.3) per case id (golden-ratio sequence)."""
+    return ((case * 0.6180339887498949) % 1.0 - 0.5) * 0.6
+
+
+def field_panels(sweep: Sweep) -> list[tuple[str, Field, str | None]]:
+    """``(title, field, column)`` per panel of :func:`figure_fields`: a grid field whole, a
+    random field per component; the start is left to the map when there is one."""
+    panels = []
+    mapped = map_columns(sweep)
+    for f in sweep.fields:
+        if mapped and _is_start(f):
+            continue
+        if f.table == "grid":
+            panels.append((f.path, f, None))
+        else:
+            panels.extend((c, f, c) for c in f.columns)
+    return panels
+
+
+def figure_fields(results: Results, sweep: Sweep) -> Figure | None:
+    """Each varied field against the producer goal error, coloured by outcome."""
+    panels = field_panels(sweep)
+    if not panels:
+        return None
+    with plain_text():
+        return _figure_fields(results, sweep, panels)
+
+
+def _figure_fields(results: Results, sweep: Sweep, panels) -> Figure:
+    cols = min(3, len(panels))
+    rows = math.ceil(len(panels) / cols)
+    fig = Figure(figsize=(5.4 * cols, 1.0 + 3.8 * rows), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    kind = outcome(results, sweep.goal_radius)
+    err = results.producer_goal_error
+    positive = err[np.isfinite(err) & (err > 0)]
+    floor = positive.min() if positive.size else 1.0
+    shown = np.where(results.failed | ~np.isfinite(err), np.nan, np.maximum(err, floor))
+    s = _point_size(len(results))
+    grid_index = (
+        np.array(np.unravel_index(_grid_point(sweep, results.case), sweep.grid_shape))
+        if sweep.grid
+        else None
+    )
+    for ax, (title, f, column) in zip(axes, panels, strict=False):
+        if column is None:  # a grid field: its values' positions, spread apart
+            k = [g.path for g in sweep.grid].index(f.path)
+            xv = grid_index[k] + _jitter(results.case)
+            ax.set_xticks(range(len(f.values)))
+            ax.set_xticklabels([literal(_text(v)) for v in f.values], fontsize=7, rotation=20)
+        else:
+            xv = results.fields[column]
+        for code in reversed(range(len(OUTCOMES))):
+            name, colour = OUTCOMES[code]
+            pick = (kind == code) & np.isfinite(shown)
+            if pick.any():
+                ax.scatter(
+                    xv[pick], shown[pick], s=s, c=colour, linewidths=0, rasterized=True,
+                    label=f"{name} ({int(pick.sum())})",
+                )  # fmt: skip
+        if positive.size and positive.max() > positive.min():
+            ax.set_yscale("log")
+        ax.axhline(sweep.goal_radius, color=COLOURS["producer_goal"], ls="--", lw=1)
+        ax.set_xlabel(literal(title))
+        ax.set_ylabel(r"producer goal error $\|\omega^r - x_G^p\|$")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, framealpha=0.9)
+    for ax in axes[len(panels) :]:
+        ax.set_visible(False)
+    failed = int(results.failed.sum())
+    fig.suptitle(
+        f"sweep {literal(sweep.name)}: each varied field ({failed} failed cases not drawn; "
+        f"dashed: goal radius {sweep.goal_radius:g})",
+        fontsize=11,
     )
     return fig
 
@@ -166,8 +347,13 @@ def _log_bins(values: np.ndarray, n: int = 40):
     return np.geomspace(positive.min(), positive.max(), n), True
 
 
-def figure_distributions(results: Results, sweep: Sweep):
+def figure_distributions(results: Results, sweep: Sweep) -> Figure:
     """Histograms of stages, producer goal error and belief error over the cases that ran."""
+    with plain_text():
+        return _figure_distributions(results, sweep)
+
+
+def _figure_distributions(results: Results, sweep: Sweep) -> Figure:
     ran = ~results.failed
     fig = Figure(figsize=(15, 4.2), layout="constrained")
     axes = fig.subplots(1, 3)
@@ -177,6 +363,7 @@ def figure_distributions(results: Results, sweep: Sweep):
         step = max(1, (hi - lo + 1) // 60)
         axes[0].hist(stages, bins=np.arange(lo, hi + step + 1, step) - 0.5, color="#1f77b4")
     axes[0].set_xlabel("stages")
+    axes[0].xaxis.set_major_locator(MaxNLocator(integer=True))
     for ax, values, label in (
         (axes[1], results.producer_goal_error[ran], r"producer goal error $\|\omega^r - x_G^p\|$"),
         (axes[2], results.belief_error[ran], r"belief error $\|x_G^r - \iota^r\|$"),
@@ -198,9 +385,11 @@ def figure_distributions(results: Results, sweep: Sweep):
     axes[1].legend(fontsize=8)
     for ax in axes:
         ax.set_ylabel("cases")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, alpha=0.3)
     fig.suptitle(
-        f"sweep {sweep.name}: {int(ran.sum())} runs ({int((~ran).sum())} failed)", fontsize=11
+        f"sweep {literal(sweep.name)}: {int(ran.sum())} runs ({int((~ran).sum())} failed)",
+        fontsize=11,
     )
     return fig
 
@@ -208,17 +397,19 @@ def figure_distributions(results: Results, sweep: Sweep):
 def write_plots(results: Results, sweep: Sweep, out: str | Path) -> list[Path]:
     """Write the sweep's figures into ``out``; return the files written."""
     out = Path(out)
-    written = []
+    written: list[Path] = []
     if len(results) == 0:
         return written
     figures = []
     if map_columns(sweep):
-        figures.append(("map", figure_map))
-    figures.append(("distributions", figure_distributions))
-    for stem, make in figures:
-        fig = make(results, sweep)
+        figures.append(("map", figure_map(results, sweep)))
+    fields = figure_fields(results, sweep)
+    if fields is not None:
+        figures.append(("fields", fields))
+    figures.append(("distributions", figure_distributions(results, sweep)))
+    for stem, fig in figures:
         for fmt in ("png", "svg"):
             path = out / f"{stem}.{fmt}"
-            write_with(path, lambda handle, f=fig, fmt=fmt: f.savefig(handle, format=fmt, dpi=150))
+            save_figure(fig, path)
             written.append(path)
     return written

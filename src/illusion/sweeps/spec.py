@@ -38,7 +38,7 @@ from illusion.errors import ScenarioError
 from illusion.scenario import load_scenario, read_toml, scenario_from_dict
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
-FORMAT = "illusion-sweep/1"
+FORMAT = "illusion-sweep/2"
 #: The result columns of results.csv, after ``case`` and the varied fields (INTERFACE.md).
 RESULT_COLUMNS = (
     "stages",
@@ -48,7 +48,8 @@ RESULT_COLUMNS = (
     "belief_error",
     "reason",
 )
-#: Later result columns, after :data:`RESULT_COLUMNS`, each written when the run has it.
+#: Later result columns, after :data:`RESULT_COLUMNS` (INTERFACE.md: "then any later columns"):
+#: the run's ``outcome`` and ``producer_goal_reached`` (with the case's ``run.goal_radius``).
 LATER_COLUMNS = ("outcome", "producer_goal_reached")
 #: Default radius of "producer goal reached": ``producer_goal_error < goal_radius``.
 DEFAULT_GOAL_RADIUS = 0.01
@@ -62,16 +63,6 @@ ROW_BYTES = 200
 _TOP_KEYS = ("scenario", "seed", "goal_radius", "name", "grid", "random")
 #: Top-level tables of a scenario file: a file with these is a scenario, not a sweep.
 _SCENARIO_KEYS = ("towers", "receiver", "producer", "run", "world")
-
-
-def later_columns() -> tuple[str, ...]:
-    """The :data:`LATER_COLUMNS` that :class:`illusion.run.Run` provides."""
-    import dataclasses
-
-    from illusion.run import Run
-
-    names = {f.name for f in dataclasses.fields(Run)} if dataclasses.is_dataclass(Run) else set()
-    return tuple(c for c in LATER_COLUMNS if c in names or hasattr(Run, c))
 
 
 @dataclass(frozen=True)
@@ -159,7 +150,7 @@ class Sweep:
     @property
     def result_columns(self) -> tuple[str, ...]:
         """The run's columns of results.csv: :data:`RESULT_COLUMNS`, then the later ones."""
-        return (*RESULT_COLUMNS, *later_columns())
+        return (*RESULT_COLUMNS, *LATER_COLUMNS)
 
     @property
     def columns(self) -> list[str]:

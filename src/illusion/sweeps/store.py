@@ -289,6 +289,11 @@ def _result_problem(cells: dict[str, str]) -> str | None:
     for key in booleans:
         if cells[key] not in (("",) if failed else ("true", "false")):
             return f"{key} is {cells[key]!r}"
+    if "outcome" in cells:
+        from illusion.run import OUTCOMES
+
+        if cells["outcome"] not in (("",) if failed else OUTCOMES):
+            return f"outcome is {cells['outcome']!r}"
     if failed:
         empty = [k for k in ("producer_goal_error", "belief_error") if cells[k] != ""]
         return f"{empty[0]} is set for a case that did not run" if empty else None

@@ -50,6 +50,7 @@ class Results:
     reasons: Counter
     fields: dict[str, np.ndarray] = field(default_factory=dict)
     reached: np.ndarray | None = None
+    outcomes: Counter | None = None
 
     def __len__(self) -> int:
         return int(self.case.shape[0])
@@ -89,6 +90,7 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
     }
     extra: dict[str, list[float]] = {k: [] for k in fields}
     reasons: Counter = Counter()
+    outcomes: Counter = Counter()
     file = str(path)
     lineno = 1
     try:
@@ -106,6 +108,8 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
                 flags["reached"].append(row.get("producer_goal_reached") == "true")
                 if row["reason"]:
                     reasons[_pattern(row["reason"])] += 1
+                if row.get("outcome"):
+                    outcomes[row["outcome"]] += 1
                 for k in fields:
                     try:
                         extra[k].append(float(row[k]))
@@ -129,6 +133,7 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
         reasons=reasons,
         fields={k: np.array(v, dtype=float)[order] for k, v in extra.items()},
         reached=np.array(flags["reached"], dtype=bool)[order] if has_reached else None,
+        outcomes=outcomes if "outcome" in (reader.fieldnames or ()) else None,
     )
 
 
@@ -181,8 +186,10 @@ def summarise(results: Results, sweep: Sweep) -> dict[str, Any]:
             "all_plausible": "every I-state along the run was plausible",
             "producer_goal_reached": f"producer_goal_error < run.goal_radius ({radius:g})",
             "success": "terminated and all_plausible and producer_goal_reached",
+            "outcomes": "cases per outcome of the run (see illusion.run.OUTCOMES)",
             "distributions": "over the cases that ran",
         },
+        **({"outcomes": dict(sorted(results.outcomes.items()))} if results.outcomes else {}),
         "reasons": listed,
         "stages": distribution(results.stages[ran]),
         "producer_goal_error": distribution(results.producer_goal_error[ran]),
