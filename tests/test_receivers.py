@@ -13,6 +13,7 @@ from illusion import (
     load_scenario,
     simulate,
 )
+from illusion.receivers import gate_slack
 
 from .conftest import PAPER_TOWERS, SCENARIOS
 
@@ -96,7 +97,7 @@ def test_stage_constraint_is_the_gate(name):
         margin = np.min(
             np.abs(np.concatenate([c.F @ z + c.G @ u_p - c.lower, c.upper - c.F @ z - c.G @ u_p]))
         )
-        if margin > 1e-6:  # away from the boundary, where the slack GATE_ATOL decides
+        if margin > 1e-6:  # away from the boundary, where the slack (gate_slack) decides
             assert ok_constraint == ok_itf
 
 
@@ -106,3 +107,46 @@ def test_lqr_is_caught_by_the_advanced_receiver():
     assert not run.all_plausible and run.final_istate is None
     assert run.reason.startswith("the receiver's I-state became empty (implausible) at stage 2")
     assert "outside the gate [19, 21] x [29, 31]" in run.reason
+
+
+# --- issue 9: the gate's slack is relative, round-off never reads as "caught" ---------------
+
+
+@pytest.mark.parametrize("off", [0.0, 1e3, 1e5, 3e5])
+def test_the_gate_corner_far_from_the_towers_is_inside(off):
+    """Before: from 1e5 away the corner of iota_{k-1} + Theta read as outside the gate (the
+    trilateration's round-off, ~5e-8 there, beat the absolute slack 1e-8): an "illusion
+    caught" that was round-off. The slack now includes the fix's round-off bound."""
+    rx = receivers()["advanced"]
+    prev = np.array([off + 1.0, off + 1.0])
+    corner = prev + 1.0
+    fix = SENSOR.trilaterate(observe(corner))
+    assert np.linalg.norm(fix.point - corner) <= fix.error_bound
+    np.testing.assert_allclose(rx.itf(prev, None, observe(corner)), corner, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize(("lam", "shift"), [(1.0, 0.0), (1e-3, 0.0), (1e3, 1e5), (1.0, -1e5)])
+def test_gate_decisions_do_not_depend_on_the_frame(lam, shift):
+    """Points at fractions of the gate's width outside or inside it: the same decision in
+    every frame ``x -> lam x + shift`` (towers, I-states and Theta mapped alike)."""
+    sensor = CalibratedSensor(lam * np.array(PAPER_TOWERS) + shift, np.ones(3))
+    rx = AdvancedReceiver(sensor, 0.3, lam * GOAL + shift, disturbance=lam * THETA)
+    prev = lam * PREV + shift
+    for along, inside in (
+        (0.999, True),
+        (1.0, True),
+        (1.001, False),
+        (1.5, False),
+        (-1.001, False),
+    ):
+        point = prev + lam * np.array([along, 0.0])
+        got = rx.itf(prev, None, sensor.h(point))
+        assert (got is not None) is inside, (along, lam, shift)
+
+
+def test_gate_slack_by_hand():
+    """``GATE_RTOL * width + error_bound + ROUNDOFF_STEPS * eps * max |corner|``."""
+    low, high = np.array([19.0, 29.0]), np.array([21.0, 31.0])
+    eps = np.finfo(float).eps
+    assert gate_slack(low, high, 0.0) == pytest.approx(5e-9 * 2.0 + 16 * eps * 31.0, rel=1e-12)
+    assert gate_slack(low, high, 1e-7) == pytest.approx(1e-7 + 1e-8 + 16 * eps * 31, rel=1e-12)
