@@ -589,3 +589,31 @@ def _write(data: dict, folder: Path | None = None) -> Path:
     path = folder / "scenario.toml"
     path.write_text(dumps(data))
     return path
+
+
+def test_with_changes_warns_only_about_what_changed():
+    scenario = _quiet(_lqr())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        changed = scenario.with_changes({"producer.solver": "daqp"}, file="x.toml (--solver)")
+    assert [w.message.line() for w in caught] == [
+        f"x.toml (--solver): producer.solver: {SOLVER_WHY}"
+    ]
+    assert changed.producer.solver == "daqp" and scenario.producer.solver == "auto"
+    mpc = _quiet(_mpc())
+    assert _quiet_changes(mpc, {"producer.horizon": 20}).producer.horizon == 20
+    with pytest.raises(ScenarioError) as info:
+        mpc.with_changes({"producer.horizon": 10**9}, file="x.toml")
+    assert info.value.line() == (
+        "x.toml: producer.horizon: at most 1000 (each stage's C-OPT(k, N) costs O(N)), "
+        "got 1000000000"
+    )
+    with pytest.raises(ScenarioError) as info:
+        mpc.with_changes({"producer.horizn": 1})
+    assert info.value.line() == "producer.horizn: not a field of a scenario"
+
+
+def _quiet_changes(scenario, changes):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return scenario.with_changes(changes)

@@ -513,7 +513,35 @@ class Scenario(_Section):
             data[section].pop(key, None)
         return data
 
-    def warnings(self, file: str | None = None) -> tuple[ScenarioWarning, ...]:
+    def with_changes(
+        self, changes: dict[str, Any], *, file: str | None = None, warn: bool = True
+    ) -> Scenario:
+        """This scenario with some fields replaced (dotted paths), validated like a file.
+
+        ``scenario.with_changes({"producer.solver": "daqp"}, file="x.toml (--solver)")``.
+        Warns (when ``warn``) only about changed fields that do not apply: the others were
+        warned about when this scenario was loaded.
+
+        Raises
+        ------
+        ScenarioError
+            A path that is not ``section.field``, or an invalid new value.
+        """
+        data = self.to_dict()
+        for path, value in changes.items():
+            section, _, key = path.partition(".")
+            part = _SECTIONS.get(section)
+            if not section or part is None or key not in part.model_fields:
+                raise ScenarioError(_dotted(path.split(".")), "not a field of a scenario", file)
+            data[section][key] = value
+        scenario = scenario_from_dict(data, file=file, warn=False)
+        if warn:
+            for warning in scenario.field_warnings(file):
+                if warning.path in changes:
+                    warnings.warn(warning, stacklevel=2)
+        return scenario
+
+    def field_warnings(self, file: str | None = None) -> tuple[ScenarioWarning, ...]:
         """One :class:`ScenarioWarning` per field of :meth:`ignored_fields`."""
         why = {f"{sec}.{key}": text for sec, key, text in self._not_applying()}
         return tuple(ScenarioWarning(path, why[path], file) for path in self.ignored_fields())
@@ -687,7 +715,7 @@ def scenario_from_dict(
     except ScenarioError as err:
         raise err.with_file(file) if file else err from None
     if warn:
-        for warning in scenario.warnings(file):
+        for warning in scenario.field_warnings(file):
             warnings.warn(warning, stacklevel=2)
     return scenario
 
