@@ -97,6 +97,12 @@ def test_integers_are_numbers_but_booleans_are_not():
             "4, 3, 4, 4 numbers",
         ),
         (
+            "producer",
+            "R",
+            [1.0] * 1_000_000,
+            "producer.R: expected 2 numbers (the diagonal) or a 2x2 matrix, got 1000000 items",
+        ),
+        (
             "towers",
             "positions",
             [],

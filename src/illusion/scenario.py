@@ -339,6 +339,17 @@ class ProducerSection(_Section):
             )
         return solver
 
+    @field_validator("Q", "R", mode="before")
+    @classmethod
+    def _weight_length(cls, value: Any, info) -> Any:
+        # Refuse a long array before its items are validated one by one.
+        n = 4 if info.field_name == "Q" else 2
+        if isinstance(value, (list, tuple)) and len(value) > n:
+            raise ValueError(
+                f"expected {n} numbers (the diagonal) or a {n}x{n} matrix, got {len(value)} items"
+            )
+        return value
+
     @field_validator("Q")
     @classmethod
     def _q(cls, Q):
