@@ -142,7 +142,7 @@ def test_goal_radius_decides_producer_goal_reached(paper_lqr):
     paper_lqr["run"]["goal_radius"] = 0.001
     run = simulate(scenario_from_dict(paper_lqr))
     assert run.outcome == "terminated" and not run.producer_goal_reached
-    assert "producer goal NOT reached" in repr(run)
+    assert "(NOT reached: >= goal radius 0.001)" in repr(run)
 
 
 def test_terminated_far_from_the_producer_goal_is_not_called_a_success(paper_lqr):
@@ -155,7 +155,7 @@ def test_terminated_far_from_the_producer_goal_is_not_called_a_success(paper_lqr
     far = float(np.linalg.norm(run.positions[-1]))
     assert far > 0.01
     assert run.summary()["producer_goal_reached"] is False
-    assert f"producer goal NOT reached ({far:.6g} from it, radius 0.01)" in repr(run)
+    assert f"producer goal error {far:.6g} (NOT reached: >= goal radius 0.01)" in repr(run)
     assert repr(run).startswith(f"<Run 'paper-lqr': {run.stages} stages, terminated")
 
 

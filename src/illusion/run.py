@@ -334,21 +334,22 @@ class Run:
     def headline(self) -> str:
         """The run in one line: stages, outcome, whether the producer's goal was reached.
 
-        E.g. ``31 stages, terminated (the receiver believes it reached its goal); producer
-        goal reached (0.00326 from it, radius 0.01); belief error 0.00459; illusion``.
+        E.g. ``31 stages, terminated; producer goal error 0.00482669 (reached: < goal radius
+        0.01); belief error 0.00434654; illusion`` -- or ``(NOT reached: >= goal radius 0.01)``
+        for a run that terminated (the receiver believes it arrived) away from ``x_G^p``.
         """
         stages = f"{self.stages} stage" + ("" if self.stages == 1 else "s")
-        if self.outcome == "terminated":
-            end = "terminated (the receiver believes it reached its goal)"
+        if self.outcome == "terminated" or not self.reason:
+            end = str(self.outcome)
         else:
-            end = f"{self.outcome}: {self.reason}" if self.reason else str(self.outcome)
-        error = _num(self.producer_goal_error)
+            end = f"{self.outcome}: {self.reason}"
         radius = _num(self.goal_radius)
-        goal = (
-            f"producer goal reached ({error} from it, radius {radius})"
+        reached = (
+            f"reached: < goal radius {radius}"
             if self.producer_goal_reached
-            else f"producer goal NOT reached ({error} from it, radius {radius})"
+            else f"NOT reached: >= goal radius {radius}"
         )
+        goal = f"producer goal error {_num(self.producer_goal_error)} ({reached})"
         belief = "empty" if self.belief_error is None else _num(self.belief_error)
         illusion = "illusion" if self.illusion else "no illusion"
         plausible = "" if self.all_plausible else ", not all plausible"
