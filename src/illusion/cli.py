@@ -331,9 +331,15 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def _os_error(exc: OSError) -> str:
+    """``FILE: reason``; a file in a staging folder is named where it was going."""
+    from illusion.io import STAGING_PREFIX
+
     reason = exc.strerror or exc.__class__.__name__
     where = exc.filename
-    return f"{where}: {reason}" if where else reason
+    if where is None:
+        return reason
+    where = re.sub(rf"[/\\]{re.escape(STAGING_PREFIX)}[^/\\]+", "", str(where))
+    return f"{where}: {reason}"
 
 
 def main(argv: list[str] | None = None) -> int:
