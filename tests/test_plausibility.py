@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from illusion import corresponds, in_reality, is_illusion, is_plausible
 
@@ -23,3 +24,33 @@ def test_false_belief_is_an_illusion():
     # The paper's final pair: the receiver believes x_G^r = (40, 40), it is at x_G^p = (0, 0).
     assert is_illusion(np.array([40.0, 40.0]), np.array([0.0, 0.0]))
     assert is_illusion(np.array([0.0, 1e-3]), np.zeros(2))
+
+
+def test_correspondence_is_relative_to_the_run_tolerance():
+    """The paper's final pair at 1e-8 of its unit: 5.7e-7 apart, below the default 1e-6 but
+    1e4 times the run's own resolution (tolerance 5e-11): still an illusion for the run."""
+    from illusion.plausibility import correspondence_atol
+    from illusion.run import Run
+
+    lam = 1e-8
+    believed, true = lam * np.array([40.0, 40.0]), np.zeros(2)
+    assert not is_illusion(believed, true)  # the default absolute tolerance cannot see it
+    atol = correspondence_atol(0.005 * lam)
+    assert atol == 0.005 * lam * 2e-4
+    assert is_illusion(believed, true, atol)
+    run = Run(
+        name="tiny",
+        scenario={"run": {"tolerance": 0.005 * lam}},
+        positions=np.array([lam * np.array([20.0, 30.0]), true]),
+        istates=np.array([lam * np.array([20.0, 30.0]), believed]),
+        actions=np.zeros((1, 2)),
+        intensities=np.ones((2, 3)),
+        terminated=True,
+        reason=None,
+        receiver_goal=believed,
+        producer_goal=true,
+    )
+    assert run.illusion and list(run.illusions) == [False, True]
+    assert run.outcome == "terminated"
+    # At the paper's tolerance the run's tolerance is the old absolute one.
+    assert correspondence_atol(0.005) == pytest.approx(1e-6, rel=1e-15)

@@ -2,20 +2,35 @@
 
 With ``X^r = Omega^r = R^2`` and I-states that are points or empty (``None``), the paper's
 relations are ``M = {(iota, x) | x in iota}`` and ``C = {(x, omega) | x = omega^r}``.
-Equality of points is tested to :data:`CORRESPONDENCE_ATOL` because they are floats.
+Equality of points is tested to a tolerance ``atol`` because they are floats: by default
+:data:`CORRESPONDENCE_ATOL`; a run passes :func:`correspondence_atol` of its scenario, relative
+to the run's own termination tolerance (the resolution its user asked for), so a change of
+unit of the whole scene changes no verdict.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-#: Two positions closer than this (in the scene's length unit) are the same point.
+#: Two positions closer than this (in the scene's length unit) are the same point, when no
+#: scale is given.
 CORRESPONDENCE_ATOL = 1e-6
 
+#: Two positions of a run closer than this fraction of its termination tolerance are the same
+#: point (at the paper's tolerance 0.005 it is :data:`CORRESPONDENCE_ATOL`).
+CORRESPONDENCE_RTOL = 2e-4
 
-def in_model_relation(istate: np.ndarray | None, x: np.ndarray) -> bool:
+
+def correspondence_atol(tolerance: float) -> float:
+    """The correspondence tolerance of a run whose termination tolerance is ``tolerance``."""
+    return CORRESPONDENCE_RTOL * float(tolerance)
+
+
+def in_model_relation(
+    istate: np.ndarray | None, x: np.ndarray, atol: float = CORRESPONDENCE_ATOL
+) -> bool:
     """``(iota, x) in M`` iff ``x in iota`` (the model relation of Sec. problem_desc)."""
-    return istate is not None and bool(np.linalg.norm(istate - x) <= CORRESPONDENCE_ATOL)
+    return istate is not None and bool(np.linalg.norm(istate - x) <= atol)
 
 
 def is_plausible(istate: np.ndarray | None) -> bool:
@@ -23,19 +38,23 @@ def is_plausible(istate: np.ndarray | None) -> bool:
     return istate is not None and bool(np.all(np.isfinite(istate)))
 
 
-def corresponds(x: np.ndarray, omega_r: np.ndarray) -> bool:
+def corresponds(x: np.ndarray, omega_r: np.ndarray, atol: float = CORRESPONDENCE_ATOL) -> bool:
     """Definition (Correspondence) with ``C = {(x, omega) | x = omega^r}``."""
-    return bool(np.linalg.norm(np.asarray(x) - np.asarray(omega_r)) <= CORRESPONDENCE_ATOL)
+    return bool(np.linalg.norm(np.asarray(x) - np.asarray(omega_r)) <= atol)
 
 
-def in_reality(istate: np.ndarray | None, omega_r: np.ndarray) -> bool:
+def in_reality(
+    istate: np.ndarray | None, omega_r: np.ndarray, atol: float = CORRESPONDENCE_ATOL
+) -> bool:
     """Definition (Reality): some ``x`` with ``(iota, x) in M`` and ``(x, omega) in C``.
 
     For a singleton I-state the only such ``x`` is the point itself.
     """
-    return is_plausible(istate) and corresponds(istate, omega_r)
+    return is_plausible(istate) and corresponds(istate, omega_r, atol)
 
 
-def is_illusion(istate: np.ndarray | None, omega_r: np.ndarray) -> bool:
+def is_illusion(
+    istate: np.ndarray | None, omega_r: np.ndarray, atol: float = CORRESPONDENCE_ATOL
+) -> bool:
     """Definition (Illusion): ``iota`` is plausible and ``(iota, omega) not in R``."""
-    return is_plausible(istate) and not in_reality(istate, omega_r)
+    return is_plausible(istate) and not in_reality(istate, omega_r, atol)

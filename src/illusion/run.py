@@ -11,7 +11,12 @@ from typing import Any
 import numpy as np
 
 from illusion.errors import ScenarioError
-from illusion.plausibility import is_illusion, is_plausible
+from illusion.plausibility import (
+    CORRESPONDENCE_ATOL,
+    correspondence_atol,
+    is_illusion,
+    is_plausible,
+)
 
 #: The keys :meth:`Run.summary` writes itself; any other key of a run.json is kept in ``extra``.
 SUMMARY_KEYS = (
@@ -120,6 +125,15 @@ class Run:
         return DEFAULT_GOAL_RADIUS if value is None else float(value)
 
     @property
+    def correspondence_atol(self) -> float:
+        """Positions closer than this are the same point (relative to ``run.tolerance``)."""
+        section = self.scenario.get("run") if isinstance(self.scenario, dict) else None
+        value = section.get("tolerance") if isinstance(section, dict) else None
+        if isinstance(value, int | float) and not isinstance(value, bool) and value > 0:
+            return correspondence_atol(value)
+        return CORRESPONDENCE_ATOL
+
+    @property
     def producer_goal_reached(self) -> bool:
         """``||omega^r - x_G^p|| < goal_radius`` at the end: the producer's success."""
         return bool(self.producer_goal_error < self.goal_radius)
@@ -138,7 +152,10 @@ class Run:
     def illusions(self) -> np.ndarray:
         """``(stages + 1,)`` bools: Definition (Illusion) for each pair ``(iota_k, omega_k)``."""
         return np.array(
-            [is_illusion(_istate(i), p) for i, p in zip(self.istates, self.positions, strict=True)]
+            [
+                is_illusion(_istate(i), p, self.correspondence_atol)
+                for i, p in zip(self.istates, self.positions, strict=True)
+            ]
         )
 
     @property
@@ -156,7 +173,7 @@ class Run:
     @property
     def illusion(self) -> bool:
         """Definition (Illusion) for the final pair ``(iota^r, omega)``."""
-        return is_illusion(self.final_istate, self.final_position)
+        return is_illusion(self.final_istate, self.final_position, self.correspondence_atol)
 
     @property
     def producer_goal_error(self) -> float:
