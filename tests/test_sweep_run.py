@@ -192,7 +192,7 @@ def test_a_case_that_raises_is_recorded_and_the_others_run(tmp_path, monkeypatch
     summary = done.summary
     assert done.ran == 3 and done.executor == "in-process"
     _, rows = rows_by_case(tmp_path / "out" / "results.csv")
-    assert rows[1] == "1,0.3,,,,,,failed: RuntimeError: boom"
+    assert rows[1] == "1,0.3,,,,,,failed: RuntimeError: boom,,"  # no outcome, not reached
     assert rows[0].split(",")[2] != "" and rows[2].split(",")[2] != ""  # stages
     assert summary["failed"] == 1 and summary["ran"] == 2 and summary["complete"]
 
