@@ -214,7 +214,11 @@ def load_sweep(path: str | Path) -> Sweep:
         base scenario names the scenario file and its field.
     """
     path = Path(path)
-    return sweep_from_dict(read_toml(path), base_dir=path.parent, file=str(path), name=path.stem)
+    try:
+        data = read_toml(path)
+    except RecursionError:  # nesting deeper than the parser's stack
+        raise ScenarioError("", "invalid TOML: nested too deeply", str(path)) from None
+    return sweep_from_dict(data, base_dir=path.parent, file=str(path), name=path.stem)
 
 
 def sweep_from_dict(
@@ -240,8 +244,11 @@ def sweep_from_dict(
     """
     try:
         return _parse(data, Path(base_dir), name or "sweep", base, file)
+    except RecursionError:
+        raise ScenarioError("", "nested too deeply", file) from None
     except ScenarioError as exc:
-        raise (exc if exc.file or not file else exc.with_file(file)) from None
+        path = exc.path if exc.path.isprintable() else repr(exc.path)  # one line, as written
+        raise ScenarioError(path, exc.message, exc.file or file) from None
 
 
 def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
@@ -279,6 +286,8 @@ def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
     name = data.get("name", name)
     if not isinstance(name, str):
         raise ScenarioError("name", "expected a string")
+    if not name or not name.isprintable() or len(name) > 200:
+        raise ScenarioError("name", f"must be one line of printable text, got {name[:200]!r}")
     goal_radius = data.get("goal_radius", DEFAULT_GOAL_RADIUS)
     if not _is_number(goal_radius) or not math.isfinite(goal_radius) or goal_radius <= 0:
         raise ScenarioError("goal_radius", f"must be a positive finite number, got {goal_radius!r}")
@@ -372,9 +381,14 @@ def _random(table: dict, base: dict, valid: list[str]) -> tuple[int, tuple[Field
                 where, f"low has shape {_shape(low)} but high has shape {_shape(high)}"
             )
         for idx, (lo, hi) in enumerate(zip(_leaves(low), _leaves(high), strict=True)):
+            at = f"[{idx}]" if _shape(low) else ""
             if lo > hi:
-                at = f"[{idx}]" if _shape(low) else ""
                 raise ScenarioError(where, f"low{at} = {lo!r} > high{at} = {hi!r}")
+            if not math.isfinite(float(hi) - float(lo)):
+                raise ScenarioError(
+                    where,
+                    f"high{at} - low{at} overflows ({hi!r} - {lo!r}): draws need a finite range",
+                )
         if current is not None:
             if any(isinstance(x, str) for x in _leaves(current)):
                 raise ScenarioError(where, f"cannot draw numbers for a text field ({current!r})")
