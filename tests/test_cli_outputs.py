@@ -334,6 +334,7 @@ def test_every_argument_has_help_and_its_default_and_no_markup(capsys):
 
 def test_progress_lines_unless_quiet(short, tmp_path, capsys, monkeypatch):
     import illusion.reproduce
+    from illusion import plots
 
     run = simulate(load_scenario(short))
 
@@ -342,6 +343,14 @@ def test_progress_lines_unless_quiet(short, tmp_path, capsys, monkeypatch):
         return {"paper-lqr": run}
 
     monkeypatch.setattr(illusion.reproduce, "reproduce_runs", one_run)
+
+    def stand_in(fig, stem, formats=("png",), **kwargs):  # drawing is test_plots' business
+        paths = [Path(f"{stem}.{fmt}") for fmt in formats]
+        for path in paths:
+            path.write_bytes(b"\x89PNG\r\n\x1a\n")
+        return paths
+
+    monkeypatch.setattr(plots, "save_all", stand_in)
     assert main(["reproduce", "--out", str(tmp_path / "p")]) == 0
     err = capsys.readouterr().err.splitlines()
     assert err == ["[1/4] paper-lqr: running", "[1/1] paper-lqr: figures", "report.html"]
@@ -349,7 +358,7 @@ def test_progress_lines_unless_quiet(short, tmp_path, capsys, monkeypatch):
     assert main(["plot", str(tmp_path / "r"), "--formats", "png"]) == 0
     err = capsys.readouterr().err.splitlines()
     assert err == ["[1/4] trajectory", "[2/4] scene", "[3/4] signals", "[4/4] sensor-model"]
-    assert main(["reproduce", "--out", str(tmp_path / "p"), "--quiet"]) == 0
+    assert main(["reproduce", "--out", str(tmp_path / "q"), "--quiet"]) == 0
     assert main(["plot", str(tmp_path / "r"), "--formats", "png", "--quiet"]) == 0
     assert capsys.readouterr().err == ""
 
