@@ -11,14 +11,20 @@ The loop of the paper, one module per role::
 definitions checked on every stage.
 """
 
-from illusion.errors import IllusionError, InfeasibleError, NumericalError, ScenarioError
+from illusion.errors import (
+    IllusionError,
+    InfeasibleError,
+    NumericalError,
+    ScenarioError,
+    ScenarioWarning,
+)
 from illusion.plausibility import corresponds, in_reality, is_illusion, is_plausible
 from illusion.producers.lqr import LQRPolicy, solve_dare
 from illusion.producers.model import StageConstraint, check_controllable, producer_model
 from illusion.producers.producer import Producer
 from illusion.receivers import AdvancedReceiver, MotionAwareReceiver, Receiver
 from illusion.run import Run
-from illusion.scenario import Scenario, load_scenario, scenario_from_dict
+from illusion.scenario import Scenario, load_scenario, scenario_from_dict, shipped_scenarios
 from illusion.sensing import CalibratedSensor, received_intensity
 from illusion.simulate import build_producer, build_receiver, simulate
 from illusion.universe import Universe
@@ -38,6 +44,7 @@ __all__ = [
     "Run",
     "Scenario",
     "ScenarioError",
+    "ScenarioWarning",
     "StageConstraint",
     "Universe",
     "build_producer",
@@ -51,6 +58,7 @@ __all__ = [
     "producer_model",
     "received_intensity",
     "scenario_from_dict",
+    "shipped_scenarios",
     "simulate",
     "solve_dare",
 ]
