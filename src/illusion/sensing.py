@@ -7,6 +7,7 @@ intensities ``r^(i)`` (the observation ``y``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +67,28 @@ def received_intensity(towers: np.ndarray, source: np.ndarray, position: np.ndar
     return source / (1.0 + d2)
 
 
+def centred_towers(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The centroid ``c = c_hi + c_lo`` and the centred towers ``T_c = T - 1 c^T``, two-pass.
+
+    The second pass removes the rounding of the first mean (``eps |c|``, as large as the
+    layout's own offsets for a small layout far from the origin), so ``T_c`` sums to zero to
+    the offsets' own precision and its singular values are the layout's.
+
+    Parameters
+    ----------
+    towers : (n_towers, 2) array
+
+    Returns
+    -------
+    c_hi, c_lo : (2,) arrays
+    Tc : (n_towers, 2) array
+    """
+    c_hi = towers.mean(axis=0)
+    first = towers - c_hi
+    c_lo = first.mean(axis=0)
+    return c_hi, c_lo, first - c_lo
+
+
 def tower_conditioning(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centroid and singular values of the centred tower matrix ``T_c = T - 1 c^T``.
 
@@ -78,8 +101,8 @@ def tower_conditioning(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     centroid : (2,) array
     sv : (2,) array, ``sigma_max >= sigma_min``. ``O(n)``.
     """
-    centroid = towers.mean(axis=0)
-    return centroid, np.linalg.svd(towers - centroid, compute_uv=False)
+    c_hi, c_lo, Tc = centred_towers(towers)
+    return c_hi + c_lo, np.linalg.svd(Tc, compute_uv=False)
 
 
 def _coincident_pair(towers: np.ndarray, tol: float) -> tuple[int, int] | None:
@@ -121,10 +144,11 @@ def check_general_position(towers: np.ndarray, path: str = "towers.positions") -
         raise ScenarioError(path, f"at least 3 towers are needed for trilateration, got {n}")
     if not np.all(np.isfinite(towers)):
         raise ScenarioError(path, "tower positions must be finite numbers")
-    centroid, sv = tower_conditioning(towers)
+    _, _, Tc = centred_towers(towers)
+    sv = np.linalg.svd(Tc, compute_uv=False)
     if not np.all(np.isfinite(sv)):
         raise ScenarioError(path, "tower positions are too large: their spread overflows")
-    extent = float(np.max(np.linalg.norm(towers - centroid, axis=1)))
+    extent = float(np.max(np.linalg.norm(Tc, axis=1)))
     pair = _coincident_pair(towers, COINCIDENCE_RTOL * extent)
     if pair is not None:
         i, j = pair
@@ -189,9 +213,15 @@ class CalibratedSensor:
     # The trilateration in centred coordinates: centroid c, pseudo-inverse of T_c (from its
     # SVD), rho_i = ||t^(i) - c||^2 and the singular values of T_c.
     _centroid: np.ndarray = field(init=False, repr=False, compare=False)
+    _centroid_lo: np.ndarray = field(init=False, repr=False, compare=False)
     _Tc_pinv: np.ndarray = field(init=False, repr=False, compare=False)
     _rho: np.ndarray = field(init=False, repr=False, compare=False)
     _sv: np.ndarray = field(init=False, repr=False, compare=False)
+    _rho_centred: np.ndarray = field(init=False, repr=False, compare=False)
+    _extent: float = field(init=False, repr=False, compare=False)
+    _sqrt_n: float = field(init=False, repr=False, compare=False)
+    _sigma_min: float = field(init=False, repr=False, compare=False)
+    _centroid_norm: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         towers = np.array(self.towers, dtype=float)
@@ -209,13 +239,19 @@ class CalibratedSensor:
         calibration.setflags(write=False)
         object.__setattr__(self, "towers", towers)
         object.__setattr__(self, "calibration", calibration)
-        centroid = towers.mean(axis=0)
-        Tc = towers - centroid
+        centroid, centroid_lo, Tc = centred_towers(towers)
         U, sv, Vt = np.linalg.svd(Tc, full_matrices=False)
         object.__setattr__(self, "_centroid", centroid)
+        object.__setattr__(self, "_centroid_lo", centroid_lo)
         object.__setattr__(self, "_Tc_pinv", (Vt.T / sv) @ U.T)
         object.__setattr__(self, "_rho", np.sum(Tc**2, axis=1))
         object.__setattr__(self, "_sv", sv)
+        rho = np.sum(Tc**2, axis=1)
+        object.__setattr__(self, "_rho_centred", rho - rho.mean())
+        object.__setattr__(self, "_extent", float(np.sqrt(rho.max())))
+        object.__setattr__(self, "_sqrt_n", math.sqrt(towers.shape[0]))
+        object.__setattr__(self, "_sigma_min", float(sv[1]))
+        object.__setattr__(self, "_centroid_norm", float(np.linalg.norm(centroid)))
 
     @property
     def n_towers(self) -> int:
@@ -242,10 +278,12 @@ class CalibratedSensor:
         :data:`CALIBRATION_RTOL` of ``s_c`` count as distance 0.
         """
         y = np.asarray(y, dtype=float)
-        if y.shape != (self.n_towers,) or not np.all(np.isfinite(y)) or np.any(y <= 0):
+        if y.shape != (self.n_towers,):
             return None
-        d2 = self.calibration / y - 1.0
-        if np.any(d2 < -CALIBRATION_RTOL) or not np.all(np.isfinite(d2)):
+        with np.errstate(all="ignore"):
+            d2 = self.calibration / y - 1.0
+        # y > 0 finite and s_c / y - 1 finite and >= -rtol, in one test (NaN compares False).
+        if not (y.min() > 0.0 and d2.min() >= -CALIBRATION_RTOL and d2.max() < np.inf):
             return None
         return np.sqrt(np.maximum(d2, 0.0))
 
@@ -288,33 +326,33 @@ class CalibratedSensor:
             Measured intensities ``r^(i)``.
         """
         d = self.radii(y)
-        extent = float(np.sqrt(np.max(self._rho)))
+        extent = self._extent
         if d is None:
             return Fix(None, float("inf"), extent, self.why_no_radii(y))
-        d2 = d**2
-        rhs = 0.5 * (self._rho - np.mean(self._rho) - d2 + np.mean(d2))
-        w = self._Tc_pinv @ rhs
-        x = self._centroid + w
-        scale = max(extent, float(np.max(d)))
+        d2 = d * d
         n = self.n_towers
+        rhs = 0.5 * (self._rho_centred - d2 + d2.sum() / n)
+        w = self._Tc_pinv @ rhs
+        x = self._centroid + (self._centroid_lo + w)
+        scale = max(extent, float(d.max()))
         delta_d2 = ROUNDOFF_STEPS * EPS * (1.0 + d2)
         error_bound = (
             ROUNDOFF_STEPS
             * EPS
             * (
-                np.sqrt(n) * float(np.max(1.0 + d2 + self._rho)) / float(self._sv[1])
-                + float(np.linalg.norm(self._centroid))
-                + float(np.linalg.norm(w))
+                self._sqrt_n * (1.0 + float((d2 + self._rho).max())) / self._sigma_min
+                + self._centroid_norm
+                + math.hypot(float(w[0]), float(w[1]))
             )
         )
-        if not np.all(np.isfinite(x)):
+        if not (np.isfinite(x[0]) and np.isfinite(x[1])):
             return Fix(None, float("inf"), scale, "the trilateration overflows: no preimage")
         # | ||x - t|| - d | from round-off: the fix's own error plus d's, |delta d| <=
         # delta(d^2) / (d + sqrt(delta(d^2))) (both below sqrt and below delta(d^2) / d).
         delta_d = delta_d2 / (d + np.sqrt(delta_d2))
-        misfit = np.abs(np.linalg.norm(self.towers - x, axis=1) - d)
+        misfit = np.abs(np.sqrt(((self.towers - x) ** 2).sum(axis=1)) - d)
         allowed = self.rtol * scale + error_bound + delta_d
-        if np.any(misfit > allowed):
+        if (misfit > allowed).any():
             i = int(np.argmax(misfit - allowed))
             return Fix(
                 None,

@@ -26,7 +26,7 @@ from illusion.producers.producer import Producer
 from illusion.receivers import RECEIVER_MODELS, Receiver
 from illusion.run import Run
 from illusion.scenario import Scenario, scenario_from_dict
-from illusion.sensing import CalibratedSensor
+from illusion.sensing import CalibratedSensor, Fix
 from illusion.universe import Universe
 
 #: The trilateration's round-off bound (:attr:`illusion.sensing.Fix.error_bound`) may be at
@@ -160,11 +160,15 @@ def simulate(
             outcome, reason = "numerical", bad
             break
         y = universe.sensor_map()
-        istate = receiver.itf(istate_prev, u_r_prev, y)
+        fix = receiver.sensor.trilaterate(y)
+        if type(receiver).itf is Receiver.itf:  # the ITF of the paper: reuse the fix
+            istate = receiver.itf_fix(istate_prev, u_r_prev, fix)
+        else:
+            istate = receiver.itf(istate_prev, u_r_prev, y)
         positions.append(universe.position)
         intensities.append(universe.intensity)
         istates.append(np.full(2, np.nan) if istate is None else np.asarray(istate, dtype=float))
-        lost = _precision_lost(receiver, istate_prev, u_r_prev, y, tolerance, k)
+        lost = _precision_lost(receiver, istate_prev, u_r_prev, fix, tolerance, k)
         if lost is not None:
             outcome, reason = "numerical", lost
             break
@@ -230,16 +234,15 @@ def _precision_lost(
     receiver: Receiver,
     istate_prev: np.ndarray | None,
     u_r_prev: np.ndarray | None,
-    y: np.ndarray,
+    fix: Fix,
     tolerance: float,
     k: int,
 ) -> str | None:
-    """Why the fix of ``y`` is too imprecise for the run's tests, or ``None``.
+    """Why the receiver's fix is too imprecise for the run's tests, or ``None``.
 
     The round-off bound of the trilateration is compared with :data:`PRECISION_FRACTION` of
     the termination tolerance and of the gate's largest width (when the receiver has a gate).
     """
-    fix = receiver.sensor.trilaterate(y)
     if fix.point is None:
         return None
     lengths = [("the termination tolerance", float(tolerance))]
