@@ -112,3 +112,38 @@ def test_a_case_that_kills_its_worker_is_a_failed_row_after_bounded_tries(tmp_pa
         "(killed, or out of memory)"
     )
     assert not _pool_workers()  # the replaced pools' processes were all reaped
+
+
+def test_killed_dask_worker_loses_no_case(tmp_path):
+    """A Dask worker process killed mid-sweep: the scheduler reruns its tasks elsewhere (the
+    nanny starts a new worker); every case appears once, with the rows of an undisturbed run."""
+    from distributed import LocalCluster
+
+    sweep = load_sweep(write_sweep(tmp_path, SWEEP))
+    run_sweep(sweep, tmp_path / "whole", workers=1, plots=False)
+    results = tmp_path / "dask" / "results.csv"
+    killed: list[int] = []
+    with LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as cluster:
+
+        def kill_one_worker() -> None:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and _rows(results) < 4:
+                time.sleep(0.005)
+            nanny = next(iter(cluster.workers.values()))
+            killed.append(_rows(results))
+            os.kill(nanny.process.pid, signal.SIGKILL)
+
+        killer = threading.Thread(target=kill_one_worker)
+        killer.start()
+        done = run_sweep(
+            sweep, tmp_path / "dask", scheduler=cluster.scheduler_address, batch_size=1,
+            plots=False,
+        )  # fmt: skip
+        killer.join()
+    assert killed and killed[0] < 40, "the worker was killed mid-sweep"
+    header, rows = rows_by_case(results)
+    assert [int(r.split(",")[0]) for r in rows] == list(range(40))
+    assert (header, rows) == rows_by_case(tmp_path / "whole" / "results.csv")
+    assert done.summary["failed"] == 0

@@ -5,7 +5,17 @@
 
 writes ``DIR/results.csv`` (one row per case, appended as batches finish), ``DIR/summary.json``,
 ``DIR/sweep.json`` (the definition, to refuse resuming a changed sweep) and the figures of
-:mod:`illusion.sweeps.plots`. Running the same command again on the same DIR resumes.
+:mod:`illusion.sweeps.plots`. Running the same command again on the same DIR resumes; a lost
+worker process is replaced and its cases rerun (:mod:`illusion.sweeps.executors`).
+
+Everything that can be checked before a case runs is: the sweep file, ``--workers`` (at most
+:func:`~illusion.sweeps.executors.max_workers`), ``--scheduler`` (``local`` or
+``tcp://HOST:PORT``, reached within a few seconds), the number of cases (at most
+:data:`~illusion.sweeps.spec.MAX_CASES`), ``--out`` (a writable folder with room for
+results.csv) and the rows already in it. Exit codes: 0 done; 2 bad input or usage, including
+a damaged or hand-edited output folder (:class:`~illusion.sweeps.store.DamagedOutputError`,
+naming the file and line); 1 the machinery failed while running (:class:`SweepError`); 130
+interrupted (Ctrl-C or SIGTERM). Every error is one line.
 
 Python::
 
@@ -163,7 +173,9 @@ def run_sweep(
     Raises
     ------
     ScenarioError
-        Bad arguments, a changed definition, or a damaged results.csv.
+        Bad arguments (``--workers``, ``--scheduler``, ``--out``) or a changed definition.
+    DamagedOutputError
+        A row of results.csv (or sweep.json) was edited or damaged: the file and line named.
     SweepError
         The machinery failed (a worker died, the scheduler is unreachable); the rows written
         so far stay, and running again resumes.
