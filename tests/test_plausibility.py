@@ -36,7 +36,7 @@ def test_correspondence_is_relative_to_the_run_tolerance():
     believed, true = lam * np.array([40.0, 40.0]), np.zeros(2)
     assert not is_illusion(believed, true)  # the default absolute tolerance cannot see it
     atol = correspondence_atol(0.005 * lam)
-    assert atol == 0.005 * lam * 2e-4
+    assert atol == 0.005 * lam * 2e-3
     assert is_illusion(believed, true, atol)
     run = Run(
         name="tiny",
@@ -52,5 +52,7 @@ def test_correspondence_is_relative_to_the_run_tolerance():
     )
     assert run.illusion and list(run.illusions) == [False, True]
     assert run.outcome == "terminated"
-    # At the paper's tolerance the run's tolerance is the old absolute one.
-    assert correspondence_atol(0.005) == pytest.approx(1e-6, rel=1e-15)
+    # Twice the precision the simulator guarantees for a fix (1e-3 of the tolerance).
+    from illusion.simulate import PRECISION_FRACTION
+
+    assert correspondence_atol(0.005) == pytest.approx(2 * PRECISION_FRACTION * 0.005, rel=1e-15)

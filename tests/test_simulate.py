@@ -185,6 +185,9 @@ def test_far_from_the_towers_but_precise_enough_runs(paper_mpc):
     paper_mpc["producer"]["goal"] = [-20.0, 0.0]
     near = simulate(scenario_from_dict(paper_mpc))
     assert (run.outcome, run.stages) == ("terminated", near.stages)
+    # iota_1 = omega_1: round-off of the far fix is no illusion; the verdicts are the same.
+    assert not run.illusions[0]
+    assert list(run.illusions) == list(near.illusions)
 
 
 def test_nan_start_built_with_model_construct_is_a_scenario_error():

@@ -17,8 +17,10 @@ import numpy as np
 CORRESPONDENCE_ATOL = 1e-6
 
 #: Two positions of a run closer than this fraction of its termination tolerance are the same
-#: point (at the paper's tolerance 0.005 it is :data:`CORRESPONDENCE_ATOL`).
-CORRESPONDENCE_RTOL = 2e-4
+#: point: twice the precision the simulator guarantees for a fix
+#: (:data:`illusion.simulate.PRECISION_FRACTION`, 1e-3 of the tolerance), so round-off never
+#: reads as an illusion (at the paper's tolerance 0.005 it is 1e-5).
+CORRESPONDENCE_RTOL = 2e-3
 
 
 def correspondence_atol(tolerance: float) -> float:
