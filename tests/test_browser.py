@@ -1,8 +1,8 @@
 """The HTML report in a real browser: headless Chromium renders it offline.
 
-Chromium is Debian's ``chromium`` package (``apt-get install -y chromium``), which ``.ci/run``
-installs before ``make test``. Without it this test fails: the report must be checked in a
-browser, not only as text.
+Chromium is Debian's ``chromium`` package, which ``make test`` installs through apt-get when it
+is missing (``.ci/system-packages``), or stops before any test naming it. Run alone without it,
+this test fails: the report must be checked in a browser, not only as text.
 """
 
 from __future__ import annotations
@@ -31,7 +31,10 @@ def _chromium() -> str:
         path = shutil.which(name)
         if path:
             return path
-    pytest.fail("headless Chromium is needed to check the HTML report: apt-get install -y chromium")
+    pytest.fail(
+        "headless Chromium is needed to check the HTML report: make test installs it "
+        "(Debian package chromium)"
+    )
 
 
 def _dump_dom(browser: str, page: Path, profile: Path) -> str:

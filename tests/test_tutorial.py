@@ -54,6 +54,8 @@ def test_the_tutorial_runs_as_written(workdir, capsys):
     assert main(cmds["run my-towers.toml"]) == 0
     out = capsys.readouterr().out
     assert "<Run 'my-towers': 75 stages, terminated; producer goal error 0.00447" in out
+    wrote = "wrote out/my-towers/: trajectory.csv, trajectory.png, run.json"
+    assert out.splitlines()[-1] == wrote and f"`{wrote}`" in TUTORIAL
     doc = json.loads((workdir / "out/my-towers/run.json").read_text())
     assert doc["all_plausible"] and doc["illusion"]
     assert max(doc["max_abs_action"]) <= 2.0 + 1e-7
