@@ -3,6 +3,16 @@
 Symbols as in the paper: tower positions ``t^(i)``, calibration intensities ``s_c^(i)``,
 actual source intensities ``s^(i)`` (part of the universe state ``omega^t``), measured
 intensities ``r^(i)`` (the observation ``y``).
+
+Numerics. The trilateration is solved in coordinates centred on the towers' centroid (an SVD
+of the centred tower matrix, whose conditioning is the layout's wherever the scene lies), and
+each fix carries a first-order bound on its round-off (:class:`Fix`), about
+``eps D^2 / spread`` for a receiver ``D`` from towers of a given spread: the perceived squared
+distances ``s_c / r - 1`` keep only ``eps (1 + D^2)`` of absolute precision whatever the
+algorithm. Every tolerance is relative to the data (the scene's scale, the fix's bound); the
+simulator compares the bound with what the run needs and ends with outcome ``"numerical"``
+when it is too big. Scaling the centred coordinates by a power of two would change no digit,
+so none is applied.
 """
 
 from __future__ import annotations
