@@ -155,3 +155,36 @@ def test_inconsistent_observations_are_empty(scene, bump, which):
     else:
         event("refused")
         assert "do not meet" in fix.why
+
+
+def test_thousands_of_seeded_round_trips_are_right_to_their_bound():
+    """3,000 seeded scenes (scales 1e-3..1e6, translations 1e6, receivers up to 1e3 scene
+    sizes away, layouts from fat to 1e-7 flat): the fix of every exact round trip is within
+    its bound of the I-state meant; every refused layout is refused for its conditioning."""
+    rng = np.random.default_rng(20261213)
+    checked = refused = 0
+    for _ in range(3000):
+        n = int(rng.integers(3, 7))
+        scale = 10.0 ** rng.uniform(-3, 6)
+        shift = rng.uniform(-1e6, 1e6, 2)
+        flat = 10.0 ** rng.uniform(-7, 0)
+        angle = rng.uniform(0, np.pi)
+        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        base = rng.uniform(-1, 1, (n, 2)) * [1.0, flat]
+        towers = shift + scale * base @ rot.T
+        calibration = rng.uniform(0.1, 10.0, n)
+        far = 10.0 ** rng.uniform(0, 3)
+        iota = shift + scale * far * rng.uniform(-1, 1, 2)
+        omega = shift + scale * far * rng.uniform(-1, 1, 2)
+        try:
+            sensor = CalibratedSensor(towers, calibration)
+        except ScenarioError as exc:
+            assert "collinear" in exc.message or "coincide" in exc.message
+            refused += 1
+            continue
+        s = sensor.intensity_for_istate(iota, omega)
+        fix = sensor.trilaterate(received_intensity(towers, s, omega))
+        assert fix.point is not None, fix.why
+        assert np.linalg.norm(fix.point - iota) <= fix.error_bound
+        checked += 1
+    assert checked > 1000 and refused > 500  # both branches are exercised
