@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import copy
+import html
 import io
 import re
 import shutil
@@ -206,3 +207,17 @@ def test_report_of_bad_input_is_exit_2_with_one_line(name, content, message, tmp
     assert main(["report", str(source)]) == 2
     assert capsys.readouterr().err == f"error: {tmp_path}/{message}\n"
     assert not list(tmp_path.rglob("*.html"))
+
+
+def test_the_report_shows_only_settings_that_applied(runs):
+    """Before: an LQR run's report showed `horizon = 10` and `solver = "auto"` (MPC only)."""
+    run = runs["paper-lqr"]
+    assert "horizon" in run.scenario["producer"]  # the run records every field, defaults too
+    text = run_report(run, figures={})
+    pre = text.split('<section id="scenario">', 1)[1].split("<pre>", 1)[1].split("</pre>", 1)[0]
+    shown = tomllib.loads(html.unescape(pre))
+    assert "horizon" not in shown["producer"] and "solver" not in shown["producer"]
+    assert "disturbance" not in shown["receiver"]  # a simple receiver has no gate
+    for section in ("towers", "receiver", "producer"):  # what applied is all there
+        for key, value in PAPER_LQR[section].items():
+            assert shown[section][key] == value, (section, key)
