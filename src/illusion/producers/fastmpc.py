@@ -761,14 +761,14 @@ def _condensed_block(M: np.ndarray, Qs: np.ndarray, n: int, m: int):
     T = Qs.shape[0]
     Phi = np.zeros(((T + 1) * n, n))
     Gamma = np.zeros(((T + 1) * n, T * m))
-    power = np.eye(n)
+    powers = [np.eye(n)]
+    for _ in range(T):
+        powers.append(Ab @ powers[-1])
+    impulse = [P @ Bb for P in powers]  # Abar^d Bbar: the effect of v_l on z_{l+1+d}
     for i in range(T + 1):
-        Phi[i * n : (i + 1) * n] = power
-        power = Ab @ power
+        Phi[i * n : (i + 1) * n] = powers[i]
         for l in range(i):
-            Gamma[i * n : (i + 1) * n, l * m : (l + 1) * m] = (
-                np.linalg.matrix_power(Ab, i - 1 - l) @ Bb
-            )
+            Gamma[i * n : (i + 1) * n, l * m : (l + 1) * m] = impulse[i - 1 - l]
     Qbig = scipy.linalg.block_diag(*[Qs[i, :n, :n] for i in range(T)], Qt)
     Sbig = np.zeros(((T + 1) * n, T * m))
     for i in range(T):
@@ -956,7 +956,13 @@ class RiccatiMPC:
             for b, (xs, _us) in enumerate(comps):
                 H, Fz, Mu, Nu = condensed[b]
                 k, n_b = H.shape[0], len(xs)
-                G = np.linalg.inv(H)
+                try:
+                    G = np.linalg.inv(H)
+                except np.linalg.LinAlgError:
+                    raise NumericalError(
+                        "the condensed Hessian is singular to working precision "
+                        "(use the Riccati step)"
+                    ) from None
                 self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = G, G @ Fz
                 self._Mu[b, :k, :k], self._Nu[b, :k, :n_b] = Mu, Nu
         self._work = _workspaces(steps, nx, size)

@@ -50,7 +50,7 @@ from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 #: ``H x + f + C' nu`` (``nu`` fitted here by non-negative least squares on the active rows,
 #: so dual feasibility and complementarity hold by construction) against
 #: ``STATIONARITY_RTOL (|H||x| + |f| + |C'||nu|)``.
-FEASIBILITY_RTOL = 1e-9
+FEASIBILITY_RTOL = 1e-12
 ACTIVE_RTOL = 1e-6
 STATIONARITY_RTOL = 1e-7
 #: Kept for the phase-1 test of CVXOPT: violations this large (relative) are infeasibility.

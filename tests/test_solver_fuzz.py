@@ -1,0 +1,274 @@
+"""Fuzz tests of every C-OPT back-end against a QP built here from scratch.
+
+The reference is built in this file from ``A, B, Q, R`` and the gate alone, by simulating
+``z_{i+1} = A z_i + B u_i`` on unit inputs (no condensing code of the package): the dense
+cost ``1/2 U'HU + f'U`` and the stage values ``v = J U + c``. An answer is judged by
+
+* its KKT conditions in that dense form: multipliers fitted here by non-negative least
+  squares on the active rows, the stationarity residual, primal feasibility (relative to
+  the size of the terms, never an absolute floor);
+* its cost against an independent solve of the same QP: bounded-variable least squares
+  (scipy's BVLS, an exact active-set method) where the gate is a box on ``u`` (advanced
+  receiver), CVXOPT at tight tolerances on the dense QP otherwise;
+* for scaled weights ``c Q, c R``: its actions against the unscaled reference.
+
+Every back-end must answer right or raise :class:`NumericalError` (never a wrong plan).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.optimize
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from illusion import NumericalError, StageConstraint, producer_model
+from illusion.producers.fastmpc import RiccatiMPC
+from illusion.producers.mpc import make_mpc_policy
+
+PROBLEMS = 600
+BACKENDS = ["auto", "riccati", "condensed", "daqp", "osqp", "cvxopt"]
+
+
+def dense_model(A, B, Q, R, F, G, N):
+    """``(H, Fz, J, Cz)`` of C-OPT(k, N) by simulating unit inputs and unit initial states.
+
+    Cost ``sum_{i=0}^{N} z_{i+1}'Q z_{i+1} + u_i'R u_i`` (halved) is ``1/2 U'HU + (Fz z)'U
+    + const``, the stage values ``(F z_i + G u_i)_{i=0..N}`` are ``J U + Cz z``.
+    """
+    n, m = B.shape
+    T = N + 1
+
+    def states(U, z0):
+        Z = [z0]
+        for u in U.reshape(T, m):
+            Z.append(A @ Z[-1] + B @ u)
+        return np.array(Z)
+
+    by_input = [states(np.eye(T * m)[q], np.zeros(n)) for q in range(T * m)]
+    by_state = [states(np.zeros(T * m), np.eye(n)[r]) for r in range(n)]
+    Gam = np.stack([Z[1:].ravel() for Z in by_input], axis=1)  # z_1 .. z_T
+    Phi = np.stack([Z[1:].ravel() for Z in by_state], axis=1)
+    Qbar = np.kron(np.eye(T), Q)
+    H = Gam.T @ Qbar @ Gam + np.kron(np.eye(T), R)
+    J = np.stack([(Z[:-1] @ F.T).ravel() for Z in by_input], axis=1) + np.kron(np.eye(T), G)
+    Cz = np.stack([(Z[:-1] @ F.T).ravel() for Z in by_state], axis=1)
+    return 0.5 * (H + H.T), Gam.T @ Qbar @ Phi, J, Cz
+
+
+def dense_qp(A, B, Q, R, F, G, z, N):
+    """``(H, f, J, c)`` of C-OPT(k, N) from ``z`` (see :func:`dense_model`)."""
+    H, Fz, J, Cz = dense_model(A, B, Q, R, F, G, N)
+    return H, Fz @ z, J, Cz @ z
+
+
+def cost(H, f, U):
+    return 0.5 * U @ H @ U + f @ U
+
+
+def cost_size(H, f, U):
+    """The size of the terms of :func:`cost` (round-off scale of a cost difference)."""
+    return 0.5 * np.abs(U) @ np.abs(H) @ np.abs(U) + np.abs(f) @ np.abs(U)
+
+
+def kkt_residual(H, f, J, c, lo, hi, U):
+    """Largest KKT residual of ``U`` over its tolerance (``<= 1`` passes), dense and fitted here.
+
+    Primal feasibility relative to ``|J||U| + |c| + |bound|`` (1e-10); rows within 1e-6 of
+    that size of a bound are active; their multipliers by NNLS (signs right by
+    construction, inactive rows carry none: complementarity); stationarity relative to
+    ``|H||U| + |f| + |J'| nu`` (1e-6).
+    """
+    v = J @ U + c
+    size = np.abs(J) @ np.abs(U) + np.abs(c)
+    lo_f = np.where(np.isfinite(lo), np.abs(lo), 0.0)
+    hi_f = np.where(np.isfinite(hi), np.abs(hi), 0.0)
+    primal = max(np.max((lo - v) / (size + lo_f)), np.max((v - hi) / (size + hi_f)), 0.0)
+    at_lo = v - lo <= 1e-6 * (size + lo_f)
+    at_hi = hi - v <= 1e-6 * (size + hi_f)
+    grad = H @ U + f
+    rows = np.vstack([J[at_hi], -J[at_lo]])
+    if rows.shape[0]:
+        nu, _ = scipy.optimize.nnls(rows.T, -grad, maxiter=50 * rows.shape[0])
+        residual = grad + rows.T @ nu
+        terms = np.abs(H) @ np.abs(U) + np.abs(f) + np.abs(rows.T) @ nu
+    else:
+        residual, terms = grad, np.abs(H) @ np.abs(U) + np.abs(f)
+    stationarity = np.max(np.abs(residual)) / np.max(terms) if np.max(terms) > 0 else 0.0
+    return max(primal / 1e-10, stationarity / 1e-6)
+
+
+def reference_solve(H, f, J, c, lo, hi, box: bool):
+    """The minimiser by BVLS (box on U) or CVXOPT at tight tolerances; None if it fails."""
+    if box:
+        L = np.linalg.cholesky(H)
+        target = -scipy.linalg.solve_triangular(L, f, lower=True)
+        res = scipy.optimize.lsq_linear(
+            L.T, target, bounds=(lo - c, hi - c), method="bvls", tol=1e-15, max_iter=10_000
+        )
+        return res.x if res.success else None
+    import cvxopt
+    import cvxopt.solvers
+
+    fin_u, fin_l = np.isfinite(hi), np.isfinite(lo)
+    Gm = np.vstack([J[fin_u], -J[fin_l]])
+    h = np.concatenate([(hi - c)[fin_u], -(lo - c)[fin_l]])
+    sol = cvxopt.solvers.qp(
+        cvxopt.matrix(H),
+        cvxopt.matrix(f),
+        cvxopt.matrix(Gm),
+        cvxopt.matrix(h),
+        options=dict(show_progress=False, abstol=1e-14, reltol=1e-14, feastol=1e-12),
+    )
+    return None if sol["x"] is None else np.array(sol["x"]).ravel()
+
+
+def random_spd(rng, n, coupled):
+    if not coupled:
+        return np.diag(10.0 ** rng.uniform(-1, 1, n))
+    M = rng.normal(size=(n, n))
+    return M @ M.T / n + 0.1 * np.eye(n)
+
+
+def gate(gain, motion, lo, hi):
+    F = np.hstack([np.zeros((2, 2)), -gain * np.eye(2)]) if motion else np.zeros((2, 4))
+    return StageConstraint(F, np.eye(2), np.asarray(lo, float), np.asarray(hi, float))
+
+
+def make(backend, A, B, Q, R, N, constraint):
+    if backend == "condensed":
+        return RiccatiMPC(A, B, Q, R, N, constraint, method="condensed")
+    return make_mpc_policy(A, B, Q, R, N, constraint, backend)
+
+
+def judge(backend, A, B, Q, R, N, constraint, z, scale, reference):
+    """The back-end's plan for ``(scale Q, scale R)``: KKT-certified and of the reference's
+    cost (the argmin does not depend on the scale), or a NumericalError. Returns the plan
+    or None."""
+    H, f, J, c, lo, hi = reference["qp"]
+    try:
+        U = make(backend, A, B, scale * Q, scale * R, N, constraint).solve(z).ravel()
+    except NumericalError:
+        return None
+    ratio = kkt_residual(H, f, J, c, lo, hi, U)
+    assert ratio <= 1.0, f"{backend}: KKT residual {ratio:.3g} x tolerance"
+    U_ref = reference["U"]
+    if U_ref is not None and kkt_residual(H, f, J, c, lo, hi, U_ref) <= 1.0:
+        J_ours, J_ref = cost(H, f, U), cost(H, f, U_ref)
+        size = cost_size(H, f, U_ref)
+        assert abs(J_ours - J_ref) <= 1e-7 * size, f"{backend}: cost {J_ours} vs {J_ref}"
+    return U
+
+
+def build_reference(A, B, Q, R, N, constraint, z, box):
+    H, f, J, c = dense_qp(A, B, Q, R, constraint.F, constraint.G, z, N)
+    lo = np.tile(constraint.lower, N + 1)
+    hi = np.tile(constraint.upper, N + 1)
+    return {"qp": (H, f, J, c, lo, hi), "U": reference_solve(H, f, J, c, lo, hi, box)}
+
+
+gains = st.one_of(
+    st.floats(-3.0, -0.5),  # |1 - K_r| > 1
+    st.floats(2.2, 3.0),  # |1 - K_r| > 1 on the other side
+    st.floats(0.05, 1.9),
+    st.floats(1e-3, 0.05),  # near zero (nearly uncontrollable)
+    st.floats(-0.05, -1e-3),
+)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    gain=gains,
+    motion=st.booleans(),
+    coupled=st.booleans(),
+    N=st.integers(1, 40),
+    log_scale=st.floats(-9.0, 9.0),
+    thin=st.booleans(),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_every_backend_against_an_independent_qp(gain, motion, coupled, N, log_scale, thin, seed):
+    # Under the motion-aware gate e_{i+1} = (1 - K_r) e_i - theta_i: with |1 - K_r| > 1 the
+    # feasible plans grow like |1 - K_r|^N. Beyond 1e8 the problem itself is not
+    # representable in double precision (no dense check can judge it): cap N there.
+    growth = abs(1.0 - gain)
+    if motion and growth > 1.0:
+        N = min(N, int(np.log(1e8) / np.log(growth)))
+    rng = np.random.default_rng(seed)
+    A, B = producer_model(gain)
+    Q, R = random_spd(rng, 4, coupled), random_spd(rng, 2, coupled)
+    if thin:  # width 1e-6 relative to the centre
+        centre = rng.uniform(-1.0, 1.0, 2)
+        lo, hi = centre - 1e-6 * np.abs(centre), centre + 1e-6 * np.abs(centre)
+    else:
+        lo, hi = -rng.uniform(0.2, 2.0, 2), rng.uniform(0.2, 2.0, 2)
+    constraint = gate(gain, motion, lo, hi)
+    # With |1 - K_r| > 1 under the motion-aware gate e grows unless small: both kinds.
+    z = rng.normal(size=4) * 10.0 ** rng.uniform(-2, 1)
+    reference = build_reference(A, B, Q, R, N, constraint, z, box=not motion)
+    scale = 10.0**log_scale
+    answered = {}
+    for backend in BACKENDS:
+        U = judge(backend, A, B, Q, R, N, constraint, z, scale, reference)
+        if U is not None:
+            answered[backend] = U
+    # Our own solver falls back instead of failing where a general back-end answers.
+    if any(b in answered for b in ("daqp", "osqp", "cvxopt")):
+        assert "auto" in answered
+
+
+def test_thousands_of_random_instances_of_our_solver():
+    """A seeded loop over 600 random problems (N <= 12) x 5 closed-loop stages = 3000
+    instances of ``auto`` (our solver with its fallbacks), each certified by the dense KKT
+    conditions built here; BVLS gives the cost on the box-gate ones. Every instance is
+    answered (these are all within double precision's range)."""
+    rng = np.random.default_rng(20261213)
+    failures, instances = [], 0
+    for case in range(PROBLEMS):
+        gain = rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-2.5, 0.5)
+        motion = bool(rng.random() < 0.5)
+        N = int(rng.integers(1, 13))
+        A, B = producer_model(gain)
+        Q, R = random_spd(rng, 4, rng.random() < 0.5), random_spd(rng, 2, rng.random() < 0.5)
+        lo, hi = -rng.uniform(0.2, 2.0, 2), rng.uniform(0.2, 2.0, 2)
+        constraint = gate(gain, motion, lo, hi)
+        scale = 10.0 ** rng.uniform(-9, 9)
+        H, Fz, J, Cz = dense_model(A, B, Q, R, constraint.F, constraint.G, N)
+        lo_all, hi_all = np.tile(lo, N + 1), np.tile(hi, N + 1)
+        policy = make_mpc_policy(A, B, scale * Q, scale * R, N, constraint, "auto")
+        z = rng.normal(size=4) * 10.0 ** rng.uniform(-1, 1.3)
+        for _ in range(5):
+            instances += 1
+            f, c = Fz @ z, Cz @ z
+            try:
+                U = policy.solve(z).ravel()
+            except NumericalError as exc:
+                failures.append((case, str(exc)))
+                break
+            ratio = kkt_residual(H, f, J, c, lo_all, hi_all, U)
+            assert ratio <= 1.0, (case, gain, motion, N, ratio)
+            if not motion:
+                U_ref = reference_solve(H, f, J, c, lo_all, hi_all, box=True)
+                assert abs(cost(H, f, U) - cost(H, f, U_ref)) <= 1e-8 * cost_size(H, f, U_ref)
+            z = A @ z + B @ U[:2]
+    assert instances == 5 * PROBLEMS
+    assert not failures, failures[:5]
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_issue_instance(backend):
+    """K_r = -1.5, N = 17, Q = I, R = I, -0.5 <= u - K_r e <= 2: every back-end gives
+    the independent QP's cost, 119.33 in the issue's (unhalved) convention."""
+    A, B = producer_model(-1.5)
+    constraint = gate(-1.5, True, [-0.5, -0.5], [2.0, 2.0])
+    z = np.array([-3.3, -3.4, 0.8, -0.2])
+    reference = build_reference(A, B, np.eye(4), np.eye(2), 17, constraint, z, box=False)
+    U = judge(backend, A, B, np.eye(4), np.eye(2), 17, constraint, z, 1.0, reference)
+    assert U is not None
+    # cost including the constant z-terms, times 2: the issue's 119.33
+    Z, total = z.copy(), 0.0
+    for u in U.reshape(18, 2):
+        Z = A @ Z + B @ u
+        total += Z @ Z + u @ u
+    assert total == pytest.approx(119.33, abs=0.01)
