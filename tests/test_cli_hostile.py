@@ -102,6 +102,20 @@ CASES = [
         "error: --out afile: is not a folder",
     ),
     (
+        "sweep --out is a file",
+        ["sweep", "short.toml", "--out", "afile", "--quiet"],
+        None,
+        2,
+        "error: --out afile: is not a folder",
+    ),
+    (
+        "bench --out is a file (before: exit 1 after the benchmark ran)",
+        ["bench", "--out", "afile", "--quick"],
+        None,
+        2,
+        "error: --out afile: is not a folder",
+    ),
+    (
         "plot --out is a file",
         ["plot", "runs/one/run.json", "--out", "afile"],
         None,

@@ -252,6 +252,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 #: Modules that add their own subcommands: each has ``register(subparsers)``.
 PLUGIN_COMMANDS = ("illusion.report", "illusion.sweep", "illusion.bench")
+#: Plugin commands whose ``--out`` is a folder, checked here before they run.
+PLUGIN_OUTPUT_FOLDERS = ("sweep", "bench")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -352,6 +354,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.command is None:
                 p.print_help()
                 return 0
+            if args.command in PLUGIN_OUTPUT_FOLDERS and getattr(args, "out", None):
+                from illusion.io import check_output_folder
+
+                check_output_folder(args.out)  # before the command runs: exit 2
             return args.func(args)
         except UsageError as exc:
             _error(f"{exc.prog}: {exc} (see `{exc.prog} --help`)")
