@@ -208,3 +208,27 @@ def test_empty_preimage_names_the_reading():
     assert "r^(2) = -1.0 is not positive" in sensor.trilaterate(y).why
     y[1] = np.inf
     assert "r^(2) = inf is not finite" in sensor.trilaterate(y).why
+
+
+def test_thirty_thousand_identical_towers_are_refused_at_once():
+    """Identical points defeat a k-d tree (no split): duplicates are found by sorting."""
+    import time
+
+    check_general_position(PAPER_TOWERS)
+    towers = np.tile([[1.0, 2.0]], (30_000, 1))
+    start = time.perf_counter()
+    with pytest.raises(ScenarioError, match=r"towers 0 and 1 coincide at \[1.0, 2.0\]"):
+        check_general_position(towers)
+    assert time.perf_counter() - start < 1.0
+    # Two exact duplicates deep in a large random layout: the pair with the smallest index.
+    rng = np.random.default_rng(1)
+    towers = rng.uniform(0.0, 100.0, (30_000, 2))
+    towers[29_000], towers[5_000] = towers[7], towers[10]
+    with pytest.raises(ScenarioError, match="towers 7 and 29000 coincide"):
+        check_general_position(towers)
+
+
+def test_exactly_collinear_in_floats_is_collinear():
+    towers = 0.1 * np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]) + 1e5
+    with pytest.raises(ScenarioError, match="towers are collinear; trilateration needs"):
+        check_general_position(towers)

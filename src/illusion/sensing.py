@@ -116,15 +116,31 @@ def tower_conditioning(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _coincident_pair(towers: np.ndarray, tol: float) -> tuple[int, int] | None:
-    """The first pair ``(i, j)``, ``i < j``, of towers within ``tol`` (a k-d tree, O(n log n))."""
+    """The first pair ``(i, j)``, ``i < j``, of towers within ``tol``, or ``None``.
+
+    Exact duplicates first, by sorting (``O(n log n)``; a k-d tree cannot split identical
+    points). Then a k-d tree's nearest neighbour of every tower (``O(n log n)``): the smallest
+    ``i`` with a neighbour within ``tol``, then its smallest such neighbour ``j`` (``j > i``,
+    or ``j`` would have been found first).
+    """
+    order = np.lexsort((towers[:, 1], towers[:, 0]))  # stable: equal rows by index
+    ordered = towers[order]
+    equal = np.all(ordered[1:] == ordered[:-1], axis=1)
+    if equal.any():
+        # The first row of each run of equal rows and the next are its two smallest indices.
+        starts = np.flatnonzero(equal & ~np.r_[False, equal[:-1]])
+        first = starts[np.argmin(order[starts])]
+        return int(order[first]), int(order[first + 1])
     from scipy.spatial import cKDTree
 
-    pairs = cKDTree(towers).query_pairs(tol, output_type="ndarray")
-    if pairs.shape[0] == 0:
+    tree = cKDTree(towers)
+    dist, _ = tree.query(towers, k=2)
+    close = np.flatnonzero(dist[:, 1] <= tol)
+    if close.size == 0:
         return None
-    pairs = np.sort(pairs, axis=1)
-    i, j = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))[0]]
-    return int(i), int(j)
+    i = int(close[0])
+    j = min(k for k in tree.query_ball_point(towers[i], tol) if k != i)
+    return i, int(j)
 
 
 def check_general_position(towers: np.ndarray, path: str = "towers.positions") -> None:
@@ -163,7 +179,7 @@ def check_general_position(towers: np.ndarray, path: str = "towers.positions") -
     if pair is not None:
         i, j = pair
         raise ScenarioError(path, f"towers {i} and {j} coincide at {towers[i].tolist()}")
-    if sv[1] == 0.0:
+    if sv[1] <= 64 * EPS * sv[0]:  # zero up to the round-off of the SVD itself
         raise ScenarioError(
             path, "towers are collinear; trilateration needs towers in general position"
         )
