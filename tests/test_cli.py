@@ -42,6 +42,12 @@ def test_reproduce_table_and_summary(tmp_path, capsys):
     assert summary["runs"]["paper-lqr"]["stages"] == summary["paper"]["paper-lqr"]["stages"] == 31
     assert "trajectory" not in summary["runs"]["paper-lqr"]
     assert (out / "paper-lqr.png").exists()
+    # The set: summary.json, report.html, sensor-model.{png,svg,pdf}, and per example
+    # NAME.run.json, NAME.{png,svg,pdf}, NAME-scene.{png,svg,pdf}; no staging folder left.
+    names = {p.name for p in out.iterdir()}
+    assert len(names) == 2 + 3 + 4 * 7 and not [n for n in names if n.startswith(".")]
+    assert {"summary.json", "report.html", "sensor-model.svg", "paper-mpc-scene.pdf"} <= names
+    assert printed.isascii()  # one style of symbols in the table
 
 
 def test_console_script_exit_code(tmp_path):

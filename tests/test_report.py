@@ -221,3 +221,18 @@ def test_the_report_shows_only_settings_that_applied(runs):
     for section in ("towers", "receiver", "producer"):  # what applied is all there
         for key, value in PAPER_LQR[section].items():
             assert shown[section][key] == value, (section, key)
+
+
+def test_tables_use_one_style_of_symbols_and_agree_in_number(runs, reproduce_folder):
+    """Before: the run table had Unicode (‖ω − x_G^p‖) beside ASCII (|u^p|, K_p), and the
+    reproduce report said "1 stages"."""
+    from illusion.reproduce import table
+
+    report_cells = [c for row in _cells(run_report(runs["paper-lqr"], figures={})) for c in row]
+    text = reproduce_report(reproduce_folder)
+    for cell in [*report_cells, *(c for row in _cells(text) for c in row), table(runs)]:
+        assert cell.isascii(), cell
+    labels = [row[0] for row in _cells(run_report(runs["paper-lqr"], figures={}))]
+    assert "||omega^r - x_G^p||" in labels and "max |u^p| per axis" in labels
+    assert runs["paper-lqr-vs-advanced"].stages == 1
+    assert "<p>1 stage, ended: " in text and "<p>31 stages, terminated.</p>" in text
