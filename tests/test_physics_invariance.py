@@ -117,3 +117,12 @@ def test_a_small_scene_keeps_the_digits_of_its_reason(references):
     assert run.outcome == "implausible" and run.stages == 1
     assert "lies outside the gate [0.0019, 0.0021] x [0.0029, 0.0031]" in run.reason
     assert "the preimage [0.0048209373" in run.reason
+
+
+def test_a_far_scene_keeps_the_digits_of_its_gate(references):
+    # Before: 6 significant digits printed this gate as [1e+06, 1e+06] x [1e+06, 1e+06].
+    doc, _ = references["paper-lqr-vs-advanced"]
+    run = _simulate(transformed(doc, 1.0, (1e6, 1e6)))
+    assert run.outcome == "implausible" and run.stages == 1
+    assert "lies outside the gate [1000019, 1000021] x [1000029, 1000031]" in run.reason
+    assert "the preimage [1000048.209373, 1000054.910935]" in run.reason
