@@ -159,10 +159,11 @@ def test_terminated_far_from_the_producer_goal_is_not_called_a_success(paper_lqr
     assert repr(run).startswith(f"<Run 'paper-lqr': {run.stages} stages, terminated")
 
 
-@pytest.mark.parametrize("far", [1e6, 1e7])
+@pytest.mark.parametrize("far", [1e6, 1e7, 1e8])
 def test_precision_lost_far_from_the_towers_is_numerical(paper_lqr, far):
-    """Before: 1e5 away the gate's absolute slack read round-off as an illusion caught
-    ("implausible", exit 0). Now 1e5 runs; 1e6 and beyond say that precision is lost."""
+    """Before: gated receivers 1e5..1e8 away were "caught" by round-off ("implausible", exit
+    0), and this LQR run "terminated" in 30 stages with fixes off by up to ~1e-2 at 1e7 (3 at
+    1e8), silently. Now 1e5 runs; 1e6 and beyond say that precision is lost."""
     for key in ("goal", "start"):
         paper_lqr["receiver"][key] = [far + v for v in paper_lqr["receiver"][key]]
     paper_lqr["producer"]["goal"] = [far, far]
