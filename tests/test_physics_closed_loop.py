@@ -92,3 +92,27 @@ def test_far_or_near_the_run_follows_the_paper_or_says_numerical(lam, shift, awa
     np.testing.assert_allclose(
         run.positions[:rows], expected[:rows], rtol=0, atol=0.05 * tolerance + 1e-12 * size
     )
+
+
+def test_illusion_run_of_a_scene_too_far_from_its_towers_exits_1(tmp_path, capsys):
+    """`illusion run` on the paper's example moved 1e6 away from its towers: one `error:`
+    line naming the lost precision, exit 1, and run.json says outcome "numerical"."""
+    import json
+
+    from illusion.cli import main
+
+    from .tomlwrite import dumps
+
+    doc = copy.deepcopy(PAPER_LQR)
+    doc["receiver"]["start"] = [1e6 + 20.0, 1e6 + 30.0]
+    doc["receiver"]["goal"] = [1e6 + 40.0, 1e6 + 40.0]
+    doc["producer"]["goal"] = [1e6, 1e6]
+    path = tmp_path / "far.toml"
+    path.write_text(dumps(doc))
+    assert main(["run", str(path), "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err.splitlines()
+    errors = [line for line in err if line.startswith("error: ")]
+    assert len(errors) == 1 and "precision lost at stage 1" in errors[0]
+    written = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert (written["outcome"], written["terminated"]) == ("numerical", False)
+    assert written["reason"].startswith("precision lost at stage 1: the trilateration's")
