@@ -171,13 +171,11 @@ def write_run(run, out: Path, *, animate: bool = False) -> list[Path]:
 
 def _load(path: str, solver: str | None = None):
     """Load a scenario; ``--solver`` replaces ``producer.solver`` (validated like the file)."""
-    from illusion.scenario import load_scenario, scenario_from_dict
+    from illusion.scenario import load_scenario
 
     scenario = load_scenario(path)
-    if solver is not None:
-        data = scenario.to_dict()
-        data["producer"]["solver"] = solver
-        scenario = scenario_from_dict(data, file=f"{path} (--solver)")
+    if solver is not None:  # warns only if the solver does not apply (an LQR producer)
+        scenario = scenario.with_changes({"producer.solver": solver}, file=f"{path} (--solver)")
     return scenario
 
 
