@@ -232,3 +232,12 @@ def test_exactly_collinear_in_floats_is_collinear():
     towers = 0.1 * np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]) + 1e5
     with pytest.raises(ScenarioError, match="towers are collinear; trilateration needs"):
         check_general_position(towers)
+
+
+def test_nearly_coincident_towers_in_a_small_layout():
+    # 1e-12 apart in a layout 60 wide: below COINCIDENCE_RTOL (1e-9) of its extent.
+    towers = np.array([[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0], [0.0, 90.0], [50.0, 10.0 + 1e-12]])
+    with pytest.raises(ScenarioError, match="towers 1 and 4 coincide"):
+        check_general_position(towers)
+    towers[4, 1] = 10.0 + 1e-3  # 1e-3 apart: distinct towers
+    check_general_position(towers)

@@ -119,7 +119,8 @@ def _coincident_pair(towers: np.ndarray, tol: float) -> tuple[int, int] | None:
     """The first pair ``(i, j)``, ``i < j``, of towers within ``tol``, or ``None``.
 
     Exact duplicates first, by sorting (``O(n log n)``; a k-d tree cannot split identical
-    points). Then a k-d tree's nearest neighbour of every tower (``O(n log n)``): the smallest
+    points). Then, up to 256 towers, all pairs at once; beyond, a k-d tree's nearest
+    neighbour of every tower (``O(n log n)``): the smallest
     ``i`` with a neighbour within ``tol``, then its smallest such neighbour ``j`` (``j > i``,
     or ``j`` would have been found first).
     """
@@ -131,6 +132,11 @@ def _coincident_pair(towers: np.ndarray, tol: float) -> tuple[int, int] | None:
         starts = np.flatnonzero(equal & ~np.r_[False, equal[:-1]])
         first = starts[np.argmin(order[starts])]
         return int(order[first]), int(order[first + 1])
+    if towers.shape[0] <= 256:  # small layouts: all pairs at once, no k-d tree to import
+        gap = np.sqrt(np.sum((towers[:, None, :] - towers[None, :, :]) ** 2, axis=2))
+        gap[np.tril_indices(towers.shape[0])] = np.inf
+        close = np.argwhere(gap <= tol)
+        return None if close.size == 0 else (int(close[0, 0]), int(close[0, 1]))
     from scipy.spatial import cKDTree
 
     tree = cKDTree(towers)
