@@ -182,3 +182,11 @@ def test_an_older_run_json_without_outcome_reads_its_outcome_off_its_reason(doc)
     for d, outcome in ((doc, "terminated"), (caught, "implausible")):
         old = {k: v for k, v in d.items() if k not in ("outcome", "producer_goal_reached")}
         assert Run.from_json(old).outcome == outcome
+
+
+def test_a_deeply_nested_file_is_one_line(tmp_path):
+    path = tmp_path / "deep.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ScenarioError) as info:
+        Run.load(path)
+    assert str(info.value) == f"{path}: not a run.json: nested too deeply"

@@ -275,6 +275,8 @@ class Run:
             raise ScenarioError(
                 "", f"not a run.json: invalid JSON ({exc.msg}, line {exc.lineno})", file
             ) from None
+        except RecursionError:
+            raise ScenarioError("", "not a run.json: nested too deeply", file) from None
         return cls.from_json(doc, file=file)
 
     def trajectory_columns(self) -> dict[str, np.ndarray]:
