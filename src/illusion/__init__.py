@@ -23,17 +23,19 @@ from illusion.producers.lqr import LQRPolicy, solve_dare
 from illusion.producers.model import StageConstraint, check_controllable, producer_model
 from illusion.producers.producer import Producer
 from illusion.receivers import AdvancedReceiver, MotionAwareReceiver, Receiver
-from illusion.run import Run
+from illusion.run import OUTCOMES, Run
 from illusion.scenario import Scenario, load_scenario, scenario_from_dict, shipped_scenarios
-from illusion.sensing import CalibratedSensor, received_intensity
+from illusion.sensing import CalibratedSensor, Fix, received_intensity
 from illusion.simulate import build_producer, build_receiver, simulate
 from illusion.universe import Universe
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "OUTCOMES",
     "AdvancedReceiver",
     "CalibratedSensor",
+    "Fix",
     "IllusionError",
     "InfeasibleError",
     "LQRPolicy",
