@@ -106,7 +106,7 @@ CASES = [
         ["sweep", "short.toml", "--out", "afile", "--quiet"],
         None,
         2,
-        "error: --out afile: is not a folder",
+        None,  # sweep's own check (sweep.py), before the sweep file is read
     ),
     (
         "bench --out is a file (before: exit 1 after the benchmark ran)",

@@ -250,8 +250,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 #: Modules that add their own subcommands: each has ``register(subparsers)``.
 PLUGIN_COMMANDS = ("illusion.report", "illusion.sweep", "illusion.bench")
-#: Plugin commands whose ``--out`` is a folder, checked here before they run.
-PLUGIN_OUTPUT_FOLDERS = ("sweep", "bench")
+#: Plugin commands whose ``--out`` is a folder, checked here before they run (``sweep``
+#: checks its own, with its own message).
+PLUGIN_OUTPUT_FOLDERS = ("bench",)
 
 
 def parser() -> argparse.ArgumentParser:
