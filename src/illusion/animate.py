@@ -33,6 +33,7 @@ from illusion.plots import (
     _draw_towers_and_goals,
     _limits,
     _map_axes,
+    finite_rows,
     literal,
     plain_text,
     rejection,
@@ -114,14 +115,19 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
     title = ax.set_title(longest, fontsize=9)
 
+    positions, istates = finite_rows(run.positions), finite_rows(run.istates)
+
     def update(j: int) -> None:
-        true_path.set_data(run.positions[: j + 1, 0], run.positions[: j + 1, 1])
-        belief_path.set_data(run.istates[: j + 1, 0], run.istates[: j + 1, 1])
-        position, istate = run.positions[j], run.istates[j]
+        true_path.set_data(positions[: j + 1, 0], positions[: j + 1, 1])
+        belief_path.set_data(istates[: j + 1, 0], istates[: j + 1, 1])
+        position, istate = positions[j], istates[j]
         true_dot.set_data([position[0]], [position[1]])
         belief_dot.set_data([istate[0]], [istate[1]])
         for circle, t in zip(actual, towers, strict=True):
-            circle.set_radius(float(np.linalg.norm(t - position)))
+            distance = float(np.linalg.norm(t - position))
+            circle.set_visible(bool(np.isfinite(distance)))  # a position that lost precision
+            if np.isfinite(distance):
+                circle.set_radius(distance)
         radii = sensor.radii(received_intensity(towers, run.intensities[j], position))
         for i, circle in enumerate(perceived):
             circle.set_visible(radii is not None)

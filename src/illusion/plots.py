@@ -137,6 +137,17 @@ def _towers(run: Run) -> np.ndarray:
     return np.array(run.scenario["towers"]["positions"], dtype=float)
 
 
+def finite_rows(points: np.ndarray) -> np.ndarray:
+    """A copy of ``(n, 2)`` ``points`` with rows that are not finite set to NaN.
+
+    A line drawn through NaN breaks there silently; through an infinite point (a run that lost
+    its precision) it would warn and spoil the axes' transforms.
+    """
+    points = np.array(points, dtype=float)
+    points[~np.all(np.isfinite(points), axis=1)] = np.nan
+    return points
+
+
 def sensor_of(run: Run) -> CalibratedSensor:
     """The receiver's sensor model ``h^r`` of the run's scenario (1.0 calibration by default)."""
     towers = _towers(run)
@@ -363,7 +374,7 @@ def figure_run(run: Run) -> Figure:
     ax_s = fig.add_subplot(grid[1, 1], sharex=ax_u)
 
     ax_path.plot(
-        *run.positions.T,
+        *finite_rows(run.positions).T,
         "-",
         color=COLOURS["position"],
         lw=1.8,
@@ -373,7 +384,7 @@ def figure_run(run: Run) -> Figure:
         gid="position",
     )
     ax_path.plot(
-        *run.istates.T,
+        *finite_rows(run.istates).T,
         "-",
         color=COLOURS["istate"],
         lw=1.8,
@@ -395,7 +406,7 @@ def figure_run(run: Run) -> Figure:
     empty = _empty_rows(run)
     if empty.size:
         ax_path.plot(
-            *run.positions[empty].T,
+            *finite_rows(run.positions[empty]).T,
             "x",
             color=COLOURS["istate"],
             ms=10,
@@ -702,9 +713,21 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
 
     for ax, k, j in zip(axes, stages, rows, strict=True):
         ax.plot(
-            *run.positions.T, "-", color=COLOURS["position"], lw=1, alpha=0.35, gid="position-path"
+            *finite_rows(run.positions).T,
+            "-",
+            color=COLOURS["position"],
+            lw=1,
+            alpha=0.35,
+            gid="position-path",
         )
-        ax.plot(*run.istates.T, "-", color=COLOURS["istate"], lw=1, alpha=0.35, gid="istate-path")
+        ax.plot(
+            *finite_rows(run.istates).T,
+            "-",
+            color=COLOURS["istate"],
+            lw=1,
+            alpha=0.35,
+            gid="istate-path",
+        )
         _draw_towers_and_goals(ax, run)
         position = run.positions[j]
         for i, t in enumerate(towers if np.all(np.isfinite(position)) else ()):
