@@ -133,8 +133,8 @@ def wrote(paths: list[Path]) -> str:
     folders = {p.parent for p in paths}
     if len(folders) == 1:
         (folder,) = folders
-        return f"wrote {folder}/: " + ", ".join(p.name for p in paths)
-    return "wrote " + ", ".join(str(p) for p in paths)
+        return one_line(f"wrote {folder}/: " + ", ".join(p.name for p in paths))
+    return one_line("wrote " + ", ".join(str(p) for p in paths))
 
 
 def write_run(run, out: Path, *, animate: bool = False) -> list[Path]:
@@ -241,9 +241,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         status("report.html", args.quiet)
         write_report(stage / "report.html", reproduce_report(stage))
     print(table(runs))
+    print()
     print(
-        f"\nwrote {out / 'summary.json'}, {out / 'report.html'}, and per run NAME.run.json and "
-        f"the figures NAME and NAME-scene (png, svg, pdf) in {out}/"
+        one_line(
+            f"wrote {out / 'summary.json'}, {out / 'report.html'}, and per run NAME.run.json "
+            f"and the figures NAME and NAME-scene (png, svg, pdf) in {out}/"
+        )
     )
     return 0
 

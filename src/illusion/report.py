@@ -522,6 +522,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     ``run.json`` or a reproduce folder, ``NAME.report.html`` for any other run file (e.g. a
     reproduce folder's ``NAME.run.json``), so it never replaces reproduce's ``report.html``.
     """
+    from illusion.cli import one_line
     from illusion.io import check_output_file
     from illusion.outputs import refuse_foreign, report_file, run_prefix
 
@@ -537,7 +538,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     refuse_foreign(out.parent, [out.name], allowed, force=args.force or bool(args.out))
     text = reproduce_report(path) if kind == "reproduce" else run_report(load_run(path))
     write_report(out, text)
-    print(f"wrote {out}")
+    print(one_line(f"wrote {out}"))
     return 0
 
 
