@@ -11,6 +11,12 @@
 * :func:`figure_signals` -- the actions and the intensities alone, against the stage.
 * :func:`figures` -- all of them for one run, by name (what ``illusion plot`` writes).
 
+When a gate caught the producer (the I-state became empty because the preimage fell outside
+``iota^r_{k-1} + Theta``), :func:`rejection` says where: the rejected preimage
+(:func:`rejected_preimage`, the trilateration of what was measured at the recorded position)
+and the gate (:func:`gate_of`, from the receiver :func:`receiver_of` rebuilds, the one place a
+receiver is rebuilt). The run's figure, the scene and the animation draw and label both.
+
 Figures are plain :class:`matplotlib.figure.Figure` objects, not pyplot ones: nothing here
 selects a backend, so they save headless and show inline in a notebook alike. Stage ``k`` is
 row ``k - 1`` of the run's arrays, as in ``run.json``.
