@@ -64,8 +64,14 @@ def plain(text: str) -> str:
     return text
 
 
-class HelpFormatter(argparse.RawDescriptionHelpFormatter):
-    """Keeps descriptions as written and adds ``(default: X)`` where a default is not said."""
+class HelpFormatter(argparse.HelpFormatter):
+    """Wraps one-paragraph descriptions, keeps laid-out ones (the examples) as written, and
+    adds ``(default: X)`` where a help text does not say its default."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if "\n" in text:  # laid out by hand
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
