@@ -63,7 +63,7 @@ def test_scenario_toml_reads_back_as_the_scenario(runs):
             for s, t in run.scenario.items()
         }
         assert parsed == expected
-        assert scenario_from_dict(parsed).to_dict() == run.scenario
+        assert scenario_from_dict(parsed, warn=False).to_dict() == run.scenario
 
 
 def test_report_of_a_run_has_every_figure_the_table_and_the_scenario(tmp_path, runs, capsys):
