@@ -613,7 +613,7 @@ def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
             fill=False,
             lw=1.6,
             color=COLOURS["gate"],
-            zorder=6,
+            zorder=7.5,  # over the position's dot, which may sit inside a small gate
             gid=f"gate-{k}",
         )
     )
@@ -703,7 +703,7 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
         raise ValueError("figure_scene needs at least one stage")
     rows = [_row(run, k) for k in stages]
     n = len(stages)
-    fig = Figure(figsize=(3.9 * n + 0.4, 4.9), layout="constrained")
+    fig = Figure(figsize=(max(3.9 * n + 0.4, 7.0), 4.9), layout="constrained")
     axes = fig.subplots(1, n, sharex=True, sharey=True, squeeze=False)[0]
     sensor = sensor_of(run)
     towers = sensor.towers
@@ -869,7 +869,11 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
         *handles.values(),
     ]
     fig.legend(
-        handles=legend, loc="outside lower center", ncols=min(4, 2 + n), fontsize=8, frameon=False
+        handles=legend,
+        loc="outside lower center",
+        ncols=min(4, 2 + n),
+        fontsize=8,
+        frameon=False,
     )
     fig.suptitle(f"{literal(run.name)}: what the receiver measures and believes", fontsize=10)
     return fig
