@@ -243,18 +243,22 @@ class LocalPool:
         alone: deque[int] = deque()  # lost again: rerun by itself, nothing else in flight
         losses: Counter = Counter()  # times lost while running alone
         running: dict[Future, tuple[list[int], str]] = {}
+        refused: list[tuple[list[int], str]] = []  # submitted to a pool already broken
         exhausted = False
 
         def submit(ids: list[int], kind: str) -> None:
-            running[self._pool.submit(_run_in_worker, self._task, ids)] = (ids, kind)
+            try:
+                running[self._pool.submit(_run_in_worker, self._task, ids)] = (ids, kind)
+            except BrokenProcessPool:  # a worker died since the last wait: not these cases'
+                refused.append((ids, kind))
 
         try:
             while True:
                 if alone:
-                    if not running:
+                    if not running and not refused:
                         submit([alone[0]], "alone")
                 else:
-                    while len(running) < window and (retry or not exhausted):
+                    while len(running) < window and (retry or not exhausted) and not refused:
                         if retry:
                             submit([retry.popleft()], "retry")
                             continue
@@ -263,10 +267,12 @@ class LocalPool:
                             exhausted = True
                         else:
                             submit(ids, "batch")
-                if not running:
+                if not running and not refused:
                     break
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                if any(_broken(f) for f in finished):
+                finished: set[Future] = set()
+                if running and not refused:
+                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                if refused or any(_broken(f) for f in finished):
                     wait(running)  # the others end with the pool, or had finished
                     finished = set(running)
                 lost: list[tuple[list[int], str]] = []
@@ -278,9 +284,13 @@ class LocalPool:
                     if kind == "alone":
                         alone.popleft()
                     yield future.result()
-                if not lost:
+                if not lost and not refused:
                     continue
                 self._restart()
+                for ids, kind in refused:  # never ran: back where they came from
+                    if kind != "alone":
+                        retry.extendleft(reversed(ids))
+                refused.clear()
                 for ids, kind in lost:
                     if kind == "batch":
                         retry.extend(ids)
