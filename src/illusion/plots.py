@@ -1114,7 +1114,8 @@ def save_all(
     engine = fig.get_layout_engine()
     # Lay the figure out once and keep that layout for every format: the same picture in
     # each whatever the formats asked for, and constrained layout is half of a save's time.
-    fig.draw_without_rendering()
+    with plain_text():
+        fig.draw_without_rendering()
     fig.set_layout_engine("none")
     try:
         for path in paths:
