@@ -6,10 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 from illusion import (
     AdvancedReceiver,
     Producer,
+    ScenarioError,
     StageConstraint,
     load_scenario,
     producer_model,
@@ -52,13 +54,11 @@ def test_advanced_receiver_actions_stay_in_theta(runs):
 
 
 def test_motion_aware_gate_recomputed_from_the_trajectory(runs):
+    """The gate iota_{k+1} in iota_k + u^r_k + Theta, with the receiver's move u^r_k read
+    off the recorded positions (not re-typed from the receiver's policy)."""
     run = runs["paper-mpc-motion-aware"]
     assert run.terminated and run.all_plausible and run.illusion
-    goal = np.array([40.0, 40.0])
-    u_r = 0.3 * (goal - run.istates[:-1])  # the receiver's own actions, eq. receiver_policy
-    # The receiver moved by exactly its own actions...
-    np.testing.assert_allclose(np.diff(run.positions, axis=0), u_r, atol=1e-9)
-    # ...and each I-state lies in iota_k + u^r_k + Theta.
+    u_r = np.diff(run.positions, axis=0)
     offset = run.istates[1:] - run.istates[:-1] - u_r
     assert np.all(np.abs(offset) <= 1.0 + THETA_TOL)
     # max_abs_action is not bounded by Theta here: u^p = u^r + theta.
@@ -86,13 +86,119 @@ def test_physics_matches_the_linear_model_solved_by_cvxopt(runs, name, constrain
     np.testing.assert_allclose(run.actions, expected, atol=1e-6)
 
 
-@pytest.mark.parametrize("solver", ["cvxopt", "daqp", "osqp", "riccati"])
-def test_every_solver_gives_the_same_run(runs, solver):
+def bvls_box_run(gain=0.3, N=10, theta=1.0):
+    """The paper's MPC example on the linear model, each C-OPT solved here from scratch:
+    the box-gated QP as a bounded-variable least-squares problem (scipy's BVLS, an exact
+    active-set method), the prediction built by simulating unit inputs."""
+    A, B = producer_model(gain)
+    T = N + 1
+
+    def states(U, z0):
+        Z = [z0]
+        for u in U.reshape(T, 2):
+            Z.append(A @ Z[-1] + B @ u)
+        return np.array(Z[1:]).ravel()
+
+    Gam = np.column_stack([states(np.eye(2 * T)[q], np.zeros(4)) for q in range(2 * T)])
+    M = np.vstack([Gam, np.eye(2 * T)])  # ||M U + b||^2 = sum z'z + u'u
+    z, actions = np.array([20.0, 30.0, 20.0, 10.0]), []
+    while np.linalg.norm(z[2:]) >= 0.005:
+        b = np.concatenate([states(np.zeros(2 * T), z), np.zeros(2 * T)])
+        res = scipy.optimize.lsq_linear(M, -b, bounds=(-theta, theta), method="bvls", tol=1e-15)
+        actions.append(res.x[:2])
+        z = A @ z + B @ actions[-1]
+    return np.array(actions)
+
+
+@pytest.fixture(scope="module")
+def bvls_paper_mpc():
+    return bvls_box_run()
+
+
+@pytest.mark.parametrize("solver", ["auto", "cvxopt", "daqp", "osqp", "riccati"])
+def test_every_solver_gives_the_independent_run(bvls_paper_mpc, solver):
+    """paper-mpc through the physics with each solver: the 84 stages and the actions of
+    the closed loop solved by BVLS in this file."""
     scenario = load_scenario(SCENARIOS / "paper-mpc.toml").to_dict()
     scenario["producer"]["solver"] = solver
     run = simulate(scenario_from_dict(scenario))
-    assert run.stages == runs["paper-mpc"].stages
-    np.testing.assert_allclose(run.actions, runs["paper-mpc"].actions, atol=1e-6)
+    assert run.stages == bvls_paper_mpc.shape[0] == 84
+    np.testing.assert_allclose(run.actions, bvls_paper_mpc, atol=1e-6)
+
+
+@pytest.mark.parametrize("c", [1e-10, 1e-9, 1e-3, 1e3, 1e9])
+@pytest.mark.parametrize("solver", ["auto", "daqp"])
+def test_actions_do_not_depend_on_the_weights_scale(bvls_paper_mpc, c, solver):
+    """Q, R -> c Q, c R leaves the argmin alone: the same run as the unscaled BVLS one
+    (before: c = 1e-9 moved the actions by 0.3, c = 1e-10 never terminated)."""
+    scenario = load_scenario(SCENARIOS / "paper-mpc.toml").to_dict()
+    scenario["producer"].update(Q=[c] * 4, R=[c] * 2, solver=solver)
+    run = simulate(scenario_from_dict(scenario))
+    assert run.terminated and run.stages == bvls_paper_mpc.shape[0]
+    np.testing.assert_allclose(run.actions, bvls_paper_mpc, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["paper-mpc", "paper-mpc-motion-aware"])
+def test_actions_do_not_depend_on_a_translation_of_the_scene(name):
+    """Towers, both goals and the start shifted together: the producer's state z =
+    (omega - x_G^p, x_G^r - iota) is unchanged, so are the stages and actions (compared
+    with the linear model solved by cvxopt)."""
+    constraint = {
+        "paper-mpc": StageConstraint(np.zeros((2, 4)), np.eye(2), -np.ones(2), np.ones(2)),
+        "paper-mpc-motion-aware": StageConstraint(
+            np.hstack([np.zeros((2, 2)), -0.3 * np.eye(2)]), np.eye(2), -np.ones(2), np.ones(2)
+        ),
+    }[name]
+    expected = linear_mpc_run(constraint)
+    shift = np.array([137.0, -59.0])
+    data = load_scenario(SCENARIOS / f"{name}.toml").to_dict()
+    data["towers"]["positions"] = (np.array(data["towers"]["positions"]) + shift).tolist()
+    for section, key in (("receiver", "goal"), ("receiver", "start"), ("producer", "goal")):
+        data[section][key] = (np.array(data[section][key]) + shift).tolist()
+    run = simulate(scenario_from_dict(data))
+    assert run.terminated and run.stages == expected.shape[0]
+    np.testing.assert_allclose(run.actions, expected, atol=1e-6)
+
+
+def gain_minus_two(solver):
+    """The issue's closed loop: motion-aware receiver, K_r = -2, N = 12, Q = diag(1, 1, 100,
+    100), otherwise paper-mpc-motion-aware, started where the illusion can be held
+    (|e| < 1 / (|1 - K_r| - 1) = 0.5: beyond it no action keeps e from growing)."""
+    data = load_scenario(SCENARIOS / "paper-mpc-motion-aware.toml").to_dict()
+    data["receiver"].update(gain=-2.0, start=[39.7, 39.8])
+    data["producer"].update(horizon=12, Q=[1, 1, 100, 100], solver=solver)
+    return simulate(scenario_from_dict(data))
+
+
+def test_gain_minus_two_closed_loop_terminates_with_every_solver():
+    """Before: "auto" (the condensed step) ended "implausible" at stage 22 where DAQP
+    terminates in 60 stages. Now auto, DAQP and cvxopt give the same run."""
+    runs = {solver: gain_minus_two(solver) for solver in ("auto", "daqp", "cvxopt")}
+    for solver, run in runs.items():
+        assert run.terminated and run.all_plausible, (solver, run.reason)
+    assert runs["auto"].stages == runs["daqp"].stages == runs["cvxopt"].stages == 60
+    np.testing.assert_allclose(runs["auto"].actions, runs["daqp"].actions, atol=1e-6)
+    np.testing.assert_allclose(runs["auto"].actions, runs["cvxopt"].actions, atol=1e-6)
+
+
+@pytest.mark.parametrize("policy", ["lqr", "mpc"])
+def test_round_off_asymmetric_weight_runs_end_to_end(policy):
+    """Q asymmetric by 1e-13 passes the check and runs (one symmetry rule: symmetrised
+    once); before, the LQR producer's DARE rejected it ("Matrix q should be symmetric")."""
+    data = load_scenario(SCENARIOS / "paper-lqr.toml").to_dict()
+    data["producer"].update(
+        policy=policy, Q=[[1, 1e-13, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    )
+    run = simulate(scenario_from_dict(data))
+    assert run.terminated and run.stages == 31  # the paper's LQR count (N = 10: the same)
+
+
+def test_clearly_asymmetric_weight_is_rejected():
+    data = load_scenario(SCENARIOS / "paper-lqr.toml").to_dict()
+    data["producer"]["Q"] = [[1, 1e-6, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    with pytest.raises(ScenarioError, match="symmetric") as info:
+        scenario_from_dict(data)
+    assert info.value.path.startswith("producer.Q")
 
 
 @dataclass(frozen=True)

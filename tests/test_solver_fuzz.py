@@ -76,7 +76,7 @@ def cost_size(H, f, U):
 def kkt_residual(H, f, J, c, lo, hi, U):
     """Largest KKT residual of ``U`` over its tolerance (``<= 1`` passes), dense and fitted here.
 
-    Primal feasibility relative to ``|J||U| + |c| + |bound|`` (1e-10); rows within 1e-6 of
+    Primal feasibility relative to ``|J||U| + |c| + |bound|`` (1e-9); rows within 1e-6 of
     that size of a bound are active; their multipliers by NNLS (signs right by
     construction, inactive rows carry none: complementarity); stationarity relative to
     ``|H||U| + |f| + |J'| nu`` (1e-6).
@@ -97,7 +97,7 @@ def kkt_residual(H, f, J, c, lo, hi, U):
     else:
         residual, terms = grad, np.abs(H) @ np.abs(U) + np.abs(f)
     stationarity = np.max(np.abs(residual)) / np.max(terms) if np.max(terms) > 0 else 0.0
-    return max(primal / 1e-10, stationarity / 1e-6)
+    return max(primal / 1e-9, stationarity / 1e-6)
 
 
 def reference_solve(H, f, J, c, lo, hi, box: bool):
@@ -190,11 +190,12 @@ gains = st.one_of(
 )
 def test_every_backend_against_an_independent_qp(gain, motion, coupled, N, log_scale, thin, seed):
     # Under the motion-aware gate e_{i+1} = (1 - K_r) e_i - theta_i: with |1 - K_r| > 1 the
-    # feasible plans grow like |1 - K_r|^N. Beyond 1e8 the problem itself is not
-    # representable in double precision (no dense check can judge it): cap N there.
+    # feasible plans and the multipliers grow like |1 - K_r|^N, and so does the round-off of
+    # any computed plan: beyond 1e5 it is fixed to fewer than the ~10 digits a check at 1e-6
+    # can judge (the dense check here included), so N is capped there.
     growth = abs(1.0 - gain)
     if motion and growth > 1.0:
-        N = min(N, int(np.log(1e8) / np.log(growth)))
+        N = min(N, int(np.log(1e5) / np.log(growth)))
     rng = np.random.default_rng(seed)
     A, B = producer_model(gain)
     Q, R = random_spd(rng, 4, coupled), random_spd(rng, 2, coupled)

@@ -53,6 +53,14 @@ KKT_RTOL = 1e-9
 #: ``CERT_RTOL`` times the size of the terms they are computed from (the problem's data at
 #: this solve: no absolute floor, so the weights' common scale does not matter).
 CERT_RTOL = 1e-9
+#: The same for the multipliers (stationarity, dual feasibility, complementarity): an exact
+#: method's residual is ~1e-12 of the terms, a wrong plan's (the condensed inverse at
+#: ``|1 - K_r| > 1``) ~10 and more.
+CERT_DUAL_RTOL = 1e-8
+#: Plus this many units of round-off times the growth ``max_k ||Abar^k||`` of the
+#: closed-loop matrix over the horizon (``|1 - K_r|^N`` under the motion-aware gate: the
+#: multipliers' backward pass runs through ``Abar'`` and is that sensitive).
+CARRIED_ROUNDOFF = 1e3 * np.finfo(float).eps
 
 
 @numba.njit(cache=True, inline="always")
@@ -427,7 +435,7 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
 
 
 @numba.njit(cache=True)
-def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC):
+def _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC):
     """Certify a plan ``U`` of C-OPT(k, N) by its KKT conditions in the original variables.
 
     Independent of how ``U`` was found (either step, any back-end): the states are simulated
@@ -441,9 +449,12 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC):
 
     Then primal feasibility (``v`` in the box), dual feasibility and complementarity
     (``mu_ij > 0`` only where ``v_ij`` sits on its upper bound, ``< 0`` only on its lower
-    one) are checked. Every tolerance is :data:`CERT_RTOL` times the size of the terms the
-    quantity is computed from (the same recursions in absolute values), so it is relative to
-    the problem's data.
+    one) are checked. Every tolerance is :data:`CERT_RTOL` (:data:`CERT_DUAL_RTOL` for the
+    multipliers) times the size of the terms the
+    quantity is summed from (for ``v_i``, ``|F| zbar_i + |G||u_i|`` with ``zbar`` the states
+    recursion in absolute values, which bounds the round-off carried along; for ``mu_i``, ``|G^{-T}|
+    (|R||u_i| + |B'||lambda_{i+1}|)`` for ``mu_i``, the largest over the plan), so it is
+    relative to the problem's data.
 
     Shapes: ``A (n, n)``, ``B (n, m)``, ``Q (n, n)``, ``R (m, m)``, ``F (m, n)``,
     ``G, Gi (m, m)``, ``lo, hi (m,)``, ``z (n,)``, ``U (T, m)``; workspaces ``Z, Za
@@ -506,7 +517,7 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC):
             ta += abs(Q[r, c]) * Za[T, c]
         lam[r] = t
         la[r] = ta
-    scale = 0.0
+    scale = 0.0  # the terms at each step
     for i in range(T - 1, -1, -1):
         for j in range(m):
             t = 0.0
@@ -514,11 +525,14 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC):
             for c in range(m):
                 t += R[j, c] * U[i, c]
                 ta += abs(R[j, c]) * abs(U[i, c])
-            for c in range(n):
-                t += B[c, j] * lam[c]
-                ta += abs(B[c, j]) * la[c]
             r_[j] = t
             ra[j] = ta
+            local = ta
+            for c in range(n):
+                r_[j] += B[c, j] * lam[c]
+                ra[j] += abs(B[c, j]) * la[c]
+                local += abs(B[c, j] * lam[c])
+            scale = max(scale, local * np.max(np.abs(Gi[:, j])))
         for j in range(m):
             t = 0.0
             ta = 0.0
@@ -527,7 +541,6 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC):
                 ta += abs(Gi[c, j]) * ra[c]
             mu[i, j] = t
             mua[i, j] = ta
-            scale = max(scale, ta)
         for r in range(n):
             t = 0.0
             ta = 0.0
@@ -542,7 +555,7 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC):
         for r in range(n):
             lam[r] = lam2[r]
             la[r] = la2[r]
-    tol_mu = CERT_RTOL * scale
+    tol_mu = scale * (CERT_DUAL_RTOL + CARRIED_ROUNDOFF * growth[0])
     for i in range(T):
         for j in range(m):
             if mu[i, j] > tol_mu:  # pushes v_ij down: only allowed on the upper bound
@@ -666,9 +679,9 @@ def _solve_certified(head, z, U, tail, problem, cert):
     )
     if status != 0:
         return status, its, np.inf
-    A, B, Q, R, F, G, Gi, lo, hi = problem
+    A, B, Q, R, F, G, Gi, lo, hi, growth = problem
     Z, Za, V, Va, MU, VEC = cert
-    return status, its, _certify(A, B, Q, R, F, G, Gi, lo, hi, z, U, Z, Za, V, Va, MU, VEC)
+    return status, its, _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC)
 
 
 def _workspaces(T: int, n: int, dense: int) -> tuple[np.ndarray, ...]:
@@ -882,7 +895,11 @@ class RiccatiMPC:
         self.constraint = constraint
         Gi = np.linalg.inv(G)
         # The original problem, for the certificate and for the fallbacks.
-        self._problem = (A, B, Q, R, F, G, Gi, lo, hi)
+        power, growth = np.eye(n), 1.0
+        for _ in range(steps):
+            power = (A - B @ Gi @ F) @ power
+            growth = max(growth, float(np.linalg.norm(power, 2)))
+        self._problem = (A, B, Q, R, F, G, Gi, lo, hi, np.array([growth]))
         self._cert_work = (np.empty((steps + 1, n)), np.empty((steps + 1, n)))
         self._cert_work += (np.empty((steps, m)), np.empty((steps, m)))
         self._cert_work += (np.empty((2, steps, m)), np.empty((6, max(n, m))))
@@ -1036,7 +1053,7 @@ class RiccatiMPC:
         """The Riccati step (if this one is condensed), then DAQP in the actions."""
         from illusion.producers.mpc import MPCPolicy
 
-        A, B, Q, R, F, G, _, lo, hi = self._problem
+        A, B, Q, R, F, G, _, lo, hi, _ = self._problem
         constraint = None if self.constraint is None else StageConstraint(F, G, lo, hi)
         fallbacks: list[tuple[str, object]] = []
         if self.method == "condensed":

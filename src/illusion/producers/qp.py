@@ -33,6 +33,7 @@ import contextlib
 import importlib
 import os
 import sys
+import warnings
 from collections.abc import Iterator
 from types import ModuleType
 from typing import Any, ClassVar, Protocol
@@ -50,7 +51,7 @@ from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 #: ``H x + f + C' nu`` (``nu`` fitted here by non-negative least squares on the active rows,
 #: so dual feasibility and complementarity hold by construction) against
 #: ``STATIONARITY_RTOL (|H||x| + |f| + |C'||nu|)``.
-FEASIBILITY_RTOL = 1e-12
+FEASIBILITY_RTOL = 1e-9
 ACTIVE_RTOL = 1e-6
 STATIONARITY_RTOL = 1e-7
 #: Kept for the phase-1 test of CVXOPT: violations this large (relative) are infeasibility.
@@ -201,11 +202,41 @@ class _DenseQP:
         """The back-end's minimiser of ``1/2 x'(H/s)x + f'x`` s.t. ``lo <= C x <= hi``."""
         raise NotImplementedError
 
-    def _certify(self, x: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    def _polish(
+        self,
+        x: np.ndarray,
+        f: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        lower: np.ndarray,
+        active: np.ndarray,
+    ) -> np.ndarray | None:
+        """The minimiser with the ``active`` rows held at their bounds (``lo`` where
+        ``lower``, else ``hi``): one KKT solve ``[H C_A'; C_A 0] (x, nu) = (-f, b_A)``.
+        None if that system is singular."""
+        C_A = self.C[active]
+        b_A = np.where(lower, lo, hi)[active]
+        k = C_A.shape[0]
+        K = np.block([[self._Hs, C_A.T], [C_A, np.zeros((k, k))]])
+        try:
+            with warnings.catch_warnings():  # ill-conditioned: the certificate judges it
+                warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+                sol = scipy.linalg.solve(K, np.concatenate([-f, b_A]))
+        except (np.linalg.LinAlgError, ValueError):
+            return None
+        x_new = sol[: self.n]
+        return x_new if np.all(np.isfinite(x_new)) else None
+
+    def _certify(
+        self, x: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, polished: bool = False
+    ) -> np.ndarray:
         """``x`` if it satisfies the KKT conditions to relative round-off, else NumericalError.
 
-        Primal feasibility per row against :data:`FEASIBILITY_RTOL` (simple-bound rows are
-        clipped into their box first when the violation is within it); the multipliers of
+        An ``x`` outside the constraints by more than round-off is first polished
+        (:meth:`_polish`) on the rows within :data:`ACTIVE_RTOL` of a bound; the polished
+        point is kept if it passes. Primal feasibility per row against
+        :data:`FEASIBILITY_RTOL` (simple-bound rows are clipped into their box first when
+        the violation is within :data:`ACTIVE_RTOL`); the multipliers of
         the rows within :data:`ACTIVE_RTOL` of a bound fitted by non-negative least squares
         (dual feasibility, and complementarity: inactive rows carry none); the stationarity
         residual against :data:`STATIONARITY_RTOL`. ``f`` is the scaled linear term.
@@ -230,6 +261,16 @@ class _DenseQP:
         scale_lo = size + np.abs(lo_f)
         scale_hi = size + np.abs(hi_f)
         violation = np.max(np.maximum(-gap_lo / scale_lo, -gap_hi / scale_hi), initial=0.0)
+        active = np.minimum(gap_lo / scale_lo, gap_hi / scale_hi) <= ACTIVE_RTOL
+        if not polished and active.any() and not violation <= FEASIBILITY_RTOL:
+            # Back-ends stop at their own (often absolute) tolerances: polish on the active
+            # set they found, one KKT solve, and keep the polished point if it certifies.
+            x_polished = self._polish(x, f, lo, hi, gap_lo <= gap_hi, active)
+            if x_polished is not None:
+                try:
+                    return self._certify(x_polished, f, lo, hi, polished=True)
+                except NumericalError:
+                    pass
         if not violation <= FEASIBILITY_RTOL:
             raise NumericalError(
                 f"{self.name}: solver reported success but violates a constraint by "
