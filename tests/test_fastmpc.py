@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.optimize
 
 from illusion import ScenarioError, StageConstraint, producer_model
 from illusion.producers.fastmpc import RiccatiMPC
@@ -100,11 +101,43 @@ def test_unconstrained_long_horizon_is_lqr():
         np.testing.assert_allclose(ours(z), -K @ z, atol=1e-8)
 
 
-def test_warm_start_does_not_change_the_answer():
+def test_warm_started_plans_are_the_bvls_minimisers():
+    """Along the closed loop (warm starts), every plan is the box QP's minimiser by scipy's
+    BVLS on a prediction built here by simulating unit inputs."""
+    T = 11
+
+    def states(U, z0):
+        Zs = [z0]
+        for u in U.reshape(T, 2):
+            Zs.append(A @ Zs[-1] + B @ u)
+        return np.array(Zs[1:]).ravel()
+
+    Gam = np.column_stack([states(np.eye(2 * T)[q], np.zeros(4)) for q in range(2 * T)])
+    M = np.vstack([Gam, np.eye(2 * T)])
     warm = RiccatiMPC(A, B, Q, R, 10, BOX)
     for z in closed_loop_states(warm):
-        cold = RiccatiMPC(A, B, Q, R, 10, BOX)
-        np.testing.assert_allclose(warm.solve(z), cold.solve(z), atol=1e-12)
+        b = np.concatenate([states(np.zeros(2 * T), z), np.zeros(2 * T)])
+        ref = scipy.optimize.lsq_linear(M, -b, bounds=(-1.0, 1.0), method="bvls", tol=1e-15)
+        np.testing.assert_allclose(warm.solve(z).ravel(), ref.x, atol=1e-8)
+
+
+def test_step_chosen_by_conditioning_and_wrong_answers_fall_back():
+    """K_r = -1.5, motion-aware gate, N = 17: the condensed Hessian's condition number is
+    beyond DENSE_COND_MAX (powers of Abar grow like 2.5^N), so auto takes the Riccati
+    step; forced to the condensed step, its answer fails the certificate and the Riccati
+    step answers instead (before: auto returned the condensed plan, cost 9.4e9 vs 119.33)."""
+    Am, Bm = producer_model(-1.5)
+    gate = StageConstraint(
+        np.hstack([np.zeros((2, 2)), 1.5 * np.eye(2)]), np.eye(2), np.full(2, -0.5), np.full(2, 2.0)
+    )
+    z = np.array([-3.3, -3.4, 0.8, -0.2])
+    assert RiccatiMPC(Am, Bm, Q, R, 17, gate).method == "riccati"
+    assert RiccatiMPC(A, B, Q, R, 10, MOTION).method == "condensed"  # the paper's: well posed
+    forced = RiccatiMPC(Am, Bm, Q, R, 17, gate, method="condensed")
+    U = forced.solve(z)
+    assert forced.answered_by == "riccati"
+    reference = MPCPolicy(Am, Bm, Q, R, 17, gate, solver="cvxopt").solve(z)
+    np.testing.assert_allclose(U, reference, atol=1e-6)
 
 
 def test_auto_picks_ours_where_it_applies():

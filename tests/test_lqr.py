@@ -101,3 +101,25 @@ def test_dare_without_stabilising_solution_is_a_numerical_error():
     A, B = producer_model(0.0)
     with pytest.raises(NumericalError):
         solve_dare(A, B, np.eye(4), np.eye(2))
+
+
+def test_one_symmetry_rule_for_the_weights():
+    """Asymmetry within round-off (1e-13) is accepted and removed exactly, by the weight
+    check and by the DARE alike (before, scipy's DARE rejected what the check passed); a
+    real asymmetry (1e-6) is rejected by both."""
+    from illusion.producers.model import weight_matrix
+
+    A, B = producer_model(0.3)
+    Q = np.eye(4)
+    Q[0, 1] = 1e-13
+    W = weight_matrix(Q, 4, "producer.Q")
+    np.testing.assert_array_equal(W, W.T)
+    assert W[0, 1] == 0.5e-13
+    K_vi, _ = riccati_value_iteration(A, B, W, np.eye(2))
+    np.testing.assert_allclose(LQRPolicy(A, B, Q, np.eye(2)).gain, K_vi, rtol=1e-8, atol=1e-10)
+    solve_dare(A, B, Q, np.eye(2))  # no error
+    Q[0, 1] = 1e-6
+    with pytest.raises(ScenarioError, match="symmetric"):
+        weight_matrix(Q, 4, "producer.Q")
+    with pytest.raises(ScenarioError, match="symmetric"):
+        solve_dare(A, B, Q, np.eye(2))

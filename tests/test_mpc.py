@@ -207,10 +207,62 @@ def test_backends_agree_over_closed_loop(constraint):
         np.testing.assert_allclose(actions, reference, rtol=0, atol=1e-6, err_msg=name)
 
 
-def test_auto_is_daqp():
-    a = MPCPolicy(A, B, Q, R, 10, BOX, solver="auto")
-    b = MPCPolicy(A, B, Q, R, 10, BOX, solver="daqp")
-    np.testing.assert_array_equal(a.solve(Z1), b.solve(Z1))
+@pytest.mark.parametrize("solver", ["auto", *BACKENDS])
+def test_box_plan_is_the_bvls_minimiser(solver):
+    """The box-gated C-OPT as bounded-variable least squares, built here by simulating
+    unit inputs and solved by scipy's BVLS (an exact active-set method): every back-end
+    ("auto" included) gives its plan."""
+    N = 10
+    T = N + 1
+    Gam = np.column_stack(
+        [simulate(np.zeros(4), np.eye(2 * T)[q].reshape(T, 2))[1:].ravel() for q in range(2 * T)]
+    )
+    M = np.vstack([Gam, np.eye(2 * T)])
+    b = np.concatenate([simulate(Z1, np.zeros((T, 2)))[1:].ravel(), np.zeros(2 * T)])
+    ref = scipy.optimize.lsq_linear(M, -b, bounds=(-1.0, 1.0), method="bvls", tol=1e-15).x
+    U = MPCPolicy(A, B, Q, R, N, BOX, solver=solver).solve(Z1)
+    np.testing.assert_allclose(U.ravel(), ref, atol=1e-6)
+
+
+def test_daqp_plan_is_inside_theta_to_round_off():
+    """DAQP's own primal tolerance is absolute (1e-6): its plans broke Theta by up to
+    1e-7 relative before. Now every row holds to relative round-off (1e-9 of its terms)."""
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        gain = rng.choice([0.3, -1.5, 1.7, 0.05])
+        Am, Bm = producer_model(gain)
+        F = np.hstack([np.zeros((2, 2)), -gain * np.eye(2)])
+        lo, hi = -rng.uniform(0.1, 2.0, 2), rng.uniform(0.1, 2.0, 2)
+        gate = StageConstraint(F, np.eye(2), lo, hi)
+        N = int(rng.integers(1, 12))
+        scale = 10.0 ** rng.uniform(-9, 9)
+        z = rng.normal(size=4) * 3.0
+        try:
+            U = MPCPolicy(Am, Bm, scale * Q, scale * R, N, gate, solver="daqp").solve(z)
+        except NumericalError:
+            continue  # explicit: allowed, never a wrong plan
+        Z, Za = z, np.abs(z)
+        for u in U:
+            v = F @ Z + u
+            size = np.abs(F) @ Za + np.abs(u) + np.maximum(np.abs(lo), np.abs(hi))
+            assert np.all(v >= lo - 1e-9 * size) and np.all(v <= hi + 1e-9 * size)
+            Z, Za = Am @ Z + Bm @ u, np.abs(Am) @ Za + np.abs(Bm) @ np.abs(u)
+
+
+def test_a_false_infeasible_claim_is_not_reported_as_infeasible(monkeypatch):
+    """A back-end claiming infeasibility for a gate that is always feasible (G = I: any
+    v in the box is reached by u = v - F z) is checked by an LP: NumericalError, not
+    InfeasibleError."""
+    from illusion.producers.qp import DaqpQP
+
+    def claim(self, f, lo, hi):
+        raise InfeasibleError("daqp: the QP is infeasible (exit flag -1)")
+
+    monkeypatch.setattr(DaqpQP, "_solve", claim)
+    policy = MPCPolicy(A, B, Q, R, 10, MOTION_AWARE, solver="daqp")
+    with pytest.raises(NumericalError, match="an LP finds a feasible point") as info:
+        policy(Z1)
+    assert not isinstance(info.value, InfeasibleError)
 
 
 # --- infeasibility ------------------------------------------------------------------------
