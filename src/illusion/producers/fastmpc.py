@@ -22,9 +22,12 @@ Three facts make it fast while staying exact:
   not interact at all; the problem splits into independent blocks (found from the sparsity
   of the matrices, not assumed), each with a scalar input.
 
-The kernels are compiled with numba. Every solve ends with a KKT check (stationarity on free
-components, multiplier signs on bound ones, feasibility); a solve that fails it raises
-:class:`~illusion.errors.NumericalError` rather than returning an action.
+The kernels are compiled with numba. Every answer is certified in the original variables
+(:func:`_certify`: primal feasibility, stationarity, dual feasibility and complementarity,
+with tolerances relative to the problem's data); an answer that fails is never returned:
+the Riccati step (after a condensed one), then DAQP, are tried, each certified the same way,
+and only when none passes is :class:`~illusion.errors.NumericalError` raised. The weights'
+common scale is divided out first (the argmin does not depend on it).
 """
 
 from __future__ import annotations
@@ -838,8 +841,10 @@ class RiccatiMPC:
         ``lower <= F z_i + G u_i <= upper`` with ``G`` of shape ``(m, m)``, invertible.
     method : {"auto", "condensed", "riccati"}
         How each active-set step is solved: a precomputed inverse of the condensed Hessian
-        (fastest for short horizons), or a Riccati recursion (``O(N)``, for long ones).
-        ``"auto"`` picks by size (:data:`DENSE_MAX_VARIABLES`). Both give the same answer.
+        (fastest for short, well-conditioned horizons), or a Riccati recursion (``O(N)``,
+        for long or ill-conditioned ones). ``"auto"`` picks by size
+        (:data:`DENSE_MAX_VARIABLES`) and by the condensed Hessian's condition number
+        (:data:`DENSE_COND_MAX`). Either answer is certified, with fallbacks.
 
     Attributes
     ----------
@@ -847,6 +852,9 @@ class RiccatiMPC:
         How many independent parts the problem split into (2 for the paper's).
     method : str
         ``"condensed"`` or ``"riccati"``, as chosen.
+    answered_by : str
+        Which method gave the last certified answer (the step, or a fallback: ``"riccati"``,
+        ``"daqp"``).
     iterations : int
         Active-set iterations of the last solve (all blocks).
     """

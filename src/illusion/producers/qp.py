@@ -10,9 +10,12 @@ in receding-horizon control only the current state moves, and it moves only thes
 ``lo`` and ``hi`` may hold ``-inf`` / ``+inf``; a row with ``lo == hi`` is an equality.
 
 The protocol is :class:`QPSolver`: ``solver.solve(f, lo, hi) -> x``. It raises
-:class:`~illusion.errors.InfeasibleError` when the feasible set is empty and
-:class:`~illusion.errors.NumericalError` on any other failure; it never returns an ``x``
-the solver did not certify, and every ``x`` is re-checked against the constraints here.
+:class:`~illusion.errors.InfeasibleError` when the feasible set is empty (a back-end's claim
+is confirmed by an independent LP, HiGHS, first) and :class:`~illusion.errors.NumericalError`
+on any other failure. Every ``x`` is certified here whatever the back-end says: primal
+feasibility, stationarity with multipliers fitted by non-negative least squares (dual
+feasibility, complementarity), all relative to the problem's data. The cost's scale is
+divided out before a back-end sees it (their tolerances are absolute).
 
 Back-ends (``make_qp_solver(name, H, C)``):
 
