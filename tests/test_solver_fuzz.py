@@ -219,6 +219,44 @@ def test_every_backend_against_an_independent_qp(gain, motion, coupled, N, log_s
         assert "auto" in answered
 
 
+@settings(max_examples=380, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    gain=gains,
+    motion=st.booleans(),
+    coupled=st.booleans(),
+    N=st.integers(1, 40),
+    log_scale=st.floats(-9.0, 9.0),
+    thin=st.booleans(),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_our_solver_against_an_independent_qp(gain, motion, coupled, N, log_scale, thin, seed):
+    """``auto`` alone over more examples (the cheap part of the test above): KKT-certified
+    by the dense check here, and of BVLS's cost on the box gate; always answered within
+    the representable range."""
+    growth = abs(1.0 - gain)
+    if motion and growth > 1.0:
+        N = min(N, int(np.log(1e5) / np.log(growth)))
+    rng = np.random.default_rng(seed)
+    A, B = producer_model(gain)
+    Q, R = random_spd(rng, 4, coupled), random_spd(rng, 2, coupled)
+    if thin:
+        centre = rng.uniform(-1.0, 1.0, 2)
+        lo, hi = centre - 1e-6 * np.abs(centre), centre + 1e-6 * np.abs(centre)
+    else:
+        lo, hi = -rng.uniform(0.2, 2.0, 2), rng.uniform(0.2, 2.0, 2)
+    constraint = gate(gain, motion, lo, hi)
+    z = rng.normal(size=4) * 10.0 ** rng.uniform(-2, 1)
+    H, f, J, c = dense_qp(A, B, Q, R, constraint.F, constraint.G, z, N)
+    lo_all, hi_all = np.tile(lo, N + 1), np.tile(hi, N + 1)
+    scale = 10.0**log_scale
+    U = make_mpc_policy(A, B, scale * Q, scale * R, N, constraint, "auto").solve(z).ravel()
+    ratio = kkt_residual(H, f, J, c, lo_all, hi_all, U)
+    assert ratio <= 1.0, ratio
+    if not motion:
+        U_ref = reference_solve(H, f, J, c, lo_all, hi_all, box=True)
+        assert abs(cost(H, f, U) - cost(H, f, U_ref)) <= 1e-7 * cost_size(H, f, U_ref)
+
+
 def test_thousands_of_random_instances_of_our_solver():
     """A seeded loop over 600 random problems (N <= 12) x 5 closed-loop stages = 3000
     instances of ``auto`` (our solver with its fallbacks), each certified by the dense KKT
