@@ -262,6 +262,7 @@ EDITS = [
     ),
     ("duplicate-row", lambda ls: _join([*ls, ls[3]]), 14, "case 2 appears twice"),
     ("case-out-of-range", lambda ls: _join([*ls, _cell(ls[3], 0, "12")]), 14, "not a row"),
+    ("case-zero-padded", lambda ls: _join([*ls[:3], _cell(ls[3], 0, "02"), *ls[4:]]), 4, "row"),
     ("garbage-row", lambda ls: _join([*ls[:4], "hello\n", *ls[4:]]), 5, "not a row"),
     (
         "stages-text",

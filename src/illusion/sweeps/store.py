@@ -256,7 +256,8 @@ class ResultsFile:
         fix = f"delete line {lineno} to run its case again, or use a new --out folder"
         try:
             row = _parse_line(line.decode("utf-8"))
-            case = int(row[0]) if row[0].isdigit() else -1
+            case = int(row[0]) if row[0].isascii() and row[0].isdigit() else -1
+            case = case if row[0] == str(case) else -1  # written as cell() writes it
         except (UnicodeDecodeError, ValueError, IndexError, StopIteration, csv.Error):
             row, case = [], -1
         width = len(self.sweep.columns)
