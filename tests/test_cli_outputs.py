@@ -278,7 +278,10 @@ def test_failures_while_running_are_one_line(
 def test_ctrl_c_answers_at_once(short, tmp_path):
     """A real SIGINT: exit 130 within seconds, one line. Before: a 69-line traceback, -SIGINT."""
     code = (
-        "import sys, time\nfrom illusion.cli import main\n"
+        # A terminal's Ctrl-C: SIGINT at its default, whatever this test process inherited
+        # (a process started with SIGINT ignored passes that on, and Python keeps it ignored).
+        "import signal, sys, time\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        "from illusion.cli import main\n"
         "def slow(*a, **k):\n    print('ready', file=sys.stderr, flush=True); time.sleep(60)\n"
         "sys.modules['illusion.simulate'].simulate = slow\n"
         f"sys.exit(main(['run', {str(short)!r}, '--out', 'o', '--quiet']))\n"
@@ -289,10 +292,13 @@ def test_ctrl_c_answers_at_once(short, tmp_path):
     assert proc.stderr.readline() == "ready\n"
     start = time.monotonic()
     proc.send_signal(signal.SIGINT)
+    try:
+        exit_code = proc.wait(timeout=30)
+    finally:
+        proc.kill()
     rest = proc.stderr.read()
-    assert proc.wait(timeout=30) == 130
+    assert (exit_code, rest) == (130, "interrupted\n")
     assert time.monotonic() - start < 10
-    assert rest == "interrupted\n"
 
 
 # ---------------------------------------------------------------------------------------------
