@@ -189,6 +189,9 @@ def test_round_off_asymmetric_weight_runs_end_to_end(policy):
     data["producer"].update(
         policy=policy, Q=[[1, 1e-13, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
     )
+    if policy == "lqr":  # MPC-only settings would draw an "ignored" warning
+        data["producer"].pop("horizon", None)
+        data["producer"].pop("solver", None)
     run = simulate(scenario_from_dict(data))
     assert run.terminated and run.stages == 31  # the paper's LQR count (N = 10: the same)
 
