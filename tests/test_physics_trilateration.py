@@ -13,7 +13,7 @@ from __future__ import annotations
 from decimal import Decimal, localcontext
 
 import numpy as np
-from hypothesis import assume, event, given, settings
+from hypothesis import assume, event, example, given, settings
 from hypothesis import strategies as st
 
 from illusion import CalibratedSensor, ScenarioError, received_intensity
@@ -119,6 +119,19 @@ def test_round_trip_is_right_to_its_bound_or_the_layout_is_refused(scene):
 
 @settings(max_examples=200, deadline=None)
 @given(scenes(), st.floats(1e-4, 1e-1), st.integers(0, 5))
+# Found by this test: a receiver on a tower of a 5e-4-wide scene; the reading there cannot
+# tell its distance below ~sqrt(eps), so a 5e-8 misfit to that circle is round-off.
+@example(
+    (
+        np.array([[0.0005, 0.0], [0.0, 0.0], [0.0, 0.0001]]),
+        np.ones(3),
+        np.zeros(2),
+        np.zeros(2),
+        0.001,
+    ),
+    1e-4,
+    0,
+)
 def test_inconsistent_observations_are_empty(scene, bump, which):
     """A reading whose circles miss each other by far more than round-off is refused."""
     towers, calibration, iota, _, _ = scene
@@ -149,8 +162,16 @@ def test_inconsistent_observations_are_empty(scene, bump, which):
                 (Decimal(float(c)) / Decimal(float(r)) - 1).sqrt()
                 for c, r in zip(calibration, y, strict=True)
             ]
-            misfit = max(float(abs(u - v)) for u, v in zip(dist, d_read, strict=True))
-        assert misfit <= 1e-6 * fix.scale + 2 * fix.error_bound + 1e-9 * fix.scale
+            # What a reading can say of its distance: r rounded in a few (16) steps leaves
+            # d^2 = s_c / r - 1 known to 16 eps (1 + d^2), so d only to the width of
+            # [d, sqrt(d^2 + 16 eps (1 + d^2))]: ~ sqrt(16 eps) next to a tower, whatever the
+            # scene's scale (the law's 1 sets a length unit).
+            k = Decimal(16) * Decimal(np.finfo(float).eps)
+            resolution = [(v * v + k * (1 + v * v)).sqrt() - v for v in d_read]
+            excess = max(
+                float(abs(u - v) - w) for u, v, w in zip(dist, d_read, resolution, strict=True)
+            )
+        assert excess <= 1e-6 * fix.scale + 2 * fix.error_bound + 1e-9 * fix.scale
         event("accepted")
     else:
         event("refused")
