@@ -186,9 +186,9 @@ CASES = [
     ),
     (
         "horizon-condensed",
-        _set("producer", policy="mpc", solver="cvxopt", horizon=101),
-        "producer.horizon: at most 100 with solver 'cvxopt' (a dense QP of 2 (N + 1) variables, "
-        "O(N^3) to set up; 'auto' allows 1000), got 101",
+        _set("producer", policy="mpc", solver="cvxopt", horizon=201),
+        "producer.horizon: at most 200 with solver 'cvxopt' (a dense QP of 2 (N + 1) variables, "
+        "O(N^3) to set up; 'auto' allows 1000), got 201",
     ),
     (
         "max-stages-huge",

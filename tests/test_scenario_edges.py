@@ -212,9 +212,9 @@ def _towers(n: int) -> list[list[float]]:
             "producer.horizon: at most 1000 (each stage's C-OPT(k, N) costs O(N)), got 1001",
         ),
         (
-            lambda d: d["producer"].update(solver="osqp", horizon=101),
-            "producer.horizon: at most 100 with solver 'osqp' (a dense QP of 2 (N + 1) "
-            "variables, O(N^3) to set up; 'auto' allows 1000), got 101",
+            lambda d: d["producer"].update(solver="osqp", horizon=201),
+            "producer.horizon: at most 200 with solver 'osqp' (a dense QP of 2 (N + 1) "
+            "variables, O(N^3) to set up; 'auto' allows 1000), got 201",
         ),
         # (horizon + 1) x max_stages <= 2e6: with 100000 stages, horizon + 1 <= 20.
         (
@@ -222,14 +222,14 @@ def _towers(n: int) -> list[list[float]]:
             "producer.horizon: at most 19 with max_stages = 100000 ((horizon + 1) x max_stages "
             "<= 2e+06, minutes of solving), got 20",
         ),
-        # (horizon + 1)^2 x max_stages <= 101^2 x 1000: with 10000 stages, horizon + 1 <= 31.
+        # (horizon + 1)^2 x max_stages <= 201^2 x 1000: with 10000 stages, horizon + 1 <= 63.
         (
             lambda d: (
-                d["producer"].update(solver="cvxopt", horizon=31),
+                d["producer"].update(solver="cvxopt", horizon=63),
                 d["run"].update(max_stages=10_000),
             ),
-            "producer.horizon: at most 30 with solver 'cvxopt' and max_stages = 10000 "
-            "((horizon + 1)^2 x max_stages <= 1e+07, minutes of solving), got 31",
+            "producer.horizon: at most 62 with solver 'cvxopt' and max_stages = 10000 "
+            "((horizon + 1)^2 x max_stages <= 4e+07, minutes of solving), got 63",
         ),
         (
             lambda d: d["run"].update(max_stages=100_001),

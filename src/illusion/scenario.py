@@ -79,16 +79,18 @@ MAX_HORIZON = 1000
 #: Longest horizon ``N`` for the condensed QP back-ends (``daqp``, ``osqp``, ``cvxopt``): the
 #: dense QP has ``2 (N + 1)`` variables, costs ``O(N^3)`` to set up and ``O(N^2)`` to
 #: ``O(N^3)`` per stage (at ``N = 100``: cvxopt and OSQP 0.2-0.3 s per stage; at ``N = 1000``
-#: DAQP needs 22 s to set up and 2 s per stage).
-MAX_HORIZON_CONDENSED = 100
+#: DAQP needs 22 s to set up and 2 s per stage). 200 is the longest horizon of the speed
+#: benchmark's scaling study, whose reference is cvxopt.
+MAX_HORIZON_CONDENSED = 200
 
 #: Most horizon steps of a whole MPC run with a structured solver,
 #: ``(horizon + 1) * max_stages``: about 0.1 ms each, so at most about 3 minutes.
 MAX_MPC_STEPS = 2_000_000
 
 #: The same for the condensed back-ends, ``(horizon + 1)^2 * max_stages``: a stage costs up to
-#: 30 us per ``(N + 1)^2`` (cvxopt, 0.3 s at ``N = 100``), so at most about 5 minutes. It
-#: admits the longest condensed horizon with the default ``max_stages = 1000``.
+#: 30 us per ``(N + 1)^2`` (cvxopt, 0.3 s at ``N = 100``), so at most about 20 minutes (the
+#: progress bar shows it, Ctrl-C stops it). It admits the longest condensed horizon with the
+#: default ``max_stages = 1000``.
 MAX_CONDENSED_STEPS = (MAX_HORIZON_CONDENSED + 1) ** 2 * 1000
 
 #: The solvers that solve the condensed QP (bounded by :data:`MAX_HORIZON_CONDENSED`).
