@@ -34,8 +34,9 @@ def gate_slack(low: np.ndarray, high: np.ndarray, error_bound: float) -> float:
     themselves (``ROUNDOFF_STEPS * eps * max |corner|``). Relative to the data throughout: a
     translation or a change of unit of the whole scene changes no decision.
     """
-    corners = float(np.max(np.abs(np.concatenate([low, high]))))
-    width = float(np.max(high - low))
+    lo, hi = low.tolist(), high.tolist()  # a few numbers: Python floats, no array temporaries
+    corners = max(abs(v) for v in lo + hi)
+    width = max(h - v for v, h in zip(lo, hi, strict=True))
     return GATE_RTOL * width + error_bound + ROUNDOFF_STEPS * EPS * corners
 
 
@@ -115,8 +116,9 @@ class Receiver:
         if box is not None:
             low, high = box
             slack = gate_slack(low, high, fix.error_bound)
-            if np.any(x < low - slack) or np.any(x > high + slack):
-                return None
+            for xi, lo, hi in zip(x.tolist(), low.tolist(), high.tolist(), strict=True):
+                if xi < lo - slack or xi > hi + slack:
+                    return None
         return x
 
     def stage_constraint(self) -> StageConstraint | None:

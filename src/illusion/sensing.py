@@ -284,6 +284,8 @@ class CalibratedSensor:
         object.__setattr__(self, "_sqrt_n", math.sqrt(towers.shape[0]))
         object.__setattr__(self, "_sigma_min", float(sv[1]))
         object.__setattr__(self, "_centroid_norm", float(np.linalg.norm(centroid)))
+        # Readings above this give s_c / r <= 1e300: finite, no warning (radii's fast path).
+        object.__setattr__(self, "_y_safe", float(np.max(self.calibration)) / 1e300)
 
     @property
     def n_towers(self) -> int:
@@ -312,6 +314,13 @@ class CalibratedSensor:
         y = np.asarray(y, dtype=float)
         if y.shape != (self.n_towers,):
             return None
+        if y.min() > self._y_safe and y.max() < np.inf:
+            # No division by zero, overflow or NaN can occur: no errstate needed (it costs
+            # more than the arithmetic for a few towers).
+            d2 = self.calibration / y - 1.0
+            if not d2.min() >= -CALIBRATION_RTOL:
+                return None
+            return np.sqrt(np.maximum(d2, 0.0))
         with np.errstate(all="ignore"):
             d2 = self.calibration / y - 1.0
         # y > 0 finite and s_c / y - 1 finite and >= -rtol, in one test (NaN compares False).
@@ -366,6 +375,7 @@ class CalibratedSensor:
         rhs = 0.5 * (self._rho_centred - d2 + d2.sum() / n)
         w = self._Tc_pinv @ rhs
         x = self._centroid + (self._centroid_lo + w)
+        w0, w1 = w.tolist()
         scale = max(extent, float(d.max()))
         delta_d2 = ROUNDOFF_STEPS * EPS * (1.0 + d2)
         error_bound = (
@@ -374,16 +384,17 @@ class CalibratedSensor:
             * (
                 self._sqrt_n * (1.0 + float((d2 + self._rho).max())) / self._sigma_min
                 + self._centroid_norm
-                + math.hypot(float(w[0]), float(w[1]))
+                + math.hypot(w0, w1)
             )
         )
-        if not (np.isfinite(x[0]) and np.isfinite(x[1])):
+        x0, x1 = x.tolist()
+        if not (math.isfinite(x0) and math.isfinite(x1)):
             return Fix(None, float("inf"), scale, "the trilateration overflows: no preimage")
         # | ||x - t|| - d | from round-off: the fix's own error plus d's, |delta d| <=
         # delta(d^2) / (d + sqrt(delta(d^2))) (both below sqrt and below delta(d^2) / d).
         delta_d = delta_d2 / (d + np.sqrt(delta_d2))
         misfit = np.abs(np.sqrt(((self.towers - x) ** 2).sum(axis=1)) - d)
-        allowed = self.rtol * scale + error_bound + delta_d
+        allowed = (self.rtol * scale + error_bound) + delta_d
         if (misfit > allowed).any():
             i = int(np.argmax(misfit - allowed))
             return Fix(

@@ -13,6 +13,7 @@ Each part does only what it can (the loop of Fig. int-ext):
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -68,6 +69,9 @@ def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
 def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
     """``None`` if every value is finite, else a phrase naming the first bad component."""
     values = np.asarray(values, dtype=float)
+    # A sum is finite only if every term is (an overflow of finite terms falls through).
+    if math.isfinite(values.sum()):
+        return None
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size == 0:
         return None
@@ -249,7 +253,7 @@ def _precision_lost(
     if istate_prev is not None:
         box = receiver.gate(istate_prev, u_r_prev)
         if box is not None:
-            width = float(np.max(box[1] - box[0]))
+            width = max(h - lo for lo, h in zip(box[0].tolist(), box[1].tolist(), strict=True))
             if width > 0:
                 lengths.append(("the gate's width", width))
     for what, length in lengths:
@@ -270,6 +274,14 @@ def _producer_fault(u_p: Any, intensity_next: Any, shape: tuple[int, ...], k: in
     """What is wrong with a producer's answer (non-finite, wrong shape, not positive)."""
     u_p = np.asarray(u_p, dtype=float)
     s = np.asarray(intensity_next, dtype=float)
+    if (
+        u_p.shape == (2,)
+        and s.shape == shape
+        and math.isfinite(u_p.sum())
+        and math.isfinite(s.sum())
+        and s.min() > 0
+    ):
+        return None  # the common case, in three reductions
     if u_p.shape != (2,):
         return f"the producer's action u^p at stage {k} has shape {u_p.shape}, expected (2,)"
     if s.shape != shape:
