@@ -344,6 +344,8 @@ def test_derived_quantities_finite_at_the_bounds():
         "calibration": [1e100, 1e-100, 1.0],
     }
     data["receiver"]["start"] = [1e9, 1e9]
+    # Towers 1e9 apart resolve ~1e-5 at best: the default tolerance 0.005 is refused there.
+    data.setdefault("run", {})["tolerance"] = 0.1
     scenario = _quiet(data)
     towers = np.array(scenario.towers.positions)
     s_c = np.array(scenario.towers.calibration)

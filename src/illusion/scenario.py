@@ -52,8 +52,8 @@ from pydantic import (
 )
 
 from illusion.errors import ScenarioError, ScenarioWarning, quote
-from illusion.producers.model import check_controllable, weight_matrix
-from illusion.sensing import check_general_position
+from illusion.producers.model import check_controllable, weight_matrix, weight_pair
+from illusion.sensing import PRECISION_FRACTION, CalibratedSensor, check_general_position
 
 # --- Bounds (machine: 2 cores, 24 GiB; arithmetic: float64) -------------------------------
 
@@ -362,6 +362,15 @@ class ProducerSection(_Section):
     def _r(cls, R):
         return _spd(R, 2)
 
+    @model_validator(mode="after")
+    def _weights_together(self) -> ProducerSection:
+        """``diag(Q, R)``'s condition number, by the producer's own rule (:func:`weight_pair`)."""
+        try:
+            weight_pair(self.Q, self.R)
+        except ScenarioError as exc:
+            raise _FieldError(exc.path.removeprefix("producer."), exc.message) from None
+        return self
+
 
 def _spd(value, n: int):
     """Symmetric positive definite, by the producer's own rule (:func:`weight_matrix`)."""
@@ -438,11 +447,31 @@ class Scenario(_Section):
     @field_validator("name")
     @classmethod
     def _name(cls, name: str) -> str:
+        if not name.strip():
+            raise ValueError("must not be empty (it names the run and its output)")
         if len(name) > MAX_NAME_LENGTH:
             raise ValueError(f"at most {MAX_NAME_LENGTH} characters, got {len(name)}")
         if not name.isprintable():
             raise ValueError(f"must not contain control characters, got {quote(name)}")
         return name
+
+    @model_validator(mode="after")
+    def _resolvable_tolerance(self) -> Scenario:
+        """``run.tolerance`` must be resolvable by the trilateration's float64 round-off: at
+        least :meth:`~illusion.sensing.CalibratedSensor.error_floor` over
+        :data:`~illusion.sensing.PRECISION_FRACTION` (else the first stage stops the run)."""
+        towers = np.array(self.towers.positions, dtype=float)
+        calibration = np.array(self.towers.calibration, dtype=float)
+        floor = CalibratedSensor(towers, calibration).error_floor() / PRECISION_FRACTION
+        if not self.run.tolerance >= floor:
+            raise _FieldError(
+                "run.tolerance",
+                f"{self.run.tolerance:g} is below what float64 resolves in this scene: the "
+                f"trilateration's round-off is at least {floor * PRECISION_FRACTION:.3g} "
+                f"(towers {float(np.max(np.abs(towers))):.3g} from the origin), and the "
+                f"tolerance must be at least {1 / PRECISION_FRACTION:g} x that, {floor:.3g}",
+            )
+        return self
 
     @model_validator(mode="after")
     def _sizes(self) -> Scenario:

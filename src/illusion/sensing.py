@@ -56,6 +56,14 @@ EPS = float(np.finfo(float).eps)
 ROUNDOFF_STEPS = 16.0
 
 
+#: The trilateration's round-off bound (:attr:`Fix.error_bound`) may be at most this fraction
+#: of the smallest length a run must resolve: the termination tolerance and the gate's width.
+#: Beyond it the run ends with outcome ``"numerical"`` (its tests would read round-off, not
+#: the receiver's geometry); a tolerance below :meth:`CalibratedSensor.error_floor` over this
+#: fraction is refused when the scenario is validated.
+PRECISION_FRACTION = 1e-3
+
+
 def received_intensity(towers: np.ndarray, source: np.ndarray, position: np.ndarray) -> np.ndarray:
     """Intensity measured at ``position`` from sources of intensity ``source``.
 
@@ -302,6 +310,19 @@ class CalibratedSensor:
     def conditioning(self) -> float:
         """``sigma_max / sigma_min`` of the centred tower matrix (the layout's amplification)."""
         return float(self._sv[0] / self._sv[1])
+
+    def error_floor(self) -> float:
+        """The smallest round-off bound any fix of this layout can have (:attr:`Fix.error_bound`
+        with every ``d_i = 0`` and ``x = c``): ``ROUNDOFF_STEPS * eps * (sqrt(n) (1 +
+        max_i rho_i) / sigma_min + ||c||)``, in the scene's length unit."""
+        return (
+            ROUNDOFF_STEPS
+            * EPS
+            * (
+                self._sqrt_n * (1.0 + float(self._rho.max())) / self._sigma_min
+                + self._centroid_norm
+            )
+        )
 
     def radii(self, y: np.ndarray) -> np.ndarray | None:
         """Perceived distances ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` of Prop. (circles).

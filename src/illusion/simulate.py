@@ -24,17 +24,13 @@ from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 from illusion.producers.lqr import LQRPolicy
 from illusion.producers.model import producer_model
 from illusion.producers.producer import Producer
-from illusion.receivers import RECEIVER_MODELS, Receiver
+from illusion.receivers import RECEIVER_MODELS, MotionAwareReceiver, Receiver
 from illusion.run import Run
 from illusion.scenario import Scenario, scenario_from_dict
-from illusion.sensing import CalibratedSensor, Fix
+from illusion.sensing import PRECISION_FRACTION, CalibratedSensor, Fix
 from illusion.universe import Universe
 
-#: The trilateration's round-off bound (:attr:`illusion.sensing.Fix.error_bound`) may be at
-#: most this fraction of the smallest length the run must resolve: the termination tolerance
-#: and the gate's width. Beyond it the run ends with outcome ``"numerical"``: its tests would
-#: read round-off, not the receiver's geometry.
-PRECISION_FRACTION = 1e-3
+__all__ = ["PRECISION_FRACTION", "build_producer", "build_receiver", "revalidate", "simulate"]
 
 
 def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
@@ -172,7 +168,9 @@ def simulate(
         positions.append(universe.position)
         intensities.append(universe.intensity)
         istates.append(np.full(2, np.nan) if istate is None else np.asarray(istate, dtype=float))
-        lost = _precision_lost(receiver, istate_prev, u_r_prev, fix, tolerance, k)
+        lost = _precision_lost(
+            receiver, istate_prev, u_r_prev, fix, tolerance, k, start, universe.position
+        )
         if lost is not None:
             outcome, reason = "numerical", lost
             break
@@ -241,11 +239,16 @@ def _precision_lost(
     fix: Fix,
     tolerance: float,
     k: int,
+    start: np.ndarray,
+    position: np.ndarray,
 ) -> str | None:
     """Why the receiver's fix is too imprecise for the run's tests, or ``None``.
 
     The round-off bound of the trilateration is compared with :data:`PRECISION_FRACTION` of
     the termination tolerance and of the gate's largest width (when the receiver has a gate).
+    The reason says where the I-state and the robot (``omega^r``, ``position``) are now
+    against where the run started (``start``): a scene placed far from its towers, or a
+    closed loop that carried them away (:func:`_why_far`).
     """
     if fix.point is None:
         return None
@@ -259,15 +262,49 @@ def _precision_lost(
     for what, length in lengths:
         if fix.error_bound > PRECISION_FRACTION * length:
             sensor = receiver.sensor
-            distance = float(np.max(np.linalg.norm(sensor.towers - fix.point, axis=1)))
             return (
                 f"precision lost at stage {k}: the trilateration's round-off bound "
                 f"{fix.error_bound:.3g} exceeds {PRECISION_FRACTION:g} x {what} {length:g} "
-                f"(the fix is {distance:.6g} from the farthest tower, the towers' layout "
-                f"amplifies round-off {sensor.conditioning:.3g}-fold); "
-                "bring the scene closer to its towers"
+                f"(the towers' layout amplifies round-off {sensor.conditioning:.3g}-fold); "
+                + _why_far(receiver, fix.point, start, position)
             )
     return None
+
+
+#: A fix this many times farther from the towers than the start was is a run that carried
+#: the scene away (a diverging closed loop), not a scene placed far.
+DIVERGENCE_FACTOR = 10.0
+
+
+def _why_far(receiver: Receiver, point: np.ndarray, start: np.ndarray, position: np.ndarray) -> str:
+    """Why the fix is far from the towers: the scene was placed far, or the run diverged.
+
+    Distances are to the farthest tower. When the I-state is more than
+    :data:`DIVERGENCE_FACTOR` times farther than the start, the run diverged; for a receiver
+    whose gate is centred on its own motion (``iota_{k-1} + u^r_{k-1}``) with
+    ``|1 - K_r| > 1``, the gate forces ``e_{k+1} = (1 - K_r) e_k + theta``: the receiver's
+    own closed loop is unstable and no producer can hold the illusion.
+    """
+    towers = receiver.sensor.towers
+    now = float(np.max(np.linalg.norm(towers - point, axis=1)))
+    robot = float(np.max(np.linalg.norm(towers - position, axis=1)))
+    first = float(np.max(np.linalg.norm(towers - start, axis=1)))
+    where = (
+        f"the I-state is {now:.6g} and the robot {robot:.6g} from the farthest tower, "
+        f"{first:.6g} at the start"
+    )
+    if max(now, robot) <= DIVERGENCE_FACTOR * first:
+        return f"{where}; bring the scene closer to its towers"
+    loop = abs(1.0 - float(receiver.gain))
+    if isinstance(receiver, MotionAwareReceiver) and loop > 1.0:
+        return (
+            f"{where}: the run diverged. The receiver's own closed loop is unstable: its gate "
+            f"is centred on its own motion, which forces e_(k+1) = (1 - K_r) e_k + theta, "
+            f"|1 - K_r| = {loop:.3g} > 1 with gain K_r = {float(receiver.gain):g}, so e grows "
+            f"{loop:.3g}-fold per stage and the producer cannot hold the illusion; use a gain "
+            "in (0, 2)"
+        )
+    return f"{where}: the run diverged (the closed loop carried the scene away from its towers)"
 
 
 def _producer_fault(u_p: Any, intensity_next: Any, shape: tuple[int, ...], k: int) -> str | None:

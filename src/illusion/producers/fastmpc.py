@@ -37,7 +37,7 @@ import numpy as np
 import scipy.linalg
 
 from illusion.errors import NumericalError, ScenarioError
-from illusion.producers.model import StageConstraint, check_horizon, weight_matrix
+from illusion.producers.model import StageConstraint, check_horizon, weight_pair
 
 #: Up to this many decision variables per block, the condensed (dense Cholesky) step is
 #: faster than the Riccati recursion; beyond it the Riccati step's O(N) cost wins.
@@ -874,8 +874,7 @@ class RiccatiMPC:
         n, m = B.shape
         if A.shape != (n, n):
             raise ScenarioError("producer.A", f"expected shape {(n, n)}, got {A.shape}")
-        Q = weight_matrix(Q, n, "producer.Q")
-        R = weight_matrix(R, m, "producer.R")
+        Q, R = weight_pair(Q, R, n, m)
         # The argmin does not depend on the weights' common scale: divide it out by a power
         # of two (exact), so that every tolerance below sees weights of size ~1.
         weight_scale = _power_of_two(max(np.linalg.norm(Q, 2), np.linalg.norm(R, 2)))

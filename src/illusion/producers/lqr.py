@@ -6,7 +6,7 @@ import numpy as np
 import scipy.linalg
 
 from illusion.errors import NumericalError, ScenarioError
-from illusion.producers.model import N_ACTION, N_STATE, weight_matrix
+from illusion.producers.model import N_ACTION, N_STATE, weight_pair
 
 #: Relative residual of the DARE above which a returned ``P`` is not accepted.
 DARE_RTOL = 1e-8
@@ -46,8 +46,7 @@ def solve_dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np
     """
     # The project's one symmetry rule (round-off asymmetry is removed, more is an error):
     # scipy's DARE demands exact symmetry.
-    Q = weight_matrix(Q, A.shape[0], "producer.Q")
-    R = weight_matrix(R, B.shape[1], "producer.R")
+    Q, R = weight_pair(Q, R, A.shape[0], B.shape[1])
     try:
         P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -86,8 +85,7 @@ class LQRPolicy:
         _check_shape(A, (N_STATE, N_STATE), "A")
         _check_shape(B, (N_STATE, N_ACTION), "B")
         self.A, self.B = A, B
-        self.Q = weight_matrix(Q, N_STATE, "producer.Q")
-        self.R = weight_matrix(R, N_ACTION, "producer.R")
+        self.Q, self.R = weight_pair(Q, R, N_STATE, N_ACTION)
         self.P = solve_dare(A, B, self.Q, self.R)
         self.gain = np.linalg.solve(B.T @ self.P @ B + self.R, B.T @ self.P @ A)
         eig = np.abs(np.linalg.eigvals(A - B @ self.gain))

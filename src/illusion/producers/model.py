@@ -107,6 +107,16 @@ def check_horizon(horizon) -> int:
 #: uses that exactly symmetric matrix. Anything more asymmetric is rejected.
 SYMMETRY_RTOL = 1e3 * np.finfo(float).eps
 
+#: Largest condition number ``lambda_max / lambda_min`` of a weight, and of ``diag(Q, R)``
+#: (:func:`weight_pair`). The solvers certify their answers to tolerances relative to the
+#: weights (the DARE's residual, the C-OPT's KKT residual); ``Q = diag(1e-16, 1, 1, 1)`` is
+#: still certified by every solver on the paper's scenes, ``1e-320`` fails, and weights that
+#: differ by more than ``1e12`` weigh a term below the others' round-off anyway.
+MAX_WEIGHT_CONDITION = 1e12
+
+#: Smallest normal float64: a weight entry below it (but not 0) is subnormal and underflows.
+TINY = float(np.finfo(float).tiny)
+
 
 def weight_matrix(value, n: int, path: str) -> np.ndarray:
     """A symmetric positive definite ``(n, n)`` weight from a diagonal or a full matrix.
@@ -131,7 +141,8 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
     Raises
     ------
     ScenarioError
-        Wrong shape, non-finite entries, not symmetric, or not positive definite.
+        Wrong shape, non-finite or subnormal entries, not symmetric, not positive definite,
+        or a condition number above :data:`MAX_WEIGHT_CONDITION`.
     """
     W = np.array(value, dtype=float)
     if W.shape == (n,):
@@ -147,8 +158,57 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
         raise ScenarioError(
             path, f"must be symmetric (||W - W'|| = {asymmetry:.3g} relative to ||W||)"
         )
+    tiny = np.abs(W)[W != 0]
+    if tiny.size and float(tiny.min()) < TINY:
+        raise ScenarioError(
+            path,
+            f"entry {float(tiny.min()):.3g} is subnormal (below {TINY:.3g}): it underflows in "
+            "float64 arithmetic; set it to 0 or scale the weights",
+        )
     W = 0.5 * (W + W.T)
-    eig_min = float(np.min(np.linalg.eigvalsh(W)))
+    eig = np.linalg.eigvalsh(W)
+    eig_min, eig_max = float(eig[0]), float(eig[-1])
     if eig_min <= 0:
         raise ScenarioError(path, f"must be positive definite (smallest eigenvalue {eig_min:.3g})")
+    if eig_max > MAX_WEIGHT_CONDITION * eig_min:
+        raise ScenarioError(path, _condition_message(eig_max / eig_min, "its condition number"))
     return W
+
+
+def _condition_message(condition: float, what: str) -> str:
+    return (
+        f"{what} {condition:.3g} exceeds {MAX_WEIGHT_CONDITION:g}: the solvers' answers are "
+        "certified to a tolerance relative to the weights, which float64 cannot meet beyond "
+        "it; bring the weights' magnitudes closer together"
+    )
+
+
+def weight_pair(Q, R, n: int = N_STATE, m: int = N_ACTION) -> tuple[np.ndarray, np.ndarray]:
+    """``Q`` and ``R`` of eq. (cost_func) through :func:`weight_matrix`, and their joint range.
+
+    The cost weighs states by ``Q`` and actions by ``R`` together: the condition number of
+    ``diag(Q, R)`` (largest eigenvalue of either over the smallest of either) must not exceed
+    :data:`MAX_WEIGHT_CONDITION` either (``R = 1e-300 I`` next to ``Q = I`` is refused here,
+    not by a solver's failed certificate at run time).
+
+    Returns
+    -------
+    Q : (n, n) array
+    R : (m, m) array
+
+    Raises
+    ------
+    ScenarioError
+        As :func:`weight_matrix`, on ``producer.Q`` or ``producer.R``; for the joint range on
+        the weight holding the smallest eigenvalue.
+    """
+    Q = weight_matrix(Q, n, "producer.Q")
+    R = weight_matrix(R, m, "producer.R")
+    eq, er = np.linalg.eigvalsh(Q), np.linalg.eigvalsh(R)
+    low, high = min(eq[0], er[0]), max(eq[-1], er[-1])
+    if high > MAX_WEIGHT_CONDITION * low:
+        path = "producer.Q" if eq[0] <= er[0] else "producer.R"
+        raise ScenarioError(
+            path, _condition_message(float(high / low), "the condition number of diag(Q, R)")
+        )
+    return Q, R

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from illusion.errors import InfeasibleError, ScenarioError
-from illusion.producers.model import StageConstraint, check_horizon, weight_matrix
+from illusion.producers.model import StageConstraint, check_horizon, weight_pair
 from illusion.producers.qp import QPSolver, make_qp_solver
 
 #: Rows of the condensed constraint matrix with a norm below this, relative to the largest
@@ -126,8 +126,7 @@ class MPCPolicy:
         n, m = B.shape
         self.A = _matrix(A, (n, n), "producer.A")
         self.B = _matrix(B, (n, m), "producer.B")
-        self.Q = weight_matrix(Q, n, "producer.Q")
-        self.R = weight_matrix(R, m, "producer.R")
+        self.Q, self.R = weight_pair(Q, R, n, m)
         self.horizon = check_horizon(horizon)
         self.n_state, self.n_action = n, m
         steps = self.horizon + 1
