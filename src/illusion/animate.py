@@ -8,6 +8,8 @@ comes with matplotlib); an MP4 too when ``ffmpeg`` is on the PATH.
 When a gate caught the producer, the frame of that stage shows the gate and the preimage it
 rejected, as the run's figure does (:func:`illusion.plots.rejection`).
 
+Circles are drawn for the first :data:`illusion.plots.MAX_DRAWN_TOWERS` towers only.
+
 Frames are drawn by blitting: the towers, goals, axes and legend are rendered once, and each
 frame redraws only the paths, points, circles and title over that background. Long runs are
 subsampled to at most ``max_frames`` frames, so an animation takes a second or two.
@@ -30,6 +32,7 @@ from matplotlib.patches import Circle, Rectangle
 
 from illusion.plots import (
     COLOURS,
+    MAX_DRAWN_TOWERS,
     _draw_towers_and_goals,
     _limits,
     _map_axes,
@@ -65,6 +68,8 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     ax = fig.add_subplot()
     sensor = sensor_of(run)
     towers = sensor.towers
+    # Circles of the first MAX_DRAWN_TOWERS towers only (a frame's cost stays bounded).
+    drawn = towers[:MAX_DRAWN_TOWERS]
     caught = rejection(run)
     extra = () if caught is None else (caught.preimage, caught.low, caught.high)
     (x0, x1), (y0, y1) = _limits(run, extra=extra)
@@ -77,9 +82,9 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     )
     (true_dot,) = ax.plot([], [], "o", color=COLOURS["position"], ms=8, mec="white", zorder=7)
     (belief_dot,) = ax.plot([], [], "o", color=COLOURS["istate"], ms=8, mec="white", zorder=7)
-    actual = [Circle(t, 1.0, fill=False, ls=":", lw=1.0, color=COLOURS["position"]) for t in towers]
+    actual = [Circle(t, 1.0, fill=False, ls=":", lw=1.0, color=COLOURS["position"]) for t in drawn]
     perceived = [
-        Circle(t, 1.0, fill=False, ls="--", lw=1.3, color=COLOURS["istate"]) for t in towers
+        Circle(t, 1.0, fill=False, ls="--", lw=1.3, color=COLOURS["istate"]) for t in drawn
     ]
     for patch in (*actual, *perceived):
         ax.add_patch(patch)
@@ -113,6 +118,9 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     # A title of the longest form, so the layout leaves room for every frame's title.
     name = literal(run.name)
     longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
+    if len(towers) > MAX_DRAWN_TOWERS:
+        name += f" (circles of towers 1..{MAX_DRAWN_TOWERS} of {len(towers)})"
+        longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
     title = ax.set_title(longest, fontsize=9)
 
     positions, istates = finite_rows(run.positions), finite_rows(run.istates)
@@ -123,7 +131,7 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
         position, istate = positions[j], istates[j]
         true_dot.set_data([position[0]], [position[1]])
         belief_dot.set_data([istate[0]], [istate[1]])
-        for circle, t in zip(actual, towers, strict=True):
+        for circle, t in zip(actual, drawn, strict=True):
             distance = float(np.linalg.norm(t - position))
             circle.set_visible(bool(np.isfinite(distance)))  # a position that lost precision
             if np.isfinite(distance):

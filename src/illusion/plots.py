@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, ParamSpec, TypeVar
 
 import matplotlib as mpl
 import numpy as np
+from matplotlib import font_manager
 from matplotlib.axis import Axis
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -68,6 +69,15 @@ _LABEL_BOX = {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha":
 #: Tower intensity lines: colours not used for the paths above.
 TOWER_CYCLE = ["#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
 
+#: At most this many towers get a label, an intensity line and trilateration circles of their
+#: own; the intensities of the others are drawn as one band (min to max, and the median), so a
+#: figure's cost and its legend are bounded whatever the number of towers.
+MAX_DRAWN_TOWERS = 10
+
+#: Drawn in place of a character the figure's font has no glyph for (the name stays intact in
+#: run.json and the report).
+MISSING_GLYPH = "?"
+
 #: Vector and raster formats written beside each other by :func:`save_all`.
 FORMATS = ("png", "svg", "pdf")
 
@@ -94,8 +104,28 @@ def literal(text: object) -> str:
     User text (a scenario's name, a run's reason) goes through this wherever it enters a
     title, label or legend; a name such as ``"a $\\frac$ b"`` would otherwise be parsed as
     TeX and fail when the figure is drawn. A ``\\$`` the user wrote stays two characters.
+    A character the font in use cannot draw (CJK in DejaVu Sans) becomes
+    :data:`MISSING_GLYPH` (:func:`drawable`), in the figure only, instead of a warning per
+    character and draw.
     """
-    return str(text).replace("$", r"\$")
+    return drawable(str(text)).replace("$", r"\$")
+
+
+@functools.lru_cache(maxsize=16)
+def _charmap(path: str) -> frozenset[int]:
+    return frozenset(font_manager.get_font(path).get_charmap())
+
+
+def drawable(text: str) -> str:
+    """``text`` with each character the current font has no glyph for as :data:`MISSING_GLYPH`.
+
+    The font is the one matplotlib picks for the current rcParams (``font.family``); line
+    breaks are kept.
+    """
+    if text.isascii() and text.isprintable():
+        return text
+    glyphs = _charmap(font_manager.findfont(font_manager.FontProperties()))
+    return "".join(c if c == "\n" or ord(c) in glyphs else MISSING_GLYPH for c in text)
 
 
 def count(n: int, noun: str) -> str:
@@ -114,8 +144,13 @@ def count_axis(axis: Axis) -> None:
 
 @contextmanager
 def plain_text() -> Iterator[None]:
-    """Within: :data:`FIGURE_RC` (no TeX, fixed SVG salt); the caller's rcParams after."""
-    with mpl.rc_context(FIGURE_RC):
+    """Within: :data:`FIGURE_RC` (no TeX, fixed SVG salt); the caller's rcParams after.
+
+    Floating-point overflow and invalid operations are silent within (``np.errstate``): a run
+    that lost its precision may hold values such as 1e308 whose squares overflow; the figures
+    leave every non-finite result out (:func:`finite_rows`) and need no warning of it.
+    """
+    with mpl.rc_context(FIGURE_RC), np.errstate(over="ignore", invalid="ignore"):
         yield
 
 
@@ -196,6 +231,10 @@ def default_stages(run: Run) -> list[int]:
     return sorted({1, (rows + 1) // 2, rows})
 
 
+#: The largest coordinate a window holds: a quarter of the largest float.
+_HUGE = float(np.finfo(float).max) / 4
+
+
 def _limits(
     run: Run, margin: float = 0.13, extra: tuple[np.ndarray, ...] = ()
 ) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -215,8 +254,11 @@ def _limits(
     ]
     allp = np.vstack([p for p in pts if p.size])
     allp = allp[np.all(np.isfinite(allp), axis=1)]
+    # Within a quarter of the largest float, so no sum, difference or margin below overflows
+    # (a run of 1e308 positions); halves before sums for the same reason.
+    allp = np.clip(allp, -_HUGE, _HUGE)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
-    centre = (lo + hi) / 2
+    centre = lo / 2 + hi / 2
     span = float(np.max(hi - lo))
     span = max(span, 1e-9 * float(np.max(np.abs(centre)))) or 1.0
     half = (hi - lo) / 2 + margin * span
@@ -228,17 +270,22 @@ def _limits(
 
 def _draw_towers_and_goals(ax, run: Run, *, labels: bool = True) -> None:
     towers = _towers(run)
+    many = len(towers) > MAX_DRAWN_TOWERS
+    label = r"towers $t^{(i)}$"
+    if many:
+        label += f" ({len(towers)})"
     ax.scatter(
         *towers.T,
         marker="^",
-        s=70,
+        s=8 if many else 70,
         color=COLOURS["tower"],
-        zorder=5,
-        label=r"towers $t^{(i)}$" if labels else None,
+        alpha=0.45 if many else 1.0,  # many towers: small and faint, under the paths
+        zorder=1.5 if many else 5,
+        label=label if labels else None,
         gid="towers",
     )
     centre = np.mean(towers, axis=0)
-    for i, t in enumerate(towers):
+    for i, t in enumerate(towers[:MAX_DRAWN_TOWERS]):
         # Label each tower on the side facing away from the others, clear of the scene.
         away = t - centre
         away = away / (np.linalg.norm(away) or 1.0)
@@ -327,12 +374,59 @@ def _plot_actions(ax, run: Run) -> None:
     ax.grid(True, alpha=0.3)
 
 
+def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per row of ``(rows, n)`` ``values``: the min, the median and the max of its finite entries.
+
+    NaN for a row without a finite entry (and no warning of it).
+
+    Returns
+    -------
+    low, median, high : three (rows,) arrays
+    """
+    values = np.where(np.isfinite(values), values, np.nan)
+    ordered = np.sort(values, axis=1)  # NaN last
+    n = np.sum(np.isfinite(values), axis=1)
+    rows = np.arange(values.shape[0])
+    some = n > 0
+    low, median, high = (np.full(values.shape[0], np.nan) for _ in range(3))
+    r, m = rows[some], n[some]
+    low[some] = ordered[r, 0]
+    high[some] = ordered[r, m - 1]
+    median[some] = (ordered[r, (m - 1) // 2] + ordered[r, m // 2]) / 2
+    return low, median, high
+
+
 def _plot_intensities(ax, run: Run) -> None:
     """Each tower's source intensity ``s^(i)_k``, log scale when all are positive and they
-    span more than :data:`LOG_SPAN` (in a narrower range log ticks would repeat one label)."""
+    span more than :data:`LOG_SPAN` (in a narrower range log ticks would repeat one label).
+
+    The first :data:`MAX_DRAWN_TOWERS` towers get a line each; the others one band from their
+    min to their max with their median (:func:`band`)."""
     rows = np.arange(1, run.intensities.shape[0] + 1)
     sensor_cal = run.scenario["towers"].get("calibration")
-    for i in range(run.intensities.shape[1]):
+    n_towers = run.intensities.shape[1]
+    if n_towers > MAX_DRAWN_TOWERS:
+        low, median, high = band(run.intensities[:, MAX_DRAWN_TOWERS:])
+        others = f"towers {MAX_DRAWN_TOWERS + 1}..{n_towers}"
+        ax.fill_between(
+            rows,
+            low,
+            high,
+            color=TOWER_CYCLE[-1],
+            alpha=0.3,
+            lw=0,
+            label=f"{others}: min to max",
+            gid="intensity-band",
+        )
+        ax.plot(
+            rows,
+            median,
+            color=TOWER_CYCLE[-1],
+            lw=1.2,
+            label=f"{others}: median",
+            gid="intensity-median",
+        )
+    for i in range(min(n_towers, MAX_DRAWN_TOWERS)):
         ax.plot(
             rows,
             run.intensities[:, i],
@@ -428,7 +522,9 @@ def figure_run(run: Run) -> Figure:
     if caught is not None:
         handles += _draw_rejection(ax_path, run, caught, window)
     _map_axes(ax_path)
-    ax_path.update_datalim(np.array(window).T)
+    # The window holds every finite point drawn; as the data limits, it also keeps huge
+    # coordinates (1e308) from overflowing the autoscaled limits.
+    ax_path.dataLim.set_points(np.array(window, dtype=float).T)
     ax_path.autoscale_view()
     ax_path.legend(
         handles=handles,
@@ -736,7 +832,8 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
         )
         _draw_towers_and_goals(ax, run)
         position = run.positions[j]
-        for i, t in enumerate(towers if np.all(np.isfinite(position)) else ()):
+        drawn = towers[:MAX_DRAWN_TOWERS] if np.all(np.isfinite(position)) else ()
+        for i, t in enumerate(drawn):
             ax.add_patch(
                 Circle(
                     t,
@@ -753,6 +850,8 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
         radii = sensor.radii(y)
         if radii is not None:
             for i, (t, d) in enumerate(zip(towers, radii, strict=True)):
+                if i == MAX_DRAWN_TOWERS:
+                    break
                 ax.add_patch(
                     Circle(
                         t,
@@ -810,6 +909,12 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
         if ax is not axes[0]:
             ax.set_ylabel("")
 
+    # Circles of the first MAX_DRAWN_TOWERS towers only: thousands of them would hide the scene.
+    of = (
+        f" (towers 1..{MAX_DRAWN_TOWERS} of {len(towers)})"
+        if len(towers) > MAX_DRAWN_TOWERS
+        else ""
+    )
     legend = [
         Line2D(
             [],
@@ -826,7 +931,7 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
             [],
             ls=":",
             color=COLOURS["position"],
-            label=r"true distances $\|t^{(i)} - \omega^r_k\|$",
+            label=r"true distances $\|t^{(i)} - \omega^r_k\|$" + of,
         ),
         Line2D(
             [],
@@ -843,11 +948,19 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
             [],
             ls="--",
             color=COLOURS["istate"],
-            label=r"perceived $d_i = \sqrt{s_c^{(i)} / r^{(i)} - 1}$",
+            label=r"perceived $d_i = \sqrt{s_c^{(i)} / r^{(i)} - 1}$" + of,
         ),
         Line2D([], [], color=COLOURS["position"], alpha=0.35, label="true path"),
         Line2D([], [], color=COLOURS["istate"], alpha=0.35, label="I-state path"),
-        Line2D([], [], ls="none", marker="^", ms=8, color=COLOURS["tower"], label="towers"),
+        Line2D(
+            [],
+            [],
+            ls="none",
+            marker="^",
+            ms=8,
+            color=COLOURS["tower"],
+            label="towers" if not of else f"towers ({len(towers)})",
+        ),
         Line2D(
             [],
             [],
@@ -927,26 +1040,52 @@ DEFAULT_EXAMPLE = SensorExample(calibration=1.0, source=0.2, actual_distance=2.0
 def sensor_example(run: Run) -> SensorExample:
     """The tower and stage of ``run`` whose perceived distance is shifted the most."""
     sensor = sensor_of(run)
-    best, best_shift = None, -1.0
-    for j in range(run.positions.shape[0]):
-        actual = np.linalg.norm(sensor.towers - run.positions[j], axis=1)
-        for i in range(sensor.n_towers):
-            if not (np.isfinite(actual[i]) and np.isfinite(run.intensities[j, i])):
-                continue
-            ex = SensorExample(
+    rows = run.positions.shape[0]
+    # Blocks of stages, each (stages, n_towers) at once as SensorExample computes one reading:
+    # a long run with thousands of towers is millions of readings, in bounded memory.
+    block = max(1, _BLOCK // max(1, sensor.n_towers))
+    best, best_shift = None, -np.inf
+    for first in range(0, rows, block):
+        shift, actual = _shifts(
+            sensor, run.positions[first : first + block], run.intensities[first : first + block]
+        )
+        if shift.size == 0:
+            continue
+        j, i = np.unravel_index(int(np.argmax(shift)), shift.shape)
+        if shift[j, i] > best_shift:  # strictly: the earliest reading of the largest shift
+            best_shift = float(shift[j, i])
+            best = SensorExample(
                 float(sensor.calibration[i]),
-                float(run.intensities[j, i]),
-                float(actual[i]),
-                tower=i + 1,
-                stage=j + 1,
+                float(run.intensities[first + j, i]),
+                float(actual[j, i]),
+                tower=int(i) + 1,
+                stage=first + int(j) + 1,
                 run=run.name,
             )
-            shift = abs(ex.perceived_distance - ex.actual_distance)
-            if np.isfinite(shift) and shift > best_shift:
-                best, best_shift = ex, shift
     if best is None or best_shift <= 1e-9 * (1.0 + best.actual_distance):
         return DEFAULT_EXAMPLE
     return best
+
+
+#: Readings per block of :func:`sensor_example`.
+_BLOCK = 200_000
+
+
+def _shifts(
+    sensor: CalibratedSensor, positions: np.ndarray, source: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``|d - ||t^(i) - omega_k|||`` per stage and tower (``-inf`` where it is not finite), and
+    the actual distances: :attr:`SensorExample.perceived_distance` for ``(m, n_towers)`` readings.
+    """
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        actual = np.linalg.norm(sensor.towers[None] - positions[:, None], axis=2)
+        r = source / (1.0 + actual**2)
+        calibration = np.broadcast_to(sensor.calibration, r.shape)
+        ok = np.isfinite(r) & (r > 0) & np.isfinite(calibration)
+        d2 = np.where(ok, calibration / np.where(ok, r, 1.0) - 1.0, np.nan)
+        shift = np.abs(np.sqrt(np.where(d2 >= 0, d2, np.nan)) - actual)
+    shift[~(np.isfinite(actual) & np.isfinite(source) & np.isfinite(shift))] = -np.inf
+    return shift, actual
 
 
 @_plain
@@ -1111,6 +1250,9 @@ def save_all(
     """Save ``fig`` as ``stem.png``, ``stem.svg`` and ``stem.pdf`` (or ``formats``)."""
     stem = Path(stem)
     paths = [stem.parent / f"{stem.name}.{fmt}" for fmt in formats]
+    if len(paths) == 1:  # one format: its save lays the figure out, one draw instead of two
+        save_figure(fig, paths[0], dpi=dpi)
+        return paths
     engine = fig.get_layout_engine()
     # Lay the figure out once and keep that layout for every format: the same picture in
     # each whatever the formats asked for, and constrained layout is half of a save's time.
