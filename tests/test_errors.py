@@ -107,7 +107,7 @@ CASES = [
     (
         "vector-length",
         _set("receiver", goal=[1.0, 2.0, 3.0]),
-        "receiver.goal: expected 2 items, got 3",
+        "receiver.goal: expected 2 numbers, got 3",
     ),
     (
         "two-towers",

@@ -243,13 +243,13 @@ def _negative_intensity(u, s):
     [
         (
             _inf_intensity,
-            "the producer's intensities for stage 2 (omega^t_2): not finite, s[3] = inf",
+            "the producer's intensities for stage 2 (omega^t_2): not finite, s[2] = inf",
         ),
         # Before: this run "terminated" in 31 stages with a NaN action recorded.
-        (_nan_action, "the producer's action u^p at stage 1: not finite, u^p[2] = nan"),
+        (_nan_action, "the producer's action u^p at stage 1: not finite, u^p[1] = nan"),
         (
             _negative_intensity,
-            "the producer's intensities for stage 2 are not positive: s[2] = -0.5",
+            "the producer's intensities for stage 2 are not positive: s[1] = -0.5",
         ),
     ],
 )

@@ -181,6 +181,28 @@ def _array(value: Any) -> Any:
     return value
 
 
+def _pair(value: Any) -> Any:
+    """Before validation: a point or an interval is an array of exactly 2 numbers."""
+    value = _array(value)
+    if len(value) != 2:
+        raise ValueError(f"expected 2 numbers, got {len(value)}")
+    return value
+
+
+def _plain(value: Any) -> Any:
+    """numpy arrays and scalars as Python lists and numbers (the Python API takes them), so
+    strict validation sees what a TOML file would give: ``np.bool_`` becomes ``bool`` (and is
+    refused where a number is expected, like ``True``), ``np.int64`` ``int``, ``np.float64``
+    ``float``. Called after :func:`_check_nesting` (arrays nest at most 64 deep)."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(v) for v in value)
+    if isinstance(value, (np.ndarray, np.generic)):
+        return value.tolist()
+    return value
+
+
 def _coordinate(x: float) -> float:
     if abs(x) > MAX_COORDINATE:
         raise ValueError(
@@ -213,8 +235,8 @@ def _calibration_value(x: float) -> float:
 
 Number = StrictFloat
 Coordinate = Annotated[StrictFloat, AfterValidator(_coordinate)]
-Vec2 = Annotated[tuple[Coordinate, Coordinate], BeforeValidator(_array)]
-Interval = Annotated[tuple[Coordinate, Coordinate], BeforeValidator(_array)]
+Vec2 = Annotated[tuple[Coordinate, Coordinate], BeforeValidator(_pair)]
+Interval = Annotated[tuple[Coordinate, Coordinate], BeforeValidator(_pair)]
 WeightEntry = Annotated[StrictFloat, AfterValidator(_weight_entry)]
 WeightRow = Annotated[tuple[WeightEntry, ...], BeforeValidator(_array)]
 Weight = Annotated[tuple[WeightEntry, ...] | tuple[WeightRow, ...], BeforeValidator(_array)]
@@ -746,8 +768,9 @@ def scenario_from_dict(
         if not isinstance(data, dict):
             raise ScenarioError("", f"a scenario must be a table, not {describe(data)}")
         _check_nesting(data)
+        data = _plain(data)
+        _check_nesting(data)  # a numpy array's dimensions nest too
         _check_kind(data)
-        data = dict(data)
         if name is not None and "name" not in data:
             data["name"] = name
         try:

@@ -26,7 +26,7 @@ from illusion.producers.model import producer_model
 from illusion.producers.producer import Producer
 from illusion.receivers import RECEIVER_MODELS, MotionAwareReceiver, Receiver
 from illusion.run import Run
-from illusion.scenario import Scenario, scenario_from_dict
+from illusion.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
 from illusion.sensing import PRECISION_FRACTION, CalibratedSensor, Fix
 from illusion.universe import Universe
 
@@ -72,7 +72,42 @@ def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
     if bad.size == 0:
         return None
     i = int(bad[0])
-    return f"{what}: not finite, {symbol}[{i + 1}] = {float(values.flat[i])} (of {values.tolist()})"
+    return f"{what}: not finite, {symbol}[{i}] = {float(values.flat[i])} (of {values.tolist()})"
+
+
+def _action_fault(what: str, u: np.ndarray, symbol: str, istate: np.ndarray) -> str | None:
+    """``None`` for a finite ``(2,)`` action that keeps ``istate + u`` within the scene's
+    coordinate bound (:data:`illusion.scenario.MAX_COORDINATE`), else what is wrong with it."""
+    if u.shape != (2,):
+        return f"{what} has shape {u.shape}, expected (2,)"
+    bad = _not_finite(what, u, symbol)
+    if bad is not None:
+        return bad
+    target = max(abs(v) for v in (istate + u).tolist())
+    if target > MAX_COORDINATE:
+        return (
+            f"{what} is too large for the scene: {symbol} = {u.tolist()} moves by "
+            f"{max(abs(v) for v in u.tolist()):.3g}, to coordinates up to {target:.3g}, beyond "
+            f"{MAX_COORDINATE:g} (where squared distances leave float64)"
+        )
+    return None
+
+
+#: What :func:`simulate` uses of a replacement receiver or producer (duck typing allowed).
+_RECEIVER_NEEDS = ("sensor", "gain", "goal", "policy", "itf", "gate", "why_empty")
+_PRODUCER_NEEDS = ("act", "goal", "policy")
+
+
+def _check_part(part: Any, name: str, kind: type, needs: tuple[str, ...]) -> None:
+    """A ``TypeError`` naming what a replacement ``receiver``/``producer`` lacks."""
+    if part is None or isinstance(part, kind):
+        return
+    missing = [attr for attr in needs if not hasattr(part, attr)]
+    if missing:
+        raise TypeError(
+            f"{name} must be an instance of {kind.__module__}.{kind.__name__} (or have "
+            f"{', '.join(needs)}), got {type(part).__name__} without {', '.join(missing)}"
+        )
 
 
 def build_receiver(scenario: Scenario) -> Receiver:
@@ -138,6 +173,8 @@ def simulate(
         The scenario is not valid (e.g. built with ``model_construct`` holding NaN).
     """
     scenario = revalidate(scenario)
+    _check_part(receiver, "receiver", Receiver, _RECEIVER_NEEDS)
+    _check_part(producer, "producer", Producer, _PRODUCER_NEEDS)
     receiver = receiver if receiver is not None else build_receiver(scenario)
     producer = producer if producer is not None else build_producer(scenario, receiver)
     start = np.array(scenario.receiver.start, dtype=float)
@@ -190,7 +227,7 @@ def simulate(
             reason = f"max_stages ({max_stages}) reached before ||e|| < {float(tolerance)!r}"
             break
         u_r = np.asarray(receiver.policy(istate), dtype=float)
-        bad = _not_finite(f"the receiver's action u^r at stage {k}", u_r, "u^r")
+        bad = _action_fault(f"the receiver's action u^r at stage {k}", u_r, "u^r", istate)
         if bad is not None:
             outcome, reason = "numerical", bad
             break
@@ -334,6 +371,6 @@ def _producer_fault(u_p: Any, intensity_next: Any, shape: tuple[int, ...], k: in
         i = int(np.flatnonzero(s <= 0)[0])
         return (
             f"the producer's intensities for stage {k + 1} are not positive: "
-            f"s[{i + 1}] = {float(s[i])!r} (a source cannot transmit a non-positive intensity)"
+            f"s[{i}] = {float(s[i])!r} (a source cannot transmit a non-positive intensity)"
         )
     return None

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
 
+from illusion.errors import NumericalError
 from illusion.receivers import Receiver
+from illusion.scenario import MAX_COORDINATE
 
 #: A producer policy maps the producer state ``z = (omega^r - x_G^p, e)`` to ``u^p``.
 Policy = Callable[[np.ndarray], np.ndarray]
@@ -61,6 +64,18 @@ class Producer:
         sensor = self.receiver.sensor
         istate = sensor.istate_for_intensity(intensity, position)
         u_p = np.asarray(self.policy(self.state(position, istate)), dtype=float)
+        if u_p.shape != (2,):
+            raise NumericalError(
+                f"the producer's policy gave u^p of shape {u_p.shape}, expected (2,)"
+            )
+        target = istate + u_p
+        reach = max(abs(v) for v in target.tolist())
+        if math.isfinite(reach) and reach > MAX_COORDINATE:  # non-finite: the caller names it
+            raise NumericalError(
+                f"the producer's action u^p = {u_p.tolist()} is too large for the scene: it "
+                f"puts the I-state at {target.tolist()}, beyond the coordinate bound "
+                f"{MAX_COORDINATE:g} (no finite positive intensities realise it)"
+            )
         # The producer predicts the receiver's move with the receiver's own policy.
         position_next = position + self.receiver.policy(istate)
-        return u_p, sensor.intensity_for_istate(istate + u_p, position_next)
+        return u_p, sensor.intensity_for_istate(target, position_next)
