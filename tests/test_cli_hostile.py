@@ -7,6 +7,7 @@ The expected lines are written out by hand here, from what each input is.
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import shutil
@@ -198,9 +199,124 @@ CASES = [
         "error: evil/summary.json: runs.x: expected a table (a run's summary)",
     ),
     (
+        "summary.json with stages a string (before: exit 0)",
+        ["report", "evil"],
+        lambda: _summary("evil", {"runs": {"x": {"stages": "31"}}}),
+        2,
+        'error: evil/summary.json: runs.x.stages: expected a whole number >= 0, got "31"',
+    ),
+    (
+        "summary.json with an infinite error (before: exit 0)",
+        ["report", "evil"],
+        lambda: _summary("evil", '{"runs": {"x": {"producer_goal_error": Infinity}}}'),
+        2,
+        "error: evil/summary.json: runs.x.producer_goal_error: expected a finite number, "
+        "got Infinity",
+    ),
+    (
+        "summary.json with no runs (before: exit 0)",
+        ["report", "evil"],
+        lambda: _summary("evil", {"runs": {}, "paper": {}}),
+        2,
+        "error: evil/summary.json: runs: is empty: a summary of `illusion reproduce` lists runs",
+    ),
+    (
+        "summary.json with a run without files (before: exit 0)",
+        ["report", "evil"],
+        lambda: _summary("evil", {"runs": {"ghost": {"stages": 31}}}),
+        2,
+        "error: evil/summary.json: runs.ghost: has none of its files in the folder "
+        "(ghost.run.json, ghost.png, ghost-scene.png)",
+    ),
+    (
+        "run --out empty (before: exit 0, run.json in the working folder)",
+        ["run", "short.toml", "--out", ""],
+        None,
+        2,
+        "error: --out: is empty; name a folder (--out . for the current one)",
+    ),
+    (
+        "plot --out empty (before: the run's folder)",
+        ["plot", "runs/one/run.json", "--out", "", "--formats", "png"],
+        None,
+        2,
+        "error: --out: is empty; name a folder (--out . for the current one)",
+    ),
+    (
+        "report --out empty (before: beside the run)",
+        ["report", "runs/one/run.json", "--out", ""],
+        None,
+        2,
+        "error: --out: is empty; name a folder (--out . for the current one)",
+    ),
+    (
+        "reproduce --out empty",
+        ["reproduce", "--out", " "],
+        None,
+        2,
+        "error: --out: is empty; name a folder (--out . for the current one)",
+    ),
+    (
+        "sweep --out empty (before: a 10,000-case sweep into the working folder)",
+        ["sweep", "short.toml", "--out", "", "--quiet"],
+        None,
+        2,
+        "error: --out: is empty; name a folder (--out . for the current one)",
+    ),
+    (
+        "bench --out empty",
+        ["bench", "--out", "", "--quick"],
+        None,
+        2,
+        "error: --out: is empty; name a folder (--out . for the current one)",
+    ),
+    (
+        "bench --runs 1e9 (before: exit 1 out of memory, or the machine eaten)",
+        ["bench", "--out", "b", "--runs", "1000000000"],
+        None,
+        2,
+        "error: --runs: must be at most 1,000,000, got 1,000,000,000",
+    ),
+    (
+        "bench --rounds too many",
+        ["bench", "--out", "b", "--rounds", "1001"],
+        None,
+        2,
+        "error: --rounds: must be at most 1,000, got 1,001",
+    ),
+    (
+        "bench --repeats too many",
+        ["bench", "--out", "b", "--repeats", "1000000"],
+        None,
+        2,
+        "error: --repeats: must be at most 1,000, got 1,000,000",
+    ),
+    (
+        "bench --horizons above the condensed bound",
+        ["bench", "--out", "b", "--horizons", "5,201"],
+        None,
+        2,
+        "error: --horizons: each N must be at most 200 (the condensed peers' and the cvxopt "
+        "reference's bound; ours alone goes to 1000), got 201",
+    ),
+    (
+        "bench --horizons 0",
+        ["bench", "--out", "b", "--horizons", "0,5"],
+        None,
+        2,
+        "error: --horizons: each N must be at least 1, got 0",
+    ),
+    (
+        "bench --horizons too many values",
+        ["bench", "--out", "b", "--horizons", ",".join(["5"] * 21)],
+        None,
+        2,
+        "error: --horizons: at most 20 values, got 21",
+    ),
+    (
         "summary.json with paper not a table",
         ["report", "evil"],
-        lambda: _summary("evil", {"runs": {}, "paper": [1]}),
+        lambda: _summary("evil", {"runs": {"x": {}}, "paper": [1]}),
         2,
         "error: evil/summary.json: paper: expected a table of the paper's numbers per run",
     ),
@@ -267,6 +383,9 @@ def test_the_outside_file_is_never_embedded(place, capsys):
     _summary("evil", {"runs": {"link": {"stages": 1}}})
     Path("evil/link.png").symlink_to(place / "outside.png")
     Path("evil/link-scene.png").symlink_to(place / "outside.png")
+    # A run the summary lists has its run.json, from which the figures are drawn instead.
+    shutil.copy("runs/one/run.json", "evil/link.run.json")
     assert main(["report", "evil"]) == 0
     text = Path("evil/report.html").read_text()
-    assert "data:image/png" not in text and "<p>1 stage, ended: -.</p>" in text
+    secret = base64.b64encode(Path("outside.png").read_bytes()).decode()
+    assert secret not in text and "<p>1 stage, ended: -.</p>" in text

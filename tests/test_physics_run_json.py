@@ -151,6 +151,29 @@ CRAFTED = [
         "trajectory.istate: expected a list of rows of numbers",
     ),
     ("scenario-goal-null", _set("scenario.receiver.goal", None), "scenario.receiver.goal: "),
+    # Before: each of these four was read back without a word (and 1e308 was plotted, with 5
+    # overflow warnings); the bound is the scenario files' |coordinate| <= 1e9.
+    (
+        "position-huge",
+        _set("trajectory.position.3.0", 1e308),
+        "trajectory.position.3.0: must be within [-1e+09, 1e+09], got 1e+308",
+    ),
+    (
+        "istate-huge",
+        _set("trajectory.istate.2.1", -2.5e9),
+        "trajectory.istate.2.1: must be within [-1e+09, 1e+09], got -2.5e+09",
+    ),
+    (
+        "summary-infinite",
+        _set("producer_goal_error", math.inf),
+        "producer_goal_error: must be a finite number, got inf",
+    ),
+    (
+        "istate-null-mid-run",
+        _set("trajectory.istate.5", None),
+        "trajectory.istate.5: is null (an empty I-state) but the run went on to row 31; an "
+        "empty I-state ends the run, so only the last row may be null",
+    ),
 ]
 
 
@@ -190,3 +213,18 @@ def test_a_deeply_nested_file_is_one_line(tmp_path):
     with pytest.raises(ScenarioError) as info:
         Run.load(path)
     assert str(info.value) == f"{path}: not a run.json: nested too deeply"
+
+
+def test_the_coordinate_bound_is_inclusive_and_a_last_empty_istate_is_read(doc, tmp_path):
+    """|x| = 1e9 exactly (the scenario's MAX_COORDINATE) is a coordinate; a null last I-state
+    (the run ended on an empty I-state) reads back as a row of NaN."""
+    crafted = copy.deepcopy(doc)
+    crafted["trajectory"]["position"][3][0] = -1e9
+    crafted["trajectory"]["istate"][-1] = None
+    crafted.pop("outcome", None)
+    path = tmp_path / "edge.json"
+    path.write_text(json.dumps(crafted))
+    run = Run.load(path)
+    assert run.positions[3, 0] == -1e9
+    assert run.final_istate is None
+    assert math.isnan(run.istates[-1, 0]) and math.isnan(run.istates[-1, 1])

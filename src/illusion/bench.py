@@ -1,4 +1,4 @@
-"""``illusion bench [--out DIR]``: the speed benchmark of the MPC producer against its peers.
+"""Speed benchmark of the MPC producer against its peers; writes bench.json into --out.
 
 Measures, in one process and interleaved (see :mod:`illusion.benchmarks`): one C-OPT solve
 at every stage of ``paper-mpc`` and ``paper-mpc-motion-aware``; the whole closed loop; one
@@ -62,9 +62,58 @@ def _positive(text: str) -> int:
     return value
 
 
+#: Upper bounds of the sizes, refused up front (exit 2): each is far above the full run's
+#: counts, and keeps the benchmark's memory and time bounded on a small machine.
+MAX_ROUNDS = 1000
+MAX_REPEATS = 1000
+MAX_RUNS = 1_000_000
+MAX_HORIZONS = 20  # values of --horizons
+
+
+def _check_sizes(cfg) -> None:
+    """Refuse sizes the machine cannot do (ScenarioError, exit 2), before anything runs.
+
+    ``--horizons``: every ``N`` at most the scenario's ``MAX_HORIZON_CONDENSED`` (200): the
+    horizon scaling times the peers and the cvxopt reference on the condensed QP, whose
+    bound that is (ours alone would go to ``MAX_HORIZON``).
+    """
+    from illusion.errors import ScenarioError
+    from illusion.scenario import MAX_HORIZON, MAX_HORIZON_CONDENSED
+
+    for option, value, bound in (
+        ("--rounds", cfg.rounds, MAX_ROUNDS),
+        ("--repeats", cfg.closed_loop_repeats, MAX_REPEATS),
+        ("--runs", cfg.runs, MAX_RUNS),
+    ):
+        if value > bound:
+            raise ScenarioError(option, f"must be at most {bound:,}, got {value:,}")
+    if len(cfg.horizons) > MAX_HORIZONS:
+        raise ScenarioError(
+            "--horizons", f"at most {MAX_HORIZONS} values, got {len(cfg.horizons):,}"
+        )
+    for N in cfg.horizons:
+        if N < 1:
+            raise ScenarioError("--horizons", f"each N must be at least 1, got {N}")
+        if N > MAX_HORIZON_CONDENSED:
+            raise ScenarioError(
+                "--horizons",
+                f"each N must be at most {MAX_HORIZON_CONDENSED} (the condensed peers' and the "
+                f"cvxopt reference's bound; ours alone goes to {MAX_HORIZON}), got {N:,}",
+            )
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``bench`` subcommand."""
     from illusion.benchmarks.peers import ORDER
+    from illusion.benchmarks.suites import FULL, QUICK
+
+    def both(field: str) -> str:
+        full, quick = getattr(FULL, field), getattr(QUICK, field)
+        if isinstance(full, tuple):
+            full, quick = ",".join(map(str, full)), ",".join(map(str, quick))
+        else:
+            full, quick = f"{full:,}", f"{quick:,}"
+        return f"default {full}; {quick} with --quick"
 
     p = subparsers.add_parser(
         "bench",
@@ -77,10 +126,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="small counts (3 rounds, N up to 50, 200 runs) for tests and CI",
     )
-    p.add_argument("--rounds", type=_positive, help="per-solve rounds over all stages")
-    p.add_argument("--repeats", type=_positive, help="timed runs per back-end of a closed loop")
-    p.add_argument("--horizons", type=_int_list, help="N of the horizon scaling, e.g. 5,10,20")
-    p.add_argument("--runs", type=_positive, help="closed loops of the throughput benchmark")
+    p.add_argument(
+        "--rounds",
+        type=_positive,
+        help=f"per-solve rounds over all stages, at most {MAX_ROUNDS:,} ({both('rounds')})",
+    )
+    p.add_argument(
+        "--repeats",
+        type=_positive,
+        help=f"timed runs per back-end of a closed loop, at most {MAX_REPEATS:,} "
+        f"({both('closed_loop_repeats')})",
+    )
+    p.add_argument(
+        "--horizons",
+        type=_int_list,
+        help=f"N of the horizon scaling, each 1..200, at most {MAX_HORIZONS} values "
+        f"({both('horizons')})",
+    )
+    p.add_argument(
+        "--runs",
+        type=_positive,
+        help=f"closed loops of the throughput benchmark, at most {MAX_RUNS:,} ({both('runs')})",
+    )
     p.add_argument("--seed", type=int, help="seed of the throughput starts (0)")
     p.add_argument(
         "--solvers",
@@ -123,7 +190,9 @@ def _config(args: argparse.Namespace):
     bad = [s for s in args.skip if s not in PARTS]
     if bad:
         raise ScenarioError("--skip", f"unknown part {bad[0]!r}; expected {PARTS}")
-    return replace(cfg, **changes)
+    cfg = replace(cfg, **changes)
+    _check_sizes(cfg)
+    return cfg
 
 
 def _log(message: str) -> None:

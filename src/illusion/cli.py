@@ -335,9 +335,66 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    """Every warning as one line ``warning: ...`` on stderr (a ScenarioWarning names its field)."""
-    text = message.line() if hasattr(message, "line") else str(message)
-    print(f"warning: {one_line(text)}", file=sys.stderr)
+    """Our warnings (:class:`ScenarioWarning`) as one line ``warning: ...`` on stderr.
+
+    A library's warning (numpy's ``RuntimeWarning: overflow ...``, matplotlib's font notes) is
+    not the user's business: it is dropped, or shown as ``warning: (Category) ...`` with
+    ``ILLUSION_TRACEBACK=1``.
+    """
+    from illusion.errors import ScenarioWarning
+
+    if issubclass(category, ScenarioWarning):
+        text = message.line() if hasattr(message, "line") else str(message)
+        print(f"warning: {one_line(text)}", file=sys.stderr)
+    elif os.environ.get("ILLUSION_TRACEBACK"):
+        print(f"warning: ({category.__name__}) {one_line(message)}", file=sys.stderr)
+
+
+def private_mplconfigdir() -> str | None:
+    """Point ``MPLCONFIGDIR`` at a private temporary folder when matplotlib's cannot be written.
+
+    Matplotlib otherwise makes one itself and logs two lines about it on every command. Its
+    folders are ``$MPLCONFIGDIR``, else ``$XDG_CONFIG_HOME/matplotlib`` (``~/.config``) and
+    ``$XDG_CACHE_HOME/matplotlib`` (``~/.cache``). Call before matplotlib is imported; returns
+    the folder made, or None when the configured ones are usable.
+    """
+    if "matplotlib" in sys.modules:
+        return None
+    configured = os.environ.get("MPLCONFIGDIR")
+    if configured:
+        candidates = [Path(configured)]
+    else:
+        home = Path(os.path.expanduser("~"))
+        candidates = [
+            Path(os.environ.get("XDG_CONFIG_HOME") or home / ".config") / "matplotlib",
+            Path(os.environ.get("XDG_CACHE_HOME") or home / ".cache") / "matplotlib",
+        ]
+    for folder in candidates:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            usable = os.access(folder, os.W_OK) and folder.is_dir()
+        except OSError:
+            usable = False
+        if not usable:
+            break
+    else:
+        return None
+    import atexit
+    import shutil
+    import tempfile
+
+    private = tempfile.mkdtemp(prefix="illusion-matplotlib-")
+    atexit.register(shutil.rmtree, private, ignore_errors=True)
+    os.environ["MPLCONFIGDIR"] = private
+    return private
+
+
+def empty_option(args: argparse.Namespace, option: str = "out") -> str | None:
+    """The one-line error for an empty ``--out ""`` (else None): never the current folder."""
+    value = getattr(args, option, None)
+    if isinstance(value, str) and not value.strip():
+        return f"--{option}: is empty; name a folder (--{option} . for the current one)"
+    return None
 
 
 def _os_error(exc: OSError) -> str:
@@ -354,6 +411,7 @@ def _os_error(exc: OSError) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code (every failure is one line on stderr)."""
+    private_mplconfigdir()
     with warnings.catch_warnings():
         warnings.showwarning = _show_warning
         try:
@@ -362,6 +420,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.command is None:
                 p.print_help()
                 return 0
+            empty = empty_option(args)
+            if empty is not None:
+                _error(empty)
+                return 2
             if args.command in PLUGIN_OUTPUT_FOLDERS and getattr(args, "out", None):
                 from illusion.io import check_output_folder
 

@@ -222,6 +222,11 @@ def _usage(option: str, path: Path, message: str) -> ScenarioError:
     return ScenarioError("", message, f"{option} {path}")
 
 
+def _refuse_empty(path: str | Path, option: str) -> None:
+    if isinstance(path, str) and not path.strip():
+        raise ScenarioError("", f"is empty; name a folder ({option} . for the current one)", option)
+
+
 def _existing_ancestor(path: Path, option: str) -> Path:
     """The nearest of ``path`` and its parents that exists."""
     candidate = path.absolute()
@@ -250,8 +255,10 @@ def _probe(folder: Path, option: str, path: Path) -> None:
 def check_output_folder(path: str | Path, option: str = "--out") -> Path:
     """Check that ``path`` is, or can be made, a folder this process can write into.
 
-    Nothing is created. Raises :class:`ScenarioError` (``--out PATH: what is wrong``).
+    Nothing is created. Raises :class:`ScenarioError` (``--out PATH: what is wrong``); an
+    empty string is refused, never read as the current folder.
     """
+    _refuse_empty(path, option)
     path = Path(path)
     ancestor = _existing_ancestor(path, option)
     if not ancestor.is_dir():
@@ -264,8 +271,10 @@ def check_output_folder(path: str | Path, option: str = "--out") -> Path:
 def check_output_file(path: str | Path, option: str = "--out") -> Path:
     """Check that ``path`` is a file that can be (over)written: not a folder, its folder writable.
 
-    Nothing is created. Raises :class:`ScenarioError` (``--out PATH: what is wrong``).
+    Nothing is created. Raises :class:`ScenarioError` (``--out PATH: what is wrong``); an
+    empty string is refused.
     """
+    _refuse_empty(path, option)
     path = Path(path)
     if path.is_dir():
         raise _usage(option, path, "is a folder, not a file")

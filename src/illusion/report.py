@@ -19,6 +19,7 @@ import base64
 import html
 import json
 import math
+import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -311,6 +312,70 @@ def _check_name(name: Any, file: str) -> str:
     return name
 
 
+#: The types of a run's summary read back from summary.json (``None``: may be null).
+_SUMMARY_TYPES: dict[str, tuple[str, bool]] = {
+    "name": ("string", False),
+    "stages": ("count", False),
+    "terminated": ("boolean", False),
+    "reason": ("string", True),
+    "outcome": ("string", False),
+    "producer_goal_reached": ("boolean", False),
+    "final_position": ("numbers", False),
+    "final_istate": ("numbers", True),
+    "producer_goal_error": ("number", False),
+    "belief_error": ("number", True),
+    "illusion": ("boolean", False),
+    "all_plausible": ("boolean", False),
+    "gain": ("numbers", True),
+    "max_abs_action": ("numbers", False),
+}
+
+
+def _kind_ok(kind: str, value: Any) -> bool:
+    number = isinstance(value, int | float) and not isinstance(value, bool)
+    if kind == "string":
+        return isinstance(value, str)
+    if kind == "boolean":
+        return isinstance(value, bool)
+    if kind == "count":
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    if kind == "number":
+        return number and math.isfinite(value)
+    if kind == "numbers":  # a list (of lists) of finite numbers
+        if isinstance(value, list):
+            return all(
+                _kind_ok("numbers", v) if isinstance(v, list) else _kind_ok("number", v)
+                for v in value
+            )
+        return False
+    return False
+
+
+_KIND_NAMES = {
+    "string": "a string",
+    "boolean": "true or false",
+    "count": "a whole number >= 0",
+    "number": "a finite number",
+    "numbers": "a list of finite numbers",
+}
+
+
+def _check_summary(name: str, ours: Mapping[str, Any], file: str) -> None:
+    """A run's summary from summary.json: the keys ``illusion reproduce`` writes, typed."""
+    for key, (kind, nullable) in _SUMMARY_TYPES.items():
+        if key not in ours or (nullable and ours[key] is None):
+            continue
+        value = ours[key]
+        if not _kind_ok(kind, value):
+            shown = json.dumps(value, ensure_ascii=True)
+            shown = shown if len(shown) <= 40 else shown[:37] + "..."
+            raise ScenarioError(
+                f"runs.{name}.{key}",
+                f"expected {_KIND_NAMES[kind]}{' or null' if nullable else ''}, got {shown}",
+                file,
+            )
+
+
 def _inside(folder: Path, name: str) -> Path | None:
     """``folder / name`` if it is a file inside ``folder`` (no symlink out of it), else None."""
     path = folder / name
@@ -364,11 +429,19 @@ def reproduce_report(folder: str | Path) -> str:
     paper = doc.get("paper") if doc.get("paper") is not None else {}
     if not isinstance(paper, dict):
         raise ScenarioError("paper", "expected a table of the paper's numbers per run", file)
+    if not doc["runs"]:
+        raise ScenarioError("runs", "is empty: a summary of `illusion reproduce` lists runs", file)
     runs: dict[str, dict[str, Any]] = {}
     for name, ours in doc["runs"].items():
         _check_name(name, file)
         if not isinstance(ours, dict):
             raise ScenarioError(f"runs.{name}", "expected a table (a run's summary)", file)
+        _check_summary(name, ours, file)
+        files = (f"{name}.run.json", f"{name}.png", f"{name}-scene.png")
+        if all(_inside(folder, f) is None for f in files):  # a figure alone is still shown
+            raise ScenarioError(
+                f"runs.{name}", f"has none of its files in the folder ({', '.join(files)})", file
+            )
         if not isinstance(paper.get(name) or {}, dict):
             raise ScenarioError(f"paper.{name}", "expected a table (the paper's numbers)", file)
         runs[name] = ours
@@ -490,7 +563,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     formats = _formats(args.formats)
     source = Path(args.run)
     run_file = source / "run.json" if source.is_dir() else source
-    out = Path(args.out) if args.out else run_file.parent
+    out = Path(args.out) if args.out is not None else run_file.parent
     prefix = run_prefix(run_file)
     names = plot_files(prefix, formats) + (animation_files(prefix) if args.animate else [])
     run = load_run(run_file)
@@ -531,9 +604,9 @@ def cmd_report(args: argparse.Namespace) -> int:
         default, allowed = path / "report.html", ("reproduce",)
     else:
         default, allowed = path.parent / report_file(run_prefix(path)), ("report",)
-    out = Path(args.out) if args.out else default
-    if args.out and out.is_dir():
-        out = out / default.name
+    out = Path(args.out) if args.out is not None else default
+    if args.out is not None and (out.is_dir() or args.out.endswith(("/", os.sep))):
+        out = out / default.name  # a folder (a trailing slash names one that does not exist)
     check_output_file(out)
     refuse_foreign(out.parent, [out.name], allowed, force=args.force or bool(args.out))
     text = reproduce_report(path) if kind == "reproduce" else run_report(load_run(path))

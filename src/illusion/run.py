@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import html
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -392,8 +393,13 @@ def _array(
     cols: int | None,
     rows: int | None,
     prefix: str = "trajectory.",
+    bound: float | None = None,
 ):
-    """``doc[key]`` as a finite ``(rows, cols)`` float array, or a ScenarioError naming it."""
+    """``doc[key]`` as a finite ``(rows, cols)`` float array, or a ScenarioError naming it.
+
+    With ``bound``, every entry must also satisfy ``|v| <= bound`` (coordinates: the
+    scenario's :data:`~illusion.scenario.MAX_COORDINATE`, so that nothing derived overflows).
+    """
     path = f"{prefix}{key}"
     if key not in doc:
         raise ScenarioError(path, "missing required key", file)
@@ -408,6 +414,10 @@ def _array(
                 )
             if not np.isfinite(v):
                 raise ScenarioError(f"{path}.{i}.{j}", f"must be a finite number, got {v}", file)
+            if bound is not None and abs(v) > bound:
+                raise ScenarioError(
+                    f"{path}.{i}.{j}", f"must be within [{-bound:g}, {bound:g}], got {v:g}", file
+                )
     lengths = {len(row) for row in value}
     if len(lengths) > 1:
         raise ScenarioError(path, "rows of different lengths", file)
@@ -420,6 +430,23 @@ def _array(
     if rows is not None and a.shape[0] != rows:
         raise ScenarioError(path, f"expected {rows} rows, got {a.shape[0]}", file)
     return a
+
+
+def _check_finite(doc: Any, file: str | None) -> None:
+    """Refuse a NaN or infinite number anywhere in ``doc`` (JSON's ``NaN``, ``Infinity``).
+
+    The derived quantities (``producer_goal_error``, ...) are recomputed, not trusted, but a
+    file that holds an impossible value is not a run.json ``illusion run`` wrote.
+    """
+    stack: list[tuple[str, Any]] = [("", doc)]
+    while stack:
+        path, value = stack.pop()
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ScenarioError(path, f"must be a finite number, got {value}", file)
+        if isinstance(value, dict):
+            stack += [(f"{path}.{k}" if path else str(k), v) for k, v in value.items()]
+        elif isinstance(value, list):
+            stack += [(f"{path}.{i}" if path else str(i), v) for i, v in enumerate(value)]
 
 
 def _json_kind(value: Any) -> str:
@@ -466,13 +493,24 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
         raise ScenarioError("trajectory", "expected a table of arrays", file)
     if not isinstance(scenario, dict):
         raise ScenarioError("scenario", "expected a table (the scenario as loaded)", file)
-    positions = _array(trajectory, "position", file, cols=2, rows=None)
+    from illusion.scenario import MAX_COORDINATE
+
+    _check_finite(doc, file)
+    positions = _array(trajectory, "position", file, cols=2, rows=None, bound=MAX_COORDINATE)
     n = positions.shape[0]
     if n == 0:
         raise ScenarioError("trajectory.position", "expected at least one row", file)
     raw_istates = trajectory.get("istate")
     if not isinstance(raw_istates, list):
         raise ScenarioError("trajectory.istate", "missing or not a list", file)
+    for i, r in enumerate(raw_istates[:-1]):
+        if r is None:  # an empty I-state ends the run: only the last row may be null
+            raise ScenarioError(
+                f"trajectory.istate.{i}",
+                f"is null (an empty I-state) but the run went on to row {len(raw_istates) - 1}; "
+                "an empty I-state ends the run, so only the last row may be null",
+                file,
+            )
     nan_row = [0.0, 0.0]
     istates = _array(
         {"istate": [nan_row if r is None else r for r in raw_istates]},
@@ -480,9 +518,11 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
         file,
         cols=2,
         rows=n,
+        bound=MAX_COORDINATE,
     )
     istates[[r is None for r in raw_istates]] = np.nan
-    actions = _array(trajectory, "action", file, cols=2, rows=n - 1)
+    # an action moves between two positions within the bound
+    actions = _array(trajectory, "action", file, cols=2, rows=n - 1, bound=2 * MAX_COORDINATE)
     intensities = _array(trajectory, "intensity", file, cols=None, rows=n)
     terminated = doc["terminated"]
     if not isinstance(terminated, bool):
