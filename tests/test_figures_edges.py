@@ -1,9 +1,10 @@
 """Every figure of runs at the edges draws, with finite and sensible limits.
 
-A table of runs: 0 and 1 stages, caught after one action, a run that lost its precision (a
-non-finite reading, an infinite position), every I-state empty after stage 1, a scene 1e5 from
-its towers, scenes scaled by 1e6 and 1e-6, a name with newlines. Each gives every figure as a
-PNG and the animation's frames.
+A table of runs: 0 stages, caught after one action (a run of 1 stage), a run that lost its
+precision (a non-finite reading and an infinite position), every I-state empty after stage 1,
+a scene 1e5 from its towers, scenes scaled by 1e6 and 1e-6. Each gives every figure as a
+low-resolution PNG (one draw per figure) and the animation's frames. Names with newlines are
+drawn in every figure by test_figures_text.py.
 """
 
 from __future__ import annotations
@@ -29,15 +30,20 @@ def _scenario(max_stages: int = 3, **receiver) -> dict:
     return data
 
 
-def _scaled(scale: float, shift: float = 0.0, *, move_towers: bool = True) -> dict:
-    """The paper's scene times ``scale`` plus ``shift`` (the towers kept, if not moved)."""
+def _scaled(
+    scale: float, shift: float = 0.0, *, move_towers: bool = True, tolerance: float | None = None
+) -> dict:
+    """The paper's scene times ``scale`` plus ``shift`` (the towers kept, if not moved).
+
+    The tolerance scales too, unless given (the scenario check refuses one below what float64
+    resolves in the scene)."""
     data = _scenario()
     towers = np.array(data["towers"]["positions"])
     data["towers"]["positions"] = (towers * scale + (shift if move_towers else 0.0)).tolist()
     for section in ("receiver", "producer"):
         data[section]["goal"] = [v * scale + shift for v in data[section]["goal"]]
     data["receiver"]["start"] = [v * scale + shift for v in data["receiver"]["start"]]
-    data["run"]["tolerance"] *= scale
+    data["run"]["tolerance"] = data["run"]["tolerance"] * scale if tolerance is None else tolerance
     return data
 
 
@@ -48,25 +54,23 @@ def _simulated(data: dict):
 
 
 def _lost_precision(run):
-    """The last reading not finite (and zero), the last I-state empty: a 'numerical' end."""
+    """The last reading not finite (and zero), the last I-state empty, the position before it
+    infinite: a 'numerical' end."""
     intensities = run.intensities.copy()
     intensities[-1] = [np.nan, np.inf, 0.0]
     istates = run.istates.copy()
     istates[-1] = np.nan
+    positions = run.positions.copy()
+    positions[-2] = [np.inf, -np.inf]
     return dataclasses.replace(
         run,
+        positions=positions,
         intensities=intensities,
         istates=istates,
         terminated=False,
         reason="numerical: the trilateration lost its precision at stage 4",
         extra={**run.extra, "outcome": "numerical"},
     )
-
-
-def _infinite_position(run):
-    positions = run.positions.copy()
-    positions[-1] = [np.inf, -np.inf]
-    return dataclasses.replace(run, positions=positions, terminated=False, reason="numerical")
 
 
 def _empty_after_first(run):
@@ -77,20 +81,15 @@ def _empty_after_first(run):
 
 CASES = {
     "0 stages": lambda: _simulated(_scenario(start=[40.0, 40.0])),
-    "1 stage": lambda: _simulated(_scenario(max_stages=1)),
     "caught after 1 action": lambda: _simulated(
         _scenario(model="advanced", disturbance=[[-1.0, 1.0], [-1.0, 1.0]])
     ),
     "lost precision": lambda: _lost_precision(_simulated(_scenario())),
-    "infinite position": lambda: _infinite_position(_simulated(_scenario())),
     "all I-states empty after stage 1": lambda: _empty_after_first(_simulated(_scenario())),
     "1e5 from the towers": lambda: _simulated(_scaled(1.0, 1e5, move_towers=False)),
     "translated by 1e5": lambda: _simulated(_scaled(1.0, 1e5)),
     "scaled by 1e6": lambda: _simulated(_scaled(1e6)),
-    "scaled by 1e-6": lambda: _simulated(_scaled(1e-6)),
-    "name with newlines": lambda: dataclasses.replace(
-        _simulated(_scenario(max_stages=1)), name="first line\nsecond $line\n"
-    ),
+    "scaled by 1e-6": lambda: _simulated(_scaled(1e-6, tolerance=1e-6)),
 }
 
 
@@ -115,7 +114,7 @@ def test_every_figure_of_an_edge_run_draws_with_sensible_limits(case, tmp_path):
     extent = float(np.max(np.ptp(points, axis=0)))
     figs = figures(run)
     for stem, fig in figs.items():
-        (path,) = save_all(fig, tmp_path / stem, ("png",), dpi=30)
+        (path,) = save_all(fig, tmp_path / stem, ("png",), dpi=20)
         assert path.read_bytes()[:4] == b"\x89PNG"
         for ax in fig.axes:
             for lo, hi in (ax.get_xlim(), ax.get_ylim()):

@@ -181,20 +181,7 @@ def test_drawable_replaces_only_what_the_font_lacks():
     assert drawable("plain\ntwo lines") == "plain\ntwo lines"
 
 
-def test_a_name_the_font_cannot_draw_gives_no_warning(tmp_path, caplog):
-    data = copy.deepcopy(PAPER_LQR)
-    data["name"] = NAME
-    data["run"]["max_stages"] = 2
-    run = simulate(scenario_from_dict(data))
-    with caplog.at_level(logging.WARNING):
-        figs, warned = _draw_all(run, tmp_path)
-    assert warned == [] and not [r for r in caplog.records if "glyph" in r.getMessage()]
-    assert run.name == NAME  # intact; only the figure draws "??"
-    texts = [t.get_text() for fig in figs.values() for t in fig.findobj(Text)]
-    assert any(t.startswith(f"ünï😀 {MISSING_GLYPH * 2}: ") for t in texts)
-
-
-def test_run_and_plot_of_such_a_name_print_no_warning(tmp_path, capsys):
+def test_run_and_plot_of_a_name_the_font_cannot_draw_print_no_warning(tmp_path, capsys, caplog):
     scenario = tmp_path / "uni.toml"
     scenario.write_text(
         f'name = "{NAME}"\n[towers]\npositions = [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]\n'
@@ -211,6 +198,14 @@ def test_run_and_plot_of_such_a_name_print_no_warning(tmp_path, capsys):
     assert main(["plot", str(out / "run.json"), "--out", str(figs), "--formats", "png"]) == 0
     err = capsys.readouterr().err
     assert "warning" not in err and "lyph" not in err, err
+    # The figures draw "??" for the two CJK characters; the animation warns no more.
+    run = Run.load(out / "run.json")
+    texts = [t.get_text() for fig in figures(run).values() for t in fig.findobj(Text)]
+    assert any(t.startswith(f"ünï😀 {MISSING_GLYPH * 2}: ") for t in texts)
+    with caplog.at_level(logging.WARNING), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(list(frames(run, max_frames=2))) == 2
+    assert not [r for r in caplog.records if "glyph" in r.getMessage()]
 
 
 # --- huge values ------------------------------------------------------------------------------

@@ -18,7 +18,15 @@ from matplotlib.text import Text
 
 from illusion import scenario_from_dict, simulate
 from illusion.animate import frames
-from illusion.plots import count, figure_run, figure_signals, figures, literal, save_all
+from illusion.plots import (
+    count,
+    figure_run,
+    figure_scene,
+    figure_signals,
+    figures,
+    literal,
+    save_all,
+)
 
 from .conftest import PAPER_LQR, ROOT
 
@@ -61,9 +69,10 @@ def test_user_text_is_drawn_verbatim_in_every_figure(caught, name, tmp_path):
     run = dataclasses.replace(caught, name=name, reason=f"{caught.reason} ({name})")
     for stem, fig in figures(run).items():
         # The package's saver, with the caller's choice of SVG text as text (not outlines).
+        # One format, one draw: mathtext parses the same text for every backend (the PNGs of
+        # every figure are drawn by test_figures_edges.py and test_figures_limits.py).
         with mpl.rc_context({"svg.fonttype": "none"}):
-            png, svg = save_all(fig, tmp_path / stem, ("png", "svg"), dpi=30)
-        assert png.read_bytes()[:4] == b"\x89PNG"
+            (svg,) = save_all(fig, tmp_path / stem, ("svg",), dpi=20)
         lines = _svg_lines(svg)
         parts = name.split("\n")
         for part in parts:
@@ -88,7 +97,7 @@ def test_figures_do_not_need_tex_even_when_the_caller_asks_for_it(caught, tmp_pa
     salt = "callers-salt"
     with mpl.rc_context({"text.usetex": True, "svg.hashsalt": salt}):
         for stem, fig in figures(caught).items():
-            save_all(fig, tmp_path / stem, ("png",), dpi=40)
+            save_all(fig, tmp_path / stem, ("png",), dpi=20)
         list(frames(caught, max_frames=1))
         # The caller's settings hold again after each figure and save.
         assert mpl.rcParams["text.usetex"] is True
@@ -99,12 +108,13 @@ def test_figures_do_not_need_tex_even_when_the_caller_asks_for_it(caught, tmp_pa
 
 
 def test_vector_files_are_byte_identical_between_identical_runs(caught, tmp_path):
+    """The scene (many SVG ids) twice in this process; the run's figure is compared with one
+    from another process below."""
     first, second = tmp_path / "first", tmp_path / "second"
     for folder in (first, second):
-        for stem in ("trajectory", "scene"):
-            save_all(figures(caught)[stem], folder / stem, ("svg", "pdf"))
+        save_all(figure_scene(caught), folder / "scene", ("svg", "pdf"))
     names = sorted(p.name for p in first.iterdir())
-    assert len(names) == 4 and names == sorted(p.name for p in second.iterdir())
+    assert len(names) == 2 and names == sorted(p.name for p in second.iterdir())
     for name in names:
         data = (first / name).read_bytes()
         assert data == (second / name).read_bytes(), name
@@ -131,7 +141,10 @@ def test_vector_files_are_the_same_from_another_process(caught, tmp_path):
     here = dataclasses.replace(here, scenario={**here.scenario, "name": here.name})
     save_all(figure_run(here), tmp_path / "here", ("svg", "pdf"))
     for fmt in ("svg", "pdf"):
-        assert (tmp_path / f"here.{fmt}").read_bytes() == (tmp_path / f"there.{fmt}").read_bytes()
+        data = (tmp_path / f"here.{fmt}").read_bytes()
+        assert data == (tmp_path / f"there.{fmt}").read_bytes(), fmt
+        for stamp in (b"<dc:date>", b"/CreationDate", b"/ModDate"):
+            assert stamp not in data, (fmt, stamp)
 
 
 # --- counts, agreement, symbols ---------------------------------------------------------------
