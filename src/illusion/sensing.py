@@ -81,7 +81,7 @@ def received_intensity(towers: np.ndarray, source: np.ndarray, position: np.ndar
     -------
     r : (n_towers,) array
     """
-    d2 = np.sum((towers - position) ** 2, axis=1)
+    d2 = ((towers - position) ** 2).sum(axis=1)
     return source / (1.0 + d2)
 
 
@@ -462,8 +462,8 @@ class CalibratedSensor:
         -------
         s : (n_towers,) array
         """
-        d2_true = np.sum((self.towers - position) ** 2, axis=1)
-        d2_believed = np.sum((self.towers - istate) ** 2, axis=1)
+        d2_true = ((self.towers - position) ** 2).sum(axis=1)
+        d2_believed = ((self.towers - istate) ** 2).sum(axis=1)
         return self.calibration * (1.0 + d2_true) / (1.0 + d2_believed)
 
     def istate_for_intensity(
