@@ -150,15 +150,20 @@ def test_grid_only_random_only_and_unquoted_dotted_keys(tmp_path):
 
 
 def test_invalid_case_is_a_row_with_its_reason(tmp_path):
-    sweep = load_sweep(write_sweep(tmp_path, {"grid": {"receiver.gain": [0.3, 0.0]}}))
+    """A random draw that happens to be invalid is a row (grid values are refused up front)."""
+    # Every draw of run.tolerance in [-2, -1) is invalid (it must be > 0); the grid point is
+    # valid, so the sweep loads and its cases are failed rows.
+    spec = {"seed": 1, "random": {"n": 2, "run.tolerance": {"low": -2.0, "high": -1.0}}}
+    bad_sweep = load_sweep(write_sweep(tmp_path, spec))
+    sweep = load_sweep(write_sweep(tmp_path / "ok", {"grid": {"receiver.gain": [0.3]}}))
     ok = dict(zip(sweep.columns, run_case(sweep, 0), strict=True))
-    bad = dict(zip(sweep.columns, run_case(sweep, 1), strict=True))
+    bad = dict(zip(bad_sweep.columns, run_case(bad_sweep, 1), strict=True))
     assert (ok["receiver.gain"], ok["stages"], ok["reason"]) == ("0.3", "31", "")
     assert (ok["outcome"], ok["producer_goal_reached"]) == ("terminated", "true")
-    assert (bad["case"], bad["receiver.gain"]) == ("1", "0.0")
+    assert bad["case"] == "1" and -2.0 <= float(bad["run.tolerance"]) < -1.0
     for name in (*RESULT_COLUMNS[:-1], "outcome", "producer_goal_reached"):
         assert bad[name] == "", name
-    assert bad["reason"].startswith("invalid scenario: receiver.gain: ")
+    assert bad["reason"].startswith("invalid scenario: run.tolerance: ")
 
 
 def test_shipped_sweeps_load():
@@ -276,6 +281,7 @@ def test_missing_base_scenario(tmp_path, capsys):
     assert main(["sweep", str(file), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: {file}: scenario: no such file: ")
+    assert "nor a shipped scenario (" in err and "paper-mpc" in err
     assert err.count("\n") == 1
 
 

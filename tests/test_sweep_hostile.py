@@ -203,7 +203,7 @@ def test_out_that_is_a_file_or_cannot_be_made(tmp_path, capsys):
     ):
         assert main(["sweep", str(file), "--out", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err
-        assert err == f"error: {out}: --out: {message}\n"
+        assert err == f"error: --out {out}: {message}\n"  # as `illusion run` words it
     assert blocker.read_text() == "not a folder"
 
 

@@ -27,16 +27,21 @@ from illusion.sweeps.store import ResultsFile
 
 from .test_sweep import rows_by_case, write_sweep
 
-#: 2 x 2 grid points x 12 draws = 48 cases: one grid gain is invalid (0), and the advanced
-#: receiver catches the LQR producer, so the rows hold every kind of outcome.
+#: 2 x 2 grid points x 12 draws = 48 cases: the draws of a tolerance <= 0 are invalid (a grid
+#: value cannot be: grid values are checked before running), and the advanced receiver
+#: catches the LQR producer, so the rows hold every kind of outcome.
 MIXED = {
     "seed": 3,
     "grid": {
-        "receiver.gain": [0.3, 0.0],
+        "receiver.gain": [0.3, 0.5],
         "receiver.model": ["simple", "advanced"],
         "receiver.disturbance": [[[-1.0, 1.0], [-1.0, 1.0]]],
     },
-    "random": {"n": 12, "receiver.start": {"low": [-20.0, -20.0], "high": [60.0, 60.0]}},
+    "random": {
+        "n": 12,
+        "receiver.start": {"low": [-20.0, -20.0], "high": [60.0, 60.0]},
+        "run.tolerance": {"low": -0.01, "high": 0.01},
+    },
 }
 
 
@@ -238,7 +243,14 @@ def test_summary_counts_match_the_csv(tmp_path, capsys):
     radius = 0.005
     reached = lambda r: float(r["producer_goal_error"]) < radius  # noqa: E731
     assert summary["cases"] == summary["done"] == len(rows) == 48
-    assert summary["failed"] == 48 - len(ran) == 24  # every gain-0 case
+    invalid = _count(rows, lambda r: float(r["run.tolerance"]) <= 0)  # the drawn tolerance
+    assert 0 < invalid < 48
+    assert summary["failed"] == 48 - len(ran) == invalid
+    assert all(
+        r["reason"].startswith("invalid scenario: run.tolerance: ")
+        for r in rows
+        if float(r["run.tolerance"]) <= 0
+    )
     assert summary["terminated"] == _count(rows, lambda r: r["terminated"] == "true")
     assert summary["all_plausible"] == _count(rows, lambda r: r["all_plausible"] == "true")
     assert summary["producer_goal_reached"] == _count(ran, reached)

@@ -182,6 +182,8 @@ def run_sweep(
     """
     if batch_size is not None and batch_size < 1:
         raise ScenarioError("--batch-size", f"must be at least 1, got {batch_size}")
+    if not str(out).strip():  # Path("") is the current folder: never meant
+        raise ScenarioError("", "is empty; name a folder (--out . for the current one)", "--out")
     check_workers(workers)
     check_scheduler(scheduler)
     store = ResultsFile(out, sweep).open()
@@ -205,10 +207,10 @@ def _check_disk(out: Path, pending: int) -> None:
     free = shutil.disk_usage(out).free
     if need > free:
         raise ScenarioError(
-            "--out",
+            "",
             f"results.csv needs about {need / 1e6:,.0f} MB for {pending:,} cases but the disk "
             f"has {free / 1e6:,.0f} MB free",
-            str(out),
+            f"--out {out}",
         )
 
 
@@ -277,12 +279,31 @@ def register(subparsers) -> None:
     p.set_defaults(func=handler)
 
 
+def _load_sweep_argument(name: str) -> Sweep:
+    """``load_sweep(name)``; a shipped scenario's name (``paper-mpc``) is said to be one."""
+    path = Path(name)
+    if not path.exists() and len(path.parts) == 1:
+        from illusion.scenario import shipped_scenarios
+
+        stem = name[: -len(".toml")] if name.endswith(".toml") else name
+        if stem in shipped_scenarios():
+            raise ScenarioError(
+                "",
+                f"no such file; {stem!r} is a shipped scenario (use `illusion run {stem}`, or "
+                f'name it as a sweep file\'s base: scenario = "{stem}")',
+                name,
+            )
+    return load_sweep(path)
+
+
 def _stop(signum: int, frame: object) -> None:
     raise KeyboardInterrupt  # SIGTERM (kill, a batch system) stops like Ctrl-C: cleanly
 
 
 def handler(args: argparse.Namespace) -> int:
-    sweep = load_sweep(args.sweep)
+    if not args.out.strip():  # checked before the sweep file, as `run` checks --out first
+        raise ScenarioError("", "is empty; name a folder (--out . for the current one)", "--out")
+    sweep = _load_sweep_argument(args.sweep)
     previous = signal.signal(signal.SIGTERM, _stop)
     try:
         done = run_sweep(

@@ -164,6 +164,9 @@ def _init_worker(sweep: Sweep, parent: int) -> None:
     global _WORKER_SWEEP
     _WORKER_SWEEP = sweep
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    # Started with SIGINT blocked (see _sigint_held): a Ctrl-C pending since then is discarded
+    # by SIG_IGN above; later ones are ignored.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     if os.getppid() != parent:  # the parent died while this worker was starting
         os._exit(1)
 
@@ -173,6 +176,24 @@ def _init_worker(sweep: Sweep, parent: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+@contextlib.contextmanager
+def _sigint_held():
+    """Hold Ctrl-C back while pool processes are spawned (around the pool's ``submit``).
+
+    A spawned worker imports numpy and scipy for a second or two before its initializer can
+    ignore SIGINT; a Ctrl-C then would print the worker's ``KeyboardInterrupt`` traceback.
+    SIGINT is blocked in this (the spawning) thread while a process may be started: the mask is
+    inherited through fork and exec, so the worker starts with SIGINT blocked and unblocks it
+    only once ignored (:func:`_init_worker`). Here a Ctrl-C that came meanwhile is delivered
+    when the block ends (not lost): this process alone handles it and shuts the pool down.
+    """
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _run_in_worker(task: Callable[[Sweep, list[int]], list[list[str]]], ids: list[int]):
@@ -223,12 +244,13 @@ class LocalPool:
         self._pool = self._start()
 
     def _start(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(self.sweep, os.getpid()),
-        )
+        with _sigint_held():  # some Pythons start the processes here, not on submit
+            return ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker,
+                initargs=(self.sweep, os.getpid()),
+            )
 
     def _restart(self) -> None:
         """Replace a broken pool (its processes are ended and reaped first)."""
@@ -248,7 +270,9 @@ class LocalPool:
 
         def submit(ids: list[int], kind: str) -> None:
             try:
-                running[self._pool.submit(_run_in_worker, self._task, ids)] = (ids, kind)
+                with _sigint_held():  # submit may spawn a worker process
+                    future = self._pool.submit(_run_in_worker, self._task, ids)
+                running[future] = (ids, kind)
             except BrokenProcessPool:  # a worker died since the last wait: not these cases'
                 refused.append((ids, kind))
 

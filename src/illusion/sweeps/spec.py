@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import difflib
 import hashlib
+import itertools
 import json
 import math
 import zlib
@@ -34,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from illusion.errors import ScenarioError
-from illusion.scenario import load_scenario, read_toml, scenario_from_dict
+from illusion.errors import ScenarioError, quote
+from illusion.scenario import load_scenario, read_toml, scenario_from_dict, shipped_scenarios
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
 FORMAT = "illusion-sweep/2"
@@ -276,10 +277,17 @@ def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
         if not isinstance(data["scenario"], str):
             raise ScenarioError("scenario", "expected a file name (a string)")
         scenario_path = base_dir / data["scenario"]
-        if not scenario_path.is_file():
-            raise ScenarioError("scenario", f"no such file: {scenario_path}")
-        scenario_file = str(scenario_path)
-        base = load_scenario(scenario_path).to_dict()  # its errors name the scenario file
+        if scenario_path.is_file():  # a local file wins, as for `illusion run`
+            scenario_file = str(scenario_path)
+            base = load_scenario(scenario_path).to_dict()  # its errors name the scenario file
+        elif _shipped_name(data["scenario"]) is not None:
+            scenario_file = _shipped_name(data["scenario"])
+            base = load_scenario(scenario_file).to_dict()
+        else:
+            shipped = ", ".join(shipped_scenarios())
+            raise ScenarioError(
+                "scenario", f"no such file: {scenario_path}, nor a shipped scenario ({shipped})"
+            )
     else:
         base = scenario_from_dict(base).to_dict()
 
@@ -315,6 +323,7 @@ def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
         raise ScenarioError("seed", "missing required key (it fixes every random draw)")
     if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
         raise ScenarioError("seed", f"must be a non-negative integer, got {seed!r}")
+    _check_grid_points(base, grid, random)
     return Sweep(
         name=name,
         base=base,
@@ -335,6 +344,7 @@ def _grid(table: Any, base: dict, valid: list[str]) -> tuple[Field, ...]:
     for path, values in _dotted(table, stop=lambda v: not isinstance(v, dict)):
         where = f"grid.{path}"
         current = _check_path(path, valid, where, base)
+        _check_leaf(path, current, where)
         if not isinstance(values, list) or not values:
             raise ScenarioError(where, "expected a non-empty list of values")
         shapes = [_shape(v) for v in values]
@@ -361,6 +371,7 @@ def _random(table: dict, base: dict, valid: list[str]) -> tuple[int, tuple[Field
     for path, spec in _dotted(body, stop=is_bounds):
         where = f"random.{path}"
         current = _check_path(path, valid, where, base)
+        _check_leaf(path, current, where)
         if not isinstance(spec, dict):
             raise ScenarioError(where, "expected {low = ..., high = ...}")
         for key in spec:
@@ -415,6 +426,105 @@ def _random(table: dict, base: dict, valid: list[str]) -> tuple[int, tuple[Field
     if n < 1:
         raise ScenarioError("random.n", f"must be at least 1, got {n}")
     return n, tuple(fields)
+
+
+def _check_leaf(path: str, current: Any, where: str) -> None:
+    """Refuse varying a whole table (``receiver``): a sweep varies leaf fields (or list items)."""
+    if isinstance(current, dict):
+        keys = ", ".join(f"{path}.{k}" for k in current)
+        raise ScenarioError(
+            where, f"{path!r} is a table, not a field; vary its fields instead ({keys})"
+        )
+
+
+#: Most grid points whose combinations are validated before a sweep starts (a validation takes
+#: about 2 ms: 5,000 points are some 10 s). Every value of every grid field is always validated
+#: alone, in the base scenario; beyond this many points, a combination of values that are each
+#: valid but invalid together (a horizon too long for a max_stages) stays a failed row.
+MAX_CHECKED_POINTS = 5_000
+
+
+def _check_grid_points(base: dict, grid: tuple[Field, ...], random: tuple[Field, ...]) -> None:
+    """Validate the grid's scenarios before any case runs: grid values are fixed in the file.
+
+    First each value of each grid field alone in the base scenario (the error names the field
+    and the value's index: ``grid."receiver.gain".1``), then every grid point (all fields'
+    values together) up to :data:`MAX_CHECKED_POINTS` points. With ``[random]``, a grid point
+    is refused only if it is invalid with the random fields at the centre of their box, at
+    its low corner and at its high corner alike, for a field that is not drawn: a random draw
+    that happens to be invalid (``K_r = 0`` inside ``[-1, 1]``, a tolerance drawn <= 0) is a
+    failed row of the results, not an error of the file.
+    """
+    if not grid:
+        return
+    data = copy.deepcopy(base)  # the overrides of one point are set in place, then replaced
+    corners = _random_corners(random)
+    for f in grid:
+        for k, value in enumerate(f.values):
+            error = _point_error(data, {f.path: value}, corners)
+            _set(data, f.path, _get(base, f.path))  # back to the base value
+            if error is not None:
+                raise _grid_error([(f, k)], error)
+    if len(grid) == 1 or math.prod(len(f.values) for f in grid) > MAX_CHECKED_POINTS:
+        return
+    for index in itertools.product(*(range(len(f.values)) for f in grid)):
+        overrides = {f.path: f.values[k] for f, k in zip(grid, index, strict=True)}
+        error = _point_error(data, overrides, corners)
+        if error is not None:
+            raise _grid_error(list(zip(grid, index, strict=True)), error)
+
+
+def _random_corners(random: tuple[Field, ...]) -> list[dict[str, Any]]:
+    """The random fields' values at the centre, the low and the high corner of their box."""
+    if not random:
+        return [{}]
+    centre = {f.path: (np.asarray(f.low) / 2 + np.asarray(f.high) / 2).tolist() for f in random}
+    return [centre, {f.path: f.low for f in random}, {f.path: f.high for f in random}]
+
+
+def _point_error(
+    data: dict, overrides: dict[str, Any], corners: list[dict[str, Any]]
+) -> ScenarioError | None:
+    """Why the point ``overrides`` is invalid whatever the random draws, or ``None``.
+
+    ``None`` when the point is valid at some corner, or when every corner's error is in a
+    random field (the draws decide: invalid draws are failed rows).
+    """
+    errors = []
+    for corner in corners:
+        for path, value in {**overrides, **corner}.items():
+            _set(data, path, value)
+        try:
+            scenario_from_dict(data, warn=False)
+        except ScenarioError as exc:
+            errors.append(exc)
+            continue
+        return None
+    drawn = tuple(corners[0])
+    return next((e for e in errors if not _within(e.path, drawn)), None)
+
+
+def _within(path: str, fields: tuple[str, ...]) -> bool:
+    """Whether ``path`` is one of ``fields`` or a part of one (``receiver.start.0``)."""
+    return any(path == f or path.startswith(f + ".") for f in fields)
+
+
+def _grid_error(point: list[tuple[Field, int]], error: ScenarioError) -> ScenarioError:
+    """``grid."receiver.gain".1: what is wrong`` for a value (or a point) of the grid."""
+    where = " with ".join(f"grid.{quote(f.path)}.{k}" for f, k in point)
+    if len(point) == 1 and error.path == point[0][0].path:
+        return ScenarioError(where, error.message)
+    if len(point) == 1 and error.path.startswith(point[0][0].path + "."):
+        return ScenarioError(where + error.path[len(point[0][0].path) :], error.message)
+    return ScenarioError(where, error.line())
+
+
+def _shipped_name(name: str) -> str | None:
+    """``name`` (``paper-mpc`` or ``paper-mpc.toml``) if it names a shipped scenario."""
+    if len(Path(name).parts) != 1:
+        return None
+    stem = name[: -len(".toml")] if name.endswith(".toml") else name
+    return stem if stem in shipped_scenarios() else None
 
 
 def _check_size(grid: tuple[Field, ...], draws: int) -> None:

@@ -104,14 +104,14 @@ class ResultsFile:
     def open(self) -> ResultsFile:
         """Check the folder, read what is finished, and open the CSV for appending."""
         if self.out.exists() and not self.out.is_dir():
-            raise ScenarioError("--out", "is a file, not a folder", str(self.out))
+            raise ScenarioError("", "is a file, not a folder", f"--out {self.out}")
         try:
             self.out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             message = f"cannot create the folder: {exc.strerror}"
-            raise ScenarioError("--out", message, str(self.out)) from None
+            raise ScenarioError("", message, f"--out {self.out}") from None
         if not os.access(self.out, os.W_OK | os.X_OK):
-            raise ScenarioError("--out", "the folder is not writable", str(self.out))
+            raise ScenarioError("", "the folder is not writable", f"--out {self.out}")
         self._lock()  # first: nothing in the folder is read or written without it
         try:
             self._check_definition()
@@ -152,7 +152,7 @@ class ResultsFile:
             self._lock_handle = open(self.out / LOCK, "a")  # held while open
         except OSError as exc:
             message = f"cannot write {LOCK}: {exc.strerror}"
-            raise ScenarioError("--out", message, str(self.out)) from None
+            raise ScenarioError("", message, f"--out {self.out}") from None
         if fcntl is None:  # no advisory locks on this platform
             return
         try:

@@ -1,0 +1,197 @@
+"""Sweeps refused before any case runs (bad grid values, whole tables, names, ``--out ""``),
+and Ctrl-C at any moment of a pool sweep: exit 130, no worker traceback."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from illusion.cli import main
+from illusion.errors import ScenarioError
+from illusion.sweep import load_sweep, run_case, sweep_from_dict
+from illusion.sweeps import spec
+
+from .test_sweep import write_sweep
+
+START = {"low": [-20.0, -20.0], "high": [60.0, 60.0]}
+
+
+@pytest.mark.parametrize(
+    ("grid", "where", "message"),
+    [
+        (
+            {"receiver.gain": [0.3, "x"]},
+            'grid."receiver.gain".1',
+            'must be a number, not a string "x"',
+        ),
+        (
+            {"receiver.gain": [0.3, 0]},
+            'grid."receiver.gain".1',
+            "K_r = 0 makes (A, B) uncontrollable",
+        ),
+        ({"receiver.gain": [{"a": 1.0}, 0.3]}, 'grid."receiver.gain".0', "must be a number"),
+        (
+            {"receiver.gain": [0.3], "run.tolerance": [0.01, 0.02, -1.0]},
+            'grid."run.tolerance".2',
+            "greater than 0",
+        ),
+        ({"receiver.start": [[1.0, 2.0], [3.0, "y"]]}, 'grid."receiver.start".1.1', "number"),
+        (
+            {"receiver": [{"gain": 0.3}]},
+            "grid.receiver",
+            "'receiver' is a table, not a field; vary its fields instead (receiver.model, ",
+        ),
+    ],
+)
+def test_bad_grid_value_is_refused_before_running(tmp_path, capsys, grid, where, message):
+    file = write_sweep(tmp_path, {"seed": 1, "grid": grid})
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(file)
+    assert info.value.path == where and message in info.value.message
+    out = tmp_path / "out"
+    assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {file}: {where}: ") and message in err
+    assert err.count("\n") == 1 and not out.exists()  # nothing ran, nothing written
+
+
+def test_a_whole_table_cannot_be_drawn_either(tmp_path):
+    file = write_sweep(tmp_path, {"seed": 1, "random": {"n": 2, "run": {"low": 0, "high": 1}}})
+    with pytest.raises(ScenarioError, match="'run' is a table, not a field") as info:
+        load_sweep(file)
+    assert info.value.path == "random.run"
+
+
+def test_invalid_combination_of_valid_values_names_the_point(tmp_path):
+    # Each value is valid alone (the base is LQR with 1000 stages); an MPC producer must have
+    # (horizon + 1) x max_stages <= 2e6: 1001 x 5000 is refused, every other point is not.
+    grid = {"producer.policy": ["mpc"], "producer.horizon": [10, 1000]}
+    grid["run.max_stages"] = [10, 5000]
+    file = write_sweep(tmp_path, {"grid": grid})
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(file)
+    assert info.value.path == (
+        'grid."producer.policy".0 with grid."producer.horizon".1 with grid."run.max_stages".1'
+    )
+    limit = 2_000_000 // 5000 - 1
+    assert info.value.message.startswith(f"producer.horizon: at most {limit} with max_stages")
+    grid["run.max_stages"] = [10, 1000]  # 1001 x 1000 <= 2e6: every point is valid
+    assert len(load_sweep(write_sweep(tmp_path / "ok", {"grid": grid}))) == 4
+
+
+def test_random_draws_decide_with_a_random_table(tmp_path):
+    # The centre of gain's box is 0 (invalid), its corners -1 and 1 are not: the grid points
+    # are valid and the sweep loads; a draw is invalid only where it is itself (never here).
+    spec_ = {"seed": 1, "grid": {"run.tolerance": [0.01, 0.02]}}
+    spec_["random"] = {"n": 3, "receiver.gain": {"low": -1.0, "high": 1.0}}
+    assert len(load_sweep(write_sweep(tmp_path, spec_))) == 6
+    # A grid value that is invalid whatever the draws is refused.
+    spec_["grid"] = {"run.tolerance": [0.01, -0.02]}
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(write_sweep(tmp_path / "bad", spec_))
+    assert info.value.path == 'grid."run.tolerance".1'
+    # A box whose every corner is invalid stays a sweep of failed rows (draws are not refused).
+    spec_ = {"seed": 1, "grid": {"receiver.gain": [0.3]}}
+    spec_["random"] = {"n": 2, "run.tolerance": {"low": -2.0, "high": -1.0}}
+    sweep = load_sweep(write_sweep(tmp_path / "draws", spec_))
+    assert run_case(sweep, 0)[-3].startswith("invalid scenario: run.tolerance: ")
+
+
+def test_big_grid_is_checked_fast(monkeypatch):
+    # 100 x 100 = 10,000 points: more than MAX_CHECKED_POINTS, so each of the 200 values is
+    # validated alone (not every point); count the validations to see it.
+    calls = []
+    real = spec.scenario_from_dict
+    monkeypatch.setattr(
+        spec, "scenario_from_dict", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    gains = [0.1 + 0.008 * k for k in range(100)]
+    goals = [[float(k), 0.0] for k in range(100)]
+    data = {"scenario": "paper-lqr", "grid": {"receiver.gain": gains, "producer.goal": goals}}
+    start = time.perf_counter()
+    sweep = sweep_from_dict(data)
+    assert len(sweep) == 10_000 and len(calls) == 200  # each value alone
+    assert time.perf_counter() - start < 10
+    # A small grid has every point validated: 4 + 4 values alone, then 4 x 4 points.
+    calls.clear()
+    data["grid"] = {"receiver.gain": gains[:4], "producer.goal": goals[:4]}
+    sweep_from_dict(data)
+    assert len(calls) == 8 + 16
+
+
+def test_base_scenario_by_shipped_name(tmp_path):
+    file = tmp_path / "s.toml"
+    file.write_text('scenario = "paper-mpc"\n[grid]\n"receiver.gain" = [0.3]\n')
+    sweep = load_sweep(file)
+    assert sweep.base["name"] == "paper-mpc" and sweep.base["producer"]["policy"] == "mpc"
+    assert sweep.scenario_file == "paper-mpc"
+    # A local file of that name wins, as for `illusion run`.
+    (tmp_path / "paper-mpc").write_text(
+        "[towers]\npositions = [[0.0, 0.0], [9.0, 0.0], [0.0, 9.0]]\n"
+        "[receiver]\ngain = 0.5\ngoal = [1.0, 1.0]\n"
+        "start = [2.0, 2.0]\n"
+    )
+    local = load_sweep(file)
+    assert local.base["receiver"]["gain"] == 0.5 and local.scenario_file == str(
+        tmp_path / "paper-mpc"
+    )
+
+
+def test_scenario_name_given_to_sweep(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", "paper-mpc", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: paper-mpc: no such file; 'paper-mpc' is a shipped scenario")
+    assert err.count("\n") == 1 and not (tmp_path / "out").exists()
+
+
+def test_empty_out_is_refused(tmp_path, capsys, monkeypatch):
+    file = write_sweep(tmp_path / "in", {"grid": {"receiver.gain": [0.3]}})
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", str(file), "--out", "", "--workers", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --out: is empty") and err.count("\n") == 1
+    assert sorted(os.listdir(tmp_path)) == ["in"]  # nothing written in the current folder
+    with pytest.raises(ScenarioError, match="is empty"):
+        from illusion.sweep import run_sweep
+
+        run_sweep(load_sweep(file), "", workers=1)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.5, 2.0, 4.0])
+def test_ctrl_c_while_a_pool_sweep_starts(tmp_path, delay):
+    """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) ``delay`` seconds
+    after the sweep's folder is made, i.e. while the pool's workers are still importing numpy
+    and scipy or are running: exit 130, the 'interrupted' line, and no traceback."""
+    file = write_sweep(tmp_path, {"seed": 7, "random": {"n": 40, "receiver.start": START}})
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "illusion.cli", "sweep", str(file), "--out", str(out)]
+    proc = subprocess.Popen(
+        [*cmd, "--workers", "2"],
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,  # bytes: text mode would read the bar's "\r" as newlines
+    )
+    deadline = time.monotonic() + 60
+    while not (out / "results.csv").exists() and proc.poll() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    time.sleep(delay)
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+    try:
+        err = proc.communicate(timeout=60)[1].decode("utf-8", "replace")
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    if proc.returncode == 0:  # finished before the signal (a fast machine): nothing to see
+        return
+    assert proc.returncode == 130, err
+    # At most the progress bar (redrawn with carriage returns) and the 'interrupted' line.
+    assert "Traceback" not in err and err.count("\n") <= 2, err
+    assert "interrupted; rerun the same command to resume" in err.split("\n")[-2]
