@@ -241,7 +241,7 @@ class _Lost:
         (
             "numerical outcome",
             1,
-            "error: paper-lqr: the run lost its precision: the trilateration lost 9 digits",
+            "error: paper-lqr: the trilateration lost 9 digits",
         ),
         (
             NumericalError("DARE: no stabilising solution"),

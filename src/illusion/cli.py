@@ -200,7 +200,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(repr(run))
     print(wrote(written))
     if getattr(run, "outcome", None) == "numerical":
-        _error(f"{scenario.name}: the run lost its precision: {run.reason}")
+        _error(f"{scenario.name}: {run.reason}")  # the reason names what failed
         return 1
     return 0
 
