@@ -71,7 +71,8 @@ def _census(figs: dict) -> dict[str, tuple[int, int]]:
 def many(tmp_path_factory):
     """2000 towers (20 to compare with): the figures drawn, with their warnings."""
     runs = {n: _towers_run(n) for n in (20, 2000)}
-    drawn = {n: _draw_all(run, tmp_path_factory.mktemp(f"t{n}")) for n, run in runs.items()}
+    # Only 2000 towers are drawn (for the layout warning); what 20 hold is known when built.
+    drawn = {20: (figures(runs[20]), []), 2000: _draw_all(runs[2000], tmp_path_factory.mktemp("t"))}
     return runs, drawn
 
 
@@ -79,7 +80,7 @@ def test_figures_of_2000_towers_cost_what_those_of_20_do(many):
     runs, drawn = many
     (figs20, warned20), (figs, warned) = drawn[20], drawn[2000]
     # No layout warning ("axes sizes collapsed to zero"), no other warning.
-    assert warned == [] and warned20 == []
+    assert warned == [] and warned20 == []  # (20 towers: not drawn, nothing to warn)
     # The same artists and legend entries for 2000 towers as for 20: bounded, whatever n.
     assert _census(figs) == _census(figs20)
     for stem, (_, entries) in _census(figs).items():

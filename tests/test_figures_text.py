@@ -187,8 +187,7 @@ UNICODE_SYMBOLS = "≥≤×≠≈·→∞"
 def test_figure_text_writes_symbols_in_ascii(caught):
     """One style: the run's reasons write ``x`` and ``||e|| <`` in ASCII, and so do labels."""
     seen = []
-    for fig in figures(caught).values():
-        fig.draw_without_rendering()
+    for fig in figures(caught).values():  # every label and title is made when it is built
         seen += [t.get_text() for t in fig.findobj(Text) if t.get_text()]
     assert "gate $\\iota^r_{1} + \\Theta$\n[19, 21] x [29, 31]" in seen
     assert any("[19, 21] x [29, 31]" in t and "preimage" in t for t in seen)  # the reason

@@ -24,7 +24,6 @@ from illusion.plots import (
     figure_scene,
     figure_sensor_model,
     figure_signals,
-    figures,
     save_all,
     sensor_example,
 )
@@ -104,7 +103,7 @@ def test_run_figure_marks_an_empty_last_istate(caught, tmp_path):
     np.testing.assert_array_equal(empty.get_xydata(), caught.positions[-1:])
     assert "stage 2" in empty.get_label()
     assert "1 stage," in fig.get_suptitle() and "empty" in fig.get_suptitle()
-    save_all(fig, tmp_path / "caught", ("png",))  # draws without error
+    save_all(fig, tmp_path / "caught", ("png",), dpi=20)  # draws without error
     assert (tmp_path / "caught.png").stat().st_size > 0
 
 
@@ -114,8 +113,7 @@ def test_run_figure_of_a_run_without_actions(at_goal):
     ax_u = fig.axes[1]
     assert not _gids(ax_u, "action-")
     assert any("no producer action" in t.get_text() for t in ax_u.texts)
-    for fig in figures(at_goal).values():
-        fig.draw_without_rendering()  # lays out and draws every artist, without pixels
+    # Every figure of this run (0 stages) is drawn by test_figures_edges.py ("0 stages").
 
 
 # --- the scene (Fig. 1a) ----------------------------------------------------------------------
