@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
 
-from illusion import __version__
+from illusion import __version__, errors
 from illusion.errors import IllusionError, NumericalError, ScenarioError
 
 EXAMPLES = """\
@@ -35,12 +35,9 @@ examples:
 # One line per message
 
 
-_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
-
-
 def one_line(text: object) -> str:
-    """``text`` on one line: newlines and other control characters shown escaped (``\\n``)."""
-    return _CONTROL.sub(lambda m: repr(m.group())[1:-1], str(text))
+    """``text`` on one line: newlines and other non-printable characters shown escaped."""
+    return errors.one_line(str(text))
 
 
 def _error(message: object) -> None:

@@ -49,16 +49,33 @@ def one_line(text: str) -> str:
     return quote(text, limit=len(text))[1:-1].replace('\\"', '"').replace("\\\\", "\\")
 
 
-def _line(file: str | None, path: str, message: str) -> str:
-    parts = [p for p in (file, path) if p]
-    return one_line(": ".join([*parts, message]))
+class _FieldMessage(Exception):
+    """What a field-level error and warning share: ``(path, message, file)`` and one line."""
+
+    def __init__(self, path: str, message: str, file: str | None = None) -> None:
+        self.path = path
+        self.message = message
+        self.file = file
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        """The one-line form ``FILE: field.path: message`` (without ``error:``/``warning:``).
+
+        Never contains a newline: any non-printable character is escaped (:func:`one_line`).
+        """
+        parts = [p for p in (self.file, self.path) if p]
+        return one_line(": ".join([*parts, self.message]))
+
+    def __reduce__(self):
+        # Rebuilt from its fields, so it crosses process boundaries (pool and Dask workers).
+        return (type(self), (self.path, self.message, self.file))
 
 
 class IllusionError(Exception):
     """Base class of every error raised on purpose by :mod:`illusion`."""
 
 
-class ScenarioError(IllusionError, ValueError):
+class ScenarioError(_FieldMessage, IllusionError, ValueError):
     """Bad input: a scenario field (or an argument standing for one) is invalid.
 
     Parameters
@@ -71,25 +88,12 @@ class ScenarioError(IllusionError, ValueError):
         The file the field came from, when there is one.
     """
 
-    def __init__(self, path: str, message: str, file: str | None = None) -> None:
-        self.path = path
-        self.message = message
-        self.file = file
-        super().__init__(self.line())
-
-    def line(self) -> str:
-        """The one-line form ``FILE: field.path: what is wrong`` (without ``error:``).
-
-        Never contains a newline: any non-printable character is escaped (:func:`one_line`).
-        """
-        return _line(self.file, self.path, self.message)
-
     def with_file(self, file: str) -> ScenarioError:
         """The same error, attributed to ``file``."""
         return ScenarioError(self.path, self.message, file)
 
 
-class ScenarioWarning(UserWarning):
+class ScenarioWarning(_FieldMessage, UserWarning):
     """A scenario field that is valid but does not apply (e.g. ``horizon`` with LQR).
 
     Raised through :func:`warnings.warn` at load, so one base scenario can serve sweeps over
@@ -104,16 +108,6 @@ class ScenarioWarning(UserWarning):
     file : str, optional
         The file the field came from, when there is one.
     """
-
-    def __init__(self, path: str, message: str, file: str | None = None) -> None:
-        self.path = path
-        self.message = message
-        self.file = file
-        super().__init__(self.line())
-
-    def line(self) -> str:
-        """The one-line form ``FILE: field.path: what does not apply`` (without ``warning:``)."""
-        return _line(self.file, self.path, self.message)
 
 
 class NumericalError(IllusionError, ArithmeticError):
