@@ -60,6 +60,20 @@ def test_bad_grid_value_is_refused_before_running(tmp_path, capsys, grid, where,
     assert err.count("\n") == 1 and not out.exists()  # nothing ran, nothing written
 
 
+def test_values_valid_together_are_not_refused_alone(tmp_path):
+    # 'advanced' needs Theta, which another grid field gives: valid at every grid point.
+    grid = {"receiver.model": ["simple", "advanced"]}
+    grid["receiver.disturbance"] = [[[-1.0, 1.0], [-1.0, 1.0]]]
+    assert len(load_sweep(write_sweep(tmp_path, {"grid": grid}))) == 2
+    # Without it the point ('advanced', base Theta = none) is refused, naming the point.
+    del grid["receiver.disturbance"]
+    grid["run.tolerance"] = [0.01, 0.02]
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(write_sweep(tmp_path / "bad", {"grid": grid}))
+    assert info.value.path == 'grid."receiver.model".1 with grid."run.tolerance".0'
+    assert info.value.message.startswith("receiver.disturbance: the 'advanced' receiver model")
+
+
 def test_a_whole_table_cannot_be_drawn_either(tmp_path):
     file = write_sweep(tmp_path, {"seed": 1, "random": {"n": 2, "run": {"low": 0, "high": 1}}})
     with pytest.raises(ScenarioError, match="'run' is a table, not a field") as info:
@@ -104,7 +118,8 @@ def test_random_draws_decide_with_a_random_table(tmp_path):
 
 def test_big_grid_is_checked_fast(monkeypatch):
     # 100 x 100 = 10,000 points: more than MAX_CHECKED_POINTS, so each of the 200 values is
-    # validated alone (not every point); count the validations to see it.
+    # validated with the other field at its first value (199 points through point 0, not
+    # every point); count the validations to see it.
     calls = []
     real = spec.scenario_from_dict
     monkeypatch.setattr(
@@ -115,13 +130,13 @@ def test_big_grid_is_checked_fast(monkeypatch):
     data = {"scenario": "paper-lqr", "grid": {"receiver.gain": gains, "producer.goal": goals}}
     start = time.perf_counter()
     sweep = sweep_from_dict(data)
-    assert len(sweep) == 10_000 and len(calls) == 200  # each value alone
+    assert len(sweep) == 10_000 and len(calls) == 100 + 99
     assert time.perf_counter() - start < 10
-    # A small grid has every point validated: 4 + 4 values alone, then 4 x 4 points.
+    # A small grid has every point validated: 4 + 3 points through point 0, then 4 x 4.
     calls.clear()
     data["grid"] = {"receiver.gain": gains[:4], "producer.goal": goals[:4]}
     sweep_from_dict(data)
-    assert len(calls) == 8 + 16
+    assert len(calls) == 4 + 3 + 16
 
 
 def test_base_scenario_by_shipped_name(tmp_path):

@@ -438,33 +438,39 @@ def _check_leaf(path: str, current: Any, where: str) -> None:
 
 
 #: Most grid points whose combinations are validated before a sweep starts (a validation takes
-#: about 2 ms: 5,000 points are some 10 s). Every value of every grid field is always validated
-#: alone, in the base scenario; beyond this many points, a combination of values that are each
-#: valid but invalid together (a horizon too long for a max_stages) stays a failed row.
+#: about 1-2 ms: 5,000 points are some 5-10 s). Every value of every grid field is always
+#: validated (with the other fields at their first value); beyond this many points, a
+#: combination of values that are each valid but invalid together (a horizon too long for a
+#: max_stages) stays a failed row.
 MAX_CHECKED_POINTS = 5_000
 
 
 def _check_grid_points(base: dict, grid: tuple[Field, ...], random: tuple[Field, ...]) -> None:
     """Validate the grid's scenarios before any case runs: grid values are fixed in the file.
 
-    First each value of each grid field alone in the base scenario (the error names the field
-    and the value's index: ``grid."receiver.gain".1``), then every grid point (all fields'
-    values together) up to :data:`MAX_CHECKED_POINTS` points. With ``[random]``, a grid point
-    is refused only if it is invalid with the random fields at the centre of their box, at
-    its low corner and at its high corner alike, for a field that is not drawn: a random draw
-    that happens to be invalid (``K_r = 0`` inside ``[-1, 1]``, a tolerance drawn <= 0) is a
-    failed row of the results, not an error of the file.
+    First the points through grid point 0: each value ``k`` of each field with the other
+    fields at their first value (``sum len(values)`` real grid points; an error of the field
+    itself names it and the value's index, ``grid."receiver.gain".1``), then every grid point
+    up to :data:`MAX_CHECKED_POINTS` points (an error names the point). With ``[random]``, a
+    grid point is refused only if it is invalid with the random fields at the centre of their
+    box, at its low corner and at its high corner alike, for a field that is not drawn: a
+    random draw that happens to be invalid (``K_r = 0`` inside ``[-1, 1]``, a tolerance drawn
+    <= 0) is a failed row of the results, not an error of the file.
     """
     if not grid:
         return
-    data = copy.deepcopy(base)  # the overrides of one point are set in place, then replaced
+    data = copy.deepcopy(base)  # each point's overrides are set in place, replacing the last
     corners = _random_corners(random)
+    first = {f.path: f.values[0] for f in grid}
     for f in grid:
         for k, value in enumerate(f.values):
-            error = _point_error(data, {f.path: value}, corners)
-            _set(data, f.path, _get(base, f.path))  # back to the base value
+            if k == 0 and f is not grid[0]:
+                continue  # point 0, already checked
+            error = _point_error(data, {**first, f.path: value}, corners)
             if error is not None:
-                raise _grid_error([(f, k)], error)
+                alone = _within(error.path, (f.path,))
+                point = [(f, k)] if alone else [(g, k if g is f else 0) for g in grid]
+                raise _grid_error(point, error)
     if len(grid) == 1 or math.prod(len(f.values) for f in grid) > MAX_CHECKED_POINTS:
         return
     for index in itertools.product(*(range(len(f.values)) for f in grid)):
