@@ -178,7 +178,7 @@ def test_empty_out_is_refused(tmp_path, capsys, monkeypatch):
         run_sweep(load_sweep(file), "", workers=1)
 
 
-@pytest.mark.parametrize("delay", [0.0, 0.5, 2.0, 4.0])
+@pytest.mark.parametrize("delay", [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0])
 def test_ctrl_c_while_a_pool_sweep_starts(tmp_path, delay):
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) ``delay`` seconds
     after the sweep's folder is made, i.e. while the pool's workers are still importing numpy

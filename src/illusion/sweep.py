@@ -228,7 +228,12 @@ def _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress
             for rows in executor.run(_batches(store.pending(), size)):
                 store.append(rows)
                 bar.update(len(rows))
-        except (KeyboardInterrupt, ScenarioError, SweepError):
+        except KeyboardInterrupt:
+            abort = getattr(executor, "abort", None)  # the pool's workers end now
+            if abort is not None:
+                abort()
+            raise
+        except (ScenarioError, SweepError):
             raise
         except Exception as exc:
             raise SweepError(

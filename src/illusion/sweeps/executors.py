@@ -238,6 +238,7 @@ class LocalPool:
         self.name = f"process pool of {workers}"
         self.restarts = 0
         self._task = task
+        self._interrupted = False
         self._saved = {k: os.environ.get(k) for k in WORKER_ENVIRON}
         for key, value in WORKER_ENVIRON.items():
             os.environ.setdefault(key, value)
@@ -325,12 +326,31 @@ class LocalPool:
                         if losses[ids[0]] >= ALONE_LOSSES:
                             alone.popleft()
                             yield [lost_row(self.sweep, ids[0], losses[ids[0]])]
+        except KeyboardInterrupt:
+            self.abort()
+            raise
         finally:
-            for future in running:
-                future.cancel()
+            if not self._interrupted:
+                for future in running:
+                    future.cancel()
+
+    def abort(self) -> None:
+        """Ctrl-C: end the workers now (their unfinished rows are not written; rerun resumes).
+
+        A worker still starting (unpickling the pool's queues) when the pool is shut down
+        would fail with a traceback, and Python 3.11's pool then fails on the futures it had
+        cancelled; so the processes are ended first (SIGTERM: silent, nothing to clean up in a
+        worker) and no future is cancelled: the pool marks them broken and shuts down at once.
+        """
+        self._interrupted = True
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=10)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool.shutdown(wait=True, cancel_futures=not self._interrupted)
         for key, value in self._saved.items():
             if value is None:
                 os.environ.pop(key, None)
