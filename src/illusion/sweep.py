@@ -8,7 +8,10 @@ writes ``DIR/results.csv`` (one row per case, appended as batches finish), ``DIR
 :mod:`illusion.sweeps.plots`. Running the same command again on the same DIR resumes; a lost
 worker process is replaced and its cases rerun (:mod:`illusion.sweeps.executors`).
 
-Everything that can be checked before a case runs is: the sweep file, ``--workers`` (at most
+Everything that can be checked before a case runs is: the sweep file (every grid value,
+and every grid point of a grid of at most
+:data:`~illusion.sweeps.spec.MAX_CHECKED_POINTS`; random draws that happen to be invalid
+are failed rows), ``--workers`` (at most
 :func:`~illusion.sweeps.executors.max_workers`), ``--scheduler`` (``local`` or
 ``tcp://HOST:PORT``, reached within a few seconds), the number of cases (at most
 :data:`~illusion.sweeps.spec.MAX_CASES`), ``--out`` (a writable folder with room for

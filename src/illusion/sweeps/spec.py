@@ -3,7 +3,7 @@
 A sweep varies fields of one base scenario, named by dotted paths into the scenario as loaded
 (``receiver.gain``, ``producer.goal``, ``towers.positions.2``, ``receiver.start.0``)::
 
-    scenario = "../paper-lqr.toml"     # base scenario, relative to this file
+    scenario = "../paper-lqr.toml"     # base scenario, relative to this file (or a shipped name)
     seed = 7                           # fixes every random draw; required with [random]
     goal_radius = 0.01                 # optional: "producer goal reached" is error < radius
     [grid]                             # full factorial, first field slowest
