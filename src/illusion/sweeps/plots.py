@@ -333,7 +333,8 @@ def _figure_fields(results: Results, sweep: Sweep, panels) -> Figure:
         ax.set_visible(False)
     failed = int(results.failed.sum())
     fig.suptitle(
-        f"sweep {literal(sweep.name)}: each varied field ({failed} failed cases not drawn; "
+        # Two lines: one panel is narrower than the whole title.
+        f"sweep {literal(sweep.name)}: each varied field\n({failed} failed cases not drawn; "
         f"dashed: goal radius {sweep.goal_radius:g})",
         fontsize=11,
     )
