@@ -1,0 +1,101 @@
+"""The shipped scenarios' runs, frozen: the reference a redesign of the core is held to.
+
+``tests/frozen/NAME.run.json`` is the run.json of each shipped scenario, written by the code
+after the edge fixes of issue 9 (before the core's redesign). Every later version must give
+the same stage counts, outcomes, verdicts and reasons exactly, and every number to 1e-12
+relative to its own size (round-off of a reordered sum, not a changed method). A deliberate
+change of behaviour regenerates them with ``python -m tests.test_frozen_runs`` and says so in
+its commit.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from illusion import load_scenario, shipped_scenarios, simulate
+
+FROZEN = Path(__file__).parent / "frozen"
+
+#: Keys compared exactly (integers, booleans, strings, None).
+EXACT = (
+    "name",
+    "stages",
+    "outcome",
+    "terminated",
+    "reason",
+    "illusion",
+    "all_plausible",
+    "producer_goal_reached",
+)
+
+#: Keys compared as numbers, to :data:`RTOL` of their size.
+NUMERIC = ("final_position", "final_istate", "producer_goal_error", "belief_error", "gain")
+
+RTOL = 1e-12
+
+
+def _close(ours, frozen, where: str) -> None:
+    if frozen is None or ours is None:
+        assert ours is frozen, where
+        return
+    a = np.asarray(ours, dtype=float)
+    b = np.asarray(frozen, dtype=float)
+    assert a.shape == b.shape, where
+    # Relative to the size of the whole quantity (a trajectory's scale), so a component that
+    # is round-off-small next to the others is not held to digits it never had.
+    scale = float(np.max(np.abs(b))) if b.size else 0.0
+    assert np.all(np.abs(a - b) <= RTOL * scale), f"{where}: max diff {np.max(np.abs(a - b))}"
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_shipped_scenario_runs_as_frozen(name):
+    frozen = json.loads((FROZEN / f"{name}.run.json").read_text(encoding="utf-8"))
+    ours = simulate(load_scenario(name)).to_json()
+    for key in EXACT:
+        assert ours[key] == frozen[key], key
+    for key in NUMERIC:
+        _close(ours[key], frozen[key], key)
+    assert ours["scenario"] == frozen["scenario"]
+    for key, column in frozen["trajectory"].items():
+        if key == "istate":  # rows may be null (an empty I-state ends the run)
+            assert [r is None for r in ours["trajectory"][key]] == [r is None for r in column]
+            rows = [
+                (a, b)
+                for a, b in zip(ours["trajectory"][key], column, strict=True)
+                if b is not None
+            ]
+            _close([a for a, _ in rows], [b for _, b in rows], f"trajectory.{key}")
+        else:
+            _close(ours["trajectory"][key], column, f"trajectory.{key}")
+
+
+def test_the_paper_numbers_are_in_the_frozen_files():
+    """The frozen files themselves hold the paper's stage counts (an independent source)."""
+    stages = {
+        name: json.loads((FROZEN / f"{name}.run.json").read_text(encoding="utf-8"))["stages"]
+        for name in shipped_scenarios()
+    }
+    assert stages == {
+        "paper-lqr": 31,  # the paper's 31 stages
+        "paper-mpc": 84,  # the README's reading table (the paper reports 64)
+        "paper-mpc-motion-aware": 62,
+        "paper-lqr-vs-advanced": 1,  # caught after its first action
+    }
+
+
+def _write() -> None:
+    FROZEN.mkdir(exist_ok=True)
+    for name in shipped_scenarios():
+        doc = simulate(load_scenario(name)).to_json()
+        text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
+        (FROZEN / f"{name}.run.json").write_text(text, encoding="utf-8")
+        print(f"wrote {FROZEN / name}.run.json", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    _write()
