@@ -33,6 +33,7 @@ from matplotlib.patches import Circle, Rectangle
 from illusion.plots import (
     COLOURS,
     MAX_DRAWN_TOWERS,
+    REJECTED_STYLE,
     _draw_towers_and_goals,
     _limits,
     _map_axes,
@@ -100,14 +101,7 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
         )
         ax.add_patch(gate)
         (rejected,) = ax.plot(
-            *caught.preimage,
-            "X",
-            color=COLOURS["istate"],
-            ms=10,
-            mec="black",
-            mew=0.7,
-            zorder=8,
-            label="preimage rejected by the gate",
+            *caught.preimage, **REJECTED_STYLE, label="preimage rejected by the gate"
         )
         caught_artists = [gate, rejected]
     _map_axes(ax, adjustable="box")

@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, ParamSpec, TypeVar
+from typing import TYPE_CHECKING, Any, ParamSpec, TypeVar
 
 import matplotlib as mpl
 import numpy as np
@@ -73,6 +73,17 @@ TOWER_CYCLE = ["#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f"]
 #: own; the intensities of the others are drawn as one band (min to max, and the median), so a
 #: figure's cost and its legend are bounded whatever the number of towers.
 MAX_DRAWN_TOWERS = 10
+
+#: How the rejected preimage of a caught stage is drawn (the figures and the animation).
+REJECTED_STYLE: dict[str, Any] = {
+    "marker": "X",
+    "linestyle": "none",
+    "color": COLOURS["istate"],
+    "ms": 10,
+    "mec": "black",
+    "mew": 0.7,
+    "zorder": 8,
+}
 
 #: Drawn in place of a character the figure's font has no glyph for (the name stays intact in
 #: run.json and the report).
@@ -723,16 +734,7 @@ def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
         zorder=4,
         gid=f"rejected-jump-{k}",
     )
-    ax.plot(
-        *caught.preimage,
-        "X",
-        color=COLOURS["istate"],
-        ms=10,
-        mec="black",
-        mew=0.7,
-        zorder=8,
-        gid=f"rejected-{k}",
-    )
+    ax.plot(*caught.preimage, **REJECTED_STYLE, gid=f"rejected-{k}")
     (x0, x1), (y0, y1) = window
     centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
     for anchor, text, gid in (
