@@ -7,7 +7,7 @@ import pytest
 import scipy.optimize
 
 from illusion import ScenarioError, StageConstraint, producer_model
-from illusion.producers.fastmpc import RiccatiMPC
+from illusion.producers.fastmpc import RiccatiMPC, _certify
 from illusion.producers.mpc import MPCPolicy, make_mpc_policy
 
 A, B = producer_model(0.3)
@@ -147,3 +147,35 @@ def test_auto_picks_ours_where_it_applies():
     with pytest.raises(ScenarioError, match="needs one stage-constraint row per action") as info:
         make_mpc_policy(A, B, Q, R, 10, two_rows, "riccati")
     assert info.value.path == "producer.solver"
+
+
+@pytest.mark.parametrize("r", [1e-7, 1e-9, 1e-11])
+def test_tiny_input_weight_interior_plan_is_certified_and_wrong_ones_are_not(r):
+    """paper-mpc's stage 64 with Q = I, R = r I: the plan is unconstrained (|u| < 1), its
+    multipliers ~0. Before: every step and back-end failed the certificate (ratios 1.5 to
+    326 at r = 1e-7, growing like 1/r) although the plan agreed with BVLS to 2e-14. After:
+    the Riccati step's own plan is certified and is BVLS's; the same plan moved by 1e-9 in
+    one interior action fails (ratio ~800: the floor admits ~1e-12)."""
+    T = 11
+    Rw = r * np.eye(2)
+    z = np.array([-3.2206, -2.9696e-4, 2.7929, 2.5461e-4])
+
+    def states(U, z0):
+        Zs = [z0]
+        for u in U.reshape(T, 2):
+            Zs.append(A @ Zs[-1] + B @ u)
+        return np.array(Zs[1:]).ravel()
+
+    Gam = np.column_stack([states(np.eye(2 * T)[q], np.zeros(4)) for q in range(2 * T)])
+    M = np.vstack([Gam, np.sqrt(r) * np.eye(2 * T)])
+    b = np.concatenate([states(np.zeros(2 * T), z), np.zeros(2 * T)])
+    ref = scipy.optimize.lsq_linear(M, -b, bounds=(-1.0, 1.0), method="bvls", tol=1e-15).x
+    assert np.abs(ref).max() < 0.9  # interior: no bound active
+    for method in ("riccati", "condensed"):
+        policy = RiccatiMPC(A, B, Q, Rw, 10, BOX, method=method)
+        U = policy.solve(z)
+        assert policy.answered_by == method
+        np.testing.assert_allclose(U.ravel(), ref, atol=1e-12)
+        wrong = U.copy()
+        wrong[3, 0] += 1e-9
+        assert _certify(*policy._problem, z, wrong, *policy._cert_work) > 1.0

@@ -86,10 +86,11 @@ def test_physics_matches_the_linear_model_solved_by_cvxopt(runs, name, constrain
     np.testing.assert_allclose(run.actions, expected, atol=1e-6)
 
 
-def bvls_box_run(gain=0.3, N=10, theta=1.0):
+def bvls_box_run(gain=0.3, N=10, theta=1.0, r=1.0):
     """The paper's MPC example on the linear model, each C-OPT solved here from scratch:
     the box-gated QP as a bounded-variable least-squares problem (scipy's BVLS, an exact
-    active-set method), the prediction built by simulating unit inputs."""
+    active-set method), the prediction built by simulating unit inputs; ``Q = I``,
+    ``R = r I``."""
     A, B = producer_model(gain)
     T = N + 1
 
@@ -100,7 +101,7 @@ def bvls_box_run(gain=0.3, N=10, theta=1.0):
         return np.array(Z[1:]).ravel()
 
     Gam = np.column_stack([states(np.eye(2 * T)[q], np.zeros(4)) for q in range(2 * T)])
-    M = np.vstack([Gam, np.eye(2 * T)])  # ||M U + b||^2 = sum z'z + u'u
+    M = np.vstack([Gam, np.sqrt(r) * np.eye(2 * T)])  # ||M U + b||^2 = sum z'z + r u'u
     z, actions = np.array([20.0, 30.0, 20.0, 10.0]), []
     while np.linalg.norm(z[2:]) >= 0.005:
         b = np.concatenate([states(np.zeros(2 * T), z), np.zeros(2 * T)])
@@ -124,6 +125,24 @@ def test_every_solver_gives_the_independent_run(bvls_paper_mpc, solver):
     run = simulate(scenario_from_dict(scenario))
     assert run.stages == bvls_paper_mpc.shape[0] == 84
     np.testing.assert_allclose(run.actions, bvls_paper_mpc, atol=1e-6)
+
+
+@pytest.mark.parametrize("r", [1e-7, 1e-9, 1e-11])
+@pytest.mark.parametrize("solver", ["auto", "riccati"])
+def test_tiny_input_weight_gives_the_independent_run(r, solver):
+    """paper-mpc with Q = I, R = r I (weights' condition 1/r, allowed up to 1e12): the
+    closed loop solved by BVLS in this file, stage count and actions. Before: "numerical" at
+    stage 64 (the plan agreed with BVLS to 2e-14 but the certificate's multiplier tolerance,
+    CERT_DUAL_RTOL |R u| ~ 1e-15, was below the round-off of computing the ~0 multipliers
+    of a (near) unconstrained plan from costates of size |Q||z|, ratios 1.5 .. 326). The
+    actions agree to 1e-6 as in the other closed-loop tests: each plan to ~1e-14, the
+    closed loop carries it over ~85 stages."""
+    expected = bvls_box_run(r=r)
+    scenario = load_scenario(SCENARIOS / "paper-mpc.toml").to_dict()
+    scenario["producer"].update(R=[r, r], solver=solver)
+    run = simulate(scenario_from_dict(scenario))
+    assert run.terminated and run.stages == expected.shape[0]
+    np.testing.assert_allclose(run.actions, expected, atol=1e-6)
 
 
 @pytest.mark.parametrize("c", [1e-10, 1e-9, 1e-3, 1e3, 1e9])

@@ -457,7 +457,11 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC):
     quantity is summed from (for ``v_i``, ``|F| zbar_i + |G||u_i|`` with ``zbar`` the states
     recursion in absolute values, which bounds the round-off carried along; for ``mu_i``, ``|G^{-T}|
     (|R||u_i| + |B'||lambda_{i+1}|)`` for ``mu_i``, the largest over the plan), so it is
-    relative to the problem's data.
+    relative to the problem's data. Each multiplier's tolerance also has a round-off floor,
+    :data:`CARRIED_ROUNDOFF` times the sum of the absolute terms ``mu_ij`` is carried from
+    through the costate recursion (the a-priori bound of a computed sum's error): with
+    ``R << Q`` and a (near) unconstrained plan the multipliers are ~0, the terms' scale is
+    ``|R u|``, and the costates' cancellation of ``Q z`` terms alone leaves ``eps |Q||z|``.
 
     Shapes: ``A (n, n)``, ``B (n, m)``, ``Q (n, n)``, ``R (m, m)``, ``F (m, n)``,
     ``G, Gi (m, m)``, ``lo, hi (m,)``, ``z (n,)``, ``U (T, m)``; workspaces ``Z, Za
@@ -561,17 +565,23 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC):
     tol_mu = scale * (CERT_DUAL_RTOL + CARRIED_ROUNDOFF * growth[0])
     for i in range(T):
         for j in range(m):
-            if mu[i, j] > tol_mu:  # pushes v_ij down: only allowed on the upper bound
+            # Plus the round-off floor of computing mu_ij itself: the sum of the absolute
+            # terms it is carried from (``mua``, through the whole costate recursion) times
+            # CARRIED_ROUNDOFF. Needed when the plan is (near) unconstrained with R << Q:
+            # the mu are then ~0, ``scale`` is |R u| ~ R, and the costate's cancellation of
+            # Q z ~ |Q||z| terms leaves eps |Q||z| of noise, far above CERT_DUAL_RTOL R.
+            tol_ij = tol_mu + CARRIED_ROUNDOFF * mua[i, j]
+            if mu[i, j] > tol_ij:  # pushes v_ij down: only allowed on the upper bound
                 gap = hi[j] - V[i, j]
                 tol = CERT_RTOL * (Va[i, j] + (abs(hi[j]) if np.isfinite(hi[j]) else 0.0))
                 if not gap <= tol:
-                    ratio = max(ratio, min(mu[i, j] / tol_mu, gap / tol))
-            elif mu[i, j] < -tol_mu:  # pushes v_ij up: only on the lower bound
+                    ratio = max(ratio, min(mu[i, j] / tol_ij, gap / tol))
+            elif mu[i, j] < -tol_ij:  # pushes v_ij up: only on the lower bound
                 gap = V[i, j] - lo[j]
                 tol = CERT_RTOL * (Va[i, j] + (abs(lo[j]) if np.isfinite(lo[j]) else 0.0))
                 if not gap <= tol:
-                    ratio = max(ratio, min(-mu[i, j] / tol_mu, gap / tol))
-            elif not abs(mu[i, j]) <= tol_mu:  # NaN
+                    ratio = max(ratio, min(-mu[i, j] / tol_ij, gap / tol))
+            elif not abs(mu[i, j]) <= tol_ij:  # NaN
                 ratio = np.inf
     for i in range(T + 1):
         for r in range(n):
