@@ -438,7 +438,7 @@ def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, 
 
 
 @numba.njit(cache=True)
-def _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC):
+def _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC):
     """Certify a plan ``U`` of C-OPT(k, N) by its KKT conditions in the original variables.
 
     Independent of how ``U`` was found (either step, any back-end): the states are simulated
@@ -464,8 +464,9 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC):
     ``|R u|``, and the costates' cancellation of ``Q z`` terms alone leaves ``eps |Q||z|``.
 
     Shapes: ``A (n, n)``, ``B (n, m)``, ``Q (n, n)``, ``R (m, m)``, ``F (m, n)``,
-    ``G, Gi (m, m)``, ``lo, hi (m,)``, ``z (n,)``, ``U (T, m)``; workspaces ``Z, Za
-    (T + 1, n)``, ``V, Va (T, m)``, ``MU (2, T, m)``, ``VEC (6, max(n, m))``.
+    ``G, Gi (m, m)``, ``Gi_colmax (m,)`` (``max_r |Gi[r, j]|``), ``lo, hi (m,)``, ``z (n,)``,
+    ``U (T, m)``; workspaces ``Z, Za (T + 1, n)``, ``V, Va (T, m)``, ``MU (2, T, m)``,
+    ``VEC (6, max(n, m))``.
 
     Returns
     -------
@@ -539,7 +540,7 @@ def _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC):
                 r_[j] += B[c, j] * lam[c]
                 ra[j] += abs(B[c, j]) * la[c]
                 local += abs(B[c, j] * lam[c])
-            scale = max(scale, local * np.max(np.abs(Gi[:, j])))
+            scale = max(scale, local * Gi_colmax[j])
         for j in range(m):
             t = 0.0
             ta = 0.0
@@ -692,9 +693,13 @@ def _solve_certified(head, z, U, tail, problem, cert):
     )
     if status != 0:
         return status, its, np.inf
-    A, B, Q, R, F, G, Gi, lo, hi, growth = problem
+    A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth = problem
     Z, Za, V, Va, MU, VEC = cert
-    return status, its, _certify(A, B, Q, R, F, G, Gi, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC)
+    return (
+        status,
+        its,
+        _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va, MU, VEC),
+    )
 
 
 def _workspaces(T: int, n: int, dense: int) -> tuple[np.ndarray, ...]:
@@ -912,17 +917,18 @@ class RiccatiMPC:
         self.constraint = constraint
         Gi = np.linalg.inv(G)
         # The original problem, for the certificate and for the fallbacks.
+        Ab = A - B @ Gi @ F
         power, growth = np.eye(n), 1.0
         for _ in range(steps):
-            power = (A - B @ Gi @ F) @ power
+            power = Ab @ power
             growth = max(growth, float(np.linalg.norm(power, 2)))
-        self._problem = (A, B, Q, R, F, G, Gi, lo, hi, np.array([growth]))
+        Gi_colmax = np.max(np.abs(Gi), axis=0)  # once per policy: the certificate allocates nothing
+        self._problem = (A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, np.array([growth]))
         self._cert_work = (np.empty((steps + 1, n)), np.empty((steps + 1, n)))
         self._cert_work += (np.empty((steps, m)), np.empty((steps, m)))
         self._cert_work += (np.empty((2, steps, m)), np.empty((6, max(n, m))))
         self._fallbacks: list | None = None  # made on the first certificate failure
         self.answered_by = ""
-        Ab = A - B @ Gi @ F
         Bb = B @ Gi
         Rb = Gi.T @ R @ Gi
         S = -F.T @ Rb
@@ -1070,7 +1076,7 @@ class RiccatiMPC:
         """The Riccati step (if this one is condensed), then DAQP in the actions."""
         from illusion.producers.mpc import MPCPolicy
 
-        A, B, Q, R, F, G, _, lo, hi, _ = self._problem
+        A, B, Q, R, F, G, _, _, lo, hi, _ = self._problem
         constraint = None if self.constraint is None else StageConstraint(F, G, lo, hi)
         fallbacks: list[tuple[str, object]] = []
         if self.method == "condensed":
@@ -1095,9 +1101,7 @@ class _Step(RiccatiMPC):
 
     def solve(self, z: np.ndarray) -> np.ndarray:
         U = np.empty(self._U_shape)
-        status, self.iterations, _ = _solve_certified(
-            self._head, z, U, self._tail, self._problem, self._cert_work
-        )
+        status, self.iterations = _solve_blocks(*self._head, z, U, *self._tail)
         if status != 0:
             self.reset()
             raise NumericalError(f"{self.method} step failed (status {status})")

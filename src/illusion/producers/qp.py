@@ -148,7 +148,7 @@ class _DenseQP:
         self._scale = float(np.ldexp(1.0, int(np.frexp(diag)[1]) - 1))
         self._Hs = self.H / self._scale
         self._absC = np.abs(C)
-        self._absH = np.abs(self.H)
+        self._absHs = np.abs(self._Hs)  # |H / s| = |H| / s exactly (s a power of two)
         simple = self.m >= n and np.array_equal(C[:n], np.eye(n))
         self._simple = n if simple else 0  # leading rows that are bounds on x itself
         try:  # H x = -f is the whole problem when no constraint is active
@@ -289,7 +289,7 @@ class _DenseQP:
             size_nu = np.abs(rows.T) @ nu
         else:
             residual, size_nu = grad, 0.0
-        terms = (self._absH / self._scale) @ np.abs(x) + np.abs(f) + size_nu
+        terms = self._absHs @ np.abs(x) + np.abs(f) + size_nu
         stat = float(np.max(np.abs(residual)))
         tol = STATIONARITY_RTOL * float(np.max(terms))
         if not stat <= tol:
