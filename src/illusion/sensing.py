@@ -107,22 +107,6 @@ def centred_towers(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return c_hi, c_lo, first - c_lo
 
 
-def tower_conditioning(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centroid and singular values of the centred tower matrix ``T_c = T - 1 c^T``.
-
-    Parameters
-    ----------
-    towers : (n_towers, 2) array
-
-    Returns
-    -------
-    centroid : (2,) array
-    sv : (2,) array, ``sigma_max >= sigma_min``. ``O(n)``.
-    """
-    c_hi, c_lo, Tc = centred_towers(towers)
-    return c_hi + c_lo, np.linalg.svd(Tc, compute_uv=False)
-
-
 def _coincident_pair(towers: np.ndarray, tol: float) -> tuple[int, int] | None:
     """The first pair ``(i, j)``, ``i < j``, of towers within ``tol``, or ``None``.
 
