@@ -210,3 +210,31 @@ def test_ctrl_c_while_a_pool_sweep_starts(tmp_path, delay):
     # At most the progress bar (redrawn with carriage returns) and the 'interrupted' line.
     assert "Traceback" not in err and err.count("\n") <= 2, err
     assert "interrupted; rerun the same command to resume" in err.split("\n")[-2]
+
+
+def test_ctrl_c_turned_into_a_library_error_is_still_a_stop(tmp_path, capsys, monkeypatch):
+    """A Ctrl-C that a library converts into an error of its own (matplotlib drawing the
+    figures once said "ValueError: Invalid bounding box") ends as the stop it was: exit 130
+    and the resume line, not an internal error."""
+    file = write_sweep(tmp_path, {"grid": {"receiver.gain": [0.3]}})
+
+    def interrupted_in_a_library(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)  # the handler raises KeyboardInterrupt here
+            time.sleep(1.0)
+        except KeyboardInterrupt:
+            raise ValueError("Invalid bounding box") from None
+        raise AssertionError("SIGINT was not delivered")
+
+    monkeypatch.setattr("illusion.sweep.run_sweep", interrupted_in_a_library)
+    out = tmp_path / "out"
+    assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 130
+    err = capsys.readouterr().err
+    assert err == f"interrupted; rerun the same command to resume ({out})\n"
+    # Without a signal the same error is what it is: the CLI's internal-error line, exit 1.
+    monkeypatch.setattr(
+        "illusion.sweep.run_sweep",
+        lambda *a, **k: (_ for _ in ()).throw(ValueError("Invalid bounding box")),
+    )
+    assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 1
+    assert "internal error: ValueError: Invalid bounding box" in capsys.readouterr().err

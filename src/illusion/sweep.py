@@ -304,15 +304,28 @@ def _load_sweep_argument(name: str) -> Sweep:
     return load_sweep(path)
 
 
-def _stop(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM (kill, a batch system) stops like Ctrl-C: cleanly
+def _interrupted(out: str) -> int:
+    print(f"interrupted; rerun the same command to resume ({out})", file=sys.stderr)
+    return 130
 
 
 def handler(args: argparse.Namespace) -> int:
     if not args.out.strip():  # checked before the sweep file, as `run` checks --out first
         raise ScenarioError("", "is empty; name a folder (--out . for the current one)", "--out")
     sweep = _load_sweep_argument(args.sweep)
-    previous = signal.signal(signal.SIGTERM, _stop)
+    # SIGTERM (kill, a batch system) stops like Ctrl-C: cleanly. Both are recorded: a library
+    # that turns the KeyboardInterrupt into an error of its own (matplotlib, drawing the
+    # figures: "Invalid bounding box") still ends as the stop it was, not an internal error.
+    stopped: list[int] = []
+
+    def stop(signum: int, frame: object) -> None:
+        stopped.append(signum)
+        raise KeyboardInterrupt
+
+    signals = [signal.SIGTERM]
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not if ignored
+        signals.append(signal.SIGINT)
+    previous = {s: signal.signal(s, stop) for s in signals}
     try:
         done = run_sweep(
             sweep,
@@ -324,16 +337,20 @@ def handler(args: argparse.Namespace) -> int:
             plots=not args.no_plots,
         )
     except KeyboardInterrupt:
-        print(f"interrupted; rerun the same command to resume ({args.out})", file=sys.stderr)
-        return 130
+        return _interrupted(args.out)
     except DamagedOutputError as exc:  # the folder cannot be resumed: a usage error
         print(f"error: {exc.line()}", file=sys.stderr)
         return 2
     except SweepError as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1
+    except Exception:
+        if not stopped:
+            raise
+        return _interrupted(args.out)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler_ in previous.items():
+            signal.signal(s, handler_)
     summary = done.summary
     if done.ran:
         print(
