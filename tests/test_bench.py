@@ -24,14 +24,14 @@ from illusion.benchmarks.suites import simulate_ours
 from illusion.benchmarks.timing import fit_exponent, interleave, stats
 from illusion.cli import main
 from illusion.producers.mpc import MPCPolicy
-from illusion.simulate import simulate
+from illusion.loop import simulate
 
 
 def _small(name: str, horizon: int = 4, max_stages: int = 12):
     scenario = with_producer(load_named(name), horizon=horizon)
     data = scenario.to_dict()
     data["run"]["max_stages"] = max_stages
-    from illusion.scenario import scenario_from_dict
+    from illusion.config.scenario import scenario_from_dict
 
     return scenario_from_dict(data)
 

@@ -26,7 +26,7 @@ from illusion.io import STAGING_PREFIX, FileSet, atomic_open, write_json
 from .conftest import SCENARIOS
 
 #: The module (the package's attribute ``illusion.simulate`` is the function).
-SIMULATE = importlib.import_module("illusion.simulate")
+SIMULATE = importlib.import_module("illusion.loop")
 
 
 @pytest.fixture(scope="module")
@@ -283,7 +283,7 @@ def test_ctrl_c_answers_at_once(short, tmp_path):
         "import signal, sys, time\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from illusion.cli import main\n"
         "def slow(*a, **k):\n    print('ready', file=sys.stderr, flush=True); time.sleep(60)\n"
-        "sys.modules['illusion.simulate'].simulate = slow\n"
+        "sys.modules['illusion.loop'].simulate = slow\n"
         f"sys.exit(main(['run', {str(short)!r}, '--out', 'o', '--quiet']))\n"
     )
     proc = subprocess.Popen(

@@ -7,7 +7,7 @@ import pytest
 import scipy.optimize
 
 from illusion import ScenarioError, StageConstraint, producer_model
-from illusion.producers.fastmpc import RiccatiMPC, _certify
+from illusion.solvers.fastmpc import RiccatiMPC, _certify
 from illusion.producers.mpc import MPCPolicy, make_mpc_policy
 
 A, B = producer_model(0.3)

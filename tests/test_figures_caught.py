@@ -14,10 +14,10 @@ import pytest
 from matplotlib.patches import Rectangle
 from scipy.optimize import least_squares
 
-import illusion.plots as plots
+import illusion.viz.plots as plots
 from illusion import scenario_from_dict, simulate
-from illusion.animate import frames
-from illusion.plots import figure_run, figure_scene, gate_of, rejection
+from illusion.viz.animate import frames
+from illusion.viz.plots import figure_run, figure_scene, gate_of, rejection
 
 from .conftest import PAPER_LQR
 

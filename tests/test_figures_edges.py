@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from illusion import scenario_from_dict, simulate
-from illusion.animate import frames
-from illusion.plots import figures, save_all
+from illusion.viz.animate import frames
+from illusion.viz.plots import figures, save_all
 
 from .conftest import PAPER_LQR
 

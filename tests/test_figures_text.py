@@ -17,8 +17,8 @@ import pytest
 from matplotlib.text import Text
 
 from illusion import scenario_from_dict, simulate
-from illusion.animate import frames
-from illusion.plots import (
+from illusion.viz.animate import frames
+from illusion.viz.plots import (
     count,
     figure_run,
     figure_scene,
@@ -128,7 +128,7 @@ def test_vector_files_are_the_same_from_another_process(caught, tmp_path):
     script = (
         "import sys\n"
         "from illusion import load_scenario, simulate\n"
-        "from illusion.plots import figure_run, save_all\n"
+        "from illusion.viz.plots import figure_run, save_all\n"
         "run = simulate(load_scenario(sys.argv[1]))\n"
         "save_all(figure_run(run), sys.argv[2], ('svg', 'pdf'))\n"
     )

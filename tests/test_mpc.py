@@ -18,7 +18,7 @@ import scipy.optimize
 from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 from illusion.producers.model import StageConstraint, producer_model
 from illusion.producers.mpc import MPCPolicy
-from illusion.producers.qp import make_qp_solver
+from illusion.solvers.qp import make_qp_solver
 
 BACKENDS = ["daqp", "osqp", "cvxopt"]
 K_R = 0.3
@@ -253,7 +253,7 @@ def test_a_false_infeasible_claim_is_not_reported_as_infeasible(monkeypatch):
     """A back-end claiming infeasibility for a gate that is always feasible (G = I: any
     v in the box is reached by u = v - F z) is checked by an LP: NumericalError, not
     InfeasibleError."""
-    from illusion.producers.qp import DaqpQP
+    from illusion.solvers.qp import DaqpQP
 
     def claim(self, f, lo, hi):
         raise InfeasibleError("daqp: the QP is infeasible (exit flag -1)")

@@ -20,7 +20,7 @@ from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
 from illusion import scenario_from_dict, simulate
-from illusion.simulate import PRECISION_FRACTION
+from illusion.loop import PRECISION_FRACTION
 
 from .conftest import PAPER_LQR
 

@@ -4,7 +4,7 @@ The independent formulation is the textbook one (subtract the first circle from 
 normal equations, Cramer's rule), evaluated in 60-digit decimal arithmetic on the very floats
 the code measured, over scene scales 1e-3..1e6, translations up to 1e6, receivers far from
 their towers and nearly collinear layouts. Every answer is either right to its stated bound
-(:attr:`illusion.sensing.Fix.error_bound`, which the simulator compares with what the run
+(:attr:`illusion.world.sensing.Fix.error_bound`, which the simulator compares with what the run
 needs) or the layout is refused by :func:`check_general_position`.
 """
 
@@ -17,7 +17,7 @@ from hypothesis import assume, event, example, given, settings
 from hypothesis import strategies as st
 
 from illusion import CalibratedSensor, ScenarioError, received_intensity
-from illusion.sensing import GENERAL_POSITION_RTOL, check_general_position
+from illusion.world.sensing import GENERAL_POSITION_RTOL, check_general_position
 
 
 def exact_preimage(towers: np.ndarray, calibration: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -53,6 +53,6 @@ def test_correspondence_is_relative_to_the_run_tolerance():
     assert run.illusion and list(run.illusions) == [False, True]
     assert run.outcome == "terminated"
     # Twice the precision the simulator guarantees for a fix (1e-3 of the tolerance).
-    from illusion.simulate import PRECISION_FRACTION
+    from illusion.loop import PRECISION_FRACTION
 
     assert correspondence_atol(0.005) == pytest.approx(2 * PRECISION_FRACTION * 0.005, rel=1e-15)

@@ -19,7 +19,7 @@ import pytest
 from illusion.cli import main
 from illusion.errors import ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import weight_matrix
-from illusion.scenario import load_scenario, scenario_from_dict, shipped_scenarios
+from illusion.config.scenario import load_scenario, scenario_from_dict, shipped_scenarios
 
 from .conftest import PAPER_LQR
 from .tomlwrite import dumps

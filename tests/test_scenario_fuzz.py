@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from illusion.errors import ScenarioError
-from illusion.scenario import Scenario, scenario_from_dict
+from illusion.config.scenario import Scenario, scenario_from_dict
 
 from .conftest import PAPER_LQR
 

@@ -8,7 +8,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from illusion import CalibratedSensor, ScenarioError, received_intensity
-from illusion.sensing import check_general_position
+from illusion.world.sensing import check_general_position
 
 PAPER_TOWERS = np.array([[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]])
 

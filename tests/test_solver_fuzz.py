@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from illusion import NumericalError, StageConstraint, producer_model
-from illusion.producers.fastmpc import RiccatiMPC
+from illusion.solvers.fastmpc import RiccatiMPC
 from illusion.producers.mpc import make_mpc_policy
 
 PROBLEMS = 600

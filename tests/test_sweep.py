@@ -15,7 +15,7 @@ import pytest
 
 from illusion.cli import main
 from illusion.errors import ScenarioError
-from illusion.sweep import load_sweep, run_case
+from illusion.sweeps.command import load_sweep, run_case
 from illusion.sweeps.spec import RESULT_COLUMNS
 
 from .conftest import PAPER_LQR, SCENARIOS

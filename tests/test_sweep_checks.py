@@ -13,7 +13,7 @@ import pytest
 
 from illusion.cli import main
 from illusion.errors import ScenarioError
-from illusion.sweep import load_sweep, run_case, sweep_from_dict
+from illusion.sweeps.command import load_sweep, run_case, sweep_from_dict
 from illusion.sweeps import spec
 
 from .test_sweep import write_sweep
@@ -173,7 +173,7 @@ def test_empty_out_is_refused(tmp_path, capsys, monkeypatch):
     assert err.startswith("error: --out: is empty") and err.count("\n") == 1
     assert sorted(os.listdir(tmp_path)) == ["in"]  # nothing written in the current folder
     with pytest.raises(ScenarioError, match="is empty"):
-        from illusion.sweep import run_sweep
+        from illusion.sweeps.command import run_sweep
 
         run_sweep(load_sweep(file), "", workers=1)
 
@@ -226,14 +226,14 @@ def test_ctrl_c_turned_into_a_library_error_is_still_a_stop(tmp_path, capsys, mo
             raise ValueError("Invalid bounding box") from None
         raise AssertionError("SIGINT was not delivered")
 
-    monkeypatch.setattr("illusion.sweep.run_sweep", interrupted_in_a_library)
+    monkeypatch.setattr("illusion.sweeps.command.run_sweep", interrupted_in_a_library)
     out = tmp_path / "out"
     assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 130
     err = capsys.readouterr().err
     assert err == f"interrupted; rerun the same command to resume ({out})\n"
     # Without a signal the same error is what it is: the CLI's internal-error line, exit 1.
     monkeypatch.setattr(
-        "illusion.sweep.run_sweep",
+        "illusion.sweeps.command.run_sweep",
         lambda *a, **k: (_ for _ in ()).throw(ValueError("Invalid bounding box")),
     )
     assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 1

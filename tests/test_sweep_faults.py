@@ -13,7 +13,7 @@ import time
 import psutil
 
 import illusion.sweeps.executors as executors
-from illusion.sweep import load_sweep, run_sweep
+from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.cases import run_batch
 from illusion.sweeps.executors import ALONE_LOSSES, LocalPool
 

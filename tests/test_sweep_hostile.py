@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from illusion.cli import main
-from illusion.sweep import load_sweep, run_sweep
+from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.executors import max_workers
 from illusion.sweeps.spec import MAX_CASES
 from illusion.sweeps.store import DamagedOutputError, ResultsFile

@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 
-from illusion.sweep import load_sweep, run_sweep
+from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.plots import (
     figure_distributions,
     figure_fields,

@@ -21,7 +21,7 @@ from distributed import LocalCluster
 import illusion.sweeps.cases
 from illusion.cli import main
 from illusion.errors import ScenarioError
-from illusion.sweep import load_sweep, run_sweep
+from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.executors import make_executor
 from illusion.sweeps.store import ResultsFile
 

@@ -24,10 +24,10 @@ from illusion.producers.model import StageConstraint, check_controllable, produc
 from illusion.producers.producer import Producer
 from illusion.receivers import AdvancedReceiver, MotionAwareReceiver, Receiver
 from illusion.run import OUTCOMES, Run
-from illusion.scenario import Scenario, load_scenario, scenario_from_dict, shipped_scenarios
-from illusion.sensing import CalibratedSensor, Fix, received_intensity
-from illusion.simulate import build_producer, build_receiver, simulate
-from illusion.universe import Universe
+from illusion.config.scenario import Scenario, load_scenario, scenario_from_dict, shipped_scenarios
+from illusion.world.sensing import CalibratedSensor, Fix, received_intensity
+from illusion.loop import build_producer, build_receiver, simulate
+from illusion.world.universe import Universe
 
 __version__ = "0.1.0"
 

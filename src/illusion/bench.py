@@ -78,7 +78,7 @@ def _check_sizes(cfg) -> None:
     bound that is (ours alone would go to ``MAX_HORIZON``).
     """
     from illusion.errors import ScenarioError
-    from illusion.scenario import MAX_HORIZON, MAX_HORIZON_CONDENSED
+    from illusion.config.scenario import MAX_HORIZON, MAX_HORIZON_CONDENSED
 
     for option, value, bound in (
         ("--rounds", cfg.rounds, MAX_ROUNDS),

@@ -1,11 +1,17 @@
-"""One error family for the whole package.
+"""One error family for the whole package, three kinds.
 
-* :class:`ScenarioError` -- bad input. Carries the file and the dotted field path
-  (``receiver.gain``) so the CLI can print ``error: FILE: field.path: what is wrong``.
+* :class:`InputError` -- bad input. Carries the dotted path of the field, as the caller knows
+  it: a Python user constructing ``Receiver(gain=nan)`` is told ``gain``, the scenario loader
+  (which builds the same receiver from ``[receiver]``) re-raises it as ``receiver.gain``
+  (:meth:`InputError.within`), and with the file when there is one, so the CLI can print
+  ``error: FILE: field.path: what is wrong``. :class:`ScenarioError` is the input error of a
+  scenario or sweep file; :class:`DamagedOutputError` that of an output folder read back.
+* :class:`UsageError` -- a command was used wrongly: a flag, an option combination, an output
+  folder held by another command. The CLI exits 2 with one line, as for bad input.
 * :class:`NumericalError` -- what the mathematics cannot do (a Riccati equation with no
-  stabilising solution, a QP solver failure).
-* :class:`InfeasibleError` -- the producer's C-OPT(k, N) has no feasible point. The simulator
-  turns it into a recorded ``reason`` of the run, never a silent wrong action.
+  stabilising solution, a QP solver failure); :class:`InfeasibleError` is its case where the
+  producer's C-OPT(k, N) has no feasible point. The simulator turns both into a recorded
+  ``outcome`` and ``reason`` of the run, never a silent wrong action.
 """
 
 from __future__ import annotations
@@ -75,22 +81,65 @@ class IllusionError(Exception):
     """Base class of every error raised on purpose by :mod:`illusion`."""
 
 
-class ScenarioError(_FieldMessage, IllusionError, ValueError):
-    """Bad input: a scenario field (or an argument standing for one) is invalid.
+class InputError(_FieldMessage, IllusionError, ValueError):
+    """Bad input: a field (or an argument standing for one) is invalid.
 
     Parameters
     ----------
     path : str
-        Dotted field path, e.g. ``"receiver.gain"`` or ``"towers.positions.2"``.
+        Dotted field path as the caller knows it, e.g. ``"gain"`` for a Python argument,
+        ``"receiver.gain"`` or ``"towers.positions.2"`` for a scenario field.
     message : str
         What is wrong, in one line.
     file : str, optional
         The file the field came from, when there is one.
     """
 
-    def with_file(self, file: str) -> ScenarioError:
+    def with_file(self, file: str) -> InputError:
         """The same error, attributed to ``file``."""
-        return ScenarioError(self.path, self.message, file)
+        return type(self)(self.path, self.message, file)
+
+    def within(self, prefix: str) -> InputError:
+        """The same error with ``prefix`` put before its path (``gain`` -> ``receiver.gain``).
+
+        Used where a component built from a section of a file reports a field of its own.
+        """
+        path = f"{prefix}.{self.path}" if self.path else prefix
+        return type(self)(path, self.message, self.file)
+
+
+class ScenarioError(InputError):
+    """Bad input in a scenario or sweep: the path is the field's dotted path in the file."""
+
+
+class DamagedOutputError(InputError):
+    """A file in an output folder read back (a sweep's ``results.csv``, ``sweep.json``) is
+    damaged or was edited: the path names the line or the key, the file is set."""
+
+
+class UsageError(IllusionError, ValueError):
+    """A command used wrongly: a flag, an option combination, an output folder held by another
+    command or written by another one. One line, no field path.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong and how to do it instead.
+    option : str, optional
+        The flag concerned (``"--out"``), printed before the message.
+    """
+
+    def __init__(self, message: str, option: str | None = None) -> None:
+        self.message = message
+        self.option = option
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        """``--option: message`` (or the message alone), on one line."""
+        return one_line(f"{self.option}: {self.message}" if self.option else self.message)
+
+    def __reduce__(self):
+        return (type(self), (self.message, self.option))
 
 
 class ScenarioWarning(_FieldMessage, UserWarning):

@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from illusion.run import Run
-from illusion.scenario import load_scenario
-from illusion.simulate import simulate
+from illusion.config.scenario import load_scenario
+from illusion.loop import simulate
 
 #: What the paper reports for each shipped scenario (Sec. Numerical Results).
 PAPER: dict[str, dict[str, Any]] = {

@@ -322,13 +322,13 @@ class Run:
         return pd.DataFrame(columns, index=index)
 
     def plot(self) -> dict[str, Any]:
-        """Every figure of the run, ``{name: Figure}`` (see :func:`illusion.plots.figures`).
+        """Every figure of the run, ``{name: Figure}`` (see :func:`illusion.viz.plots.figures`).
 
         Names: ``"trajectory"`` (paths, actions, intensities), ``"scene"`` (the circles of the
         trilateration at the first, a middle and the last stage), ``"signals"`` (actions and
         intensities alone), ``"sensor-model"`` (Fig. 1b with this run's most shifted reading).
         """
-        from illusion.plots import figures
+        from illusion.viz.plots import figures
 
         return figures(self)
 
@@ -398,7 +398,7 @@ def _array(
     """``doc[key]`` as a finite ``(rows, cols)`` float array, or a ScenarioError naming it.
 
     With ``bound``, every entry must also satisfy ``|v| <= bound`` (coordinates: the
-    scenario's :data:`~illusion.scenario.MAX_COORDINATE`, so that nothing derived overflows).
+    scenario's :data:`~illusion.config.scenario.MAX_COORDINATE`, so that nothing derived overflows).
     """
     path = f"{prefix}{key}"
     if key not in doc:
@@ -465,10 +465,10 @@ def _json_kind(value: Any) -> str:
 
 
 def _scenario_of(scenario: dict[str, Any], file: str | None):
-    """The run's scenario validated as :func:`illusion.scenario.scenario_from_dict` does."""
+    """The run's scenario validated as :func:`illusion.config.scenario.scenario_from_dict` does."""
     import warnings
 
-    from illusion.scenario import scenario_from_dict
+    from illusion.config.scenario import scenario_from_dict
 
     try:
         with warnings.catch_warnings():
@@ -493,7 +493,7 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
         raise ScenarioError("trajectory", "expected a table of arrays", file)
     if not isinstance(scenario, dict):
         raise ScenarioError("scenario", "expected a table (the scenario as loaded)", file)
-    from illusion.scenario import MAX_COORDINATE
+    from illusion.config.scenario import MAX_COORDINATE
 
     _check_finite(doc, file)
     positions = _array(trajectory, "position", file, cols=2, rows=None, bound=MAX_COORDINATE)

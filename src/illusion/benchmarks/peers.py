@@ -7,7 +7,7 @@ the optimal sequence ``U``: for the peers that is forming ``f = F z`` and the bo
 has one), solving, checking the status and reshaping the answer. Nothing is precomputed per
 state.
 
-* ``ours``: this project's producer, :class:`illusion.producers.fastmpc.RiccatiMPC`, timed
+* ``ours``: this project's producer, :class:`illusion.solvers.fastmpc.RiccatiMPC`, timed
   as ``policy.solve(z)``. Until that module exists (or if it cannot be imported) the stand-in
   is :class:`~illusion.producers.mpc.MPCPolicy` with the DAQP back-end, and bench.json says so.
 * ``cvxopt``: the paper's tool, called the obvious way: per stage, dense
@@ -161,18 +161,18 @@ def ours_info() -> OursInfo:
         )
 
     try:
-        fastmpc = importlib.import_module("illusion.producers.fastmpc")
+        fastmpc = importlib.import_module("illusion.solvers.fastmpc")
         RiccatiMPC = fastmpc.RiccatiMPC
     except ModuleNotFoundError as exc:
-        if exc.name != "illusion.producers.fastmpc":
-            note = f"illusion.producers.fastmpc needs a missing package: {exc}"
+        if exc.name != "illusion.solvers.fastmpc":
+            note = f"illusion.solvers.fastmpc needs a missing package: {exc}"
         else:
-            note = "illusion.producers.fastmpc does not exist yet"
+            note = "illusion.solvers.fastmpc does not exist yet"
         return OursInfo(
             stand_in, "illusion.producers.mpc.MPCPolicy(solver='daqp')", "daqp", True, note
         )
     except (ImportError, AttributeError) as exc:
-        note = f"illusion.producers.fastmpc.RiccatiMPC cannot be imported: {exc}"
+        note = f"illusion.solvers.fastmpc.RiccatiMPC cannot be imported: {exc}"
         return OursInfo(
             stand_in, "illusion.producers.mpc.MPCPolicy(solver='daqp')", "daqp", True, note
         )
@@ -180,7 +180,7 @@ def ours_info() -> OursInfo:
     def riccati(data: MPCData) -> Any:
         return RiccatiMPC(data.A, data.B, data.Q, data.R, data.horizon, data.constraint)
 
-    return OursInfo(riccati, "illusion.producers.fastmpc.RiccatiMPC", "riccati", False)
+    return OursInfo(riccati, "illusion.solvers.fastmpc.RiccatiMPC", "riccati", False)
 
 
 class OursPeer(Peer):

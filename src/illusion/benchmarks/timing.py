@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from illusion.producers.qp import quiet_c_stdout
+from illusion.solvers.qp import quiet_c_stdout
 
 #: Environment variables that decide how many threads BLAS and OpenMP use.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")

@@ -15,7 +15,7 @@ Condensing: the dynamics are eliminated, ``Z = (z_{k+1}, ..., z_{k+N+1}) = Phi z
 so the cost is ``1/2 U' H U + (Gamma' Qbar Phi z_k)' U + const`` with
 ``H = Gamma' Qbar Gamma + Rbar`` and the constraints are ``lo(z_k) <= C U <= hi(z_k)``.
 ``H`` and ``C`` do not depend on ``z_k``: they are built once and handed to one QP back-end
-(:mod:`illusion.producers.qp`), which then sees only a new linear term and new bounds.
+(:mod:`illusion.solvers.qp`), which then sees only a new linear term and new bounds.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 
 from illusion.errors import InfeasibleError, ScenarioError
 from illusion.producers.model import StageConstraint, check_horizon, weight_pair
-from illusion.producers.qp import QPSolver, make_qp_solver
+from illusion.solvers.qp import QPSolver, make_qp_solver
 
 #: Rows of the condensed constraint matrix with a norm below this, relative to the largest
 #: row's, do not depend on ``U``.
@@ -96,7 +96,7 @@ class MPCPolicy:
     constraint : StageConstraint or None
         ``lower <= F z_i + G u_i <= upper`` at every ``i = k .. k+N``; ``None`` for none.
     solver : str
-        QP back-end name for :func:`~illusion.producers.qp.make_qp_solver`.
+        QP back-end name for :func:`~illusion.solvers.qp.make_qp_solver`.
 
     Attributes
     ----------
@@ -240,8 +240,8 @@ class MPCPolicy:
         return self.solve(z)[0]
 
 
-#: C-OPT solvers: the project's own (``riccati``, see :mod:`illusion.producers.fastmpc`) and
-#: the general-purpose QP back-ends of :mod:`illusion.producers.qp`.
+#: C-OPT solvers: the project's own (``riccati``, see :mod:`illusion.solvers.fastmpc`) and
+#: the general-purpose QP back-ends of :mod:`illusion.solvers.qp`.
 MPC_SOLVERS = ("auto", "riccati", "daqp", "osqp", "cvxopt")
 
 
@@ -272,7 +272,7 @@ def make_mpc_policy(A, B, Q, R, horizon: int, constraint: StageConstraint | None
             "'riccati' needs one stage-constraint row per action with G invertible",
         )
     if solver == "riccati" or (solver == "auto" and riccati_applies(constraint, n_action)):
-        from illusion.producers.fastmpc import RiccatiMPC
+        from illusion.solvers.fastmpc import RiccatiMPC
 
         return RiccatiMPC(A, B, Q, R, horizon, constraint)
     return MPCPolicy(A, B, Q, R, horizon, constraint, solver="daqp" if solver == "auto" else solver)

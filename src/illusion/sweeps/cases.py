@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from illusion.errors import ScenarioError, ScenarioWarning
-from illusion.scenario import scenario_from_dict
-from illusion.simulate import simulate
+from illusion.config.scenario import scenario_from_dict
+from illusion.loop import simulate
 from illusion.sweeps.spec import Sweep
 
 #: ``reason`` prefix of a case whose scenario did not validate.

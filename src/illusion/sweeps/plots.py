@@ -14,9 +14,9 @@
 * ``distributions.png`` / ``.svg``: histograms of stages, producer goal error and belief error.
 
 Counts (stages, cases) have integer ticks. The scatter layers are rasterised in the SVGs, so
-those stay small for big sweeps, and :func:`illusion.plots.save_figure` saves every figure, so
+those stay small for big sweeps, and :func:`illusion.viz.plots.save_figure` saves every figure, so
 two identical sweeps give byte-identical files. User text (names, grid values) is drawn
-verbatim (:func:`illusion.plots.literal`). Figures are plain
+verbatim (:func:`illusion.viz.plots.literal`). Figures are plain
 :class:`matplotlib.figure.Figure` objects (no pyplot, no backend chosen).
 """
 
@@ -30,7 +30,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from illusion.plots import COLOURS, literal, plain_text, save_figure
+from illusion.viz.plots import COLOURS, literal, plain_text, save_figure
 from illusion.sweeps.spec import Field, Sweep
 from illusion.sweeps.summary import Results
 

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from illusion.errors import ScenarioError, quote
-from illusion.scenario import load_scenario, read_toml, scenario_from_dict, shipped_scenarios
+from illusion.config.scenario import load_scenario, read_toml, scenario_from_dict, shipped_scenarios
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
 FORMAT = "illusion-sweep/2"

@@ -26,9 +26,9 @@ from illusion.producers.model import producer_model
 from illusion.producers.producer import Producer
 from illusion.receivers import RECEIVER_MODELS, MotionAwareReceiver, Receiver
 from illusion.run import Run
-from illusion.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
-from illusion.sensing import PRECISION_FRACTION, CalibratedSensor, Fix
-from illusion.universe import Universe
+from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
+from illusion.world.sensing import PRECISION_FRACTION, CalibratedSensor, Fix
+from illusion.world.universe import Universe
 
 __all__ = ["PRECISION_FRACTION", "build_producer", "build_receiver", "revalidate", "simulate"]
 
@@ -77,7 +77,7 @@ def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
 
 def _action_fault(what: str, u: np.ndarray, symbol: str, istate: np.ndarray) -> str | None:
     """``None`` for a finite ``(2,)`` action that keeps ``istate + u`` within the scene's
-    coordinate bound (:data:`illusion.scenario.MAX_COORDINATE`), else what is wrong with it."""
+    coordinate bound (:data:`illusion.config.scenario.MAX_COORDINATE`), else what is wrong with it."""
     if u.shape != (2,):
         return f"{what} has shape {u.shape}, expected (2,)"
     bad = _not_finite(what, u, symbol)

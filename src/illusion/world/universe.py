@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from illusion.sensing import received_intensity
+from illusion.world.sensing import received_intensity
 
 
 @dataclass

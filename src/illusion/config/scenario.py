@@ -53,7 +53,7 @@ from pydantic import (
 
 from illusion.errors import ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import check_controllable, weight_matrix, weight_pair
-from illusion.sensing import PRECISION_FRACTION, CalibratedSensor, check_general_position
+from illusion.world.sensing import PRECISION_FRACTION, CalibratedSensor, check_general_position
 
 # --- Bounds (machine: 2 cores, 24 GiB; arithmetic: float64) -------------------------------
 
@@ -480,8 +480,8 @@ class Scenario(_Section):
     @model_validator(mode="after")
     def _resolvable_tolerance(self) -> Scenario:
         """``run.tolerance`` must be resolvable by the trilateration's float64 round-off: at
-        least :meth:`~illusion.sensing.CalibratedSensor.error_floor` over
-        :data:`~illusion.sensing.PRECISION_FRACTION` (else the first stage stops the run)."""
+        least :meth:`~illusion.world.sensing.CalibratedSensor.error_floor` over
+        :data:`~illusion.world.sensing.PRECISION_FRACTION` (else the first stage stops the run)."""
         towers = np.array(self.towers.positions, dtype=float)
         calibration = np.array(self.towers.calibration, dtype=float)
         floor = CalibratedSensor(towers, calibration).error_floor() / PRECISION_FRACTION

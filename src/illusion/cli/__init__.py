@@ -150,8 +150,8 @@ def write_run(run, out: Path, *, animate: bool = False) -> list[Path]:
     Returns the files written.
     """
     from illusion.io import FileSet, write_csv, write_json
-    from illusion.outputs import RUN_FILES, owners, plot_files
-    from illusion.plots import figure_run, save_figure
+    from illusion.cli.outputs import RUN_FILES, owners, plot_files
+    from illusion.viz.plots import figure_run, save_figure
 
     claimed = owners(out)
     stale = [n for n in (*plot_files(""), "report.html") if claimed.get(n) in ("plot", "report")]
@@ -162,7 +162,7 @@ def write_run(run, out: Path, *, animate: bool = False) -> list[Path]:
         write_csv(files.stage / "trajectory.csv", ["stage", *columns], rows)
         save_figure(figure_run(run), files.stage / "trajectory.png")
         if animate:
-            from illusion.animate import write_animations
+            from illusion.viz.animate import write_animations
 
             write_animations(run, files.stage)
     return files.written
@@ -174,7 +174,7 @@ def write_run(run, out: Path, *, animate: bool = False) -> list[Path]:
 
 def _load(path: str, solver: str | None = None):
     """Load a scenario; ``--solver`` replaces ``producer.solver`` (validated like the file)."""
-    from illusion.scenario import load_scenario
+    from illusion.config.scenario import load_scenario
 
     scenario = load_scenario(path)
     if solver is not None:  # warns only if the solver does not apply (an LQR producer)
@@ -184,7 +184,7 @@ def _load(path: str, solver: str | None = None):
 
 def cmd_run(args: argparse.Namespace) -> int:
     from illusion.io import check_output_folder
-    from illusion.simulate import simulate
+    from illusion.loop import simulate
 
     scenario = _load(args.scenario, args.solver)
     out = check_output_folder(args.out)  # before the simulation: a usage error, exit 2
@@ -211,15 +211,15 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from illusion.io import FileSet, check_output_folder, write_json
-    from illusion.outputs import refuse_foreign, reproduce_files
-    from illusion.plots import (
+    from illusion.cli.outputs import refuse_foreign, reproduce_files
+    from illusion.viz.plots import (
         figure_run,
         figure_scene,
         figure_sensor_model,
         save_all,
         sensor_example,
     )
-    from illusion.report import reproduce_report, write_report
+    from illusion.viz.report import reproduce_report, write_report
     from illusion.reproduce import PAPER, reproduce_runs, summary, table
 
     out = check_output_folder(args.out)
@@ -255,7 +255,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 #: Modules that add their own subcommands: each has ``register(subparsers)``.
-PLUGIN_COMMANDS = ("illusion.report", "illusion.sweep", "illusion.bench")
+PLUGIN_COMMANDS = ("illusion.viz.report", "illusion.sweeps.command", "illusion.bench")
 #: Plugin commands whose ``--out`` is a folder, checked here before they run (``sweep``
 #: checks its own, with its own message).
 PLUGIN_OUTPUT_FOLDERS = ("bench",)

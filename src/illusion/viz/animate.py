@@ -6,9 +6,9 @@ receiver computes from what it measures (dashed). A GIF is always written (with 
 comes with matplotlib); an MP4 too when ``ffmpeg`` is on the PATH.
 
 When a gate caught the producer, the frame of that stage shows the gate and the preimage it
-rejected, as the run's figure does (:func:`illusion.plots.rejection`).
+rejected, as the run's figure does (:func:`illusion.viz.plots.rejection`).
 
-Circles are drawn for the first :data:`illusion.plots.MAX_DRAWN_TOWERS` towers only.
+Circles are drawn for the first :data:`illusion.viz.plots.MAX_DRAWN_TOWERS` towers only.
 
 Frames are drawn by blitting: the towers, goals, axes and legend are rendered once, and each
 frame redraws only the paths, points, circles and title over that background. Long runs are
@@ -30,7 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
-from illusion.plots import (
+from illusion.viz.plots import (
     COLOURS,
     MAX_DRAWN_TOWERS,
     REJECTED_STYLE,
@@ -44,7 +44,7 @@ from illusion.plots import (
     sensor_of,
 )
 from illusion.run import Run
-from illusion.sensing import received_intensity
+from illusion.world.sensing import received_intensity
 
 #: Frames per second of the animation.
 FPS = 8
@@ -159,7 +159,7 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
 def frames(run: Run, *, max_frames: int = MAX_FRAMES) -> Iterator[np.ndarray]:
     """The animation's frames, ``(height, width, 3)`` uint8 RGB arrays, one per drawn stage.
 
-    Built and drawn within :func:`illusion.plots.plain_text` (no TeX), entered per frame so
+    Built and drawn within :func:`illusion.viz.plots.plain_text` (no TeX), entered per frame so
     that nothing of it holds in the caller's code between frames.
     """
     with plain_text():

@@ -104,7 +104,7 @@ def scenario_toml(scenario: Mapping[str, Any]) -> str:
 def _png(figure: Figure | bytes) -> bytes:
     if isinstance(figure, bytes):
         return figure
-    from illusion.plots import png_bytes
+    from illusion.viz.plots import png_bytes
 
     return png_bytes(figure, dpi=REPORT_DPI)
 
@@ -217,12 +217,12 @@ def _run_rows(summary: Mapping[str, Any]) -> list[list[str]]:
 def applied(scenario: Mapping[str, Any]) -> Mapping[str, Any]:
     """The settings of ``scenario`` that applied to its run (none the model ignores).
 
-    Uses :meth:`illusion.scenario.Scenario.applied_dict` where the scenario validates; a
+    Uses :meth:`illusion.config.scenario.Scenario.applied_dict` where the scenario validates; a
     scenario that does not (a hand-edited run.json) is shown as it is.
     """
     import warnings
 
-    from illusion.scenario import scenario_from_dict
+    from illusion.config.scenario import scenario_from_dict
 
     try:
         with warnings.catch_warnings():
@@ -252,10 +252,10 @@ def run_report(run: Run, figures: Mapping[str, Figure | bytes] | None = None) ->
     ----------
     run : Run
     figures : mapping, optional
-        ``{name: Figure or PNG bytes}``; :func:`illusion.plots.figures` of the run by default.
+        ``{name: Figure or PNG bytes}``; :func:`illusion.viz.plots.figures` of the run by default.
     """
     if figures is None:
-        from illusion.plots import figures as all_figures
+        from illusion.viz.plots import figures as all_figures
 
         figures = all_figures(run)
     summary = run.summary()
@@ -401,7 +401,7 @@ def _reproduce_figures(folder: Path, name: str) -> dict[str, Figure | bytes]:
     run_json = _inside(folder, f"{name}.run.json")
     if run_json is None:
         return {f"{name}/{k}": p.read_bytes() for k, p in found.items() if p is not None}
-    from illusion.plots import figure_run, figure_scene
+    from illusion.viz.plots import figure_run, figure_scene
 
     run = load_run(run_json)
     return {f"{name}/trajectory": figure_run(run), f"{name}/scene": figure_scene(run)}
@@ -545,13 +545,13 @@ def _formats(text: str) -> tuple[str, ...]:
 def cmd_plot(args: argparse.Namespace) -> int:
     """``illusion plot RUN.json [--out DIR] [--animate]``.
 
-    The files are named after the run file (:mod:`illusion.outputs`): ``scene.png`` for a
+    The files are named after the run file (:mod:`illusion.cli.outputs`): ``scene.png`` for a
     ``run.json``, ``NAME.scene.png`` for ``NAME.run.json``. They are committed as one set.
     """
     from illusion.cli import status, wrote
     from illusion.io import FileSet, check_output_folder
-    from illusion.outputs import animation_files, plot_files, refuse_foreign, run_prefix
-    from illusion.plots import (
+    from illusion.cli.outputs import animation_files, plot_files, refuse_foreign, run_prefix
+    from illusion.viz.plots import (
         figure_run,
         figure_scene,
         figure_sensor_model,
@@ -580,7 +580,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
             status(f"[{i}/{len(makers)}] {prefix}{stem}", args.quiet)
             save_all(make(run), files.stage / f"{prefix}{stem}", formats)
         if args.animate:
-            from illusion.animate import write_animations
+            from illusion.viz.animate import write_animations
 
             status(f"{prefix}trajectory animation", args.quiet)
             write_animations(run, files.stage, stem=f"{prefix}trajectory")
@@ -597,7 +597,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     """
     from illusion.cli import one_line
     from illusion.io import check_output_file
-    from illusion.outputs import refuse_foreign, report_file, run_prefix
+    from illusion.cli.outputs import refuse_foreign, report_file, run_prefix
 
     kind, path = _source(Path(args.source))
     if kind == "reproduce":

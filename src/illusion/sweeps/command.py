@@ -22,7 +22,7 @@ interrupted (Ctrl-C or SIGTERM). Every error is one line.
 
 Python::
 
-    from illusion.sweep import load_sweep, run_sweep
+    from illusion.sweeps.command import load_sweep, run_sweep
     sweep = load_sweep("scenarios/sweeps/start-map.toml")
     len(sweep), sweep.case(0), sweep.scenario_dict(0)
     done = run_sweep(sweep, "out/start-map", workers=2)           # or scheduler="local"
@@ -291,7 +291,7 @@ def _load_sweep_argument(name: str) -> Sweep:
     """``load_sweep(name)``; a shipped scenario's name (``paper-mpc``) is said to be one."""
     path = Path(name)
     if not path.exists() and len(path.parts) == 1:
-        from illusion.scenario import shipped_scenarios
+        from illusion.config.scenario import shipped_scenarios
 
         stem = name[: -len(".toml")] if name.endswith(".toml") else name
         if stem in shipped_scenarios():

@@ -49,7 +49,7 @@ from matplotlib.ticker import LogFormatter, MaxNLocator
 
 from illusion.io import write_with
 from illusion.run import Run
-from illusion.sensing import CalibratedSensor, received_intensity
+from illusion.world.sensing import CalibratedSensor, received_intensity
 
 if TYPE_CHECKING:
     from illusion.receivers import Receiver
@@ -575,8 +575,8 @@ def receiver_of(run: Run) -> Receiver | None:
     field the model ignores) were shown when the run was made and are not repeated here.
     """
     from illusion.errors import ScenarioError
-    from illusion.scenario import scenario_from_dict
-    from illusion.simulate import build_receiver
+    from illusion.config.scenario import scenario_from_dict
+    from illusion.loop import build_receiver
 
     try:
         with warnings.catch_warnings():

@@ -18,7 +18,7 @@ import numpy as np
 
 from illusion.errors import ScenarioError
 from illusion.producers.model import StageConstraint
-from illusion.sensing import EPS, ROUNDOFF_STEPS, CalibratedSensor, Fix
+from illusion.world.sensing import EPS, ROUNDOFF_STEPS, CalibratedSensor, Fix
 
 #: Relative slack of the gate test ``iota in box``, as a fraction of the box's largest width:
 #: an action the producer's solver put on the gate's boundary (to its own relative accuracy)
@@ -30,7 +30,7 @@ def gate_slack(low: np.ndarray, high: np.ndarray, error_bound: float) -> float:
     """How far outside the box ``[low, high]`` a fix may lie and still be inside it.
 
     ``GATE_RTOL * max(high - low)`` for the producer's solver, plus the fix's round-off bound
-    (:attr:`illusion.sensing.Fix.error_bound`), plus the rounding of the box's corners
+    (:attr:`illusion.world.sensing.Fix.error_bound`), plus the rounding of the box's corners
     themselves (``ROUNDOFF_STEPS * eps * max |corner|``). Relative to the data throughout: a
     translation or a change of unit of the whole scene changes no decision.
     """

@@ -1,0 +1,5 @@
+"""``python -m illusion.cli``: the command line."""
+
+from illusion.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Figures, animations and reports (matplotlib is imported here, never by the core)."""

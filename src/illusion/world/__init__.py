@@ -1,0 +1,1 @@
+"""The world: the truth the agents model (towers, signal law, the robot's motion)."""
