@@ -23,8 +23,8 @@ from illusion.benchmarks.problem import (
 from illusion.benchmarks.suites import simulate_ours
 from illusion.benchmarks.timing import fit_exponent, interleave, stats
 from illusion.cli import main
-from illusion.producers.mpc import MPCPolicy
 from illusion.loop import simulate
+from illusion.producers.mpc import MPCPolicy
 
 
 def _small(name: str, horizon: int = 4, max_stages: int = 12):

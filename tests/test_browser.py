@@ -18,8 +18,8 @@ import pytest
 from illusion import scenario_from_dict, simulate
 from illusion.cli import main
 from illusion.io import write_json
-from illusion.viz.plots import figure_run, figure_scene, figure_sensor_model, save_figure
 from illusion.reproduce import summary
+from illusion.viz.plots import figure_run, figure_scene, figure_sensor_model, save_figure
 
 from .conftest import PAPER_LQR
 

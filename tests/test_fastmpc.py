@@ -7,8 +7,8 @@ import pytest
 import scipy.optimize
 
 from illusion import ScenarioError, StageConstraint, producer_model
-from illusion.solvers.fastmpc import RiccatiMPC, _certify
 from illusion.producers.mpc import MPCPolicy, make_mpc_policy
+from illusion.solvers.fastmpc import RiccatiMPC, _certify
 
 A, B = producer_model(0.3)
 Q, R = np.eye(4), np.eye(2)

@@ -16,8 +16,8 @@ from matplotlib.patches import Circle
 from matplotlib.text import Text
 
 from illusion import Run, scenario_from_dict, simulate
-from illusion.viz.animate import _scene, frames
 from illusion.cli import main
+from illusion.viz.animate import _scene, frames
 from illusion.viz.plots import (
     MAX_DRAWN_TOWERS,
     MISSING_GLYPH,

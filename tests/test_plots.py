@@ -14,9 +14,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
 from illusion import Run, scenario_from_dict, simulate
-from illusion.viz.animate import frame_rows, save_animation, write_animations
 from illusion.cli import main
 from illusion.io import write_json
+from illusion.viz.animate import frame_rows, save_animation, write_animations
 from illusion.viz.plots import (
     COLOURS,
     SensorExample,

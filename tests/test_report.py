@@ -15,8 +15,8 @@ import pytest
 from illusion import Run, scenario_from_dict, simulate
 from illusion.cli import main
 from illusion.io import write_json
-from illusion.viz.report import paper_rows, reproduce_report, run_report, scenario_toml
 from illusion.reproduce import summary
+from illusion.viz.report import paper_rows, reproduce_report, run_report, scenario_toml
 
 from .conftest import PAPER_LQR
 

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from illusion.cli import main
+from illusion.config.scenario import load_scenario, scenario_from_dict, shipped_scenarios
 from illusion.errors import ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import weight_matrix
-from illusion.config.scenario import load_scenario, scenario_from_dict, shipped_scenarios
 
 from .conftest import PAPER_LQR
 from .tomlwrite import dumps

@@ -17,8 +17,8 @@ import warnings
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from illusion.errors import ScenarioError
 from illusion.config.scenario import Scenario, scenario_from_dict
+from illusion.errors import ScenarioError
 
 from .conftest import PAPER_LQR
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from illusion import ScenarioError, load_scenario, scenario_from_dict, simulate
+from illusion.loop import build_producer, build_receiver
 from illusion.producers.model import MAX_WEIGHT_CONDITION
 from illusion.producers.producer import Producer
-from illusion.loop import build_producer, build_receiver
 
 from .conftest import SCENARIOS
 

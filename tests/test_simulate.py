@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from illusion import ScenarioError, load_scenario, scenario_from_dict, simulate
-from illusion.world.sensing import received_intensity
 from illusion.loop import build_producer, build_receiver
+from illusion.world.sensing import received_intensity
 
 from .conftest import SCENARIOS
 

@@ -25,8 +25,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from illusion import NumericalError, StageConstraint, producer_model
-from illusion.solvers.fastmpc import RiccatiMPC
 from illusion.producers.mpc import make_mpc_policy
+from illusion.solvers.fastmpc import RiccatiMPC
 
 PROBLEMS = 600
 BACKENDS = ["auto", "riccati", "condensed", "daqp", "osqp", "cvxopt"]

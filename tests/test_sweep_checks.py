@@ -13,8 +13,8 @@ import pytest
 
 from illusion.cli import main
 from illusion.errors import ScenarioError
-from illusion.sweeps.command import load_sweep, run_case, sweep_from_dict
 from illusion.sweeps import spec
+from illusion.sweeps.command import load_sweep, run_case, sweep_from_dict
 
 from .test_sweep import write_sweep
 

@@ -13,8 +13,8 @@ import time
 import psutil
 
 import illusion.sweeps.executors as executors
-from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.cases import run_batch
+from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.executors import ALONE_LOSSES, LocalPool
 
 from .test_sweep import rows_by_case, write_sweep

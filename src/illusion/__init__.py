@@ -11,6 +11,7 @@ The loop of the paper, one module per role::
 definitions checked on every stage.
 """
 
+from illusion.config.scenario import Scenario, load_scenario, scenario_from_dict, shipped_scenarios
 from illusion.errors import (
     IllusionError,
     InfeasibleError,
@@ -18,15 +19,14 @@ from illusion.errors import (
     ScenarioError,
     ScenarioWarning,
 )
+from illusion.loop import build_producer, build_receiver, simulate
 from illusion.plausibility import corresponds, in_reality, is_illusion, is_plausible
 from illusion.producers.lqr import LQRPolicy, solve_dare
 from illusion.producers.model import StageConstraint, check_controllable, producer_model
 from illusion.producers.producer import Producer
 from illusion.receivers import AdvancedReceiver, MotionAwareReceiver, Receiver
 from illusion.run import OUTCOMES, Run
-from illusion.config.scenario import Scenario, load_scenario, scenario_from_dict, shipped_scenarios
 from illusion.world.sensing import CalibratedSensor, Fix, received_intensity
-from illusion.loop import build_producer, build_receiver, simulate
 from illusion.world.universe import Universe
 
 __version__ = "0.1.0"

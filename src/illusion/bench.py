@@ -77,8 +77,8 @@ def _check_sizes(cfg) -> None:
     horizon scaling times the peers and the cvxopt reference on the condensed QP, whose
     bound that is (ours alone would go to ``MAX_HORIZON``).
     """
-    from illusion.errors import ScenarioError
     from illusion.config.scenario import MAX_HORIZON, MAX_HORIZON_CONDENSED
+    from illusion.errors import ScenarioError
 
     for option, value, bound in (
         ("--rounds", cfg.rounds, MAX_ROUNDS),

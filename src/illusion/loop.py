@@ -20,13 +20,13 @@ from typing import Any
 
 import numpy as np
 
+from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
 from illusion.errors import InfeasibleError, NumericalError, ScenarioError
 from illusion.producers.lqr import LQRPolicy
 from illusion.producers.model import producer_model
 from illusion.producers.producer import Producer
 from illusion.receivers import RECEIVER_MODELS, MotionAwareReceiver, Receiver
 from illusion.run import Run
-from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
 from illusion.world.sensing import PRECISION_FRACTION, CalibratedSensor, Fix
 from illusion.world.universe import Universe
 

@@ -7,9 +7,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from illusion.run import Run
 from illusion.config.scenario import load_scenario
 from illusion.loop import simulate
+from illusion.run import Run
 
 #: What the paper reports for each shipped scenario (Sec. Numerical Results).
 PAPER: dict[str, dict[str, Any]] = {

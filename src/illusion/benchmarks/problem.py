@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from illusion.producers.model import StageConstraint, producer_model, weight_matrix
-from illusion.producers.mpc import condense
 from illusion.config.scenario import Scenario, load_scenario, scenario_from_dict
 from illusion.loop import build_producer, build_receiver, simulate
+from illusion.producers.model import StageConstraint, producer_model, weight_matrix
+from illusion.producers.mpc import condense
 
 #: Rows of ``C`` with a norm below this do not depend on ``U`` (left out, as the producer does).
 _ZERO_ROW_TOL = 1e-12

@@ -44,11 +44,11 @@ from illusion.benchmarks.timing import (
     stats,
     warm_up,
 )
+from illusion.config.scenario import Scenario, scenario_from_dict
 from illusion.errors import ScenarioError
+from illusion.loop import build_producer, build_receiver, simulate
 from illusion.producers.producer import Producer
 from illusion.run import Run
-from illusion.config.scenario import Scenario, scenario_from_dict
-from illusion.loop import build_producer, build_receiver, simulate
 
 #: Actions within this of the reference count as the same answer (the issue's 1e-6).
 ACCURACY_TOL = 1e-6

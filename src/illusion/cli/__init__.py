@@ -149,8 +149,8 @@ def write_run(run, out: Path, *, animate: bool = False) -> list[Path]:
     and the ``report.html`` of that run) are removed, so the folder never mixes two runs.
     Returns the files written.
     """
-    from illusion.io import FileSet, write_csv, write_json
     from illusion.cli.outputs import RUN_FILES, owners, plot_files
+    from illusion.io import FileSet, write_csv, write_json
     from illusion.viz.plots import figure_run, save_figure
 
     claimed = owners(out)
@@ -210,8 +210,9 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from illusion.io import FileSet, check_output_folder, write_json
     from illusion.cli.outputs import refuse_foreign, reproduce_files
+    from illusion.io import FileSet, check_output_folder, write_json
+    from illusion.reproduce import PAPER, reproduce_runs, summary, table
     from illusion.viz.plots import (
         figure_run,
         figure_scene,
@@ -220,7 +221,6 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         sensor_example,
     )
     from illusion.viz.report import reproduce_report, write_report
-    from illusion.reproduce import PAPER, reproduce_runs, summary, table
 
     out = check_output_folder(args.out)
     members = reproduce_files(PAPER)

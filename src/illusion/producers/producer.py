@@ -7,9 +7,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from illusion.config.scenario import MAX_COORDINATE
 from illusion.errors import NumericalError
 from illusion.receivers import Receiver
-from illusion.config.scenario import MAX_COORDINATE
 
 #: A producer policy maps the producer state ``z = (omega^r - x_G^p, e)`` to ``u^p``.
 Policy = Callable[[np.ndarray], np.ndarray]

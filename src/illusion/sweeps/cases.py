@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from illusion.errors import ScenarioError, ScenarioWarning
 from illusion.config.scenario import scenario_from_dict
+from illusion.errors import ScenarioError, ScenarioWarning
 from illusion.loop import simulate
 from illusion.sweeps.spec import Sweep
 

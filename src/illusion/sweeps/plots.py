@@ -30,9 +30,9 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from illusion.viz.plots import COLOURS, literal, plain_text, save_figure
 from illusion.sweeps.spec import Field, Sweep
 from illusion.sweeps.summary import Results
+from illusion.viz.plots import COLOURS, literal, plain_text, save_figure
 
 START = ("receiver.start.0", "receiver.start.1")
 #: Most rows of facets in the map; a bigger grid is drawn in its first ``MAX_FACETS`` points,

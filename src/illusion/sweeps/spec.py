@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from illusion.errors import ScenarioError, quote
 from illusion.config.scenario import load_scenario, read_toml, scenario_from_dict, shipped_scenarios
+from illusion.errors import ScenarioError, quote
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
 FORMAT = "illusion-sweep/2"

@@ -30,6 +30,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Rectangle
 
+from illusion.run import Run
 from illusion.viz.plots import (
     COLOURS,
     MAX_DRAWN_TOWERS,
@@ -43,7 +44,6 @@ from illusion.viz.plots import (
     rejection,
     sensor_of,
 )
-from illusion.run import Run
 from illusion.world.sensing import received_intensity
 
 #: Frames per second of the animation.

@@ -574,8 +574,8 @@ def receiver_of(run: Run) -> Receiver | None:
     run.json): the figures are then drawn without gates. Warnings of the scenario check (a
     field the model ignores) were shown when the run was made and are not repeated here.
     """
-    from illusion.errors import ScenarioError
     from illusion.config.scenario import scenario_from_dict
+    from illusion.errors import ScenarioError
     from illusion.loop import build_receiver
 
     try:

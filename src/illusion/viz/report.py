@@ -549,8 +549,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     ``run.json``, ``NAME.scene.png`` for ``NAME.run.json``. They are committed as one set.
     """
     from illusion.cli import status, wrote
-    from illusion.io import FileSet, check_output_folder
     from illusion.cli.outputs import animation_files, plot_files, refuse_foreign, run_prefix
+    from illusion.io import FileSet, check_output_folder
     from illusion.viz.plots import (
         figure_run,
         figure_scene,
@@ -596,8 +596,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     reproduce folder's ``NAME.run.json``), so it never replaces reproduce's ``report.html``.
     """
     from illusion.cli import one_line
-    from illusion.io import check_output_file
     from illusion.cli.outputs import refuse_foreign, report_file, run_prefix
+    from illusion.io import check_output_file
 
     kind, path = _source(Path(args.source))
     if kind == "reproduce":
