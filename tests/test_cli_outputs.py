@@ -340,7 +340,7 @@ def test_every_argument_has_help_and_its_default_and_no_markup(capsys):
 
 def test_progress_lines_unless_quiet(short, tmp_path, capsys, monkeypatch):
     import illusion.reproduce
-    from illusion import plots
+    from illusion.viz import plots
 
     run = simulate(load_scenario(short))
 
