@@ -47,9 +47,10 @@ lint: install-dev
 	$(BIN)/ruff check src tests
 	$(BIN)/ruff format --check src tests
 
-# The speed benchmark (README, Performance): installs the peers of the bench extra.
+# The speed benchmark (README, Performance): installs the peers of the bench extra. Its
+# harness is benchmarks/ at the repository's root (not in the wheel), run from here.
 bench: $(VENV)/.installed-bench
-	$(BIN)/illusion bench --out out/bench
+	$(BIN)/python -m benchmarks --out out/bench
 
 clean:
 	rm -rf out .pytest_cache

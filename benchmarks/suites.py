@@ -1,4 +1,4 @@
-"""The four measurements of ``illusion bench``, each returning its part of bench.json.
+"""The four measurements of the benchmark, each returning its part of bench.json.
 
 * :func:`per_solve` -- one C-OPT solve at every stage of the paper's MPC closed loops;
 * :func:`closed_loop` -- the whole closed loop (``simulate``) with each project back-end;
@@ -19,23 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from illusion.benchmarks.peers import (
-    ORDER,
-    OursInfo,
-    PeerUnavailable,
-    make_peer,
-    ours_info,
-)
-from illusion.benchmarks.problem import (
-    PAPER_SCENARIOS,
-    CondensedQP,
-    MPCData,
-    Reference,
-    load_named,
-    record_reference,
-    with_producer,
-)
-from illusion.benchmarks.timing import (
+from benchmarks.peers import ORDER, OURS, PeerUnavailable, make_peer
+from benchmarks.problem import PAPER_SCENARIOS, Reference, record_reference, with_producer
+from benchmarks.timing import (
+    SOLVER_ERRORS,
     fit_exponent,
     interleave,
     no_gc,
@@ -44,10 +31,9 @@ from illusion.benchmarks.timing import (
     stats,
     warm_up,
 )
-from illusion.config.scenario import Scenario, scenario_from_dict
-from illusion.errors import ScenarioError
-from illusion.loop import build_producer, build_receiver, simulate
-from illusion.producers.producer import Producer
+from illusion.config.scenario import Scenario, load_scenario, scenario_from_dict
+from illusion.errors import IllusionError
+from illusion.loop import simulate
 from illusion.run import Run
 
 #: Actions within this of the reference count as the same answer (the issue's 1e-6).
@@ -55,6 +41,10 @@ ACCURACY_TOL = 1e-6
 
 #: The project's own back-ends that the closed-loop benchmark runs ("ours" is the riccati one).
 CLOSED_LOOP_BACKENDS = ("ours", "daqp", "osqp", "cvxopt")
+
+#: What a closed loop or a case may raise and the benchmark records (a missing back-end is
+#: an :class:`~illusion.errors.IllusionError`; a peer library's own error types besides).
+RUN_ERRORS = (IllusionError, *SOLVER_ERRORS)
 
 Log = Callable[[str], None]
 
@@ -160,29 +150,36 @@ class SolverTimes:
     settings: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
-def _time_on_states(
-    names: Sequence[str],
-    data: MPCData,
-    qp: CondensedQP,
-    ref: Reference,
-    ours: OursInfo,
-    plan: Callable[[float], int],
-    warmup_budget_s: float = float("inf"),
-) -> SolverTimes:
-    """Set every solver up, warm it, time it interleaved on ``ref.states``, check answers."""
-    result = SolverTimes()
+def _set_up(names: Sequence[str], ref: Reference, result: SolverTimes) -> dict[str, Any]:
+    """Every solver of ``names`` set up for ``ref``'s problem (the failures in ``result``)."""
     solvers = {}
     for name in names:
         try:
-            peer = make_peer(name, data, qp, ours)
+            peer = make_peer(name, ref.problem)
         except PeerUnavailable as exc:
             result.excluded[name] = f"unavailable: {exc}"
             continue
-        except Exception as exc:
+        except SOLVER_ERRORS as exc:
             result.excluded[name] = f"set-up failed: {exc}"
             continue
         solvers[name] = peer.solve
         result.settings[name] = peer.settings
+    return solvers
+
+
+def _time_on_states(
+    names: Sequence[str],
+    ref: Reference,
+    plan: Callable[[float], int],
+    warmup_budget_s: float = float("inf"),
+) -> SolverTimes:
+    """Set every solver up, warm it, time it interleaved on ``ref.states``, check answers.
+
+    A solver's times count only with its answers: those of its last round are compared
+    with the reference (``max_abs_diff``, ``correct``); one that raises is excluded.
+    """
+    result = SolverTimes()
+    solvers = _set_up(names, ref, result)
     with quiet_stdout():
         per_call, failures = warm_up(solvers, ref.states, warmup_budget_s)
     for name, why in failures.items():
@@ -194,21 +191,24 @@ def _time_on_states(
     for name, why in timed.failures.items():
         result.excluded[name] = why
     for name in solvers:
-        if name in timed.failures:
-            continue
-        U = np.array(timed.outputs[name], dtype=float).reshape(ref.sequences.shape)
-        diff = np.abs(U - ref.sequences)
-        entry = stats(timed.times[name], "us")
-        entry["rounds"] = int(timed.times[name].shape[0])
-        entry["max_abs_diff"] = float(diff.max(initial=0.0))
-        entry["max_abs_diff_first_action"] = float(diff[:, 0, :].max(initial=0.0))
-        entry["correct"] = entry["max_abs_diff"] <= ACCURACY_TOL
-        entry["per_stage_median_us"] = [
-            round(float(v) / 1e3, 3) for v in np.median(timed.times[name], axis=0)
-        ]
-        result.entries[name] = entry
+        if name not in timed.failures:
+            result.entries[name] = _entry(timed.times[name], timed.outputs[name], ref)
     _add_ratios(result.entries, "median_us")
     return result
+
+
+def _entry(times: np.ndarray, outputs: list[np.ndarray], ref: Reference) -> dict[str, Any]:
+    """One solver's per-solve entry: statistics of ``times : (rounds, K)`` ns and its answers'
+    distance from the reference."""
+    U = np.array(outputs, dtype=float).reshape(ref.sequences.shape)
+    diff = np.abs(U - ref.sequences)
+    entry = stats(times, "us")
+    entry["rounds"] = int(times.shape[0])
+    entry["max_abs_diff"] = float(diff.max(initial=0.0))
+    entry["max_abs_diff_first_action"] = float(diff[:, 0, :].max(initial=0.0))
+    entry["correct"] = entry["max_abs_diff"] <= ACCURACY_TOL
+    entry["per_stage_median_us"] = [round(float(v) / 1e3, 3) for v in np.median(times, axis=0)]
+    return entry
 
 
 def _add_ratios(entries: dict[str, dict[str, Any]], key: str) -> None:
@@ -226,7 +226,7 @@ def _names(cfg: Config, exclude: Sequence[str] = ()) -> list[str]:
 # -- per solve -------------------------------------------------------------------------------
 
 
-def per_solve(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]:
+def per_solve(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
     """One C-OPT solve at every stage of each paper scenario's reference closed loop.
 
     Every solver is timed ``cfg.rounds`` times at each recorded state (all rounds
@@ -235,13 +235,12 @@ def per_solve(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name in PAPER_SCENARIOS:
         log(f"per-solve: {name}: reference closed loop (cvxopt) ...")
-        ref = record_reference(load_named(name))
-        data = MPCData.from_scenario(ref.scenario)
-        qp = CondensedQP.build(data)
+        ref = record_reference(load_scenario(name))
+        qp = ref.problem.qp
         log(f"per-solve: {name}: {len(ref.states)} stages x {cfg.rounds} rounds ...")
-        res = _time_on_states(_names(cfg), data, qp, ref, ours, lambda _: cfg.rounds)
+        res = _time_on_states(_names(cfg), ref, lambda _: cfg.rounds)
         out[name] = {
-            "horizon": data.horizon,
+            "horizon": ref.problem.horizon,
             "stages": len(ref.states),
             "decision_variables": qp.n_variables,
             "constraints": qp.n_constraints,
@@ -257,33 +256,9 @@ def per_solve(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]:
 # -- whole closed loop -----------------------------------------------------------------------
 
 
-def riccati_in_scenarios(scenario: Scenario) -> bool:
-    """Whether ``producer.solver = "riccati"`` builds a producer (the solver is wired in)."""
-    try:
-        sc = with_producer(scenario, solver="riccati")
-        build_producer(sc, build_receiver(sc))
-    except ScenarioError:
-        return False
-    return True
-
-
-def simulate_ours(scenario: Scenario, ours: OursInfo) -> Run:
-    """``simulate`` with the producer's policy made by ``ours`` (no scenario name needed)."""
-    receiver = build_receiver(scenario)
-    data = MPCData.from_scenario(scenario)
-    producer = Producer(receiver, ours.make(data), np.array(scenario.producer.goal))
-    return simulate(scenario, receiver=receiver, producer=producer)
-
-
-def _runner(scenario: Scenario, backend: str, ours: OursInfo) -> tuple[Callable[[], Run], str]:
+def _runner(scenario: Scenario, backend: str) -> tuple[Callable[[], Run], str]:
     """A no-argument closed-loop run of ``scenario`` with ``backend``, and how it is made."""
-    solver = ours.closed_loop_solver if backend == "ours" else backend
-    if backend == "ours" and solver == "riccati" and not riccati_in_scenarios(scenario):
-        return (
-            lambda: simulate_ours(scenario, ours),
-            "simulate(scenario, producer=Producer(receiver, RiccatiMPC(...))): "
-            "producer.solver = 'riccati' is not wired into build_producer yet",
-        )
+    solver = OURS["closed_loop_solver"] if backend == "ours" else backend
     sc = with_producer(scenario, solver=solver)
     return (lambda: simulate(sc)), f"simulate(scenario) with producer.solver = {solver!r}"
 
@@ -294,7 +269,7 @@ def _action_diff(run: Run, ref: Run) -> float | None:
     return float(np.max(np.abs(run.actions - ref.actions), initial=0.0))
 
 
-def closed_loop(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]:
+def closed_loop(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
     """The whole closed loop (``simulate``: every stage through the physics) per back-end.
 
     Timed: building the receiver and the producer (condensing, solver set-up) and running
@@ -305,33 +280,15 @@ def closed_loop(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any
     out: dict[str, Any] = {}
     for name in PAPER_SCENARIOS:
         log(f"closed loop: {name}: {len(backends)} back-ends x {cfg.closed_loop_repeats} ...")
-        scenario = load_named(name)
-        runners, how, first, excluded = {}, {}, {}, {}
-        for b in backends:
-            try:
-                runners[b], how[b] = _runner(scenario, b, ours)
-                with quiet_stdout():
-                    first[b] = runners[b]()
-            except Exception as exc:
-                excluded[b] = f"failed: {exc}"
-                runners.pop(b, None)
-        times = {b: [] for b in runners}
-        names = list(runners)
-        clock = time.perf_counter_ns
-        with quiet_stdout(), no_gc():
-            for r in range(cfg.closed_loop_repeats):
-                shift = r % max(len(names), 1)
-                for b in names[shift:] + names[:shift]:
-                    t0 = clock()
-                    runners[b]()
-                    times[b].append(clock() - t0)
+        runners, how, first, excluded = _first_runs(load_scenario(name), backends)
+        times = _time_runs(runners, cfg.closed_loop_repeats)
         ref = first.get("cvxopt")
         entries = {}
-        for b in names:
+        for b in runners:
             run = first[b]
             entry = stats(np.array(times[b]), "ms")
             entry.update(
-                solver=ours.closed_loop_solver if b == "ours" else b,
+                solver=OURS["closed_loop_solver"] if b == "ours" else b,
                 via=how[b],
                 runs_ms=[round(t / 1e6, 3) for t in times[b]],
                 stages=run.stages,
@@ -345,10 +302,40 @@ def closed_loop(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any
     return out
 
 
+def _first_runs(scenario: Scenario, backends: Sequence[str]):
+    """``(runners, how, first, excluded)``: each back-end's closed loop, made and run once
+    untimed (its run kept to compare), or excluded with why."""
+    runners, how, first, excluded = {}, {}, {}, {}
+    for b in backends:
+        try:
+            runners[b], how[b] = _runner(scenario, b)
+            with quiet_stdout():
+                first[b] = runners[b]()
+        except RUN_ERRORS as exc:
+            excluded[b] = f"failed: {exc}"
+            runners.pop(b, None)
+    return runners, how, first, excluded
+
+
+def _time_runs(runners: dict[str, Callable[[], Run]], repeats: int) -> dict[str, list[int]]:
+    """Nanoseconds of ``repeats`` runs of each runner, interleaved in a rotated order."""
+    times: dict[str, list[int]] = {b: [] for b in runners}
+    names = list(runners)
+    clock = time.perf_counter_ns
+    with quiet_stdout(), no_gc():
+        for r in range(repeats):
+            shift = r % max(len(names), 1)
+            for b in names[shift:] + names[:shift]:
+                t0 = clock()
+                runners[b]()
+                times[b].append(clock() - t0)
+    return times
+
+
 # -- horizon scaling -------------------------------------------------------------------------
 
 
-def horizon_scaling(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]:
+def horizon_scaling(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
     """One solve's median over the closed-loop stages of paper-mpc for each horizon ``N``.
 
     For each ``N`` the reference closed loop is run with that horizon and the solvers are
@@ -358,7 +345,7 @@ def horizon_scaling(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str,
     horizons ``>= cfg.fit_from``.
     """
     names = _names(cfg, exclude=("cvxopt-tight",))
-    base = load_named("paper-mpc")
+    base = load_scenario("paper-mpc")
     solvers: dict[str, dict[str, list[Any]]] = {
         n: {
             "median_us": [],
@@ -379,10 +366,9 @@ def horizon_scaling(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str,
     for N in cfg.horizons:
         log(f"horizon scaling: N = {N}: reference closed loop ...")
         ref = record_reference(with_producer(base, horizon=N))
-        data = MPCData.from_scenario(ref.scenario)
-        qp = CondensedQP.build(data)
+        qp = ref.problem.qp
         log(f"horizon scaling: N = {N}: {len(ref.states)} stages, {qp.n_variables} variables")
-        res = _time_on_states(names, data, qp, ref, ours, plan, warmup_budget_s=budget / 2)
+        res = _time_on_states(names, ref, plan, warmup_budget_s=budget / 2)
         for n in names:
             e = res.entries.get(n)
             for key in ("median_us", "p10_us", "p90_us", "rounds", "max_abs_diff", "correct"):
@@ -422,47 +408,33 @@ def horizon_scaling(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str,
 # -- throughput ------------------------------------------------------------------------------
 
 
-def _reason_kind(reason: str | None) -> str:
-    if reason is None:
-        return "terminated"
-    for word, kind in (
-        ("infeasible", "infeasible"),
-        ("empty", "implausible I-state"),
-        ("max_stages", "max_stages"),
-        ("error", "error"),
-    ):
-        if word in reason:
-            return kind
-    return "other"
+#: One closed loop's result in the throughput benchmark: ``(stages, outcome, reason)``.
+Case = tuple[int, str, str | None]
 
 
-def run_cases(
-    base: dict[str, Any], starts: np.ndarray, via_scenario: bool = True
-) -> list[tuple[int, bool, str | None]]:
-    """Closed loops of ``base`` from each ``receiver.start`` in ``starts``, one after another.
+def run_cases(base: dict[str, Any], starts: np.ndarray) -> list[Case]:
+    """Closed loops of ``base`` from each ``receiver.start`` in ``starts : (K, 2)``, in turn.
 
     Each case validates its scenario (``scenario_from_dict``) and runs ``simulate``, as a
-    sweep does. Returns ``(stages, terminated, reason)`` per case; a case whose run raised
-    is ``(-1, False, "error: ...")``.
+    sweep does. Returns ``(stages, outcome, reason)`` per case; a case whose run raised is
+    ``(-1, "error", "error: ...")``.
     """
-    ours = None if via_scenario else ours_info()
-    results: list[tuple[int, bool, str | None]] = []
+    results: list[Case] = []
     for x, y in np.asarray(starts, dtype=float).reshape(-1, 2):
         data = {**base, "receiver": {**base["receiver"], "start": [float(x), float(y)]}}
         try:
-            scenario = scenario_from_dict(data)
-            run = simulate(scenario) if via_scenario else simulate_ours(scenario, ours)
-        except Exception as exc:
-            results.append((-1, False, f"error: {exc}"))
+            run = simulate(scenario_from_dict(data))
+        except RUN_ERRORS as exc:
+            results.append((-1, "error", f"error: {exc}"))
             continue
-        results.append((run.stages, run.terminated, run.reason))
+        results.append((run.stages, run.outcome, run.reason))
     return results
 
 
-def _worker_init(base: dict[str, Any], via_scenario: bool) -> None:
+def _worker_init(base: dict[str, Any]) -> None:
     """In each worker: one BLAS thread, then one untimed case (imports, JIT compilation)."""
     single_threaded_blas()
-    run_cases(base, np.array([base["receiver"]["start"]]), via_scenario)
+    run_cases(base, np.array([base["receiver"]["start"]]))
 
 
 def _ping(delay: float) -> int:
@@ -470,7 +442,53 @@ def _ping(delay: float) -> int:
     return os.getpid()
 
 
-def throughput(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]:
+def _starts(cfg: Config) -> np.ndarray:
+    """``(cfg.runs, 2)`` starts, uniform in ``cfg.start_box`` (``default_rng(cfg.seed)``)."""
+    rng = np.random.default_rng(cfg.seed)
+    (x0, x1), (y0, y1) = cfg.start_box
+    return np.column_stack([rng.uniform(x0, x1, cfg.runs), rng.uniform(y0, y1, cfg.runs)])
+
+
+@dataclass
+class _Throughput:
+    """The two ways of running the cases, their results and their nanoseconds."""
+
+    base: dict[str, Any]
+    pool: concurrent.futures.ProcessPoolExecutor
+    chunks: int
+    serial: list[Case] = field(default_factory=list)
+    parallel: list[Case] = field(default_factory=list)
+    one_ns: int = 0
+    par_ns: int = 0
+
+    def one_core(self, seg: np.ndarray) -> None:
+        with quiet_stdout(), no_gc():
+            t0 = time.perf_counter_ns()
+            self.serial.extend(run_cases(self.base, seg))
+            self.one_ns += time.perf_counter_ns() - t0
+
+    def two_cores(self, seg: np.ndarray) -> None:
+        t0 = time.perf_counter_ns()
+        futures = [
+            self.pool.submit(run_cases, self.base, chunk)
+            for chunk in np.array_split(seg, self.chunks)
+            if len(chunk)
+        ]
+        self.parallel.extend(r for f in futures for r in f.result())
+        self.par_ns += time.perf_counter_ns() - t0
+
+
+def _wait_for_workers(pool: concurrent.futures.ProcessPoolExecutor, workers: int) -> int:
+    """Ping the pool until every worker has started (and so is warm); how many answered."""
+    pids: set[int] = set()
+    for _ in range(50):
+        pids.update(f.result() for f in [pool.submit(_ping, 0.1) for _ in range(workers)])
+        if len(pids) >= workers:
+            break
+    return len(pids)
+
+
+def throughput(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
     """``cfg.runs`` closed loops of paper-mpc from random starts: cases per second.
 
     Starts: ``numpy.random.default_rng(cfg.seed).uniform`` in ``cfg.start_box``. One core:
@@ -481,89 +499,59 @@ def throughput(cfg: Config, ours: OursInfo, log: Log = _nolog) -> dict[str, Any]
     both alike. Both include each case's scenario validation, producer set-up and run; both
     must give the same results.
     """
-    scenario = load_named("paper-mpc")
-    solver = ours.closed_loop_solver
-    via_scenario = not (solver == "riccati" and not riccati_in_scenarios(scenario))
-    base = with_producer(scenario, solver=solver if via_scenario else "auto").to_dict()
-    rng = np.random.default_rng(cfg.seed)
-    (x0, x1), (y0, y1) = cfg.start_box
-    starts = np.column_stack([rng.uniform(x0, x1, cfg.runs), rng.uniform(y0, y1, cfg.runs)])
-
+    solver = OURS["closed_loop_solver"]
+    base = with_producer(load_scenario("paper-mpc"), solver=solver).to_dict()
+    starts = _starts(cfg)
     segments = [seg for seg in np.array_split(starts, cfg.segments) if len(seg)]
-    n_chunks = cfg.workers * cfg.chunks_per_worker
-    context = multiprocessing.get_context("spawn")
     log(f"throughput: starting {cfg.workers} worker processes (they warm up untimed) ...")
-    run_cases(base, starts[:2], via_scenario)  # warm this process too
-    serial: list[tuple[int, bool, str | None]] = []
-    parallel: list[tuple[int, bool, str | None]] = []
-    one_ns = par_ns = 0
+    run_cases(base, starts[:2])  # warm this process too
     with concurrent.futures.ProcessPoolExecutor(
         cfg.workers,
-        mp_context=context,
+        mp_context=multiprocessing.get_context("spawn"),
         initializer=_worker_init,
-        initargs=(base, via_scenario),
+        initargs=(base,),
     ) as pool:
-        pids: set[int] = set()
-        for _ in range(50):  # until every worker has started (and so is warm)
-            pids.update(f.result() for f in [pool.submit(_ping, 0.1) for _ in range(cfg.workers)])
-            if len(pids) >= cfg.workers:
-                break
-
-        def one_core(seg: np.ndarray) -> int:
-            with quiet_stdout(), no_gc():
-                t0 = time.perf_counter_ns()
-                serial.extend(run_cases(base, seg, via_scenario))
-                return time.perf_counter_ns() - t0
-
-        def two_cores(seg: np.ndarray) -> int:
-            t0 = time.perf_counter_ns()
-            futures = [
-                pool.submit(run_cases, base, chunk, via_scenario)
-                for chunk in np.array_split(seg, n_chunks)
-                if len(chunk)
-            ]
-            parallel.extend(r for f in futures for r in f.result())
-            return time.perf_counter_ns() - t0
-
+        t = _Throughput(base, pool, cfg.workers * cfg.chunks_per_worker)
+        seen = _wait_for_workers(pool, cfg.workers)
         for i, seg in enumerate(segments):
             log(
                 f"throughput: segment {i + 1}/{len(segments)}: {len(seg)} closed loops on 1 "
                 f"core and on {cfg.workers} processes ..."
             )
-            if i % 2 == 0:
-                one_ns += one_core(seg)
-                par_ns += two_cores(seg)
-            else:
-                par_ns += two_cores(seg)
-                one_ns += one_core(seg)
-    one_s, par_s = one_ns / 1e9, par_ns / 1e9
+            first, second = (t.one_core, t.two_cores) if i % 2 == 0 else (t.two_cores, t.one_core)
+            first(seg)
+            second(seg)
+    return _throughput_json(cfg, solver, len(segments), t, seen)
 
-    stages = np.array([s for s, _, _ in serial if s >= 0])
-    kinds = Counter(_reason_kind(None if t else (r or "other")) for _, t, r in serial)
+
+def _throughput_json(cfg: Config, solver: str, segments: int, t: _Throughput, seen: int):
+    """bench.json's ``throughput`` part."""
+    one_s, par_s = t.one_ns / 1e9, t.par_ns / 1e9
+    stages = np.array([s for s, _, _ in t.serial if s >= 0])
     return {
         "scenario": "paper-mpc",
         "solver": solver,
-        "via": "simulate(scenario)" if via_scenario else "simulate(scenario, producer=RiccatiMPC)",
+        "via": "simulate(scenario)",
         "runs": cfg.runs,
         "seed": cfg.seed,
         "start_box": [list(b) for b in cfg.start_box],
         "timer_includes": "per case: scenario_from_dict (validation), simulate (receiver and "
         "producer set-up, every stage to termination)",
-        "segments": len(segments),
+        "segments": segments,
         "interleaving": "the starts in segments; each segment on 1 core then on the pool "
         "(reversed every other segment), so drift hits both alike",
         "one_core": {"seconds": round(one_s, 3), "cases_per_s": round(cfg.runs / one_s, 1)},
         "two_cores": {
             "workers": cfg.workers,
-            "chunks_per_segment": n_chunks,
-            "worker_processes_seen": len(pids),
+            "chunks_per_segment": t.chunks,
+            "worker_processes_seen": seen,
             "seconds": round(par_s, 3),
             "cases_per_s": round(cfg.runs / par_s, 1),
         },
         "speedup": round(one_s / par_s, 3),
-        "same_results": serial == parallel,
-        "terminated": int(sum(1 for _, t, _ in serial if t)),
-        "outcomes": dict(sorted(kinds.items())),
+        "same_results": t.serial == t.parallel,
+        "terminated": sum(1 for _, outcome, _ in t.serial if outcome == "terminated"),
+        "outcomes": dict(sorted(Counter(outcome for _, outcome, _ in t.serial).items())),
         "stages": {
             "median": float(np.median(stages)) if stages.size else None,
             "min": int(stages.min()) if stages.size else None,

@@ -1,46 +1,32 @@
-"""C-OPT(k, N) as a dense QP in ``U``, and the reference closed loop it is timed on.
+"""C-OPT(k, N) as the peers see it, and the reference closed loop every solver is timed on.
 
-The peers get the problem the way a user of a general-purpose QP solver would write it:
-eliminate the dynamics (:func:`~illusion.producers.mpc.condense`), then
+The peers get the problem the way a user of a general-purpose QP solver would write it: the
+dynamics eliminated, then
 
     minimise    1/2 U' H U + (F z)' U
     subject to  lower - E z <= C U <= upper - E z,
 
-with ``H``, ``F``, ``C`` and ``E`` built once from ``(A, B, Q, R, N)`` and the receiver's
-stage constraint, and only ``z`` changing from stage to stage. It is built here from the
-equations of :mod:`illusion.producers.mpc`, not taken from the producer's objects, so a
-mistake in the producer's condensing would show up as an action difference.
+with ``H``, ``F``, ``C`` and ``E`` built once and only ``z`` changing from stage to stage.
+The matrices are the package's own condensing (:class:`illusion.producers.mpc.MPCPolicy`),
+taken from the very policy that ran the reference loop. Our solver
+(:class:`illusion.solvers.fastmpc.RiccatiMPC`) does not use that condensing (it works on the
+dynamics per axis), so a mistake in it would still show up as a difference between ours and
+the reference answers.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from illusion.config.scenario import Scenario, load_scenario, scenario_from_dict
+from illusion.config.scenario import Scenario, scenario_from_dict
 from illusion.loop import build_producer, build_receiver, simulate
-from illusion.producers.model import StageConstraint, producer_model, weight_matrix
-from illusion.producers.mpc import condense
-
-#: Rows of ``C`` with a norm below this do not depend on ``U`` (left out, as the producer does).
-_ZERO_ROW_TOL = 1e-12
+from illusion.producers.mpc import MPCPolicy, make_mpc_policy
 
 #: The closed loops the per-solve benchmark replays.
 PAPER_SCENARIOS = ("paper-mpc", "paper-mpc-motion-aware")
-
-
-def scenario_path(name: str) -> Path:
-    """The shipped scenario file ``scenarios/NAME.toml``."""
-    return Path(str(resources.files("illusion") / "scenarios" / f"{name}.toml"))
-
-
-def load_named(name: str) -> Scenario:
-    """Load a shipped scenario by name (``"paper-mpc"``)."""
-    return load_scenario(scenario_path(name))
 
 
 def with_producer(scenario: Scenario, **fields: Any) -> Scenario:
@@ -48,33 +34,6 @@ def with_producer(scenario: Scenario, **fields: Any) -> Scenario:
     data = scenario.to_dict()
     data["producer"].update(fields)
     return scenario_from_dict(data)
-
-
-@dataclass(frozen=True)
-class MPCData:
-    """What C-OPT(k, N) is made of: the producer's model, weights, horizon and constraint."""
-
-    A: np.ndarray
-    B: np.ndarray
-    Q: np.ndarray
-    R: np.ndarray
-    horizon: int
-    constraint: StageConstraint | None
-
-    @classmethod
-    def from_scenario(cls, scenario: Scenario) -> MPCData:
-        """The MPC producer's problem data for ``scenario`` (its receiver sets the constraint)."""
-        receiver = build_receiver(scenario)
-        A, B = producer_model(receiver.gain)
-        px = scenario.producer
-        return cls(
-            A=A,
-            B=B,
-            Q=weight_matrix(px.Q, A.shape[0], "producer.Q"),
-            R=weight_matrix(px.R, B.shape[1], "producer.R"),
-            horizon=px.horizon,
-            constraint=receiver.stage_constraint(),
-        )
 
 
 @dataclass(frozen=True)
@@ -111,41 +70,28 @@ class CondensedQP:
     box: bool
 
     @classmethod
-    def build(cls, data: MPCData) -> CondensedQP:
-        """Condense ``data`` the textbook way (eliminate ``z_{i+1} = A z_i + B u_i``)."""
-        A, B, Q, R = data.A, data.B, data.Q, data.R
-        n, m = B.shape
-        steps = data.horizon + 1
-        Phi, Gamma = condense(A, B, data.horizon)
-        Qbar = np.kron(np.eye(steps), Q)
-        Rbar = np.kron(np.eye(steps), R)
-        # The cost weighs z_{k+1} .. z_{k+N+1}; the constraints z_k .. z_{k+N}.
-        G_cost, Phi_cost = Gamma[n:], Phi[n:]
-        H = G_cost.T @ Qbar @ G_cost + Rbar
-        H = 0.5 * (H + H.T)
-        F = G_cost.T @ Qbar @ Phi_cost
-        if data.constraint is None:
-            C, E = np.zeros((0, steps * m)), np.zeros((0, n))
-            lower = upper = np.zeros(0)
-        else:
-            c = data.constraint
-            Fbar = np.kron(np.eye(steps), c.F)
-            C = Fbar @ Gamma[: steps * n] + np.kron(np.eye(steps), c.G)
-            E = Fbar @ Phi[: steps * n]
-            lower, upper = np.tile(c.lower, steps), np.tile(c.upper, steps)
-            keep = np.linalg.norm(C, axis=1) > _ZERO_ROW_TOL
-            C, E, lower, upper = C[keep], E[keep], lower[keep], upper[keep]
-        box = C.shape == H.shape and bool(np.array_equal(C, np.eye(H.shape[0])))
+    def of_policy(cls, policy: MPCPolicy) -> CondensedQP:
+        """The condensed QP the package's :class:`MPCPolicy` solves (its own matrices).
+
+        Raises
+        ------
+        ValueError
+            The policy has stage-constraint rows that no action moves (a condition on the
+            state alone, which it tests itself): a general-purpose QP cannot be given those.
+        """
+        if policy._fixed is not None:
+            raise ValueError("C-OPT has rows that no action moves; the peers cannot take them")
+        H, C = policy.H, np.ascontiguousarray(policy.C)
         return cls(
             H=H,
-            F=F,
-            C=np.ascontiguousarray(C),
-            E=np.ascontiguousarray(E),
-            lower=lower,
-            upper=upper,
-            steps=steps,
-            m=m,
-            box=box,
+            F=policy._f_of_z,
+            C=C,
+            E=np.ascontiguousarray(policy._E),
+            lower=policy._lower,
+            upper=policy._upper,
+            steps=policy.horizon + 1,
+            m=policy.n_action,
+            box=C.shape == H.shape and bool(np.array_equal(C, np.eye(H.shape[0]))),
         )
 
     @property
@@ -159,15 +105,36 @@ class CondensedQP:
         return self.C.shape[0]
 
     def bounds(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(lower - E z, upper - E z)``, the bounds on ``C U`` at state ``z``."""
+        """``(lower - E z, upper - E z)``, the bounds on ``C U`` at state ``z : (n,)``."""
         offset = self.E @ z
         return self.lower - offset, self.upper - offset
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One scenario's C-OPT(k, N): the package's condensed policy and the peers' QP of it."""
+
+    policy: MPCPolicy
+    qp: CondensedQP
+
+    @classmethod
+    def of_policy(cls, policy: MPCPolicy) -> Problem:
+        return cls(policy=policy, qp=CondensedQP.of_policy(policy))
+
+    @property
+    def horizon(self) -> int:
+        return self.policy.horizon
+
+    def ours(self) -> Any:
+        """Our solver for the same C-OPT(k, N): the package's ``riccati`` policy."""
+        p = self.policy
+        return make_mpc_policy(p.A, p.B, p.Q, p.R, p.horizon, p.constraint, "riccati")
 
 
 class _Recorder:
     """A policy wrapper that records every ``z_k`` and the optimal sequence ``U`` there."""
 
-    def __init__(self, policy: Any) -> None:
+    def __init__(self, policy: MPCPolicy) -> None:
         self.policy = policy
         self.states: list[np.ndarray] = []
         self.sequences: list[np.ndarray] = []
@@ -197,47 +164,56 @@ KKT_TOL = 1e-9
 
 
 def kkt_polish(qp: CondensedQP, z: np.ndarray, x: np.ndarray) -> np.ndarray | None:
-    """The exact optimum near ``x`` certified by the KKT conditions, or None.
+    """The exact optimum near ``x : (nU,)`` certified by the KKT conditions, or None.
 
     An interior-point answer is accurate only to about the square root of its gap along
     constraints that are weakly active (zero multiplier): ``1e-4`` to ``1e-3`` in ``U`` on
     the paper's box. Taking the constraints that ``x`` (nearly) touches as equalities and
     solving that KKT system exactly gives the optimum itself, provided the result is
     feasible and its multipliers have the right signs -- which is checked, so a wrongly
-    guessed active set is never accepted.
+    guessed active set is never accepted. (Kept apart from the package's own certificate,
+    :mod:`illusion.solvers.qp`: the reference must not share what it judges.)
     """
     f = qp.F @ z
     lo, hi = qp.bounds(z)
     v = qp.C @ x
     bounds = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)], [0.0]])
     scale = 1.0 + float(np.max(np.abs(bounds)))
-    n = qp.n_variables
     for tol in _ACTIVE_TOLS:
         at_hi = hi - v <= tol * scale
         at_lo = (v - lo <= tol * scale) & ~at_hi
-        rows = np.flatnonzero(at_hi | at_lo)
-        A = qp.C[rows]
-        b = np.where(at_hi[rows], hi[rows], lo[rows])
-        K = np.block([[qp.H, A.T], [A, np.zeros((rows.size, rows.size))]])
-        try:
-            sol = np.linalg.solve(K, np.concatenate([-f, b]))
-        except np.linalg.LinAlgError:
-            continue
-        xp, nu = sol[:n], sol[n:]
-        vp = qp.C @ xp
-        feasible = max(np.max(lo - vp, initial=0.0), np.max(vp - hi, initial=0.0))
-        # Hx + f + A'nu = 0: nu >= 0 on upper-bound rows, nu <= 0 on lower-bound rows.
-        mult_scale = 1.0 + float(np.max(np.abs(f)))
-        wrong = np.where(at_hi[rows], -nu, nu)
-        if feasible <= KKT_TOL * scale and np.max(wrong, initial=0.0) <= KKT_TOL * mult_scale:
+        xp = _certified_equality_optimum(qp, f, lo, hi, at_lo, at_hi, scale)
+        if xp is not None:
             return xp
+    return None
+
+
+def _certified_equality_optimum(qp, f, lo, hi, at_lo, at_hi, scale) -> np.ndarray | None:
+    """The optimum with rows ``at_lo | at_hi`` held at their bounds, if it passes the KKT test."""
+    n = qp.n_variables
+    rows = np.flatnonzero(at_hi | at_lo)
+    A = qp.C[rows]
+    b = np.where(at_hi[rows], hi[rows], lo[rows])
+    K = np.block([[qp.H, A.T], [A, np.zeros((rows.size, rows.size))]])
+    try:
+        sol = np.linalg.solve(K, np.concatenate([-f, b]))
+    except np.linalg.LinAlgError:
+        return None
+    xp, nu = sol[:n], sol[n:]
+    vp = qp.C @ xp
+    feasible = max(np.max(lo - vp, initial=0.0), np.max(vp - hi, initial=0.0))
+    # Hx + f + A'nu = 0: nu >= 0 on upper-bound rows, nu <= 0 on lower-bound rows.
+    mult_scale = 1.0 + float(np.max(np.abs(f)))
+    wrong = np.where(at_hi[rows], -nu, nu)
+    if feasible <= KKT_TOL * scale and np.max(wrong, initial=0.0) <= KKT_TOL * mult_scale:
+        return xp
     return None
 
 
 def reference_sequences(
     qp: CondensedQP, states: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The reference answers at ``states``: cvxopt (tight), then :func:`kkt_polish`.
+    """The reference answers at ``states : (K, n)``: cvxopt (tight), then :func:`kkt_polish`.
 
     Returns
     -------
@@ -280,6 +256,8 @@ class Reference:
     ----------
     scenario : Scenario
         As run (``producer.solver`` the loop's solver, the project's cvxopt back-end).
+    problem : Problem
+        C-OPT(k, N) of the loop: the policy that ran it and its condensed QP.
     states : (K, n) array
         ``z_k`` at every stage where the producer solved C-OPT.
     sequences : (K, N + 1, m) array
@@ -294,6 +272,7 @@ class Reference:
 
     scenario: Scenario
     solver: str
+    problem: Problem
     states: np.ndarray
     sequences: np.ndarray
     certified: np.ndarray
@@ -321,22 +300,23 @@ class Reference:
 def record_reference(scenario: Scenario, solver: str = "cvxopt") -> Reference:
     """Run ``scenario``'s closed loop with ``producer.solver = solver``, record the ``z_k``.
 
-    The loop runs with the project's cvxopt back-end (the paper's tool) by default; the
-    reference answers at the recorded states are :func:`reference_sequences`'s.
+    The loop runs with the project's cvxopt back-end (the paper's tool) by default; its
+    policy's condensed QP is the peers' problem, and the reference answers at the recorded
+    states are :func:`reference_sequences`'s.
     """
     scenario = with_producer(scenario, solver=solver)
     receiver = build_receiver(scenario)
     producer = build_producer(scenario, receiver)
+    problem = Problem.of_policy(producer.policy)
     recorder = _Recorder(producer.policy)
     producer.policy = recorder
     run = simulate(scenario, receiver=receiver, producer=producer)
-    data = MPCData.from_scenario(scenario)
-    states = np.array(recorder.states).reshape(-1, data.A.shape[0])
-    qp = CondensedQP.build(data)
-    sequences, certified, raw = reference_sequences(qp, states)
+    states = np.array(recorder.states).reshape(-1, problem.policy.n_state)
+    sequences, certified, raw = reference_sequences(problem.qp, states)
     return Reference(
         scenario=scenario,
         solver=solver,
+        problem=problem,
         states=states,
         sequences=sequences,
         certified=certified,

@@ -27,6 +27,11 @@ import numpy as np
 
 from illusion.solvers.qp import quiet_c_stdout
 
+#: What a solver under test may raise and the benchmark records as its failure (its library's
+#: own errors: ValueError, RuntimeError, ArithmeticError and their kind; numpy's LinAlgError
+#: is a ValueError). Anything else is a bug of the harness and stops it.
+SOLVER_ERRORS = (ValueError, RuntimeError, ArithmeticError, TypeError)
+
 #: Environment variables that decide how many threads BLAS and OpenMP use.
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 #: Variables recorded as found and left alone (OpenBLAS kernel choice on some CPUs).
@@ -127,7 +132,7 @@ def _memory_bytes() -> int | None:
 
 
 def _git(*args: str) -> str | None:
-    root = Path(__file__).resolve().parents[3]
+    root = Path(__file__).resolve().parents[1]  # benchmarks/ is at the repository's root
     if not (root / ".git").exists():
         return None
     try:
@@ -155,7 +160,7 @@ def _git_dirty() -> bool | None:
 
 def machine_info(packages: Sequence[str]) -> dict[str, Any]:
     """CPU, cores, memory, OS, Python, numpy and the given packages' versions."""
-    from illusion.benchmarks.peers import package_version
+    from benchmarks.peers import package_version
 
     try:
         usable = len(os.sched_getaffinity(0))
@@ -261,7 +266,7 @@ def warm_up(
                 done = k + 1
                 if done >= 2 and time.perf_counter() - t0 > budget_s:
                     break
-        except Exception as exc:
+        except SOLVER_ERRORS as exc:
             failures[name] = f"failed at stage {done + 1} of {len(states)}: {exc}"
             continue
         per_call[name] = (time.perf_counter() - t0) / max(done, 1)
@@ -297,7 +302,7 @@ def interleave(solvers: dict[str, Solve], states: np.ndarray, rounds: dict[str, 
                         t0 = clock()
                         out = solve(z)
                         t1 = clock()
-                    except Exception as exc:
+                    except SOLVER_ERRORS as exc:
                         failures[name] = f"failed in round {r + 1} at stage {k + 1}: {exc}"
                         times[name] = times[name][:r]
                         break

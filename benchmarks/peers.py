@@ -7,14 +7,12 @@ the optimal sequence ``U``: for the peers that is forming ``f = F z`` and the bo
 has one), solving, checking the status and reshaping the answer. Nothing is precomputed per
 state.
 
-* ``ours``: this project's producer, :class:`illusion.solvers.fastmpc.RiccatiMPC`, timed
-  as ``policy.solve(z)``. Until that module exists (or if it cannot be imported) the stand-in
-  is :class:`~illusion.producers.mpc.MPCPolicy` with the DAQP back-end, and bench.json says so.
+* ``ours``: this project's producer, :class:`illusion.solvers.fastmpc.RiccatiMPC` (the
+  package's ``producer.solver = "riccati"``), timed as ``policy.solve(z)``.
 * ``cvxopt``: the paper's tool, called the obvious way: per stage, dense
   ``cvxopt.solvers.qp(P, q, G, h)`` with ``G = [C; -C]``, ``h = [hi; -lo]``, the cvxopt
   matrices built from numpy inside the timer, default tolerances.
-* ``cvxopt-tight``: the same with ``abstol = reltol = feastol = 1e-10``, the tolerances of
-  the project's cvxopt back-end.
+* ``cvxopt-tight``: the same with ``abstol = reltol = feastol = 1e-10``.
 * ``osqp``: OSQP >= 1.0, ``setup`` once with sparse ``P = triu(H)`` and ``A = C``; per stage
   ``update(q, l, u)`` and a warm-started ``solve``; ``eps_abs = eps_rel = 1e-9``, polishing.
 * ``daqp``: one ``daqp.Model``, ``setup`` once, per stage ``update(f, bupper, blower)`` and
@@ -31,19 +29,25 @@ state.
   ``update_bounds`` and a warm-started ``solve``; ``eps_abs = eps_rel = 1e-9``.
 * ``quadprog``: quadprog (Goldfarb-Idnani, dense) through the ``qpsolvers`` front-end, the
   way its users call it: ``qpsolvers.solve_qp(H, f, G, h, solver="quadprog")`` per stage.
+
+cvxopt, OSQP and DAQP are timed as their users call them, not through the package's
+back-ends (:mod:`illusion.solvers.qp`): those add the cost's scaling and a KKT certificate
+of every answer (in Python, with a non-negative least-squares fit), which made DAQP's solve
+13 times slower on ``paper-mpc`` (21 against 283 microseconds); timing them would flatter
+ours. The package's back-ends are timed whole in the closed-loop benchmark, as
+``producer.solver`` picks them.
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.metadata
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 
-from illusion.benchmarks.problem import CondensedQP, MPCData
+from benchmarks.problem import CondensedQP, Problem
 
 #: Solver names in the order they are listed (``ours`` first, the cvxopt reference next).
 ORDER = (
@@ -103,7 +107,6 @@ class Peer:
     description: ClassVar[str] = ""
     timer: ClassVar[str] = PEER_TIMER
 
-    data: MPCData
     qp: CondensedQP
     settings: dict[str, Any] = field(default_factory=dict)
 
@@ -119,68 +122,13 @@ class Peer:
 
 # -- ours ------------------------------------------------------------------------------------
 
-
-@dataclass(frozen=True)
-class OursInfo:
-    """Which implementation "ours" is in this run.
-
-    Attributes
-    ----------
-    implementation : str
-        The class timed.
-    closed_loop_solver : str
-        The ``producer.solver`` the closed-loop benchmark sets for ours.
-    stand_in : bool
-        True while the project's own solver is not available and DAQP stands in.
-    note : str or None
-        Why it is a stand-in.
-    """
-
-    make: Callable[[MPCData], Any]
-    implementation: str
-    closed_loop_solver: str
-    stand_in: bool
-    note: str | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "implementation": self.implementation,
-            "closed_loop_solver": self.closed_loop_solver,
-            "stand_in": self.stand_in,
-            "note": self.note,
-        }
-
-
-def ours_info() -> OursInfo:
-    """The project's own C-OPT solver, or the MPCPolicy/DAQP stand-in if it is not there."""
-    from illusion.producers.mpc import MPCPolicy
-
-    def stand_in(data: MPCData) -> Any:
-        return MPCPolicy(
-            data.A, data.B, data.Q, data.R, data.horizon, data.constraint, solver="daqp"
-        )
-
-    try:
-        fastmpc = importlib.import_module("illusion.solvers.fastmpc")
-        RiccatiMPC = fastmpc.RiccatiMPC
-    except ModuleNotFoundError as exc:
-        if exc.name != "illusion.solvers.fastmpc":
-            note = f"illusion.solvers.fastmpc needs a missing package: {exc}"
-        else:
-            note = "illusion.solvers.fastmpc does not exist yet"
-        return OursInfo(
-            stand_in, "illusion.producers.mpc.MPCPolicy(solver='daqp')", "daqp", True, note
-        )
-    except (ImportError, AttributeError) as exc:
-        note = f"illusion.solvers.fastmpc.RiccatiMPC cannot be imported: {exc}"
-        return OursInfo(
-            stand_in, "illusion.producers.mpc.MPCPolicy(solver='daqp')", "daqp", True, note
-        )
-
-    def riccati(data: MPCData) -> Any:
-        return RiccatiMPC(data.A, data.B, data.Q, data.R, data.horizon, data.constraint)
-
-    return OursInfo(riccati, "illusion.solvers.fastmpc.RiccatiMPC", "riccati", False)
+#: bench.json's ``ours``: the class timed and the ``producer.solver`` of its closed loops.
+OURS = {
+    "implementation": "illusion.solvers.fastmpc.RiccatiMPC",
+    "closed_loop_solver": "riccati",
+    "stand_in": False,
+    "note": None,
+}
 
 
 class OursPeer(Peer):
@@ -191,10 +139,9 @@ class OursPeer(Peer):
     description = "this project's C-OPT solver"
     timer = "policy.solve(z), everything from z to U included"
 
-    def __init__(self, data: MPCData, qp: CondensedQP, info: OursInfo | None = None) -> None:
-        info = info or ours_info()
-        super().__init__(data, qp, {"implementation": info.implementation})
-        self.policy = info.make(data)
+    def __init__(self, problem: Problem) -> None:
+        super().__init__(problem.qp, {"implementation": OURS["implementation"]})
+        self.policy = problem.ours()
 
     def solve(self, z: np.ndarray) -> np.ndarray:
         return self.policy.solve(z)
@@ -215,8 +162,9 @@ class CvxoptPeer(Peer):
     )
     OPTIONS: ClassVar[dict[str, Any]] = {"show_progress": False}
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
-        super().__init__(data, qp, dict(self.OPTIONS))
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
+        super().__init__(qp, dict(self.OPTIONS))
         cvxopt = _import("cvxopt")
         self._matrix = cvxopt.matrix
         self._qp = importlib.import_module("cvxopt.solvers").qp
@@ -238,7 +186,7 @@ class CvxoptTightPeer(CvxoptPeer):
     """The same call with ``abstol = reltol = feastol = 1e-10``."""
 
     name = "cvxopt-tight"
-    description = "cvxopt as above, tolerances 1e-10 (the project's cvxopt back-end's)"
+    description = "cvxopt as above, tolerances 1e-10"
     OPTIONS: ClassVar[dict[str, Any]] = {
         "show_progress": False,
         "abstol": 1e-10,
@@ -266,8 +214,9 @@ class OsqpPeer(Peer):
         "verbose": False,
     }
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
-        super().__init__(data, qp, dict(self.SETTINGS))
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
+        super().__init__(qp, dict(self.SETTINGS))
         osqp = _import("osqp")
         if not hasattr(osqp, "SolverStatus"):
             raise PeerUnavailable(f"osqp >= 1.0 needed, found {osqp.__version__}")
@@ -304,11 +253,12 @@ class DaqpPeer(Peer):
     package = "daqp"
     description = "dual active set, one Model, update(f, bupper, blower) + solve (warm)"
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
         daqp = _import("daqp")
         if not hasattr(daqp, "Model"):
             raise PeerUnavailable("daqp >= 0.6 needed (daqp.Model)")
-        super().__init__(data, qp, {"simple_bounds": qp.box, "tolerances": "defaults"})
+        super().__init__(qp, {"simple_bounds": qp.box, "tolerances": "defaults"})
         n = qp.n_variables
         A = np.zeros((0, n)) if qp.box else qp.C
         self._model = daqp.Model()
@@ -340,11 +290,11 @@ class ProxqpPeer(Peer):
     package = "proxsuite"
     description = "proximal augmented Lagrangian (dense), update + solve warm from previous"
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
         proxsuite = _import("proxsuite")
         proxqp = proxsuite.proxqp
         super().__init__(
-            data,
             qp,
             {
                 "eps_abs": PEER_TOL,
@@ -394,11 +344,10 @@ class PiqpPeer(Peer):
     package = "piqp"
     description = "proximal interior point (dense), setup once, update + solve"
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
         piqp = _import("piqp")
-        super().__init__(
-            data, qp, {"eps_abs": PEER_TOL, "eps_rel": PEER_TOL, "bounds_as_x": qp.box}
-        )
+        super().__init__(qp, {"eps_abs": PEER_TOL, "eps_rel": PEER_TOL, "bounds_as_x": qp.box})
         solver = piqp.DenseSolver()
         solver.settings.eps_abs = PEER_TOL
         solver.settings.eps_rel = PEER_TOL
@@ -436,12 +385,12 @@ class ClarabelPeer(Peer):
     description = "interior point (conic), built once, update(q, b) + solve"
     TOL = PEER_TOL
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
         clarabel = _import("clarabel")
         import scipy.sparse as sp
 
         super().__init__(
-            data,
             qp,
             {
                 "tol_gap_abs": self.TOL,
@@ -487,11 +436,12 @@ class QpalmPeer(Peer):
     package = "qpalm"
     description = "proximal augmented Lagrangian, update_q/update_bounds + solve (warm)"
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
         qpalm = _import("qpalm")
         import scipy.sparse as sp
 
-        super().__init__(data, qp, {"eps_abs": PEER_TOL, "eps_rel": PEER_TOL, "warm_start": True})
+        super().__init__(qp, {"eps_abs": PEER_TOL, "eps_rel": PEER_TOL, "warm_start": True})
         settings = qpalm.Settings()
         settings.eps_abs = settings.eps_rel = PEER_TOL
         settings.warm_start = True
@@ -530,10 +480,11 @@ class QuadprogPeer(Peer):
         "qpsolvers.solve_qp(..., solver='quadprog'), reshape"
     )
 
-    def __init__(self, data: MPCData, qp: CondensedQP) -> None:
+    def __init__(self, problem: Problem) -> None:
+        qp = problem.qp
         qpsolvers = _import("qpsolvers")
         _import("quadprog")
-        super().__init__(data, qp, {"front_end": f"qpsolvers {qpsolvers.__version__}"})
+        super().__init__(qp, {"front_end": f"qpsolvers {qpsolvers.__version__}"})
         self._solve_qp = qpsolvers.solve_qp
 
     def solve(self, z: np.ndarray) -> np.ndarray:
@@ -568,7 +519,7 @@ PEERS: dict[str, type[Peer]] = {
 _FRONT_ENDS = {"quadprog": ("qpsolvers",)}
 
 
-def make_peer(name: str, data: MPCData, qp: CondensedQP, ours: OursInfo | None = None) -> Peer:
+def make_peer(name: str, problem: Problem) -> Peer:
     """Set up solver ``name`` for the problem (outside any timer).
 
     Raises
@@ -578,13 +529,10 @@ def make_peer(name: str, data: MPCData, qp: CondensedQP, ours: OursInfo | None =
     KeyError
         Unknown name.
     """
-    cls = PEERS[name]
-    if cls is OursPeer:
-        return OursPeer(data, qp, ours)
-    return cls(data, qp)
+    return PEERS[name](problem)
 
 
-def describe(name: str, ours: OursInfo | None = None) -> dict[str, Any]:
+def describe(name: str) -> dict[str, Any]:
     """bench.json's entry for a solver: package, version, what it is, what its timer covers."""
     cls = PEERS[name]
     packages = (cls.package, *_FRONT_ENDS.get(name, ())) if cls.package else ()
@@ -594,6 +542,6 @@ def describe(name: str, ours: OursInfo | None = None) -> dict[str, Any]:
         "description": cls.description,
         "timer_includes": cls.timer,
     }
-    if cls is OursPeer and ours is not None:
-        entry.update(ours.to_json())
+    if cls is OursPeer:
+        entry.update(OURS)
     return entry
