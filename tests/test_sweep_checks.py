@@ -12,7 +12,7 @@ import time
 import pytest
 
 from illusion.cli import main
-from illusion.errors import ScenarioError
+from illusion.errors import ScenarioError, UsageError
 from illusion.sweeps import spec
 from illusion.sweeps.command import load_sweep, run_case, sweep_from_dict
 
@@ -172,10 +172,11 @@ def test_empty_out_is_refused(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert err.startswith("error: --out: is empty") and err.count("\n") == 1
     assert sorted(os.listdir(tmp_path)) == ["in"]  # nothing written in the current folder
-    with pytest.raises(ScenarioError, match="is empty"):
+    with pytest.raises(UsageError, match="is empty") as info:
         from illusion.sweeps.command import run_sweep
 
         run_sweep(load_sweep(file), "", workers=1)
+    assert info.value.option == "--out"
 
 
 @pytest.mark.parametrize("delay", [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0])

@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from illusion import errors
 from illusion.cli import main
+from illusion.errors import InputError, ScenarioError, UsageError
 from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.executors import max_workers
 from illusion.sweeps.spec import MAX_CASES
@@ -307,7 +309,7 @@ def test_damaged_rows_are_named_to_the_line(finished, tmp_path, capsys, edit, li
     before = (out / "results.csv").read_bytes()
     with pytest.raises(DamagedOutputError, match=message) as info:
         ResultsFile(out, load_sweep(file)).open()
-    assert info.value.file == str(out / "results.csv") and info.value.lineno == lineno
+    assert info.value.file == str(out / "results.csv") and info.value.path == f"line {lineno}"
     assert main(["sweep", str(file), "--out", str(out), "--quiet", "--no-plots"]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"error: {out / 'results.csv'}: line {lineno}: ")
@@ -352,3 +354,37 @@ def test_the_lock_is_taken_before_sweep_json_is_written(tmp_path, capsys):
         assert not (out / "sweep.json").exists()  # before the fix: the other's definition
         (out / "sweep.json").write_bytes(meta)
     assert json.loads(meta)["digest"] == load_sweep(first).digest
+
+
+def test_each_refusal_is_of_its_kind(finished, tmp_path):
+    """A flag or a folder this sweep cannot use is a UsageError naming the flag (or the
+    folder); a damaged file read back is an InputError of that file, its path the line; only a
+    field of the sweep file itself is a ScenarioError."""
+    file, _, _ = finished
+    sweep = load_sweep(file)
+    with pytest.raises(UsageError) as info:
+        run_sweep(sweep, tmp_path / "new", workers=0)
+    assert info.value.line() == "--workers: must be at least 1, got 0"
+    assert info.value.option == "--workers" and not (tmp_path / "new").exists()
+    out = _copy(finished, tmp_path, lambda ls: _join([*ls[:2], _cell(ls[2], 6, "many"), *ls[3:]]))
+    with pytest.raises(InputError) as damaged:
+        ResultsFile(out, sweep).open()
+    assert type(damaged.value) is DamagedOutputError is errors.DamagedOutputError
+    assert (damaged.value.file, damaged.value.path) == (str(out / "results.csv"), "line 3")
+    assert not isinstance(damaged.value, ScenarioError | UsageError)
+    with ResultsFile(tmp_path / "held", sweep), pytest.raises(UsageError) as held:
+        ResultsFile(tmp_path / "held", sweep).open()
+    assert held.value.line() == (
+        f"{tmp_path / 'held'}: another illusion sweep is writing to this folder; wait for it or "
+        "stop it"
+    )
+    assert not isinstance(held.value, InputError)
+    other = load_sweep(write_sweep(tmp_path / "other", {"grid": {"receiver.gain": [0.5]}}))
+    with pytest.raises(UsageError, match="the sweep definition changed") as changed:
+        ResultsFile(tmp_path / "held", other).open()
+    meta = tmp_path / "held" / "sweep.json"
+    assert changed.value.line().startswith(f"{meta}: seed: the sweep definition changed")
+    bad = write_sweep(tmp_path / "bad", {"grid": {"receiver.gain": [0.5]}, "seed": -1})
+    with pytest.raises(ScenarioError) as field:
+        load_sweep(bad)
+    assert (field.value.path, field.value.file) == ("seed", str(bad))

@@ -20,7 +20,7 @@ from distributed import LocalCluster
 
 import illusion.sweeps.cases
 from illusion.cli import main
-from illusion.errors import ScenarioError
+from illusion.errors import UsageError
 from illusion.sweeps.command import load_sweep, run_sweep
 from illusion.sweeps.executors import make_executor
 from illusion.sweeps.store import ResultsFile
@@ -87,9 +87,9 @@ def test_scheduler_local_starts_a_cluster(tmp_path, capsys):
 def test_missing_dask_names_the_extra(tmp_path, monkeypatch):
     sweep = load_sweep(write_sweep(tmp_path, {"grid": {"receiver.gain": [0.2]}}))
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
-    with pytest.raises(ScenarioError, match=r"illusion\[dask\]") as info:
+    with pytest.raises(UsageError, match=r"illusion\[dask\]") as info:
         make_executor(sweep, 2, "local")
-    assert info.value.path == "--scheduler"
+    assert info.value.option == "--scheduler"
 
 
 def _rows(results) -> int:

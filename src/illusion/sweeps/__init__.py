@@ -13,7 +13,8 @@ The pipeline, one module per step::
         v
     summary.summarise: DIR/summary.json        plots.write_plots: maps and distributions
 
-``illusion.sweeps.command`` holds the command (``illusion sweep``) and :func:`illusion.sweeps.command.run_sweep`.
+``illusion.sweeps.command`` holds the command (``illusion sweep``) and
+:func:`illusion.sweeps.command.run_sweep`.
 """
 
 from illusion.sweeps.spec import Field, Sweep, load_sweep, sweep_from_dict

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from illusion.config.scenario import scenario_from_dict
-from illusion.errors import ScenarioError, ScenarioWarning
+from illusion.errors import InputError, ScenarioWarning
 from illusion.loop import simulate
 from illusion.sweeps.spec import Sweep
 
@@ -48,7 +48,7 @@ def run_case(sweep: Sweep, i: int) -> list[str]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ScenarioWarning)
             scenario = scenario_from_dict(sweep.scenario_dict(i, overrides))
-    except ScenarioError as exc:
+    except InputError as exc:  # a field of this case (a drawn K_r = 0)
         return failed_row(sweep, i, INVALID + exc.line())
     try:
         run = simulate(scenario)

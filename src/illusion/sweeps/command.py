@@ -16,8 +16,9 @@ are failed rows), ``--workers`` (at most
 ``tcp://HOST:PORT``, reached within a few seconds), the number of cases (at most
 :data:`~illusion.sweeps.spec.MAX_CASES`), ``--out`` (a writable folder with room for
 results.csv) and the rows already in it. Exit codes: 0 done; 2 bad input or usage, including
-a damaged or hand-edited output folder (:class:`~illusion.sweeps.store.DamagedOutputError`,
-naming the file and line); 1 the machinery failed while running (:class:`SweepError`); 130
+a folder held by another sweep (:class:`~illusion.errors.UsageError`) and a damaged or
+hand-edited output folder (:class:`~illusion.errors.DamagedOutputError`, naming the file and
+line); 1 the machinery failed while running (:class:`SweepError`); 130
 interrupted (Ctrl-C or SIGTERM). Every error is one line.
 
 Python::
@@ -40,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from illusion.errors import ScenarioError
+from illusion.errors import DamagedOutputError, InputError, ScenarioError, UsageError
 from illusion.io import write_json
 from illusion.sweeps.cases import run_batch, run_case
 from illusion.sweeps.executors import (
@@ -52,7 +53,7 @@ from illusion.sweeps.executors import (
     make_executor,
 )
 from illusion.sweeps.spec import ROW_BYTES, Field, Sweep, load_sweep, sweep_from_dict
-from illusion.sweeps.store import DamagedOutputError, ResultsFile
+from illusion.sweeps.store import ResultsFile
 from illusion.sweeps.summary import load_results, summarise
 
 __all__ = [
@@ -68,6 +69,10 @@ __all__ = [
     "summarise_folder",
     "sweep_from_dict",
 ]
+
+
+#: What ``--out ""`` is told (``Path("")`` is the current folder: never meant).
+EMPTY_OUT = "is empty; name a folder (--out . for the current one)"
 
 
 def _batches(pending, size: int):
@@ -175,8 +180,9 @@ def run_sweep(
 
     Raises
     ------
-    ScenarioError
-        Bad arguments (``--workers``, ``--scheduler``, ``--out``) or a changed definition.
+    UsageError
+        Bad arguments (``--workers``, ``--scheduler``, ``--out``, ``--batch-size``), a folder
+        held by another sweep or started by another definition.
     DamagedOutputError
         A row of results.csv (or sweep.json) was edited or damaged: the file and line named.
     SweepError
@@ -184,9 +190,9 @@ def run_sweep(
         so far stay, and running again resumes.
     """
     if batch_size is not None and batch_size < 1:
-        raise ScenarioError("--batch-size", f"must be at least 1, got {batch_size}")
+        raise UsageError(f"must be at least 1, got {batch_size}", "--batch-size")
     if not str(out).strip():  # Path("") is the current folder: never meant
-        raise ScenarioError("", "is empty; name a folder (--out . for the current one)", "--out")
+        raise UsageError(EMPTY_OUT, "--out")
     check_workers(workers)
     check_scheduler(scheduler)
     store = ResultsFile(out, sweep).open()
@@ -209,8 +215,7 @@ def _check_disk(out: Path, pending: int) -> None:
     need = pending * ROW_BYTES
     free = shutil.disk_usage(out).free
     if need > free:
-        raise ScenarioError(
-            "",
+        raise UsageError(
             f"results.csv needs about {need / 1e6:,.0f} MB for {pending:,} cases but the disk "
             f"has {free / 1e6:,.0f} MB free",
             f"--out {out}",
@@ -236,7 +241,7 @@ def _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress
             if abort is not None:
                 abort()
             raise
-        except (ScenarioError, SweepError):
+        except (InputError, UsageError, SweepError):
             raise
         except Exception as exc:
             raise SweepError(
@@ -310,8 +315,17 @@ def _interrupted(out: str) -> int:
 
 
 def handler(args: argparse.Namespace) -> int:
+    """``illusion sweep``: run, print what was done; exit 0, 1, 2 or 130 (see the module)."""
+    try:
+        return _sweep_command(args)
+    except (UsageError, DamagedOutputError) as exc:  # a folder or flag this sweep cannot use
+        print(f"error: {exc.line()}", file=sys.stderr)
+        return 2
+
+
+def _sweep_command(args: argparse.Namespace) -> int:
     if not args.out.strip():  # checked before the sweep file, as `run` checks --out first
-        raise ScenarioError("", "is empty; name a folder (--out . for the current one)", "--out")
+        raise UsageError(EMPTY_OUT, "--out")
     sweep = _load_sweep_argument(args.sweep)
     # SIGTERM (kill, a batch system) stops like Ctrl-C: cleanly. Both are recorded: a library
     # that turns the KeyboardInterrupt into an error of its own (matplotlib, drawing the
@@ -338,9 +352,8 @@ def handler(args: argparse.Namespace) -> int:
         )
     except KeyboardInterrupt:
         return _interrupted(args.out)
-    except DamagedOutputError as exc:  # the folder cannot be resumed: a usage error
-        print(f"error: {exc.line()}", file=sys.stderr)
-        return 2
+    except (UsageError, DamagedOutputError):
+        raise  # exit 2 (handler), even after a stop
     except SweepError as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1

@@ -30,7 +30,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
-from illusion.errors import IllusionError, ScenarioError
+from illusion.errors import IllusionError, UsageError
 from illusion.sweeps.cases import FAILED, failed_row, run_batch
 from illusion.sweeps.spec import Sweep
 
@@ -74,16 +74,16 @@ def check_workers(workers: int | None) -> None:
     if workers is None:
         return
     if isinstance(workers, bool) or not isinstance(workers, int):
-        raise ScenarioError("--workers", f"expected a whole number, got {workers!r}")
+        raise UsageError(f"expected a whole number, got {workers!r}", "--workers")
     if workers < 1:
-        raise ScenarioError("--workers", f"must be at least 1, got {workers}")
+        raise UsageError(f"must be at least 1, got {workers}", "--workers")
     bound = max_workers()
     if workers > bound:
-        raise ScenarioError(
-            "--workers",
+        raise UsageError(
             f"at most {bound} on this machine ({WORKERS_PER_CPU} per CPU on "
             f"{default_workers()} CPUs, about {WORKER_BYTES // 2**20} MiB of memory each), "
             f"got {workers}",
+            "--workers",
         )
 
 
@@ -93,14 +93,14 @@ def check_scheduler(scheduler: str | None) -> None:
         return
     usage = f"expected 'local' or tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786), got {scheduler!r}"
     if not isinstance(scheduler, str) or not scheduler.startswith("tcp://"):
-        raise ScenarioError("--scheduler", usage)
+        raise UsageError(usage, "--scheduler")
     host, sep, port = scheduler[len("tcp://") :].rpartition(":")
     if host.startswith("[") and host.endswith("]"):  # tcp://[::1]:8786
         host = host[1:-1]
     if not sep or not host or any(c in host for c in "/[]@ ?#") or not host.isprintable():
-        raise ScenarioError("--scheduler", f"no host: {usage}")
+        raise UsageError(f"no host: {usage}", "--scheduler")
     if not port.isdigit() or not 1 <= int(port) <= 65535:
-        raise ScenarioError("--scheduler", f"the port must be 1..65535: {usage}")
+        raise UsageError(f"the port must be 1..65535: {usage}", "--scheduler")
 
 
 def default_workers() -> int:
@@ -370,9 +370,9 @@ def _distributed():
     try:
         import distributed
     except ImportError:
-        raise ScenarioError(
-            "--scheduler",
+        raise UsageError(
             "needs Dask distributed, the optional 'dask' extra: pip install 'illusion[dask]'",
+            "--scheduler",
         ) from None
     return distributed
 
@@ -404,10 +404,10 @@ class DaskCluster:
             if self._cluster is not None:
                 raise SweepError(f"cannot start a Dask LocalCluster: {exc}") from None
             reason = " ".join(str(exc).split()) or type(exc).__name__
-            raise ScenarioError(
-                "--scheduler",
+            raise UsageError(
                 f"cannot reach the Dask scheduler at {scheduler!r} within {CONNECT_TIMEOUT}: "
                 f"{reason}",
+                "--scheduler",
             ) from None
         self.address = self.client.scheduler.address
         info = self.client.scheduler_info()

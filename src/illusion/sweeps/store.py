@@ -14,9 +14,11 @@ last line (no newline). On opening an existing folder:
 * the finished case ids are returned, to be skipped.
 
 A row that fails these checks (hand-edited, or damaged) is not re-run silently: opening the
-folder raises :class:`DamagedOutputError` naming the file and the line, and the message says
-how to recover (delete that line, and the next run re-runs its case). A ``ScenarioError`` is
-for bad input; a damaged file in the output folder is this separate kind.
+folder raises :class:`~illusion.errors.DamagedOutputError` (an input error whose file is the
+damaged file and whose path is ``line N``, or empty for the whole file), and the message says
+how to recover (delete that line, and the next run re-runs its case). A folder this sweep cannot
+use (a file, not writable, held by another sweep, started by another definition or command) is
+a :class:`~illusion.errors.UsageError` of ``--out``.
 
 While a sweep runs it holds an exclusive lock on ``DIR/.lock`` (POSIX advisory lock), so a
 second command on the same folder is refused instead of writing the same cases twice.
@@ -37,7 +39,7 @@ except ImportError:  # Windows
     fcntl = None
 
 from illusion import __version__
-from illusion.errors import IllusionError, ScenarioError
+from illusion.errors import DamagedOutputError, UsageError
 from illusion.io import write_json
 from illusion.sweeps.cases import FAILED, INVALID, cell
 from illusion.sweeps.spec import Sweep
@@ -46,30 +48,12 @@ RESULTS = "results.csv"
 SWEEP_JSON = "sweep.json"
 LOCK = ".lock"
 
+__all__ = ["LOCK", "RESULTS", "SWEEP_JSON", "DamagedOutputError", "ResultsFile"]
 
-class DamagedOutputError(IllusionError):
-    """A file in a sweep's output folder is damaged or was edited (not bad input).
 
-    Parameters
-    ----------
-    file : str
-        The file (``DIR/results.csv``, ``DIR/sweep.json``).
-    message : str
-        What is wrong and how to recover, in one line.
-    line : int, optional
-        The 1-based line of the file, when one line is at fault.
-    """
-
-    def __init__(self, file: str, message: str, line: int | None = None) -> None:
-        self.file = file
-        self.message = message
-        self.lineno = line
-        super().__init__(self.line())
-
-    def line(self) -> str:
-        """``FILE: line N: what is wrong`` (without ``error:``)."""
-        where = [self.file, *([f"line {self.lineno}"] if self.lineno is not None else [])]
-        return ": ".join([*where, " ".join(self.message.split())])
+def _damaged(file: str, message: str, line: int | None = None) -> DamagedOutputError:
+    """The error of a damaged ``file``: ``FILE: line N: message`` (``FILE: message``)."""
+    return DamagedOutputError(f"line {line}" if line is not None else "", message, file)
 
 
 def _csv_line(row: list[str]) -> str:
@@ -96,6 +80,10 @@ class ResultsFile:
         self.out = Path(out)
         self.sweep = sweep
         self.path = self.out / RESULTS
+        #: The header, built once: every row read back on resuming is checked against it.
+        self.columns = sweep.columns
+        self._results = sweep.result_columns
+        self._varied = self.columns[1 : len(self.columns) - len(self._results)]
         self.done = bytearray(len(sweep))
         self.n_done = 0
         self._handle: Any = None
@@ -104,14 +92,14 @@ class ResultsFile:
     def open(self) -> ResultsFile:
         """Check the folder, read what is finished, and open the CSV for appending."""
         if self.out.exists() and not self.out.is_dir():
-            raise ScenarioError("", "is a file, not a folder", f"--out {self.out}")
+            raise UsageError("is a file, not a folder", f"--out {self.out}")
         try:
             self.out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             message = f"cannot create the folder: {exc.strerror}"
-            raise ScenarioError("", message, f"--out {self.out}") from None
+            raise UsageError(message, f"--out {self.out}") from None
         if not os.access(self.out, os.W_OK | os.X_OK):
-            raise ScenarioError("", "the folder is not writable", f"--out {self.out}")
+            raise UsageError("the folder is not writable", f"--out {self.out}")
         self._lock()  # first: nothing in the folder is read or written without it
         try:
             self._check_definition()
@@ -119,7 +107,7 @@ class ResultsFile:
                 self._read_existing()
             else:
                 with open(self.path, "wb") as handle:
-                    handle.write(_csv_line(self.sweep.columns).encode("utf-8"))
+                    handle.write(_csv_line(self.columns).encode("utf-8"))
                     handle.flush()
                     os.fsync(handle.fileno())
             self._handle = open(self.path, "ab")  # held open for the whole sweep
@@ -152,7 +140,7 @@ class ResultsFile:
             self._lock_handle = open(self.out / LOCK, "a")  # held while open
         except OSError as exc:
             message = f"cannot write {LOCK}: {exc.strerror}"
-            raise ScenarioError("", message, f"--out {self.out}") from None
+            raise UsageError(message, f"--out {self.out}") from None
         if fcntl is None:  # no advisory locks on this platform
             return
         try:
@@ -160,8 +148,7 @@ class ResultsFile:
         except OSError:
             self._lock_handle.close()
             self._lock_handle = None
-            raise ScenarioError(
-                "",
+            raise UsageError(
                 "another illusion sweep is writing to this folder; wait for it or stop it",
                 str(self.out),
             ) from None
@@ -187,14 +174,13 @@ class ResultsFile:
             "scenario_file": self.sweep.scenario_file,
             "digest": self.sweep.digest,
             "cases": len(self.sweep),
-            "columns": self.sweep.columns,
+            "columns": self.columns,
             "illusion_version": __version__,
             "definition": self.sweep.definition(),
         }
         if not meta.exists():
             if self.path.exists():
-                raise ScenarioError(
-                    "",
+                raise UsageError(
                     f"{RESULTS} exists without {SWEEP_JSON}, so it is not a sweep folder this "
                     "command started; use a new --out folder",
                     str(self.path),
@@ -206,20 +192,19 @@ class ResultsFile:
             old_digest, old_def = old["digest"], old["definition"]
         except (OSError, ValueError, KeyError, TypeError):
             message = "unreadable or not a sweep.json; delete the folder to start over"
-            raise DamagedOutputError(str(meta), message) from None
+            raise DamagedOutputError("", message, str(meta)) from None
         if old_digest == self.sweep.digest:
             return
         new_def = record["definition"]
         changed = [k for k in new_def if old_def.get(k) != new_def[k]] or ["definition"]
-        raise ScenarioError(
-            changed[0],
-            f"the sweep definition changed since {self.out} was started (differs in "
-            f"{', '.join(changed)}); use a new --out folder, or delete it to start over",
+        raise UsageError(
+            f"{changed[0]}: the sweep definition changed since {self.out} was started (differs "
+            f"in {', '.join(changed)}); use a new --out folder, or delete it to start over",
             str(meta),
         )
 
     def _read_existing(self) -> None:
-        columns = self.sweep.columns
+        columns = self.columns
         file = str(self.path)
         with open(self.path, "r+b") as handle:
             header = handle.readline()
@@ -232,10 +217,10 @@ class ResultsFile:
                 return
             if _parse_line(header.decode("utf-8", "replace")) != columns:
                 raise DamagedOutputError(
-                    file,
+                    "line 1",
                     "the header is not this sweep's columns (edited, or written by another "
                     "version); use a new --out folder",
-                    1,
+                    file,
                 )
             good_end = handle.tell()
             for lineno, line in enumerate(handle, start=2):
@@ -253,6 +238,7 @@ class ResultsFile:
 
     def _check_row(self, line: bytes, lineno: int, file: str) -> int:
         """The case id of one complete line, after checking the whole row (see the module)."""
+        where = f"line {lineno}"
         fix = f"delete line {lineno} to run its case again, or use a new --out folder"
         try:
             row = _parse_line(line.decode("utf-8"))
@@ -260,24 +246,23 @@ class ResultsFile:
             case = case if row[0] == str(case) else -1  # written as cell() writes it
         except (UnicodeDecodeError, ValueError, IndexError, StopIteration, csv.Error):
             row, case = [], -1
-        width = len(self.sweep.columns)
-        if len(row) != width or not 0 <= case < len(self.done):
-            raise DamagedOutputError(file, f"not a row of this sweep; {fix}", lineno)
+        if len(row) != len(self.columns) or not 0 <= case < len(self.done):
+            raise DamagedOutputError(where, f"not a row of this sweep; {fix}", file)
         if self.done[case]:
-            raise DamagedOutputError(file, f"case {case} appears twice; {fix}", lineno)
-        varied = row[1 : width - len(self.sweep.result_columns)]
+            raise DamagedOutputError(where, f"case {case} appears twice; {fix}", file)
+        varied = row[1 : 1 + len(self._varied)]
         expected = [cell(v) for v in self.sweep.cells(self.sweep.case(case))]
-        for name, got, want in zip(self.sweep.columns[1:], varied, expected, strict=False):
+        for name, got, want in zip(self._varied, varied, expected, strict=True):
             if got != want:
                 raise DamagedOutputError(
-                    file,
+                    where,
                     f"case {case}: {name} is {got!r} but the sweep gives {want!r}; {fix}",
-                    lineno,
+                    file,
                 )
         results = row[len(varied) + 1 :]
-        problem = _result_problem(dict(zip(self.sweep.result_columns, results, strict=True)))
+        problem = _result_problem(dict(zip(self._results, results, strict=True)))
         if problem:
-            raise DamagedOutputError(file, f"case {case}: {problem}; {fix}", lineno)
+            raise DamagedOutputError(where, f"case {case}: {problem}; {fix}", file)
         return case
 
 

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from illusion.errors import DamagedOutputError
 from illusion.sweeps.spec import Sweep
 
 #: Percentiles reported in each distribution.
@@ -82,8 +83,6 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
     DamagedOutputError
         The file is missing, unreadable, or a row is not one of a sweep's (naming the line).
     """
-    from illusion.sweeps.store import DamagedOutputError
-
     cols: dict[str, list[float]] = {k: [] for k in ("case", "stages", "pge", "be")}
     flags: dict[str, list[bool]] = {
         k: [] for k in ("terminated", "all_plausible", "failed", "reached")
@@ -116,10 +115,10 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
                     except ValueError:
                         extra[k].append(np.nan)
     except OSError as exc:
-        raise DamagedOutputError(file, f"cannot read it: {exc.strerror}") from None
+        raise DamagedOutputError("", f"cannot read it: {exc.strerror}", file) from None
     except (ValueError, KeyError, TypeError, UnicodeDecodeError, csv.Error):
         message = "not a row of a sweep's results.csv (edited or damaged); delete the line"
-        raise DamagedOutputError(file, message, lineno) from None
+        raise DamagedOutputError(f"line {lineno}", message, file) from None
     case = np.array(cols["case"], dtype=np.int64)
     order = np.argsort(case, kind="stable")  # by case: sums do not depend on completion order
     return Results(
