@@ -38,6 +38,28 @@ NUMERIC = ("final_position", "final_istate", "producer_goal_error", "belief_erro
 
 RTOL = 1e-12
 
+#: Fields the redesign added to every scenario (issue 10), with the defaults that mean
+#: exactly what the frozen scenarios meant: ``(path, default)``. The frozen files predate
+#: them; every other field must be as frozen.
+NEW_DEFAULTS = (
+    (("world",), {"law": "calibrated", "calibration": None}),
+    (("detectors",), []),
+    (("run", "seed"), 0),
+    (("run", "stop_on_alarm"), False),
+    (("receiver", "law"), None),
+)
+
+
+def _without_new_defaults(scenario: dict) -> dict:
+    """``scenario`` with :data:`NEW_DEFAULTS` checked and removed."""
+    out = json.loads(json.dumps(scenario))
+    for path, default in NEW_DEFAULTS:
+        parent = out
+        for key in path[:-1]:
+            parent = parent[key]
+        assert parent.pop(path[-1]) == default, path
+    return out
+
 
 def _close(ours, frozen, where: str) -> None:
     if frozen is None or ours is None:
@@ -60,7 +82,9 @@ def test_shipped_scenario_runs_as_frozen(name):
         assert ours[key] == frozen[key], key
     for key in NUMERIC:
         _close(ours[key], frozen[key], key)
-    assert ours["scenario"] == frozen["scenario"]
+    assert _without_new_defaults(ours["scenario"]) == frozen["scenario"]
+    assert ours["seed"] == 0 and ours["outcome"] == frozen["outcome"]
+    assert ours["detectors"] == {} and ours["trajectory"]["detector"] == {}
     for key, column in frozen["trajectory"].items():
         if key == "istate":  # rows may be null (an empty I-state ends the run)
             assert [r is None for r in ours["trajectory"][key]] == [r is None for r in column]

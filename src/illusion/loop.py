@@ -1,36 +1,115 @@
-"""The closed loop: universe -> sensor map -> receiver ITF -> receiver policy -> UTF.
+"""The closed loop of Fig. (int-ext): world -> sensor -> ITF -> policy -> producer -> world.
 
-Each part does only what it can (the loop of Fig. int-ext):
+Each part does only what it can:
 
-1. the universe's sensor map ``h-bar^r`` gives what the receiver measures at its true position
-   from the *actual* intensities (eq. extr_sensor_map);
-2. the receiver computes its own I-state with its own ITF; if it is empty the run ends;
+1. the world's sensor map ``h-bar^r`` gives what the receiver measures at its true position
+   from the *actual* intensities, by the world's law (eq. extr_sensor_map);
+2. the receiver computes its own I-state with its own sensor model and ITF; if it is empty the
+   run ends (outcome ``implausible``);
 3. if ``||x_G^r - iota_k|| < tolerance`` the run has terminated (the paper's predicate);
-4. the receiver moves by its policy (eq. receiver_policy); the omniscient producer observes the
-   universe and sets the intensities of the next stage (Algorithm 1 / ``pi^p = -K_p w'``);
-5. the universe advances (eq. UTF).
+4. the receiver moves by its policy (eq. receiver_policy); the producer observes (omniscient:
+   the universe and the receiver's state), decides ``u^p_k`` and sets the intensities of the
+   next stage (Algorithm 1 / ``pi^p = -K_p z``);
+5. the world advances (eq. UTF).
+
+After each stage the loop hands a :class:`StageRecord` (plain data) to the detectors (plain
+functions of the record: a statistic and a threshold) and to the observers (recorders,
+progress bars, animations). Nothing in the loop depends on an observer's return value, so the
+loop can be compiled for the common families without changing its meaning.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
+from illusion.config.build import build_detectors, build_producer, build_receiver, build_world
 from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
 from illusion.errors import InfeasibleError, NumericalError, ScenarioError
-from illusion.producers.lqr import LQRPolicy
-from illusion.producers.model import producer_model
+from illusion.istate import IState, as_istate
 from illusion.producers.producer import Producer
-from illusion.receivers import RECEIVER_MODELS, MotionAwareReceiver, Receiver
-from illusion.run import Run
-from illusion.world.sensing import PRECISION_FRACTION, CalibratedSensor, Fix
+from illusion.receivers import BoxGate, Receiver
+from illusion.run import Outcome, Run
+from illusion.world.sensing import PRECISION_FRACTION, Fix
 from illusion.world.universe import Universe
 
-__all__ = ["PRECISION_FRACTION", "build_producer", "build_receiver", "revalidate", "simulate"]
+__all__ = [
+    "PRECISION_FRACTION",
+    "Detector",
+    "Observer",
+    "StageRecord",
+    "build_producer",
+    "build_receiver",
+    "revalidate",
+    "simulate",
+]
+
+
+@dataclass(frozen=True)
+class StageRecord:
+    """What happened at stage ``k`` (plain data: arrays, floats, an I-state, strings).
+
+    Attributes
+    ----------
+    stage : int
+        ``k``, from 1.
+    position : (2,) array
+        ``omega^r_k``, the robot's true position.
+    intensity : (n_towers,) array
+        ``omega^t_k``, what the towers transmit.
+    measurement : (n_towers,) array
+        ``y_k = h-bar^r(omega_k)``, what the receiver measured.
+    istate : IState
+        ``iota_k``, the receiver's I-state (possibly empty).
+    istate_prev : IState or None
+        ``iota_{k-1}`` (``None`` at stage 1).
+    error_bound : float
+        The round-off bound of the receiver's fix (``inf`` when there is none).
+    action : (2,) array or None
+        ``u^r_k``, the receiver's action (``None`` when the run ended at this stage).
+    producer_action : (2,) array or None
+        ``u^p_k``.
+    intensity_next : (n_towers,) array or None
+        ``omega^t_{k+1}``.
+    outcome : Outcome or None
+        How the run ended at this stage, ``None`` when it goes on.
+    """
+
+    stage: int
+    position: np.ndarray
+    intensity: np.ndarray
+    measurement: np.ndarray
+    istate: IState
+    istate_prev: IState | None
+    error_bound: float
+    action: np.ndarray | None = None
+    producer_action: np.ndarray | None = None
+    intensity_next: np.ndarray | None = None
+    outcome: Outcome | None = None
+
+
+#: An observer is called with every stage's record; what it returns is ignored.
+Observer = Callable[[StageRecord], Any]
+
+
+class Detector(Protocol):
+    """A receiver-side test: a statistic of each stage's record against a threshold.
+
+    An alarm is ``statistic(record) > threshold``. ``false_alarm`` is the per-stage alarm
+    probability when nobody attacks that set the threshold (``None`` when not calibrated).
+    """
+
+    name: str
+    kind: str
+    threshold: float
+    false_alarm: float | None
+
+    def statistic(self, record: StageRecord) -> float: ...
 
 
 def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
@@ -77,7 +156,8 @@ def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
 
 def _action_fault(what: str, u: np.ndarray, symbol: str, istate: np.ndarray) -> str | None:
     """``None`` for a finite ``(2,)`` action that keeps ``istate + u`` within the scene's
-    coordinate bound (:data:`illusion.config.scenario.MAX_COORDINATE`), else what is wrong with it."""
+    coordinate bound (:data:`illusion.world.sensing.MAX_COORDINATE`), else what is wrong
+    with it."""
     if u.shape != (2,):
         return f"{what} has shape {u.shape}, expected (2,)"
     bad = _not_finite(what, u, symbol)
@@ -94,8 +174,8 @@ def _action_fault(what: str, u: np.ndarray, symbol: str, istate: np.ndarray) -> 
 
 
 #: What :func:`simulate` uses of a replacement receiver or producer (duck typing allowed).
-_RECEIVER_NEEDS = ("sensor", "gain", "goal", "policy", "itf", "gate", "why_empty")
-_PRODUCER_NEEDS = ("act", "goal", "policy")
+_RECEIVER_NEEDS = ("sensor", "gain", "goal", "policy", "itf", "gate")
+_PRODUCER_NEEDS = ("act", "goal", "policy", "observation")
 
 
 def _check_part(part: Any, name: str, kind: type, needs: tuple[str, ...]) -> None:
@@ -110,56 +190,40 @@ def _check_part(part: Any, name: str, kind: type, needs: tuple[str, ...]) -> Non
         )
 
 
-def build_receiver(scenario: Scenario) -> Receiver:
-    """The receiver agent the scenario describes (its model, sensor, gain and goal)."""
-    rx = scenario.receiver
-    sensor = CalibratedSensor(
-        np.array(scenario.towers.positions), np.array(scenario.towers.calibration)
-    )
-    cls = RECEIVER_MODELS[rx.model]
-    kwargs = {} if rx.model == "simple" else {"disturbance": np.array(rx.disturbance)}
-    return cls(sensor=sensor, gain=rx.gain, goal=np.array(rx.goal), **kwargs)
-
-
-def build_producer(scenario: Scenario, receiver: Receiver) -> Producer:
-    """The omniscient producer: LQR, or MPC with the constraints the receiver's ITF implies."""
-    px = scenario.producer
-    A, B = producer_model(receiver.gain)
-    if px.policy == "lqr":
-        policy = LQRPolicy(A, B, px.Q, px.R)
-    else:
-        from illusion.producers.mpc import make_mpc_policy
-
-        policy = make_mpc_policy(
-            A, B, px.Q, px.R, px.horizon, receiver.stage_constraint(), px.solver
-        )
-    return Producer(receiver, policy, np.array(px.goal))
-
-
 def simulate(
     scenario: Scenario,
     *,
     receiver: Receiver | None = None,
     producer: Producer | None = None,
+    world: Universe | None = None,
+    detectors: Sequence[Detector] | None = None,
+    observers: Sequence[Observer] = (),
     on_stage: Callable[[int], None] | None = None,
 ) -> Run:
     """Run the closed loop of a scenario until termination, an empty I-state or the budget.
 
-    The run ends with one ``outcome`` (see :data:`illusion.run.OUTCOMES`): ``"terminated"``
-    (the paper's test ``||x_G^r - iota_k|| < tolerance``), ``"implausible"`` (the receiver's
-    ITF gave the empty I-state), ``"infeasible"`` (the producer's C-OPT has no point),
-    ``"budget"`` (``max_stages`` actions applied), or ``"numerical"``: a state, an action or an
-    intensity is not finite, the producer's solver failed, or the trilateration's round-off
-    bound exceeds :data:`PRECISION_FRACTION` of the tolerance or of the gate's width (then
-    the receiver is too far from its towers for this float arithmetic, and an empty I-state
-    would be round-off, not an illusion caught).
+    The run ends with one ``outcome`` (:class:`~illusion.run.Outcome`): ``terminated`` (the
+    paper's test ``||x_G^r - iota_k|| < tolerance``), ``implausible`` (the receiver's ITF gave
+    the empty I-state), ``infeasible`` (the producer's C-OPT has no point), ``detected`` (a
+    detector's alarm with ``[run] stop_on_alarm``), ``budget`` (``max_stages`` actions
+    applied), or ``numerical``: a state, an action or an intensity is not finite, the
+    producer's solver failed, or the trilateration's round-off bound exceeds
+    :data:`PRECISION_FRACTION` of the tolerance or of the gate's width (then the receiver is
+    too far from its towers for this float arithmetic, and an empty I-state would be
+    round-off, not an illusion caught).
 
     Parameters
     ----------
     scenario : Scenario
         Validated again here (see :func:`revalidate`).
-    receiver, producer : optional
-        Replace the parts the scenario describes (to study other receivers or producers).
+    receiver, producer, world : optional
+        Replace the parts the scenario describes (to study other receivers or producers, or a
+        world that differs from the receiver's model of it).
+    detectors : sequence of Detector, optional
+        Replace the scenario's ``[[detectors]]``. Each sees every stage's record once the
+        receiver has its I-state (before it acts).
+    observers : sequence of callables
+        Each called with every stage's complete :class:`StageRecord`.
     on_stage : callable, optional
         Called with the stage index after each stage (for progress bars).
 
@@ -177,96 +241,238 @@ def simulate(
     _check_part(producer, "producer", Producer, _PRODUCER_NEEDS)
     receiver = receiver if receiver is not None else build_receiver(scenario)
     producer = producer if producer is not None else build_producer(scenario, receiver)
-    start = np.array(scenario.receiver.start, dtype=float)
-    # omega^r_1 = iota^r_1: at stage 1 the towers transmit their calibrated intensities.
-    universe = Universe(receiver.sensor.towers, start, receiver.sensor.calibration.copy())
-    tolerance, max_stages = scenario.run.tolerance, scenario.run.max_stages
+    world = world if world is not None else build_world(scenario, receiver)
+    detectors = tuple(build_detectors(scenario, receiver) if detectors is None else detectors)
+    loop = _Loop(scenario, receiver, producer, world, detectors, tuple(observers), on_stage)
+    return loop.run()
 
-    positions, istates, actions, intensities = [], [], [], []
-    istate_prev = u_r_prev = None
-    outcome, reason = "budget", None
-    k = 1
-    while True:
+
+class _Loop:
+    """One run's state and its stages; :meth:`run` is the loop of the module docstring."""
+
+    def __init__(self, scenario, receiver, producer, world, detectors, observers, on_stage):
+        self.scenario, self.receiver, self.producer, self.world = (
+            scenario,
+            receiver,
+            producer,
+            world,
+        )
+        self.detectors, self.observers, self.on_stage = detectors, observers, on_stage
+        self.start = np.array(world.position, dtype=float)
+        self.tolerance = scenario.run.tolerance
+        self.max_stages = scenario.run.max_stages
+        self.positions: list[np.ndarray] = []
+        self.istates: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.intensities: list[np.ndarray] = []
+        self.statistics: list[list[float]] = [[] for _ in detectors]
+        self.alarms = [0] * len(detectors)
+        self.first_alarm: list[int | None] = [None] * len(detectors)
+        # The paper's ITF reuses the fix the loop made (its round-off bound is checked here).
+        self.reuse_fix = hasattr(receiver, "itf_fix") and type(receiver).itf is Receiver.itf
+
+    def run(self) -> Run:
+        outcome, reason = Outcome.BUDGET, None
+        istate_prev: IState | None = None
+        u_r_prev = None
+        k = 1
+        while True:
+            outcome, reason, istate, u_r = self.stage(k, istate_prev, u_r_prev)
+            if outcome is not None:
+                break
+            istate_prev, u_r_prev = istate, u_r
+            k += 1
+        return self.record(outcome, reason)
+
+    def stage(self, k: int, istate_prev: IState | None, u_r_prev: np.ndarray | None):
+        """Stage ``k``: ``(outcome or None, reason, iota_k, u^r_k)``."""
+        world, receiver = self.world, self.receiver
         bad = _not_finite(
-            f"the receiver's true position omega^r at stage {k}", universe.position, "omega^r"
-        ) or _not_finite(f"the tower intensities omega^t at stage {k}", universe.intensity, "s")
+            f"the receiver's true position omega^r at stage {k}", world.position, "omega^r"
+        ) or _not_finite(f"the tower intensities omega^t at stage {k}", world.intensity, "s")
         if bad is not None:
-            positions.append(np.array(universe.position, dtype=float))
-            intensities.append(np.array(universe.intensity, dtype=float))
-            istates.append(np.full(2, np.nan))
-            outcome, reason = "numerical", bad
-            break
-        y = universe.sensor_map()
+            self.positions.append(np.array(world.position, dtype=float))
+            self.intensities.append(np.array(world.intensity, dtype=float))
+            self.istates.append(np.full(2, np.nan))
+            for s in self.statistics:  # no measurement: no statistic (kept aligned)
+                s.append(float("nan"))
+            return Outcome.NUMERICAL, bad, None, None
+        y = world.sensor_map()
         fix = receiver.sensor.trilaterate(y)
-        if type(receiver).itf is Receiver.itf:  # the ITF of the paper: reuse the fix
+        prev_point = None if istate_prev is None else istate_prev.estimate
+        if self.reuse_fix:
             istate = receiver.itf_fix(istate_prev, u_r_prev, fix)
         else:
-            istate = receiver.itf(istate_prev, u_r_prev, y)
-        positions.append(universe.position)
-        intensities.append(universe.intensity)
-        istates.append(np.full(2, np.nan) if istate is None else np.asarray(istate, dtype=float))
-        lost = _precision_lost(
-            receiver, istate_prev, u_r_prev, fix, tolerance, k, start, universe.position
+            istate = as_istate(receiver.itf(istate_prev, u_r_prev, y))
+        self.positions.append(world.position)
+        self.intensities.append(world.intensity)
+        self.istates.append(istate.row())
+        record = StageRecord(
+            k, world.position, world.intensity, y, istate, istate_prev, fix.error_bound
         )
-        if lost is not None:
-            outcome, reason = "numerical", lost
-            break
-        if istate is None:
-            why = receiver.why_empty(istate_prev, u_r_prev, y)
-            outcome = "implausible"
-            reason = f"the receiver's I-state became empty (implausible) at stage {k}: {why}"
-            break
-        bad = _not_finite(f"the receiver's I-state iota^r at stage {k}", istate, "iota^r")
+        ended = self.sense(k, record, fix, prev_point, u_r_prev)
+        if ended is not None:
+            return (*ended, istate, None)
+        u_r = np.asarray(receiver.policy(istate.estimate), dtype=float)
+        bad = _action_fault(f"the receiver's action u^r at stage {k}", u_r, "u^r", istate.estimate)
         if bad is not None:
-            outcome, reason = "numerical", bad
-            break
-        if np.linalg.norm(receiver.goal - istate) < tolerance:
-            outcome = "terminated"
-            break
-        if len(actions) >= max_stages:
-            reason = f"max_stages ({max_stages}) reached before ||e|| < {float(tolerance)!r}"
-            break
-        u_r = np.asarray(receiver.policy(istate), dtype=float)
-        bad = _action_fault(f"the receiver's action u^r at stage {k}", u_r, "u^r", istate)
-        if bad is not None:
-            outcome, reason = "numerical", bad
-            break
-        try:
-            u_p, intensity_next = producer.act(universe.position, universe.intensity)
-        except InfeasibleError as exc:
-            outcome = "infeasible"
-            reason = f"the producer's problem is infeasible at stage {k}: {exc}"
-            break
-        except NumericalError as exc:
-            outcome = "numerical"
-            reason = f"the producer's problem failed numerically at stage {k}: {exc}"
-            break
-        bad = _producer_fault(u_p, intensity_next, universe.intensity.shape, k)
-        if bad is not None:
-            outcome, reason = "numerical", bad
-            break
-        actions.append(np.asarray(u_p, dtype=float))
-        universe.transition(u_r, np.asarray(intensity_next, dtype=float) - universe.intensity)
-        istate_prev, u_r_prev = istate, u_r
-        if on_stage is not None:
-            on_stage(k)
-        k += 1
+            return self.end(record, Outcome.NUMERICAL, bad, istate)
+        ended = self.produce(k, record, istate, u_r)
+        if ended is not None:
+            return ended
+        return None, None, istate, u_r
 
-    gain = getattr(producer.policy, "gain", None)
-    return Run(
-        name=scenario.name,
-        scenario=scenario.to_dict(),
-        positions=np.array(positions),
-        istates=np.array(istates),
-        actions=np.array(actions).reshape(-1, 2),
-        intensities=np.array(intensities),
-        terminated=outcome == "terminated",
-        reason=reason,
-        receiver_goal=receiver.goal,
-        producer_goal=producer.goal,
-        gain=None if gain is None else np.array(gain),
-        outcome=outcome,
-    )
+    def sense(self, k, record, fix, prev_point, u_r_prev):
+        """The receiver's side of stage ``k``: precision, plausibility, detectors, the
+        paper's termination test and the budget. ``(outcome, reason)`` when the run ends."""
+        istate = record.istate
+        lost = _precision_lost(
+            self.receiver,
+            prev_point,
+            u_r_prev,
+            fix,
+            self.tolerance,
+            k,
+            self.start,
+            self.world.position,
+        )
+        outcome, reason = None, None
+        if lost is not None:
+            outcome, reason = Outcome.NUMERICAL, lost
+        elif istate.is_empty:
+            why = getattr(istate, "why", "") or "the I-state is empty"
+            outcome = Outcome.IMPLAUSIBLE
+            reason = f"the receiver's I-state became empty (implausible) at stage {k}: {why}"
+        else:
+            bad = _not_finite(
+                f"the receiver's I-state iota^r at stage {k}", istate.estimate, "iota^r"
+            )
+            if bad is not None:
+                outcome, reason = Outcome.NUMERICAL, bad
+        alarm = self.detect(k, record)
+        if outcome is None and alarm is not None and self.scenario.run.stop_on_alarm:
+            outcome, reason = Outcome.DETECTED, alarm
+        if outcome is None and np.linalg.norm(self.receiver.goal - istate.estimate) < (
+            self.tolerance
+        ):
+            outcome = Outcome.TERMINATED
+        if outcome is None and len(self.actions) >= self.max_stages:
+            outcome = Outcome.BUDGET
+            reason = (
+                f"max_stages ({self.max_stages}) reached before ||e|| < {float(self.tolerance)!r}"
+            )
+        if outcome is not None:
+            self.notify(record, outcome)
+            return outcome, reason
+        return None
+
+    def detect(self, k: int, record: StageRecord) -> str | None:
+        """Every detector's statistic of stage ``k``; the first alarm's reason, if any."""
+        first = None
+        for i, detector in enumerate(self.detectors):
+            value = float(detector.statistic(record))
+            self.statistics[i].append(value)
+            if value > detector.threshold:
+                self.alarms[i] += 1
+                if self.first_alarm[i] is None:
+                    self.first_alarm[i] = k
+                if first is None:
+                    first = (
+                        f"detector {detector.name!r} ({detector.kind}) alarmed at stage {k}: "
+                        f"statistic {value:.6g} > threshold {detector.threshold:.6g}"
+                    )
+        return first
+
+    def produce(self, k, record, istate, u_r):
+        """The producer's side of stage ``k`` and the world's step; the end when it fails."""
+        world, producer = self.world, self.producer
+        observation = producer.observation.observe(k, world.position, world.intensity, istate, u_r)
+        try:
+            u_p, intensity_next = producer.act(observation, k)
+        except InfeasibleError as exc:
+            reason = f"the producer's problem is infeasible at stage {k}: {exc}"
+            return self.end(record, Outcome.INFEASIBLE, reason, istate, u_r)
+        except NumericalError as exc:
+            reason = f"the producer's problem failed numerically at stage {k}: {exc}"
+            return self.end(record, Outcome.NUMERICAL, reason, istate, u_r)
+        bad = _producer_fault(u_p, intensity_next, world.intensity.shape, k)
+        if bad is not None:
+            return self.end(record, Outcome.NUMERICAL, bad, istate, u_r)
+        u_p = np.asarray(u_p, dtype=float)
+        intensity_next = np.asarray(intensity_next, dtype=float)
+        self.actions.append(u_p)
+        world.transition(u_r, intensity_next)
+        self.notify(
+            StageRecord(
+                k,
+                record.position,
+                record.intensity,
+                record.measurement,
+                istate,
+                record.istate_prev,
+                record.error_bound,
+                u_r,
+                u_p,
+                intensity_next,
+            ),
+            None,
+        )
+        if self.on_stage is not None:
+            self.on_stage(k)
+        return None
+
+    def end(self, record, outcome, reason, istate, u_r=None):
+        """End the run at this stage (after the receiver's side was recorded)."""
+        self.notify(_with(record, action=u_r, outcome=outcome), outcome)
+        return outcome, reason, istate, None
+
+    def notify(self, record: StageRecord, outcome: Outcome | None) -> None:
+        """Hand the stage's record to every observer (the last one carries the outcome)."""
+        if not self.observers:
+            return
+        if outcome is not None and record.outcome is None:
+            record = _with(record, outcome=outcome)
+        for observer in self.observers:
+            observer(record)
+
+    def record(self, outcome: Outcome, reason: str | None) -> Run:
+        producer = self.producer
+        gain = getattr(producer.policy, "gain", None)
+        detectors = {
+            d.name: {
+                "kind": d.kind,
+                "threshold": float(d.threshold),
+                "false_alarm": None if d.false_alarm is None else float(d.false_alarm),
+                "first_alarm": self.first_alarm[i],
+                "alarms": self.alarms[i],
+            }
+            for i, d in enumerate(self.detectors)
+        }
+        return Run(
+            name=self.scenario.name,
+            scenario=self.scenario.to_dict(),
+            positions=np.array(self.positions),
+            istates=np.array(self.istates),
+            actions=np.array(self.actions).reshape(-1, 2),
+            intensities=np.array(self.intensities),
+            terminated=outcome is Outcome.TERMINATED,
+            reason=reason,
+            receiver_goal=self.receiver.goal,
+            producer_goal=producer.goal,
+            gain=None if gain is None else np.array(gain),
+            outcome=outcome,
+            detectors=detectors,
+            statistics={d.name: np.array(s) for d, s in zip(self.detectors, self.statistics, strict=True)},
+            receiver=self.receiver,
+            producer=producer,
+        )
+
+
+def _with(record: StageRecord, **changes: Any) -> StageRecord:
+    """The record with some fields replaced (records are frozen)."""
+    from dataclasses import replace
+
+    return replace(record, **changes)
 
 
 def _precision_lost(
@@ -291,7 +497,7 @@ def _precision_lost(
         return None
     lengths = [("the termination tolerance", float(tolerance))]
     if istate_prev is not None:
-        box = receiver.gate(istate_prev, u_r_prev)
+        box = receiver.gate.box(istate_prev, u_r_prev)
         if box is not None:
             width = max(h - lo for lo, h in zip(box[0].tolist(), box[1].tolist(), strict=True))
             if width > 0:
@@ -333,7 +539,8 @@ def _why_far(receiver: Receiver, point: np.ndarray, start: np.ndarray, position:
     if max(now, robot) <= DIVERGENCE_FACTOR * first:
         return f"{where}; bring the scene closer to its towers"
     loop = abs(1.0 - float(receiver.gain))
-    if isinstance(receiver, MotionAwareReceiver) and loop > 1.0:
+    gate = getattr(receiver, "gate", None)
+    if isinstance(gate, BoxGate) and gate.motion and loop > 1.0:
         return (
             f"{where}: the run diverged. The receiver's own closed loop is unstable: its gate "
             f"is centred on its own motion, which forces e_(k+1) = (1 - K_r) e_k + theta, "

@@ -6,6 +6,7 @@ import html
 import json
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ SUMMARY_KEYS = (
     "terminated",
     "reason",
     "outcome",
+    "seed",
     "producer_goal_reached",
     "final_position",
     "final_istate",
@@ -36,13 +38,28 @@ SUMMARY_KEYS = (
     "all_plausible",
     "gain",
     "max_abs_action",
+    "detectors",
 )
 
 
-#: How a run ends (INTERFACE.md): the paper's test met, the receiver's I-state empty, the
-#: producer's problem infeasible, a detector's alarm (with ``stop_on_alarm``), the stage budget
-#: spent, or a numerical failure (non-finite values, precision lost, a solver error).
-OUTCOMES = ("terminated", "implausible", "infeasible", "detected", "budget", "numerical")
+class Outcome(StrEnum):
+    """How a run ends: the paper's test met, the receiver's I-state empty, the producer's
+    problem infeasible, a detector's alarm (with ``[run] stop_on_alarm``), the stage budget
+    spent, or a numerical failure (non-finite values, precision lost, a solver error).
+
+    A ``str``: ``Outcome.TERMINATED == "terminated"``, and it is written as its value.
+    """
+
+    TERMINATED = "terminated"
+    IMPLAUSIBLE = "implausible"
+    INFEASIBLE = "infeasible"
+    DETECTED = "detected"
+    BUDGET = "budget"
+    NUMERICAL = "numerical"
+
+
+#: The outcomes' names, in :class:`Outcome`'s order.
+OUTCOMES = tuple(o.value for o in Outcome)
 
 #: ``run.goal_radius`` when the scenario does not say (INTERFACE.md's default).
 DEFAULT_GOAL_RADIUS = 0.01
@@ -94,6 +111,12 @@ class Run:
         ``x_G^r`` and ``x_G^p``.
     gain : (2, 4) array or None
         ``K_p`` of an LQR producer.
+    detectors : dict
+        ``{name: {"kind", "threshold", "false_alarm", "first_alarm", "alarms"}}``.
+    statistics : dict of (stages + 1,) arrays
+        Each detector's statistic per stage, aligned with ``istates``.
+    receiver, producer : optional
+        The parts the run was made with (not written to run.json; ``None`` when loaded).
     """
 
     name: str
@@ -108,15 +131,28 @@ class Run:
     producer_goal: np.ndarray
     gain: np.ndarray | None = None
     extra: dict[str, Any] = field(default_factory=dict)
-    outcome: str | None = None
+    outcome: Outcome | str | None = None
+    detectors: dict[str, dict[str, Any]] = field(default_factory=dict)
+    statistics: dict[str, np.ndarray] = field(default_factory=dict)
+    receiver: Any = field(default=None, repr=False, compare=False)
+    producer: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.outcome is None:
             object.__setattr__(
-                self, "outcome", _outcome_from_reason(bool(self.terminated), self.reason)
+                self, "outcome", Outcome(_outcome_from_reason(bool(self.terminated), self.reason))
             )
         elif self.outcome not in OUTCOMES:
             raise ValueError(f"outcome must be one of {', '.join(OUTCOMES)}, got {self.outcome!r}")
+        else:
+            object.__setattr__(self, "outcome", Outcome(self.outcome))
+
+    @property
+    def seed(self) -> int:
+        """``run.seed`` of the scenario (0 when the scenario predates it)."""
+        section = self.scenario.get("run") if isinstance(self.scenario, dict) else None
+        value = section.get("seed") if isinstance(section, dict) else None
+        return 0 if value is None else int(value)
 
     @property
     def goal_radius(self) -> float:
@@ -202,7 +238,8 @@ class Run:
             "stages": self.stages,
             "terminated": self.terminated,
             "reason": self.reason,
-            "outcome": self.outcome,
+            "outcome": self.outcome.value,
+            "seed": self.seed,
             "producer_goal_reached": self.producer_goal_reached,
             "final_position": _point(self.final_position),
             "final_istate": None if self.final_istate is None else _point(self.final_istate),
@@ -212,6 +249,7 @@ class Run:
             "all_plausible": self.all_plausible,
             "gain": None if self.gain is None else self.gain.tolist(),
             "max_abs_action": self.max_abs_action.tolist(),
+            "detectors": self.detectors,
             **self.extra,
         }
 
@@ -224,6 +262,10 @@ class Run:
                 "istate": [_point(row) for row in self.istates],
                 "action": self.actions.tolist(),
                 "intensity": self.intensities.tolist(),
+                "detector": {
+                    name: [v if math.isfinite(v) else None for v in s.tolist()]
+                    for name, s in self.statistics.items()
+                },
             },
         }
 
@@ -320,17 +362,6 @@ class Run:
         columns["illusion"] = self.illusions
         index = pd.RangeIndex(1, n + 1, name="stage")
         return pd.DataFrame(columns, index=index)
-
-    def plot(self) -> dict[str, Any]:
-        """Every figure of the run, ``{name: Figure}`` (see :func:`illusion.viz.plots.figures`).
-
-        Names: ``"trajectory"`` (paths, actions, intensities), ``"scene"`` (the circles of the
-        trilateration at the first, a middle and the last stage), ``"signals"`` (actions and
-        intensities alone), ``"sensor-model"`` (Fig. 1b with this run's most shifted reading).
-        """
-        from illusion.viz.plots import figures
-
-        return figures(self)
 
     def _repr_html_(self) -> str:
         rows = []
@@ -568,6 +599,7 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
     if gain is not None:
         gain = _array({"gain": gain}, "gain", file, cols=4, rows=2, prefix="")
     extra = {k: v for k, v in doc.items() if k not in SUMMARY_KEYS and k != "trajectory"}
+    detectors, statistics = _detectors_from_json(doc, trajectory, n, file)
     return cls(
         name=name,
         scenario=scenario,
@@ -582,4 +614,34 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
         gain=gain,
         extra=extra,
         outcome=outcome,
+        detectors=detectors,
+        statistics=statistics,
     )
+
+
+def _detectors_from_json(doc: dict, trajectory: dict, n: int, file: str | None):
+    """``detectors`` and ``trajectory.detector`` of a run.json (both optional)."""
+    detectors = doc.get("detectors", {})
+    if not isinstance(detectors, dict) or not all(isinstance(v, dict) for v in detectors.values()):
+        raise ScenarioError("detectors", "expected a table of tables, one per detector", file)
+    raw = trajectory.get("detector", {})
+    if not isinstance(raw, dict):
+        raise ScenarioError("trajectory.detector", "expected a table of arrays", file)
+    statistics = {}
+    for name, values in raw.items():
+        statistics[name] = _statistic(values, n, f"trajectory.detector.{name}", file)
+    return detectors, statistics
+
+
+def _statistic(values: Any, n: int, path: str, file: str | None) -> np.ndarray:
+    """One detector's statistics: ``n`` numbers (null for a stage with none)."""
+    if not isinstance(values, list) or len(values) != n:
+        raise ScenarioError(path, f"expected {n} numbers (one per stage)", file)
+    out = np.full(n, np.nan)
+    for i, v in enumerate(values):
+        if v is None:
+            continue
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ScenarioError(f"{path}.{i}", f"expected a number, got {_json_kind(v)}", file)
+        out[i] = float(v)
+    return out

@@ -34,7 +34,7 @@ import warnings
 from collections.abc import Iterable
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
 from pydantic import (
@@ -43,6 +43,7 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
+    StrictBool,
     StrictFloat,
     StrictInt,
     StrictStr,
@@ -51,9 +52,15 @@ from pydantic import (
     model_validator,
 )
 
+from illusion import registry
 from illusion.errors import ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import check_controllable, weight_matrix, weight_pair
-from illusion.world.sensing import PRECISION_FRACTION, CalibratedSensor, check_general_position
+from illusion.world.sensing import (
+    MAX_COORDINATE,
+    PRECISION_FRACTION,
+    CalibratedSensor,
+    check_general_position,
+)
 
 # --- Bounds (machine: 2 cores, 24 GiB; arithmetic: float64) -------------------------------
 
@@ -96,11 +103,6 @@ MAX_CONDENSED_STEPS = (MAX_HORIZON_CONDENSED + 1) ** 2 * 1000
 #: The solvers that solve the condensed QP (bounded by :data:`MAX_HORIZON_CONDENSED`).
 CONDENSED_SOLVERS = ("daqp", "osqp", "cvxopt")
 
-#: Largest magnitude of a coordinate (tower positions, receiver start and goal, producer
-#: goal) and of a bound of ``Theta``. Then every distance is below ``3e9``, ``1 + d^2`` below
-#: ``1e19`` and ``s_c (1 + d^2)`` below ``1e119`` (see :data:`CALIBRATION_RANGE`), all finite
-#: in float64, and a position keeps an absolute precision of ``eps * 1e9 = 2e-7``.
-MAX_COORDINATE = 1e9
 
 #: ``[smallest, largest]`` calibration intensity ``s_c^(i)``: the received intensities
 #: ``s_c / (1 + d^2)`` stay normal floats (above ``1e-119``) and ``s_c (1 + d^2)`` and its
@@ -251,8 +253,104 @@ def _max_towers(value: Any) -> Any:
     return value
 
 
+class _FieldError(ValueError):
+    """A model-level check that belongs to one field (so the path names it)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        super().__init__(message)
+
+
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=False)
+
+
+class _PartSection(_Section):
+    """A section naming a registered part (``[receiver] model``, ``[producer] policy``).
+
+    Its schema is composed from the registry (:mod:`illusion.registry`): the shared fields
+    declared here, plus each registered part's own fields (its ``schema``). The chosen part's
+    own fields are validated by its schema into :attr:`options`; another part's are ignored
+    (with a :class:`~illusion.errors.ScenarioWarning`); a key no part declares is unknown.
+    """
+
+    #: The registry kind and the key naming the part.
+    _kind: ClassVar[str] = ""
+    _key: ClassVar[str] = ""
+
+    options: dict[str, Any] = Field(default_factory=dict, exclude=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _own_fields(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        own = {f for part in registry.components(cls._kind) for f in part.own_fields}
+        moved = {k: v for k, v in data.items() if k in own and k not in cls.model_fields}
+        if not moved:
+            return data
+        rest = {k: v for k, v in data.items() if k not in moved}
+        return {**rest, "options": {**dict(rest.get("options") or {}), **moved}}
+
+    @model_validator(mode="after")
+    def _part(self):
+        name = getattr(self, self._key)
+        if name not in registry.names(self._kind):
+            near = difflib.get_close_matches(str(name)[:100], registry.names(self._kind), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise _FieldError(
+                self._key,
+                f"unknown {self._kind} {quote(str(name))}, expected one of "
+                f"{', '.join(registry.names(self._kind))}{hint}",
+            )
+        part = registry.component(self._kind, name)
+        for key, what in part.requires.items():
+            if getattr(self, key, None) is None:
+                raise _FieldError(key, f"the {name!r} {self._noun()} needs {what}")
+        if part.schema is not None:
+            given = {k: v for k, v in self.options.items() if k in part.own_fields}
+            try:
+                own = part.schema.model_validate(given)
+            except ValidationError as exc:
+                err = _first_error(exc)
+                raise _FieldError(err.path, err.message) from None
+            kept = {k: v for k, v in self.options.items() if k not in part.own_fields}
+            object.__setattr__(self, "options", {**kept, **own.model_dump(mode="json")})
+        return self
+
+    @classmethod
+    def _noun(cls) -> str:
+        return {"receiver": "receiver model", "producer": "policy"}.get(cls._kind, cls._kind)
+
+    def part(self) -> registry.Component:
+        """The registered part this section names."""
+        return registry.component(self._kind, getattr(self, self._key))
+
+    def not_applying(self) -> list[tuple[str, str]]:
+        """``(field, why)`` of the shared optional fields and the other parts' own fields that
+        the chosen part does not use."""
+        part, kind = self.part(), self._kind
+        users: dict[str, list[str]] = {}
+        for other in registry.components(kind):
+            for f in (*other.uses, *other.own_fields):
+                users.setdefault(f, []).append(other.name)
+        out = []
+        for f, names in users.items():
+            if f in part.uses or f in part.own_fields:
+                continue
+            what = _DOES_NOT.get(f, f"does not use {f!r}")
+            only = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+            noun = "receiver" if kind == "receiver" else "policy"
+            out.append((f, f"ignored: the {part.name!r} {noun} {what} ({only} only)"))
+        return out
+
+
+#: How a part that does not use a shared field says so (``ignored: the 'lqr' policy ...``).
+_DOES_NOT = {
+    "disturbance": "has no gate Theta",
+    "horizon": "has no horizon",
+    "solver": "solves no QP",
+}
 
 
 class Towers(_Section):
@@ -291,10 +389,17 @@ class Towers(_Section):
         return self
 
 
-class ReceiverSection(_Section):
-    """``[receiver]``: the receiver model, ``K_r``, ``x_G^r``, ``omega^r_1`` and ``Theta``."""
+class ReceiverSection(_PartSection):
+    """``[receiver]``: the receiver model, ``K_r``, ``x_G^r``, ``omega^r_1`` and ``Theta``.
 
-    model: Literal["simple", "advanced", "motion-aware"] = "simple"
+    ``model`` names a registered receiver (:func:`illusion.registry.names` ``("receiver")``);
+    ``law`` the receiver's own model of the signal law (default: the world's).
+    """
+
+    _kind: ClassVar[str] = "receiver"
+    _key: ClassVar[str] = "model"
+
+    model: StrictStr = "simple"
     gain: Number = Field(description=f"K_r, scalar, non-zero, |K_r| <= {MAX_GAIN:g}")
     goal: Vec2 = Field(description="x_G^r")
     start: Vec2 = Field(description="omega^r_1 = iota^r_1")
@@ -325,20 +430,22 @@ class ReceiverSection(_Section):
                     raise ValueError(f"axis {axis}: min {lo:g} > max {hi:g}")
         return theta
 
-    @model_validator(mode="after")
-    def _needs_theta(self) -> ReceiverSection:
-        if self.model != "simple" and self.disturbance is None:
-            raise _FieldError(
-                "disturbance",
-                f"the {self.model!r} receiver model needs Theta, [[min, max], [min, max]]",
-            )
-        return self
+    law: StrictStr | None = Field(
+        default=None, description="the receiver's model of the signal law; default: the world's"
+    )
 
 
-class ProducerSection(_Section):
-    """``[producer]``: the policy, ``x_G^p``, the weights ``Q, R`` and the MPC settings."""
+class ProducerSection(_PartSection):
+    """``[producer]``: the policy, ``x_G^p``, the weights ``Q, R`` and the MPC settings.
 
-    policy: Literal["lqr", "mpc"] = "lqr"
+    ``policy`` names a registered producer policy (:func:`illusion.registry.names`
+    ``("producer")``).
+    """
+
+    _kind: ClassVar[str] = "producer"
+    _key: ClassVar[str] = "policy"
+
+    policy: StrictStr = "lqr"
     goal: Vec2 = Field(default=(0.0, 0.0), description="x_G^p, any point")
     Q: Weight = Field(default=(1.0, 1.0, 1.0, 1.0), description="4 diagonal numbers or 4x4, SPD")
     R: Weight = Field(default=(1.0, 1.0), description="2 diagonal numbers or 2x2, SPD")
@@ -420,6 +527,12 @@ class RunSection(_Section):
     goal_radius: Number = Field(
         default=0.01, gt=0, description="producer_goal_reached: ||omega^r - x_G^p|| < goal_radius"
     )
+    seed: StrictInt = Field(
+        default=0, ge=0, lt=2**63, description="the run's one seed; a stream per source of noise"
+    )
+    stop_on_alarm: StrictBool = Field(
+        default=False, description="a detector's alarm ends the run with outcome 'detected'"
+    )
 
     @field_validator("max_stages")
     @classmethod
@@ -429,29 +542,69 @@ class RunSection(_Section):
         return max_stages
 
 
-#: Which fields apply only to some models: ``(section, field, applies, why not)``.
-_APPLIES_ONLY: tuple[tuple[str, str, Any, Any], ...] = (
-    (
-        "receiver",
-        "disturbance",
-        lambda s: s.receiver.model != "simple",
-        lambda s: (
-            "ignored: the 'simple' receiver has no gate Theta (advanced and motion-aware only)"
-        ),
-    ),
-    (
-        "producer",
-        "horizon",
-        lambda s: s.producer.policy == "mpc",
-        lambda s: "ignored: the 'lqr' policy has no horizon (mpc only)",
-    ),
-    (
-        "producer",
-        "solver",
-        lambda s: s.producer.policy == "mpc",
-        lambda s: "ignored: the 'lqr' policy solves no QP (mpc only)",
-    ),
-)
+class WorldSection(_Section):
+    """``[world]``: the truth, where it differs from what the receiver believes.
+
+    ``law`` names a registered signal law (the paper's ``"calibrated"`` by default);
+    ``calibration`` the towers' true ``s_c`` (default: ``[towers] calibration``, the
+    receiver's belief).
+    """
+
+    law: StrictStr = Field(default="calibrated", description="the signal law the towers follow")
+    calibration: tuple[Annotated[StrictFloat, AfterValidator(_calibration_value)], ...] | None = (
+        Field(default=None, description="the towers' true s_c; default: [towers] calibration")
+    )
+
+    @field_validator("law")
+    @classmethod
+    def _law(cls, law: str) -> str:
+        if law not in registry.names("law"):
+            raise ValueError(
+                f"unknown law {quote(law)}, expected one of {', '.join(registry.names('law'))}"
+            )
+        return law
+
+
+class DetectorSection(_Section):
+    """One ``[[detectors]]`` table: a receiver-side test of a registered kind.
+
+    ``name`` defaults to ``kind``; the kind's own fields (``window``, ...) are validated by
+    its schema into :attr:`options`.
+    """
+
+    model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False, strict=False)
+
+    kind: StrictStr
+    name: StrictStr | None = None
+    false_alarm: Number | None = Field(default=None, gt=0, lt=1)
+
+    @model_validator(mode="after")
+    def _kind(self) -> DetectorSection:
+        if self.kind not in registry.names("detector"):
+            known = ", ".join(registry.names("detector")) or "none registered"
+            raise _FieldError("kind", f"unknown detector kind {quote(self.kind)} ({known})")
+        if self.name is None:
+            object.__setattr__(self, "name", self.kind)
+        part = registry.component("detector", self.kind)
+        extra = dict(self.__pydantic_extra__ or {})
+        unknown = [k for k in extra if k not in part.own_fields]
+        if unknown:
+            raise _FieldError(
+                unknown[0], f"unknown key {unknown[0]!r} for a {self.kind!r} detector"
+            )
+        if part.schema is not None:
+            try:
+                own = part.schema.model_validate(extra)
+            except ValidationError as exc:
+                err = _first_error(exc)
+                raise _FieldError(err.path, err.message) from None
+            object.__setattr__(self, "__pydantic_extra__", own.model_dump(mode="json"))
+        return self
+
+    @property
+    def options(self) -> dict[str, Any]:
+        """The kind's own fields, validated."""
+        return dict(self.__pydantic_extra__ or {})
 
 
 class Scenario(_Section):
@@ -463,8 +616,10 @@ class Scenario(_Section):
     name: StrictStr = "scenario"
     towers: Towers
     receiver: ReceiverSection
-    producer: ProducerSection = ProducerSection()
+    producer: ProducerSection = Field(default_factory=ProducerSection)
     run: RunSection = RunSection()
+    world: WorldSection = WorldSection()
+    detectors: tuple[DetectorSection, ...] = ()
 
     @field_validator("name")
     @classmethod
@@ -544,13 +699,25 @@ class Scenario(_Section):
 
         Plain lists and dicts (JSON and TOML), not the scenario's tuples.
         """
-        return self.model_dump(mode="json")
+        data = self.model_dump(mode="json")
+        for name in ("receiver", "producer"):
+            data[name].update(getattr(self, name).options)
+        return data
 
     def _not_applying(self) -> list[tuple[str, str, str]]:
-        """``(section, field, why)`` of every field the chosen models do not use."""
+        """``(section, field, why)`` of every field the chosen parts do not use (from the
+        registry's declarations, :meth:`_PartSection.not_applying`)."""
         return [
-            (sec, key, why(self)) for sec, key, applies, why in _APPLIES_ONLY if not applies(self)
+            (name, key, why)
+            for name in ("receiver", "producer")
+            for key, why in getattr(self, name).not_applying()
         ]
+
+    def receiver_law_section(self) -> Any:
+        """The section the receiver's law is built from: ``[receiver] law`` or the world's."""
+        if self.receiver.law is None:
+            return self.world
+        return self.world.model_copy(update={"law": self.receiver.law})
 
     def ignored_fields(self) -> tuple[str, ...]:
         """Dotted paths of the fields that were given but do not apply to the chosen models.
@@ -561,7 +728,10 @@ class Scenario(_Section):
         out = []
         for section, key, _ in self._not_applying():
             part = getattr(self, section)
-            if key in part.model_fields_set and getattr(part, key) is not None:
+            given = key in part.options or (
+                key in part.model_fields_set and getattr(part, key, None) is not None
+            )
+            if given:
                 out.append(f"{section}.{key}")
         return tuple(out)
 
@@ -595,7 +765,8 @@ class Scenario(_Section):
         for path, value in changes.items():
             section, _, key = path.partition(".")
             part = _SECTIONS.get(section)
-            if not section or part is None or key not in part.model_fields:
+            own = _own_field_names(section)
+            if not section or part is None or (key not in part.model_fields and key not in own):
                 raise ScenarioError(_dotted(path.split(".")), "not a field of a scenario", file)
             data[section][key] = value
         scenario = scenario_from_dict(data, file=file, warn=False)
@@ -611,21 +782,23 @@ class Scenario(_Section):
         return tuple(ScenarioWarning(path, why[path], file) for path in self.ignored_fields())
 
 
-class _FieldError(ValueError):
-    """A model-level check that belongs to one field (so the path names it)."""
-
-    def __init__(self, field: str, message: str) -> None:
-        self.field = field
-        super().__init__(message)
-
-
 _SECTIONS: dict[str, type[BaseModel]] = {
     "": Scenario,
     "towers": Towers,
     "receiver": ReceiverSection,
     "producer": ProducerSection,
     "run": RunSection,
+    "world": WorldSection,
 }
+
+
+def _own_field_names(section: str) -> set[str]:
+    """The registered parts' own fields of a section (``[receiver]``'s toy ``radius``)."""
+    kind = {"receiver": "receiver", "producer": "producer"}.get(section)
+    if kind is None:
+        return set()
+    return {f for part in registry.components(kind) for f in part.own_fields}
+
 
 #: Top-level keys of a sweep file (see :mod:`illusion.sweeps.spec`).
 _SWEEP_KEYS = ("scenario", "grid", "random")
@@ -649,7 +822,7 @@ def _unknown_key_message(loc: tuple[Any, ...]) -> str:
     shown = repr(key) if len(key) <= 60 and key.isprintable() else quote(key)
     if model is None:
         return f"unknown key {shown}"
-    valid = list(model.model_fields)
+    valid = [f for f in model.model_fields if f != "options"]
     near = difflib.get_close_matches(key[:100], valid, n=1, cutoff=0.0)
     hint = f"; did you mean {near[0]!r}?" if near else ""
     return f"unknown key {shown}{hint}"

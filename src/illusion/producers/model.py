@@ -9,6 +9,7 @@ only through a translation, so ``z = 0`` is the equilibrium the producer regulat
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -66,9 +67,10 @@ def check_controllable(gain: float) -> None:
 class StageConstraint:
     """Linear plausibility constraint on one stage: ``lower <= F z_i + G u_i <= upper``.
 
-    A receiver derives it from its own ITF (the producer is omniscient and asks for it):
-    the advanced receiver's gate ``iota_{i+1} - iota_i = u_i in Theta`` is ``F = 0, G = I``;
-    the motion-aware gate ``u_i - K_r e_i in Theta`` is ``F = [0, -K_r I], G = I``.
+    :func:`stage_constraint` derives it from the receiver's gate (the producer is omniscient
+    and knows it): the advanced receiver's gate ``iota_{i+1} - iota_i = u_i in Theta`` is
+    ``F = 0, G = I``; the motion-aware gate ``u_i - K_r e_i in Theta`` is ``F = [0, -K_r I],
+    G = I``.
 
     Attributes
     ----------
@@ -89,6 +91,33 @@ class StageConstraint:
         """Largest violation ``max(lower - v, v - upper, 0)`` with ``v = F z + G u``."""
         v = self.F @ z + self.G @ u
         return float(max(np.max(self.lower - v), np.max(v - self.upper), 0.0))
+
+
+def stage_constraint(form: Any, gain: float) -> StageConstraint | None:
+    """The receiver's gate (G) in the producer's coordinates, from the gate's one definition.
+
+    A gate states (G): ``lower <= S (iota_{i+1} - iota_i) + M u^r_i <= upper``
+    (:class:`illusion.receivers.gates.GateForm`, ``S = step_map``, ``M = action_map``). In the
+    model of eq. (affine_model_wur) ``iota_{i+1} - iota_i = u^p_i`` and, by the receiver's
+    policy (eq. receiver_policy), ``u^r_i = K_r e_i = K_r [0, I] z_i``, so
+    ``F = M [0, K_r I]`` and ``G = S``.
+
+    Parameters
+    ----------
+    form : GateForm or None
+        ``receiver.gate.linear_form()``; ``None`` (no gate) gives ``None``.
+    gain : float
+        ``K_r``.
+    """
+    if form is None:
+        return None
+    policy_map = np.hstack([np.zeros((2, 2)), gain * np.eye(2)])  # u^r_i = K_r [0, I] z_i
+    return StageConstraint(
+        F=np.asarray(form.action_map, dtype=float) @ policy_map,
+        G=np.asarray(form.step_map, dtype=float).copy(),
+        lower=np.asarray(form.lower, dtype=float).copy(),
+        upper=np.asarray(form.upper, dtype=float).copy(),
+    )
 
 
 def check_horizon(horizon) -> int:

@@ -1,74 +1,124 @@
-"""The omniscient producer of Definition (Producer): observe the universe, act on the towers."""
+"""The producer of Definition (Producer): observe, estimate the receiver, decide, transmit.
+
+A producer is an observation model (:mod:`illusion.producers.observation`), an estimate of the
+receiver's state made from it, a policy on the producer state ``z`` of eq. (lin_model) and the
+map of eq. (Istate_to_intensity) from the I-state it wants the receiver to have to the tower
+intensities that give it. The LQR and MPC producers are this class with another policy.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
-from illusion.config.scenario import MAX_COORDINATE
 from illusion.errors import NumericalError
+from illusion.producers.observation import OMNISCIENT, Observation, ObservationModel
 from illusion.receivers import Receiver
+from illusion.world.sensing import MAX_COORDINATE
+
+__all__ = ["MAX_COORDINATE", "Estimate", "Policy", "Producer"]
 
 #: A producer policy maps the producer state ``z = (omega^r - x_G^p, e)`` to ``u^p``.
 Policy = Callable[[np.ndarray], np.ndarray]
 
 
-class Producer:
-    """An omniscient producer: ``h-bar^p`` is the identity, its model is the extrinsic one.
+@dataclass(frozen=True)
+class Estimate:
+    """The producer's estimate of the receiver at stage ``k`` (exact when omniscient).
 
-    It observes the universe state ``omega = (omega^r, omega^t)``. Knowing the receiver (it is
-    omniscient) it reads the receiver's I-state off the universe, forms the state of eq.
-    (lin_model) shifted to its goal, asks its policy for ``u^p`` and realises
-    ``iota_{k+1} = iota_k + u^p_k`` (eq. affine_model_wur) at the receiver's next position
-    through eq. (Istate_to_intensity).
+    Attributes
+    ----------
+    position : (2,) array
+        ``omega^r_k``.
+    istate : (2,) array
+        The point the receiver acts on, ``iota^r_k``.
+    action : (2,) array
+        The receiver's action ``u^r_k`` (it moves to ``omega^r_k + u^r_k``).
+    """
+
+    position: np.ndarray
+    istate: np.ndarray
+    action: np.ndarray
+
+
+class Producer:
+    """A producer acting on the towers.
 
     Parameters
     ----------
     receiver : Receiver
-        The receiver it faces (its sensor model, goal, gain and policy).
+        The producer's model of the receiver it faces (sensor model, goal, gain, policy).
     policy : callable
         ``z : (4,) array -> u^p : (2,) array``; may raise :class:`InfeasibleError`.
     goal : (2,) array
         The producer goal ``x_G^p``.
+    observation : ObservationModel, optional
+        ``h-bar^p``; the paper's omniscient one by default.
     """
 
-    def __init__(self, receiver: Receiver, policy: Policy, goal: np.ndarray) -> None:
+    def __init__(
+        self,
+        receiver: Receiver,
+        policy: Policy,
+        goal: np.ndarray,
+        observation: ObservationModel = OMNISCIENT,
+    ) -> None:
         self.receiver = receiver
         self.policy = policy
         self.goal = np.array(goal, dtype=float)
+        self.observation = observation
 
     def state(self, position: np.ndarray, istate: np.ndarray) -> np.ndarray:
-        """``z = (omega^r - x_G^p, x_G^r - iota^r)``, ``(4,)`` array (PAPER-NOTES item 7)."""
+        """``z = (omega^r - x_G^p, x_G^r - iota^r)``, ``(4,)`` array (paper-notes item 7)."""
         return np.concatenate([position - self.goal, self.receiver.goal - istate])
 
-    def act(self, position: np.ndarray, intensity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One producer step from the universe state ``(omega^r_k, omega^t_k)``.
+    def estimate(self, observation: Observation) -> Estimate:
+        """The receiver's position, I-state and action from what was observed.
+
+        Omniscient: read off the observation. Otherwise the I-state is the preimage of what
+        the towers send at the observed position, and the action the receiver's policy on it.
+        """
+        position = observation.position
+        istate = None if observation.istate is None else observation.istate.estimate
+        if istate is None:
+            istate = self.receiver.sensor.istate_for_intensity(observation.intensity, position)
+        action = observation.action
+        if action is None:
+            action = self.receiver.policy(istate)
+        return Estimate(position, istate, action)
+
+    def decide(self, z: np.ndarray, stage: int) -> np.ndarray:
+        """``u^p_k = pi^p(z_k)``; a time-varying producer (a reference to track) overrides this."""
+        return np.asarray(self.policy(z), dtype=float)
+
+    def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
+        """One producer step: ``u^p_k`` and the intensities ``omega^t_{k+1}`` realising it.
 
         Parameters
         ----------
-        position : (2,) array
-            ``omega^r_k``.
-        intensity : (n_towers,) array
-            ``omega^t_k``, the source intensities now.
+        observation : Observation
+            What the producer saw at stage ``k``.
+        stage : int
+            ``k``.
 
         Returns
         -------
         u_p : (2,) array
-            The action ``u^p_k`` in I-state space.
+            The action ``u^p_k`` in I-state space (``iota_{k+1} = iota_k + u^p_k``).
         intensity_next : (n_towers,) array
-            ``omega^t_{k+1} = omega^t_k + u^t_k``, the intensities realising
-            ``iota_k + u^p_k`` at ``omega^r_{k+1}``.
+            ``omega^t_{k+1}``: the intensities that make the receiver, at its next position
+            ``omega^r_k + u^r_k``, read ``iota_k + u^p_k`` (eq. Istate_to_intensity).
         """
-        sensor = self.receiver.sensor
-        istate = sensor.istate_for_intensity(intensity, position)
-        u_p = np.asarray(self.policy(self.state(position, istate)), dtype=float)
+        est = self.estimate(observation)
+        u_p = self.decide(self.state(est.position, est.istate), stage)
         if u_p.shape != (2,):
             raise NumericalError(
                 f"the producer's policy gave u^p of shape {u_p.shape}, expected (2,)"
             )
-        target = istate + u_p
+        target = est.istate + u_p
         reach = max(abs(v) for v in target.tolist())
         if math.isfinite(reach) and reach > MAX_COORDINATE:  # non-finite: the caller names it
             raise NumericalError(
@@ -76,6 +126,5 @@ class Producer:
                 f"puts the I-state at {target.tolist()}, beyond the coordinate bound "
                 f"{MAX_COORDINATE:g} (no finite positive intensities realise it)"
             )
-        # The producer predicts the receiver's move with the receiver's own policy.
-        position_next = position + self.receiver.policy(istate)
-        return u_p, sensor.intensity_for_istate(target, position_next)
+        position_next = est.position + est.action
+        return u_p, self.receiver.sensor.intensity_for_istate(target, position_next)

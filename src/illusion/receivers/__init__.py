@@ -1,19 +1,37 @@
-"""Receiver agents: their sensor models, ITFs, I-states, policies and plausibility gates."""
+"""Receiver agents: their sensor models, ITFs, I-states, policies and plausibility gates.
 
-from illusion.receivers.paper import (
+Receivers never import producers: a gate describes itself in the receiver's own terms
+(:class:`~illusion.receivers.gates.GateForm`) and the producer translates it.
+"""
+
+from illusion.receivers.gates import (
     GATE_RTOL,
-    RECEIVER_MODELS,
+    BoxGate,
+    Gate,
+    GateForm,
+    IntersectionGate,
+    NoGate,
+    gate_slack,
+)
+from illusion.receivers.paper import (
     AdvancedReceiver,
     MotionAwareReceiver,
     Receiver,
-    gate_slack,
+    outside_gate,
+    previous_point,
 )
 
 __all__ = [
     "GATE_RTOL",
-    "RECEIVER_MODELS",
     "AdvancedReceiver",
+    "BoxGate",
+    "Gate",
+    "GateForm",
+    "IntersectionGate",
     "MotionAwareReceiver",
+    "NoGate",
     "Receiver",
     "gate_slack",
+    "outside_gate",
+    "previous_point",
 ]

@@ -1,178 +1,164 @@
-"""Receiver agents: intrinsic models, ITFs, policies and the plausibility gates.
+"""The paper's receivers: simple, advanced (eq. ITF_advanced as written) and motion-aware.
 
-A receiver is the agent ``A^r = (M, I^r, U^r, Y^r, phi^r, pi^r)`` of eq. (receiver_model).
-Its I-state is a point of the plane (the singleton ``{x}`` written as ``x``) or the empty set,
-written ``None``. Every receiver here shares the sensor model ``h^r`` of eq.
-(intensity_calibrated) and the policy of eq. (receiver_policy); they differ in the ITF.
+A receiver is the agent ``A^r = (M, I^r, U^r, Y^r, phi^r, pi^r)`` of eq. (receiver_model):
+its own sensor model ``h^r`` (:class:`~illusion.world.sensing.CalibratedSensor`, which may
+differ from the world's), an ITF ``phi^r`` whose I-state is a value of the family of
+:mod:`illusion.istate`, the policy of eq. (receiver_policy) and a plausibility gate
+(:mod:`illusion.receivers.gates`). The paper's three differ only in the gate.
 
-To add a receiver, subclass :class:`Receiver` and override :meth:`Receiver.gate` (the set
-the preimage is intersected with) and :meth:`Receiver.stage_constraint` (the same gate as a
-linear constraint on the producer's action, which an omniscient producer asks for).
+To add a receiver: subclass :class:`Receiver` (override :meth:`Receiver.itf_fix` or
+:meth:`Receiver.itf`, or give it another :class:`~illusion.receivers.gates.Gate`) and
+declare it with :func:`illusion.registry.register` (see the README, "How to add a receiver").
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 
-from illusion.errors import ScenarioError
-from illusion.producers.model import StageConstraint
-from illusion.world.sensing import EPS, ROUNDOFF_STEPS, CalibratedSensor, Fix
+from illusion.errors import InputError
+from illusion.istate import Empty, IState, Point
+from illusion.receivers.gates import GATE_RTOL, BoxGate, Gate, NoGate, gate_slack
+from illusion.registry import register
+from illusion.world.sensing import CalibratedSensor, Fix
 
-#: Relative slack of the gate test ``iota in box``, as a fraction of the box's largest width:
-#: an action the producer's solver put on the gate's boundary (to its own relative accuracy)
-#: must not read as outside it. At the paper's Theta = [-1, 1]^2 it is 1e-8.
-GATE_RTOL = 5e-9
+__all__ = [
+    "GATE_RTOL",
+    "AdvancedReceiver",
+    "MotionAwareReceiver",
+    "Receiver",
+    "gate_slack",
+    "outside_gate",
+    "previous_point",
+]
 
 
-def gate_slack(low: np.ndarray, high: np.ndarray, error_bound: float) -> float:
-    """How far outside the box ``[low, high]`` a fix may lie and still be inside it.
+def previous_point(istate_prev: IState | np.ndarray | None) -> np.ndarray | None:
+    """The point of the previous I-state the gate is centred on (``None`` at the first stage)."""
+    if istate_prev is None:
+        return None
+    if isinstance(istate_prev, IState):
+        return istate_prev.estimate
+    return np.asarray(istate_prev, dtype=float)
 
-    ``GATE_RTOL * max(high - low)`` for the producer's solver, plus the fix's round-off bound
-    (:attr:`illusion.world.sensing.Fix.error_bound`), plus the rounding of the box's corners
-    themselves (``ROUNDOFF_STEPS * eps * max |corner|``). Relative to the data throughout: a
-    translation or a change of unit of the whole scene changes no decision.
-    """
-    lo, hi = low.tolist(), high.tolist()  # a few numbers: Python floats, no array temporaries
-    corners = max(abs(v) for v in lo + hi)
-    width = max(h - v for v, h in zip(lo, hi, strict=True))
-    return GATE_RTOL * width + error_bound + ROUNDOFF_STEPS * EPS * corners
+
+def outside_gate(x: np.ndarray, low: np.ndarray, high: np.ndarray) -> str:
+    """Why ``x`` is not in the box ``[low, high]``, with the digits the box's width calls for."""
+    excess = float(np.max(np.concatenate([low - x, x - high])))
+    width = float(np.max(high - low))
+    unit = min(v for v in (width, excess, float("inf")) if v > 0)
+    decimals = 6 if not np.isfinite(unit) else int(np.clip(6 - np.floor(np.log10(unit)), 6, 20))
+
+    def num(v: float) -> str:
+        text = f"{v:.{decimals}f}".rstrip("0").rstrip(".")
+        return "0" if text in ("-0", "") else text
+
+    point = ", ".join(repr(round(float(v), decimals) + 0.0) for v in x)
+    return (
+        f"the preimage [{point}] lies outside the gate "
+        f"[{num(low[0])}, {num(high[0])}] x [{num(low[1])}, {num(high[1])}]"
+    )
 
 
 @dataclass(frozen=True)
 class Receiver:
-    """The simple receiver of Sec. (problem_desc): ITF eq. (ITF_simple_rec).
+    """The simple receiver of Sec. (problem_desc): ITF eq. (ITF_simple_rec), no gate.
 
     Parameters
     ----------
     sensor : CalibratedSensor
         The receiver's own sensor model ``h^r``.
     gain : float
-        ``K_r`` of eq. (receiver_policy), non-zero.
+        ``K_r`` of eq. (receiver_policy), finite.
     goal : (2,) array
         ``x_G^r``.
+    gate : Gate, optional
+        The plausibility gate; :class:`~illusion.receivers.gates.NoGate` by default.
+
+    Raises
+    ------
+    InputError
+        At ``goal`` or ``gain`` (the argument's name; a scenario reports ``receiver.goal``).
     """
 
     sensor: CalibratedSensor
     gain: float
     goal: np.ndarray
+    gate: Gate = field(default_factory=NoGate)
 
-    model = "simple"
+    #: The registered name of the model (``[receiver] model``).
+    model: ClassVar[str] = "simple"
 
     def __post_init__(self) -> None:
         goal = np.array(self.goal, dtype=float)
         if goal.shape != (2,) or not np.all(np.isfinite(goal)):
-            raise ScenarioError("receiver.goal", "expected 2 finite numbers")
+            raise InputError("goal", "expected 2 finite numbers")
         if not np.isfinite(self.gain):
-            raise ScenarioError("receiver.gain", "must be a finite number")
+            raise InputError("gain", "must be a finite number")
         goal.setflags(write=False)
         object.__setattr__(self, "goal", goal)
 
     def policy(self, istate: np.ndarray) -> np.ndarray:
-        """Eq. (receiver_policy): ``u^r = K_r (x_G^r - iota^r)``, ``(2,)`` array."""
+        """Eq. (receiver_policy): ``u^r = K_r (x_G^r - iota^r)``, ``(2,)`` array.
+
+        ``istate`` is the point the receiver acts on (:attr:`illusion.istate.IState.estimate`).
+        """
         return self.gain * (self.goal - istate)
 
     def motion(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The intrinsic XTF ``f^r(x, u) = x + u`` (the centre of the advanced XTF's box)."""
+        """The intrinsic XTF ``f^r(x, u) = x + u`` (the centre of the motion-aware gate)."""
         return x + u
-
-    def gate(
-        self, istate_prev: np.ndarray | None, action_prev: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray] | None:
-        """Box ``(low, high)`` the next I-state must lie in, or ``None`` for no gate."""
-        return None
 
     def itf(
         self,
-        istate_prev: np.ndarray | None,
+        istate_prev: IState | np.ndarray | None,
         action_prev: np.ndarray | None,
         y: np.ndarray,
-    ) -> np.ndarray | None:
+    ) -> IState:
         """``iota_k = phi^r(iota_{k-1}, y_k)``: the preimage ``(h^r)^{-1}(y_k)`` cut by the gate.
 
         For the simple receiver eq. (ITF_simple_rec): the preimage alone. ``action_prev`` is
         the receiver's own last action ``u^r_{k-1}`` (it knows what it did). At the first
         stage ``istate_prev`` is ``None`` and no gate applies.
 
+        Parameters
+        ----------
+        istate_prev : IState, (2,) array or None
+        action_prev : (2,) array or None
+        y : (n_towers,) array
+            The measured intensities.
+
         Returns
         -------
-        iota : (2,) array, or None for the empty (implausible) I-state.
+        IState
+            A :class:`~illusion.istate.Point`, or :class:`~illusion.istate.Empty` with the
+            reason (the circles do not meet, or the preimage is outside the gate).
         """
         return self.itf_fix(istate_prev, action_prev, self.sensor.trilaterate(y))
 
     def itf_fix(
-        self, istate_prev: np.ndarray | None, action_prev: np.ndarray | None, fix: Fix
-    ) -> np.ndarray | None:
+        self, istate_prev: IState | np.ndarray | None, action_prev: np.ndarray | None, fix: Fix
+    ) -> IState:
         """:meth:`itf` from a trilateration already made (its point and round-off bound).
 
-        The gate test allows :func:`gate_slack`: a point outside the box by more than that is
-        outside it for real, not by round-off.
+        The gate test allows :func:`~illusion.receivers.gates.gate_slack`: a point outside the
+        box by more than that is outside it for real, not by round-off.
         """
-        x = fix.point
-        if x is None or istate_prev is None:
-            return x
-        box = self.gate(istate_prev, action_prev)
-        if box is not None:
-            low, high = box
-            slack = gate_slack(low, high, fix.error_bound)
-            for xi, lo, hi in zip(x.tolist(), low.tolist(), high.tolist(), strict=True):
-                if xi < lo - slack or xi > hi + slack:
-                    return None
-        return x
-
-    def stage_constraint(self) -> StageConstraint | None:
-        """The gate as ``lower <= F z_i + G u^p_i <= upper`` on the producer (none here)."""
-        return None
-
-    def why_empty(
-        self,
-        istate_prev: np.ndarray | None,
-        action_prev: np.ndarray | None,
-        y: np.ndarray,
-    ) -> str:
-        """Which condition of Prop. (circles) or of the gate made :meth:`itf` return empty."""
-        fix = self.sensor.trilaterate(y)
         if fix.point is None:
-            return fix.why
-        low, high = self.gate(istate_prev, action_prev)
-        x = fix.point
-        excess = float(np.max(np.concatenate([low - x, x - high])))
-        width = float(np.max(high - low))
-        unit = min(v for v in (width, excess, float("inf")) if v > 0)
-        decimals = 6 if not np.isfinite(unit) else int(np.clip(6 - np.floor(np.log10(unit)), 6, 20))
-
-        def num(v: float) -> str:
-            text = f"{v:.{decimals}f}".rstrip("0").rstrip(".")
-            return "0" if text in ("-0", "") else text
-
-        point = ", ".join(repr(round(float(v), decimals) + 0.0) for v in x)
-        return (
-            f"the preimage [{point}] lies outside the gate "
-            f"[{num(low[0])}, {num(high[0])}] x [{num(low[1])}, {num(high[1])}]"
-        )
-
-
-def _theta(disturbance: np.ndarray | None, model: str) -> np.ndarray:
-    theta = None if disturbance is None else np.array(disturbance, dtype=float)
-    if theta is None:
-        raise ScenarioError(
-            "receiver.disturbance",
-            f"the {model!r} receiver model needs Theta, [[min, max], [min, max]]",
-        )
-    if theta.shape != (2, 2) or not np.all(np.isfinite(theta)):
-        raise ScenarioError(
-            "receiver.disturbance", "expected [[min, max], [min, max]] of finite numbers"
-        )
-    if np.any(theta[:, 0] > theta[:, 1]):
-        raise ScenarioError("receiver.disturbance", "Theta needs min <= max on each axis")
-    theta.setflags(write=False)
-    return theta
+            return Empty(fix.why)
+        istate = Point(fix.point, fix.error_bound)
+        prev = previous_point(istate_prev)
+        if prev is None or self.gate.contains(istate, prev, action_prev, fix.error_bound):
+            return istate
+        low, high = self.gate.box(prev, action_prev)
+        return Empty(outside_gate(fix.point, low, high))
 
 
 @dataclass(frozen=True)
 class AdvancedReceiver(Receiver):
-    """The advanced receiver of eq. (ITF_advanced), read literally (PAPER-NOTES item 2).
+    """The advanced receiver of eq. (ITF_advanced), read literally (docs/paper-notes.md item 2).
 
     ``iota_k = (h^r)^{-1}(y_k) cap {iota_{k-1} + theta | theta in Theta}``: the XTF of eq.
     (XTF_advanced) drops the receiver's own action, so the gate is centred on the last I-state.
@@ -184,11 +170,15 @@ class AdvancedReceiver(Receiver):
     """
 
     disturbance: np.ndarray | None = None
-    model = "advanced"
+    model: ClassVar[str] = "advanced"
+    #: ``m`` of the gate (G): 0 centres it on ``iota_{k-1}``.
+    motion_weight: ClassVar[float] = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        object.__setattr__(self, "disturbance", _theta(self.disturbance, self.model))
+        gate = BoxGate(self.disturbance, self.motion_weight)
+        object.__setattr__(self, "disturbance", gate.disturbance)
+        object.__setattr__(self, "gate", gate)
 
     @property
     def theta_min(self) -> np.ndarray:
@@ -198,49 +188,44 @@ class AdvancedReceiver(Receiver):
     def theta_max(self) -> np.ndarray:
         return self.disturbance[:, 1]
 
-    def gate_centre(self, istate_prev: np.ndarray, action_prev: np.ndarray | None) -> np.ndarray:
-        """Where the receiver's motion model puts it: ``iota_{k-1}`` for eq. (XTF_advanced)."""
-        return istate_prev
-
-    def gate(self, istate_prev, action_prev):
-        """``iota_{k-1} + Theta`` (eq. ITF_advanced), as ``(low, high)``."""
-        centre = self.gate_centre(istate_prev, action_prev)
-        return centre + self.theta_min, centre + self.theta_max
-
-    def stage_constraint(self) -> StageConstraint:
-        """``theta_min <= u^p_i <= theta_max``: ``iota_{i+1} - iota_i = u^p_i`` must be in Theta."""
-        return StageConstraint(
-            F=np.zeros((2, 4)),
-            G=np.eye(2),
-            lower=self.theta_min.copy(),
-            upper=self.theta_max.copy(),
-        )
-
 
 @dataclass(frozen=True)
 class MotionAwareReceiver(AdvancedReceiver):
-    """An advanced receiver that centres the gate on its own motion (PAPER-NOTES item 2).
+    """An advanced receiver that centres the gate on its own motion (docs/paper-notes.md item 2).
 
     ``iota_k = (h^r)^{-1}(y_k) cap {iota_{k-1} + u^r_{k-1} + theta | theta in Theta}``, the
     XTF ``f^r(x, u) = {x + u + theta}`` that eq. (XTF_advanced) would be with ``u`` kept.
     """
 
-    model = "motion-aware"
-
-    def gate_centre(self, istate_prev, action_prev):
-        """``f^r(iota_{k-1}, u^r_{k-1}) = iota_{k-1} + u^r_{k-1}``."""
-        return self.motion(istate_prev, action_prev)
-
-    def stage_constraint(self) -> StageConstraint:
-        """``theta_min <= u^p_i - K_r e_i <= theta_max`` since ``u^r_i = K_r e_i``."""
-        F = np.hstack([np.zeros((2, 2)), -self.gain * np.eye(2)])
-        return StageConstraint(
-            F=F, G=np.eye(2), lower=self.theta_min.copy(), upper=self.theta_max.copy()
-        )
+    model: ClassVar[str] = "motion-aware"
+    motion_weight: ClassVar[float] = 1.0
 
 
-RECEIVER_MODELS: dict[str, type[Receiver]] = {
-    "simple": Receiver,
-    "advanced": AdvancedReceiver,
-    "motion-aware": MotionAwareReceiver,
-}
+def _build(cls: type[Receiver]):
+    """The registry's builder of a paper receiver from its validated ``[receiver]`` section."""
+
+    def build(section: Any, sensor: CalibratedSensor) -> Receiver:
+        kwargs = {} if cls is Receiver else {"disturbance": np.array(section.disturbance)}
+        return cls(sensor=sensor, gain=section.gain, goal=np.array(section.goal), **kwargs)
+
+    return build
+
+
+_THETA = {"disturbance": "Theta, [[min, max], [min, max]]"}
+register("receiver", "simple", _build(Receiver), summary="the preimage (eq. ITF_simple_rec)")
+register(
+    "receiver",
+    "advanced",
+    _build(AdvancedReceiver),
+    uses=("disturbance",),
+    requires=_THETA,
+    summary="the preimage cut by iota_(k-1) + Theta (eq. ITF_advanced as written)",
+)
+register(
+    "receiver",
+    "motion-aware",
+    _build(MotionAwareReceiver),
+    uses=("disturbance",),
+    requires=_THETA,
+    summary="the preimage cut by iota_(k-1) + u^r_(k-1) + Theta",
+)

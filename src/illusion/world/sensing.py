@@ -23,6 +23,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from illusion.errors import ScenarioError
+from illusion.world.laws import CALIBRATED, SignalLaw
+
+#: Largest magnitude of a coordinate (tower positions, receiver start and goal, producer
+#: goal) and of a bound of ``Theta``. Then every distance is below ``3e9``, ``1 + d^2`` below
+#: ``1e19`` and ``s_c (1 + d^2)`` below ``1e119`` (see :data:`CALIBRATION_RANGE`), all finite
+#: in float64, and a position keeps an absolute precision of ``eps * 1e9 = 2e-7``.
+MAX_COORDINATE = 1e9
 
 #: Relative tolerance of the circle test of Prop. (circles): an intersection point ``x`` is
 #: accepted when every ``| ||x - t^(i)|| - d_i |`` is at most ``CIRCLE_RTOL * S`` plus the
@@ -64,25 +71,29 @@ ROUNDOFF_STEPS = 16.0
 PRECISION_FRACTION = 1e-3
 
 
-def received_intensity(towers: np.ndarray, source: np.ndarray, position: np.ndarray) -> np.ndarray:
+def received_intensity(
+    towers: np.ndarray, source: np.ndarray, position: np.ndarray, law: SignalLaw = CALIBRATED
+) -> np.ndarray:
     """Intensity measured at ``position`` from sources of intensity ``source``.
 
-    ``r^(i) = s^(i) / (1 + ||t^(i) - x||^2)``: eq. (intensity_calibrated) when ``source`` is
-    the calibration ``s_c`` (the receiver's model ``h^r``), eq. (extr_sensor_map) when it is
-    the actual intensity ``omega^t`` (the universe's ``h-bar^r``).
+    ``r^(i) = s^(i) / (1 + ||t^(i) - x||^2)`` under the paper's law: eq. (intensity_calibrated)
+    when ``source`` is the calibration ``s_c`` (the receiver's model ``h^r``), eq.
+    (extr_sensor_map) when it is the actual intensity ``omega^t`` (the universe's ``h-bar^r``).
 
     Parameters
     ----------
     towers : (n_towers, 2) array
     source : (n_towers,) array
     position : (2,) array
+    law : SignalLaw, optional
+        The paper's :data:`~illusion.world.laws.CALIBRATED` by default.
 
     Returns
     -------
     r : (n_towers,) array
     """
     d2 = ((towers - position) ** 2).sum(axis=1)
-    return source / (1.0 + d2)
+    return law.intensity(source, d2)
 
 
 def centred_towers(towers: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -229,11 +240,14 @@ class CalibratedSensor:
         Calibration intensities ``s_c^(i) > 0``.
     rtol : float
         Relative tolerance of the circle test (see :data:`CIRCLE_RTOL`).
+    law : SignalLaw
+        The agent's model of the signal law; the paper's by default.
     """
 
     towers: np.ndarray
     calibration: np.ndarray
     rtol: float = CIRCLE_RTOL
+    law: SignalLaw = CALIBRATED
     # The trilateration in centred coordinates: centroid c, pseudo-inverse of T_c (from its
     # SVD), rho_i = ||t^(i) - c||^2 and the singular values of T_c.
     _centroid: np.ndarray = field(init=False, repr=False, compare=False)
@@ -288,7 +302,9 @@ class CalibratedSensor:
 
         ``x : (2,) array`` -> ``r : (n_towers,) array``.
         """
-        return received_intensity(self.towers, self.calibration, np.asarray(x, dtype=float))
+        return received_intensity(
+            self.towers, self.calibration, np.asarray(x, dtype=float), self.law
+        )
 
     @property
     def conditioning(self) -> float:
@@ -303,7 +319,7 @@ class CalibratedSensor:
             ROUNDOFF_STEPS
             * EPS
             * (
-                self._sqrt_n * (1.0 + float(self._rho.max())) / self._sigma_min
+                self._sqrt_n * (self.law.offset + float(self._rho.max())) / self._sigma_min
                 + self._centroid_norm
             )
         )
@@ -322,12 +338,12 @@ class CalibratedSensor:
         if y.min() > self._y_safe and y.max() < np.inf:
             # No division by zero, overflow or NaN can occur: no errstate needed (it costs
             # more than the arithmetic for a few towers).
-            d2 = self.calibration / y - 1.0
+            d2 = self.law.squared_distance(self.calibration, y)
             if not d2.min() >= -CALIBRATION_RTOL:
                 return None
             return np.sqrt(np.maximum(d2, 0.0))
         with np.errstate(all="ignore"):
-            d2 = self.calibration / y - 1.0
+            d2 = self.law.squared_distance(self.calibration, y)
         # y > 0 finite and s_c / y - 1 finite and >= -rtol, in one test (NaN compares False).
         if not (y.min() > 0.0 and d2.min() >= -CALIBRATION_RTOL and d2.max() < np.inf):
             return None
@@ -343,7 +359,7 @@ class CalibratedSensor:
                 return f"the measured intensity r^({i + 1}) = {r} is not finite: no preimage"
             if r <= 0:
                 return f"the measured intensity r^({i + 1}) = {r!r} is not positive: no preimage"
-        d2 = self.calibration / y - 1.0
+        d2 = self.law.squared_distance(self.calibration, y)
         for i, v in enumerate(d2.tolist()):
             r, s_c = float(y[i]), float(self.calibration[i])
             if not np.isfinite(v):
@@ -382,12 +398,12 @@ class CalibratedSensor:
         x = self._centroid + (self._centroid_lo + w)
         w0, w1 = w.tolist()
         scale = max(extent, float(d.max()))
-        delta_d2 = ROUNDOFF_STEPS * EPS * (1.0 + d2)
+        delta_d2 = ROUNDOFF_STEPS * EPS * (self.law.offset + d2)
         error_bound = (
             ROUNDOFF_STEPS
             * EPS
             * (
-                self._sqrt_n * (1.0 + float((d2 + self._rho).max())) / self._sigma_min
+                self._sqrt_n * (self.law.offset + float((d2 + self._rho).max())) / self._sigma_min
                 + self._centroid_norm
                 + math.hypot(w0, w1)
             )
@@ -448,7 +464,7 @@ class CalibratedSensor:
         """
         d2_true = ((self.towers - position) ** 2).sum(axis=1)
         d2_believed = ((self.towers - istate) ** 2).sum(axis=1)
-        return self.calibration * (1.0 + d2_true) / (1.0 + d2_believed)
+        return self.law.source_for(self.calibration, d2_true, d2_believed)
 
     def istate_for_intensity(
         self, intensity: np.ndarray, position: np.ndarray
@@ -466,4 +482,4 @@ class CalibratedSensor:
         -------
         iota : (2,) array, or None when the preimage is empty.
         """
-        return self.preimage(received_intensity(self.towers, intensity, position))
+        return self.preimage(received_intensity(self.towers, intensity, position, self.law))

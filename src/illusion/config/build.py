@@ -1,0 +1,95 @@
+"""The parts a scenario describes, built through the registry (:mod:`illusion.registry`).
+
+Each builder gets the validated section and the parts it depends on; a part's own error (an
+:class:`~illusion.errors.InputError` naming its argument, ``gain``) is reported at the
+scenario's field (``receiver.gain``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from illusion.config.scenario import Scenario
+from illusion.errors import InputError
+from illusion.registry import component
+from illusion.world.sensing import CalibratedSensor
+from illusion.world.universe import Universe
+
+__all__ = ["build_detectors", "build_producer", "build_receiver", "build_world", "seed_streams"]
+
+#: The independent random streams of a run, in the order they are spawned from ``[run] seed``:
+#: the world's measurement noise, its motion noise, the producer's observation noise. A new
+#: source is appended, so turning one on never changes another's draws.
+STREAMS = ("world", "motion", "observation")
+
+
+def _within(prefix: str, build: Callable[[], Any]) -> Any:
+    try:
+        return build()
+    except InputError as exc:
+        raise exc.within(prefix) from None
+
+
+def seed_streams(seed: int) -> dict[str, np.random.Generator]:
+    """One ``numpy.random.Generator`` per source of randomness (:data:`STREAMS`), spawned
+    from ``numpy.random.SeedSequence(seed)``."""
+    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children, strict=True)}
+
+
+def _law(section: Any):
+    return component("law", section.law).build(section)
+
+
+def build_receiver(scenario: Scenario):
+    """The receiver agent the scenario describes: its own sensor model and its model part."""
+    rx = scenario.receiver
+    law = _within("receiver", lambda: _law(scenario.receiver_law_section()))
+    sensor = CalibratedSensor(
+        np.array(scenario.towers.positions), np.array(scenario.towers.calibration), law=law
+    )
+    part = component("receiver", rx.model)
+    return _within("receiver", lambda: part.build(rx, sensor))
+
+
+def build_producer(scenario: Scenario, receiver: Any):
+    """The producer the scenario describes, facing ``receiver`` (omniscient: it knows it)."""
+    px = scenario.producer
+    part = component("producer", px.policy)
+    return _within("producer", lambda: part.build(px, receiver))
+
+
+def build_world(scenario: Scenario, receiver: Any) -> Universe:
+    """The world (the truth): ``[world]`` where given, else what the receiver believes.
+
+    At stage 1 the towers transmit their true calibration and the robot is at
+    ``receiver.start`` (``omega^r_1 = iota^r_1``). Its generator is the ``world`` stream of
+    :func:`seed_streams`.
+    """
+    w = scenario.world
+    calibration = (
+        np.array(scenario.towers.calibration)
+        if w.calibration is None
+        else np.array(w.calibration, dtype=float)
+    )
+    law = _within("world", lambda: _law(w))
+    return Universe(
+        towers=np.array(scenario.towers.positions, dtype=float),
+        position=np.array(scenario.receiver.start, dtype=float),
+        intensity=calibration.copy(),
+        calibration=calibration,
+        law=law,
+        rng=seed_streams(scenario.run.seed)["world"],
+    )
+
+
+def build_detectors(scenario: Scenario, receiver: Any) -> tuple[Any, ...]:
+    """The scenario's ``[[detectors]]``, each built by its kind's part."""
+    out = []
+    for i, section in enumerate(scenario.detectors):
+        part = component("detector", section.kind)
+        out.append(_within(f"detectors.{i}", lambda p=part, s=section: p.build(s, receiver)))
+    return tuple(out)
