@@ -462,7 +462,9 @@ class _Loop:
             gain=None if gain is None else np.array(gain),
             outcome=outcome,
             detectors=detectors,
-            statistics={d.name: np.array(s) for d, s in zip(self.detectors, self.statistics, strict=True)},
+            statistics={
+                d.name: np.array(s) for d, s in zip(self.detectors, self.statistics, strict=True)
+            },
             receiver=self.receiver,
             producer=producer,
         )

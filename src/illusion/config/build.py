@@ -37,7 +37,8 @@ def seed_streams(seed: int) -> dict[str, np.random.Generator]:
     """One ``numpy.random.Generator`` per source of randomness (:data:`STREAMS`), spawned
     from ``numpy.random.SeedSequence(seed)``."""
     children = np.random.SeedSequence(seed).spawn(len(STREAMS))
-    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, children, strict=True)}
+    pairs = zip(STREAMS, children, strict=True)
+    return {name: np.random.default_rng(child) for name, child in pairs}
 
 
 def _law(section: Any):
