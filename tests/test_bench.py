@@ -1,49 +1,70 @@
-"""The benchmark harness: it runs, answers correctly, and writes a well-formed bench.json.
+"""The benchmark harness (``benchmarks/`` at the root): it runs, answers correctly, writes a
+well-formed bench.json, refuses bad options in one line, and stays out of the package.
 
 Functional tests only: no assertion here is about how fast anything is.
 """
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import json
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
+import setuptools
 
-from illusion.benchmarks import peers
-from illusion.benchmarks.peers import ORDER, OursInfo, make_peer, ours_info
-from illusion.benchmarks.problem import (
-    CondensedQP,
-    MPCData,
-    kkt_polish,
-    load_named,
-    record_reference,
-    with_producer,
-)
-from illusion.benchmarks.suites import simulate_ours
-from illusion.benchmarks.timing import fit_exponent, interleave, stats
-from illusion.cli import main
-from illusion.loop import simulate
+from benchmarks.command import main
+from benchmarks.peers import ORDER, make_peer
+from benchmarks.problem import Problem, kkt_polish, record_reference, with_producer
+from benchmarks.suites import _runner
+from benchmarks.timing import fit_exponent, interleave, stats
+from illusion.config.scenario import load_scenario, scenario_from_dict
+from illusion.loop import build_producer, build_receiver, simulate
 from illusion.producers.mpc import MPCPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _small(name: str, horizon: int = 4, max_stages: int = 12):
-    scenario = with_producer(load_named(name), horizon=horizon)
-    data = scenario.to_dict()
+    data = with_producer(load_scenario(name), horizon=horizon).to_dict()
     data["run"]["max_stages"] = max_stages
-    from illusion.config.scenario import scenario_from_dict
-
     return scenario_from_dict(data)
 
 
+def _rollout(policy: MPCPolicy, z: np.ndarray, U: np.ndarray):
+    """C-OPT's cost and stage-constraint values of ``U : (N + 1, m)`` from ``z``, by stepping
+    ``z_{i+1} = A z_i + B u_i`` (no condensing)."""
+    c = policy.constraint
+    cost, rows = 0.0, []
+    for u in U:
+        rows.append(c.F @ z + c.G @ u)
+        z = policy.A @ z + policy.B @ u
+        cost += 0.5 * (z @ policy.Q @ z + u @ policy.R @ u)
+    return cost, np.concatenate(rows)
+
+
 @pytest.mark.parametrize("name", ["paper-mpc", "paper-mpc-motion-aware"])
-def test_condensed_problem_is_the_producers(name):
-    """The peers' problem, condensed independently, is the producer's H and C."""
-    data = MPCData.from_scenario(_small(name))
-    qp = CondensedQP.build(data)
-    policy = MPCPolicy(data.A, data.B, data.Q, data.R, data.horizon, data.constraint)
-    np.testing.assert_allclose(qp.H, policy.H, atol=1e-12)
-    np.testing.assert_allclose(qp.C, policy.C, atol=1e-12)
+def test_condensed_qp_is_c_opt(name):
+    """The peers' QP (the package's condensing) is C-OPT(k, N) stepped through the dynamics:
+    ``1/2 U'HU + (F z)'U`` is the cost less its value at ``U = 0``, ``C U + E z`` the rows."""
+    scenario = with_producer(_small(name), solver="daqp")
+    problem = Problem.of_policy(build_producer(scenario, build_receiver(scenario)).policy)
+    qp, policy = problem.qp, problem.policy
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        z = rng.normal(size=4) * 10
+        U = rng.normal(size=(qp.steps, qp.m))
+        cost, rows = _rollout(policy, z, U)
+        cost0, _ = _rollout(policy, z, np.zeros_like(U))
+        x = U.ravel()
+        assert 0.5 * x @ qp.H @ x + (qp.F @ z) @ x == pytest.approx(cost - cost0, rel=1e-10)
+        np.testing.assert_allclose(qp.C @ x + qp.E @ z, rows, atol=1e-10)
+    np.testing.assert_array_equal(qp.lower, np.tile(policy.constraint.lower, qp.steps))
     assert qp.box == (name == "paper-mpc")
 
 
@@ -54,19 +75,18 @@ def test_reference_answers_are_certified_optima(name):
     assert ref.states.shape == (ref.stages, 4)
     assert ref.sequences.shape == (ref.stages, 5, 2)
     assert ref.certified.all()
-    data = MPCData.from_scenario(ref.scenario)
-    policy = MPCPolicy(data.A, data.B, data.Q, data.R, data.horizon, data.constraint, "daqp")
+    p = ref.problem.policy
+    daqp = MPCPolicy(p.A, p.B, p.Q, p.R, p.horizon, p.constraint, "daqp")
     for z, U in zip(ref.states, ref.sequences, strict=True):
-        np.testing.assert_allclose(U, policy.solve(z), atol=1e-8)
+        np.testing.assert_allclose(U, daqp.solve(z), atol=1e-8)
 
 
 def test_kkt_polish_rejects_a_wrong_point():
     """A point far from the optimum gives a wrong active set, which the KKT test refuses."""
     ref = record_reference(_small("paper-mpc"))
-    qp = CondensedQP.build(MPCData.from_scenario(ref.scenario))
     z = ref.states[0]
-    assert kkt_polish(qp, z, ref.sequences[0].ravel()) is not None
-    assert kkt_polish(qp, z, -ref.sequences[0].ravel()) is None
+    assert kkt_polish(ref.problem.qp, z, ref.sequences[0].ravel()) is not None
+    assert kkt_polish(ref.problem.qp, z, -ref.sequences[0].ravel()) is None
 
 
 @pytest.mark.parametrize("name", ORDER)
@@ -77,10 +97,8 @@ def test_every_solver_answers_the_reference_problem(name):
     view that the next solve overwrites would fail here.
     """
     ref = record_reference(_small("paper-mpc-motion-aware"))
-    data = MPCData.from_scenario(ref.scenario)
-    qp = CondensedQP.build(data)
     # `make test` installs the bench extra: a peer that is missing is a failure, not a skip.
-    peer = make_peer(name, data, qp, ours_info())
+    peer = make_peer(name, ref.problem)
     answers = [peer.solve(z) for z in ref.states]
     for U, U_ref in zip(answers, ref.sequences, strict=True):
         assert U.shape == U_ref.shape
@@ -129,56 +147,37 @@ def test_stats_and_exponent():
     assert fit_exponent([20], [1.0]) is None
 
 
-def test_closed_loop_with_ours_is_the_reference_loop():
-    """The closed loop the benchmark runs for "ours" takes the reference loop's path."""
+def test_closed_loop_of_ours_is_the_riccati_producer_on_the_reference_path():
+    """The closed loop the benchmark times for "ours" is ``producer.solver = 'riccati'`` and
+    takes the DAQP loop's path."""
     scenario = _small("paper-mpc-motion-aware", max_stages=20)
-    ours = simulate_ours(scenario, ours_info())
+    run, how = _runner(scenario, "ours")
+    ours = run()
     ref = simulate(with_producer(scenario, solver="daqp"))
+    assert how == "simulate(scenario) with producer.solver = 'riccati'"
     assert ours.stages == ref.stages
     np.testing.assert_allclose(ours.actions, ref.actions, atol=1e-8)
 
 
-def _stand_in():
-    """ "ours" as the MPCPolicy/DAQP stand-in: the harness test then needs no JIT compilation."""
-    info = ours_info()
-    return OursInfo(
-        make=lambda data: MPCPolicy(
-            data.A, data.B, data.Q, data.R, data.horizon, data.constraint, "daqp"
-        ),
-        implementation="MPCPolicy(solver='daqp') (test stand-in)",
-        closed_loop_solver="daqp",
-        stand_in=True,
-        note=f"test stand-in for {info.implementation}",
+def _benchmark(*args: str) -> subprocess.CompletedProcess:
+    """``python -m benchmarks ARGS`` from the repository's root, as ``make bench`` runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "benchmarks", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
 
 
-def test_bench_command_writes_bench_json(tmp_path, capsys, monkeypatch):
-    """``illusion bench`` on a tiny configuration: exit 0, bench.json with every part.
-
-    "ours" is the DAQP stand-in here (the harness, not the solver, is under test; the solver
-    is checked above): so the test's duration does not hang on compiling the real one.
-    """
-    monkeypatch.setattr(peers, "ours_info", _stand_in)
+def test_command_writes_bench_json(tmp_path):
+    """``python -m benchmarks`` on a tiny configuration: exit 0, bench.json with every part."""
     out = tmp_path / "bench"
-    argv = [
-        "bench",
-        "--quick",
-        "--out",
-        str(out),
-        "--rounds",
-        "1",
-        "--repeats",
-        "1",
-        "--horizons",
-        "3,20,30",
-        "--runs",
-        "6",
-        "--solvers",
-        "daqp,cvxopt",
-    ]
-    assert main(argv) == 0
-    printed = capsys.readouterr().out
-    assert "Per solve: paper-mpc" in printed and "Throughput" in printed
+    argv = ["--quick", "--out", str(out), "--rounds", "1", "--repeats", "1"]
+    argv += ["--horizons", "3,20,30", "--runs", "6", "--solvers", "daqp,cvxopt"]
+    done = _benchmark(*argv)
+    assert done.returncode == 0, done.stderr
+    assert "Per solve: paper-mpc" in done.stdout and "Throughput" in done.stdout
     result = json.loads((out / "bench.json").read_text())
 
     for key in (
@@ -198,7 +197,8 @@ def test_bench_command_writes_bench_json(tmp_path, capsys, monkeypatch):
         "load_average",
     ):
         assert key in result, key
-    assert result["ours"]["stand_in"] is True
+    assert result["command"].startswith("python -m benchmarks --quick")
+    assert result["ours"]["implementation"] == "illusion.solvers.fastmpc.RiccatiMPC"
     assert result["machine"]["cpu"]
     assert result["threads"]["variables_set"]["OPENBLAS_NUM_THREADS"] == "1"
     assert "OPENBLAS_CORETYPE" in result["threads"]["left_as_found"]
@@ -227,6 +227,7 @@ def test_bench_command_writes_bench_json(tmp_path, capsys, monkeypatch):
 
         loop = result["closed_loop"][scenario]["solvers"]
         assert set(loop) == {"ours", "daqp", "cvxopt"}
+        assert loop["ours"]["solver"] == "riccati"
         assert loop["ours"]["stages"] == loop["cvxopt"]["stages"]
         assert "median_ms" in loop["ours"] and "ratio" in loop["daqp"]
 
@@ -238,11 +239,83 @@ def test_bench_command_writes_bench_json(tmp_path, capsys, monkeypatch):
 
     tp = result["throughput"]
     assert tp["runs"] == 6 and tp["same_results"] is True
+    assert sum(tp["outcomes"].values()) == 6 and tp["terminated"] == tp["outcomes"]["terminated"]
     assert tp["one_core"]["cases_per_s"] > 0 and tp["two_cores"]["cases_per_s"] > 0
     assert tp["two_cores"]["workers"] == 2
 
 
-def test_bench_rejects_unknown_solver(tmp_path, capsys):
-    assert main(["bench", "--out", str(tmp_path), "--solvers", "gurobi"]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("error: --solvers: unknown solver 'gurobi'")
+BAD_OPTIONS = [
+    (["--solvers", "gurobi"], "error: --solvers: unknown solver 'gurobi'; expected ("),
+    (["--skip", "everything"], "error: --skip: unknown part 'everything'; expected ("),
+    (["--runs", "1000000000"], "error: --runs: must be at most 1,000,000, got 1,000,000,000"),
+    (["--rounds", "1001"], "error: --rounds: must be at most 1,000, got 1,001"),
+    (["--repeats", "1000000"], "error: --repeats: must be at most 1,000, got 1,000,000"),
+    (
+        ["--horizons", "5,201"],
+        "error: --horizons: each N must be at most 200 (the condensed peers' and the cvxopt "
+        "reference's bound; ours alone goes to 1000), got 201",
+    ),
+    (["--horizons", "0,5"], "error: --horizons: each N must be at least 1, got 0"),
+    (["--horizons", ",".join(["5"] * 21)], "error: --horizons: at most 20 values, got 21"),
+    (
+        ["--rounds", "0"],
+        "error: python -m benchmarks: argument --rounds: expected an integer >= 1: '0' "
+        "(see `python -m benchmarks --help`)",
+    ),
+    (["--out", ""], "error: --out: is empty; name a folder (--out . for the current one)"),
+    (["--out", "afile"], "error: --out afile: is not a folder"),
+]
+
+
+@pytest.mark.parametrize(("argv", "line"), BAD_OPTIONS, ids=[" ".join(a) for a, _ in BAD_OPTIONS])
+def test_bad_options_exit_2_with_one_line(argv, line, tmp_path, monkeypatch, capsys):
+    """Refused before anything runs: exit 2, one line on stderr, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    Path("afile").write_text("not a folder\n")
+    assert main(argv if "--out" in argv else ["--out", "b", *argv]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.startswith(line) and captured.err.count("\n") == 1, captured.err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+def test_bad_option_from_the_command_line():
+    """The same through ``python -m benchmarks``: its exit code and its one line."""
+    done = _benchmark("--out", "never-written", "--solvers", "gurobi")
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.startswith("error: --solvers: unknown solver 'gurobi'")
+    assert done.stderr.count("\n") == 1
+    assert not (ROOT / "never-written").exists()
+
+
+def _imported_modules(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def test_the_package_holds_no_benchmark():
+    """No ``illusion.bench`` / ``illusion.benchmarks`` module; nothing in ``src/illusion``
+    imports the harness; the wheel's packages (setuptools' find, as pyproject.toml sets it)
+    are ``illusion`` and its subpackages only."""
+    assert importlib.util.find_spec("illusion.bench") is None
+    assert importlib.util.find_spec("illusion.benchmarks") is None
+    sources = sorted((ROOT / "src" / "illusion").rglob("*.py"))
+    assert len(sources) > 10
+    for path in sources:
+        harness = {
+            m
+            for m in _imported_modules(path)
+            if m.split(".")[0] == "benchmarks" or m in ("illusion.bench", "illusion.benchmarks")
+        }
+        assert not harness, (path, harness)
+    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    packages = setuptools.find_packages(
+        where=str(ROOT / find["find"]["where"][0]), include=find["find"]["include"]
+    )
+    assert "illusion" in packages and "benchmarks" in setuptools.find_packages(where=str(ROOT))
+    assert not [p for p in packages if not p.startswith("illusion")], packages
