@@ -427,7 +427,7 @@ def run_cases(base: dict[str, Any], starts: np.ndarray) -> list[Case]:
         except RUN_ERRORS as exc:
             results.append((-1, "error", f"error: {exc}"))
             continue
-        results.append((run.stages, run.outcome, run.reason))
+        results.append((run.stages, str(run.outcome), run.reason))  # the value, plain
     return results
 
 

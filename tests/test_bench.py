@@ -178,6 +178,7 @@ def test_command_writes_bench_json(tmp_path):
     done = _benchmark(*argv)
     assert done.returncode == 0, done.stderr
     assert "Per solve: paper-mpc" in done.stdout and "Throughput" in done.stdout
+    assert "outcomes {'terminated': " in done.stdout  # the outcome's value, not its repr
     result = json.loads((out / "bench.json").read_text())
 
     for key in (
