@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 from illusion.cli import main
+from illusion.config.scenario import scenario_from_dict
 from illusion.errors import ScenarioError
+from illusion.sweeps import cases
 from illusion.sweeps.command import load_sweep, run_case
-from illusion.sweeps.spec import RESULT_COLUMNS
+from illusion.sweeps.spec import RESULT_COLUMNS, case_seed
 
 from .conftest import PAPER_LQR, SCENARIOS
 from .tomlwrite import dumps
@@ -88,6 +90,46 @@ def test_same_seed_same_values_other_seed_other_values(tmp_path):
     for i in range(len(a)):
         assert a.case(i)["receiver.start"] != c.case(i)["receiver.start"]
         assert a.case(i)["receiver.gain"] == c.case(i)["receiver.gain"]
+
+
+def _seeds(sweep) -> list[int]:
+    """Each case's ``run.seed``, read off the scenario it runs."""
+    return [
+        scenario_from_dict(sweep.scenario_dict(i), warn=False).run.seed for i in range(len(sweep))
+    ]
+
+
+def test_each_case_gets_its_own_seed(tmp_path, monkeypatch):
+    """INTERFACE.md: each case's seed is derived from the sweep's seed and the case index."""
+    sweep = load_sweep(write_sweep(tmp_path / "a", BOTH))
+    seeds = _seeds(sweep)
+    assert len(set(seeds)) == len(sweep) == 30  # every case its own, grid points included
+    assert seeds == _seeds(load_sweep(write_sweep(tmp_path / "b", BOTH)))  # the same sweep again
+    assert seeds == [  # the documented derivation, and two values frozen
+        int(np.random.SeedSequence([7, i]).generate_state(1)[0]) for i in range(30)
+    ]
+    assert (seeds[0], seeds[29]) == (2083679832, 1082245721)
+    other = _seeds(load_sweep(write_sweep(tmp_path / "c", {**BOTH, "seed": 8})))
+    assert not set(other) & set(seeds)
+    # The case's run is run with it.
+    ran: list[int] = []
+    real = cases.simulate
+    monkeypatch.setattr(cases, "simulate", lambda sc: ran.append(sc.run.seed) or real(sc))
+    run_case(sweep, 7), run_case(sweep, 0)
+    assert ran == [seeds[7], seeds[0]]
+
+
+def test_a_varied_run_seed_is_kept_as_given(tmp_path):
+    grid = {"seed": 7, "grid": {"run.seed": [5, 5, 123]}}
+    sweep = load_sweep(write_sweep(tmp_path / "grid", grid))
+    assert _seeds(sweep) == [5, 5, 123]
+    assert [run_case(sweep, i)[1] for i in range(3)] == ["5", "5", "123"]  # its column
+    start = {"low": LOW, "high": HIGH}
+    both = {"seed": 7, "grid": {"run.seed": [9, 0]}, "random": {"n": 2, "receiver.start": start}}
+    assert _seeds(load_sweep(write_sweep(tmp_path / "both", both))) == [9, 9, 0, 0]
+    # Without a sweep seed (a grid only), the cases' seeds are derived from 0.
+    bare = load_sweep(write_sweep(tmp_path / "bare", {"grid": {"receiver.gain": GAINS}}))
+    assert _seeds(bare) == [case_seed(0, i) for i in range(3)] != [0, 0, 0]
 
 
 def test_a_field_s_draws_do_not_depend_on_the_other_fields(tmp_path):

@@ -18,6 +18,16 @@ same draws (common random numbers). Draw ``r`` of field ``path`` comes from its 
 ``default_rng(SeedSequence(seed, spawn_key=(r, crc32(path))))``: a case's values depend on the
 seed, the draw index and the path only -- not on the executor, the order cases are run in, or
 the other fields -- and no list of cases is ever built.
+
+Each case's run has its own seed (``run.seed``, the one seed of the run's noise), derived from
+the sweep's seed and the case index alone, :func:`case_seed`:
+``SeedSequence([seed, i]).generate_state(1)[0]``, a 32-bit integer (the sweep's seed is 0 when
+the file sets none). Its entropy ``[seed, i]`` is not that of any draw's generator (``seed``
+with a spawn key), so a case's noise is independent of its drawn values, and grid points that
+meet the same draw (common random numbers) still meet different noise. A sweep that varies
+``run.seed`` itself (``"run.seed" = [1, 2, 3]`` in ``[grid]``) runs each case with the seed it
+gives, as any varied field. The seed is part of the case's scenario
+(:meth:`Sweep.scenario_dict`), not a column of results.csv: it is recomputed from the case id.
 """
 
 from __future__ import annotations
@@ -39,7 +49,10 @@ from illusion.config.scenario import load_scenario, read_toml, scenario_from_dic
 from illusion.errors import ScenarioError, quote
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
-FORMAT = "illusion-sweep/2"
+#: ``/3``: each case's ``run.seed`` from :func:`case_seed`.
+FORMAT = "illusion-sweep/3"
+#: The scenario field of a run's seed, which each case sets (:func:`case_seed`).
+SEED_PATH = "run.seed"
 #: The result columns of results.csv, after ``case`` and the varied fields (INTERFACE.md).
 RESULT_COLUMNS = (
     "stages",
@@ -170,8 +183,13 @@ class Sweep:
         return out
 
     def scenario_dict(self, i: int, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-        """The base scenario (as loaded, defaults filled) with case ``i``'s overrides applied."""
+        """The base scenario (as loaded, defaults filled) with case ``i``'s overrides applied.
+
+        Its ``run.seed`` is :func:`case_seed` of the sweep's seed and ``i``, unless ``run.seed``
+        is a varied field: then the case's value, as for any field.
+        """
         data = copy.deepcopy(self.base)
+        _set(data, SEED_PATH, case_seed(self.seed, i))  # a varied run.seed overrides it below
         for path, value in (overrides if overrides is not None else self.case(i)).items():
             _set(data, path, copy.deepcopy(value))
         return data
@@ -200,6 +218,17 @@ class Sweep:
         varied = ", ".join(f.path for f in self.fields) or "nothing"
         base = self.base.get("name")
         return f"<Sweep {self.name!r}: {len(self)} cases of {base!r}, varying {varied}>"
+
+
+def case_seed(seed: int | None, i: int) -> int:
+    """The ``run.seed`` of case ``i`` of a sweep seeded ``seed`` (``None``: 0).
+
+    ``SeedSequence([seed, i]).generate_state(1)[0]``: the first 32-bit word of the seed
+    sequence whose entropy is the pair, so distinct cases (or sweep seeds) get unrelated seeds
+    and a case's seed depends on nothing but the pair.
+    """
+    state = np.random.SeedSequence([0 if seed is None else seed, i]).generate_state(1)
+    return int(state[0])
 
 
 # -- loading ----------------------------------------------------------------------------------
