@@ -122,7 +122,8 @@ class Peer:
 
 # -- ours ------------------------------------------------------------------------------------
 
-#: bench.json's ``ours``: the class timed and the ``producer.solver`` of its closed loops.
+#: bench.json's ``ours``: the class timed and the ``producer.solver`` of its closed loops
+#: (``stand_in`` and ``note`` kept for the format: our solver is always there now).
 OURS = {
     "implementation": "illusion.solvers.fastmpc.RiccatiMPC",
     "closed_loop_solver": "riccati",

@@ -188,8 +188,17 @@ def kkt_polish(qp: CondensedQP, z: np.ndarray, x: np.ndarray) -> np.ndarray | No
     return None
 
 
-def _certified_equality_optimum(qp, f, lo, hi, at_lo, at_hi, scale) -> np.ndarray | None:
-    """The optimum with rows ``at_lo | at_hi`` held at their bounds, if it passes the KKT test."""
+def _certified_equality_optimum(
+    qp: CondensedQP,
+    f: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    at_lo: np.ndarray,
+    at_hi: np.ndarray,
+    scale: float,
+) -> np.ndarray | None:
+    """The optimum ``(nU,)`` with rows ``at_lo | at_hi`` (``(p,)`` bool) held at their bounds
+    ``lo``/``hi`` (``(p,)``), if it passes the KKT test; ``f = F z`` is ``(nU,)``."""
     n = qp.n_variables
     rows = np.flatnonzero(at_hi | at_lo)
     A = qp.C[rows]

@@ -302,7 +302,9 @@ def closed_loop(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
     return out
 
 
-def _first_runs(scenario: Scenario, backends: Sequence[str]):
+def _first_runs(
+    scenario: Scenario, backends: Sequence[str]
+) -> tuple[dict[str, Callable[[], Run]], dict[str, str], dict[str, Run], dict[str, str]]:
     """``(runners, how, first, excluded)``: each back-end's closed loop, made and run once
     untimed (its run kept to compare), or excluded with why."""
     runners, how, first, excluded = {}, {}, {}, {}
@@ -346,17 +348,7 @@ def horizon_scaling(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
     """
     names = _names(cfg, exclude=("cvxopt-tight",))
     base = load_scenario("paper-mpc")
-    solvers: dict[str, dict[str, list[Any]]] = {
-        n: {
-            "median_us": [],
-            "p10_us": [],
-            "p90_us": [],
-            "rounds": [],
-            "max_abs_diff": [],
-            "correct": [],
-        }
-        for n in names
-    }
+    solvers: dict[str, dict[str, Any]] = {n: {key: [] for key in _SCALING_KEYS} for n in names}
     per_horizon = []
     budget = cfg.scaling_budget_s
 
@@ -371,7 +363,7 @@ def horizon_scaling(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
         res = _time_on_states(names, ref, plan, warmup_budget_s=budget / 2)
         for n in names:
             e = res.entries.get(n)
-            for key in ("median_us", "p10_us", "p90_us", "rounds", "max_abs_diff", "correct"):
+            for key in _SCALING_KEYS:
                 solvers[n][key].append(None if e is None else e[key])
         per_horizon.append(
             {
@@ -382,27 +374,36 @@ def horizon_scaling(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
                 "excluded": res.excluded,
             }
         )
-    fit = [i for i, N in enumerate(cfg.horizons) if N >= cfg.fit_from]
-    for n in names:
-        medians = [solvers[n]["median_us"][i] for i in fit]
-        solvers[n]["exponent"] = fit_exponent([cfg.horizons[i] for i in fit], medians)
-    ours_med = solvers["ours"]["median_us"]
-    for n in names:
-        solvers[n]["ratio"] = [
-            None if o is None or p is None else round(p / o, 3)
-            for p, o in zip(solvers[n]["median_us"], ours_med, strict=True)
-        ]
+    fitted = [N for N in cfg.horizons if N >= cfg.fit_from]
+    _add_exponents_and_ratios(solvers, list(cfg.horizons), fitted)
     return {
         "scenario": "paper-mpc",
         "horizons": list(cfg.horizons),
-        "fit_range": [
-            min((cfg.horizons[i] for i in fit), default=None),
-            max((cfg.horizons[i] for i in fit), default=None),
-        ],
+        "fit_range": [min(fitted, default=None), max(fitted, default=None)],
         "ours_exponent": solvers["ours"]["exponent"],
         "solvers": solvers,
         "per_horizon": per_horizon,
     }
+
+
+#: What the horizon scaling records per solver and ``N`` (from its per-solve entry).
+_SCALING_KEYS = ("median_us", "p10_us", "p90_us", "rounds", "max_abs_diff", "correct")
+
+
+def _add_exponents_and_ratios(
+    solvers: dict[str, dict[str, Any]], horizons: list[int], fitted: list[int]
+) -> None:
+    """Each solver's ``exponent`` (the slope of log median against log N over ``fitted``)
+    and its ``ratio`` to ours at every ``N``."""
+    for s in solvers.values():
+        medians = [m for N, m in zip(horizons, s["median_us"], strict=True) if N in fitted]
+        s["exponent"] = fit_exponent(fitted, medians)
+    ours_med = solvers["ours"]["median_us"]
+    for s in solvers.values():
+        s["ratio"] = [
+            None if o is None or p is None else round(p / o, 3)
+            for p, o in zip(s["median_us"], ours_med, strict=True)
+        ]
 
 
 # -- throughput ------------------------------------------------------------------------------
@@ -524,7 +525,9 @@ def throughput(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
     return _throughput_json(cfg, solver, len(segments), t, seen)
 
 
-def _throughput_json(cfg: Config, solver: str, segments: int, t: _Throughput, seen: int):
+def _throughput_json(
+    cfg: Config, solver: str, segments: int, t: _Throughput, seen: int
+) -> dict[str, Any]:
     """bench.json's ``throughput`` part."""
     one_s, par_s = t.one_ns / 1e9, t.par_ns / 1e9
     stages = np.array([s for s, _, _ in t.serial if s >= 0])
