@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 import scipy.optimize
 
 from illusion import (
-    AdvancedReceiver,
+    BoxGate,
+    IntersectionGate,
     Producer,
+    Receiver,
     ScenarioError,
     StageConstraint,
     load_scenario,
@@ -18,6 +18,7 @@ from illusion import (
     scenario_from_dict,
     simulate,
 )
+from illusion.producers.model import stage_constraint
 from illusion.producers.mpc import MPCPolicy
 
 from .conftest import SCENARIOS
@@ -223,41 +224,21 @@ def test_clearly_asymmetric_weight_is_rejected():
     assert info.value.path.startswith("producer.Q")
 
 
-@dataclass(frozen=True)
-class BothGatesReceiver(AdvancedReceiver):
-    """A receiver checking both its last I-state box and its motion model (both gates)."""
-
-    model = "both-gates"
-
-    def gate(self, istate_prev, action_prev):
-        low = np.maximum(istate_prev, istate_prev + action_prev) + self.theta_min
-        high = np.minimum(istate_prev, istate_prev + action_prev) + self.theta_max
-        return low, high
-
-    def stage_constraint(self):
-        F = np.vstack([np.zeros((2, 4)), np.hstack([np.zeros((2, 2)), -self.gain * np.eye(2)])])
-        return StageConstraint(
-            F=F,
-            G=np.vstack([np.eye(2), np.eye(2)]),
-            lower=np.tile(self.theta_min, 2),
-            upper=np.tile(self.theta_max, 2),
-        )
-
-
 def test_a_gate_no_action_can_meet_ends_the_run_cleanly():
     """u in Theta and u - K_r e in Theta cannot both hold when K_r e = (6, 3) and Theta =
-    [-1, 1]^2: C-OPT is infeasible at the first stage; the run ends with the reason and no
-    action is applied."""
+    [-1, 1]^2: a receiver checking both gates (their intersection, one Gate object) makes
+    C-OPT infeasible at the first stage; the run ends with the reason and no action is
+    applied. The MPC's constraint is translated from the gate by hand here: both rows."""
     scenario = load_scenario(SCENARIOS / "paper-mpc.toml")
-    base = AdvancedReceiver(
-        sensor=_sensor(scenario),
-        gain=0.3,
-        goal=np.array([40.0, 40.0]),
-        disturbance=np.array([[-1.0, 1.0], [-1.0, 1.0]]),
-    )
-    receiver = BothGatesReceiver(base.sensor, base.gain, base.goal, disturbance=base.disturbance)
+    theta = np.array([[-1.0, 1.0], [-1.0, 1.0]])
+    both = IntersectionGate((BoxGate(theta, 0.0), BoxGate(theta, 1.0)))
+    receiver = Receiver(_sensor(scenario), 0.3, np.array([40.0, 40.0]), gate=both)
+    constraint = stage_constraint(receiver.gate.linear_form(), receiver.gain)
+    F = np.vstack([np.zeros((2, 4)), np.hstack([np.zeros((2, 2)), -0.3 * np.eye(2)])])
+    np.testing.assert_array_equal(constraint.F, F)
+    np.testing.assert_array_equal(constraint.G, np.vstack([np.eye(2), np.eye(2)]))
     A, B = producer_model(0.3)
-    policy = MPCPolicy(A, B, np.eye(4), np.eye(2), 10, receiver.stage_constraint())
+    policy = MPCPolicy(A, B, np.eye(4), np.eye(2), 10, constraint)
     run = simulate(scenario, receiver=receiver, producer=Producer(receiver, policy, np.zeros(2)))
     assert not run.terminated and run.stages == 0
     assert run.reason.startswith("the producer's problem is infeasible at stage 1")

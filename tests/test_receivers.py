@@ -13,6 +13,7 @@ from illusion import (
     load_scenario,
     simulate,
 )
+from illusion.producers.model import stage_constraint
 from illusion.receivers import gate_slack
 
 from .conftest import PAPER_TOWERS, SCENARIOS
@@ -58,42 +59,49 @@ def test_gates_on_hand_made_observations(point, simple, advanced, motion_aware):
         ("advanced", advanced),
         ("motion-aware", motion_aware),
     ):
-        assert (got[name] is not None) is expected, name
+        assert (not got[name].is_empty) is expected, name
         if expected:
-            np.testing.assert_allclose(got[name], point, atol=1e-9)
+            np.testing.assert_allclose(got[name].estimate, point, atol=1e-9)
 
 
 def test_first_stage_has_no_gate():
     for rx in receivers().values():
-        np.testing.assert_allclose(rx.itf(None, None, observe((60.0, -20.0))), (60.0, -20.0))
+        got = rx.itf(None, None, observe((60.0, -20.0))).estimate
+        np.testing.assert_allclose(got, (60.0, -20.0))
 
 
 def test_policy_by_hand():
     np.testing.assert_allclose(receivers()["simple"].policy(PREV), U_R)
 
 
-def test_why_empty_names_the_gate():
-    why = receivers()["advanced"].why_empty(PREV, U_R, observe((21.5, 30.0)))
+def test_the_empty_istate_names_why():
+    why = receivers()["advanced"].itf(PREV, U_R, observe((21.5, 30.0))).why
     assert why == "the preimage [21.5, 30.0] lies outside the gate [19, 21] x [29, 31]"
     y = observe((20.0, 30.0))
     y[0] = 2.0
-    assert "exceeds its calibration" in receivers()["simple"].why_empty(None, None, y)
+    assert "exceeds its calibration" in receivers()["simple"].itf(None, None, y).why
 
 
 @pytest.mark.parametrize("name", ["advanced", "motion-aware"])
 def test_stage_constraint_is_the_gate(name):
-    """The producer-side constraint lower <= F z + G u <= upper holds iff the receiver's ITF
-    accepts iota + u^p: checked on random states and actions."""
+    """The producer-side constraint lower <= F z + G u <= upper, translated from the gate's
+    one definition, holds iff the receiver's ITF accepts iota + u^p: checked on random states
+    and actions; and by hand, F and G of the paper's two gates."""
     rng = np.random.default_rng(1)
     rx = receivers()[name]
-    c = rx.stage_constraint()
+    c = stage_constraint(rx.gate.linear_form(), rx.gain)
+    K = -0.3 if name == "motion-aware" else 0.0  # u^p - K_r e in Theta, or u^p in Theta
+    np.testing.assert_array_equal(c.F, np.hstack([np.zeros((2, 2)), K * np.eye(2)]))
+    np.testing.assert_array_equal(c.G, np.eye(2))
+    np.testing.assert_array_equal(c.lower, THETA[:, 0])
+    np.testing.assert_array_equal(c.upper, THETA[:, 1])
     for _ in range(300):
         omega = rng.uniform(-10, 60, 2)
         iota = rng.uniform(-10, 60, 2)
         u_p = rng.uniform(-3, 3, 2) + (rx.policy(iota) if name == "motion-aware" else 0)
         z = np.concatenate([omega, GOAL - iota])
         ok_constraint = c.residual(z, u_p) == 0.0
-        ok_itf = rx.itf(iota, rx.policy(iota), observe(iota + u_p)) is not None
+        ok_itf = not rx.itf(iota, rx.policy(iota), observe(iota + u_p)).is_empty
         margin = np.min(
             np.abs(np.concatenate([c.F @ z + c.G @ u_p - c.lower, c.upper - c.F @ z - c.G @ u_p]))
         )
@@ -122,7 +130,8 @@ def test_the_gate_corner_far_from_the_towers_is_inside(off):
     corner = prev + 1.0
     fix = SENSOR.trilaterate(observe(corner))
     assert np.linalg.norm(fix.point - corner) <= fix.error_bound
-    np.testing.assert_allclose(rx.itf(prev, None, observe(corner)), corner, rtol=0, atol=1e-6)
+    got = rx.itf(prev, None, observe(corner)).estimate
+    np.testing.assert_allclose(got, corner, rtol=0, atol=1e-6)
 
 
 @pytest.mark.parametrize(("lam", "shift"), [(1.0, 0.0), (1e-3, 0.0), (1e3, 1e5), (1.0, -1e5)])
@@ -141,7 +150,7 @@ def test_gate_decisions_do_not_depend_on_the_frame(lam, shift):
     ):
         point = prev + lam * np.array([along, 0.0])
         got = rx.itf(prev, None, sensor.h(point))
-        assert (got is not None) is inside, (along, lam, shift)
+        assert (not got.is_empty) is inside, (along, lam, shift)
 
 
 def test_gate_slack_by_hand():

@@ -162,6 +162,7 @@ def test_ignored_fields_warn_once_each():
     expected = copy.deepcopy(scenario.to_dict())
     del expected["receiver"]["disturbance"], expected["producer"]["horizon"]
     del expected["producer"]["solver"]
+    del expected["receiver"]["law"]  # None: the receiver models the world's law (the default)
     assert applied == expected
 
 
@@ -176,7 +177,9 @@ def test_defaults_that_do_not_apply_are_neither_warned_nor_shown():
 def test_fields_that_apply_are_not_ignored():
     scenario = _quiet(_mpc(horizon=5, solver="daqp"))
     assert scenario.ignored_fields() == ()
-    assert scenario.applied_dict() == scenario.to_dict()
+    shown = scenario.to_dict()
+    del shown["receiver"]["law"]  # None: the receiver models the world's law (the default)
+    assert scenario.applied_dict() == shown
 
 
 def test_warn_false_for_sweeps():
@@ -448,7 +451,7 @@ def test_printable_keys_keep_their_python_quotes(tmp_path, capsys):
     )
     assert main(["check", str(path)]) == 2
     assert capsys.readouterr().err == (
-        f"error: {path}: receiver.\"a.b\": unknown key 'a.b'; did you mean 'goal'?\n"
+        f"error: {path}: receiver.\"a.b\": unknown key 'a.b'; did you mean 'law'?\n"
     )
 
 

@@ -217,9 +217,10 @@ class _Wrapped:
         self.receiver = build_receiver(scenario)
         self.inner = build_producer(scenario, self.receiver)
         self.policy, self.goal, self.fault = self.inner.policy, self.inner.goal, fault
+        self.observation = self.inner.observation
 
-    def act(self, position, intensity):
-        u, s = self.inner.act(position, intensity)
+    def act(self, observation, stage):
+        u, s = self.inner.act(observation, stage)
         return self.fault(np.array(u), np.array(s))
 
 

@@ -745,6 +745,8 @@ class Scenario(_Section):
         data = self.to_dict()
         for section, key, _ in self._not_applying():
             data[section].pop(key, None)
+        if self.receiver.law is None:  # the default: the receiver models the world's law
+            data["receiver"].pop("law")
         return data
 
     def with_changes(

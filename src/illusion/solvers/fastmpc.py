@@ -1074,7 +1074,7 @@ class RiccatiMPC:
 
     def _make_fallbacks(self) -> list[tuple[str, object]]:
         """The Riccati step (if this one is condensed), then DAQP in the actions."""
-        from illusion.producers.mpc import MPCPolicy
+        from illusion.solvers.condensed import MPCPolicy
 
         A, B, Q, R, F, G, _, _, lo, hi, _ = self._problem
         constraint = None if self.constraint is None else StageConstraint(F, G, lo, hi)
