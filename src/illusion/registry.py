@@ -36,7 +36,7 @@ from pydantic import BaseModel
 
 from illusion.errors import InputError
 
-__all__ = ["KINDS", "Component", "component", "components", "names", "register"]
+__all__ = ["KINDS", "Component", "component", "components", "names", "register", "unregister"]
 
 #: The kinds of part, with the section key naming a part of each kind.
 KINDS: Mapping[str, str] = {
@@ -112,6 +112,11 @@ def register(
         raise InputError("name", f"a {kind} named {name!r} is already registered")
     _PARTS[kind][name] = part
     return part
+
+
+def unregister(kind: str, name: str) -> None:
+    """Remove a part (tests and notebooks that declare a part for a while)."""
+    _PARTS[kind].pop(name, None)
 
 
 def names(kind: str) -> tuple[str, ...]:
