@@ -127,7 +127,7 @@ def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
         warnings.simplefilter("ignore")
         if isinstance(scenario, Scenario):
             try:
-                data = scenario.model_dump()
+                data = scenario.dump()
             except (AttributeError, TypeError, ValueError) as exc:
                 raise ScenarioError(
                     "", f"not a valid scenario ({exc.__class__.__name__}: {exc})"

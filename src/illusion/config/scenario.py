@@ -699,7 +699,11 @@ class Scenario(_Section):
 
         Plain lists and dicts (JSON and TOML), not the scenario's tuples.
         """
-        data = self.model_dump(mode="json")
+        return self.dump(mode="json")
+
+    def dump(self, mode: str = "python") -> dict[str, Any]:
+        """``model_dump`` with each part's own fields put back in their sections."""
+        data = self.model_dump(mode=mode)
         for name in ("receiver", "producer"):
             data[name].update(getattr(self, name).options)
         return data
