@@ -13,104 +13,92 @@ declared in one registry (:mod:`illusion.registry`); ``plausibility`` holds the 
 definitions on the I-state family (:mod:`illusion.istate`). Figures, reports, the CLI and the
 sweeps are layers above (``illusion.viz``, ``illusion.cli``, ``illusion.sweeps``) and are not
 imported here.
+
+The names below load their module on first use (PEP 562): ``import illusion`` is light
+(no NumPy, SciPy or pydantic until a part is used), so the command line starts at once and a
+Ctrl-C during start-up is handled like any other.
 """
 
-from illusion import registry
-from illusion.config.build import build_detectors, build_world
-from illusion.config.scenario import Scenario, load_scenario, scenario_from_dict, shipped_scenarios
-from illusion.errors import (
-    IllusionError,
-    InfeasibleError,
-    InputError,
-    NumericalError,
-    ScenarioError,
-    ScenarioWarning,
-    UsageError,
-)
-from illusion.istate import Empty, Gaussian, IState, Point, Region
-from illusion.loop import Detector, Observer, StageRecord, build_producer, build_receiver, simulate
-from illusion.plausibility import corresponds, in_reality, is_illusion, is_plausible
-from illusion.producers import paper as _paper_producers  # registers "lqr" and "mpc"
-from illusion.producers.lqr import LQRPolicy, solve_dare
-from illusion.producers.model import StageConstraint, check_controllable, producer_model
-from illusion.producers.observation import Observation, ObservationModel, Omniscient
-from illusion.producers.producer import Producer
-from illusion.receivers import (
-    AdvancedReceiver,
-    BoxGate,
-    Gate,
-    GateForm,
-    IntersectionGate,
-    MotionAwareReceiver,
-    NoGate,
-    Receiver,
-)
-from illusion.registry import register
-from illusion.run import OUTCOMES, Outcome, Run
-from illusion.world.laws import CALIBRATED, CalibratedLaw, SignalLaw
-from illusion.world.sensing import CalibratedSensor, Fix, received_intensity
-from illusion.world.universe import Universe
+from __future__ import annotations
 
-del _paper_producers
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "CALIBRATED",
-    "OUTCOMES",
-    "AdvancedReceiver",
-    "BoxGate",
-    "CalibratedLaw",
-    "CalibratedSensor",
-    "Detector",
-    "Empty",
-    "Fix",
-    "Gate",
-    "GateForm",
-    "Gaussian",
-    "IState",
-    "IllusionError",
-    "InfeasibleError",
-    "InputError",
-    "IntersectionGate",
-    "LQRPolicy",
-    "MotionAwareReceiver",
-    "NoGate",
-    "NumericalError",
-    "Observation",
-    "ObservationModel",
-    "Observer",
-    "Omniscient",
-    "Outcome",
-    "Point",
-    "Producer",
-    "Receiver",
-    "Region",
-    "Run",
-    "Scenario",
-    "ScenarioError",
-    "ScenarioWarning",
-    "SignalLaw",
-    "StageConstraint",
-    "StageRecord",
-    "Universe",
-    "UsageError",
-    "build_detectors",
-    "build_producer",
-    "build_receiver",
-    "build_world",
-    "check_controllable",
-    "corresponds",
-    "in_reality",
-    "is_illusion",
-    "is_plausible",
-    "load_scenario",
-    "producer_model",
-    "received_intensity",
-    "register",
-    "registry",
-    "scenario_from_dict",
-    "shipped_scenarios",
-    "simulate",
-    "solve_dare",
-]
+#: Public name -> the module that defines it.
+_EXPORTS: dict[str, str] = {
+    "AdvancedReceiver": "illusion.receivers",
+    "BoxGate": "illusion.receivers",
+    "CALIBRATED": "illusion.world.laws",
+    "CalibratedLaw": "illusion.world.laws",
+    "CalibratedSensor": "illusion.world.sensing",
+    "Detector": "illusion.loop",
+    "Empty": "illusion.istate",
+    "Fix": "illusion.world.sensing",
+    "Gate": "illusion.receivers",
+    "GateForm": "illusion.receivers",
+    "Gaussian": "illusion.istate",
+    "IState": "illusion.istate",
+    "IllusionError": "illusion.errors",
+    "InfeasibleError": "illusion.errors",
+    "InputError": "illusion.errors",
+    "IntersectionGate": "illusion.receivers",
+    "LQRPolicy": "illusion.producers.lqr",
+    "MotionAwareReceiver": "illusion.receivers",
+    "NoGate": "illusion.receivers",
+    "NumericalError": "illusion.errors",
+    "OUTCOMES": "illusion.run",
+    "Observation": "illusion.producers.observation",
+    "ObservationModel": "illusion.producers.observation",
+    "Observer": "illusion.loop",
+    "Omniscient": "illusion.producers.observation",
+    "Outcome": "illusion.run",
+    "Point": "illusion.istate",
+    "Producer": "illusion.producers.producer",
+    "Receiver": "illusion.receivers",
+    "Region": "illusion.istate",
+    "Run": "illusion.run",
+    "Scenario": "illusion.config.scenario",
+    "ScenarioError": "illusion.errors",
+    "ScenarioWarning": "illusion.errors",
+    "SignalLaw": "illusion.world.laws",
+    "StageConstraint": "illusion.producers.model",
+    "StageRecord": "illusion.loop",
+    "Universe": "illusion.world.universe",
+    "UsageError": "illusion.errors",
+    "build_detectors": "illusion.config.build",
+    "build_producer": "illusion.config.build",
+    "build_receiver": "illusion.config.build",
+    "build_world": "illusion.config.build",
+    "check_controllable": "illusion.producers.model",
+    "corresponds": "illusion.plausibility",
+    "in_reality": "illusion.plausibility",
+    "is_illusion": "illusion.plausibility",
+    "is_plausible": "illusion.plausibility",
+    "load_scenario": "illusion.config.scenario",
+    "producer_model": "illusion.producers.model",
+    "received_intensity": "illusion.world.sensing",
+    "register": "illusion.registry",
+    "scenario_from_dict": "illusion.config.scenario",
+    "shipped_scenarios": "illusion.config.scenario",
+    "simulate": "illusion.loop",
+    "solve_dare": "illusion.producers.lqr",
+}
+
+__all__ = sorted([*_EXPORTS, "registry"])
+
+
+def __getattr__(name: str) -> Any:
+    if name == "registry":
+        return importlib.import_module("illusion.registry")
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'illusion' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS, "registry"])

@@ -52,6 +52,11 @@ from pydantic import (
     model_validator,
 )
 
+# The built-in parts declare themselves when their modules load; the schema is composed
+# from the registry, so they are loaded here (receivers, producers, laws).
+import illusion.producers.paper
+import illusion.receivers
+import illusion.world.laws  # noqa: F401
 from illusion import registry
 from illusion.errors import ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import check_controllable, weight_matrix, weight_pair
