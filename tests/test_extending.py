@@ -244,3 +244,44 @@ def test_observers_see_every_stage_as_plain_data():
     np.testing.assert_array_equal(first.intensity_next, run.intensities[1])
     assert last.outcome == "implausible" and isinstance(last.istate, Empty)
     assert last.istate.why in run.reason and last.producer_action is None
+
+
+# --- the README's snippets are the code that runs -------------------------------------------
+
+
+def _readme_snippets() -> dict[str, str]:
+    """The python block of each README section "### How to add a ..."."""
+    text = (Path(__file__).parent.parent / "README.md").read_text(encoding="utf-8")
+    out = {}
+    for part in text.split("\n### How to add a ")[1:]:
+        title = part.split("\n", 1)[0]
+        body = part.split("```python\n", 1)[1].split("```", 1)[0]
+        out[title] = body
+    return out
+
+
+def test_the_readme_snippets_add_their_parts():
+    snippets = _readme_snippets()
+    assert set(snippets) == {"receiver", "sensor law", "producer", "detector"}
+    names = {
+        "receiver": ("receiver", "toy-disk"),
+        "sensor law": ("law", "toy-free-space"),
+        "producer": ("producer", "toy-honest"),
+        "detector": ("detector", "toy-jump"),
+    }
+    try:
+        for title, code in snippets.items():
+            exec(compile(code, f"README: How to add a {title}", "exec"), {})
+            assert names[title][1] in registry.names(names[title][0])
+        data = _paper_lqr(
+            receiver={"model": "toy-disk", "radius": 1e3},
+            world={"law": "toy-free-space"},
+            detectors=[{"kind": "toy-jump", "max_jump": 5.0}],
+        )
+        run = simulate(scenario_from_dict(data))
+        assert run.stages == 31 and run.summary()["detectors"]["toy-jump"]["first_alarm"] == 2
+        honest = simulate(scenario_from_dict(_paper_lqr(producer={"policy": "toy-honest"})))
+        assert honest.stages == 24  # the hand count of test_a_toy_producer
+    finally:
+        for kind, name in names.values():
+            registry.unregister(kind, name)
