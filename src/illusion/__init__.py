@@ -34,6 +34,7 @@ _EXPORTS: dict[str, str] = {
     "CalibratedLaw": "illusion.world.laws",
     "CalibratedSensor": "illusion.world.sensing",
     "Detector": "illusion.loop",
+    "EMPTY": "illusion.istate",
     "Empty": "illusion.istate",
     "Fix": "illusion.world.sensing",
     "Gate": "illusion.receivers",

@@ -6,10 +6,12 @@ scenario section, which of the section's shared fields it uses and the schema of
 (:mod:`illusion.config.scenario`): a new receiver, sensor law, producer or detector is one new
 module that calls :func:`register`, nothing else is edited.
 
-The built-in parts register themselves when :mod:`illusion` is imported. The registry holds
-classes and functions only (no run state): registering the same part again with the same
-builder is a no-op, with another builder an error, so two libraries cannot silently replace
-each other's part.
+The registry finds the modules that declare parts through the entry points of the group
+``illusion.parts`` (the built-in ones are declared in the project's ``pyproject.toml``; another
+package adds its own the same way, or calls :func:`register` itself), loaded on the first
+lookup. It holds classes and functions only (no run state): registering the same part again
+with the same builder is a no-op, with another builder an error, so two libraries cannot
+silently replace each other's part.
 
 Kinds and the section key that names the part:
 
@@ -28,6 +30,7 @@ detector    detectors[].kind ``build(section, receiver) -> Detector``
 
 from __future__ import annotations
 
+import importlib.metadata
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,6 +87,19 @@ class Component:
 
 _PARTS: dict[str, dict[str, Component]] = {kind: {} for kind in KINDS}
 
+#: The entry-point group of the modules that declare parts.
+ENTRY_POINT_GROUP = "illusion.parts"
+_discovered: list[bool] = []
+
+
+def _discover() -> None:
+    """Load every module of :data:`ENTRY_POINT_GROUP` once (each calls :func:`register`)."""
+    if _discovered:
+        return
+    _discovered.append(True)
+    for entry in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        entry.load()
+
 
 def register(
     kind: str,
@@ -121,11 +137,13 @@ def unregister(kind: str, name: str) -> None:
 
 def names(kind: str) -> tuple[str, ...]:
     """The registered names of a kind, in registration order (built-ins first)."""
+    _discover()
     return tuple(_PARTS[kind])
 
 
 def components(kind: str) -> tuple[Component, ...]:
     """The registered parts of a kind."""
+    _discover()
     return tuple(_PARTS[kind].values())
 
 
@@ -137,6 +155,7 @@ def component(kind: str, name: str) -> Component:
     InputError
         At the section key of the kind (``receiver.model``), listing the registered names.
     """
+    _discover()
     try:
         return _PARTS[kind][name]
     except KeyError:
