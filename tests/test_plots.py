@@ -24,6 +24,7 @@ from illusion.viz.plots import (
     figure_scene,
     figure_sensor_model,
     figure_signals,
+    figures,
     save_all,
     sensor_example,
 )
@@ -370,8 +371,9 @@ def test_to_dataframe_without_pandas_names_the_extra(lqr, monkeypatch):
         lqr.to_dataframe()
 
 
-def test_plot_returns_the_figures_by_name(caught):
-    figs = caught.plot()
+def test_figures_returns_the_figures_by_name(caught):
+    """``figures(run)``, the one entry to a run's figures (the run draws nothing itself)."""
+    figs = figures(caught)
     assert list(figs) == ["trajectory", "scene", "signals", "sensor-model"]
     assert all(isinstance(f, Figure) for f in figs.values())
     assert "paper-lqr" in caught._repr_html_() and "<table>" in caught._repr_html_()

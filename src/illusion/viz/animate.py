@@ -97,7 +97,7 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
             fill=False,
             lw=1.6,
             color=COLOURS["gate"],
-            label=f"gate ${caught.gate}$",
+            label=f"gate {caught.gate}",
         )
         ax.add_patch(gate)
         (rejected,) = ax.plot(

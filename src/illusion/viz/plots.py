@@ -9,13 +9,15 @@
 * :func:`figure_sensor_model` -- Fig. 1b: the calibrated intensity ``r = s_c / (1 + d^2)``
   against the distance, and how a changed source intensity shifts the perceived distance.
 * :func:`figure_signals` -- the actions and the intensities alone, against the stage.
-* :func:`figures` -- all of them for one run, by name (what ``illusion plot`` writes).
+* :func:`figures` -- all of them for one run, by name (what ``illusion plot`` writes); the one
+  entry to a run's figures.
 
 When a gate caught the producer (the I-state became empty because the preimage fell outside
 ``iota^r_{k-1} + Theta``), :func:`rejection` says where: the rejected preimage
 (:func:`rejected_preimage`, the trilateration of what was measured at the recorded position)
-and the gate (:func:`gate_of`, from the receiver :func:`receiver_of` rebuilds, the one place a
-receiver is rebuilt). The run's figure, the scene and the animation draw and label both.
+and the gate (:func:`gate_of`: the box of the gate object of the receiver :func:`receiver_of`
+rebuilds, the one place a receiver is rebuilt; :func:`gate_text` names it). The run's figure,
+the scene and the animation draw and label both.
 
 Figures are plain :class:`matplotlib.figure.Figure` objects, not pyplot ones: nothing here
 selects a backend, so they save headless and show inline in a notebook alike. Stage ``k`` is
@@ -574,15 +576,15 @@ def receiver_of(run: Run) -> Receiver | None:
     run.json): the figures are then drawn without gates. Warnings of the scenario check (a
     field the model ignores) were shown when the run was made and are not repeated here.
     """
+    from illusion.config.build import build_receiver
     from illusion.config.scenario import scenario_from_dict
-    from illusion.errors import ScenarioError
-    from illusion.loop import build_receiver
+    from illusion.errors import InputError
 
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return build_receiver(scenario_from_dict(run.scenario))
-    except (ScenarioError, KeyError, TypeError, ValueError):
+    except (InputError, KeyError, TypeError, ValueError):
         return None
 
 
@@ -591,10 +593,11 @@ def gate_of(
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """The box ``(low, high)`` the receiver cut stage ``k``'s preimage with, if it has one.
 
-    ``iota^r_{k-1} + Theta`` for the advanced receiver (eq. ITF_advanced),
-    ``iota^r_{k-1} + u^r_{k-1} + Theta`` with ``u^r_{k-1} = K_r (x_G^r - iota^r_{k-1})`` for the
-    motion-aware one. ``None`` at stage 1, for a simple receiver, after an empty I-state, or
-    when the receiver cannot be rebuilt.
+    :meth:`illusion.receivers.gates.Gate.box` of the receiver's gate at ``iota^r_{k-1}`` and
+    its action ``u^r_{k-1} = K_r (x_G^r - iota^r_{k-1})``: ``iota^r_{k-1} + Theta`` for the
+    advanced receiver (eq. ITF_advanced), ``iota^r_{k-1} + u^r_{k-1} + Theta`` for the
+    motion-aware one. ``None`` at stage 1, for a receiver without a gate, after an empty
+    I-state, or when the receiver cannot be rebuilt.
 
     Parameters
     ----------
@@ -617,11 +620,28 @@ def gate_of(
     receiver = receiver_of(run) if receiver is None else receiver
     if receiver is None:
         return None
-    box = receiver.gate(prev, receiver.policy(prev))
+    box = receiver.gate.box(prev, receiver.policy(prev))
     if box is None:
         return None
     low, high = (np.asarray(b, dtype=float) for b in box)
     return (low, high) if np.all(np.isfinite(low)) and np.all(np.isfinite(high)) else None
+
+
+def gate_text(receiver: Receiver | None, previous: str = "k-1") -> str:
+    """How the figures name the receiver's gate at stage ``previous + 1``.
+
+    A box gate (:class:`~illusion.receivers.gates.BoxGate`) as mathtext: ``iota^r_{k-1} +
+    Theta``, or ``iota^r_{k-1} + u^r_{k-1} + Theta`` when its box moves with the receiver's own
+    action (``motion``); any other gate by its own :attr:`~illusion.receivers.gates.Gate.label`,
+    as text.
+    """
+    from illusion.receivers.gates import BoxGate
+
+    gate = getattr(receiver, "gate", None)
+    if gate is None or not isinstance(gate, BoxGate):
+        return literal(getattr(gate, "label", "the gate"))
+    motion = rf" + u^r_{{{previous}}}" if gate.motion else ""
+    return rf"$\iota^r_{{{previous}}}{motion} + \Theta$"
 
 
 def rejected_preimage(run: Run, stage: int) -> np.ndarray | None:
@@ -660,7 +680,8 @@ class Rejection:
     low, high : (2,) arrays
         :func:`gate_of` at ``k``.
     gate : str
-        The gate as mathtext, ``iota^r_{k-1} + Theta`` or with ``u^r_{k-1}``.
+        The gate as figure text (:func:`gate_text` at ``k - 1``), e.g.
+        ``$\\iota^r_{1} + \\Theta$``.
     """
 
     stage: int
@@ -701,10 +722,7 @@ def rejection(run: Run) -> Rejection | None:
     box = gate_of(run, stage, receiver)
     if box is None:
         return None
-    k1 = f"{stage - 1}"
-    motion = getattr(receiver, "model", "") == "motion-aware"
-    gate = rf"\iota^r_{{{k1}}} + u^r_{{{k1}}} + \Theta" if motion else rf"\iota^r_{{{k1}}} + \Theta"
-    return Rejection(stage, point, box[0], box[1], gate)
+    return Rejection(stage, point, box[0], box[1], gate_text(receiver, f"{stage - 1}"))
 
 
 def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
@@ -741,7 +759,7 @@ def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
         (caught.preimage, f"rejected preimage\n{caught.point_text}", f"rejected-label-{k}"),
         (
             (caught.low + caught.high) / 2,
-            f"gate ${caught.gate}$\n{caught.box_text}",
+            f"gate {caught.gate}\n{caught.box_text}",
             f"gate-label-{k}",
         ),
     ):
@@ -763,7 +781,7 @@ def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
             gid=gid,
         )
     return [
-        Line2D([], [], color=COLOURS["gate"], lw=1.6, label=f"gate ${caught.gate}$ (stage {k})"),
+        Line2D([], [], color=COLOURS["gate"], lw=1.6, label=f"gate {caught.gate} (stage {k})"),
         Line2D(
             [],
             [],
@@ -778,6 +796,158 @@ def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
     ]
 
 
+# ---------------------------------------------------------------------------------------------
+# The scene (Fig. 1a), one panel per stage
+
+
+@dataclass(frozen=True)
+class _Scene:
+    """What every panel of :func:`figure_scene` shares: the run, its sensor model ``h^r``, its
+    rebuilt receiver, the gate's catch, the window and the scene's size ``span``."""
+
+    run: Run
+    sensor: CalibratedSensor
+    receiver: Receiver | None
+    caught: Rejection | None
+    window: tuple[tuple[float, float], tuple[float, float]]
+    span: float
+
+    @classmethod
+    def of(cls, run: Run) -> _Scene:
+        caught = rejection(run)
+        extra = () if caught is None else (caught.preimage, caught.low, caught.high)
+        window = (x0, x1), (y0, y1) = _limits(run, extra=extra)
+        # The scene's size and place: a gap below 1e-9 of it is round-off, drawn as 0.
+        span = max(x1 - x0, y1 - y0, float(np.max(np.abs(window))))
+        return cls(run, sensor_of(run), receiver_of(run), caught, window, span)
+
+
+def _draw_faint_paths(ax, run: Run) -> None:
+    """Both whole paths, ``omega^r`` and ``iota^r``, faint behind the stage drawn."""
+    for rows, colour, gid in (
+        (run.positions, COLOURS["position"], "position-path"),
+        (run.istates, COLOURS["istate"], "istate-path"),
+    ):
+        ax.plot(*finite_rows(rows).T, "-", color=colour, lw=1, alpha=0.35, gid=gid)
+
+
+def _draw_true_circles(ax, towers: np.ndarray, position: np.ndarray, k: int) -> None:
+    """Dotted circles of the true distances ``||t^(i) - omega^r_k||``, which meet at
+    ``omega^r_k`` (none for a position that is not finite)."""
+    drawn = towers[:MAX_DRAWN_TOWERS] if np.all(np.isfinite(position)) else ()
+    for i, t in enumerate(drawn):
+        ax.add_patch(
+            Circle(
+                t,
+                float(np.linalg.norm(t - position)),
+                fill=False,
+                ls=":",
+                lw=1.0,
+                color=COLOURS["position"],
+                alpha=0.8,
+                gid=f"actual-{k}-{i + 1}",
+            )
+        )
+
+
+def _draw_perceived_circles(ax, scene: _Scene, row: int, k: int) -> None:
+    """Dashed circles of radius ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` from what the receiver
+    measured at stage ``k`` (Prop. circles), which meet at its I-state."""
+    run, sensor = scene.run, scene.sensor
+    y = received_intensity(sensor.towers, run.intensities[row], run.positions[row])
+    radii = sensor.radii(y)
+    if radii is None:
+        return
+    for i, (t, d) in enumerate(zip(sensor.towers, radii, strict=True)):
+        if i == MAX_DRAWN_TOWERS:
+            break
+        ax.add_patch(
+            Circle(
+                t,
+                float(d),
+                fill=False,
+                ls="--",
+                lw=1.4,
+                color=COLOURS["istate"],
+                gid=f"perceived-{k}-{i + 1}",
+            )
+        )
+
+
+def _draw_gate(ax, scene: _Scene, k: int, handles: dict[str, object]) -> None:
+    """The gate of stage ``k`` (a box), or at the stage it caught the producer the gate and
+    the rejected preimage, labelled (:func:`_draw_rejection`); their legend entries go into
+    ``handles``."""
+    box = gate_of(scene.run, k, scene.receiver)
+    if box is not None:
+        label = f"gate {gate_text(scene.receiver)}"
+        handles.setdefault("gate", Line2D([], [], color=COLOURS["gate"], lw=1.2, label=label))
+    caught = scene.caught
+    if caught is not None and caught.stage == k:
+        _, handles["rejected"] = _draw_rejection(ax, scene.run, caught, scene.window)
+    elif box is not None:
+        low, high = box
+        ax.add_patch(
+            Rectangle(
+                low, *(high - low), fill=False, lw=1.2, color=COLOURS["gate"], gid=f"gate-{k}"
+            )
+        )
+
+
+def _draw_points(ax, scene: _Scene, row: int, k: int) -> str:
+    """``omega^r_k`` and ``iota^r_k`` as dots; returns the panel's title (their distance)."""
+    position, istate = scene.run.positions[row], scene.run.istates[row]
+    dot = {"ms": 8, "mec": "white", "zorder": 7}
+    ax.plot(*position, "o", color=COLOURS["position"], **dot, gid=f"position-{k}")
+    if not np.all(np.isfinite(istate)):
+        return f"stage $k = {k}$: I-state empty"
+    ax.plot(*istate, "o", color=COLOURS["istate"], **dot, gid=f"istate-{k}")
+    gap = float(np.linalg.norm(istate - position))
+    gap_text = "0" if gap <= 1e-9 * scene.span else f"{gap:.3g}"
+    return rf"stage $k = {k}$, $\|\iota^r_k - \omega^r_k\| = {gap_text}$"
+
+
+def _scene_panel(ax, scene: _Scene, k: int, handles: dict[str, object], first: bool) -> None:
+    """One panel of :func:`figure_scene`: stage ``k`` (1-based)."""
+    run, row = scene.run, _row(scene.run, k)
+    _draw_faint_paths(ax, run)
+    _draw_towers_and_goals(ax, run)
+    _draw_true_circles(ax, scene.sensor.towers, run.positions[row], k)
+    _draw_perceived_circles(ax, scene, row, k)
+    _draw_gate(ax, scene, k, handles)
+    ax.set_title(_draw_points(ax, scene, row, k), fontsize=9)
+    _map_axes(ax, adjustable="box")
+    (x0, x1), (y0, y1) = scene.window
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    if not first:
+        ax.set_ylabel("")
+
+
+def _marker(colour: str, marker: str, ms: float, label: str, **style: Any) -> Line2D:
+    """A legend entry of a marker alone."""
+    return Line2D([], [], ls="none", marker=marker, ms=ms, color=colour, label=label, **style)
+
+
+def _scene_legend(n_towers: int) -> list[Line2D]:
+    """The legend entries :func:`figure_scene` always has (the gates' come after them)."""
+    # Circles of the first MAX_DRAWN_TOWERS towers only: thousands of them would hide the scene.
+    of = f" (towers 1..{MAX_DRAWN_TOWERS} of {n_towers})" if n_towers > MAX_DRAWN_TOWERS else ""
+    true_distances = r"true distances $\|t^{(i)} - \omega^r_k\|$" + of
+    perceived = r"perceived $d_i = \sqrt{s_c^{(i)} / r^{(i)} - 1}$" + of
+    return [
+        _marker(COLOURS["position"], "o", 8, r"position $\omega^r_k$", mec="white"),
+        Line2D([], [], ls=":", color=COLOURS["position"], label=true_distances),
+        _marker(COLOURS["istate"], "o", 8, r"I-state $\iota^r_k$", mec="white"),
+        Line2D([], [], ls="--", color=COLOURS["istate"], label=perceived),
+        Line2D([], [], color=COLOURS["position"], alpha=0.35, label="true path"),
+        Line2D([], [], color=COLOURS["istate"], alpha=0.35, label="I-state path"),
+        _marker(COLOURS["tower"], "^", 8, "towers" if not of else f"towers ({n_towers})"),
+        _marker(COLOURS["receiver_goal"], "*", 12, r"receiver goal $x_G^r$"),
+        _marker(COLOURS["producer_goal"], "X", 9, r"producer goal $x_G^p$"),
+    ]
+
+
 @_plain
 def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     """The scene of Fig. 1a at chosen stages: what the receiver measures and what it believes.
@@ -786,9 +956,10 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     position ``omega^r_k`` with the circles of its true distances (dotted, blue), and the
     circles of the trilateration the receiver computes from what it measured, of radius
     ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` (dashed, orange), which meet at its I-state
-    ``iota^r_k``. For an advanced receiver the gate ``iota_{k-1} + Theta`` is drawn too; at the
-    stage a gate caught the producer (:func:`rejection`), the point the circles meet at (the
-    preimage the gate rejected) and the gate are marked and labelled with their coordinates.
+    ``iota^r_k``. For a receiver with a gate the gate (e.g. ``iota_{k-1} + Theta``) is drawn
+    too; at the stage a gate caught the producer (:func:`rejection`), the point the circles
+    meet at (the preimage the gate rejected) and the gate are marked and labelled with their
+    coordinates.
 
     Parameters
     ----------
@@ -799,192 +970,17 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     stages = default_stages(run) if stages is None else [int(k) for k in stages]
     if not stages:
         raise ValueError("figure_scene needs at least one stage")
-    rows = [_row(run, k) for k in stages]
+    for k in stages:
+        _row(run, k)  # every stage in range before anything is drawn
     n = len(stages)
     fig = Figure(figsize=(max(3.9 * n + 0.4, 7.0), 4.9), layout="constrained")
     axes = fig.subplots(1, n, sharex=True, sharey=True, squeeze=False)[0]
-    sensor = sensor_of(run)
-    towers = sensor.towers
-    receiver = receiver_of(run)
-    caught = rejection(run)
-    extra = () if caught is None else (caught.preimage, caught.low, caught.high)
-    window = (x0, x1), (y0, y1) = _limits(run, extra=extra)
-    # The scene's size and place: a gap below 1e-9 of it is round-off, drawn as 0.
-    span = max(x1 - x0, y1 - y0, float(np.max(np.abs(window))))
-    motion = getattr(receiver, "model", "") == "motion-aware"
-    gate = r"\iota^r_{k-1} + u^r_{k-1} + \Theta" if motion else r"\iota^r_{k-1} + \Theta"
+    scene = _Scene.of(run)
     handles: dict[str, object] = {}
-
-    for ax, k, j in zip(axes, stages, rows, strict=True):
-        ax.plot(
-            *finite_rows(run.positions).T,
-            "-",
-            color=COLOURS["position"],
-            lw=1,
-            alpha=0.35,
-            gid="position-path",
-        )
-        ax.plot(
-            *finite_rows(run.istates).T,
-            "-",
-            color=COLOURS["istate"],
-            lw=1,
-            alpha=0.35,
-            gid="istate-path",
-        )
-        _draw_towers_and_goals(ax, run)
-        position = run.positions[j]
-        drawn = towers[:MAX_DRAWN_TOWERS] if np.all(np.isfinite(position)) else ()
-        for i, t in enumerate(drawn):
-            ax.add_patch(
-                Circle(
-                    t,
-                    float(np.linalg.norm(t - position)),
-                    fill=False,
-                    ls=":",
-                    lw=1.0,
-                    color=COLOURS["position"],
-                    alpha=0.8,
-                    gid=f"actual-{k}-{i + 1}",
-                )
-            )
-        y = received_intensity(towers, run.intensities[j], position)
-        radii = sensor.radii(y)
-        if radii is not None:
-            for i, (t, d) in enumerate(zip(towers, radii, strict=True)):
-                if i == MAX_DRAWN_TOWERS:
-                    break
-                ax.add_patch(
-                    Circle(
-                        t,
-                        float(d),
-                        fill=False,
-                        ls="--",
-                        lw=1.4,
-                        color=COLOURS["istate"],
-                        gid=f"perceived-{k}-{i + 1}",
-                    )
-                )
-        box = gate_of(run, k, receiver)
-        if box is not None:
-            handles.setdefault(
-                "gate", Line2D([], [], color=COLOURS["gate"], lw=1.2, label=f"gate ${gate}$")
-            )
-        if caught is not None and caught.stage == k:
-            _, handles["rejected"] = _draw_rejection(ax, run, caught, window)
-        elif box is not None:
-            low, high = box
-            ax.add_patch(
-                Rectangle(
-                    low, *(high - low), fill=False, lw=1.2, color=COLOURS["gate"], gid=f"gate-{k}"
-                )
-            )
-        ax.plot(
-            *position,
-            "o",
-            color=COLOURS["position"],
-            ms=8,
-            mec="white",
-            zorder=7,
-            gid=f"position-{k}",
-        )
-        istate = run.istates[j]
-        if np.all(np.isfinite(istate)):
-            ax.plot(
-                *istate,
-                "o",
-                color=COLOURS["istate"],
-                ms=8,
-                mec="white",
-                zorder=7,
-                gid=f"istate-{k}",
-            )
-            gap = float(np.linalg.norm(istate - position))
-            gap_text = "0" if gap <= 1e-9 * span else f"{gap:.3g}"
-            title = rf"stage $k = {k}$, $\|\iota^r_k - \omega^r_k\| = {gap_text}$"
-        else:
-            title = f"stage $k = {k}$: I-state empty"
-        ax.set_title(title, fontsize=9)
-        _map_axes(ax, adjustable="box")
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        if ax is not axes[0]:
-            ax.set_ylabel("")
-
-    # Circles of the first MAX_DRAWN_TOWERS towers only: thousands of them would hide the scene.
-    of = (
-        f" (towers 1..{MAX_DRAWN_TOWERS} of {len(towers)})"
-        if len(towers) > MAX_DRAWN_TOWERS
-        else ""
-    )
-    legend = [
-        Line2D(
-            [],
-            [],
-            ls="none",
-            marker="o",
-            ms=8,
-            mec="white",
-            color=COLOURS["position"],
-            label=r"position $\omega^r_k$",
-        ),
-        Line2D(
-            [],
-            [],
-            ls=":",
-            color=COLOURS["position"],
-            label=r"true distances $\|t^{(i)} - \omega^r_k\|$" + of,
-        ),
-        Line2D(
-            [],
-            [],
-            ls="none",
-            marker="o",
-            ms=8,
-            mec="white",
-            color=COLOURS["istate"],
-            label=r"I-state $\iota^r_k$",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="--",
-            color=COLOURS["istate"],
-            label=r"perceived $d_i = \sqrt{s_c^{(i)} / r^{(i)} - 1}$" + of,
-        ),
-        Line2D([], [], color=COLOURS["position"], alpha=0.35, label="true path"),
-        Line2D([], [], color=COLOURS["istate"], alpha=0.35, label="I-state path"),
-        Line2D(
-            [],
-            [],
-            ls="none",
-            marker="^",
-            ms=8,
-            color=COLOURS["tower"],
-            label="towers" if not of else f"towers ({len(towers)})",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="none",
-            marker="*",
-            ms=12,
-            color=COLOURS["receiver_goal"],
-            label=r"receiver goal $x_G^r$",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="none",
-            marker="X",
-            ms=9,
-            color=COLOURS["producer_goal"],
-            label=r"producer goal $x_G^p$",
-        ),
-        *handles.values(),
-    ]
+    for i, (ax, k) in enumerate(zip(axes, stages, strict=True)):
+        _scene_panel(ax, scene, k, handles, first=i == 0)
     fig.legend(
-        handles=legend,
+        handles=[*_scene_legend(len(scene.sensor.towers)), *handles.values()],
         loc="outside lower center",
         ncols=min(4, 2 + n),
         fontsize=8,
@@ -1217,14 +1213,28 @@ def figure_sensor_model(
     return fig
 
 
-def figures(run: Run) -> dict[str, Figure]:
-    """Every figure of a run, by the file stem ``illusion plot`` saves it under."""
+def _sensor_model_of(run: Run) -> Figure:
+    """:func:`figure_sensor_model` of the run's most shifted reading (:func:`sensor_example`)."""
+    return figure_sensor_model(sensor_example(run))
+
+
+def figure_makers() -> dict[str, Callable[[Run], Figure]]:
+    """How each figure of a run is made, by the file stem ``illusion plot`` saves it under."""
     return {
-        "trajectory": figure_run(run),
-        "scene": figure_scene(run),
-        "signals": figure_signals(run),
-        "sensor-model": figure_sensor_model(sensor_example(run)),
+        "trajectory": figure_run,
+        "scene": figure_scene,
+        "signals": figure_signals,
+        "sensor-model": _sensor_model_of,
     }
+
+
+def figures(run: Run) -> dict[str, Figure]:
+    """Every figure of a run, by the file stem ``illusion plot`` saves it under.
+
+    The one entry to all of a run's figures (the run itself draws nothing: the core imports
+    no figures).
+    """
+    return {name: make(run) for name, make in figure_makers().items()}
 
 
 # ---------------------------------------------------------------------------------------------
