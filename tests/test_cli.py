@@ -64,7 +64,7 @@ def test_long_run_shows_progress_unless_quiet(capsys):
     """The stage bar appears on stderr once a run has taken over a second; --quiet: never."""
     import time
 
-    from illusion.cli import _stage_progress
+    from illusion.cli.run import _stage_progress
 
     with _stage_progress("slow", quiet=False) as on_stage:
         for k in range(12):

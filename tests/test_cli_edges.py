@@ -15,8 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from illusion import cli
-from illusion.cli import main
+from illusion.cli import check, main
 from illusion.errors import ScenarioWarning
 
 from .conftest import SCENARIOS
@@ -44,7 +43,7 @@ def _warn_then_succeed(category, text):
 )
 def test_only_our_warnings_are_printed(monkeypatch, capsys, category, shown):
     monkeypatch.delenv("ILLUSION_TRACEBACK", raising=False)
-    monkeypatch.setattr(cli, "cmd_check", _warn_then_succeed(category, "overflow in multiply"))
+    monkeypatch.setattr(check, "cmd_check", _warn_then_succeed(category, "overflow in multiply"))
     assert main(["check", "paper-lqr"]) == 0
     err = capsys.readouterr().err
     assert err == ("warning: f.toml: producer.horizon: overflow in multiply\n" if shown else "")
@@ -52,7 +51,7 @@ def test_only_our_warnings_are_printed(monkeypatch, capsys, category, shown):
 
 def test_library_warnings_are_shown_with_illusion_traceback(monkeypatch, capsys):
     monkeypatch.setenv("ILLUSION_TRACEBACK", "1")
-    monkeypatch.setattr(cli, "cmd_check", _warn_then_succeed(RuntimeWarning, "overflow"))
+    monkeypatch.setattr(check, "cmd_check", _warn_then_succeed(RuntimeWarning, "overflow"))
     assert main(["check", "paper-lqr"]) == 0
     assert capsys.readouterr().err == "warning: (RuntimeWarning) overflow\n"
 

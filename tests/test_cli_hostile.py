@@ -54,7 +54,7 @@ def _summary(folder: str, doc: object) -> None:
     (Path(folder) / "summary.json").write_text(text)
 
 
-COMMANDS = "'run', 'check', 'reproduce', 'plot', 'report', 'sweep', 'bench'"
+COMMANDS = "'run', 'check', 'reproduce', 'plot', 'report', 'sweep'"
 
 # (id, argv, setup or None, exit code, the one stderr line ({cwd} is the working folder))
 CASES = [
@@ -108,13 +108,6 @@ CASES = [
         None,
         2,
         None,  # sweep's own check (sweep.py), before the sweep file is read
-    ),
-    (
-        "bench --out is a file (before: exit 1 after the benchmark ran)",
-        ["bench", "--out", "afile", "--quick"],
-        None,
-        2,
-        "error: --out afile: is not a folder",
     ),
     (
         "plot --out is a file",
@@ -262,56 +255,6 @@ CASES = [
         None,
         2,
         "error: --out: is empty; name a folder (--out . for the current one)",
-    ),
-    (
-        "bench --out empty",
-        ["bench", "--out", "", "--quick"],
-        None,
-        2,
-        "error: --out: is empty; name a folder (--out . for the current one)",
-    ),
-    (
-        "bench --runs 1e9 (before: exit 1 out of memory, or the machine eaten)",
-        ["bench", "--out", "b", "--runs", "1000000000"],
-        None,
-        2,
-        "error: --runs: must be at most 1,000,000, got 1,000,000,000",
-    ),
-    (
-        "bench --rounds too many",
-        ["bench", "--out", "b", "--rounds", "1001"],
-        None,
-        2,
-        "error: --rounds: must be at most 1,000, got 1,001",
-    ),
-    (
-        "bench --repeats too many",
-        ["bench", "--out", "b", "--repeats", "1000000"],
-        None,
-        2,
-        "error: --repeats: must be at most 1,000, got 1,000,000",
-    ),
-    (
-        "bench --horizons above the condensed bound",
-        ["bench", "--out", "b", "--horizons", "5,201"],
-        None,
-        2,
-        "error: --horizons: each N must be at most 200 (the condensed peers' and the cvxopt "
-        "reference's bound; ours alone goes to 1000), got 201",
-    ),
-    (
-        "bench --horizons 0",
-        ["bench", "--out", "b", "--horizons", "0,5"],
-        None,
-        2,
-        "error: --horizons: each N must be at least 1, got 0",
-    ),
-    (
-        "bench --horizons too many values",
-        ["bench", "--out", "b", "--horizons", ",".join(["5"] * 21)],
-        None,
-        2,
-        "error: --horizons: at most 20 values, got 21",
     ),
     (
         "summary.json with paper not a table",

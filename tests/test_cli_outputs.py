@@ -283,7 +283,7 @@ def test_ctrl_c_answers_at_once(short, tmp_path):
         "import signal, sys, time\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "from illusion.cli import main\n"
         "def slow(*a, **k):\n    print('ready', file=sys.stderr, flush=True); time.sleep(60)\n"
-        "sys.modules['illusion.loop'].simulate = slow\n"
+        "import illusion.loop\nillusion.loop.simulate = slow\n"
         f"sys.exit(main(['run', {str(short)!r}, '--out', 'o', '--quiet']))\n"
     )
     proc = subprocess.Popen(
@@ -311,7 +311,7 @@ def test_version_and_bare_help(capsys):
     assert stop.value.code == 0 and capsys.readouterr().out == f"illusion {illusion.__version__}\n"
     assert main([]) == 0
     text = capsys.readouterr().out
-    for command in ("run", "check", "reproduce", "plot", "report", "sweep", "bench"):
+    for command in ("run", "check", "reproduce", "plot", "report", "sweep"):
         assert re.search(rf"^    {command}\b", text, flags=re.M), command
     assert "examples:" in text and "illusion run scenarios/paper-lqr.toml --out out/lqr" in text
 

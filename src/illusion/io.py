@@ -13,7 +13,7 @@
   marker (a set being replaced): never a marker beside files of another run.
 * :func:`check_output_folder` and :func:`check_output_file` find an output path that cannot
   be written (a file where a folder is wanted, a folder that cannot be written into) before
-  anything runs; they raise :class:`~illusion.errors.ScenarioError`, a usage error.
+  anything runs; they raise :class:`~illusion.errors.UsageError` (``--out PATH: what is wrong``).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
-from illusion.errors import ScenarioError
+from illusion.errors import UsageError
 
 # Read once: os.umask can only be read by setting it.
 _UMASK = os.umask(0o022)
@@ -218,13 +218,14 @@ def _fsync_folder(folder: Path) -> None:
 # Output paths, checked before anything runs
 
 
-def _usage(option: str, path: Path, message: str) -> ScenarioError:
-    return ScenarioError("", message, f"{option} {path}")
+def _usage(option: str, path: Path, message: str) -> UsageError:
+    """``OPTION PATH: message``: the flag with the value it was given."""
+    return UsageError(message, option=f"{option} {path}")
 
 
 def _refuse_empty(path: str | Path, option: str) -> None:
     if isinstance(path, str) and not path.strip():
-        raise ScenarioError("", f"is empty; name a folder ({option} . for the current one)", option)
+        raise UsageError(f"is empty; name a folder ({option} . for the current one)", option)
 
 
 def _existing_ancestor(path: Path, option: str) -> Path:
@@ -255,8 +256,8 @@ def _probe(folder: Path, option: str, path: Path) -> None:
 def check_output_folder(path: str | Path, option: str = "--out") -> Path:
     """Check that ``path`` is, or can be made, a folder this process can write into.
 
-    Nothing is created. Raises :class:`ScenarioError` (``--out PATH: what is wrong``); an
-    empty string is refused, never read as the current folder.
+    Nothing is created. Raises :class:`~illusion.errors.UsageError` (``--out PATH: what is
+    wrong``); an empty string is refused, never read as the current folder.
     """
     _refuse_empty(path, option)
     path = Path(path)
@@ -271,8 +272,8 @@ def check_output_folder(path: str | Path, option: str = "--out") -> Path:
 def check_output_file(path: str | Path, option: str = "--out") -> Path:
     """Check that ``path`` is a file that can be (over)written: not a folder, its folder writable.
 
-    Nothing is created. Raises :class:`ScenarioError` (``--out PATH: what is wrong``); an
-    empty string is refused.
+    Nothing is created. Raises :class:`~illusion.errors.UsageError` (``--out PATH: what is
+    wrong``); an empty string is refused.
     """
     _refuse_empty(path, option)
     path = Path(path)

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from pathlib import Path
 
-from illusion.errors import ScenarioError
+from illusion.errors import UsageError
 
 FIGURE_FORMATS = ("png", "svg", "pdf")
 #: The files of ``illusion run``; ``run.json`` marks a complete set.
@@ -96,8 +96,9 @@ def refuse_foreign(
 
     Raises
     ------
-    ScenarioError
-        One line naming the first such file, its command, and ``--force``.
+    UsageError
+        ``FOLDER: would overwrite NAME, written by `illusion COMMAND`; ...``: the first such
+        file, its command, and ``--force``.
     """
     if force:
         return
@@ -107,9 +108,7 @@ def refuse_foreign(
     for name in names:
         owner = claimed.get(name)
         if owner is not None and owner not in allowed and (folder / name).exists():
-            raise ScenarioError(
-                "",
-                f"would overwrite {name}, written by `illusion {owner}`; "
-                "choose another --out, or add --force",
-                str(folder),
+            raise UsageError(
+                f"{folder}: would overwrite {name}, written by `illusion {owner}`; "
+                "choose another --out, or add --force"
             )

@@ -1,25 +1,24 @@
-"""``illusion plot`` and ``illusion report``: figures and HTML reports from saved results.
+"""Self-contained HTML reports of saved results (what ``illusion report`` writes).
 
-* ``illusion plot RUN.json [--out DIR] [--animate]`` re-renders every figure of a saved run
-  (``trajectory``, ``scene``, ``signals``, ``sensor-model``, each as PNG, SVG and PDF) without
-  re-simulating: the run is rebuilt from ``run.json`` by :meth:`illusion.run.Run.load`.
-* ``illusion report SOURCE [--out FILE.html]`` writes one self-contained HTML file: figures
-  inline (base64 PNG), the summary table, the scenario as TOML. No external URL, style sheet or
-  script is referenced, so it opens offline. ``SOURCE`` is a ``run.json`` (or a folder holding
-  one, as ``illusion run`` writes) or a folder written by ``illusion reproduce`` (it holds
-  ``summary.json``); the reproduce report puts the paper's numbers beside ours.
+One HTML file: figures inline (base64 PNG), the summary table, the scenario as TOML. No
+external URL, style sheet or script is referenced, so it opens offline.
 
-Both commands register themselves with the CLI through :func:`register`.
+* :func:`run_report` -- one run (a ``run.json``, rebuilt by :meth:`illusion.run.Run.load`);
+* :func:`reproduce_report` -- a folder written by ``illusion reproduce`` (it holds
+  ``summary.json``): the paper's numbers beside ours, and each example's figures;
+* :func:`report` -- either, from what :func:`report_source` finds at a path.
+
+Bad input is :class:`~illusion.errors.InputError` (a path that is neither); a ``summary.json``
+that is not what ``illusion reproduce`` writes is :class:`~illusion.errors.DamagedOutputError`
+(its key named). The command line around these is :mod:`illusion.cli.report`.
 """
 
 from __future__ import annotations
 
-import argparse
 import base64
 import html
 import json
 import math
-import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 
 from matplotlib.figure import Figure
 
-from illusion.errors import ScenarioError
+from illusion.errors import DamagedOutputError, InputError
 from illusion.reproduce import LABELS, fmt_cell, paper_rows, plural
 from illusion.run import Run
 
@@ -228,7 +227,7 @@ def applied(scenario: Mapping[str, Any]) -> Mapping[str, Any]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             loaded = scenario_from_dict(dict(scenario))
-    except (ScenarioError, TypeError, ValueError, RecursionError):
+    except (InputError, TypeError, ValueError, RecursionError):
         return scenario
     to_dict = getattr(loaded, "applied_dict", None)
     return to_dict() if to_dict is not None else scenario
@@ -277,15 +276,17 @@ def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ScenarioError("", "no such file", str(path)) from None
+        raise InputError("", "no such file", str(path)) from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(
+        raise DamagedOutputError(
             "", f"cannot read the file ({exc.__class__.__name__})", str(path)
         ) from None
     except json.JSONDecodeError as exc:
-        raise ScenarioError("", f"invalid JSON ({exc.msg}, line {exc.lineno})", str(path)) from None
+        raise DamagedOutputError(
+            "", f"invalid JSON ({exc.msg}, line {exc.lineno})", str(path)
+        ) from None
     except RecursionError:
-        raise ScenarioError("", "invalid JSON (nested too deeply)", str(path)) from None
+        raise DamagedOutputError("", "invalid JSON (nested too deeply)", str(path)) from None
 
 
 def load_run(path: Path) -> Run:
@@ -293,7 +294,7 @@ def load_run(path: Path) -> Run:
     try:
         return Run.load(path)
     except RecursionError:
-        raise ScenarioError("", "not a run.json (nested too deeply)", str(path)) from None
+        raise DamagedOutputError("", "not a run.json (nested too deeply)", str(path)) from None
 
 
 #: A run name of a summary.json: a file name stem, never a path (no separator, no "..").
@@ -301,10 +302,10 @@ _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]*")
 
 
 def _check_name(name: Any, file: str) -> str:
-    """A run name read back from ``summary.json``: a plain file stem, or ScenarioError."""
+    """A run name read back from ``summary.json``: a plain file stem, or DamagedOutputError."""
     if not isinstance(name, str) or not _NAME.fullmatch(name) or ".." in name:
         shown = json.dumps(name, ensure_ascii=True) if isinstance(name, str) else repr(name)
-        raise ScenarioError(
+        raise DamagedOutputError(
             "runs",
             f"run name {shown[:80]} is not a plain file name (letters, digits, _ . + -)",
             file,
@@ -369,7 +370,7 @@ def _check_summary(name: str, ours: Mapping[str, Any], file: str) -> None:
         if not _kind_ok(kind, value):
             shown = json.dumps(value, ensure_ascii=True)
             shown = shown if len(shown) <= 40 else shown[:37] + "..."
-            raise ScenarioError(
+            raise DamagedOutputError(
                 f"runs.{name}.{key}",
                 f"expected {_KIND_NAMES[kind]}{' or null' if nullable else ''}, got {shown}",
                 file,
@@ -417,33 +418,39 @@ def reproduce_report(folder: str | Path) -> str:
 
     Raises
     ------
-    ScenarioError
-        ``summary.json`` is missing or is not the summary of ``illusion reproduce``.
+    InputError
+        ``summary.json`` is missing.
+    DamagedOutputError
+        ``summary.json`` is not the summary of ``illusion reproduce``.
     """
     folder = Path(folder)
     summary_path = folder / "summary.json"
     file = str(summary_path)
     doc = _read_json(summary_path)
     if not isinstance(doc, dict) or not isinstance(doc.get("runs"), dict):
-        raise ScenarioError("runs", "not a summary.json of `illusion reproduce`", file)
+        raise DamagedOutputError("runs", "not a summary.json of `illusion reproduce`", file)
     paper = doc.get("paper") if doc.get("paper") is not None else {}
     if not isinstance(paper, dict):
-        raise ScenarioError("paper", "expected a table of the paper's numbers per run", file)
+        raise DamagedOutputError("paper", "expected a table of the paper's numbers per run", file)
     if not doc["runs"]:
-        raise ScenarioError("runs", "is empty: a summary of `illusion reproduce` lists runs", file)
+        raise DamagedOutputError(
+            "runs", "is empty: a summary of `illusion reproduce` lists runs", file
+        )
     runs: dict[str, dict[str, Any]] = {}
     for name, ours in doc["runs"].items():
         _check_name(name, file)
         if not isinstance(ours, dict):
-            raise ScenarioError(f"runs.{name}", "expected a table (a run's summary)", file)
+            raise DamagedOutputError(f"runs.{name}", "expected a table (a run's summary)", file)
         _check_summary(name, ours, file)
         files = (f"{name}.run.json", f"{name}.png", f"{name}-scene.png")
         if all(_inside(folder, f) is None for f in files):  # a figure alone is still shown
-            raise ScenarioError(
+            raise DamagedOutputError(
                 f"runs.{name}", f"has none of its files in the folder ({', '.join(files)})", file
             )
         if not isinstance(paper.get(name) or {}, dict):
-            raise ScenarioError(f"paper.{name}", "expected a table (the paper's numbers)", file)
+            raise DamagedOutputError(
+                f"paper.{name}", "expected a table (the paper's numbers)", file
+            )
         runs[name] = ours
     rows: list[list[str]] = []
     for name, ours in runs.items():
@@ -492,12 +499,12 @@ def write_report(path: str | Path, text: str) -> Path:
     return path
 
 
-def _source(source: Path) -> tuple[str, Path]:
+def report_source(source: Path) -> tuple[str, Path]:
     """What ``source`` is: ``("reproduce", folder)`` or ``("run", run.json)``.
 
     Raises
     ------
-    ScenarioError
+    InputError
         ``source`` is missing or none of these.
     """
     if source.is_dir():
@@ -505,13 +512,13 @@ def _source(source: Path) -> tuple[str, Path]:
             return "reproduce", source
         if (source / "run.json").exists():
             return "run", source / "run.json"
-        raise ScenarioError(
+        raise InputError(
             "",
             "not a run folder (no run.json) nor a reproduce folder (no summary.json)",
             str(source),
         )
     if not source.exists():
-        raise ScenarioError("", "no such file or folder", str(source))
+        raise InputError("", "no such file or folder", str(source))
     return "run", source
 
 
@@ -520,147 +527,10 @@ def report(source: str | Path) -> str:
 
     Raises
     ------
-    ScenarioError
+    InputError
         ``source`` is missing or none of these.
     """
-    kind, path = _source(Path(source))
+    kind, path = report_source(Path(source))
     if kind == "reproduce":
         return reproduce_report(path)
     return run_report(load_run(path))
-
-
-# ---------------------------------------------------------------------------------------------
-# The commands
-
-
-def _formats(text: str) -> tuple[str, ...]:
-    formats = tuple(f.strip().lower() for f in text.split(",") if f.strip())
-    bad = [f for f in formats if f not in ("png", "svg", "pdf")]
-    if bad or not formats:
-        shown = json.dumps(text, ensure_ascii=True)
-        raise ScenarioError("--formats", f"expected some of png, svg, pdf, got {shown}")
-    return formats
-
-
-def cmd_plot(args: argparse.Namespace) -> int:
-    """``illusion plot RUN.json [--out DIR] [--animate]``.
-
-    The files are named after the run file (:mod:`illusion.cli.outputs`): ``scene.png`` for a
-    ``run.json``, ``NAME.scene.png`` for ``NAME.run.json``. They are committed as one set.
-    """
-    from illusion.cli import status, wrote
-    from illusion.cli.outputs import animation_files, plot_files, refuse_foreign, run_prefix
-    from illusion.io import FileSet, check_output_folder
-    from illusion.viz.plots import (
-        figure_run,
-        figure_scene,
-        figure_sensor_model,
-        figure_signals,
-        save_all,
-        sensor_example,
-    )
-
-    formats = _formats(args.formats)
-    source = Path(args.run)
-    run_file = source / "run.json" if source.is_dir() else source
-    out = Path(args.out) if args.out is not None else run_file.parent
-    prefix = run_prefix(run_file)
-    names = plot_files(prefix, formats) + (animation_files(prefix) if args.animate else [])
-    run = load_run(run_file)
-    check_output_folder(out)
-    refuse_foreign(out, names, ("run", "plot"), force=args.force)
-    makers = {
-        "trajectory": figure_run,
-        "scene": figure_scene,
-        "signals": figure_signals,
-        "sensor-model": lambda r: figure_sensor_model(sensor_example(r)),
-    }
-    with FileSet(out) as files:
-        for i, (stem, make) in enumerate(makers.items(), 1):
-            status(f"[{i}/{len(makers)}] {prefix}{stem}", args.quiet)
-            save_all(make(run), files.stage / f"{prefix}{stem}", formats)
-        if args.animate:
-            from illusion.viz.animate import write_animations
-
-            status(f"{prefix}trajectory animation", args.quiet)
-            write_animations(run, files.stage, stem=f"{prefix}trajectory")
-    print(wrote(files.written))
-    return 0
-
-
-def cmd_report(args: argparse.Namespace) -> int:
-    """``illusion report SOURCE [--out FILE.html]``.
-
-    By default the report goes beside its source: ``report.html`` for a run folder, its
-    ``run.json`` or a reproduce folder, ``NAME.report.html`` for any other run file (e.g. a
-    reproduce folder's ``NAME.run.json``), so it never replaces reproduce's ``report.html``.
-    """
-    from illusion.cli import one_line
-    from illusion.cli.outputs import refuse_foreign, report_file, run_prefix
-    from illusion.io import check_output_file
-
-    kind, path = _source(Path(args.source))
-    if kind == "reproduce":
-        default, allowed = path / "report.html", ("reproduce",)
-    else:
-        default, allowed = path.parent / report_file(run_prefix(path)), ("report",)
-    out = Path(args.out) if args.out is not None else default
-    if args.out is not None and (out.is_dir() or args.out.endswith(("/", os.sep))):
-        out = out / default.name  # a folder (a trailing slash names one that does not exist)
-    check_output_file(out)
-    refuse_foreign(out.parent, [out.name], allowed, force=args.force or bool(args.out))
-    text = reproduce_report(path) if kind == "reproduce" else run_report(load_run(path))
-    write_report(out, text)
-    print(one_line(f"wrote {out}"))
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``plot`` and ``report`` to the ``illusion`` command line."""
-    p = subparsers.add_parser(
-        "plot",
-        help="re-render every figure of a saved run.json (no re-simulation)",
-        description="Re-render every figure of a saved run (trajectory, scene, signals, "
-        "sensor-model) without simulating again. Files are named after the run file: "
-        "scene.png for DIR/run.json, NAME.scene.png for NAME.run.json.",
-    )
-    p.add_argument("run", help="a run.json written by `illusion run`, or its folder")
-    p.add_argument("--out", help="folder for the figures (default: the run file's folder)")
-    p.add_argument(
-        "--formats",
-        default="png,svg,pdf",
-        help="comma-separated formats to write (default: png,svg,pdf)",
-    )
-    p.add_argument(
-        "--animate",
-        action="store_true",
-        help="also write trajectory.gif (and .mp4 when ffmpeg is on the PATH)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.add_argument(
-        "--force",
-        action="store_true",
-        help="overwrite files another command wrote in the folder (e.g. reproduce's "
-        "sensor-model.png)",
-    )
-    p.set_defaults(func=cmd_plot)
-    r = subparsers.add_parser(
-        "report",
-        help="a self-contained HTML report of a run.json or a reproduce folder",
-        description="Write one self-contained HTML file (figures inline, the summary table, "
-        "the scenario) that opens offline.",
-    )
-    r.add_argument(
-        "source", help="a run.json, a folder holding one, or an `illusion reproduce` folder"
-    )
-    r.add_argument(
-        "--out",
-        help="the HTML file (or a folder for it) to write; default: beside SOURCE, "
-        "report.html for a run folder or reproduce folder, NAME.report.html for NAME.run.json",
-    )
-    r.add_argument(
-        "--force",
-        action="store_true",
-        help="overwrite a report.html another command wrote",
-    )
-    r.set_defaults(func=cmd_report)
