@@ -511,6 +511,7 @@ def _scenario_of(scenario: dict[str, Any], file: str | None):
 
 
 def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
+    """A ``Run`` from a parsed run.json, every field checked (see :meth:`Run.from_json`)."""
     if not isinstance(doc, dict) or "trajectory" not in doc:
         raise ScenarioError(
             "", "not a run.json: no 'trajectory' (write one with `illusion run`)", file
@@ -524,6 +525,43 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
         raise ScenarioError("trajectory", "expected a table of arrays", file)
     if not isinstance(scenario, dict):
         raise ScenarioError("scenario", "expected a table (the scenario as loaded)", file)
+    positions, istates, actions, intensities = _trajectory_from_json(doc, trajectory, file)
+    n = positions.shape[0]
+    terminated, reason, name, outcome = _header_from_json(doc, scenario, n, file)
+    validated = _scenario_of(scenario, file)
+    n_towers = len(validated.towers.positions)
+    if intensities.shape[1] != n_towers:
+        raise ScenarioError(
+            "trajectory.intensity",
+            f"expected {n_towers} columns (one per tower), got {intensities.shape[1]}",
+            file,
+        )
+    gain = doc.get("gain")
+    if gain is not None:
+        gain = _array({"gain": gain}, "gain", file, cols=4, rows=2, prefix="")
+    extra = {k: v for k, v in doc.items() if k not in SUMMARY_KEYS and k != "trajectory"}
+    detectors, statistics = _detectors_from_json(doc, trajectory, n, file)
+    return cls(
+        name=name,
+        scenario=scenario,
+        positions=positions,
+        istates=istates,
+        actions=actions,
+        intensities=intensities,
+        terminated=terminated,
+        reason=reason,
+        receiver_goal=np.array(validated.receiver.goal, dtype=float),
+        producer_goal=np.array(validated.producer.goal, dtype=float),
+        gain=gain,
+        extra=extra,
+        outcome=outcome,
+        detectors=detectors,
+        statistics=statistics,
+    )
+
+
+def _trajectory_from_json(doc: dict, trajectory: dict, file: str | None):
+    """``trajectory``'s position, istate, action and intensity arrays, checked."""
     from illusion.config.scenario import MAX_COORDINATE
 
     _check_finite(doc, file)
@@ -555,6 +593,11 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
     # an action moves between two positions within the bound
     actions = _array(trajectory, "action", file, cols=2, rows=n - 1, bound=2 * MAX_COORDINATE)
     intensities = _array(trajectory, "intensity", file, cols=None, rows=n)
+    return positions, istates, actions, intensities
+
+
+def _header_from_json(doc: dict, scenario: dict, n: int, file: str | None):
+    """``terminated``, ``reason``, ``name`` and ``outcome``, checked against the trajectory."""
     terminated = doc["terminated"]
     if not isinstance(terminated, bool):
         raise ScenarioError(
@@ -587,36 +630,7 @@ def _run_from_json(cls: type[Run], doc: Any, file: str | None) -> Run:
                 f"{outcome!r} disagrees with terminated = {str(terminated).lower()}",
                 file,
             )
-    validated = _scenario_of(scenario, file)
-    n_towers = len(validated.towers.positions)
-    if intensities.shape[1] != n_towers:
-        raise ScenarioError(
-            "trajectory.intensity",
-            f"expected {n_towers} columns (one per tower), got {intensities.shape[1]}",
-            file,
-        )
-    gain = doc.get("gain")
-    if gain is not None:
-        gain = _array({"gain": gain}, "gain", file, cols=4, rows=2, prefix="")
-    extra = {k: v for k, v in doc.items() if k not in SUMMARY_KEYS and k != "trajectory"}
-    detectors, statistics = _detectors_from_json(doc, trajectory, n, file)
-    return cls(
-        name=name,
-        scenario=scenario,
-        positions=positions,
-        istates=istates,
-        actions=actions,
-        intensities=intensities,
-        terminated=terminated,
-        reason=reason,
-        receiver_goal=np.array(validated.receiver.goal, dtype=float),
-        producer_goal=np.array(validated.producer.goal, dtype=float),
-        gain=gain,
-        extra=extra,
-        outcome=outcome,
-        detectors=detectors,
-        statistics=statistics,
-    )
+    return terminated, reason, name, outcome
 
 
 def _detectors_from_json(doc: dict, trajectory: dict, n: int, file: str | None):
