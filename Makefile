@@ -44,8 +44,8 @@ test: test-system-packages install-dev
 	$(BIN)/python -m pytest -q
 
 lint: install-dev
-	$(BIN)/ruff check src tests
-	$(BIN)/ruff format --check src tests
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
 
 # The speed benchmark (README, Performance): installs the peers of the bench extra. Its
 # harness is benchmarks/ at the repository's root (not in the wheel), run from here.
