@@ -35,6 +35,7 @@ from illusion.viz.plots import (
     COLOURS,
     MAX_DRAWN_TOWERS,
     REJECTED_STYLE,
+    Rejection,
     _draw_towers_and_goals,
     _limits,
     _map_axes,
@@ -63,6 +64,30 @@ def frame_rows(rows: int, max_frames: int = MAX_FRAMES) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, rows - 1, max(max_frames, 2))).astype(int))
 
 
+def _draw_caught(ax, caught: Rejection) -> list:
+    """The gate that caught the producer (a box) and the preimage it rejected (a cross),
+    hidden but at the stage of the catch; returns both artists."""
+    gate = Rectangle(
+        caught.low,
+        *(caught.high - caught.low),
+        fill=False,
+        lw=1.6,
+        color=COLOURS["gate"],
+        label=f"gate {caught.gate}",
+    )
+    ax.add_patch(gate)
+    (rejected,) = ax.plot(*caught.preimage, **REJECTED_STYLE, label="preimage rejected by the gate")
+    return [gate, rejected]
+
+
+def _name(run: Run, n_towers: int) -> str:
+    """The run's name as the frames' titles begin, with whose circles are drawn."""
+    name = literal(run.name)
+    if n_towers > MAX_DRAWN_TOWERS:
+        name += f" (circles of towers 1..{MAX_DRAWN_TOWERS} of {n_towers})"
+    return name
+
+
 def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     """The animation's figure, its moving artists and ``update(row)`` that moves them."""
     fig = Figure(figsize=(5.6, 5.8), dpi=DPI, layout="constrained")
@@ -89,32 +114,15 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     ]
     for patch in (*actual, *perceived):
         ax.add_patch(patch)
-    caught_artists = []
-    if caught is not None:
-        gate = Rectangle(
-            caught.low,
-            *(caught.high - caught.low),
-            fill=False,
-            lw=1.6,
-            color=COLOURS["gate"],
-            label=f"gate {caught.gate}",
-        )
-        ax.add_patch(gate)
-        (rejected,) = ax.plot(
-            *caught.preimage, **REJECTED_STYLE, label="preimage rejected by the gate"
-        )
-        caught_artists = [gate, rejected]
+    caught_artists = [] if caught is None else _draw_caught(ax, caught)
     _map_axes(ax, adjustable="box")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=3, fontsize=8, frameon=False)
     rows = run.positions.shape[0]
+    name = _name(run, len(towers))
     # A title of the longest form, so the layout leaves room for every frame's title.
-    name = literal(run.name)
     longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
-    if len(towers) > MAX_DRAWN_TOWERS:
-        name += f" (circles of towers 1..{MAX_DRAWN_TOWERS} of {len(towers)})"
-        longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
     title = ax.set_title(longest, fontsize=9)
 
     positions, istates = finite_rows(run.positions), finite_rows(run.istates)

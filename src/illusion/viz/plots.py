@@ -470,6 +470,72 @@ def _plot_intensities(ax, run: Run) -> None:
 # The figures
 
 
+def _draw_paths(ax, run: Run) -> None:
+    """The true path ``omega^r_k`` and the I-state path ``iota^r_k``, the start, the towers
+    and goals, and a cross where the receiver stood when its I-state became empty."""
+    for rows, role, label in (
+        (run.positions, "position", r"position $\omega^r_k$"),
+        (run.istates, "istate", r"I-state $\iota^r_k$"),
+    ):
+        ax.plot(
+            *finite_rows(rows).T,
+            "-",
+            color=COLOURS[role],
+            lw=1.8,
+            marker=".",
+            ms=3,
+            label=label,
+            gid=role,
+        )
+    ax.plot(
+        *run.positions[0],
+        "o",
+        color="black",
+        ms=5,
+        label=r"start $\omega^r_1$",
+        zorder=6,
+        gid="start",
+    )
+    _draw_towers_and_goals(ax, run)
+    empty = _empty_rows(run)
+    if empty.size:
+        ax.plot(
+            *finite_rows(run.positions[empty]).T,
+            "x",
+            color=COLOURS["istate"],
+            ms=10,
+            mew=2.2,
+            zorder=7,
+            label=f"I-state empty (stage {empty[0] + 1})",
+            gid="istate-empty",
+        )
+
+
+def _path_panel(ax, run: Run) -> None:
+    """The left panel of :func:`figure_run`: :func:`_draw_paths`, the gate's catch
+    (:func:`_draw_rejection`), the window and the legend below."""
+    _draw_paths(ax, run)
+    caught = rejection(run)
+    extra = () if caught is None else (caught.preimage, caught.low, caught.high)
+    window = _limits(run, extra=extra)
+    handles, _ = ax.get_legend_handles_labels()
+    if caught is not None:
+        handles += _draw_rejection(ax, run, caught, window)
+    _map_axes(ax)
+    # The window holds every finite point drawn; as the data limits, it also keeps huge
+    # coordinates (1e308) from overflowing the autoscaled limits.
+    ax.dataLim.set_points(np.array(window, dtype=float).T)
+    ax.autoscale_view()
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.1),
+        ncols=3,
+        fontsize=8,
+        frameon=False,
+    )
+
+
 @_plain
 def figure_run(run: Run) -> Figure:
     """The run's figure: paths (left), ``u^p`` per axis and tower intensities (right).
@@ -485,68 +551,7 @@ def figure_run(run: Run) -> Figure:
     ax_path = fig.add_subplot(grid[:, 0])
     ax_u = fig.add_subplot(grid[0, 1])
     ax_s = fig.add_subplot(grid[1, 1], sharex=ax_u)
-
-    ax_path.plot(
-        *finite_rows(run.positions).T,
-        "-",
-        color=COLOURS["position"],
-        lw=1.8,
-        marker=".",
-        ms=3,
-        label=r"position $\omega^r_k$",
-        gid="position",
-    )
-    ax_path.plot(
-        *finite_rows(run.istates).T,
-        "-",
-        color=COLOURS["istate"],
-        lw=1.8,
-        marker=".",
-        ms=3,
-        label=r"I-state $\iota^r_k$",
-        gid="istate",
-    )
-    ax_path.plot(
-        *run.positions[0],
-        "o",
-        color="black",
-        ms=5,
-        label=r"start $\omega^r_1$",
-        zorder=6,
-        gid="start",
-    )
-    _draw_towers_and_goals(ax_path, run)
-    empty = _empty_rows(run)
-    if empty.size:
-        ax_path.plot(
-            *finite_rows(run.positions[empty]).T,
-            "x",
-            color=COLOURS["istate"],
-            ms=10,
-            mew=2.2,
-            zorder=7,
-            label=f"I-state empty (stage {empty[0] + 1})",
-            gid="istate-empty",
-        )
-    caught = rejection(run)
-    extra = () if caught is None else (caught.preimage, caught.low, caught.high)
-    window = _limits(run, extra=extra)
-    handles, _ = ax_path.get_legend_handles_labels()
-    if caught is not None:
-        handles += _draw_rejection(ax_path, run, caught, window)
-    _map_axes(ax_path)
-    # The window holds every finite point drawn; as the data limits, it also keeps huge
-    # coordinates (1e308) from overflowing the autoscaled limits.
-    ax_path.dataLim.set_points(np.array(window, dtype=float).T)
-    ax_path.autoscale_view()
-    ax_path.legend(
-        handles=handles,
-        loc="upper center",
-        bbox_to_anchor=(0.5, -0.1),
-        ncols=3,
-        fontsize=8,
-        frameon=False,
-    )
+    _path_panel(ax_path, run)
     title = f"{literal(run.name)}: {count(run.stages, 'stage')}, {_status(run)}"
     fig.suptitle(title, fontsize=10, wrap=True)
 
@@ -1086,6 +1091,77 @@ def _shifts(
     return shift, actual
 
 
+def _draw_laws(ax, d: np.ndarray, sc: float, s: float, factors: tuple[float, ...]) -> None:
+    """``r = f s_c / (1 + d^2)`` for each factor (faint, labelled at the right), the receiver's
+    model ``r = s_c / (1 + d^2)`` and the actual law ``r = s / (1 + d^2)``, against ``d``."""
+    for f in factors:
+        ax.plot(d, f * sc / (1 + d**2), color="0.72", lw=1, gid=f"factor-{f:g}")
+        ax.annotate(
+            f"$s = {f:g}\\,s_c$",
+            (d[-1], f * sc / (1 + d[-1] ** 2)),
+            fontsize=7,
+            color="0.45",
+            xytext=(-2, 3),
+            textcoords="offset points",
+            ha="right",
+        )
+    for law, colour, label, gid in (
+        (sc, COLOURS["istate"], rf"receiver model $r = s_c/(1+d^2)$, $s_c = {sc:.3g}$", "model"),
+        (s, COLOURS["position"], rf"actual $r = s/(1+d^2)$, $s = {s:.3g}$", "actual"),
+    ):
+        ax.plot(d, law / (1 + d**2), color=colour, lw=2.2, label=label, gid=gid)
+
+
+def _mark_distance(
+    ax, distance: float, r: float, colour: str, text: str, below: bool, gid: str
+) -> None:
+    """A distance at which the measured intensity ``r`` meets a law: a dot, a dotted vertical
+    line and a label (below or above the dot)."""
+    ax.plot([distance], [r], "o", color=colour, ms=8, mec="black", zorder=5, gid=gid)
+    ax.axvline(distance, color=colour, ls=":", lw=1)
+    ax.annotate(
+        text,
+        (distance, r),
+        xytext=(0, -34 if below else 12),
+        textcoords="offset points",
+        ha="center",
+        va="top" if below else "bottom",
+        fontsize=8,
+        color=colour,
+        bbox=_LABEL_BOX,
+    )
+
+
+def _draw_reading(ax, ex: SensorExample) -> None:
+    """The measured ``r`` (black), met by the actual law at the actual distance and by the
+    receiver's model at the perceived one (when ``r <= s_c``)."""
+    r, da, dp = ex.measured, ex.actual_distance, ex.perceived_distance
+    ax.plot(
+        [0, max(da, dp if np.isfinite(dp) else da)],
+        [r, r],
+        color=COLOURS["measured"],
+        lw=1.2,
+        label=f"measured $r = {r:.3g}$",
+        gid="measured",
+    )
+    actual = f"actual\n$\\|t - \\omega^r\\| = {da:.3g}$"
+    _mark_distance(ax, da, r, COLOURS["position"], actual, True, "actual-distance")
+    if np.isfinite(dp):
+        perceived = f"perceived\n$d = {dp:.3g}$"
+        _mark_distance(ax, dp, r, COLOURS["istate"], perceived, False, "perceived-distance")
+
+
+def _sensor_title(ex: SensorExample) -> str:
+    """The title, with the run, tower and stage the example comes from."""
+    where = [literal(ex.run)] if ex.run else []
+    if ex.tower is not None:
+        where.append(f"tower $t^{{({ex.tower})}}$")
+    if ex.stage is not None:
+        where.append(f"stage {ex.stage}")
+    title = "sensor model and a changed source intensity"
+    return title + (f"\n({', '.join(where)})" if where else "")
+
+
 @_plain
 def figure_sensor_model(
     example: SensorExample | None = None, factors: tuple[float, ...] = (0.1, 0.5, 2.0, 10.0)
@@ -1107,93 +1183,14 @@ def figure_sensor_model(
         Other source intensities to draw, as multiples of ``s_c``.
     """
     ex = DEFAULT_EXAMPLE if example is None else example
-    sc, s, da = ex.calibration, ex.source, ex.actual_distance
-    r, dp = ex.measured, ex.perceived_distance
+    sc, s, da, dp = ex.calibration, ex.source, ex.actual_distance, ex.perceived_distance
     far = max(da, dp if np.isfinite(dp) else da, 1.0)
     d = np.linspace(0.0, 1.25 * far, 600)
 
     fig = Figure(figsize=(6.4, 4.6), layout="constrained")
     ax = fig.add_subplot()
-    for f in factors:
-        ax.plot(d, f * sc / (1 + d**2), color="0.72", lw=1, gid=f"factor-{f:g}")
-        ax.annotate(
-            f"$s = {f:g}\\,s_c$",
-            (d[-1], f * sc / (1 + d[-1] ** 2)),
-            fontsize=7,
-            color="0.45",
-            xytext=(-2, 3),
-            textcoords="offset points",
-            ha="right",
-        )
-    ax.plot(
-        d,
-        sc / (1 + d**2),
-        color=COLOURS["istate"],
-        lw=2.2,
-        label=rf"receiver model $r = s_c/(1+d^2)$, $s_c = {sc:.3g}$",
-        gid="model",
-    )
-    ax.plot(
-        d,
-        s / (1 + d**2),
-        color=COLOURS["position"],
-        lw=2.2,
-        label=rf"actual $r = s/(1+d^2)$, $s = {s:.3g}$",
-        gid="actual",
-    )
-    ax.plot(
-        [0, max(da, dp if np.isfinite(dp) else da)],
-        [r, r],
-        color=COLOURS["measured"],
-        lw=1.2,
-        label=f"measured $r = {r:.3g}$",
-        gid="measured",
-    )
-    ax.plot(
-        [da],
-        [r],
-        "o",
-        color=COLOURS["position"],
-        ms=8,
-        mec="black",
-        zorder=5,
-        gid="actual-distance",
-    )
-    ax.axvline(da, color=COLOURS["position"], ls=":", lw=1)
-    ax.annotate(
-        f"actual\n$\\|t - \\omega^r\\| = {da:.3g}$",
-        (da, r),
-        xytext=(0, -34),
-        textcoords="offset points",
-        ha="center",
-        va="top",
-        fontsize=8,
-        color=COLOURS["position"],
-        bbox=_LABEL_BOX,
-    )
-    if np.isfinite(dp):
-        ax.plot(
-            [dp],
-            [r],
-            "o",
-            color=COLOURS["istate"],
-            ms=8,
-            mec="black",
-            zorder=5,
-            gid="perceived-distance",
-        )
-        ax.axvline(dp, color=COLOURS["istate"], ls=":", lw=1)
-        ax.annotate(
-            f"perceived\n$d = {dp:.3g}$",
-            (dp, r),
-            xytext=(0, 12),
-            textcoords="offset points",
-            ha="center",
-            va="bottom",
-            fontsize=8,
-            color=COLOURS["istate"],
-            bbox=_LABEL_BOX,
-        )
+    _draw_laws(ax, d, sc, s, factors)
+    _draw_reading(ax, ex)
     ax.set_yscale("log")
     ax.set_xlim(0, d[-1])
     lowest = min(min(factors, default=1.0) * sc, s, sc) / (1 + d[-1] ** 2)
@@ -1203,13 +1200,7 @@ def figure_sensor_model(
     ax.set_ylabel("received intensity $r$")
     ax.grid(True, alpha=0.3, which="major")
     ax.legend(fontsize=8, loc="upper right")
-    where = [literal(ex.run)] if ex.run else []
-    if ex.tower is not None:
-        where.append(f"tower $t^{{({ex.tower})}}$")
-    if ex.stage is not None:
-        where.append(f"stage {ex.stage}")
-    title = "sensor model and a changed source intensity"
-    ax.set_title(title + (f"\n({', '.join(where)})" if where else ""), fontsize=10)
+    ax.set_title(_sensor_title(ex), fontsize=10)
     return fig
 
 

@@ -408,13 +408,9 @@ def _reproduce_figures(folder: Path, name: str) -> dict[str, Figure | bytes]:
     return {f"{name}/trajectory": figure_run(run), f"{name}/scene": figure_scene(run)}
 
 
-def reproduce_report(folder: str | Path) -> str:
-    """The HTML report of a folder written by ``illusion reproduce``.
-
-    Reads ``summary.json`` (our numbers and the paper's), each scenario's ``NAME.png`` and
-    ``NAME-scene.png`` (or renders them from ``NAME.run.json`` when missing) and
-    ``sensor-model.png``. Run names are validated as plain file names and only files inside
-    ``folder`` are read.
+def _read_summary(folder: Path) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """``(runs, paper)`` of ``folder/summary.json``, checked: our summary per run name (each
+    name a plain file stem with a file of its own in ``folder``) and the paper's numbers.
 
     Raises
     ------
@@ -423,10 +419,8 @@ def reproduce_report(folder: str | Path) -> str:
     DamagedOutputError
         ``summary.json`` is not the summary of ``illusion reproduce``.
     """
-    folder = Path(folder)
-    summary_path = folder / "summary.json"
-    file = str(summary_path)
-    doc = _read_json(summary_path)
+    file = str(folder / "summary.json")
+    doc = _read_json(folder / "summary.json")
     if not isinstance(doc, dict) or not isinstance(doc.get("runs"), dict):
         raise DamagedOutputError("runs", "not a summary.json of `illusion reproduce`", file)
     paper = doc.get("paper") if doc.get("paper") is not None else {}
@@ -452,6 +446,41 @@ def reproduce_report(folder: str | Path) -> str:
                 f"paper.{name}", "expected a table (the paper's numbers)", file
             )
         runs[name] = ours
+    return runs, paper
+
+
+def _example_html(folder: Path, name: str, ours: Mapping[str, Any]) -> list[str]:
+    """The section of one example: its stages and ending, its figures, its scenario."""
+    body = [f'<section id="{html.escape(_anchor(name))}"><h2>{html.escape(name)}</h2>']
+    status = "terminated" if ours.get("terminated") else f"ended: {fmt_cell(ours.get('reason'))}"
+    stages = ours.get("stages")
+    count = plural(stages, "stage") if isinstance(stages, int) else f"{fmt_cell(stages)} stages"
+    body.append(f"<p>{html.escape(count)}, {html.escape(status)}.</p>")
+    for fig_name, fig in _reproduce_figures(folder, name).items():
+        body.append(_figure_html(fig_name, fig, name))
+    if isinstance(ours.get("scenario"), dict):
+        body.append(_scenario_html(ours["scenario"]))
+    body.append("</section>")
+    return body
+
+
+def reproduce_report(folder: str | Path) -> str:
+    """The HTML report of a folder written by ``illusion reproduce``.
+
+    Reads ``summary.json`` (our numbers and the paper's), each scenario's ``NAME.png`` and
+    ``NAME-scene.png`` (or renders them from ``NAME.run.json`` when missing) and
+    ``sensor-model.png``. Run names are validated as plain file names and only files inside
+    ``folder`` are read.
+
+    Raises
+    ------
+    InputError
+        ``summary.json`` is missing.
+    DamagedOutputError
+        ``summary.json`` is not the summary of ``illusion reproduce``.
+    """
+    folder = Path(folder)
+    runs, paper = _read_summary(folder)
     rows: list[list[str]] = []
     for name, ours in runs.items():
         rows += paper_rows(name, ours, paper.get(name) or {})
@@ -470,18 +499,7 @@ def reproduce_report(folder: str | Path) -> str:
             "</section>",
         ]
     for name, ours in runs.items():
-        body.append(f'<section id="{html.escape(_anchor(name))}"><h2>{html.escape(name)}</h2>')
-        status = (
-            "terminated" if ours.get("terminated") else f"ended: {fmt_cell(ours.get('reason'))}"
-        )
-        stages = ours.get("stages")
-        count = plural(stages, "stage") if isinstance(stages, int) else f"{fmt_cell(stages)} stages"
-        body.append(f"<p>{html.escape(count)}, {html.escape(status)}.</p>")
-        for fig_name, fig in _reproduce_figures(folder, name).items():
-            body.append(_figure_html(fig_name, fig, name))
-        if isinstance(ours.get("scenario"), dict):
-            body.append(_scenario_html(ours["scenario"]))
-        body.append("</section>")
+        body += _example_html(folder, name, ours)
     return _page("illusion report: the paper's examples", "\n".join(body))
 
 
