@@ -7,7 +7,7 @@ import copy
 import pytest
 
 from illusion.cli import main
-from illusion.errors import ScenarioError
+from illusion.errors import InputError
 from illusion.producers.model import weight_matrix
 
 from .conftest import PAPER_LQR
@@ -21,7 +21,7 @@ def _weight_line(value, n, path):
     """The line of the producer's own weight check (the rule the scenario must apply)."""
     try:
         weight_matrix(value, n, path)
-    except ScenarioError as exc:
+    except InputError as exc:
         return exc.line()
     raise AssertionError(f"{value} passes weight_matrix")
 
@@ -175,8 +175,7 @@ CASES = [
     (
         "unknown-model",
         _set("receiver", model="clever"),
-        'receiver.model: unknown receiver "clever", expected one of simple, advanced, '
-        "motion-aware",
+        'receiver.model: unknown receiver "clever", expected one of simple, advanced, motion-aware',
     ),
     ("tolerance-zero", _set("run", tolerance=0), "run.tolerance: input should be greater than 0"),
     # Issue 9: sizes bounded by the machine, magnitudes by float64.

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from illusion import ScenarioError, StageConstraint, producer_model
+from illusion import InputError, StageConstraint, producer_model
 from illusion.producers.mpc import MPCPolicy, make_mpc_policy
 from illusion.solvers.fastmpc import RiccatiMPC, _certify
 
@@ -144,9 +144,9 @@ def test_auto_picks_ours_where_it_applies():
     assert isinstance(make_mpc_policy(A, B, Q, R, 10, BOX, "auto"), RiccatiMPC)
     two_rows = StageConstraint(np.zeros((1, 4)), np.array([[1.0, 1.0]]), -np.ones(1), np.ones(1))
     assert isinstance(make_mpc_policy(A, B, Q, R, 10, two_rows, "auto"), MPCPolicy)
-    with pytest.raises(ScenarioError, match="needs one stage-constraint row per action") as info:
+    with pytest.raises(InputError, match="needs one stage-constraint row per action") as info:
         make_mpc_policy(A, B, Q, R, 10, two_rows, "riccati")
-    assert info.value.path == "producer.solver"
+    assert info.value.path == "solver"
 
 
 @pytest.mark.parametrize("r", [1e-7, 1e-9, 1e-11])

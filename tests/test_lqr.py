@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from illusion import LQRPolicy, NumericalError, ScenarioError, check_controllable, producer_model
+from illusion import (
+    InputError,
+    LQRPolicy,
+    NumericalError,
+    check_controllable,
+    producer_model,
+)
 from illusion.producers.lqr import dare_residual, solve_dare
 from illusion.producers.model import controllability_matrix
 
@@ -41,9 +47,9 @@ def test_controllability_rank():
     assert np.linalg.matrix_rank(controllability_matrix(A, B)) == 4
     A0, B0 = producer_model(0.0)
     assert np.linalg.matrix_rank(controllability_matrix(A0, B0)) == 2
-    with pytest.raises(ScenarioError, match="uncontrollable") as info:
+    with pytest.raises(InputError, match="uncontrollable") as info:
         check_controllable(0.0)
-    assert info.value.path == "receiver.gain"
+    assert info.value.path == "gain"
 
 
 def test_paper_gain_to_two_decimals():
@@ -78,20 +84,20 @@ def test_gain_against_value_iteration(gain, Q, R):
 @pytest.mark.parametrize(
     ("Q", "R", "path", "message"),
     [
-        ([1, 1, 1, -1], [1, 1], "producer.Q", "must be positive definite"),
+        ([1, 1, 1, -1], [1, 1], "Q", "must be positive definite"),
         (
             [[1, 2, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
             [1, 1],
-            "producer.Q",
+            "Q",
             "must be symmetric",
         ),
-        ([1, 1, 1, 1], [1, 0], "producer.R", "must be positive definite"),
-        ([1, 1, 1], [1, 1], "producer.Q", "expected 4 numbers"),
+        ([1, 1, 1, 1], [1, 0], "R", "must be positive definite"),
+        ([1, 1, 1], [1, 1], "Q", "expected 4 numbers"),
     ],
 )
 def test_bad_weights(Q, R, path, message):
     A, B = producer_model(0.3)
-    with pytest.raises(ScenarioError, match=message) as info:
+    with pytest.raises(InputError, match=message) as info:
         LQRPolicy(A, B, Q, R)
     assert info.value.path == path
 
@@ -119,7 +125,7 @@ def test_one_symmetry_rule_for_the_weights():
     np.testing.assert_allclose(LQRPolicy(A, B, Q, np.eye(2)).gain, K_vi, rtol=1e-8, atol=1e-10)
     solve_dare(A, B, Q, np.eye(2))  # no error
     Q[0, 1] = 1e-6
-    with pytest.raises(ScenarioError, match="symmetric"):
+    with pytest.raises(InputError, match="symmetric"):
         weight_matrix(Q, 4, "producer.Q")
-    with pytest.raises(ScenarioError, match="symmetric"):
+    with pytest.raises(InputError, match="symmetric"):
         solve_dare(A, B, Q, np.eye(2))

@@ -15,7 +15,7 @@ import pytest
 import scipy.linalg
 import scipy.optimize
 
-from illusion.errors import InfeasibleError, NumericalError, ScenarioError
+from illusion.errors import InfeasibleError, InputError, NumericalError
 from illusion.producers.model import StageConstraint, producer_model
 from illusion.producers.mpc import MPCPolicy
 from illusion.solvers.qp import make_qp_solver
@@ -377,47 +377,47 @@ def test_horizon_zero_is_one_step():
 
 
 def test_unknown_solver_names_the_field():
-    with pytest.raises(ScenarioError, match="unknown solver 'gurobi'; expected one of") as info:
+    with pytest.raises(InputError, match="unknown solver 'gurobi'; expected one of") as info:
         MPCPolicy(A, B, Q, R, 10, BOX, solver="gurobi")
-    assert info.value.path == "producer.solver"
+    assert info.value.path == "solver"
     assert "'auto'" in info.value.message and "'cvxopt'" in info.value.message
 
 
 @pytest.mark.parametrize("name", ["osqp", "cvxopt"])
 def test_missing_optional_package_names_the_extra(monkeypatch, name):
     monkeypatch.setitem(sys.modules, name, None)  # makes `import name` raise ImportError
-    with pytest.raises(ScenarioError, match=rf"pip install illusion\[{name}\]") as info:
+    with pytest.raises(InputError, match=rf"pip install illusion\[{name}\]") as info:
         MPCPolicy(A, B, Q, R, 10, BOX, solver=name)
-    assert info.value.path == "producer.solver"
+    assert info.value.path == "solver"
 
 
 @pytest.mark.parametrize(
     "kwargs, path, message",
     [
-        (dict(Q=np.eye(3)), "producer.Q", r"or a 4x4 matrix, got shape \(3, 3\)"),
-        (dict(Q=np.triu(np.ones((4, 4)))), "producer.Q", "symmetric"),
-        (dict(Q=np.diag([1.0, 1.0, 1.0, 0.0])), "producer.Q", "positive definite"),
-        (dict(R=np.eye(4)), "producer.R", r"or a 2x2 matrix, got shape \(4, 4\)"),
-        (dict(R=-np.eye(2)), "producer.R", "positive definite"),
-        (dict(R=np.full((2, 2), np.nan)), "producer.R", "finite"),
-        (dict(horizon=-1), "producer.horizon", ">= 0"),
-        (dict(horizon=2.5), "producer.horizon", "integer"),
-        (dict(horizon=True), "producer.horizon", "integer"),
+        (dict(Q=np.eye(3)), "Q", r"or a 4x4 matrix, got shape \(3, 3\)"),
+        (dict(Q=np.triu(np.ones((4, 4)))), "Q", "symmetric"),
+        (dict(Q=np.diag([1.0, 1.0, 1.0, 0.0])), "Q", "positive definite"),
+        (dict(R=np.eye(4)), "R", r"or a 2x2 matrix, got shape \(4, 4\)"),
+        (dict(R=-np.eye(2)), "R", "positive definite"),
+        (dict(R=np.full((2, 2), np.nan)), "R", "finite"),
+        (dict(horizon=-1), "horizon", ">= 0"),
+        (dict(horizon=2.5), "horizon", "integer"),
+        (dict(horizon=True), "horizon", "integer"),
         (
             dict(constraint=StageConstraint(np.zeros((2, 3)), np.eye(2), -np.ones(2), np.ones(2))),
-            "producer.constraint.F",
+            "constraint.F",
             r"expected shape \(2, 4\)",
         ),
         (
             dict(constraint=StageConstraint(BOX.F, BOX.G, np.ones(2), -np.ones(2))),
-            "producer.constraint",
+            "constraint",
             "lower must be <= upper",
         ),
     ],
 )
 def test_bad_input_names_the_field(kwargs, path, message):
     args = dict(A=A, B=B, Q=Q, R=R, horizon=10, constraint=BOX) | kwargs
-    with pytest.raises(ScenarioError, match=message) as info:
+    with pytest.raises(InputError, match=message) as info:
         MPCPolicy(**args)
     assert info.value.path == path
 

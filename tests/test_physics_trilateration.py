@@ -16,7 +16,7 @@ import numpy as np
 from hypothesis import assume, event, example, given, settings
 from hypothesis import strategies as st
 
-from illusion import CalibratedSensor, ScenarioError, received_intensity
+from illusion import CalibratedSensor, InputError, received_intensity
 from illusion.world.sensing import GENERAL_POSITION_RTOL, check_general_position
 
 
@@ -89,8 +89,8 @@ def test_round_trip_is_right_to_its_bound_or_the_layout_is_refused(scene):
     assume(abs(ratio / GENERAL_POSITION_RTOL - 1) > 1e-6)
     try:
         check_general_position(towers)
-    except ScenarioError as exc:
-        assert exc.path == "towers.positions"
+    except InputError as exc:
+        assert exc.path == "towers"
         # Refused only for a reason: coincident (nearly) or ill-conditioned.
         assert ratio < GENERAL_POSITION_RTOL or "coincide" in exc.message
         event("layout refused")
@@ -137,7 +137,7 @@ def test_inconsistent_observations_are_empty(scene, bump, which):
     towers, calibration, iota, _, _ = scene
     try:
         sensor = CalibratedSensor(towers, calibration)
-    except ScenarioError:
+    except InputError:
         event("layout refused")
         return
     which %= sensor.n_towers
@@ -199,7 +199,7 @@ def test_thousands_of_seeded_round_trips_are_right_to_their_bound():
         omega = shift + scale * far * rng.uniform(-1, 1, 2)
         try:
             sensor = CalibratedSensor(towers, calibration)
-        except ScenarioError as exc:
+        except InputError as exc:
             assert "collinear" in exc.message or "coincide" in exc.message
             refused += 1
             continue

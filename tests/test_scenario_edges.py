@@ -18,7 +18,7 @@ import pytest
 
 from illusion.cli import main
 from illusion.config.scenario import load_scenario, scenario_from_dict, shipped_scenarios
-from illusion.errors import ScenarioError, ScenarioWarning, quote
+from illusion.errors import InputError, ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import weight_matrix
 
 from .conftest import PAPER_LQR
@@ -501,7 +501,7 @@ def test_scenario_uses_the_producers_symmetry_rule(key, n, eps):
     try:
         weight_matrix(W.tolist(), n, f"producer.{key}")
         rule = None
-    except ScenarioError as exc:
+    except InputError as exc:
         rule = exc.line()
     data = _lqr()
     data["producer"][key] = W.tolist()

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from illusion import CalibratedSensor, ScenarioError, received_intensity
+from illusion import CalibratedSensor, InputError, ScenarioError, received_intensity
 from illusion.world.sensing import check_general_position
 
 PAPER_TOWERS = np.array([[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]])
@@ -66,7 +66,7 @@ def test_tolerance_is_relative_to_the_scene():
     ],
 )
 def test_bad_layouts_are_refused(towers, message):
-    with pytest.raises(ScenarioError, match=message.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(InputError, match=message.replace("[", r"\[").replace("]", r"\]")):
         check_general_position(np.array(towers, dtype=float))
 
 
@@ -80,7 +80,7 @@ def geometries(draw):
     towers = np.array(draw(st.lists(point, min_size=n, max_size=n)))
     try:
         check_general_position(towers)
-    except ScenarioError:
+    except InputError:
         assume(False)
     # Well-conditioned layouts only: the area spanned must not be a sliver.
     sv = np.linalg.svd(towers[1:] - towers[0], compute_uv=False)
@@ -135,9 +135,9 @@ def test_nearly_collinear_towers_are_refused(offset, refused):
     ratio = (100.0 * offset / np.sqrt(6.0)) / np.sqrt(5000.0)
     assert bool(ratio < 1e-4) is refused
     if refused:
-        with pytest.raises(ScenarioError, match="nearly collinear") as info:
+        with pytest.raises(InputError, match="nearly collinear") as info:
             check_general_position(towers)
-        assert info.value.path == "towers.positions"
+        assert info.value.path == "towers"
     else:
         check_general_position(towers)
 
@@ -155,7 +155,7 @@ def test_the_criterion_is_scale_and_translation_free():
     base = np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 1e-3]])  # ratio ~ 5.8e-6: refused
     fat = np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 1.0]])  # ratio ~ 5.8e-3: accepted
     for lam, shift in ((1e-6, 0.0), (1.0, 1e6), (1e6, -3e5)):
-        with pytest.raises(ScenarioError, match="nearly collinear"):
+        with pytest.raises(InputError, match="nearly collinear"):
             check_general_position(lam * base + shift)
         check_general_position(lam * fat + shift)
 
@@ -164,7 +164,7 @@ def test_coincident_towers_among_many_are_found():
     rng = np.random.default_rng(3)
     towers = rng.uniform(0.0, 100.0, (500, 2))
     towers[417] = towers[23] + 1e-12
-    with pytest.raises(ScenarioError, match="towers 23 and 417 coincide"):
+    with pytest.raises(InputError, match="towers 23 and 417 coincide"):
         check_general_position(towers)
 
 
@@ -217,27 +217,27 @@ def test_thirty_thousand_identical_towers_are_refused_at_once():
     check_general_position(PAPER_TOWERS)
     towers = np.tile([[1.0, 2.0]], (30_000, 1))
     start = time.perf_counter()
-    with pytest.raises(ScenarioError, match=r"towers 0 and 1 coincide at \[1.0, 2.0\]"):
+    with pytest.raises(InputError, match=r"towers 0 and 1 coincide at \[1.0, 2.0\]"):
         check_general_position(towers)
     assert time.perf_counter() - start < 1.0
     # Two exact duplicates deep in a large random layout: the pair with the smallest index.
     rng = np.random.default_rng(1)
     towers = rng.uniform(0.0, 100.0, (30_000, 2))
     towers[29_000], towers[5_000] = towers[7], towers[10]
-    with pytest.raises(ScenarioError, match="towers 7 and 29000 coincide"):
+    with pytest.raises(InputError, match="towers 7 and 29000 coincide"):
         check_general_position(towers)
 
 
 def test_exactly_collinear_in_floats_is_collinear():
     towers = 0.1 * np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]) + 1e5
-    with pytest.raises(ScenarioError, match="towers are collinear; trilateration needs"):
+    with pytest.raises(InputError, match="towers are collinear; trilateration needs"):
         check_general_position(towers)
 
 
 def test_nearly_coincident_towers_in_a_small_layout():
     # 1e-12 apart in a layout 60 wide: below COINCIDENCE_RTOL (1e-9) of its extent.
     towers = np.array([[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0], [0.0, 90.0], [50.0, 10.0 + 1e-12]])
-    with pytest.raises(ScenarioError, match="towers 1 and 4 coincide"):
+    with pytest.raises(InputError, match="towers 1 and 4 coincide"):
         check_general_position(towers)
     towers[4, 1] = 10.0 + 1e-3  # 1e-3 apart: distinct towers
     check_general_position(towers)

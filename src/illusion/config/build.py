@@ -49,9 +49,13 @@ def build_receiver(scenario: Scenario):
     """The receiver agent the scenario describes: its own sensor model and its model part."""
     rx = scenario.receiver
     law = _within("receiver", lambda: _law(scenario.receiver_law_section()))
-    sensor = CalibratedSensor(
-        np.array(scenario.towers.positions), np.array(scenario.towers.calibration), law=law
-    )
+    try:
+        sensor = CalibratedSensor(
+            np.array(scenario.towers.positions), np.array(scenario.towers.calibration), law=law
+        )
+    except InputError as exc:  # the sensor's arguments are [towers] positions, calibration
+        path = {"towers": "positions"}.get(exc.path, exc.path)
+        raise type(exc)(f"towers.{path}", exc.message, exc.file) from None
     part = component("receiver", rx.model)
     return _within("receiver", lambda: part.build(rx, sensor))
 

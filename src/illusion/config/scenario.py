@@ -58,7 +58,7 @@ import illusion.producers.paper
 import illusion.receivers
 import illusion.world.laws  # noqa: F401
 from illusion import registry
-from illusion.errors import ScenarioError, ScenarioWarning, quote
+from illusion.errors import InputError, ScenarioError, ScenarioWarning, quote
 from illusion.producers.model import check_controllable, weight_matrix, weight_pair
 from illusion.world.sensing import (
     MAX_COORDINATE,
@@ -377,7 +377,7 @@ class Towers(_Section):
     def _general_position(cls, positions: tuple[tuple[float, float], ...]):
         try:
             check_general_position(np.array(positions, dtype=float).reshape(-1, 2), path="")
-        except ScenarioError as exc:
+        except InputError as exc:
             raise ValueError(exc.message) from None
         return positions
 
@@ -422,7 +422,7 @@ class ReceiverSection(_PartSection):
             )
         try:
             check_controllable(gain)
-        except ScenarioError as exc:
+        except InputError as exc:
             raise ValueError(exc.message) from None
         return gain
 
@@ -501,8 +501,8 @@ class ProducerSection(_PartSection):
         """``diag(Q, R)``'s condition number, by the producer's own rule (:func:`weight_pair`)."""
         try:
             weight_pair(self.Q, self.R)
-        except ScenarioError as exc:
-            raise _FieldError(exc.path.removeprefix("producer."), exc.message) from None
+        except InputError as exc:
+            raise _FieldError(exc.path, exc.message) from None
         return self
 
 
@@ -516,7 +516,7 @@ def _spd(value, n: int):
         )
     try:
         weight_matrix(value, n, "")
-    except ScenarioError as exc:
+    except InputError as exc:
         raise ValueError(exc.message) from None
     return value
 

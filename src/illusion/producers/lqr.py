@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from illusion.errors import NumericalError, ScenarioError
+from illusion.errors import InputError, NumericalError
 from illusion.producers.model import N_ACTION, N_STATE, weight_pair
 
 #: Relative residual of the DARE above which a returned ``P`` is not accepted.
@@ -14,7 +14,7 @@ DARE_RTOL = 1e-8
 
 def _check_shape(M: np.ndarray, shape: tuple[int, int], name: str) -> None:
     if M.shape != shape:
-        raise ScenarioError(name, f"expected shape {shape}, got {M.shape}")
+        raise InputError(name, f"expected shape {shape}, got {M.shape}")
 
 
 def dare_residual(A, B, Q, R, P) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from illusion.errors import ScenarioError
+from illusion.errors import InputError
 
 N_STATE = 4  # (omega^r, e) in R^2 x R^2
 N_ACTION = 2  # u^p in R^2
@@ -49,15 +49,15 @@ def controllability_matrix(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def check_controllable(gain: float) -> None:
-    """Raise :class:`ScenarioError` on ``receiver.gain`` unless ``(A, B)`` is controllable.
+    """Raise :class:`~illusion.errors.InputError` on ``gain`` unless ``(A, B)`` is controllable.
 
     ``Co`` has full rank iff ``K_r != 0``; the rank is computed, not assumed.
     """
     A, B = producer_model(gain)
     rank = np.linalg.matrix_rank(controllability_matrix(A, B))
     if rank < N_STATE:
-        raise ScenarioError(
-            "receiver.gain",
+        raise InputError(
+            "gain",
             f"K_r = {gain:g} makes (A, B) uncontrollable (rank Co = {rank} < 4); "
             "the gain must be non-zero",
         )
@@ -121,12 +121,13 @@ def stage_constraint(form: Any, gain: float) -> StageConstraint | None:
 
 
 def check_horizon(horizon) -> int:
-    """``N`` of C-OPT(k, N) as an ``int >= 0``; a :class:`ScenarioError` on ``producer.horizon``
+    """``N`` of C-OPT(k, N) as an ``int >= 0``; an :class:`~illusion.errors.InputError` on
+    ``horizon``
     otherwise."""
     if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)):
-        raise ScenarioError("producer.horizon", f"must be an integer, got {horizon!r}")
+        raise InputError("horizon", f"must be an integer, got {horizon!r}")
     if horizon < 0:
-        raise ScenarioError("producer.horizon", f"must be >= 0, got {horizon}")
+        raise InputError("horizon", f"must be >= 0, got {horizon}")
     return int(horizon)
 
 
@@ -160,7 +161,7 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
         The diagonal of the weight, or the weight itself (``Q`` of eq. cost_func has
         ``n = 4``, ``R`` has ``n = 2``).
     path : str
-        The scenario field it came from, named in the error (``"producer.Q"``).
+        The scenario field it came from, named in the error (``"Q"``).
 
     Returns
     -------
@@ -169,7 +170,7 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
 
     Raises
     ------
-    ScenarioError
+    InputError
         Wrong shape, non-finite or subnormal entries, not symmetric, not positive definite,
         or a condition number above :data:`MAX_WEIGHT_CONDITION`.
     """
@@ -177,19 +178,19 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
     if W.shape == (n,):
         W = np.diag(W)
     if W.shape != (n, n):
-        raise ScenarioError(
+        raise InputError(
             path, f"expected {n} numbers (the diagonal) or a {n}x{n} matrix, got shape {W.shape}"
         )
     if not np.all(np.isfinite(W)):
-        raise ScenarioError(path, "entries must be finite numbers")
+        raise InputError(path, "entries must be finite numbers")
     asymmetry = float(np.linalg.norm(W - W.T))
     if asymmetry > SYMMETRY_RTOL * float(np.linalg.norm(W)):
-        raise ScenarioError(
+        raise InputError(
             path, f"must be symmetric (||W - W'|| = {asymmetry:.3g} relative to ||W||)"
         )
     tiny = np.abs(W)[W != 0]
     if tiny.size and float(tiny.min()) < TINY:
-        raise ScenarioError(
+        raise InputError(
             path,
             f"entry {float(tiny.min()):.3g} is subnormal (below {TINY:.3g}): it underflows in "
             "float64 arithmetic; set it to 0 or scale the weights",
@@ -198,9 +199,9 @@ def weight_matrix(value, n: int, path: str) -> np.ndarray:
     eig = np.linalg.eigvalsh(W)
     eig_min, eig_max = float(eig[0]), float(eig[-1])
     if eig_min <= 0:
-        raise ScenarioError(path, f"must be positive definite (smallest eigenvalue {eig_min:.3g})")
+        raise InputError(path, f"must be positive definite (smallest eigenvalue {eig_min:.3g})")
     if eig_max > MAX_WEIGHT_CONDITION * eig_min:
-        raise ScenarioError(path, _condition_message(eig_max / eig_min, "its condition number"))
+        raise InputError(path, _condition_message(eig_max / eig_min, "its condition number"))
     return W
 
 
@@ -227,17 +228,17 @@ def weight_pair(Q, R, n: int = N_STATE, m: int = N_ACTION) -> tuple[np.ndarray, 
 
     Raises
     ------
-    ScenarioError
+    InputError
         As :func:`weight_matrix`, on ``producer.Q`` or ``producer.R``; for the joint range on
         the weight holding the smallest eigenvalue.
     """
-    Q = weight_matrix(Q, n, "producer.Q")
-    R = weight_matrix(R, m, "producer.R")
+    Q = weight_matrix(Q, n, "Q")
+    R = weight_matrix(R, m, "R")
     eq, er = np.linalg.eigvalsh(Q), np.linalg.eigvalsh(R)
     low, high = min(eq[0], er[0]), max(eq[-1], er[-1])
     if high > MAX_WEIGHT_CONDITION * low:
-        path = "producer.Q" if eq[0] <= er[0] else "producer.R"
-        raise ScenarioError(
+        path = "Q" if eq[0] <= er[0] else "R"
+        raise InputError(
             path, _condition_message(float(high / low), "the condition number of diag(Q, R)")
         )
     return Q, R

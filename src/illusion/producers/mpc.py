@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from illusion.errors import ScenarioError
+from illusion.errors import InputError
 from illusion.producers.model import StageConstraint
 from illusion.solvers.condensed import MPCPolicy, condense
 
@@ -36,14 +36,14 @@ def make_mpc_policy(A, B, Q, R, horizon: int, constraint: StageConstraint | None
     condensed QP with that library (cvxopt is the paper's tool, kept as the reference).
     """
     if solver not in MPC_SOLVERS:
-        raise ScenarioError(
-            "producer.solver",
+        raise InputError(
+            "solver",
             f"unknown solver {solver!r}; expected one of {', '.join(map(repr, MPC_SOLVERS))}",
         )
     n_action = np.asarray(B).shape[1]
     if solver == "riccati" and not riccati_applies(constraint, n_action):
-        raise ScenarioError(
-            "producer.solver",
+        raise InputError(
+            "solver",
             "'riccati' needs one stage-constraint row per action with G invertible",
         )
     if solver == "riccati" or (solver == "auto" and riccati_applies(constraint, n_action)):

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from illusion.errors import InfeasibleError, ScenarioError
+from illusion.errors import InfeasibleError, InputError
 from illusion.producers.model import StageConstraint, check_horizon, weight_pair
 from illusion.solvers.qp import QPSolver, make_qp_solver
 
@@ -35,12 +35,12 @@ _FIXED_ROW_TOL = 1e-9
 
 
 def _matrix(value: object, shape: tuple[int, int], path: str) -> np.ndarray:
-    """``value`` as a finite float array of ``shape``, or a ScenarioError naming ``path``."""
+    """``value`` as a finite float array of ``shape``, or an InputError naming ``path``."""
     arr = np.asarray(value, dtype=float)
     if arr.shape != shape:
-        raise ScenarioError(path, f"expected shape {shape}, got {arr.shape}")
+        raise InputError(path, f"expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise ScenarioError(path, "entries must be finite")
+        raise InputError(path, "entries must be finite")
     return arr
 
 
@@ -122,10 +122,10 @@ class MPCPolicy:
     ) -> None:
         B = np.asarray(B, dtype=float)
         if B.ndim != 2:
-            raise ScenarioError("producer.B", f"expected a 2-D array, got shape {B.shape}")
+            raise InputError("B", f"expected a 2-D array, got shape {B.shape}")
         n, m = B.shape
-        self.A = _matrix(A, (n, n), "producer.A")
-        self.B = _matrix(B, (n, m), "producer.B")
+        self.A = _matrix(A, (n, n), "A")
+        self.B = _matrix(B, (n, m), "B")
         self.Q, self.R = weight_pair(Q, R, n, m)
         self.horizon = check_horizon(horizon)
         self.n_state, self.n_action = n, m
@@ -167,23 +167,21 @@ class MPCPolicy:
         self.last_solution: np.ndarray | None = None
 
     def _check_constraint(self, constraint: StageConstraint | None) -> StageConstraint | None:
-        """``constraint`` shape-checked against ``(n, m)``; errors on ``producer.constraint``."""
+        """``constraint`` shape-checked against ``(n, m)``; errors on ``constraint``."""
         if constraint is None:
             return None
         n, m = self.n_state, self.n_action
         lower = np.asarray(constraint.lower, dtype=float).ravel()
         rows = lower.shape[0]
-        F = _matrix(constraint.F, (rows, n), "producer.constraint.F")
-        G = _matrix(constraint.G, (rows, m), "producer.constraint.G")
+        F = _matrix(constraint.F, (rows, n), "constraint.F")
+        G = _matrix(constraint.G, (rows, m), "constraint.G")
         upper = np.asarray(constraint.upper, dtype=float).ravel()
         if upper.shape != (rows,):
-            raise ScenarioError(
-                "producer.constraint.upper", f"expected shape ({rows},), got {upper.shape}"
-            )
+            raise InputError("constraint.upper", f"expected shape ({rows},), got {upper.shape}")
         if np.any(np.isnan(lower)) or np.any(np.isnan(upper)):
-            raise ScenarioError("producer.constraint", "bounds must not be NaN")
+            raise InputError("constraint", "bounds must not be NaN")
         if np.any(lower > upper):
-            raise ScenarioError("producer.constraint", "lower must be <= upper")
+            raise InputError("constraint", "lower must be <= upper")
         return StageConstraint(F=F, G=G, lower=lower, upper=upper)
 
     def solve(self, z: np.ndarray) -> np.ndarray:

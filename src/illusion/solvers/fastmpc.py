@@ -36,7 +36,7 @@ import numba
 import numpy as np
 import scipy.linalg
 
-from illusion.errors import NumericalError, ScenarioError
+from illusion.errors import InputError, NumericalError
 from illusion.producers.model import StageConstraint, check_horizon, weight_pair
 
 #: Up to this many decision variables per block, the condensed (dense Cholesky) step is
@@ -888,7 +888,7 @@ class RiccatiMPC:
         B = np.asarray(B, dtype=float)
         n, m = B.shape
         if A.shape != (n, n):
-            raise ScenarioError("producer.A", f"expected shape {(n, n)}, got {A.shape}")
+            raise InputError("A", f"expected shape {(n, n)}, got {A.shape}")
         Q, R = weight_pair(Q, R, n, m)
         # The argmin does not depend on the weights' common scale: divide it out by a power
         # of two (exact), so that every tolerance below sees weights of size ~1.
@@ -906,14 +906,14 @@ class RiccatiMPC:
             lo = np.asarray(constraint.lower, dtype=float)
             hi = np.asarray(constraint.upper, dtype=float)
             if G.shape != (m, m) or F.shape != (m, n) or lo.shape != (m,) or hi.shape != (m,):
-                raise ScenarioError(
-                    "producer.solver",
+                raise InputError(
+                    "solver",
                     "the 'riccati' solver needs one constraint row per action (G square)",
                 )
             if np.linalg.cond(G) > 1e12:
-                raise ScenarioError("producer.solver", "the 'riccati' solver needs G invertible")
+                raise InputError("solver", "the 'riccati' solver needs G invertible")
             if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-                raise ScenarioError("producer.constraint", "lower must be <= upper")
+                raise InputError("constraint", "lower must be <= upper")
         self.constraint = constraint
         Gi = np.linalg.inv(G)
         # The original problem, for the certificate and for the fallbacks.
@@ -973,7 +973,7 @@ class RiccatiMPC:
             self._index[b, 2 : 2 + len(xs)] = xs
             self._index[b, 2 + nx : 2 + nx + len(us)] = us
         if method not in ("auto", "condensed", "riccati"):
-            raise ScenarioError("producer.solver", f"unknown method {method!r}")
+            raise InputError("solver", f"unknown method {method!r}")
         # Short, well-conditioned horizons: condensed per-block problems (dense Cholesky);
         # long or ill-conditioned ones: the Riccati recursion.
         condensed = []
@@ -1111,5 +1111,5 @@ class _Step(RiccatiMPC):
 def _power_of_two(x: float) -> float:
     """The power of two nearest ``x > 0`` (dividing by it is exact)."""
     if not (np.isfinite(x) and x > 0.0):
-        raise ScenarioError("producer.Q", f"weights must be finite and positive, got size {x}")
+        raise InputError("Q", f"weights must be finite and positive, got size {x}")
     return float(np.ldexp(1.0, int(np.frexp(x)[1]) - 1))

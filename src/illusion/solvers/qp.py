@@ -45,7 +45,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from illusion.errors import InfeasibleError, NumericalError, ScenarioError
+from illusion.errors import InfeasibleError, InputError, NumericalError
 
 #: Certificate of every back-end's answer (:meth:`_DenseQP._certify`), all relative to the
 #: problem's data: a row's primal violation against ``FEASIBILITY_RTOL (|C||x| + |bound|)``
@@ -85,8 +85,8 @@ def _import_backend(module: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise ScenarioError(
-            "producer.solver",
+        raise InputError(
+            "solver",
             f"solver '{module}' needs the package '{module}': {_INSTALL[module]} ({exc})",
         ) from None
 
@@ -417,8 +417,8 @@ class OsqpQP(_DenseQP):
         super().__init__(H, C)
         self._osqp = _import_backend("osqp")
         if not hasattr(self._osqp, "SolverStatus"):  # the 0.6 API names settings otherwise
-            raise ScenarioError(
-                "producer.solver",
+            raise InputError(
+                "solver",
                 f"solver 'osqp' needs osqp >= 1.0, found {self._osqp.__version__}: "
                 "pip install -U illusion[osqp]",
             )
@@ -565,13 +565,11 @@ def make_qp_solver(name: str, H: np.ndarray, C: np.ndarray) -> QPSolver:
 
     Raises
     ------
-    ScenarioError
+    InputError
         On ``producer.solver``: an unknown name, or an optional package not installed.
     """
     key = "daqp" if name == "auto" else name
     if key not in SOLVERS:
         expected = ", ".join(repr(s) for s in ["auto", *SOLVERS])
-        raise ScenarioError(
-            "producer.solver", f"unknown solver {name!r}; expected one of {expected}"
-        )
+        raise InputError("solver", f"unknown solver {name!r}; expected one of {expected}")
     return SOLVERS[key](H, C)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from illusion.errors import ScenarioError
+from illusion.errors import InputError
 from illusion.world.laws import CALIBRATED, SignalLaw
 
 #: Largest magnitude of a coordinate (tower positions, receiver start and goal, producer
@@ -152,10 +152,10 @@ def _coincident_pair(towers: np.ndarray, tol: float) -> tuple[int, int] | None:
     return i, int(j)
 
 
-def check_general_position(towers: np.ndarray, path: str = "towers.positions") -> None:
+def check_general_position(towers: np.ndarray, path: str = "towers") -> None:
     """Refuse tower layouts for which Prop. (circles) does not give a well-conditioned point.
 
-    Raises :class:`ScenarioError` when fewer than 3 towers are given, when two towers
+    Raises :class:`~illusion.errors.InputError` when fewer than 3 towers are given, when two towers
     coincide (closer than :data:`COINCIDENCE_RTOL` of the towers' extent), or when the towers
     are collinear or so nearly collinear that round-off is amplified beyond what the
     simulator tolerates: ``sigma_min / sigma_max < GENERAL_POSITION_RTOL`` for the singular
@@ -173,27 +173,27 @@ def check_general_position(towers: np.ndarray, path: str = "towers.positions") -
     """
     towers = np.asarray(towers, dtype=float)
     if towers.ndim != 2 or towers.shape[1] != 2:
-        raise ScenarioError(path, f"expected an (n_towers, 2) array, got shape {towers.shape}")
+        raise InputError(path, f"expected an (n_towers, 2) array, got shape {towers.shape}")
     n = towers.shape[0]
     if n < 3:
-        raise ScenarioError(path, f"at least 3 towers are needed for trilateration, got {n}")
+        raise InputError(path, f"at least 3 towers are needed for trilateration, got {n}")
     if not np.all(np.isfinite(towers)):
-        raise ScenarioError(path, "tower positions must be finite numbers")
+        raise InputError(path, "tower positions must be finite numbers")
     _, _, Tc = centred_towers(towers)
     sv = np.linalg.svd(Tc, compute_uv=False)
     if not np.all(np.isfinite(sv)):
-        raise ScenarioError(path, "tower positions are too large: their spread overflows")
+        raise InputError(path, "tower positions are too large: their spread overflows")
     extent = float(np.max(np.linalg.norm(Tc, axis=1)))
     pair = _coincident_pair(towers, COINCIDENCE_RTOL * extent)
     if pair is not None:
         i, j = pair
-        raise ScenarioError(path, f"towers {i} and {j} coincide at {towers[i].tolist()}")
+        raise InputError(path, f"towers {i} and {j} coincide at {towers[i].tolist()}")
     if sv[1] <= 64 * EPS * sv[0]:  # zero up to the round-off of the SVD itself
-        raise ScenarioError(
+        raise InputError(
             path, "towers are collinear; trilateration needs towers in general position"
         )
     if sv[1] < GENERAL_POSITION_RTOL * sv[0]:
-        raise ScenarioError(
+        raise InputError(
             path,
             f"towers are nearly collinear (sigma_min / sigma_max = {sv[1] / sv[0]:.3g} of the "
             f"centred positions, below {GENERAL_POSITION_RTOL:g}): trilateration would amplify "
@@ -266,13 +266,13 @@ class CalibratedSensor:
         calibration = np.array(self.calibration, dtype=float)
         check_general_position(towers)
         if calibration.shape != (towers.shape[0],):
-            raise ScenarioError(
-                "towers.calibration",
+            raise InputError(
+                "calibration",
                 f"expected {towers.shape[0]} numbers (one per tower), got shape "
                 f"{calibration.shape}",
             )
         if not np.all(np.isfinite(calibration)) or np.any(calibration <= 0):
-            raise ScenarioError("towers.calibration", "calibration intensities must be > 0")
+            raise InputError("calibration", "calibration intensities must be > 0")
         towers.setflags(write=False)
         calibration.setflags(write=False)
         object.__setattr__(self, "towers", towers)
