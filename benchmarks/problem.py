@@ -79,16 +79,16 @@ class CondensedQP:
             The policy has stage-constraint rows that no action moves (a condition on the
             state alone, which it tests itself): a general-purpose QP cannot be given those.
         """
-        if policy._fixed is not None:
+        if policy.fixed_rows is not None:
             raise ValueError("C-OPT has rows that no action moves; the peers cannot take them")
         H, C = policy.H, np.ascontiguousarray(policy.C)
         return cls(
             H=H,
-            F=policy._f_of_z,
+            F=policy.f_of_z,
             C=C,
-            E=np.ascontiguousarray(policy._E),
-            lower=policy._lower,
-            upper=policy._upper,
+            E=np.ascontiguousarray(policy.E),
+            lower=policy.bounds[0],
+            upper=policy.bounds[1],
             steps=policy.horizon + 1,
             m=policy.n_action,
             box=C.shape == H.shape and bool(np.array_equal(C, np.eye(H.shape[0]))),

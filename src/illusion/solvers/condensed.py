@@ -166,6 +166,27 @@ class MPCPolicy:
         self._qp: QPSolver = make_qp_solver(solver, self.H, self.C)
         self.last_solution: np.ndarray | None = None
 
+    @property
+    def f_of_z(self) -> np.ndarray:
+        """``((N + 1) m, n)`` array: the condensed cost's linear term is ``f = f_of_z @ z_k``."""
+        return self._f_of_z
+
+    @property
+    def E(self) -> np.ndarray:
+        """``(p, n)`` array: the constraints' state part, ``lo - E z_k <= C U <= hi - E z_k``."""
+        return self._E
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lower, upper)``, ``(p,)`` arrays each, of the rows of :attr:`C`."""
+        return self._lower, self._upper
+
+    @property
+    def fixed_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``(E, lower, upper)`` of the rows no action moves (tested on ``z_k`` alone), or
+        ``None``."""
+        return self._fixed
+
     def _check_constraint(self, constraint: StageConstraint | None) -> StageConstraint | None:
         """``constraint`` shape-checked against ``(n, m)``; errors on ``constraint``."""
         if constraint is None:
