@@ -101,133 +101,163 @@ def _cholesky_solve(L, x, n):
 
 
 @numba.njit(cache=True, inline="always")
-def _eqp(
-    Ab,
-    Bb,
-    Qs,
-    Qt,
-    S,
-    Rb,
-    n,
-    m,
-    z0,
-    v,
-    W,
-    v_out,
-    Z,
-    K,
-    kk,
-    P,
-    p,
-    Mzz,
-    Mzv,
-    Mvv,
-    Mff,
-    Lff,
-    rhs,
-    cz,
-    cv,
-    free,
-):
+def _eqp(Ab, Bb, Qs, Qt, S, Rb, n, m, z0, v, W, v_out, Z, ws):
     """Equality-constrained LQ step: minimise over free ``v`` with ``v[W != 0]`` fixed.
 
-    Backward Riccati recursion with affine terms (``V_i(z) = z'P_i z / 2 + p_i'z``), then a
-    forward pass. Writes the minimiser into ``v_out`` (fixed components copied from ``v``) and
-    the states into ``Z``. The trailing arguments are workspaces. Returns False if a reduced
-    Hessian is not positive definite. Explicit loops: the matrices are tiny (n <= 4, m <= 2).
+    Backward Riccati recursion with affine terms (``V_i(z) = z'P_i z / 2 + p_i'z``, from
+    ``P_{N+1} = Q``, ``p_{N+1} = 0``), one stage at a time: the stage's quadratic model
+    (:func:`_stage_hessian`), its linear terms (:func:`_stage_linear_terms`), the free
+    components' feedback (:func:`_stage_gains`) and the value function one stage back
+    (:func:`_stage_value`); then a forward pass (:func:`_forward_pass`). Writes the
+    minimiser into ``v_out : (T, m)`` (fixed components copied from ``v``) and the states
+    into ``Z : (T + 1, n)``. ``ws`` holds the workspaces (:func:`_carve`). Returns False if a
+    reduced Hessian is not positive definite. Explicit loops: the matrices are tiny
+    (n <= 4, m <= 2).
     """
     T = v.shape[0]
+    K, kk, P, p = ws[2], ws[3], ws[4], ws[5]
+    Mzz, Mzv, Mvv, Mff, Lff = ws[6], ws[7], ws[8], ws[9], ws[10]
+    rhs, cz, cv, free = ws[11], ws[12], ws[13], ws[23]
     for r in range(n):
         p[r] = 0.0
         for c in range(n):
             P[r, c] = Qt[r, c]
     for i in range(T - 1, -1, -1):
-        # Mzz = Qs_i + Ab' P Ab, Mzv = S + Ab' P Bb, Mvv = Rb + Bb' P Bb (P symmetric).
-        for r in range(n):
-            for c in range(n):
-                t = Qs[i, r, c]
-                for a in range(n):
-                    pa = 0.0
-                    for b in range(n):
-                        pa += P[a, b] * Ab[b, c]
-                    t += Ab[a, r] * pa
-                Mzz[r, c] = t
-            for c in range(m):
-                t = S[r, c]
-                for a in range(n):
-                    pb = 0.0
-                    for b in range(n):
-                        pb += P[a, b] * Bb[b, c]
-                    t += Ab[a, r] * pb
-                Mzv[r, c] = t
-        for r in range(m):
-            for c in range(m):
-                t = Rb[r, c]
-                for a in range(n):
-                    pb = 0.0
-                    for b in range(n):
-                        pb += P[a, b] * Bb[b, c]
-                    t += Bb[a, r] * pb
-                Mvv[r, c] = t
-        # Linear terms: cz = Ab'p + Mzv[:, c] v_c, cv = Bb'p + Mvv[:, c] v_c (fixed c).
-        nf = 0
-        for j in range(m):
-            if W[i, j] == 0:
-                free[nf] = j
-                nf += 1
-        for r in range(n):
-            t = 0.0
+        _stage_hessian(Ab, Bb, Qs[i], S, Rb, P, n, m, Mzz, Mzv, Mvv)
+        nf = _stage_linear_terms(Ab, Bb, p, Mzv, Mvv, n, m, v[i], W[i], cz, cv, free)
+        if not _stage_gains(Mzv, Mvv, cv, n, m, nf, free, Mff, Lff, rhs, K[i], kk[i]):
+            return False
+        _stage_value(Mzz, Mzv, cz, n, nf, free, K[i], kk[i], P, p)
+    _forward_pass(Ab, Bb, n, m, z0, v, W, K, kk, v_out, Z)
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_hessian(Ab, Bb, Qs_i, S, Rb, P, n, m, Mzz, Mzv, Mvv):
+    """The stage's quadratic model in ``(z_i, v_i)`` given ``P = P_{i+1}`` (symmetric).
+
+    ``Mzz = Qs_i + Abar' P Abar`` ``(n, n)``, ``Mzv = S + Abar' P Bbar`` ``(n, m)``,
+    ``Mvv = Rbar + Bbar' P Bbar`` ``(m, m)``.
+    """
+    for r in range(n):
+        for c in range(n):
+            t = Qs_i[r, c]
             for a in range(n):
-                t += Ab[a, r] * p[a]
-            cz[r] = t
-        for r in range(m):
-            t = 0.0
+                pa = 0.0
+                for b in range(n):
+                    pa += P[a, b] * Ab[b, c]
+                t += Ab[a, r] * pa
+            Mzz[r, c] = t
+        for c in range(m):
+            t = S[r, c]
             for a in range(n):
-                t += Bb[a, r] * p[a]
-            cv[r] = t
-        for j in range(m):
-            if W[i, j] != 0:
-                vj = v[i, j]
-                for r in range(n):
-                    cz[r] += Mzv[r, j] * vj
-                for r in range(m):
-                    cv[r] += Mvv[r, j] * vj
-        for j in range(m):
-            kk[i, j] = 0.0
-            for c in range(n):
-                K[i, j, c] = 0.0
-        if nf > 0:
+                pb = 0.0
+                for b in range(n):
+                    pb += P[a, b] * Bb[b, c]
+                t += Ab[a, r] * pb
+            Mzv[r, c] = t
+    for r in range(m):
+        for c in range(m):
+            t = Rb[r, c]
+            for a in range(n):
+                pb = 0.0
+                for b in range(n):
+                    pb += P[a, b] * Bb[b, c]
+                t += Bb[a, r] * pb
+            Mvv[r, c] = t
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_linear_terms(Ab, Bb, p, Mzv, Mvv, n, m, v_i, W_i, cz, cv, free):
+    """The stage's linear terms given ``p = p_{i+1}`` and the fixed components ``v_ic``.
+
+    ``cz = Abar'p + sum_c Mzv[:, c] v_ic`` ``(n,)`` and ``cv = Bbar'p + sum_c Mvv[:, c] v_ic``
+    ``(m,)`` over the fixed ``c`` (``W_i[c] != 0``); ``free[:nf]`` lists the free
+    components. Returns ``nf``.
+    """
+    nf = 0
+    for j in range(m):
+        if W_i[j] == 0:
+            free[nf] = j
+            nf += 1
+    for r in range(n):
+        t = 0.0
+        for a in range(n):
+            t += Ab[a, r] * p[a]
+        cz[r] = t
+    for r in range(m):
+        t = 0.0
+        for a in range(n):
+            t += Bb[a, r] * p[a]
+        cv[r] = t
+    for j in range(m):
+        if W_i[j] != 0:
+            vj = v_i[j]
+            for r in range(n):
+                cz[r] += Mzv[r, j] * vj
+            for r in range(m):
+                cv[r] += Mvv[r, j] * vj
+    return nf
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_gains(Mzv, Mvv, cv, n, m, nf, free, Mff, Lff, rhs, K_i, kk_i):
+    """The free components' feedback ``v_f = K_f z_i + k_f`` (zero rows for fixed ones).
+
+    ``K_f = -Mff^{-1} Mfz`` and ``k_f = -Mff^{-1} cv_f`` with ``Mff = Mvv[f, f]`` by one
+    Cholesky factorisation, one right-hand side at a time. ``K_i : (m, n)``, ``kk_i : (m,)``.
+    Returns False if ``Mff`` is not positive definite.
+    """
+    for j in range(m):
+        kk_i[j] = 0.0
+        for c in range(n):
+            K_i[j, c] = 0.0
+    if nf > 0:
+        for a in range(nf):
+            for b in range(nf):
+                Mff[a, b] = Mvv[free[a], free[b]]
+        if not _cholesky(Mff, Lff, nf):
+            return False
+        for r in range(n + 1):
             for a in range(nf):
-                for b in range(nf):
-                    Mff[a, b] = Mvv[free[a], free[b]]
-            if not _cholesky(Mff, Lff, nf):
-                return False
-            # K_f = -Mff^{-1} Mfz and k_f = -Mff^{-1} cv_f, one right-hand side at a time.
-            for r in range(n + 1):
-                for a in range(nf):
-                    rhs[a] = Mzv[r, free[a]] if r < n else cv[free[a]]
-                _cholesky_solve(Lff, rhs, nf)
-                for a in range(nf):
-                    if r < n:
-                        K[i, free[a], r] = -rhs[a]
-                    else:
-                        kk[i, free[a]] = -rhs[a]
-        # P_i = Mzz + Mzf K_f, p_i = cz + Mzf k_f; symmetrised against round-off.
-        for r in range(n):
-            t = cz[r]
+                rhs[a] = Mzv[r, free[a]] if r < n else cv[free[a]]
+            _cholesky_solve(Lff, rhs, nf)
             for a in range(nf):
-                t += Mzv[r, free[a]] * kk[i, free[a]]
-            p[r] = t
-            for c in range(n):
-                t = Mzz[r, c]
-                for a in range(nf):
-                    t += Mzv[r, free[a]] * K[i, free[a], c]
-                P[r, c] = t
-        for r in range(n):
-            for c in range(r + 1, n):
-                t = 0.5 * (P[r, c] + P[c, r])
-                P[r, c] = t
-                P[c, r] = t
+                if r < n:
+                    K_i[free[a], r] = -rhs[a]
+                else:
+                    kk_i[free[a]] = -rhs[a]
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_value(Mzz, Mzv, cz, n, nf, free, K_i, kk_i, P, p):
+    """The value function one stage back: ``P_i = Mzz + Mzf K_f``, ``p_i = cz + Mzf k_f``.
+
+    Overwrites ``P : (n, n)`` and ``p : (n,)``; ``P`` symmetrised against round-off.
+    """
+    for r in range(n):
+        t = cz[r]
+        for a in range(nf):
+            t += Mzv[r, free[a]] * kk_i[free[a]]
+        p[r] = t
+        for c in range(n):
+            t = Mzz[r, c]
+            for a in range(nf):
+                t += Mzv[r, free[a]] * K_i[free[a], c]
+            P[r, c] = t
+    for r in range(n):
+        for c in range(r + 1, n):
+            t = 0.5 * (P[r, c] + P[c, r])
+            P[r, c] = t
+            P[c, r] = t
+
+
+@numba.njit(cache=True, inline="always")
+def _forward_pass(Ab, Bb, n, m, z0, v, W, K, kk, v_out, Z):
+    """The plan and its states: ``v_i = K_i z_i + k_i`` on the free components (``v_i``
+    itself on the fixed ones), ``z_{i+1} = Abar z_i + Bbar v_i`` from ``z_0``."""
+    T = v.shape[0]
     for r in range(n):
         Z[0, r] = z0[r]
     for i in range(T):
@@ -246,7 +276,6 @@ def _eqp(
             for c in range(m):
                 t += Bb[r, c] * v_out[i, c]
             Z[i + 1, r] = t
-    return True
 
 
 @numba.njit(cache=True, inline="always")
@@ -329,112 +358,108 @@ def _eqp_dense(Hinv, y, m, v, W, v_out, g, GAA, LAA, nu, act, act_i, act_j):
 
 
 @numba.njit(cache=True, inline="always")
-def _active_set(Ab, Bb, Qs, Qt, S, Rb, n, m, lo, hi, z0, v, W, Z, max_iter, ws, H, f):
+def _active_set(M, Qs, n, m, lo, hi, z0, v, W, Z, max_iter, ws, H, f):
     """Primal active-set method for the box-constrained LQ problem of one block.
 
-    ``v`` (a feasible start) and ``W`` (its working set: -1 at ``lo``, +1 at ``hi``, 0 free)
-    are updated in place to the optimum, ``Z`` to its states (Riccati steps only). With a
-    non-empty ``H`` (the inverse ``G`` of the condensed Hessian) and ``f = G (F z_0)`` the
-    steps are dense ones instead. ``ws`` holds the workspaces
-    (allocated once per policy, so a solve allocates nothing). Returns ``(status,
-    iterations)``: status 0 optimal on its working set, 1 iteration limit, 2 a reduced
-    Hessian not positive definite. (Status 0 is not yet a certified answer: see
-    :func:`_certify`.)
+    ``M`` holds the block's ``Abar, Bbar, Q (terminal), S, Rbar`` in slots 0..4 (see
+    :func:`_solve_blocks`), ``Qs`` its stage weights. ``v`` (a feasible start) and ``W``
+    (its working set: -1 at ``lo``, +1 at ``hi``, 0 free) are updated in place to the
+    optimum, ``Z`` to its states (Riccati steps only). With a non-empty ``H`` (the inverse
+    ``G`` of the condensed Hessian) and ``f = G (F z_0)`` the steps are dense ones instead.
+    Each iteration: the minimiser on the working set (:func:`_eqp` or :func:`_eqp_dense`),
+    then either the longest step toward it inside the box, adding the bound that blocks
+    (:func:`_blocking_bound`, :func:`_step_to_bound`), or the drop of the bound with the most
+    negative multiplier (:func:`_bound_to_drop`). ``ws`` holds the workspaces (allocated
+    once per policy, so a solve allocates nothing). Returns ``(status, iterations)``:
+    status 0 optimal on its working set, 1 iteration limit, 2 a reduced Hessian not
+    positive definite. (Status 0 is not yet a certified answer: see :func:`_certify`.)
     """
-    T = v.shape[0]
+    Ab, Bb, Qt, S, Rb = M[0], M[1], M[2], M[3], M[4]
     # Workspaces are padded to the largest block; every loop below runs to n and m only.
-    # fmt: off
-    (vt, g, K, kk, P, p, Mzz, Mzv, Mvv, Mff, Lff, rhs, cz, cv, lam, lam_next, _Z, _z0,
-     GAA, LAA, _y, nu, _fd, free, act, act_i, act_j) = ws
-    # fmt: on
+    vt, g, lam, lam_next = ws[0], ws[1], ws[14], ws[15]
+    GAA, LAA, nu, act, act_i, act_j = ws[18], ws[19], ws[21], ws[24], ws[25], ws[26]
     dense = H.shape[0] > 0
     for it in range(max_iter):
         if dense:
             ok = _eqp_dense(H, f, m, v, W, vt, g, GAA, LAA, nu, act, act_i, act_j)
         else:
-            ok = _eqp(
-                Ab,
-                Bb,
-                Qs,
-                Qt,
-                S,
-                Rb,
-                n,
-                m,
-                z0,
-                v,
-                W,
-                vt,
-                Z,
-                K,
-                kk,
-                P,
-                p,
-                Mzz,
-                Mzv,
-                Mvv,
-                Mff,
-                Lff,
-                rhs,
-                cz,
-                cv,
-                free,
-            )
+            ok = _eqp(Ab, Bb, Qs, Qt, S, Rb, n, m, z0, v, W, vt, Z, ws)
         if not ok:
             return 2, it
-        # Longest step toward the EQP minimiser that stays inside the box.
-        alpha = 1.0
-        bi = -1
-        bj = 0
-        bs = 0
-        for i in range(T):
-            for j in range(m):
-                if W[i, j] != 0:
-                    continue
-                d = vt[i, j] - v[i, j]
-                if d < 0.0 and vt[i, j] < lo[j]:
-                    a = (lo[j] - v[i, j]) / d
-                    if a < alpha:
-                        alpha, bi, bj, bs = a, i, j, -1
-                elif d > 0.0 and vt[i, j] > hi[j]:
-                    a = (hi[j] - v[i, j]) / d
-                    if a < alpha:
-                        alpha, bi, bj, bs = a, i, j, 1
+        alpha, bi, bj, bs = _blocking_bound(lo, hi, m, v, W, vt)
         if bi >= 0:
-            for i in range(T):
-                for j in range(m):
-                    if W[i, j] == 0:
-                        v[i, j] += alpha * (vt[i, j] - v[i, j])
-            v[bi, bj] = lo[bj] if bs < 0 else hi[bj]
-            W[bi, bj] = bs
+            _step_to_bound(lo, hi, m, v, W, vt, alpha, bi, bj, bs)
             continue
-        for i in range(T):
+        for i in range(v.shape[0]):
             for j in range(m):
                 v[i, j] = vt[i, j]
-        # Minimiser on this working set: drop the bound with the most negative multiplier.
         if not dense:  # the dense step returned the gradient already
             _gradient(Ab, Bb, Qs, Qt, S, Rb, n, m, v, Z, g, lam, lam_next)
-        # Multipliers below round-off of the gradient's size count as zero (relative: no
-        # floor, so that the weights' common scale does not change the working set).
-        scale = 0.0
-        for i in range(T):
-            for j in range(m):
-                scale = max(scale, abs(g[i, j]))
-        worst = -KKT_RTOL * scale
-        wi = -1
-        wj = 0
-        for i in range(T):
-            for j in range(m):
-                if W[i, j] != 0:
-                    mu = -g[i, j] * W[i, j]  # >= 0 at an optimum
-                    if mu < worst:
-                        worst, wi, wj = mu, i, j
+        wi, wj = _bound_to_drop(m, W, g)
         if wi < 0:
             # Optimal on this working set; the KKT conditions of the whole problem are
             # certified afterwards, in the original variables (:func:`_certify`).
             return 0, it + 1
         W[wi, wj] = 0
     return 1, max_iter
+
+
+@numba.njit(cache=True, inline="always")
+def _blocking_bound(lo, hi, m, v, W, vt):
+    """The longest step ``alpha <= 1`` from ``v`` toward the EQP minimiser ``vt`` that stays
+    inside the box, and the bound that blocks it: ``(alpha, i, j, side)``, ``i = -1`` if
+    none does (``side`` -1 lower, +1 upper). ``v, vt : (T, m)``."""
+    alpha = 1.0
+    bi = -1
+    bj = 0
+    bs = 0
+    for i in range(v.shape[0]):
+        for j in range(m):
+            if W[i, j] != 0:
+                continue
+            d = vt[i, j] - v[i, j]
+            if d < 0.0 and vt[i, j] < lo[j]:
+                a = (lo[j] - v[i, j]) / d
+                if a < alpha:
+                    alpha, bi, bj, bs = a, i, j, -1
+            elif d > 0.0 and vt[i, j] > hi[j]:
+                a = (hi[j] - v[i, j]) / d
+                if a < alpha:
+                    alpha, bi, bj, bs = a, i, j, 1
+    return alpha, bi, bj, bs
+
+
+@numba.njit(cache=True, inline="always")
+def _step_to_bound(lo, hi, m, v, W, vt, alpha, bi, bj, bs):
+    """``v += alpha (vt - v)`` on the free components, then ``v_{bi, bj}`` onto its bound
+    (exactly) and that bound into the working set."""
+    for i in range(v.shape[0]):
+        for j in range(m):
+            if W[i, j] == 0:
+                v[i, j] += alpha * (vt[i, j] - v[i, j])
+    v[bi, bj] = lo[bj] if bs < 0 else hi[bj]
+    W[bi, bj] = bs
+
+
+@numba.njit(cache=True, inline="always")
+def _bound_to_drop(m, W, g):
+    """The working-set bound with the most negative multiplier ``mu_ij = -g_ij W_ij``:
+    ``(i, j)``, ``i = -1`` if none is below ``-KKT_RTOL max |g|`` (relative: no floor, so
+    the weights' common scale does not change the working set). ``g : (T, m)``."""
+    scale = 0.0
+    for i in range(W.shape[0]):
+        for j in range(m):
+            scale = max(scale, abs(g[i, j]))
+    worst = -KKT_RTOL * scale
+    wi = -1
+    wj = 0
+    for i in range(W.shape[0]):
+        for j in range(m):
+            if W[i, j] != 0:
+                mu = -g[i, j] * W[i, j]  # >= 0 at an optimum
+                if mu < worst:
+                    worst, wi, wj = mu, i, j
+    return wi, wj
 
 
 @numba.njit(cache=True)
@@ -625,12 +650,8 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi,
                 t += Fd[b, r, c] * z0[c]
             fd[r] = t
         status, its = _active_set(
-            M[0],
-            M[1],
+            M,
             Qs[b],
-            M[2],
-            M[3],
-            M[4],
             n,
             m,
             bounds[b, 0],
