@@ -69,7 +69,7 @@ def _allowed(module: str) -> bool:
 
 def test_the_cli_imports_the_standard_library_only_at_module_level():
     files = sorted((SRC / "cli").glob("*.py"))
-    assert {f.stem for f in files} >= {"__init__", "main", "run", "check", "reproduce", "report"}
+    assert {f.stem for f in files} >= {"__init__", "app", "run", "check", "reproduce", "report"}
     offences = [
         f"{path.relative_to(SRC)}:{line}: {module}"
         for path in files

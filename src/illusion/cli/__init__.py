@@ -1,6 +1,6 @@
 """The `illusion` command line (entry point ``illusion.cli:main``, or ``python -m illusion.cli``).
 
-* :mod:`illusion.cli.main` -- the parser, the error boundary (exit codes), :func:`main`;
+* :mod:`illusion.cli.app` -- the parser, the error boundary (exit codes), :func:`main`;
 * :mod:`illusion.cli.console` -- what it prints: one line per message, help without markup;
 * one module per command, each with ``register(subparsers)``: :mod:`~illusion.cli.run`,
   :mod:`~illusion.cli.check`, :mod:`~illusion.cli.reproduce`, :mod:`~illusion.cli.report`
@@ -12,6 +12,6 @@ command imports what it needs (the core, matplotlib, tqdm) when it runs.
 """
 
 from illusion.cli.console import one_line, plain, status, wrote
-from illusion.cli.main import main, parser, private_mplconfigdir
+from illusion.cli.app import main, parser, private_mplconfigdir
 
 __all__ = ["main", "one_line", "parser", "plain", "private_mplconfigdir", "status", "wrote"]
