@@ -182,11 +182,13 @@ class AdvancedReceiver(Receiver):
 
     @property
     def theta_min(self) -> np.ndarray:
-        return self.disturbance[:, 0]
+        """``theta_min``, ``(2,)`` array (the gate's)."""
+        return self.gate.theta_min
 
     @property
     def theta_max(self) -> np.ndarray:
-        return self.disturbance[:, 1]
+        """``theta_max``, ``(2,)`` array (the gate's)."""
+        return self.gate.theta_max
 
 
 @dataclass(frozen=True)
