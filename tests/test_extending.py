@@ -285,3 +285,21 @@ def test_the_readme_snippets_add_their_parts():
     finally:
         for kind, name in names.values():
             registry.unregister(kind, name)
+
+
+def test_figures_draw_the_gate_of_the_receiver_a_run_was_made_with():
+    """A receiver passed to ``simulate`` (here a gate twice the scenario's) is the one the
+    figures redraw; read back from run.json, the scenario's is rebuilt."""
+    from illusion import AdvancedReceiver, build_receiver
+    from illusion.viz.plots import gate_of
+
+    scenario = load_scenario("paper-mpc")
+    base = build_receiver(scenario)
+    wide = AdvancedReceiver(base.sensor, base.gain, base.goal, disturbance=2 * base.disturbance)
+    run = simulate(scenario, receiver=wide)
+    low, high = gate_of(run, 2)
+    np.testing.assert_allclose(high - low, [4.0, 4.0])  # 2 x the width of [-1, 1]
+    np.testing.assert_allclose((low + high) / 2, run.istates[0])  # centred on iota_1
+    again = illusion.Run.from_json(json.loads(json.dumps(run.to_json())))
+    low, high = gate_of(again, 2)
+    np.testing.assert_allclose(high - low, [2.0, 2.0])  # the scenario's Theta

@@ -574,13 +574,17 @@ def figure_signals(run: Run) -> Figure:
 
 
 def receiver_of(run: Run) -> Receiver | None:
-    """The receiver agent of the run's scenario, rebuilt to redraw its gate; ``None`` if not.
+    """The receiver the run was made with, to redraw its gate; ``None`` if it cannot be had.
 
-    The one place the figures rebuild a receiver (a run records its I-states, not the gate
-    they passed). ``None`` when the recorded scenario no longer validates (a hand-edited
+    A run just simulated carries its parts (``run.receiver``: a receiver passed to
+    ``simulate`` is drawn with its own gate). A run read back from run.json records its
+    scenario, not its parts: the receiver is rebuilt from it, the one place the figures
+    build one. ``None`` when the recorded scenario no longer validates (a hand-edited
     run.json): the figures are then drawn without gates. Warnings of the scenario check (a
     field the model ignores) were shown when the run was made and are not repeated here.
     """
+    if getattr(run, "receiver", None) is not None:
+        return run.receiver
     from illusion.config.build import build_receiver
     from illusion.config.scenario import scenario_from_dict
     from illusion.errors import InputError
