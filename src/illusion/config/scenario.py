@@ -59,7 +59,12 @@ import illusion.receivers
 import illusion.world.laws  # noqa: F401
 from illusion import registry
 from illusion.errors import InputError, ScenarioError, ScenarioWarning, quote
-from illusion.producers.model import check_controllable, weight_matrix, weight_pair
+from illusion.producers.model import (
+    MPC_SOLVERS,
+    check_controllable,
+    weight_matrix,
+    weight_pair,
+)
 from illusion.world.sensing import (
     MAX_COORDINATE,
     PRECISION_FRACTION,
@@ -465,8 +470,6 @@ class ProducerSection(_PartSection):
     @field_validator("solver")
     @classmethod
     def _solver(cls, solver: str) -> str:
-        from illusion.producers.mpc import MPC_SOLVERS
-
         if solver not in MPC_SOLVERS:
             near = difflib.get_close_matches(solver[:100], MPC_SOLVERS, n=1)
             hint = f"; did you mean {near[0]!r}?" if near else ""

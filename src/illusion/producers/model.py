@@ -18,6 +18,9 @@ from illusion.errors import InputError
 N_STATE = 4  # (omega^r, e) in R^2 x R^2
 N_ACTION = 2  # u^p in R^2
 
+#: The back-ends of C-OPT(k, N) (``[producer] solver``): ``auto`` picks ours where it applies.
+MPC_SOLVERS = ("auto", "riccati", "daqp", "osqp", "cvxopt")
+
 
 def producer_model(gain: float) -> tuple[np.ndarray, np.ndarray]:
     """``A, B`` of eq. (lin_model_AB): ``w'_{k+1} = A w'_k + B u^p_k`` (PAPER-NOTES item 6).

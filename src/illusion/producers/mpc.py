@@ -12,12 +12,10 @@ from __future__ import annotations
 import numpy as np
 
 from illusion.errors import InputError
-from illusion.producers.model import StageConstraint
+from illusion.producers.model import MPC_SOLVERS, StageConstraint
 from illusion.solvers.condensed import MPCPolicy, condense
 
 __all__ = ["MPC_SOLVERS", "MPCPolicy", "condense", "make_mpc_policy", "riccati_applies"]
-
-MPC_SOLVERS = ("auto", "riccati", "daqp", "osqp", "cvxopt")
 
 
 def riccati_applies(constraint: StageConstraint | None, n_action: int) -> bool:

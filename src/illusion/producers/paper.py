@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from illusion.producers.lqr import LQRPolicy
 from illusion.producers.model import producer_model, stage_constraint
 from illusion.producers.producer import Producer
 from illusion.registry import register
@@ -22,13 +21,15 @@ __all__ = ["build_lqr", "build_mpc"]
 
 def build_lqr(section: Any, receiver: Any) -> Producer:
     """``pi^p(z) = -K_p z`` from the DARE of ``(A, B, Q, R)`` (eq. cost_func)."""
+    from illusion.producers.lqr import LQRPolicy  # SciPy loads on first use, not at check
+
     A, B = producer_model(receiver.gain)
     return Producer(receiver, LQRPolicy(A, B, section.Q, section.R), np.array(section.goal))
 
 
 def build_mpc(section: Any, receiver: Any) -> Producer:
     """C-OPT(k, N) under the receiver's gate, receding horizon (Algorithm 1)."""
-    from illusion.producers.mpc import make_mpc_policy  # the solvers load on first use
+    from illusion.producers.mpc import make_mpc_policy  # the solvers load on first use too
 
     A, B = producer_model(receiver.gain)
     constraint = stage_constraint(receiver.gate.linear_form(), receiver.gain)
