@@ -429,7 +429,7 @@ def _array(
     """``doc[key]`` as a finite ``(rows, cols)`` float array, or a ScenarioError naming it.
 
     With ``bound``, every entry must also satisfy ``|v| <= bound`` (coordinates: the
-    scenario's :data:`~illusion.config.scenario.MAX_COORDINATE`, so that nothing derived overflows).
+    scenario's :data:`~illusion.world.sensing.MAX_COORDINATE`, so that nothing derived overflows).
     """
     path = f"{prefix}{key}"
     if key not in doc:
