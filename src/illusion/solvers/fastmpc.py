@@ -467,37 +467,45 @@ def _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va
     """Certify a plan ``U`` of C-OPT(k, N) by its KKT conditions in the original variables.
 
     Independent of how ``U`` was found (either step, any back-end): the states are simulated
-    with ``A, B`` (``z_{i+1} = A z_i + B u_i``), the stage values ``v_i = F z_i + G u_i``
-    recomputed, and the multipliers ``mu_i`` of ``lower <= v_i <= upper`` follow from
-    stationarity of the Lagrangian, one backward (costate) pass (``G`` is invertible)::
-
-        lambda_{N+1} = Q z_{N+1},
-        mu_i = -G^{-T} (R u_i + B' lambda_{i+1}),
-        lambda_i = Q z_i + F' mu_i + A' lambda_{i+1}.
-
-    Then primal feasibility (``v`` in the box), dual feasibility and complementarity
-    (``mu_ij > 0`` only where ``v_ij`` sits on its upper bound, ``< 0`` only on its lower
-    one) are checked. Every tolerance is :data:`CERT_RTOL` (:data:`CERT_DUAL_RTOL` for the
-    multipliers) times the size of the terms the
-    quantity is summed from (for ``v_i``, ``|F| zbar_i + |G||u_i|`` with ``zbar`` the states
-    recursion in absolute values, which bounds the round-off carried along; for ``mu_i``, ``|G^{-T}|
-    (|R||u_i| + |B'||lambda_{i+1}|)`` for ``mu_i``, the largest over the plan), so it is
-    relative to the problem's data. Each multiplier's tolerance also has a round-off floor,
-    :data:`CARRIED_ROUNDOFF` times the sum of the absolute terms ``mu_ij`` is carried from
-    through the costate recursion (the a-priori bound of a computed sum's error): with
-    ``R << Q`` and a (near) unconstrained plan the multipliers are ~0, the terms' scale is
-    ``|R u|``, and the costates' cancellation of ``Q z`` terms alone leaves ``eps |Q||z|``.
+    with ``A, B`` and the stage values ``v_i = F z_i + G u_i`` recomputed
+    (:func:`_plan_states`); primal feasibility, ``v`` in the box (:func:`_primal_ratio`); the
+    multipliers ``mu_i`` of ``lower <= v_i <= upper`` from stationarity of the Lagrangian,
+    one backward (costate) pass (:func:`_multipliers`, ``G`` is invertible); then dual
+    feasibility and complementarity (:func:`_dual_ratio`: ``mu_ij > 0`` only where ``v_ij``
+    sits on its upper bound, ``< 0`` only on its lower one). Every tolerance is
+    :data:`CERT_RTOL` (:data:`CERT_DUAL_RTOL` for the multipliers) times the size of the
+    terms the quantity is summed from, so it is relative to the problem's data.
 
     Shapes: ``A (n, n)``, ``B (n, m)``, ``Q (n, n)``, ``R (m, m)``, ``F (m, n)``,
-    ``G, Gi (m, m)``, ``Gi_colmax (m,)`` (``max_r |Gi[r, j]|``), ``lo, hi (m,)``, ``z (n,)``,
-    ``U (T, m)``; workspaces ``Z, Za (T + 1, n)``, ``V, Va (T, m)``, ``MU (2, T, m)``,
-    ``VEC (6, max(n, m))``.
+    ``G, Gi (m, m)``, ``Gi_colmax (m,)`` (``max_r |Gi[r, j]|``), ``lo, hi (m,)``,
+    ``growth (1,)`` (``max_k ||Abar^k||``), ``z (n,)``, ``U (T, m)``; workspaces
+    ``Z, Za (T + 1, n)``, ``V, Va (T, m)``, ``MU (2, T, m)``, ``VEC (6, max(n, m))``.
 
     Returns
     -------
     ratio : float
         The largest residual over its tolerance (``<= 1``: certified; NaN counts as fail).
     """
+    T, m = U.shape
+    n = z.shape[0]
+    _plan_states(A, B, F, G, z, U, Z, Za, V, Va)
+    ratio = _primal_ratio(lo, hi, V, Va, 0.0)
+    scale = _multipliers(A, B, Q, R, F, Gi, Gi_colmax, Z, Za, U, MU, VEC, n, m)
+    tol_mu = scale * (CERT_DUAL_RTOL + CARRIED_ROUNDOFF * growth[0])
+    ratio = _dual_ratio(lo, hi, V, Va, MU[0], MU[1], tol_mu, ratio)
+    for i in range(T + 1):
+        for r in range(n):
+            if not np.isfinite(Z[i, r]):
+                ratio = np.inf
+    return ratio
+
+
+@numba.njit(cache=True, inline="always")
+def _plan_states(A, B, F, G, z, U, Z, Za, V, Va):
+    """The plan's states ``z_{i+1} = A z_i + B u_i`` into ``Z (T + 1, n)`` and stage values
+    ``v_i = F z_i + G u_i`` into ``V (T, m)``, with the sizes of their terms: ``Za`` the
+    states recursion in absolute values (``zbar_{i+1} = |A| zbar_i + |B||u_i|``, which bounds
+    the round-off carried along) and ``Va = |F| zbar_i + |G||u_i|``."""
     T, m = U.shape
     n = z.shape[0]
     for r in range(n):
@@ -526,8 +534,13 @@ def _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va
                 ta += abs(B[r, c]) * abs(U[i, c])
             Z[i + 1, r] = t
             Za[i + 1, r] = ta
-    ratio = 0.0
-    # Primal feasibility, per component (thin gates: relative to that component's terms).
+
+
+@numba.njit(cache=True, inline="always")
+def _primal_ratio(lo, hi, V, Va, ratio):
+    """``ratio`` raised to the largest bound violation of ``V (T, m)`` over its tolerance,
+    per component (thin gates: relative to that component's terms, ``Va`` + the bound)."""
+    T, m = V.shape
     for i in range(T):
         for j in range(m):
             if np.isfinite(lo[j]):
@@ -538,7 +551,22 @@ def _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va
                 tol = CERT_RTOL * (Va[i, j] + abs(hi[j]))
                 if V[i, j] - hi[j] > 0.0:
                     ratio = max(ratio, (V[i, j] - hi[j]) / tol)
-    # Multipliers by the backward pass; their size scale, then signs and complementarity.
+    return ratio
+
+
+@numba.njit(cache=True, inline="always")
+def _multipliers(A, B, Q, R, F, Gi, Gi_colmax, Z, Za, U, MU, VEC, n, m):
+    """The bound multipliers ``mu_i`` by the costate recursion, into ``MU[0] (T, m)``::
+
+        lambda_{N+1} = Q z_{N+1},
+        mu_i = -G^{-T} (R u_i + B' lambda_{i+1}),
+        lambda_i = Q z_i + F' mu_i + A' lambda_{i+1},
+
+    and into ``MU[1]`` the sums of the absolute terms each ``mu_ij`` is carried from
+    (through the whole recursion). Returns the multipliers' size scale, the largest
+    ``|G^{-T}| (|R||u_i| + |B'||lambda_{i+1}|)`` over the plan. ``VEC`` holds the costates.
+    """
+    T = U.shape[0]
     lam, la, lam2, la2 = VEC[0, :n], VEC[1, :n], VEC[2, :n], VEC[3, :n]
     r_, ra = VEC[4, :m], VEC[5, :m]
     mu, mua = MU[0], MU[1]
@@ -552,20 +580,7 @@ def _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va
         la[r] = ta
     scale = 0.0  # the terms at each step
     for i in range(T - 1, -1, -1):
-        for j in range(m):
-            t = 0.0
-            ta = 0.0
-            for c in range(m):
-                t += R[j, c] * U[i, c]
-                ta += abs(R[j, c]) * abs(U[i, c])
-            r_[j] = t
-            ra[j] = ta
-            local = ta
-            for c in range(n):
-                r_[j] += B[c, j] * lam[c]
-                ra[j] += abs(B[c, j]) * la[c]
-                local += abs(B[c, j] * lam[c])
-            scale = max(scale, local * Gi_colmax[j])
+        scale = _stage_multipliers(B, R, Gi, Gi_colmax, U[i], lam, la, r_, ra, n, m, scale)
         for j in range(m):
             t = 0.0
             ta = 0.0
@@ -574,28 +589,68 @@ def _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va
                 ta += abs(Gi[c, j]) * ra[c]
             mu[i, j] = t
             mua[i, j] = ta
-        for r in range(n):
-            t = 0.0
-            ta = 0.0
-            for c in range(n):
-                t += Q[r, c] * Z[i, c] + A[c, r] * lam[c]
-                ta += abs(Q[r, c]) * Za[i, c] + abs(A[c, r]) * la[c]
-            for c in range(m):
-                t += F[c, r] * mu[i, c]
-                ta += abs(F[c, r]) * mua[i, c]
-            lam2[r] = t
-            la2[r] = ta
-        for r in range(n):
-            lam[r] = lam2[r]
-            la[r] = la2[r]
-    tol_mu = scale * (CERT_DUAL_RTOL + CARRIED_ROUNDOFF * growth[0])
+        _costate_step(A, Q, F, Z[i], Za[i], mu[i], mua[i], lam, la, lam2, la2, n, m)
+    return scale
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_multipliers(B, R, Gi, Gi_colmax, u_i, lam, la, r_, ra, n, m, scale):
+    """``r_ = R u_i + B' lambda_{i+1}`` ``(m,)`` (``mu_i = -G^{-T} r_``) and the sizes of its
+    terms ``ra``; returns ``scale`` raised to this stage's ``max_j Gi_colmax[j] (|R||u_i| +
+    |B' lambda_{i+1}|)_j``."""
+    for j in range(m):
+        t = 0.0
+        ta = 0.0
+        for c in range(m):
+            t += R[j, c] * u_i[c]
+            ta += abs(R[j, c]) * abs(u_i[c])
+        r_[j] = t
+        ra[j] = ta
+        local = ta
+        for c in range(n):
+            r_[j] += B[c, j] * lam[c]
+            ra[j] += abs(B[c, j]) * la[c]
+            local += abs(B[c, j] * lam[c])
+        scale = max(scale, local * Gi_colmax[j])
+    return scale
+
+
+@numba.njit(cache=True, inline="always")
+def _costate_step(A, Q, F, z_i, za_i, mu_i, mua_i, lam, la, lam2, la2, n, m):
+    """One costate back: ``lambda_i = Q z_i + F' mu_i + A' lambda_{i+1}`` overwrites ``lam``
+    ``(n,)``, the sizes of its terms overwrite ``la`` (``lam2, la2`` are scratch)."""
+    for r in range(n):
+        t = 0.0
+        ta = 0.0
+        for c in range(n):
+            t += Q[r, c] * z_i[c] + A[c, r] * lam[c]
+            ta += abs(Q[r, c]) * za_i[c] + abs(A[c, r]) * la[c]
+        for c in range(m):
+            t += F[c, r] * mu_i[c]
+            ta += abs(F[c, r]) * mua_i[c]
+        lam2[r] = t
+        la2[r] = ta
+    for r in range(n):
+        lam[r] = lam2[r]
+        la[r] = la2[r]
+
+
+@numba.njit(cache=True, inline="always")
+def _dual_ratio(lo, hi, V, Va, mu, mua, tol_mu, ratio):
+    """``ratio`` raised by dual feasibility and complementarity of ``mu (T, m)``.
+
+    A multiplier beyond its tolerance must sit on the bound it pushes against (within
+    :data:`CERT_RTOL` of ``Va`` + the bound); NaN fails. Each tolerance is ``tol_mu`` (the
+    scale times :data:`CERT_DUAL_RTOL`, plus :data:`CARRIED_ROUNDOFF` times the growth of
+    ``Abar``) plus a round-off floor, :data:`CARRIED_ROUNDOFF` times ``mua_ij``, the sum of
+    the absolute terms ``mu_ij`` is carried from (the a-priori bound of a computed sum's
+    error): with ``R << Q`` and a (near) unconstrained plan the multipliers are ~0, the
+    terms' scale is ``|R u|``, and the costates' cancellation of ``Q z`` terms alone leaves
+    ``eps |Q||z|``, far above ``CERT_DUAL_RTOL |R|``.
+    """
+    T, m = V.shape
     for i in range(T):
         for j in range(m):
-            # Plus the round-off floor of computing mu_ij itself: the sum of the absolute
-            # terms it is carried from (``mua``, through the whole costate recursion) times
-            # CARRIED_ROUNDOFF. Needed when the plan is (near) unconstrained with R << Q:
-            # the mu are then ~0, ``scale`` is |R u| ~ R, and the costate's cancellation of
-            # Q z ~ |Q||z| terms leaves eps |Q||z| of noise, far above CERT_DUAL_RTOL R.
             tol_ij = tol_mu + CARRIED_ROUNDOFF * mua[i, j]
             if mu[i, j] > tol_ij:  # pushes v_ij down: only allowed on the upper bound
                 gap = hi[j] - V[i, j]
@@ -608,10 +663,6 @@ def _certify(A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, growth, z, U, Z, Za, V, Va
                 if not gap <= tol:
                     ratio = max(ratio, min(-mu[i, j] / tol_ij, gap / tol))
             elif not abs(mu[i, j]) <= tol_ij:  # NaN
-                ratio = np.inf
-    for i in range(T + 1):
-        for r in range(n):
-            if not np.isfinite(Z[i, r]):
                 ratio = np.inf
     return ratio
 
@@ -859,7 +910,7 @@ def _components(coupling: np.ndarray, n: int) -> list[tuple[np.ndarray, np.ndarr
 class RiccatiMPC:
     """C-OPT(k, N) by a warm-started primal active-set method on Riccati recursions.
 
-    Same problem and interface as :class:`~illusion.producers.mpc.MPCPolicy` (cost of eq.
+    Same problem and interface as :class:`~illusion.solvers.condensed.MPCPolicy` (cost of eq.
     C-OPT pairing ``z_{i+1}`` with ``u_i``, ``N + 1`` decision steps, Algorithm 1), for stage
     constraints with a square invertible ``G`` (or none).
 
