@@ -676,7 +676,10 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi,
     ``bounds[b]`` lower and upper; ``index[b] = (n_b, m_b, state indices.., input indices..)``.
     Dense mode (``Hd`` non-empty): ``Hd[b] = G = H^{-1}`` and ``Fd[b] = G F`` of the
     condensed cost ``x'Hx/2 + (F z_b)'x`` (so ``G f = Fd[b] z_b``) and ``Mu[b], Nu[b]``
-    the actions ``vec(u_b) = Mu x + Nu z_b``.
+    the actions ``vec(u_b) = Mu x + Nu z_b``. Per block: its states ``z_b``, the active-set
+    method (:func:`_active_set`), the actions from the optimal ``v``
+    (:func:`_actions_condensed` or :func:`_actions_riccati`), the warm start shifted
+    (:func:`_shift_warm_start`).
     Returns ``(status, iterations)``; the first non-zero block status stops the solve.
     """
     T = U.shape[0]
@@ -688,69 +691,73 @@ def _solve_blocks(mats, Qs, bounds, index, v, W, z, U, max_iter, w1, w2, w3, wi,
     for b in range(mats.shape[0]):
         n = index[b, 0]
         m = index[b, 1]
-        M = mats[b]
         for r in range(n):
             z0[r] = z[index[b, 2 + r]]
-        vb = v[b]
-        Wb = W[b]
         Tm = T * m if dense else 0
-        Hb = Hd[b, :Tm, :Tm]
-        for r in range(Tm):
+        for r in range(Tm):  # G f = Fd[b] z_b
             t = 0.0
             for c in range(n):
                 t += Fd[b, r, c] * z0[c]
             fd[r] = t
+        lo, hi, Hb = bounds[b, 0], bounds[b, 1], Hd[b, :Tm, :Tm]
         status, its = _active_set(
-            M,
-            Qs[b],
-            n,
-            m,
-            bounds[b, 0],
-            bounds[b, 1],
-            z0,
-            vb,
-            Wb,
-            Z,
-            max_iter,
-            ws,
-            Hb,
-            fd,
+            mats[b], Qs[b], n, m, lo, hi, z0, v[b], W[b], Z, max_iter, ws, Hb, fd
         )
         total += its
         if status != 0:
             return status, total
+        inputs = index[b, 2 + nx :]
         if dense:
-            # vec(u) = Mu vec(v) + Nu z_b
-            # (u_i depends on v_0 .. v_i only: Mu is block lower triangular.)
-            r = 0
-            for i in range(T):
-                for j in range(m):
-                    t = 0.0
-                    c = 0
-                    for i2 in range(i + 1):
-                        for j2 in range(m):
-                            t += Mu[b, r, c] * vb[i2, j2]
-                            c += 1
-                    for c2 in range(n):
-                        t += Nu[b, r, c2] * z0[c2]
-                    U[i, index[b, 2 + nx + j]] = t
-                    r += 1
+            _actions_condensed(Mu[b], Nu[b], v[b], z0, n, m, inputs, U)
         else:
-            # u_i = G^{-1} v_i - G^{-1} F z_i along the states of the forward pass
-            for i in range(T):
-                for j in range(m):
-                    t = 0.0
-                    for c in range(m):
-                        t += M[5, j, c] * vb[i, c]
-                    for c in range(n):
-                        t -= M[6, j, c] * Z[i, c]
-                    U[i, index[b, 2 + nx + j]] = t
-        # Receding horizon: the next problem starts from this plan, one stage on.
-        for i in range(T - 1):
-            for j in range(m):
-                vb[i, j] = vb[i + 1, j]
-                Wb[i, j] = Wb[i + 1, j]
+            _actions_riccati(mats[b], v[b], Z, n, m, inputs, U)
+        _shift_warm_start(v[b], W[b], m)
     return 0, total
+
+
+@numba.njit(cache=True, inline="always")
+def _actions_condensed(Mu, Nu, v, z0, n, m, inputs, U):
+    """``vec(u) = Mu vec(v) + Nu z_b`` into the block's columns ``inputs`` of ``U (T, m)``.
+
+    (``u_i`` depends on ``v_0 .. v_i`` only: ``Mu`` is block lower triangular.)
+    """
+    r = 0
+    for i in range(U.shape[0]):
+        for j in range(m):
+            t = 0.0
+            c = 0
+            for i2 in range(i + 1):
+                for j2 in range(m):
+                    t += Mu[r, c] * v[i2, j2]
+                    c += 1
+            for c2 in range(n):
+                t += Nu[r, c2] * z0[c2]
+            U[i, inputs[j]] = t
+            r += 1
+
+
+@numba.njit(cache=True, inline="always")
+def _actions_riccati(M, v, Z, n, m, inputs, U):
+    """``u_i = G^{-1} v_i - G^{-1} F z_i`` along the states ``Z`` of the forward pass, into
+    the block's columns ``inputs`` of ``U (T, m)`` (``M[5] = G^{-1}``, ``M[6] = G^{-1} F``)."""
+    for i in range(U.shape[0]):
+        for j in range(m):
+            t = 0.0
+            for c in range(m):
+                t += M[5, j, c] * v[i, c]
+            for c in range(n):
+                t -= M[6, j, c] * Z[i, c]
+            U[i, inputs[j]] = t
+
+
+@numba.njit(cache=True, inline="always")
+def _shift_warm_start(v, W, m):
+    """Receding horizon: the next problem starts from this plan and working set, one stage
+    on (``v, W : (T, m)``; the last stage keeps its values)."""
+    for i in range(v.shape[0] - 1):
+        for j in range(m):
+            v[i, j] = v[i + 1, j]
+            W[i, j] = W[i + 1, j]
 
 
 @numba.njit(cache=True)
