@@ -50,6 +50,7 @@ from matplotlib.patches import Circle, Rectangle
 from matplotlib.ticker import LogFormatter, MaxNLocator
 
 from illusion.io import write_with
+from illusion.reproduce import plural
 from illusion.run import Run
 from illusion.world.sensing import CalibratedSensor, received_intensity
 
@@ -141,9 +142,8 @@ def drawable(text: str) -> str:
     return "".join(c if c == "\n" or ord(c) in glyphs else MISSING_GLYPH for c in text)
 
 
-def count(n: int, noun: str) -> str:
-    """``"1 stage"``, ``"2 stages"``: the number and the noun in agreement."""
-    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+#: ``"1 stage"``, ``"2 stages"``: the number and the noun in agreement (the tables' rule).
+count = plural
 
 
 def count_axis(axis: Axis) -> None:
