@@ -892,6 +892,66 @@ def _condensed_block(M: np.ndarray, Qs: np.ndarray, n: int, m: int):
     return 0.5 * (H + H.T), Fz, Mu, Nu
 
 
+def _gate_arrays(constraint: StageConstraint | None, n: int, m: int):
+    """``(F (m, n), G (m, m), lower (m,), upper (m,))`` of the stage constraint, checked: ``G``
+    square and invertible, ``lower <= upper``; none is ``F = 0, G = I`` and an infinite box.
+    """
+    if constraint is None:
+        return np.zeros((m, n)), np.eye(m), np.full(m, -np.inf), np.full(m, np.inf)
+    F = np.asarray(constraint.F, dtype=float)
+    G = np.asarray(constraint.G, dtype=float)
+    lo = np.asarray(constraint.lower, dtype=float)
+    hi = np.asarray(constraint.upper, dtype=float)
+    if G.shape != (m, m) or F.shape != (m, n) or lo.shape != (m,) or hi.shape != (m,):
+        raise InputError(
+            "solver",
+            "the 'riccati' solver needs one constraint row per action (G square)",
+        )
+    if np.linalg.cond(G) > 1e12:
+        raise InputError("solver", "the 'riccati' solver needs G invertible")
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+        raise InputError("constraint", "lower must be <= upper")
+    return F, G, lo, hi
+
+
+def _growth(Ab: np.ndarray, steps: int) -> float:
+    """``max(1, max_{k=1..steps} ||Abar^k||_2)``, the closed loop's growth over the horizon
+    (the certificate's round-off floor, :data:`CARRIED_ROUNDOFF`)."""
+    power, growth = np.eye(Ab.shape[0]), 1.0
+    for _ in range(steps):
+        power = Ab @ power
+        growth = max(growth, float(np.linalg.norm(power, 2)))
+    return growth
+
+
+def _in_stage_values(B, Q, R, F, Gi, steps: int):
+    """The box-constrained LQ problem in ``v_i = F z_i + G u_i`` (the module docstring).
+
+    Returns ``Bbar = B G^{-1} (n, m)``, ``Rbar = G^{-T} R G^{-1} (m, m)``, the cross weight
+    ``S = -F' Rbar (n, m)``, ``F' Rbar F (n, n)`` and the stage weights ``Qs (steps, n, n)``.
+    """
+    Bb = B @ Gi
+    Rb = Gi.T @ R @ Gi
+    S = -F.T @ Rb
+    QF = F.T @ Rb @ F
+    # Stage i weighs z_i with Q for i >= 1 (the term of z_{i} from step i-1), and always
+    # with F' Rbar F from u_i; z_{N+1} gets Q alone.
+    Qs = np.array([QF + (Q if i > 0 else 0.0) for i in range(steps)])
+    return Bb, Rb, S, QF, Qs
+
+
+def _coupling(Ab, Bb, Q, QF, S, Rb, Gi, F) -> np.ndarray:
+    """The ``(n + m, n + m)`` boolean pattern of which states and inputs interact (through
+    the dynamics, the weights or the gate), whose components are the independent blocks."""
+    n, m = Bb.shape
+    coupling = np.zeros((n + m, n + m), dtype=bool)
+    coupling[:n, :n] = (Ab != 0) | (Ab.T != 0) | (Q != 0) | (QF != 0)
+    coupling[:n, n:] = (Bb != 0) | (S != 0) | ((Gi @ F).T != 0)
+    coupling[n:, :n] = coupling[:n, n:].T
+    coupling[n:, n:] = (Rb != 0) | (Gi != 0) | (Gi.T != 0)
+    return coupling
+
+
 def _components(coupling: np.ndarray, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """Connected components of a symmetric coupling pattern over ``n`` states + inputs."""
     size = coupling.shape[0]
@@ -976,50 +1036,15 @@ class RiccatiMPC:
         self.horizon = check_horizon(horizon)
         self.n_state, self.n_action = n, m
         steps = self.horizon + 1
-        if constraint is None:
-            F, G = np.zeros((m, n)), np.eye(m)
-            lo, hi = np.full(m, -np.inf), np.full(m, np.inf)
-        else:
-            F = np.asarray(constraint.F, dtype=float)
-            G = np.asarray(constraint.G, dtype=float)
-            lo = np.asarray(constraint.lower, dtype=float)
-            hi = np.asarray(constraint.upper, dtype=float)
-            if G.shape != (m, m) or F.shape != (m, n) or lo.shape != (m,) or hi.shape != (m,):
-                raise InputError(
-                    "solver",
-                    "the 'riccati' solver needs one constraint row per action (G square)",
-                )
-            if np.linalg.cond(G) > 1e12:
-                raise InputError("solver", "the 'riccati' solver needs G invertible")
-            if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-                raise InputError("constraint", "lower must be <= upper")
+        F, G, lo, hi = _gate_arrays(constraint, n, m)
         self.constraint = constraint
         Gi = np.linalg.inv(G)
-        # The original problem, for the certificate and for the fallbacks.
         Ab = A - B @ Gi @ F
-        power, growth = np.eye(n), 1.0
-        for _ in range(steps):
-            power = Ab @ power
-            growth = max(growth, float(np.linalg.norm(power, 2)))
-        Gi_colmax = np.max(np.abs(Gi), axis=0)  # once per policy: the certificate allocates nothing
-        self._problem = (A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, np.array([growth]))
-        self._cert_work = (np.empty((steps + 1, n)), np.empty((steps + 1, n)))
-        self._cert_work += (np.empty((steps, m)), np.empty((steps, m)))
-        self._cert_work += (np.empty((2, steps, m)), np.empty((6, max(n, m))))
+        self._set_certificate(A, B, Q, R, F, G, Gi, lo, hi, _growth(Ab, steps), steps)
         self._fallbacks: list | None = None  # made on the first certificate failure
         self.answered_by = ""
-        Bb = B @ Gi
-        Rb = Gi.T @ R @ Gi
-        S = -F.T @ Rb
-        QF = F.T @ Rb @ F
-        # Stage i weighs z_i with Q for i >= 1 (the term of z_{i} from step i-1), and always
-        # with F' Rbar F from u_i; z_{N+1} gets Q alone.
-        Qs = np.array([QF + (Q if i > 0 else 0.0) for i in range(steps)])
-        coupling = np.zeros((n + m, n + m), dtype=bool)
-        coupling[:n, :n] = (Ab != 0) | (Ab.T != 0) | (Q != 0) | (QF != 0)
-        coupling[:n, n:] = (Bb != 0) | (S != 0) | ((Gi @ F).T != 0)
-        coupling[n:, :n] = coupling[:n, n:].T
-        coupling[n:, n:] = (Rb != 0) | (Gi != 0) | (Gi.T != 0)
+        Bb, Rb, S, QF, Qs = _in_stage_values(B, Q, R, F, Gi, steps)
+        coupling = _coupling(Ab, Bb, Q, QF, S, Rb, Gi, F)
         comps = [(xs, us) for xs, us in _components(coupling, n) if len(us) > 0]
         self.blocks = len(comps)
         self._pack(comps, Ab, Bb, Qs, Q, S, Rb, Gi, Gi @ F, lo, hi, steps, method)
@@ -1030,6 +1055,16 @@ class RiccatiMPC:
         self._z_shape, self._U_shape = (n,), (steps, m)
         self.iterations = 0
         self.last_solution: np.ndarray | None = None
+
+    def _set_certificate(self, A, B, Q, R, F, G, Gi, lo, hi, growth, steps) -> None:
+        """The original problem, for the certificate (:func:`_certify`) and the fallbacks,
+        and the certificate's workspaces (allocated once: it allocates nothing)."""
+        n, m = B.shape
+        Gi_colmax = np.max(np.abs(Gi), axis=0)
+        self._problem = (A, B, Q, R, F, G, Gi, Gi_colmax, lo, hi, np.array([growth]))
+        self._cert_work = (np.empty((steps + 1, n)), np.empty((steps + 1, n)))
+        self._cert_work += (np.empty((steps, m)), np.empty((steps, m)))
+        self._cert_work += (np.empty((2, steps, m)), np.empty((6, max(n, m))))
 
     def _pack(self, comps, Ab, Bb, Qs, Qt, S, Rb, Gi, GiF, lo, hi, steps, method) -> None:
         """Pad every block's matrices into a few arrays, for one compiled call per solve."""
@@ -1053,6 +1088,19 @@ class RiccatiMPC:
             self._index[b, 2 + nx : 2 + nx + len(us)] = us
         if method not in ("auto", "condensed", "riccati"):
             raise InputError("solver", f"unknown method {method!r}")
+        size = self._choose_step(comps, steps, nx, method)
+        self._work = _workspaces(steps, nx, size)
+        # Warm start: the last optimum and its working set (shifted one stage per solve).
+        self._v = np.zeros((nb, steps, nx))
+        self._W = np.zeros((nb, steps, nx), dtype=np.int8)
+        self.reset()
+
+    def _choose_step(self, comps, steps: int, nx: int, method: str) -> int:
+        """The step method (:attr:`method`; ``"auto"`` by size and conditioning) and, for the
+        condensed step, each block's ``G = H^{-1}``, ``G Fz``, ``Mu``, ``Nu`` of
+        :func:`_condensed_block` padded into ``_Hd, _Fd, _Mu, _Nu``. Returns the condensed
+        problems' padded size ``steps * nx`` (0 for the Riccati step)."""
+        nb = len(comps)
         # Short, well-conditioned horizons: condensed per-block problems (dense Cholesky);
         # long or ill-conditioned ones: the Riccati recursion.
         condensed = []
@@ -1084,11 +1132,7 @@ class RiccatiMPC:
                     ) from None
                 self._Hd[b, :k, :k], self._Fd[b, :k, :n_b] = G, G @ Fz
                 self._Mu[b, :k, :k], self._Nu[b, :k, :n_b] = Mu, Nu
-        self._work = _workspaces(steps, nx, size)
-        # Warm start: the last optimum and its working set (shifted one stage per solve).
-        self._v = np.zeros((nb, steps, nx))
-        self._W = np.zeros((nb, steps, nx), dtype=np.int8)
-        self.reset()
+        return size
 
     def solve(self, z: np.ndarray) -> np.ndarray:
         """Solve C-OPT(k, N) from ``z_k``; ``z : (n,) array`` -> ``U : (N + 1, m) array``.
