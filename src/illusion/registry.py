@@ -39,7 +39,16 @@ from pydantic import BaseModel
 
 from illusion.errors import InputError
 
-__all__ = ["KINDS", "Component", "component", "components", "names", "register", "unregister"]
+__all__ = [
+    "KINDS",
+    "Component",
+    "component",
+    "components",
+    "names",
+    "register",
+    "reserve",
+    "unregister",
+]
 
 #: The kinds of part, with the section key naming a part of each kind.
 KINDS: Mapping[str, str] = {
@@ -87,6 +96,10 @@ class Component:
 
 _PARTS: dict[str, dict[str, Component]] = {kind: {} for kind in KINDS}
 
+#: The shared fields of each kind's section (declared by the scenario schema): a part's own
+#: field may not take one of these names.
+_RESERVED: dict[str, frozenset[str]] = {kind: frozenset() for kind in KINDS}
+
 #: The entry-point group of the modules that declare parts.
 ENTRY_POINT_GROUP = "illusion.parts"
 _discovered: list[bool] = []
@@ -123,11 +136,30 @@ def register(
     if not isinstance(name, str) or not name.strip():
         raise InputError("name", "a part needs a non-empty name")
     part = Component(kind, name, build, tuple(uses), dict(requires or {}), schema, summary)
+    _check_own_fields(part, _RESERVED[kind])
     old = _PARTS[kind].get(name)
     if old is not None and old.build is not build:
         raise InputError("name", f"a {kind} named {name!r} is already registered")
     _PARTS[kind][name] = part
     return part
+
+
+def _check_own_fields(part: Component, reserved: frozenset[str]) -> None:
+    clash = sorted(set(part.own_fields) & reserved)
+    if clash:
+        raise InputError(
+            "schema",
+            f"the {part.kind} {part.name!r} declares its own field {clash[0]!r}, a shared field "
+            f"of [{KINDS[part.kind].split('.')[0]}] (it would shadow what the file says there)",
+        )
+
+
+def reserve(kind: str, fields: tuple[str, ...]) -> None:
+    """Declare the shared fields of ``kind``'s section (the scenario schema does): parts'
+    own fields may not take their names. Checked for the parts already registered too."""
+    _RESERVED[kind] = _RESERVED[kind] | frozenset(fields)
+    for part in _PARTS[kind].values():
+        _check_own_fields(part, _RESERVED[kind])
 
 
 def unregister(kind: str, name: str) -> None:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from illusion.config.scenario import Scenario
-from illusion.errors import InputError
+from illusion.errors import InputError, ScenarioError
 from illusion.registry import component
 from illusion.world.sensing import CalibratedSensor
 from illusion.world.universe import Universe
@@ -27,10 +27,12 @@ STREAMS = ("world", "motion", "observation")
 
 
 def _within(prefix: str, build: Callable[[], Any]) -> Any:
+    """``build()``; its :class:`InputError` (at the part's own argument, ``gain``) becomes a
+    :class:`ScenarioError` at the scenario's field (``receiver.gain``)."""
     try:
         return build()
     except InputError as exc:
-        raise exc.within(prefix) from None
+        raise ScenarioError(f"{prefix}.{exc.path}" if exc.path else prefix, exc.message) from None
 
 
 def seed_streams(seed: int) -> dict[str, np.random.Generator]:
@@ -41,21 +43,27 @@ def seed_streams(seed: int) -> dict[str, np.random.Generator]:
     return {name: np.random.default_rng(child) for name, child in pairs}
 
 
-def _law(section: Any):
-    return component("law", section.law).build(section)
+def _law(section: Any, field: str):
+    """The law ``section.law`` names; an unknown name is an error at ``field``."""
+    try:
+        part = component("law", section.law)
+    except InputError as exc:
+        raise ScenarioError(field, exc.message) from None
+    return part.build(section)
 
 
 def build_receiver(scenario: Scenario):
     """The receiver agent the scenario describes: its own sensor model and its model part."""
     rx = scenario.receiver
-    law = _within("receiver", lambda: _law(scenario.receiver_law_section()))
+    field = "world.law" if scenario.receiver.law is None else "receiver.law"
+    law = _law(scenario.receiver_law_section(), field)
     try:
         sensor = CalibratedSensor(
             np.array(scenario.towers.positions), np.array(scenario.towers.calibration), law=law
         )
     except InputError as exc:  # the sensor's arguments are [towers] positions, calibration
         path = {"towers": "positions"}.get(exc.path, exc.path)
-        raise type(exc)(f"towers.{path}", exc.message, exc.file) from None
+        raise ScenarioError(f"towers.{path}", exc.message) from None
     part = component("receiver", rx.model)
     return _within("receiver", lambda: part.build(rx, sensor))
 
@@ -80,7 +88,7 @@ def build_world(scenario: Scenario, receiver: Any) -> Universe:
         if w.calibration is None
         else np.array(w.calibration, dtype=float)
     )
-    law = _within("world", lambda: _law(w))
+    law = _law(w, "world.law")
     return Universe(
         towers=np.array(scenario.towers.positions, dtype=float),
         position=np.array(scenario.receiver.start, dtype=float),

@@ -293,39 +293,40 @@ class _PartSection(_Section):
     @model_validator(mode="before")
     @classmethod
     def _own_fields(cls, data: Any) -> Any:
+        """The named part must be registered (before its own fields are looked at), and the
+        registered parts' own fields move to :attr:`options`."""
         if not isinstance(data, dict):
             return data
-        own = {f for part in registry.components(cls._kind) for f in part.own_fields}
+        if "options" in data:  # the internal name is not a key of the file
+            raise _FieldError("options", "unknown key 'options'")
+        name = data.get(cls._key, cls.model_fields[cls._key].default)
+        if isinstance(name, str) and name not in registry.names(cls._kind):
+            near = difflib.get_close_matches(name[:100], registry.names(cls._kind), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise _FieldError(
+                cls._key,
+                f"unknown {cls._kind} {quote(name)}, expected one of "
+                f"{', '.join(registry.names(cls._kind))}{hint}",
+            )
+        own = _own_field_names(cls._kind)
         moved = {k: v for k, v in data.items() if k in own and k not in cls.model_fields}
         if not moved:
             return data
         rest = {k: v for k, v in data.items() if k not in moved}
-        return {**rest, "options": {**dict(rest.get("options") or {}), **moved}}
+        return {**rest, "options": moved}
 
     @model_validator(mode="after")
     def _part(self):
         name = getattr(self, self._key)
-        if name not in registry.names(self._kind):
-            near = difflib.get_close_matches(str(name)[:100], registry.names(self._kind), n=1)
-            hint = f"; did you mean {near[0]!r}?" if near else ""
-            raise _FieldError(
-                self._key,
-                f"unknown {self._kind} {quote(str(name))}, expected one of "
-                f"{', '.join(registry.names(self._kind))}{hint}",
-            )
         part = registry.component(self._kind, name)
         for key, what in part.requires.items():
             if getattr(self, key, None) is None:
                 raise _FieldError(key, f"the {name!r} {self._noun()} needs {what}")
         if part.schema is not None:
             given = {k: v for k, v in self.options.items() if k in part.own_fields}
-            try:
-                own = part.schema.model_validate(given)
-            except ValidationError as exc:
-                err = _first_error(exc)
-                raise _FieldError(err.path, err.message) from None
+            own = _validate_own(part.schema, given)
             kept = {k: v for k, v in self.options.items() if k not in part.own_fields}
-            object.__setattr__(self, "options", {**kept, **own.model_dump(mode="json")})
+            object.__setattr__(self, "options", {**kept, **own})
         return self
 
     @classmethod
@@ -353,6 +354,37 @@ class _PartSection(_Section):
             noun = "receiver" if kind == "receiver" else "policy"
             out.append((f, f"ignored: the {part.name!r} {noun} {what} ({only} only)"))
         return out
+
+
+def _validate_own(schema: type[BaseModel], given: dict[str, Any]) -> dict[str, Any]:
+    """A part's own fields validated by its schema, as strictly as the shared ones: types not
+    converted (``radius = "2"`` is refused), numbers finite."""
+    for key, value in given.items():
+        bad = _first_not_finite(value)
+        if bad is not None:
+            raise _FieldError(_dotted([key, *bad]), "must be a finite number (not NaN or infinite)")
+    try:
+        return schema.model_validate(given, strict=True).model_dump(mode="json")
+    except ValidationError as exc:
+        err = _first_error(exc)
+        raise _FieldError(err.path, err.message) from None
+
+
+def _first_not_finite(value: Any) -> list[Any] | None:
+    """The index path of the first NaN or infinite number in ``value``, or ``None``."""
+    if isinstance(value, float):
+        return None if math.isfinite(value) else []
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            inner = _first_not_finite(v)
+            if inner is not None:
+                return [i, *inner]
+    if isinstance(value, dict):
+        for k, v in value.items():
+            inner = _first_not_finite(v)
+            if inner is not None:
+                return [k, *inner]
+    return None
 
 
 #: How a part that does not use a shared field says so (``ignored: the 'lqr' policy ...``).
@@ -443,6 +475,11 @@ class ReceiverSection(_PartSection):
     law: StrictStr | None = Field(
         default=None, description="the receiver's model of the signal law; default: the world's"
     )
+
+    @field_validator("law")
+    @classmethod
+    def _law(cls, law: str | None) -> str | None:
+        return law if law is None else _registered_law(law)
 
 
 class ProducerSection(_PartSection):
@@ -550,6 +587,14 @@ class RunSection(_Section):
         return max_stages
 
 
+def _registered_law(law: str) -> str:
+    if law not in registry.names("law"):
+        raise ValueError(
+            f"unknown law {quote(law)}, expected one of {', '.join(registry.names('law'))}"
+        )
+    return law
+
+
 class WorldSection(_Section):
     """``[world]``: the truth, where it differs from what the receiver believes.
 
@@ -566,11 +611,7 @@ class WorldSection(_Section):
     @field_validator("law")
     @classmethod
     def _law(cls, law: str) -> str:
-        if law not in registry.names("law"):
-            raise ValueError(
-                f"unknown law {quote(law)}, expected one of {', '.join(registry.names('law'))}"
-            )
-        return law
+        return _registered_law(law)
 
 
 class DetectorSection(_Section):
@@ -593,6 +634,8 @@ class DetectorSection(_Section):
             raise _FieldError("kind", f"unknown detector kind {quote(self.kind)} ({known})")
         if self.name is None:
             object.__setattr__(self, "name", self.kind)
+        if not self.name.strip() or not self.name.isprintable():
+            raise _FieldError("name", "must be a non-empty name of printable characters")
         part = registry.component("detector", self.kind)
         extra = dict(self.__pydantic_extra__ or {})
         unknown = [k for k in extra if k not in part.own_fields]
@@ -601,12 +644,7 @@ class DetectorSection(_Section):
                 unknown[0], f"unknown key {unknown[0]!r} for a {self.kind!r} detector"
             )
         if part.schema is not None:
-            try:
-                own = part.schema.model_validate(extra)
-            except ValidationError as exc:
-                err = _first_error(exc)
-                raise _FieldError(err.path, err.message) from None
-            object.__setattr__(self, "__pydantic_extra__", own.model_dump(mode="json"))
+            object.__setattr__(self, "__pydantic_extra__", _validate_own(part.schema, extra))
         return self
 
     @property
@@ -656,6 +694,26 @@ class Scenario(_Section):
                 f"(towers {float(np.max(np.abs(towers))):.3g} from the origin), and the "
                 f"tolerance must be at least {1 / PRECISION_FRACTION:g} x that, {floor:.3g}",
             )
+        return self
+
+    @model_validator(mode="after")
+    def _sections_agree(self) -> Scenario:
+        """``[world] calibration`` has one number per tower; detectors have distinct names."""
+        n = len(self.towers.positions)
+        if self.world.calibration is not None and len(self.world.calibration) != n:
+            raise _FieldError(
+                "world.calibration",
+                f"expected {n} numbers (one per tower), got {len(self.world.calibration)}",
+            )
+        seen: dict[str, int] = {}
+        for i, d in enumerate(self.detectors):
+            if d.name in seen:
+                raise _FieldError(
+                    f"detectors.{i}.name",
+                    f"{d.name!r} is also the name of detectors.{seen[d.name]} (names tell "
+                    "their records apart: give each its own `name`)",
+                )
+            seen[d.name] = i
         return self
 
     @model_validator(mode="after")
@@ -814,6 +872,13 @@ def _own_field_names(section: str) -> set[str]:
     return {f for part in registry.components(kind) for f in part.own_fields}
 
 
+# A part's own field may not take the name of a shared field of its section (it would shadow
+# what the user wrote there).
+registry.reserve("receiver", tuple(ReceiverSection.model_fields))
+registry.reserve("producer", tuple(ProducerSection.model_fields))
+registry.reserve("detector", tuple(DetectorSection.model_fields))
+
+
 #: Top-level keys of a sweep file (see :mod:`illusion.sweeps.spec`).
 _SWEEP_KEYS = ("scenario", "grid", "random")
 
@@ -826,6 +891,7 @@ _EXPECTED = {
     "model_type": "a table",
     "model_attributes_type": "a table",
     "dict_type": "a table",
+    "bool_type": "a boolean",
 }
 
 
@@ -837,6 +903,7 @@ def _unknown_key_message(loc: tuple[Any, ...]) -> str:
     if model is None:
         return f"unknown key {shown}"
     valid = [f for f in model.model_fields if f != "options"]
+    valid += sorted(_own_field_names(parent))
     near = difflib.get_close_matches(key[:100], valid, n=1, cutoff=0.0)
     hint = f"; did you mean {near[0]!r}?" if near else ""
     return f"unknown key {shown}{hint}"
