@@ -30,8 +30,8 @@ import numpy as np
 
 from illusion.config.build import build_detectors, build_producer, build_receiver, build_world
 from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
-from illusion.errors import InfeasibleError, NumericalError, ScenarioError
-from illusion.istate import IState, as_istate
+from illusion.errors import InfeasibleError, InputError, NumericalError, ScenarioError, one_line
+from illusion.istate import EMPTY, Empty, IState, as_istate
 from illusion.producers.producer import Producer
 from illusion.receivers import BoxGate, Receiver
 from illusion.run import Outcome, Run
@@ -183,6 +183,8 @@ def _check_part(part: Any, name: str, kind: type, needs: tuple[str, ...]) -> Non
     if part is None or isinstance(part, kind):
         return
     missing = [attr for attr in needs if not hasattr(part, attr)]
+    if "gate" in needs and hasattr(part, "gate") and not hasattr(part.gate, "box"):
+        missing.append("a gate object (illusion.receivers.Gate; not a method)")
     if missing:
         raise TypeError(
             f"{name} must be an instance of {kind.__module__}.{kind.__name__} (or have "
@@ -243,6 +245,9 @@ def simulate(
     producer = producer if producer is not None else build_producer(scenario, receiver)
     world = world if world is not None else build_world(scenario, receiver)
     detectors = tuple(build_detectors(scenario, receiver) if detectors is None else detectors)
+    names = [d.name for d in detectors]
+    if len(set(names)) != len(names):
+        raise InputError("detectors", f"detectors need distinct names, got {names}")
     loop = _Loop(scenario, receiver, producer, world, detectors, tuple(observers), on_stage)
     return loop.run()
 
@@ -291,19 +296,19 @@ class _Loop:
             f"the receiver's true position omega^r at stage {k}", world.position, "omega^r"
         ) or _not_finite(f"the tower intensities omega^t at stage {k}", world.intensity, "s")
         if bad is not None:
-            self.positions.append(np.array(world.position, dtype=float))
-            self.intensities.append(np.array(world.intensity, dtype=float))
-            self.istates.append(np.full(2, np.nan))
-            for s in self.statistics:  # no measurement: no statistic (kept aligned)
-                s.append(float("nan"))
-            return Outcome.NUMERICAL, bad, None, None
+            return self.unsensed(k, istate_prev, None, bad)
         y = world.sensor_map()
+        bad = _measurement_fault(y, world.intensity.shape, k)
+        if bad is not None:
+            return self.unsensed(k, istate_prev, y, bad)
         fix = receiver.sensor.trilaterate(y)
         prev_point = None if istate_prev is None else istate_prev.estimate
         if self.reuse_fix:
             istate = receiver.itf_fix(istate_prev, u_r_prev, fix)
         else:
-            istate = as_istate(receiver.itf(istate_prev, u_r_prev, y))
+            istate, bad = _istate_of(receiver, istate_prev, u_r_prev, y, k)
+            if bad is not None:
+                return self.unsensed(k, istate_prev, y, bad)
         self.positions.append(world.position)
         self.intensities.append(world.intensity)
         self.istates.append(istate.row())
@@ -321,6 +326,30 @@ class _Loop:
         if ended is not None:
             return ended
         return None, None, istate, u_r
+
+    def unsensed(self, k: int, istate_prev: IState | None, y: np.ndarray | None, bad: str):
+        """End stage ``k`` as ``numerical`` before the receiver has an I-state (a state, a
+        measurement or an ITF's answer that is not finite): its rows are recorded (the
+        I-state and every statistic as missing) and the observers told."""
+        world = self.world
+        self.positions.append(np.array(world.position, dtype=float))
+        self.intensities.append(np.array(world.intensity, dtype=float))
+        self.istates.append(np.full(2, np.nan))
+        for s in self.statistics:  # no I-state: no statistic (kept aligned with the rows)
+            s.append(float("nan"))
+        missing = np.full(np.shape(world.intensity), np.nan) if y is None else np.asarray(y)
+        record = StageRecord(
+            k,
+            self.positions[-1],
+            self.intensities[-1],
+            missing,
+            Empty(bad),
+            istate_prev,
+            float("inf"),
+            outcome=Outcome.NUMERICAL,
+        )
+        self.notify(record, Outcome.NUMERICAL)
+        return Outcome.NUMERICAL, bad, None, None
 
     def sense(self, k, record, fix, prev_point, u_r_prev):
         """The receiver's side of stage ``k``: precision, plausibility, detectors, the
@@ -349,7 +378,9 @@ class _Loop:
             )
             if bad is not None:
                 outcome, reason = Outcome.NUMERICAL, bad
-        alarm = self.detect(k, record)
+        alarm, fault = self.detect(k, record)
+        if outcome is None and fault is not None:
+            outcome, reason = Outcome.NUMERICAL, fault
         if outcome is None and alarm is not None and self.scenario.run.stop_on_alarm:
             outcome, reason = Outcome.DETECTED, alarm
         if outcome is None and np.linalg.norm(self.receiver.goal - istate.estimate) < (
@@ -366,12 +397,23 @@ class _Loop:
             return outcome, reason
         return None
 
-    def detect(self, k: int, record: StageRecord) -> str | None:
-        """Every detector's statistic of stage ``k``; the first alarm's reason, if any."""
-        first = None
+    def detect(self, k: int, record: StageRecord) -> tuple[str | None, str | None]:
+        """Every detector's statistic of stage ``k``: ``(the first alarm's reason, a fault)``;
+        a statistic that is not a finite number is a fault (the run ends ``numerical``)."""
+        first = fault = None
         for i, detector in enumerate(self.detectors):
-            value = float(detector.statistic(record))
+            raw = detector.statistic(record)
+            try:
+                value = float(raw)
+            except (TypeError, ValueError):
+                value = float("nan")
             self.statistics[i].append(value)
+            if not math.isfinite(value):
+                fault = fault or (
+                    f"detector {detector.name!r} ({detector.kind}) gave a statistic that is not "
+                    f"a finite number at stage {k}: {one_line(repr(raw))[:80]}"
+                )
+                continue
             if value > detector.threshold:
                 self.alarms[i] += 1
                 if self.first_alarm[i] is None:
@@ -381,7 +423,7 @@ class _Loop:
                         f"detector {detector.name!r} ({detector.kind}) alarmed at stage {k}: "
                         f"statistic {value:.6g} > threshold {detector.threshold:.6g}"
                     )
-        return first
+        return first, fault
 
     def produce(self, k, record, istate, u_r):
         """The producer's side of stage ``k`` and the world's step; the end when it fails."""
@@ -468,6 +510,40 @@ class _Loop:
             receiver=self.receiver,
             producer=producer,
         )
+
+
+def _measurement_fault(y: Any, shape: tuple[int, ...], k: int) -> str | None:
+    """What is wrong with the world's measurement ``y_k`` (a law that gave NaN, say)."""
+    y = np.asarray(y, dtype=float)
+    if y.shape != shape:
+        return f"the measurement y at stage {k} has shape {y.shape}, expected {shape}"
+    return _not_finite(f"the measurement y at stage {k}", y, "y")
+
+
+def _istate_of(receiver: Any, istate_prev, u_r_prev, y, k: int) -> tuple[IState, str | None]:
+    """A custom ITF's answer as an :class:`IState`, or what is wrong with it.
+
+    ``None`` is the empty I-state (its reason from the receiver's ``why_empty`` when it has
+    one); a ``(2,)`` point must be finite (otherwise the run ends ``numerical``, not
+    ``implausible``: a NaN is not an illusion caught).
+    """
+    value = receiver.itf(istate_prev, u_r_prev, y)
+    if isinstance(value, IState):
+        return value, None
+    if value is None:
+        why = ""
+        if hasattr(receiver, "why_empty"):
+            prev = None if istate_prev is None else istate_prev.estimate
+            why = receiver.why_empty(prev, u_r_prev, y)
+        return Empty(why), None
+    x = np.asarray(value, dtype=float)
+    if x.shape != (2,):
+        return (
+            EMPTY,
+            f"the receiver's I-state iota^r at stage {k} has shape {x.shape}, expected (2,)",
+        )
+    bad = _not_finite(f"the receiver's I-state iota^r at stage {k}", x, "iota^r")
+    return (EMPTY, bad) if bad is not None else (as_istate(x), None)
 
 
 def _with(record: StageRecord, **changes: Any) -> StageRecord:
