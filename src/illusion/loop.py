@@ -268,6 +268,7 @@ class _Loop:
         self.max_stages = scenario.run.max_stages
         self.positions: list[np.ndarray] = []
         self.istates: list[np.ndarray] = []
+        self.values: list[IState] = []  # the I-states themselves, aligned with istates
         self.actions: list[np.ndarray] = []
         self.intensities: list[np.ndarray] = []
         self.statistics: list[list[float]] = [[] for _ in detectors]
@@ -312,6 +313,7 @@ class _Loop:
         self.positions.append(world.position)
         self.intensities.append(world.intensity)
         self.istates.append(istate.row())
+        self.values.append(istate)
         record = StageRecord(
             k, world.position, world.intensity, y, istate, istate_prev, fix.error_bound
         )
@@ -335,6 +337,7 @@ class _Loop:
         self.positions.append(np.array(world.position, dtype=float))
         self.intensities.append(np.array(world.intensity, dtype=float))
         self.istates.append(np.full(2, np.nan))
+        self.values.append(Empty(bad))
         for s in self.statistics:  # no I-state: no statistic (kept aligned with the rows)
             s.append(float("nan"))
         missing = np.full(np.shape(world.intensity), np.nan) if y is None else np.asarray(y)
@@ -509,6 +512,7 @@ class _Loop:
             },
             receiver=self.receiver,
             producer=producer,
+            istate_values=tuple(self.values),
         )
 
 

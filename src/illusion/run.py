@@ -79,6 +79,14 @@ def _outcome_from_reason(terminated: bool, reason: str | None) -> str:
     return "numerical"
 
 
+def _finite_or_null(entry: dict[str, Any]) -> dict[str, Any]:
+    """A detector's summary for JSON: a threshold that is not finite (a detector that only
+    records, ``inf``) is written ``null``."""
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in entry.items()
+    }
+
+
 def _point(row: np.ndarray) -> list[float] | None:
     return None if not np.all(np.isfinite(row)) else [float(v) for v in row]
 
@@ -116,8 +124,21 @@ class Run:
     statistics : dict of (stages + 1,) arrays
         Each detector's statistic per stage, aligned with ``istates``.
     receiver, producer : optional
-        The parts the run was made with (not written to run.json; ``None`` when loaded).
+        The parts the run was made with (not written to run.json; ``None`` when loaded or
+        unpickled: they hold solver handles, and a run's record is its data).
+    istate_values : tuple of IState, optional
+        The receiver's I-states as it had them, aligned with ``istates`` (a set or a Gaussian
+        belief, whose rows in ``istates`` are only their estimates). The Definitions are read
+        on them when present; run.json keeps the estimates.
     """
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["receiver"] = state["producer"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     name: str
     scenario: dict[str, Any]
@@ -136,6 +157,7 @@ class Run:
     statistics: dict[str, np.ndarray] = field(default_factory=dict)
     receiver: Any = field(default=None, repr=False, compare=False)
     producer: Any = field(default=None, repr=False, compare=False)
+    istate_values: tuple[Any, ...] | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.outcome is None:
@@ -180,18 +202,25 @@ class Run:
         """Producer actions applied (PAPER-NOTES item 8: the paper's "31 stages")."""
         return int(self.actions.shape[0])
 
+    def _istates_judged(self) -> list[Any]:
+        """The I-states the Definitions are read on: the values the receiver had (a set, a
+        Gaussian belief) when the run carries them, else the recorded points."""
+        if self.istate_values is not None and len(self.istate_values) == len(self.istates):
+            return list(self.istate_values)
+        return [_istate(row) for row in self.istates]
+
     @property
     def plausible(self) -> np.ndarray:
         """``(stages + 1,)`` bools: Definition (Plausibility) for each I-state."""
-        return np.array([is_plausible(_istate(row)) for row in self.istates])
+        return np.array([is_plausible(i) for i in self._istates_judged()])
 
     @property
     def illusions(self) -> np.ndarray:
         """``(stages + 1,)`` bools: Definition (Illusion) for each pair ``(iota_k, omega_k)``."""
         return np.array(
             [
-                is_illusion(_istate(i), p, self.correspondence_atol)
-                for i, p in zip(self.istates, self.positions, strict=True)
+                is_illusion(i, p, self.correspondence_atol)
+                for i, p in zip(self._istates_judged(), self.positions, strict=True)
             ]
         )
 
@@ -210,7 +239,8 @@ class Run:
     @property
     def illusion(self) -> bool:
         """Definition (Illusion) for the final pair ``(iota^r, omega)``."""
-        return is_illusion(self.final_istate, self.final_position, self.correspondence_atol)
+        final = self._istates_judged()[-1]
+        return is_illusion(final, self.final_position, self.correspondence_atol)
 
     @property
     def producer_goal_error(self) -> float:
@@ -249,7 +279,7 @@ class Run:
             "all_plausible": self.all_plausible,
             "gain": None if self.gain is None else self.gain.tolist(),
             "max_abs_action": self.max_abs_action.tolist(),
-            "detectors": self.detectors,
+            "detectors": {name: _finite_or_null(d) for name, d in self.detectors.items()},
             **self.extra,
         }
 
@@ -641,6 +671,12 @@ def _detectors_from_json(doc: dict, trajectory: dict, n: int, file: str | None):
     raw = trajectory.get("detector", {})
     if not isinstance(raw, dict):
         raise ScenarioError("trajectory.detector", "expected a table of arrays", file)
+    if set(raw) != set(detectors):
+        raise ScenarioError(
+            "trajectory.detector",
+            f"has statistics of {sorted(raw)} but the run's detectors are {sorted(detectors)}",
+            file,
+        )
     statistics = {}
     for name, values in raw.items():
         statistics[name] = _statistic(values, n, f"trajectory.detector.{name}", file)

@@ -74,7 +74,7 @@ class Receiver:
         ``K_r`` of eq. (receiver_policy), finite.
     goal : (2,) array
         ``x_G^r``.
-    gate : Gate, optional
+    gate : Gate, optional, keyword only
         The plausibility gate; :class:`~illusion.receivers.gates.NoGate` by default.
 
     Raises
@@ -86,7 +86,7 @@ class Receiver:
     sensor: CalibratedSensor
     gain: float
     goal: np.ndarray
-    gate: Gate = field(default_factory=NoGate)
+    gate: Gate = field(default_factory=NoGate, kw_only=True)
 
     #: The registered name of the model (``[receiver] model``).
     model: ClassVar[str] = "simple"
@@ -176,6 +176,12 @@ class AdvancedReceiver(Receiver):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not isinstance(self.gate, NoGate):
+            raise InputError(
+                "gate",
+                f"the {self.model!r} receiver's gate is made from its disturbance Theta; for "
+                "another gate use Receiver(sensor, gain, goal, gate=...)",
+            )
         gate = BoxGate(self.disturbance, self.motion_weight)
         object.__setattr__(self, "disturbance", gate.disturbance)
         object.__setattr__(self, "gate", gate)
