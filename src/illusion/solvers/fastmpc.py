@@ -104,153 +104,128 @@ def _cholesky_solve(L, x, n):
 def _eqp(Ab, Bb, Qs, Qt, S, Rb, n, m, z0, v, W, v_out, Z, ws):
     """Equality-constrained LQ step: minimise over free ``v`` with ``v[W != 0]`` fixed.
 
-    Backward Riccati recursion with affine terms (``V_i(z) = z'P_i z / 2 + p_i'z``, from
-    ``P_{N+1} = Q``, ``p_{N+1} = 0``), one stage at a time: the stage's quadratic model
-    (:func:`_stage_hessian`), its linear terms (:func:`_stage_linear_terms`), the free
-    components' feedback (:func:`_stage_gains`) and the value function one stage back
-    (:func:`_stage_value`); then a forward pass (:func:`_forward_pass`). Writes the
-    minimiser into ``v_out : (T, m)`` (fixed components copied from ``v``) and the states
-    into ``Z : (T + 1, n)``. ``ws`` holds the workspaces (:func:`_carve`). Returns False if a
-    reduced Hessian is not positive definite. Explicit loops: the matrices are tiny
-    (n <= 4, m <= 2).
+    The backward Riccati recursion gives each stage's feedback on the free components
+    (:func:`_riccati_backward`), the forward pass the minimiser and its states
+    (:func:`_forward_pass`). Writes the minimiser into ``v_out : (T, m)`` (fixed components
+    copied from ``v``) and the states into ``Z : (T + 1, n)``. ``ws`` holds the workspaces
+    (:func:`_carve`). Returns False if a reduced Hessian is not positive definite.
     """
-    T = v.shape[0]
-    K, kk, P, p = ws[2], ws[3], ws[4], ws[5]
-    Mzz, Mzv, Mvv, Mff, Lff = ws[6], ws[7], ws[8], ws[9], ws[10]
-    rhs, cz, cv, free = ws[11], ws[12], ws[13], ws[23]
-    for r in range(n):
-        p[r] = 0.0
-        for c in range(n):
-            P[r, c] = Qt[r, c]
-    for i in range(T - 1, -1, -1):
-        _stage_hessian(Ab, Bb, Qs[i], S, Rb, P, n, m, Mzz, Mzv, Mvv)
-        nf = _stage_linear_terms(Ab, Bb, p, Mzv, Mvv, n, m, v[i], W[i], cz, cv, free)
-        if not _stage_gains(Mzv, Mvv, cv, n, m, nf, free, Mff, Lff, rhs, K[i], kk[i]):
-            return False
-        _stage_value(Mzz, Mzv, cz, n, nf, free, K[i], kk[i], P, p)
+    K, kk = ws[2], ws[3]
+    if not _riccati_backward(Ab, Bb, Qs, Qt, S, Rb, n, m, v, W, ws):
+        return False
     _forward_pass(Ab, Bb, n, m, z0, v, W, K, kk, v_out, Z)
     return True
 
 
 @numba.njit(cache=True, inline="always")
-def _stage_hessian(Ab, Bb, Qs_i, S, Rb, P, n, m, Mzz, Mzv, Mvv):
-    """The stage's quadratic model in ``(z_i, v_i)`` given ``P = P_{i+1}`` (symmetric).
+def _riccati_backward(Ab, Bb, Qs, Qt, S, Rb, n, m, v, W, ws):
+    """Backward Riccati recursion with affine terms, ``V_i(z) = z'P_i z / 2 + p_i'z`` from
+    ``P_{N+1} = Q``, ``p_{N+1} = 0``: the feedback ``v_f = K_f z_i + k_f`` of each stage's free
+    components into ``K[i] : (m, n)``, ``kk[i] : (m,)`` (zero rows for fixed ones).
 
-    ``Mzz = Qs_i + Abar' P Abar`` ``(n, n)``, ``Mzv = S + Abar' P Bbar`` ``(n, m)``,
-    ``Mvv = Rbar + Bbar' P Bbar`` ``(m, m)``.
+    Per stage (the comments name the steps): the quadratic model in ``(z_i, v_i)``, its
+    linear terms from ``p_{i+1}`` and the fixed components, the gains by one Cholesky
+    factorisation of the free block ``Mff``, the value function one stage back. (One
+    kernel, not one per step: each array handed to a kernel costs a reference count, and
+    per stage that costs more than the stage's arithmetic.) Returns False if ``Mff`` is not
+    positive definite. Explicit loops: the matrices are tiny (n <= 4, m <= 2).
     """
+    K, kk, P, p = ws[2], ws[3], ws[4], ws[5]
+    Mzz, Mzv, Mvv, Mff, Lff = ws[6], ws[7], ws[8], ws[9], ws[10]
+    rhs, cz, cv, free = ws[11], ws[12], ws[13], ws[23]
+    T = v.shape[0]
     for r in range(n):
+        p[r] = 0.0
         for c in range(n):
-            t = Qs_i[r, c]
+            P[r, c] = Qt[r, c]
+    for i in range(T - 1, -1, -1):
+        # Mzz = Qs_i + Ab' P Ab, Mzv = S + Ab' P Bb, Mvv = Rb + Bb' P Bb (P symmetric).
+        for r in range(n):
+            for c in range(n):
+                t = Qs[i, r, c]
+                for a in range(n):
+                    pa = 0.0
+                    for b in range(n):
+                        pa += P[a, b] * Ab[b, c]
+                    t += Ab[a, r] * pa
+                Mzz[r, c] = t
+            for c in range(m):
+                t = S[r, c]
+                for a in range(n):
+                    pb = 0.0
+                    for b in range(n):
+                        pb += P[a, b] * Bb[b, c]
+                    t += Ab[a, r] * pb
+                Mzv[r, c] = t
+        for r in range(m):
+            for c in range(m):
+                t = Rb[r, c]
+                for a in range(n):
+                    pb = 0.0
+                    for b in range(n):
+                        pb += P[a, b] * Bb[b, c]
+                    t += Bb[a, r] * pb
+                Mvv[r, c] = t
+        # Linear terms: cz = Ab'p + Mzv[:, c] v_c, cv = Bb'p + Mvv[:, c] v_c (fixed c).
+        nf = 0
+        for j in range(m):
+            if W[i, j] == 0:
+                free[nf] = j
+                nf += 1
+        for r in range(n):
+            t = 0.0
             for a in range(n):
-                pa = 0.0
-                for b in range(n):
-                    pa += P[a, b] * Ab[b, c]
-                t += Ab[a, r] * pa
-            Mzz[r, c] = t
-        for c in range(m):
-            t = S[r, c]
+                t += Ab[a, r] * p[a]
+            cz[r] = t
+        for r in range(m):
+            t = 0.0
             for a in range(n):
-                pb = 0.0
-                for b in range(n):
-                    pb += P[a, b] * Bb[b, c]
-                t += Ab[a, r] * pb
-            Mzv[r, c] = t
-    for r in range(m):
-        for c in range(m):
-            t = Rb[r, c]
-            for a in range(n):
-                pb = 0.0
-                for b in range(n):
-                    pb += P[a, b] * Bb[b, c]
-                t += Bb[a, r] * pb
-            Mvv[r, c] = t
-
-
-@numba.njit(cache=True, inline="always")
-def _stage_linear_terms(Ab, Bb, p, Mzv, Mvv, n, m, v_i, W_i, cz, cv, free):
-    """The stage's linear terms given ``p = p_{i+1}`` and the fixed components ``v_ic``.
-
-    ``cz = Abar'p + sum_c Mzv[:, c] v_ic`` ``(n,)`` and ``cv = Bbar'p + sum_c Mvv[:, c] v_ic``
-    ``(m,)`` over the fixed ``c`` (``W_i[c] != 0``); ``free[:nf]`` lists the free
-    components. Returns ``nf``.
-    """
-    nf = 0
-    for j in range(m):
-        if W_i[j] == 0:
-            free[nf] = j
-            nf += 1
-    for r in range(n):
-        t = 0.0
-        for a in range(n):
-            t += Ab[a, r] * p[a]
-        cz[r] = t
-    for r in range(m):
-        t = 0.0
-        for a in range(n):
-            t += Bb[a, r] * p[a]
-        cv[r] = t
-    for j in range(m):
-        if W_i[j] != 0:
-            vj = v_i[j]
-            for r in range(n):
-                cz[r] += Mzv[r, j] * vj
-            for r in range(m):
-                cv[r] += Mvv[r, j] * vj
-    return nf
-
-
-@numba.njit(cache=True, inline="always")
-def _stage_gains(Mzv, Mvv, cv, n, m, nf, free, Mff, Lff, rhs, K_i, kk_i):
-    """The free components' feedback ``v_f = K_f z_i + k_f`` (zero rows for fixed ones).
-
-    ``K_f = -Mff^{-1} Mfz`` and ``k_f = -Mff^{-1} cv_f`` with ``Mff = Mvv[f, f]`` by one
-    Cholesky factorisation, one right-hand side at a time. ``K_i : (m, n)``, ``kk_i : (m,)``.
-    Returns False if ``Mff`` is not positive definite.
-    """
-    for j in range(m):
-        kk_i[j] = 0.0
-        for c in range(n):
-            K_i[j, c] = 0.0
-    if nf > 0:
-        for a in range(nf):
-            for b in range(nf):
-                Mff[a, b] = Mvv[free[a], free[b]]
-        if not _cholesky(Mff, Lff, nf):
-            return False
-        for r in range(n + 1):
+                t += Bb[a, r] * p[a]
+            cv[r] = t
+        for j in range(m):
+            if W[i, j] != 0:
+                vj = v[i, j]
+                for r in range(n):
+                    cz[r] += Mzv[r, j] * vj
+                for r in range(m):
+                    cv[r] += Mvv[r, j] * vj
+        for j in range(m):
+            kk[i, j] = 0.0
+            for c in range(n):
+                K[i, j, c] = 0.0
+        if nf > 0:
             for a in range(nf):
-                rhs[a] = Mzv[r, free[a]] if r < n else cv[free[a]]
-            _cholesky_solve(Lff, rhs, nf)
+                for b in range(nf):
+                    Mff[a, b] = Mvv[free[a], free[b]]
+            if not _cholesky(Mff, Lff, nf):
+                return False
+            # K_f = -Mff^{-1} Mfz and k_f = -Mff^{-1} cv_f, one right-hand side at a time.
+            for r in range(n + 1):
+                for a in range(nf):
+                    rhs[a] = Mzv[r, free[a]] if r < n else cv[free[a]]
+                _cholesky_solve(Lff, rhs, nf)
+                for a in range(nf):
+                    if r < n:
+                        K[i, free[a], r] = -rhs[a]
+                    else:
+                        kk[i, free[a]] = -rhs[a]
+        # P_i = Mzz + Mzf K_f, p_i = cz + Mzf k_f; symmetrised against round-off.
+        for r in range(n):
+            t = cz[r]
             for a in range(nf):
-                if r < n:
-                    K_i[free[a], r] = -rhs[a]
-                else:
-                    kk_i[free[a]] = -rhs[a]
+                t += Mzv[r, free[a]] * kk[i, free[a]]
+            p[r] = t
+            for c in range(n):
+                t = Mzz[r, c]
+                for a in range(nf):
+                    t += Mzv[r, free[a]] * K[i, free[a], c]
+                P[r, c] = t
+        for r in range(n):
+            for c in range(r + 1, n):
+                t = 0.5 * (P[r, c] + P[c, r])
+                P[r, c] = t
+                P[c, r] = t
     return True
-
-
-@numba.njit(cache=True, inline="always")
-def _stage_value(Mzz, Mzv, cz, n, nf, free, K_i, kk_i, P, p):
-    """The value function one stage back: ``P_i = Mzz + Mzf K_f``, ``p_i = cz + Mzf k_f``.
-
-    Overwrites ``P : (n, n)`` and ``p : (n,)``; ``P`` symmetrised against round-off.
-    """
-    for r in range(n):
-        t = cz[r]
-        for a in range(nf):
-            t += Mzv[r, free[a]] * kk_i[free[a]]
-        p[r] = t
-        for c in range(n):
-            t = Mzz[r, c]
-            for a in range(nf):
-                t += Mzv[r, free[a]] * K_i[free[a], c]
-            P[r, c] = t
-    for r in range(n):
-        for c in range(r + 1, n):
-            t = 0.5 * (P[r, c] + P[c, r])
-            P[r, c] = t
-            P[c, r] = t
 
 
 @numba.njit(cache=True, inline="always")
@@ -580,7 +555,7 @@ def _multipliers(A, B, Q, R, F, Gi, Gi_colmax, Z, Za, U, MU, VEC, n, m):
         la[r] = ta
     scale = 0.0  # the terms at each step
     for i in range(T - 1, -1, -1):
-        scale = _stage_multipliers(B, R, Gi, Gi_colmax, U[i], lam, la, r_, ra, n, m, scale)
+        scale = _stage_multipliers(B, R, Gi, Gi_colmax, U, i, lam, la, r_, ra, n, m, scale)
         for j in range(m):
             t = 0.0
             ta = 0.0
@@ -589,12 +564,12 @@ def _multipliers(A, B, Q, R, F, Gi, Gi_colmax, Z, Za, U, MU, VEC, n, m):
                 ta += abs(Gi[c, j]) * ra[c]
             mu[i, j] = t
             mua[i, j] = ta
-        _costate_step(A, Q, F, Z[i], Za[i], mu[i], mua[i], lam, la, lam2, la2, n, m)
+        _costate_step(A, Q, F, Z, Za, mu, mua, i, lam, la, lam2, la2, n, m)
     return scale
 
 
 @numba.njit(cache=True, inline="always")
-def _stage_multipliers(B, R, Gi, Gi_colmax, u_i, lam, la, r_, ra, n, m, scale):
+def _stage_multipliers(B, R, Gi, Gi_colmax, U, i, lam, la, r_, ra, n, m, scale):
     """``r_ = R u_i + B' lambda_{i+1}`` ``(m,)`` (``mu_i = -G^{-T} r_``) and the sizes of its
     terms ``ra``; returns ``scale`` raised to this stage's ``max_j Gi_colmax[j] (|R||u_i| +
     |B' lambda_{i+1}|)_j``."""
@@ -602,8 +577,8 @@ def _stage_multipliers(B, R, Gi, Gi_colmax, u_i, lam, la, r_, ra, n, m, scale):
         t = 0.0
         ta = 0.0
         for c in range(m):
-            t += R[j, c] * u_i[c]
-            ta += abs(R[j, c]) * abs(u_i[c])
+            t += R[j, c] * U[i, c]
+            ta += abs(R[j, c]) * abs(U[i, c])
         r_[j] = t
         ra[j] = ta
         local = ta
@@ -616,18 +591,18 @@ def _stage_multipliers(B, R, Gi, Gi_colmax, u_i, lam, la, r_, ra, n, m, scale):
 
 
 @numba.njit(cache=True, inline="always")
-def _costate_step(A, Q, F, z_i, za_i, mu_i, mua_i, lam, la, lam2, la2, n, m):
+def _costate_step(A, Q, F, Z, Za, mu, mua, i, lam, la, lam2, la2, n, m):
     """One costate back: ``lambda_i = Q z_i + F' mu_i + A' lambda_{i+1}`` overwrites ``lam``
     ``(n,)``, the sizes of its terms overwrite ``la`` (``lam2, la2`` are scratch)."""
     for r in range(n):
         t = 0.0
         ta = 0.0
         for c in range(n):
-            t += Q[r, c] * z_i[c] + A[c, r] * lam[c]
-            ta += abs(Q[r, c]) * za_i[c] + abs(A[c, r]) * la[c]
+            t += Q[r, c] * Z[i, c] + A[c, r] * lam[c]
+            ta += abs(Q[r, c]) * Za[i, c] + abs(A[c, r]) * la[c]
         for c in range(m):
-            t += F[c, r] * mu_i[c]
-            ta += abs(F[c, r]) * mua_i[c]
+            t += F[c, r] * mu[i, c]
+            ta += abs(F[c, r]) * mua[i, c]
         lam2[r] = t
         la2[r] = ta
     for r in range(n):
