@@ -189,25 +189,49 @@ def run_sweep(
         The machinery failed (a worker died, the scheduler is unreachable); the rows written
         so far stay, and running again resumes.
     """
+    _check_options(out, workers, scheduler, batch_size)
+    store = ResultsFile(out, sweep).open()
+    try:
+        ran, seconds, where = _run_missing(
+            sweep, store, out, workers, scheduler, batch_size, progress
+        )
+    finally:
+        store.close()
+    return SweepRun(summarise_folder(sweep, out, plots=plots), ran, seconds, where)
+
+
+def _check_options(
+    out: str | Path, workers: int | None, scheduler: str | None, batch_size: int | None
+) -> None:
+    """Refuse a batch size below 1, an empty ``--out``, bad ``--workers`` or ``--scheduler``."""
     if batch_size is not None and batch_size < 1:
         raise UsageError(f"must be at least 1, got {batch_size}", "--batch-size")
     if not str(out).strip():  # Path("") is the current folder: never meant
         raise UsageError(EMPTY_OUT, "--out")
     check_workers(workers)
     check_scheduler(scheduler)
-    store = ResultsFile(out, sweep).open()
-    ran, seconds, where = 0, 0.0, "nothing to run"
-    try:
-        pending = len(sweep) - store.n_done
-        _check_disk(Path(out), pending)
-        if pending:
-            start = time.perf_counter()
-            where = _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress)
-            seconds = time.perf_counter() - start
-            ran = pending
-    finally:
-        store.close()
-    return SweepRun(summarise_folder(sweep, out, plots=plots), ran, seconds, where)
+
+
+def _run_missing(
+    sweep: Sweep,
+    store: ResultsFile,
+    out: str | Path,
+    workers: int | None,
+    scheduler: str | None,
+    batch_size: int | None,
+    progress: bool,
+) -> tuple[int, float, str]:
+    """Run the cases not yet in ``store`` (after the free-disk check).
+
+    Returns the cases run, the seconds they took and where they ran (``"nothing to run"``).
+    """
+    pending = len(sweep) - store.n_done
+    _check_disk(Path(out), pending)
+    if not pending:
+        return 0, 0.0, "nothing to run"
+    start = time.perf_counter()
+    where = _run_pending(sweep, store, pending, workers, scheduler, batch_size, progress)
+    return pending, time.perf_counter() - start, where
 
 
 def _check_disk(out: Path, pending: int) -> None:

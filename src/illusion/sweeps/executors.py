@@ -29,6 +29,7 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 
 from illusion.errors import IllusionError, UsageError
 from illusion.sweeps.cases import FAILED, failed_row, run_batch
@@ -216,6 +217,26 @@ def lost_row(sweep: Sweep, i: int, losses: int) -> list[str]:
 WORKER_ENVIRON = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
+@dataclass
+class _Flight:
+    """The tasks of one :meth:`LocalPool.run`: in flight, refused, and queued to run again."""
+
+    #: The batches not yet submitted.
+    source: Iterator[list[int]]
+    #: Cases lost with a batch: rerun as one-case tasks.
+    retry: deque[int] = field(default_factory=deque)
+    #: Cases lost again: rerun by itself, nothing else in flight.
+    alone: deque[int] = field(default_factory=deque)
+    #: Times each case was lost while running alone.
+    losses: Counter = field(default_factory=Counter)
+    #: Each task in flight: its case ids and kind ("batch", "retry", "alone").
+    running: dict[Future, tuple[list[int], str]] = field(default_factory=dict)
+    #: Tasks submitted to a pool already broken.
+    refused: list[tuple[list[int], str]] = field(default_factory=list)
+    #: ``source`` has no more batches.
+    exhausted: bool = False
+
+
 class LocalPool:
     """A pool of ``workers`` local processes (started by ``spawn``; each gets the sweep once).
 
@@ -260,79 +281,103 @@ class LocalPool:
         self.restarts += 1
 
     def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
+        """Yield each task's rows as it finishes; rerun the cases of a broken pool.
+
+        Each turn submits what may run (:meth:`_submit_next`), waits for tasks to finish
+        (:meth:`_finished`) and yields their rows; after a loss the pool is restarted and the
+        lost cases queued again (:meth:`_requeue`).
+        """
+        flight = _Flight(source=iter(batches))
         window = self.workers * IN_FLIGHT_PER_WORKER
-        source = iter(batches)
-        retry: deque[int] = deque()  # lost with a batch: rerun as one-case tasks
-        alone: deque[int] = deque()  # lost again: rerun by itself, nothing else in flight
-        losses: Counter = Counter()  # times lost while running alone
-        running: dict[Future, tuple[list[int], str]] = {}
-        refused: list[tuple[list[int], str]] = []  # submitted to a pool already broken
-        exhausted = False
-
-        def submit(ids: list[int], kind: str) -> None:
-            try:
-                with _sigint_held():  # submit may spawn a worker process
-                    future = self._pool.submit(_run_in_worker, self._task, ids)
-                running[future] = (ids, kind)
-            except BrokenProcessPool:  # a worker died since the last wait: not these cases'
-                refused.append((ids, kind))
-
         try:
             while True:
-                if alone:
-                    if not running and not refused:
-                        submit([alone[0]], "alone")
-                else:
-                    while len(running) < window and (retry or not exhausted) and not refused:
-                        if retry:
-                            submit([retry.popleft()], "retry")
-                            continue
-                        ids = next(source, None)
-                        if ids is None:
-                            exhausted = True
-                        else:
-                            submit(ids, "batch")
-                if not running and not refused:
+                self._submit_next(flight, window)
+                if not flight.running and not flight.refused:
                     break
-                finished: set[Future] = set()
-                if running and not refused:
-                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                if refused or any(_broken(f) for f in finished):
-                    wait(running)  # the others end with the pool, or had finished
-                    finished = set(running)
                 lost: list[tuple[list[int], str]] = []
-                for future in finished:
-                    ids, kind = running.pop(future)
+                for future in self._finished(flight):
+                    ids, kind = flight.running.pop(future)
                     if _broken(future):
                         lost.append((ids, kind))
                         continue
                     if kind == "alone":
-                        alone.popleft()
+                        flight.alone.popleft()
                     yield future.result()
-                if not lost and not refused:
+                if not lost and not flight.refused:
                     continue
                 self._restart()
-                for ids, kind in refused:  # never ran: back where they came from
-                    if kind != "alone":
-                        retry.extendleft(reversed(ids))
-                refused.clear()
-                for ids, kind in lost:
-                    if kind == "batch":
-                        retry.extend(ids)
-                    elif kind == "retry":
-                        alone.extend(ids)
-                    else:
-                        losses[ids[0]] += 1
-                        if losses[ids[0]] >= ALONE_LOSSES:
-                            alone.popleft()
-                            yield [lost_row(self.sweep, ids[0], losses[ids[0]])]
+                yield from self._requeue(flight, lost)
         except KeyboardInterrupt:
             self.abort()
             raise
         finally:
             if not self._interrupted:
-                for future in running:
+                for future in flight.running:
                     future.cancel()
+
+    def _submit(self, flight: _Flight, ids: list[int], kind: str) -> None:
+        """Submit the task of ``ids``; one refused by a pool broken since is kept aside."""
+        try:
+            with _sigint_held():  # submit may spawn a worker process
+                future = self._pool.submit(_run_in_worker, self._task, ids)
+            flight.running[future] = (ids, kind)
+        except BrokenProcessPool:  # a worker died since the last wait: not these cases'
+            flight.refused.append((ids, kind))
+
+    def _submit_next(self, flight: _Flight, window: int) -> None:
+        """Fill the window: the next case alone (with nothing else in flight), else retries
+        one case per task, then new batches, up to ``window`` tasks in flight."""
+        if flight.alone:
+            if not flight.running and not flight.refused:
+                self._submit(flight, [flight.alone[0]], "alone")
+            return
+        while (
+            len(flight.running) < window
+            and (flight.retry or not flight.exhausted)
+            and not flight.refused
+        ):
+            if flight.retry:
+                self._submit(flight, [flight.retry.popleft()], "retry")
+                continue
+            ids = next(flight.source, None)
+            if ids is None:
+                flight.exhausted = True
+            else:
+                self._submit(flight, ids, "batch")
+
+    def _finished(self, flight: _Flight) -> set[Future]:
+        """The tasks finished: the first to complete, or all of them once the pool broke."""
+        finished: set[Future] = set()
+        if flight.running and not flight.refused:
+            finished, _ = wait(flight.running, return_when=FIRST_COMPLETED)
+        if flight.refused or any(_broken(f) for f in finished):
+            wait(flight.running)  # the others end with the pool, or had finished
+            finished = set(flight.running)
+        return finished
+
+    def _requeue(
+        self, flight: _Flight, lost: list[tuple[list[int], str]]
+    ) -> Iterator[list[list[str]]]:
+        """Queue again the tasks refused and lost; yield the failed row of a case lost alone
+        :data:`ALONE_LOSSES` times.
+
+        Refused tasks never ran: back where they came from. A lost batch's cases are retried
+        one per task, a lost retry's case runs alone, a case lost alone counts a loss.
+        """
+        for ids, kind in flight.refused:  # never ran: back where they came from
+            if kind != "alone":
+                flight.retry.extendleft(reversed(ids))
+        flight.refused.clear()
+        for ids, kind in lost:
+            if kind == "batch":
+                flight.retry.extend(ids)
+            elif kind == "retry":
+                flight.alone.extend(ids)
+            else:
+                flight.losses[ids[0]] += 1
+                if flight.losses[ids[0]] >= ALONE_LOSSES:
+                    flight.alone.popleft()
+                    yield [lost_row(self.sweep, ids[0], flight.losses[ids[0]])]
 
     def abort(self) -> None:
         """Ctrl-C: end the workers now (their unfinished rows are not written; rerun resumes).

@@ -23,6 +23,7 @@ verbatim (:func:`illusion.viz.plots.literal`). Figures are plain
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -170,86 +171,35 @@ def figure_map(results: Results, sweep: Sweep) -> Figure:
 
 
 def _figure_map(results: Results, sweep: Sweep) -> Figure:
-    from matplotlib.colors import LogNorm
+    """One row per facet (grid point) of three maps over the starting points, one colour scale.
 
+    The colour scales are the whole sweep's (:func:`_map_scales`), so that rows compare; each
+    row draws the outcome (:func:`_map_outcome`), the stages (:func:`_map_stages`) and the
+    producer goal error (:func:`_map_error`) of its cases.
+    """
     facets = _facets(sweep, results)
     shown = facets[:MAX_FACETS]
     rows = len(shown)
     fig = Figure(figsize=(17, 1.0 + 4.8 * rows), layout="constrained")
     axes = np.atleast_2d(fig.subplots(rows, 3, squeeze=False))
     x_all, y_all = results.fields[START[0]], results.fields[START[1]]
-    radius = sweep.goal_radius
-    kind_all = outcome(results, radius)
-    ran_all = ~results.failed
-    # One colour scale for every facet, so that rows compare.
-    stages = results.stages[ran_all]
-    stage_range = (np.nanmin(stages), np.nanmax(stages)) if stages.size else (0.0, 1.0)
-    err_all = results.producer_goal_error[ran_all]
-    positive = err_all[np.isfinite(err_all) & (err_all > 0)]
+    kind_all = outcome(results, sweep.goal_radius)
+    stage_range, positive = _map_scales(results)
     for r, (label, facet, sel) in enumerate(shown):
-        x, y, kind = x_all[sel], y_all[sel], kind_all[sel]
-        s = _point_size(int(sel.sum()))
-        where = f"{literal(label)}: " if label else ""
-
-        ax = axes[r, 0]
-        for k in reversed(range(len(OUTCOMES))):  # successes first, the rarer outcomes on top
-            name, colour = OUTCOMES[k]
-            pick = kind == k
-            if pick.any():
-                ax.scatter(
-                    x[pick],
-                    y[pick],
-                    s=s if k == 4 else 3 * s,
-                    c=colour,
-                    marker="x" if k == 0 else "o",
-                    linewidths=0.8 if k == 0 else 0,
-                    rasterized=True,
-                    label=f"{name} ({int(pick.sum())})",
-                )
-        _scene(ax, sweep, facet, results, sel)
-        ax.set_title(
-            f"{where}outcome (success: terminated, plausible, producer goal < {radius:g})",
-            fontsize=9,
+        row = _MapRow(
+            sweep=sweep,
+            results=results,
+            facet=facet,
+            sel=sel,
+            x=x_all[sel],
+            y=y_all[sel],
+            s=_point_size(int(sel.sum())),
+            where=f"{literal(label)}: " if label else "",
         )
-        ax.legend(loc="best", fontsize=7, framealpha=0.9)
-
-        ran = ran_all[sel]
-        ax = axes[r, 1]
-        sc = ax.scatter(
-            x[ran],
-            y[ran],
-            s=s,
-            c=results.stages[sel][ran],
-            cmap="viridis",
-            vmin=stage_range[0],
-            vmax=stage_range[1],
-            linewidths=0,
-            rasterized=True,
-        )
-        _integer_colorbar(fig.colorbar(sc, ax=ax, label="stages", shrink=0.85))
-        _scene(ax, sweep, facet, results, sel)
-        ax.set_title(f"{where}stages until the run ended", fontsize=9)
-
-        ax = axes[r, 2]
-        err = results.producer_goal_error[sel][ran]
-        norm, colour = None, err
-        if positive.size:  # log colour; exact zeros drawn as the smallest positive error
-            norm = LogNorm(positive.min(), positive.max())
-            colour = np.maximum(err, positive.min())
-        top = np.argsort(np.nan_to_num(colour, nan=np.inf), kind="stable")  # large on top
-        sc = ax.scatter(
-            x[ran][top],
-            y[ran][top],
-            s=s,
-            c=colour[top],
-            cmap="magma_r",
-            norm=norm,
-            linewidths=0,
-            rasterized=True,
-        )
-        fig.colorbar(sc, ax=ax, label=r"$\|\omega^r - x_G^p\|$ at the end", shrink=0.85)
-        _scene(ax, sweep, facet, results, sel)
-        ax.set_title(f"{where}producer goal error", fontsize=9)
+        _map_outcome(axes[r, 0], row, kind_all[sel])
+        ran = ~results.failed[sel]
+        _map_stages(fig, axes[r, 1], row, ran, stage_range)
+        _map_error(fig, axes[r, 2], row, ran, positive)
     more = ""
     if len(facets) > len(shown):
         more = f"; the first {len(shown)} of {len(facets)} grid points (see results.csv)"
@@ -259,6 +209,101 @@ def _figure_map(results: Results, sweep: Sweep) -> Figure:
         fontsize=11,
     )
     return fig
+
+
+@dataclass(frozen=True)
+class _MapRow:
+    """One facet's cases on the map: ``sel`` of the results, at ``(x, y)`` (shape ``(m,)``),
+    drawn of size ``s``; ``where`` starts the panels' titles."""
+
+    sweep: Sweep
+    results: Results
+    facet: dict[str, Any]
+    sel: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    s: float
+    where: str
+
+
+def _map_scales(results: Results) -> tuple[tuple[float, float], np.ndarray]:
+    """The stages' colour range and the positive finite producer goal errors, of every case
+    that ran (one colour scale for every facet, so that rows compare)."""
+    ran_all = ~results.failed
+    stages = results.stages[ran_all]
+    stage_range = (np.nanmin(stages), np.nanmax(stages)) if stages.size else (0.0, 1.0)
+    err_all = results.producer_goal_error[ran_all]
+    positive = err_all[np.isfinite(err_all) & (err_all > 0)]
+    return stage_range, positive
+
+
+def _map_outcome(ax, row: _MapRow, kind: np.ndarray) -> None:
+    """The outcome of each case (:data:`OUTCOMES`), the rarer outcomes drawn on top."""
+    radius = row.sweep.goal_radius
+    for k in reversed(range(len(OUTCOMES))):  # successes first, the rarer outcomes on top
+        name, colour = OUTCOMES[k]
+        pick = kind == k
+        if pick.any():
+            ax.scatter(
+                row.x[pick],
+                row.y[pick],
+                s=row.s if k == 4 else 3 * row.s,
+                c=colour,
+                marker="x" if k == 0 else "o",
+                linewidths=0.8 if k == 0 else 0,
+                rasterized=True,
+                label=f"{name} ({int(pick.sum())})",
+            )
+    _scene(ax, row.sweep, row.facet, row.results, row.sel)
+    ax.set_title(
+        f"{row.where}outcome (success: terminated, plausible, producer goal < {radius:g})",
+        fontsize=9,
+    )
+    ax.legend(loc="best", fontsize=7, framealpha=0.9)
+
+
+def _map_stages(fig: Figure, ax, row: _MapRow, ran: np.ndarray, stage_range) -> None:
+    """The stages until each run that ran ended, on the sweep's colour range."""
+    sc = ax.scatter(
+        row.x[ran],
+        row.y[ran],
+        s=row.s,
+        c=row.results.stages[row.sel][ran],
+        cmap="viridis",
+        vmin=stage_range[0],
+        vmax=stage_range[1],
+        linewidths=0,
+        rasterized=True,
+    )
+    _integer_colorbar(fig.colorbar(sc, ax=ax, label="stages", shrink=0.85))
+    _scene(ax, row.sweep, row.facet, row.results, row.sel)
+    ax.set_title(f"{row.where}stages until the run ended", fontsize=9)
+
+
+def _map_error(fig: Figure, ax, row: _MapRow, ran: np.ndarray, positive: np.ndarray) -> None:
+    """The producer goal error ``||omega^r - x_G^p||`` at the end, on a log colour scale over
+    the sweep's ``positive`` errors (exact zeros drawn as the smallest), large on top."""
+    from matplotlib.colors import LogNorm
+
+    err = row.results.producer_goal_error[row.sel][ran]
+    norm, colour = None, err
+    if positive.size:  # log colour; exact zeros drawn as the smallest positive error
+        norm = LogNorm(positive.min(), positive.max())
+        colour = np.maximum(err, positive.min())
+    top = np.argsort(np.nan_to_num(colour, nan=np.inf), kind="stable")  # large on top
+    sc = ax.scatter(
+        row.x[ran][top],
+        row.y[ran][top],
+        s=row.s,
+        c=colour[top],
+        cmap="magma_r",
+        norm=norm,
+        linewidths=0,
+        rasterized=True,
+    )
+    fig.colorbar(sc, ax=ax, label=r"$\|\omega^r - x_G^p\|$ at the end", shrink=0.85)
+    _scene(ax, row.sweep, row.facet, row.results, row.sel)
+    ax.set_title(f"{row.where}producer goal error", fontsize=9)
 
 
 def _jitter(case: np.ndarray) -> np.ndarray:

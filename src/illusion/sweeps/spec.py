@@ -282,6 +282,42 @@ def sweep_from_dict(
 
 
 def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
+    """Validate the sweep's tables, in the order its errors are reported.
+
+    The top-level keys (:func:`_check_top_keys`), the base scenario (:func:`_base_scenario`),
+    the name and goal radius (:func:`_name_and_radius`), the fields of [grid] and [random] and
+    the sweep's size, the goal radius against the base's ``run.goal_radius``
+    (:func:`_sweep_radius`), the seed (:func:`_seed`), and last every grid point's scenario.
+    """
+    _check_top_keys(data)
+    base, scenario_file = _base_scenario(data, base_dir, base)
+    name, goal_radius = _name_and_radius(data, name)
+    valid = _valid_paths(base)
+    grid = _grid(data.get("grid", {}), base, valid)
+    random_table = data.get("random", {})
+    if not isinstance(random_table, dict):
+        raise ScenarioError("random", "expected a table: [random] with n and the fields")
+    n, random = _random(random_table, base, valid)
+    _check_overlaps(grid + random)
+    _check_size(grid, n if random else 1)
+    goal_radius = _sweep_radius(data, base, grid + random, goal_radius)
+    seed = _seed(data, random)
+    _check_grid_points(base, grid, random)
+    return Sweep(
+        name=name,
+        base=base,
+        grid=grid,
+        random=random,
+        n=n,
+        seed=seed,
+        goal_radius=float(goal_radius),
+        file=file,
+        scenario_file=scenario_file,
+    )
+
+
+def _check_top_keys(data) -> None:
+    """Refuse a scenario file given as a sweep, a scenario's table, and any unknown key."""
     if any(key in data for key in _SCENARIO_KEYS) and not any(
         key in data for key in ("scenario", "grid", "random")
     ):
@@ -299,27 +335,35 @@ def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
             )
         if key not in _TOP_KEYS:
             raise ScenarioError(str(key), f"unknown key {key!r}{_hint(str(key), _TOP_KEYS)}")
-    scenario_file = None
-    if base is None:
-        if "scenario" not in data:
-            raise ScenarioError("scenario", "missing required key (the base scenario file)")
-        if not isinstance(data["scenario"], str):
-            raise ScenarioError("scenario", "expected a file name (a string)")
-        scenario_path = base_dir / data["scenario"]
-        if scenario_path.is_file():  # a local file wins, as for `illusion run`
-            scenario_file = str(scenario_path)
-            base = load_scenario(scenario_path).to_dict()  # its errors name the scenario file
-        elif _shipped_name(data["scenario"]) is not None:
-            scenario_file = _shipped_name(data["scenario"])
-            base = load_scenario(scenario_file).to_dict()
-        else:
-            shipped = ", ".join(shipped_scenarios())
-            raise ScenarioError(
-                "scenario", f"no such file: {scenario_path}, nor a shipped scenario ({shipped})"
-            )
-    else:
-        base = scenario_from_dict(base).to_dict()
 
+
+def _base_scenario(data, base_dir: Path, base) -> tuple[dict, str | None]:
+    """The base scenario's dictionary, validated, and the file it came from (``None``: given).
+
+    ``data["scenario"]`` is a file relative to ``base_dir`` (a local file wins, as for
+    ``illusion run``) or a shipped scenario's name; a ``base`` given is validated instead.
+    """
+    if base is not None:
+        return scenario_from_dict(base).to_dict(), None
+    if "scenario" not in data:
+        raise ScenarioError("scenario", "missing required key (the base scenario file)")
+    if not isinstance(data["scenario"], str):
+        raise ScenarioError("scenario", "expected a file name (a string)")
+    scenario_path = base_dir / data["scenario"]
+    if scenario_path.is_file():  # a local file wins, as for `illusion run`
+        scenario_file = str(scenario_path)
+        return load_scenario(scenario_path).to_dict(), scenario_file  # errors name that file
+    if _shipped_name(data["scenario"]) is not None:
+        scenario_file = _shipped_name(data["scenario"])
+        return load_scenario(scenario_file).to_dict(), scenario_file
+    shipped = ", ".join(shipped_scenarios())
+    raise ScenarioError(
+        "scenario", f"no such file: {scenario_path}, nor a shipped scenario ({shipped})"
+    )
+
+
+def _name_and_radius(data, name: str) -> tuple[str, Any]:
+    """The sweep's name (one printable line) and ``goal_radius`` (positive, finite) as given."""
     name = data.get("name", name)
     if not isinstance(name, str):
         raise ScenarioError("name", "expected a string")
@@ -328,42 +372,33 @@ def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
     goal_radius = data.get("goal_radius", DEFAULT_GOAL_RADIUS)
     if not _is_number(goal_radius) or not math.isfinite(goal_radius) or goal_radius <= 0:
         raise ScenarioError("goal_radius", f"must be a positive finite number, got {goal_radius!r}")
+    return name, goal_radius
 
-    valid = _valid_paths(base)
-    grid = _grid(data.get("grid", {}), base, valid)
-    random_table = data.get("random", {})
-    if not isinstance(random_table, dict):
-        raise ScenarioError("random", "expected a table: [random] with n and the fields")
-    n, random = _random(random_table, base, valid)
-    _check_overlaps(grid + random)
-    _check_size(grid, n if random else 1)
-    if "goal_radius" in base.get("run", {}):  # the sweep's goal_radius sets run.goal_radius
-        if "goal_radius" in data and any(f.path == "run.goal_radius" for f in grid + random):
-            raise ScenarioError(
-                "goal_radius", "run.goal_radius is varied too; set one or the other"
-            )
-        if "goal_radius" in data:
-            base["run"]["goal_radius"] = float(goal_radius)
-        else:
-            goal_radius = base["run"]["goal_radius"]
 
+def _sweep_radius(data, base: dict, fields: tuple[Field, ...], goal_radius: Any) -> Any:
+    """The goal radius of the sweep, against a base scenario that sets ``run.goal_radius``.
+
+    The sweep's ``goal_radius`` sets the base's ``run.goal_radius`` (in ``base``, in place);
+    without one the base's is the sweep's; refused when ``run.goal_radius`` is varied too.
+    """
+    if "goal_radius" not in base.get("run", {}):
+        return goal_radius
+    if "goal_radius" in data and any(f.path == "run.goal_radius" for f in fields):
+        raise ScenarioError("goal_radius", "run.goal_radius is varied too; set one or the other")
+    if "goal_radius" in data:
+        base["run"]["goal_radius"] = float(goal_radius)
+        return goal_radius
+    return base["run"]["goal_radius"]
+
+
+def _seed(data, random: tuple[Field, ...]) -> int | None:
+    """The sweep's seed: a non-negative integer, required when [random] draws fields."""
     seed = data.get("seed")
     if seed is None and random:
         raise ScenarioError("seed", "missing required key (it fixes every random draw)")
     if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
         raise ScenarioError("seed", f"must be a non-negative integer, got {seed!r}")
-    _check_grid_points(base, grid, random)
-    return Sweep(
-        name=name,
-        base=base,
-        grid=grid,
-        random=random,
-        n=n,
-        seed=seed,
-        goal_radius=float(goal_radius),
-        file=file,
-        scenario_file=scenario_file,
-    )
+    return seed
 
 
 def _grid(table: Any, base: dict, valid: list[str]) -> tuple[Field, ...]:
@@ -394,53 +429,12 @@ def _grid(table: Any, base: dict, valid: list[str]) -> tuple[Field, ...]:
 
 
 def _random(table: dict, base: dict, valid: list[str]) -> tuple[int, tuple[Field, ...]]:
+    """The number of draws and the fields of [random], each checked by :func:`_random_field`."""
     body = {k: v for k, v in table.items() if k != "n"}
     is_bounds = lambda v: not isinstance(v, dict) or "low" in v or "high" in v  # noqa: E731
-    fields = []
-    for path, spec in _dotted(body, stop=is_bounds):
-        where = f"random.{path}"
-        current = _check_path(path, valid, where, base)
-        _check_leaf(path, current, where)
-        if not isinstance(spec, dict):
-            raise ScenarioError(where, "expected {low = ..., high = ...}")
-        for key in spec:
-            if key not in ("low", "high"):
-                raise ScenarioError(f"{where}.{key}", f"unknown key {key!r}; expected low and high")
-        for key in ("low", "high"):
-            if key not in spec:
-                raise ScenarioError(f"{where}.{key}", "missing required key")
-        low, high = spec["low"], spec["high"]
-        for key, bound in (("low", low), ("high", high)):
-            leaves = _leaves(bound)
-            if _shape(bound) is None or not all(_is_number(x) for x in leaves):
-                raise ScenarioError(f"{where}.{key}", "expected a number or a list of numbers")
-            if not all(math.isfinite(x) for x in leaves):
-                raise ScenarioError(f"{where}.{key}", "must be finite (not NaN or infinite)")
-        if _shape(low) != _shape(high):
-            raise ScenarioError(
-                where, f"low has shape {_shape(low)} but high has shape {_shape(high)}"
-            )
-        for idx, (lo, hi) in enumerate(zip(_leaves(low), _leaves(high), strict=True)):
-            at = f"[{idx}]" if _shape(low) else ""
-            if lo > hi:
-                raise ScenarioError(where, f"low{at} = {lo!r} > high{at} = {hi!r}")
-            if not math.isfinite(float(hi) - float(lo)):
-                raise ScenarioError(
-                    where,
-                    f"high{at} - low{at} overflows ({hi!r} - {lo!r}): draws need a finite range",
-                )
-        if current is not None:
-            if any(isinstance(x, str) for x in _leaves(current)):
-                raise ScenarioError(where, f"cannot draw numbers for a text field ({current!r})")
-            if any(isinstance(x, int) and not isinstance(x, bool) for x in _leaves(current)):
-                raise ScenarioError(
-                    where, "an integer field cannot be drawn uniformly; list its values in [grid]"
-                )
-            if len(_shape(low)) != len(_shape(current) or ()):
-                raise ScenarioError(where, _depth_message(current, [low], bounds=True))
-        low = _floats(low)
-        high = _floats(high)
-        fields.append(Field(path=path, table="random", shape=_shape(low), low=low, high=high))
+    fields = [
+        _random_field(path, spec, base, valid) for path, spec in _dotted(body, stop=is_bounds)
+    ]
     n = table.get("n")
     if not fields:
         if n is not None:
@@ -455,6 +449,72 @@ def _random(table: dict, base: dict, valid: list[str]) -> tuple[int, tuple[Field
     if n < 1:
         raise ScenarioError("random.n", f"must be at least 1, got {n}")
     return n, tuple(fields)
+
+
+def _random_field(path: str, spec: Any, base: dict, valid: list[str]) -> Field:
+    """One field of [random]: its path, its bounds ``{low, high}`` and the range between them.
+
+    The bounds are numbers or lists of numbers of one shape (:func:`_random_bounds`), with
+    ``low <= high`` per component and a finite width (:func:`_check_range`), for a real field
+    of the base of the same depth (:func:`_check_drawable`).
+    """
+    where = f"random.{path}"
+    current = _check_path(path, valid, where, base)
+    _check_leaf(path, current, where)
+    low, high = _random_bounds(where, spec)
+    _check_range(where, low, high)
+    if current is not None:
+        _check_drawable(where, current, low)
+    low = _floats(low)
+    high = _floats(high)
+    return Field(path=path, table="random", shape=_shape(low), low=low, high=high)
+
+
+def _random_bounds(where: str, spec: Any) -> tuple[Any, Any]:
+    """``spec``'s ``low`` and ``high``: finite numbers or lists of them, of one shape."""
+    if not isinstance(spec, dict):
+        raise ScenarioError(where, "expected {low = ..., high = ...}")
+    for key in spec:
+        if key not in ("low", "high"):
+            raise ScenarioError(f"{where}.{key}", f"unknown key {key!r}; expected low and high")
+    for key in ("low", "high"):
+        if key not in spec:
+            raise ScenarioError(f"{where}.{key}", "missing required key")
+    low, high = spec["low"], spec["high"]
+    for key, bound in (("low", low), ("high", high)):
+        leaves = _leaves(bound)
+        if _shape(bound) is None or not all(_is_number(x) for x in leaves):
+            raise ScenarioError(f"{where}.{key}", "expected a number or a list of numbers")
+        if not all(math.isfinite(x) for x in leaves):
+            raise ScenarioError(f"{where}.{key}", "must be finite (not NaN or infinite)")
+    if _shape(low) != _shape(high):
+        raise ScenarioError(where, f"low has shape {_shape(low)} but high has shape {_shape(high)}")
+    return low, high
+
+
+def _check_range(where: str, low: Any, high: Any) -> None:
+    """Per component, ``low <= high`` and ``high - low`` finite (a uniform draw's range)."""
+    for idx, (lo, hi) in enumerate(zip(_leaves(low), _leaves(high), strict=True)):
+        at = f"[{idx}]" if _shape(low) else ""
+        if lo > hi:
+            raise ScenarioError(where, f"low{at} = {lo!r} > high{at} = {hi!r}")
+        if not math.isfinite(float(hi) - float(lo)):
+            raise ScenarioError(
+                where,
+                f"high{at} - low{at} overflows ({hi!r} - {lo!r}): draws need a finite range",
+            )
+
+
+def _check_drawable(where: str, current: Any, low: Any) -> None:
+    """The base's value ``current`` can be drawn: not text, not integers, the bounds' depth."""
+    if any(isinstance(x, str) for x in _leaves(current)):
+        raise ScenarioError(where, f"cannot draw numbers for a text field ({current!r})")
+    if any(isinstance(x, int) and not isinstance(x, bool) for x in _leaves(current)):
+        raise ScenarioError(
+            where, "an integer field cannot be drawn uniformly; list its values in [grid]"
+        )
+    if len(_shape(low)) != len(_shape(current) or ()):
+        raise ScenarioError(where, _depth_message(current, [low], bounds=True))
 
 
 def _check_leaf(path: str, current: Any, where: str) -> None:
