@@ -23,7 +23,9 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -89,17 +91,64 @@ def _name(run: Run, n_towers: int) -> str:
 
 
 def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
-    """The animation's figure, its moving artists and ``update(row)`` that moves them."""
+    """The animation's figure, its moving artists and ``update(row)`` that moves them.
+
+    The towers and goals stay (:func:`_draw_towers_and_goals`); the paths, dots and circles
+    start empty (:func:`_draw_moving`) and the gate and rejected preimage of a catch hidden;
+    :func:`_mover` moves them to a row.
+    """
     fig = Figure(figsize=(5.6, 5.8), dpi=DPI, layout="constrained")
     ax = fig.add_subplot()
     sensor = sensor_of(run)
-    towers = sensor.towers
     # Circles of the first MAX_DRAWN_TOWERS towers only (a frame's cost stays bounded).
-    drawn = towers[:MAX_DRAWN_TOWERS]
+    drawn = sensor.towers[:MAX_DRAWN_TOWERS]
     caught = rejection(run)
     extra = () if caught is None else (caught.preimage, caught.low, caught.high)
     (x0, x1), (y0, y1) = _limits(run, extra=extra)
     _draw_towers_and_goals(ax, run)
+    artists = _draw_moving(ax, drawn)
+    artists.caught = [] if caught is None else _draw_caught(ax, caught)
+    _map_axes(ax, adjustable="box")
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=3, fontsize=8, frameon=False)
+    rows = run.positions.shape[0]
+    name = _name(run, len(sensor.towers))
+    # A title of the longest form, so the layout leaves room for every frame's title.
+    longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
+    artists.title = ax.set_title(longest, fontsize=9)
+    update = _mover(run, sensor, drawn, caught, artists, name)
+    moving = [
+        *artists.actual,
+        *artists.perceived,
+        *artists.caught,
+        artists.true_path,
+        artists.belief_path,
+        artists.true_dot,
+        artists.belief_dot,
+        artists.title,
+    ]
+    return fig, moving, update
+
+
+@dataclass
+class _Moving:
+    """The artists a frame moves: paths and dots of the position and the I-state, the actual
+    and perceived circles about the drawn towers, the catch's artists and the title."""
+
+    true_path: Any
+    belief_path: Any
+    true_dot: Any
+    belief_dot: Any
+    actual: list[Circle]
+    perceived: list[Circle]
+    caught: list = field(default_factory=list)
+    title: Any = None
+
+
+def _draw_moving(ax, drawn: np.ndarray) -> _Moving:
+    """The paths and dots of ``omega^r_k`` and ``iota^r_k``, empty, and a circle of each kind
+    about each of the ``drawn`` towers (shape ``(m, 2)``), of radius 1 until moved."""
     (true_path,) = ax.plot(
         [], [], "-", color=COLOURS["position"], lw=1.6, label=r"position $\omega^r_k$"
     )
@@ -114,54 +163,44 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     ]
     for patch in (*actual, *perceived):
         ax.add_patch(patch)
-    caught_artists = [] if caught is None else _draw_caught(ax, caught)
-    _map_axes(ax, adjustable="box")
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=3, fontsize=8, frameon=False)
-    rows = run.positions.shape[0]
-    name = _name(run, len(towers))
-    # A title of the longest form, so the layout leaves room for every frame's title.
-    longest = f"{name}: stage {rows} of {rows}: I-state empty, preimage outside the gate"
-    title = ax.set_title(longest, fontsize=9)
+    return _Moving(true_path, belief_path, true_dot, belief_dot, actual, perceived)
 
+
+def _mover(
+    run: Run, sensor, drawn: np.ndarray, caught: Rejection | None, artists: _Moving, name: str
+) -> Callable[[int], None]:
+    """``update(j)``: the artists at row ``j``: the paths up to it, the dots at it, the actual
+    circles through the position, the perceived ones of the radii the sensor reads from the
+    received intensities, the catch shown at its stage, and the title."""
+    towers = sensor.towers
+    rows = run.positions.shape[0]
     positions, istates = finite_rows(run.positions), finite_rows(run.istates)
 
     def update(j: int) -> None:
-        true_path.set_data(positions[: j + 1, 0], positions[: j + 1, 1])
-        belief_path.set_data(istates[: j + 1, 0], istates[: j + 1, 1])
+        artists.true_path.set_data(positions[: j + 1, 0], positions[: j + 1, 1])
+        artists.belief_path.set_data(istates[: j + 1, 0], istates[: j + 1, 1])
         position, istate = positions[j], istates[j]
-        true_dot.set_data([position[0]], [position[1]])
-        belief_dot.set_data([istate[0]], [istate[1]])
-        for circle, t in zip(actual, drawn, strict=True):
+        artists.true_dot.set_data([position[0]], [position[1]])
+        artists.belief_dot.set_data([istate[0]], [istate[1]])
+        for circle, t in zip(artists.actual, drawn, strict=True):
             distance = float(np.linalg.norm(t - position))
             circle.set_visible(bool(np.isfinite(distance)))  # a position that lost precision
             if np.isfinite(distance):
                 circle.set_radius(distance)
         radii = sensor.radii(received_intensity(towers, run.intensities[j], position))
-        for i, circle in enumerate(perceived):
+        for i, circle in enumerate(artists.perceived):
             circle.set_visible(radii is not None)
             if radii is not None:
                 circle.set_radius(float(radii[i]))
         at_catch = caught is not None and caught.stage == j + 1
-        for artist in caught_artists:
+        for artist in artists.caught:
             artist.set_visible(at_catch)
         state = "" if np.all(np.isfinite(istate)) else ": I-state empty"
         if at_catch:
             state += ", preimage outside the gate"
-        title.set_text(f"{name}: stage {j + 1} of {rows}{state}")
+        artists.title.set_text(f"{name}: stage {j + 1} of {rows}{state}")
 
-    moving = [
-        *actual,
-        *perceived,
-        *caught_artists,
-        true_path,
-        belief_path,
-        true_dot,
-        belief_dot,
-        title,
-    ]
-    return fig, moving, update
+    return update
 
 
 def frames(run: Run, *, max_frames: int = MAX_FRAMES) -> Iterator[np.ndarray]:

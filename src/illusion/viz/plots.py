@@ -737,8 +737,17 @@ def rejection(run: Run) -> Rejection | None:
 def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
     """The gate (a box), the rejected preimage (a cross) and the jump to it, labelled.
 
-    Returns the legend handles of what was drawn.
+    Drawn by :func:`_draw_gate_and_jump`, labelled by :func:`_label_rejection`; returns the
+    legend handles of what was drawn (:func:`_rejection_handles`).
     """
+    _draw_gate_and_jump(ax, run, caught)
+    _label_rejection(ax, caught, window)
+    return _rejection_handles(caught)
+
+
+def _draw_gate_and_jump(ax, run: Run, caught: Rejection) -> None:
+    """The gate (a box from ``caught.low`` to ``caught.high``), the dotted jump from the
+    I-state before the catch to the rejected preimage, and the preimage (a cross)."""
     k = caught.stage
     ax.add_patch(
         Rectangle(
@@ -762,6 +771,12 @@ def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
         gid=f"rejected-jump-{k}",
     )
     ax.plot(*caught.preimage, **REJECTED_STYLE, gid=f"rejected-{k}")
+
+
+def _label_rejection(ax, caught: Rejection, window) -> None:
+    """The labels of the rejected preimage and of the gate, each pointing away from the other
+    and towards the middle of ``window`` ``((x0, x1), (y0, y1))``, inside the axes."""
+    k = caught.stage
     (x0, x1), (y0, y1) = window
     centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
     for anchor, text, gid in (
@@ -789,6 +804,11 @@ def _draw_rejection(ax, run: Run, caught: Rejection, window) -> list[Line2D]:
             zorder=9,
             gid=gid,
         )
+
+
+def _rejection_handles(caught: Rejection) -> list[Line2D]:
+    """The legend handles of the gate and of the rejected preimage, naming the stage."""
+    k = caught.stage
     return [
         Line2D([], [], color=COLOURS["gate"], lw=1.6, label=f"gate {caught.gate} (stage {k})"),
         Line2D(
