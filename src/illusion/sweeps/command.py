@@ -348,6 +348,11 @@ def handler(args: argparse.Namespace) -> int:
 
 
 def _sweep_command(args: argparse.Namespace) -> int:
+    """``illusion sweep``: run the sweep file's cases into ``--out`` and print what was done.
+
+    Ctrl-C and SIGTERM stop cleanly (the rows written stay; rerunning resumes); returns the
+    exit code (0 done, 1 the machinery failed, 130 stopped); bad input raises for the handler.
+    """
     if not args.out.strip():  # checked before the sweep file, as `run` checks --out first
         raise UsageError(EMPTY_OUT, "--out")
     sweep = _load_sweep_argument(args.sweep)
@@ -388,6 +393,12 @@ def _sweep_command(args: argparse.Namespace) -> int:
     finally:
         for s, handler_ in previous.items():
             signal.signal(s, handler_)
+    _print_done(sweep, done, args)
+    return 0
+
+
+def _print_done(sweep: Sweep, done: SweepRun, args: argparse.Namespace) -> None:
+    """Print what this call ran (or that nothing was left), the summary's counts, the files."""
     summary = done.summary
     if done.ran:
         print(
@@ -404,4 +415,3 @@ def _sweep_command(args: argparse.Namespace) -> int:
     )
     extra = "" if args.no_plots else " and the figures"
     print(f"wrote {Path(args.out) / 'results.csv'}, summary.json{extra}")
-    return 0
