@@ -11,7 +11,7 @@ Importing this package loads the standard library and :mod:`illusion.errors` onl
 command imports what it needs (the core, matplotlib, tqdm) when it runs.
 """
 
-from illusion.cli.console import one_line, plain, status, wrote
 from illusion.cli.app import main, parser, private_mplconfigdir
+from illusion.cli.console import one_line, plain, status, wrote
 
 __all__ = ["main", "one_line", "parser", "plain", "private_mplconfigdir", "status", "wrote"]
