@@ -24,3 +24,17 @@ PAPER_LQR = {
 @pytest.fixture
 def paper_lqr() -> dict:
     return copy.deepcopy(PAPER_LQR)
+
+
+def paper_lqr_with(**sections) -> dict:
+    """The paper's LQR example as loaded (the fields that apply), with some sections
+    changed: a dict updates the section, anything else (a list of detectors) replaces it."""
+    from illusion import load_scenario
+
+    data = load_scenario("paper-lqr").applied_dict()
+    for section, fields in sections.items():
+        if isinstance(fields, dict):
+            data[section].update(fields)
+        else:
+            data[section] = fields
+    return data

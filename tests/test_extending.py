@@ -33,6 +33,8 @@ from illusion import (
     simulate,
 )
 
+from .conftest import paper_lqr_with
+
 FROZEN = Path(__file__).parent / "frozen"
 
 
@@ -54,14 +56,7 @@ def declared():
         registry.unregister(kind, name)
 
 
-def _paper_lqr(**sections) -> dict:
-    data = load_scenario("paper-lqr").applied_dict()
-    for section, fields in sections.items():
-        if isinstance(fields, dict):
-            data[section].update(fields)
-        else:
-            data[section] = fields
-    return data
+_paper_lqr = paper_lqr_with
 
 
 # --- a receiver -----------------------------------------------------------------------------

@@ -27,15 +27,9 @@ from illusion import (
 )
 from illusion.viz.report import scenario_toml
 
+from .conftest import paper_lqr_with
 
-def _lqr(**sections) -> dict:
-    data = load_scenario("paper-lqr").applied_dict()
-    for section, fields in sections.items():
-        if isinstance(fields, dict):
-            data[section].update(fields)
-        else:
-            data[section] = fields
-    return data
+_lqr = paper_lqr_with
 
 
 def _error(data) -> ScenarioError:
