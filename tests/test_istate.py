@@ -127,3 +127,49 @@ def test_every_module_declaring_parts_is_an_entry_point():
             "illusion.world.laws",
         }
     )
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    gain=st.floats(-3, 3).filter(lambda g: abs(g) > 1e-3),
+    lo=st.tuples(st.floats(-5, 0), st.floats(-5, 0)),
+    width=st.tuples(st.floats(0, 5), st.floats(0, 5)),
+    which=st.sampled_from(["advanced", "motion-aware", "both"]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_gates_linear_form_is_its_box(gain, lo, width, which, seed):
+    """The producer's constraint ``lower <= F z + G u <= upper``, translated from the gate's
+    one definition, holds iff ``iota + u^p`` is in the gate's box centred on what the
+    receiver did (``u^r = K_r e``): the box computed by hand here, not by the gate."""
+    from illusion import BoxGate, IntersectionGate
+    from illusion.producers.model import stage_constraint
+
+    theta = np.array([[lo[0], lo[0] + width[0]], [lo[1], lo[1] + width[1]]])
+    gates = {
+        "advanced": BoxGate(theta, 0.0),
+        "motion-aware": BoxGate(theta, 1.0),
+        "both": IntersectionGate((BoxGate(theta, 0.0), BoxGate(theta, 1.0))),
+    }
+    c = stage_constraint(gates[which].linear_form(), gain)
+    rng = np.random.default_rng(seed)
+    goal = rng.uniform(-50, 50, 2)
+    for _ in range(20):
+        omega, iota = rng.uniform(-50, 50, 2), rng.uniform(-50, 50, 2)
+        u_r = gain * (goal - iota)
+        u_p = rng.uniform(-8, 8, 2) + (u_r if which != "advanced" else 0.0)
+        z = np.concatenate([omega, goal - iota])
+        step = u_p  # iota_{k+1} - iota_k
+        inside = {
+            "advanced": np.all((theta[:, 0] <= step) & (step <= theta[:, 1])),
+            "motion-aware": np.all((theta[:, 0] <= step - u_r) & (step - u_r <= theta[:, 1])),
+        }
+        expected = (
+            inside["advanced"] and inside["motion-aware"] if which == "both" else inside[which]
+        )
+        v = c.F @ z + c.G @ u_p
+        margin = np.min(np.abs(np.concatenate([v - c.lower, c.upper - v])))
+        if margin > 1e-9 * (1 + np.max(np.abs(v))):  # away from the boundary
+            assert (c.residual(z, u_p) == 0.0) == bool(expected)
+            low, high = gates[which].box(iota, u_r)
+            x = iota + u_p
+            assert bool(np.all((low <= x) & (x <= high))) == bool(expected)
