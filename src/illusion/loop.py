@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -33,7 +33,7 @@ from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dic
 from illusion.errors import InfeasibleError, InputError, NumericalError, ScenarioError, one_line
 from illusion.istate import EMPTY, Empty, IState, as_istate
 from illusion.producers.producer import Producer
-from illusion.receivers import BoxGate, Receiver
+from illusion.receivers import BoxGate, Receiver, previous_point
 from illusion.run import Outcome, Run
 from illusion.world.sensing import PRECISION_FRACTION, Fix
 from illusion.world.universe import Universe
@@ -267,8 +267,7 @@ class _Loop:
         self.tolerance = scenario.run.tolerance
         self.max_stages = scenario.run.max_stages
         self.positions: list[np.ndarray] = []
-        self.istates: list[np.ndarray] = []
-        self.values: list[IState] = []  # the I-states themselves, aligned with istates
+        self.values: list[IState] = []  # the I-states, aligned with positions
         self.actions: list[np.ndarray] = []
         self.intensities: list[np.ndarray] = []
         self.statistics: list[list[float]] = [[] for _ in detectors]
@@ -278,7 +277,6 @@ class _Loop:
         self.reuse_fix = hasattr(receiver, "itf_fix") and type(receiver).itf is Receiver.itf
 
     def run(self) -> Run:
-        outcome, reason = Outcome.BUDGET, None
         istate_prev: IState | None = None
         u_r_prev = None
         k = 1
@@ -303,7 +301,7 @@ class _Loop:
         if bad is not None:
             return self.unsensed(k, istate_prev, y, bad)
         fix = receiver.sensor.trilaterate(y)
-        prev_point = None if istate_prev is None else istate_prev.estimate
+        prev_point = previous_point(istate_prev)
         if self.reuse_fix:
             istate = receiver.itf_fix(istate_prev, u_r_prev, fix)
         else:
@@ -312,7 +310,6 @@ class _Loop:
                 return self.unsensed(k, istate_prev, y, bad)
         self.positions.append(world.position)
         self.intensities.append(world.intensity)
-        self.istates.append(istate.row())
         self.values.append(istate)
         record = StageRecord(
             k, world.position, world.intensity, y, istate, istate_prev, fix.error_bound
@@ -336,7 +333,6 @@ class _Loop:
         world = self.world
         self.positions.append(np.array(world.position, dtype=float))
         self.intensities.append(np.array(world.intensity, dtype=float))
-        self.istates.append(np.full(2, np.nan))
         self.values.append(Empty(bad))
         for s in self.statistics:  # no I-state: no statistic (kept aligned with the rows)
             s.append(float("nan"))
@@ -447,21 +443,9 @@ class _Loop:
         intensity_next = np.asarray(intensity_next, dtype=float)
         self.actions.append(u_p)
         world.transition(u_r, intensity_next)
-        self.notify(
-            StageRecord(
-                k,
-                record.position,
-                record.intensity,
-                record.measurement,
-                istate,
-                record.istate_prev,
-                record.error_bound,
-                u_r,
-                u_p,
-                intensity_next,
-            ),
-            None,
-        )
+        if self.observers:  # the complete record is made only for someone to read it
+            done = _with(record, action=u_r, producer_action=u_p, intensity_next=intensity_next)
+            self.notify(done, None)
         if self.on_stage is not None:
             self.on_stage(k)
         return None
@@ -497,7 +481,7 @@ class _Loop:
             name=self.scenario.name,
             scenario=self.scenario.to_dict(),
             positions=np.array(self.positions),
-            istates=np.array(self.istates),
+            istates=np.array([v.row() for v in self.values]),
             actions=np.array(self.actions).reshape(-1, 2),
             intensities=np.array(self.intensities),
             terminated=outcome is Outcome.TERMINATED,
@@ -552,8 +536,6 @@ def _istate_of(receiver: Any, istate_prev, u_r_prev, y, k: int) -> tuple[IState,
 
 def _with(record: StageRecord, **changes: Any) -> StageRecord:
     """The record with some fields replaced (records are frozen)."""
-    from dataclasses import replace
-
     return replace(record, **changes)
 
 
