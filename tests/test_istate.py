@@ -173,3 +173,36 @@ def test_the_gates_linear_form_is_its_box(gain, lo, width, which, seed):
             low, high = gates[which].box(iota, u_r)
             x = iota + u_p
             assert bool(np.all((low <= x) & (x <= high))) == bool(expected)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    exponent=st.integers(-9, 9),
+    offset=st.tuples(st.floats(-1e3, 1e3), st.floats(-1e3, 1e3)),
+    direction=st.floats(0, 2 * np.pi),
+    radius=st.floats(0, 3),
+    sd=st.tuples(st.floats(1e-2, 1e2), st.floats(1e-2, 1e2)),
+    rho=st.floats(-0.95, 0.95),
+    alpha=st.floats(1e-4, 0.5),
+)
+def test_beliefs_are_judged_alike_at_every_scale(
+    exponent, offset, direction, radius, sd, rho, alpha
+):
+    """A whole scene scaled by s = 10^-9 .. 10^9 (means, points, covariances, polygons):
+    the same memberships as the chi-square cdf and the Delaunay triangulation give at s = 1."""
+    s = 10.0**exponent
+    cov = np.array([[sd[0] ** 2, rho * sd[0] * sd[1]], [rho * sd[0] * sd[1], sd[1] ** 2]])
+    mean = np.array(offset)
+    # A point at Mahalanobis radius `radius` from the mean, along `direction`.
+    L = np.linalg.cholesky(cov)
+    x = mean + radius * (L @ np.array([np.cos(direction), np.sin(direction)]))
+    level = scipy.stats.chi2.cdf(radius**2, df=2)
+    if abs(level - (1 - alpha)) > 1e-6:
+        g = Gaussian(s * mean, s * s * cov, alpha)
+        assert g.contains(s * x, 0.0) is bool(level <= 1 - alpha)
+    square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * sd[0] + mean
+    p = mean + radius * sd[0] * np.array([np.cos(direction), np.sin(direction)])
+    inside = scipy.spatial.Delaunay(square).find_simplex(p) >= 0
+    edge = min(np.min(np.abs(p - square.min(axis=0))), np.min(np.abs(square.max(axis=0) - p)))
+    if edge > 1e-9 * sd[0]:
+        assert Region(s * square).contains(s * p, 0.0) is bool(inside)
