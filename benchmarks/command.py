@@ -28,7 +28,7 @@ from benchmarks.table import table
 from benchmarks.timing import blas_libraries, load_average, machine_info, single_threaded_blas
 from illusion.config.scenario import MAX_HORIZON, MAX_HORIZON_CONDENSED
 from illusion.errors import IllusionError, InputError, UsageError, one_line
-from illusion.io import check_output_folder, write_json
+from illusion.io import check_output_folder, refuse_empty, write_json
 
 #: How the command is started (in its messages and in bench.json's ``command``).
 PROG = "python -m benchmarks"
@@ -301,8 +301,7 @@ def targets(result: dict[str, Any]) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     """Check the options and the output folder, run the benchmark, write ``OUT/bench.json``,
     print the table."""
-    if not args.out.strip():
-        raise UsageError("is empty; name a folder (--out . for the current one)", "--out")
+    refuse_empty(args.out)
     cfg = config(args)
     check_output_folder(args.out)  # before the benchmark runs
     result = run_bench(cfg, tuple(args.skip))

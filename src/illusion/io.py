@@ -223,7 +223,14 @@ def _usage(option: str, path: Path, message: str) -> UsageError:
     return UsageError(message, option=f"{option} {path}")
 
 
-def _refuse_empty(path: str | Path, option: str) -> None:
+def refuse_empty(path: str | Path, option: str = "--out") -> None:
+    """Refuse an empty folder option (``--out ""``): never read as the current folder.
+
+    Raises
+    ------
+    UsageError
+        ``--out: is empty; name a folder (--out . for the current one)``.
+    """
     if isinstance(path, str) and not path.strip():
         raise UsageError(f"is empty; name a folder ({option} . for the current one)", option)
 
@@ -259,7 +266,7 @@ def check_output_folder(path: str | Path, option: str = "--out") -> Path:
     Nothing is created. Raises :class:`~illusion.errors.UsageError` (``--out PATH: what is
     wrong``); an empty string is refused, never read as the current folder.
     """
-    _refuse_empty(path, option)
+    refuse_empty(path, option)
     path = Path(path)
     ancestor = _existing_ancestor(path, option)
     if not ancestor.is_dir():
@@ -275,7 +282,7 @@ def check_output_file(path: str | Path, option: str = "--out") -> Path:
     Nothing is created. Raises :class:`~illusion.errors.UsageError` (``--out PATH: what is
     wrong``); an empty string is refused.
     """
-    _refuse_empty(path, option)
+    refuse_empty(path, option)
     path = Path(path)
     if path.is_dir():
         raise _usage(option, path, "is a folder, not a file")

@@ -26,7 +26,13 @@ from pathlib import Path
 
 from illusion import __version__
 from illusion.cli.console import Parser, error, one_line
-from illusion.errors import IllusionError, InputError, NumericalError, UsageError
+from illusion.errors import (
+    IllusionError,
+    InputError,
+    NumericalError,
+    ScenarioWarning,
+    UsageError,
+)
 
 EXAMPLES = """\
 examples:
@@ -100,8 +106,6 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     not the user's business: it is dropped, or shown as ``warning: (Category) ...`` with
     ``ILLUSION_TRACEBACK=1``.
     """
-    from illusion.errors import ScenarioWarning
-
     if issubclass(category, ScenarioWarning):
         text = message.line() if hasattr(message, "line") else str(message)
         print(f"warning: {one_line(text)}", file=sys.stderr)
@@ -156,11 +160,9 @@ def empty_option(args: argparse.Namespace, option: str = "out") -> None:
     UsageError
         ``--out: is empty; name a folder (--out . for the current one)``.
     """
-    value = getattr(args, option, None)
-    if isinstance(value, str) and not value.strip():
-        raise UsageError(
-            f"is empty; name a folder (--{option} . for the current one)", option=f"--{option}"
-        )
+    from illusion.io import refuse_empty
+
+    refuse_empty(getattr(args, option, None), f"--{option}")
 
 
 def _os_error(exc: OSError) -> str:

@@ -19,10 +19,8 @@ import os
 from pathlib import Path
 
 from illusion.cli.console import one_line, status, wrote
+from illusion.cli.outputs import FIGURE_FORMATS
 from illusion.errors import UsageError
-
-#: The formats ``--formats`` may name.
-FORMATS = ("png", "svg", "pdf")
 
 
 def parse_formats(text: str) -> tuple[str, ...]:
@@ -34,10 +32,11 @@ def parse_formats(text: str) -> tuple[str, ...]:
         ``--formats: expected some of png, svg, pdf, got "..."``.
     """
     formats = tuple(f.strip().lower() for f in text.split(",") if f.strip())
-    bad = [f for f in formats if f not in FORMATS]
+    bad = [f for f in formats if f not in FIGURE_FORMATS]
     if bad or not formats:
         shown = json.dumps(text, ensure_ascii=True)
-        raise UsageError(f"expected some of png, svg, pdf, got {shown}", option="--formats")
+        known = ", ".join(FIGURE_FORMATS)
+        raise UsageError(f"expected some of {known}, got {shown}", option="--formats")
     return formats
 
 

@@ -1117,6 +1117,16 @@ def shipped_scenarios() -> tuple[str, ...]:
     )
 
 
+def shipped_name(name: str | Path) -> str | None:
+    """The shipped scenario ``name`` names (``paper-mpc`` or ``paper-mpc.toml``, no folder),
+    or ``None``."""
+    path = Path(name)
+    if len(path.parts) != 1:
+        return None
+    stem = path.name[: -len(".toml")] if path.name.endswith(".toml") else path.name
+    return stem if stem in shipped_scenarios() else None
+
+
 def load_scenario(path: str | Path, *, warn: bool = True) -> Scenario:
     """Read and validate a scenario: a TOML file, or the name of a shipped scenario.
 
@@ -1133,12 +1143,11 @@ def load_scenario(path: str | Path, *, warn: bool = True) -> Scenario:
     path = Path(path)
     if not path.exists() and len(path.parts) == 1:
         # A bare name (no folder): a shipped scenario, if there is one.
-        stem = path.name[: -len(".toml")] if path.name.endswith(".toml") else path.name
-        shipped = shipped_scenarios()
-        if stem not in shipped:
+        stem = shipped_name(path)
+        if stem is None:
             raise ScenarioError(
                 "",
-                f"no such file, nor a shipped scenario (shipped: {', '.join(shipped)})",
+                f"no such file, nor a shipped scenario (shipped: {', '.join(shipped_scenarios())})",
                 str(path),
             )
         resource = resources.files("illusion") / "scenarios" / f"{stem}.toml"

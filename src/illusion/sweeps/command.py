@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from illusion.errors import DamagedOutputError, InputError, ScenarioError, UsageError
-from illusion.io import write_json
+from illusion.io import refuse_empty, write_json
 from illusion.sweeps.cases import run_batch, run_case
 from illusion.sweeps.executors import (
     SweepError,
@@ -72,7 +72,6 @@ __all__ = [
 
 
 #: What ``--out ""`` is told (``Path("")`` is the current folder: never meant).
-EMPTY_OUT = "is empty; name a folder (--out . for the current one)"
 
 
 def _batches(pending, size: int):
@@ -206,8 +205,7 @@ def _check_options(
     """Refuse a batch size below 1, an empty ``--out``, bad ``--workers`` or ``--scheduler``."""
     if batch_size is not None and batch_size < 1:
         raise UsageError(f"must be at least 1, got {batch_size}", "--batch-size")
-    if not str(out).strip():  # Path("") is the current folder: never meant
-        raise UsageError(EMPTY_OUT, "--out")
+    refuse_empty(out)  # "" would be read as the current folder: never meant
     check_workers(workers)
     check_scheduler(scheduler)
 
@@ -313,23 +311,22 @@ def register(subparsers) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="do not write the figures")
-    p.set_defaults(func=handler)
+    p.set_defaults(func=_sweep_command)
 
 
 def _load_sweep_argument(name: str) -> Sweep:
     """``load_sweep(name)``; a shipped scenario's name (``paper-mpc``) is said to be one."""
-    path = Path(name)
-    if not path.exists() and len(path.parts) == 1:
-        from illusion.config.scenario import shipped_scenarios
+    from illusion.config.scenario import shipped_name
 
-        stem = name[: -len(".toml")] if name.endswith(".toml") else name
-        if stem in shipped_scenarios():
-            raise ScenarioError(
-                "",
-                f"no such file; {stem!r} is a shipped scenario (use `illusion run {stem}`, or "
-                f'name it as a sweep file\'s base: scenario = "{stem}")',
-                name,
-            )
+    path = Path(name)
+    stem = None if path.exists() else shipped_name(path)
+    if stem is not None:
+        raise ScenarioError(
+            "",
+            f"no such file; {stem!r} is a shipped scenario (use `illusion run {stem}`, or "
+            f'name it as a sweep file\'s base: scenario = "{stem}")',
+            name,
+        )
     return load_sweep(path)
 
 
@@ -338,23 +335,13 @@ def _interrupted(out: str) -> int:
     return 130
 
 
-def handler(args: argparse.Namespace) -> int:
-    """``illusion sweep``: run, print what was done; exit 0, 1, 2 or 130 (see the module)."""
-    try:
-        return _sweep_command(args)
-    except (UsageError, DamagedOutputError) as exc:  # a folder or flag this sweep cannot use
-        print(f"error: {exc.line()}", file=sys.stderr)
-        return 2
-
-
 def _sweep_command(args: argparse.Namespace) -> int:
     """``illusion sweep``: run the sweep file's cases into ``--out`` and print what was done.
 
     Ctrl-C and SIGTERM stop cleanly (the rows written stay; rerunning resumes); returns the
-    exit code (0 done, 1 the machinery failed, 130 stopped); bad input raises for the handler.
+    exit code (0 done, 1 the machinery failed, 130 stopped); bad input raises for the CLI's
+    error boundary (exit 2).
     """
-    if not args.out.strip():  # checked before the sweep file, as `run` checks --out first
-        raise UsageError(EMPTY_OUT, "--out")
     sweep = _load_sweep_argument(args.sweep)
     # SIGTERM (kill, a batch system) stops like Ctrl-C: cleanly. Both are recorded: a library
     # that turns the KeyboardInterrupt into an error of its own (matplotlib, drawing the
@@ -382,7 +369,7 @@ def _sweep_command(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         return _interrupted(args.out)
     except (UsageError, DamagedOutputError):
-        raise  # exit 2 (handler), even after a stop
+        raise  # exit 2 (the CLI's boundary), even after a stop
     except SweepError as exc:
         print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 1

@@ -45,7 +45,13 @@ from typing import Any
 
 import numpy as np
 
-from illusion.config.scenario import load_scenario, read_toml, scenario_from_dict, shipped_scenarios
+from illusion.config.scenario import (
+    load_scenario,
+    read_toml,
+    scenario_from_dict,
+    shipped_name,
+    shipped_scenarios,
+)
 from illusion.errors import ScenarioError, quote
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
@@ -353,8 +359,8 @@ def _base_scenario(data, base_dir: Path, base) -> tuple[dict, str | None]:
     if scenario_path.is_file():  # a local file wins, as for `illusion run`
         scenario_file = str(scenario_path)
         return load_scenario(scenario_path).to_dict(), scenario_file  # errors name that file
-    if _shipped_name(data["scenario"]) is not None:
-        scenario_file = _shipped_name(data["scenario"])
+    scenario_file = shipped_name(data["scenario"])
+    if scenario_file is not None:
         return load_scenario(scenario_file).to_dict(), scenario_file
     shipped = ", ".join(shipped_scenarios())
     raise ScenarioError(
@@ -612,14 +618,6 @@ def _grid_error(point: list[tuple[Field, int]], error: ScenarioError) -> Scenari
     if len(point) == 1 and error.path.startswith(point[0][0].path + "."):
         return ScenarioError(where + error.path[len(point[0][0].path) :], error.message)
     return ScenarioError(where, error.line())
-
-
-def _shipped_name(name: str) -> str | None:
-    """``name`` (``paper-mpc`` or ``paper-mpc.toml``) if it names a shipped scenario."""
-    if len(Path(name).parts) != 1:
-        return None
-    stem = name[: -len(".toml")] if name.endswith(".toml") else name
-    return stem if stem in shipped_scenarios() else None
 
 
 def _check_size(grid: tuple[Field, ...], draws: int) -> None:

@@ -51,11 +51,6 @@ LOCK = ".lock"
 __all__ = ["LOCK", "RESULTS", "SWEEP_JSON", "DamagedOutputError", "ResultsFile"]
 
 
-def _damaged(file: str, message: str, line: int | None = None) -> DamagedOutputError:
-    """The error of a damaged ``file``: ``FILE: line N: message`` (``FILE: message``)."""
-    return DamagedOutputError(f"line {line}" if line is not None else "", message, file)
-
-
 def _csv_line(row: list[str]) -> str:
     buf = io.StringIO()
     csv.writer(buf, lineterminator="\n").writerow(row)

@@ -209,28 +209,6 @@ def sensor_of(run: Run) -> CalibratedSensor:
     return CalibratedSensor(towers, np.array(calibration, dtype=float))
 
 
-def perceived_radii(run: Run, stage: int) -> np.ndarray | None:
-    """The circles' radii ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` the receiver sees at ``stage``.
-
-    ``r^(i)`` is what it measures at its true position ``omega^r_k`` from the actual source
-    intensities ``s^(i)_k`` (eq. extr_sensor_map). ``None`` when some ``r^(i) > s_c^(i)``.
-
-    Parameters
-    ----------
-    run : Run
-    stage : int
-        ``k``, 1-based (row ``k - 1``).
-
-    Returns
-    -------
-    d : (n_towers,) array, or None
-    """
-    row = _row(run, stage)
-    sensor = sensor_of(run)
-    y = received_intensity(sensor.towers, run.intensities[row], run.positions[row])
-    return sensor.radii(y)
-
-
 def _row(run: Run, stage: int) -> int:
     rows = run.positions.shape[0]
     if not 1 <= stage <= rows:
@@ -714,11 +692,12 @@ def _num(v: float) -> str:
     return f"{float(v):.3g}"
 
 
-def rejection(run: Run) -> Rejection | None:
+def rejection(run: Run, receiver: Receiver | None = None) -> Rejection | None:
     """The :class:`Rejection` that ended ``run``, or ``None`` if no gate caught the producer.
 
     The first stage with an empty I-state whose circles still meet (at
-    :func:`rejected_preimage`) and whose receiver had a gate (:func:`gate_of`).
+    :func:`rejected_preimage`) and whose receiver had a gate (:func:`gate_of`). ``receiver``:
+    the run's, when the caller has it already (:func:`receiver_of`).
     """
     empty = _empty_rows(run)
     if not empty.size:
@@ -727,7 +706,7 @@ def rejection(run: Run) -> Rejection | None:
     point = rejected_preimage(run, stage)
     if point is None:
         return None
-    receiver = receiver_of(run)
+    receiver = receiver_of(run) if receiver is None else receiver
     box = gate_of(run, stage, receiver)
     if box is None:
         return None
@@ -843,12 +822,13 @@ class _Scene:
 
     @classmethod
     def of(cls, run: Run) -> _Scene:
-        caught = rejection(run)
+        receiver = receiver_of(run)
+        caught = rejection(run, receiver)
         extra = () if caught is None else (caught.preimage, caught.low, caught.high)
         window = (x0, x1), (y0, y1) = _limits(run, extra=extra)
         # The scene's size and place: a gap below 1e-9 of it is round-off, drawn as 0.
         span = max(x1 - x0, y1 - y0, float(np.max(np.abs(window))))
-        return cls(run, sensor_of(run), receiver_of(run), caught, window, span)
+        return cls(run, sensor_of(run), receiver, caught, window, span)
 
 
 def _draw_faint_paths(ax, run: Run) -> None:
