@@ -42,11 +42,24 @@ RTOL = 1e-12
 #: exactly what the frozen scenarios meant: ``(path, default)``. The frozen files predate
 #: them; every other field must be as frozen.
 NEW_DEFAULTS = (
-    (("world",), {"law": "calibrated", "calibration": None}),
+    (
+        ("world",),
+        {
+            "law": "calibrated",
+            "exponent": None,
+            "reference_distance": None,
+            "calibration": None,
+            "noise": None,
+            "motion_noise": 0.0,
+        },
+    ),
     (("detectors",), []),
     (("run", "seed"), 0),
     (("run", "stop_on_alarm"), False),
     (("receiver", "law"), None),
+    (("receiver", "exponent"), None),
+    (("receiver", "reference_distance"), None),
+    (("receiver", "noise"), None),
 )
 
 

@@ -102,6 +102,8 @@ class Detector(Protocol):
 
     An alarm is ``statistic(record) > threshold``. ``false_alarm`` is the per-stage alarm
     probability when nobody attacks that set the threshold (``None`` when not calibrated).
+    ``statistic`` returns ``None`` at a stage with nothing to test (recorded as missing, no
+    alarm); any other value that is not a finite number ends the run ``numerical``.
     """
 
     name: str
@@ -109,7 +111,7 @@ class Detector(Protocol):
     threshold: float
     false_alarm: float | None
 
-    def statistic(self, record: StageRecord) -> float: ...
+    def statistic(self, record: StageRecord) -> float | None: ...
 
 
 def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
@@ -402,6 +404,9 @@ class _Loop:
         first = fault = None
         for i, detector in enumerate(self.detectors):
             raw = detector.statistic(record)
+            if raw is None:  # nothing to test at this stage (a filter's first, no innovation)
+                self.statistics[i].append(float("nan"))
+                continue
             try:
                 value = float(raw)
             except (TypeError, ValueError):

@@ -15,6 +15,7 @@ import numpy as np
 from illusion.config.scenario import Scenario
 from illusion.errors import InputError, ScenarioError
 from illusion.registry import component
+from illusion.world.noise import noise_model
 from illusion.world.sensing import CalibratedSensor
 from illusion.world.universe import Universe
 
@@ -59,7 +60,10 @@ def build_receiver(scenario: Scenario):
     law = _law(scenario.receiver_law_section(), field)
     try:
         sensor = CalibratedSensor(
-            np.array(scenario.towers.positions), np.array(scenario.towers.calibration), law=law
+            np.array(scenario.towers.positions),
+            np.array(scenario.towers.calibration),
+            law=law,
+            noise=noise_model(scenario.receiver_noise()),
         )
     except InputError as exc:  # the sensor's arguments are [towers] positions, calibration
         path = {"towers": "positions"}.get(exc.path, exc.path)
@@ -79,8 +83,8 @@ def build_world(scenario: Scenario, receiver: Any) -> Universe:
     """The world (the truth): ``[world]`` where given, else what the receiver believes.
 
     At stage 1 the towers transmit their true calibration and the robot is at
-    ``receiver.start`` (``omega^r_1 = iota^r_1``). Its generator is the ``world`` stream of
-    :func:`seed_streams`.
+    ``receiver.start`` (``omega^r_1 = iota^r_1``). Its measurement noise draws from the
+    ``world`` stream of :func:`seed_streams`, its motion noise from the ``motion`` stream.
     """
     w = scenario.world
     calibration = (
@@ -89,13 +93,17 @@ def build_world(scenario: Scenario, receiver: Any) -> Universe:
         else np.array(w.calibration, dtype=float)
     )
     law = _law(w, "world.law")
+    streams = seed_streams(scenario.run.seed)
     return Universe(
         towers=np.array(scenario.towers.positions, dtype=float),
         position=np.array(scenario.receiver.start, dtype=float),
         intensity=calibration.copy(),
         calibration=calibration,
         law=law,
-        rng=seed_streams(scenario.run.seed)["world"],
+        rng=streams["world"],
+        noise=noise_model(w.noise),
+        motion_noise=float(w.motion_noise),
+        motion_rng=streams["motion"],
     )
 
 

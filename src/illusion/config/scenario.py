@@ -54,8 +54,12 @@ from pydantic import (
 
 # The built-in parts declare themselves when their modules load; the schema is composed
 # from the registry, so they are loaded here (receivers, producers, laws).
+import illusion.detectors
 import illusion.producers.paper
+import illusion.producers.stealth
 import illusion.receivers
+import illusion.receivers.kalman
+import illusion.receivers.setvalued
 import illusion.world.laws  # noqa: F401
 from illusion import registry
 from illusion.errors import InputError, ScenarioError, ScenarioWarning, quote
@@ -65,6 +69,7 @@ from illusion.producers.model import (
     weight_matrix,
     weight_pair,
 )
+from illusion.world.noise import noise_model
 from illusion.world.sensing import (
     MAX_COORDINATE,
     PRECISION_FRACTION,
@@ -392,6 +397,7 @@ _DOES_NOT = {
     "disturbance": "has no gate Theta",
     "horizon": "has no horizon",
     "solver": "solves no QP",
+    "noise": "models no noise",
 }
 
 
@@ -474,6 +480,18 @@ class ReceiverSection(_PartSection):
 
     law: StrictStr | None = Field(
         default=None, description="the receiver's model of the signal law; default: the world's"
+    )
+    exponent: Number | None = Field(
+        default=None, gt=0, le=10, description="its log-distance exponent; default: the world's"
+    )
+    reference_distance: Number | None = Field(
+        default=None,
+        gt=0,
+        le=MAX_COORDINATE,
+        description="its log-distance d0; default: the world's",
+    )
+    noise: NoiseTable = Field(
+        default=None, description="the receiver's model of the noise; default: the world's"
     )
 
     @field_validator("law")
@@ -587,6 +605,39 @@ class RunSection(_Section):
         return max_stages
 
 
+def _noise_table(value: Any) -> Any:
+    """A ``noise`` table ``{kind = ..., ...}`` checked by the noise model's own rule
+    (:func:`illusion.world.noise.noise_model`), kept as its normalised table."""
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise ValueError(f"must be a table {{kind = ...}}, not {describe(value)}")
+    for key, v in value.items():
+        if key != "kind" and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise _FieldError(key, f"must be a number, not {describe(v)}")
+    kind = value.get("kind")
+    if not isinstance(kind, str):
+        raise _FieldError("kind", f"missing or not a name: {describe(kind)}")
+    try:
+        return noise_model(
+            {k: (v if k == "kind" else float(v)) for k, v in value.items()}
+        ).describe()
+    except InputError as exc:
+        raise _FieldError(exc.path, exc.message) from None
+
+
+NoiseTable = Annotated[dict[str, Any] | None, BeforeValidator(_noise_table)]
+
+
+def _law_fields_apply(section: Any, law: str | None) -> None:
+    """``exponent`` and ``reference_distance`` belong to the log-distance law only."""
+    for key in ("exponent", "reference_distance"):
+        if getattr(section, key) is not None and law != "log-distance":
+            raise _FieldError(
+                key, f"only the 'log-distance' law has {key!r} (this section's law is {law!r})"
+            )
+
+
 def _registered_law(law: str) -> str:
     if law not in registry.names("law"):
         raise ValueError(
@@ -604,14 +655,33 @@ class WorldSection(_Section):
     """
 
     law: StrictStr = Field(default="calibrated", description="the signal law the towers follow")
+    exponent: Number | None = Field(
+        default=None, gt=0, le=10, description="log-distance: the path-loss exponent n (2)"
+    )
+    reference_distance: Number | None = Field(
+        default=None, gt=0, le=MAX_COORDINATE, description="log-distance: d0 (1)"
+    )
     calibration: tuple[Annotated[StrictFloat, AfterValidator(_calibration_value)], ...] | None = (
         Field(default=None, description="the towers' true s_c; default: [towers] calibration")
+    )
+    noise: NoiseTable = Field(
+        default=None,
+        description="{kind = 'log-normal', sigma_db} | {kind = 'gaussian', sigma} | "
+        "{kind = 'bounded', bound} | {kind = 'none'} (default)",
+    )
+    motion_noise: Number = Field(
+        default=0.0, ge=0, le=MAX_COORDINATE, description="std per axis of w: omega += u^r + w"
     )
 
     @field_validator("law")
     @classmethod
     def _law(cls, law: str) -> str:
         return _registered_law(law)
+
+    @model_validator(mode="after")
+    def _law_fields(self) -> WorldSection:
+        _law_fields_apply(self, self.law)
+        return self
 
 
 class DetectorSection(_Section):
@@ -700,6 +770,11 @@ class Scenario(_Section):
     def _sections_agree(self) -> Scenario:
         """``[world] calibration`` has one number per tower; detectors have distinct names."""
         n = len(self.towers.positions)
+        rx_law = self.receiver.law or self.world.law
+        try:
+            _law_fields_apply(self.receiver, rx_law)
+        except _FieldError as exc:
+            raise _FieldError(f"receiver.{exc.field}", str(exc)) from None
         if self.world.calibration is not None and len(self.world.calibration) != n:
             raise _FieldError(
                 "world.calibration",
@@ -784,10 +859,19 @@ class Scenario(_Section):
         ]
 
     def receiver_law_section(self) -> Any:
-        """The section the receiver's law is built from: ``[receiver] law`` or the world's."""
-        if self.receiver.law is None:
-            return self.world
-        return self.world.model_copy(update={"law": self.receiver.law})
+        """The section the receiver's law is built from: ``[receiver] law``, ``exponent`` and
+        ``reference_distance`` where given, each defaulting to the world's."""
+        rx = self.receiver
+        update = {
+            key: getattr(rx, key)
+            for key in ("law", "exponent", "reference_distance")
+            if getattr(rx, key) is not None
+        }
+        return self.world.model_copy(update=update) if update else self.world
+
+    def receiver_noise(self) -> dict[str, Any] | None:
+        """The receiver's model of the noise: ``[receiver] noise``, default the world's."""
+        return self.world.noise if self.receiver.noise is None else self.receiver.noise
 
     def ignored_fields(self) -> tuple[str, ...]:
         """Dotted paths of the fields that were given but do not apply to the chosen models.

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from illusion.errors import NumericalError
+from illusion.istate import IState
 from illusion.producers.observation import OMNISCIENT, Observation, ObservationModel
 from illusion.receivers import Receiver
 from illusion.world.sensing import MAX_COORDINATE
@@ -37,11 +38,14 @@ class Estimate:
         The point the receiver acts on, ``iota^r_k``.
     action : (2,) array
         The receiver's action ``u^r_k`` (it moves to ``omega^r_k + u^r_k``).
+    belief : IState or None
+        The receiver's whole I-state (a filter's mean and covariance), when observed.
     """
 
     position: np.ndarray
     istate: np.ndarray
     action: np.ndarray
+    belief: IState | None = None
 
 
 class Producer:
@@ -88,7 +92,7 @@ class Producer:
         action = observation.action
         if action is None:
             action = self.receiver.policy(istate)
-        return Estimate(position, istate, action)
+        return Estimate(position, istate, action, observation.istate)
 
     def decide(self, z: np.ndarray, stage: int) -> np.ndarray:
         """``u^p_k = pi^p(z_k)``; a time-varying producer (a reference to track) overrides this."""
@@ -126,5 +130,16 @@ class Producer:
                 f"puts the I-state at {target.tolist()}, beyond the coordinate bound "
                 f"{MAX_COORDINATE:g} (no finite positive intensities realise it)"
             )
+        return u_p, self.intensities(target, est)
+
+    def intensities(self, target: np.ndarray, est: Estimate) -> np.ndarray:
+        """``omega^t_{k+1}``: what makes the receiver, at ``omega^r_k + u^r_k``, hold the
+        I-state ``target`` (the receiver's :meth:`~illusion.receivers.Receiver.intensity_for`;
+        eq. Istate_to_intensity for the paper's)."""
         position_next = est.position + est.action
-        return u_p, self.receiver.sensor.intensity_for_istate(target, position_next)
+        receiver = self.receiver
+        if type(receiver).intensity_for is Receiver.intensity_for or not hasattr(
+            receiver, "intensity_for"
+        ):
+            return receiver.sensor.intensity_for_istate(target, position_next)
+        return receiver.intensity_for(target, position_next, est.belief, est.action)

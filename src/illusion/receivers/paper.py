@@ -111,6 +111,18 @@ class Receiver:
         """The intrinsic XTF ``f^r(x, u) = x + u`` (the centre of the motion-aware gate)."""
         return x + u
 
+    def intensity_for(
+        self, target: np.ndarray, position: np.ndarray, istate: IState, action: np.ndarray
+    ) -> np.ndarray:
+        """The source intensities that make this receiver, at its true next ``position``
+        (having acted ``action`` from ``istate``), hold the I-state ``target``: eq.
+        (Istate_to_intensity) for the paper's receivers (the reading of ``target`` by its own
+        sensor model). A receiver with memory (a filter) overrides this.
+
+        ``target, position, action : (2,) arrays`` -> ``(n_towers,) array``.
+        """
+        return self.sensor.intensity_for_istate(target, position)
+
     def itf(
         self,
         istate_prev: IState | np.ndarray | None,

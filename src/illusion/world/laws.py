@@ -7,6 +7,10 @@ trilateration (Prop. circles) and the producer's map of eq. (Istate_to_intensity
 the three methods below, so a new law is one new class registered under its name.
 
 The paper's law is eq. (intensity_calibrated), ``r = s / (1 + d^2)`` (:data:`CALIBRATED`).
+Beyond the paper: free space ``r = s / d^2`` (:class:`FreeSpaceLaw`) and log-distance path loss
+``r_dB = s_dB - 10 n log10(max(d, d0) / d0)`` (:class:`LogDistanceLaw`), the standard RSS
+model. Every law also gives ``d r / d(d^2)`` (:meth:`SignalLaw.slope`), what the estimators'
+Jacobians and the Fisher information need.
 """
 
 from __future__ import annotations
@@ -15,9 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from illusion.errors import InputError
 from illusion.registry import register
 
-__all__ = ["CALIBRATED", "CalibratedLaw", "SignalLaw"]
+__all__ = ["CALIBRATED", "CalibratedLaw", "FreeSpaceLaw", "LogDistanceLaw", "SignalLaw"]
 
 
 class SignalLaw:
@@ -55,6 +60,15 @@ class SignalLaw:
         ``intensity(s', d2_true) = intensity(source, d2_believed)``, ``(n_towers,) array``."""
         raise NotImplementedError
 
+    def slope(self, source: np.ndarray, d2: np.ndarray) -> np.ndarray:
+        """``d r / d(d^2)`` at ``(source, d2)``, ``(n_towers,) array`` (negative)."""
+        raise NotImplementedError
+
+    def source_for_reading(self, r: np.ndarray, d2: np.ndarray) -> np.ndarray:
+        """The source intensities read as ``r`` at squared distances ``d2``: ``r / intensity(1,
+        d2)`` (every law here is linear in the source intensity), ``(n_towers,) array``."""
+        return r / self.intensity(np.ones_like(d2), d2)
+
 
 @dataclass(frozen=True)
 class CalibratedLaw(SignalLaw):
@@ -73,8 +87,104 @@ class CalibratedLaw(SignalLaw):
         """``s_c (1 + ||t - omega^r||^2) / (1 + ||t - iota^r||^2)``."""
         return source * (1.0 + d2_true) / (1.0 + d2_believed)
 
+    def slope(self, source, d2):
+        return -source / (1.0 + d2) ** 2
+
+
+@dataclass(frozen=True)
+class FreeSpaceLaw(SignalLaw):
+    """Free-space (Friis) spreading: ``r = s / d^2``, singular at the tower itself.
+
+    ``d^2`` comes back with relative precision (``offset = 0``).
+    """
+
+    name: str = "free-space"
+    offset: float = 0.0
+
+    def intensity(self, source, d2):
+        return source / d2
+
+    def squared_distance(self, source, r):
+        return source / r
+
+    def source_for(self, source, d2_true, d2_believed):
+        """``s_c ||t - omega^r||^2 / ||t - iota^r||^2``."""
+        return source * d2_true / d2_believed
+
+    def slope(self, source, d2):
+        return -source / d2**2
+
+
+@dataclass(frozen=True)
+class LogDistanceLaw(SignalLaw):
+    """Log-distance path loss: ``r_dB = s_dB - 10 n log10(max(d, d0) / d0)``.
+
+    In linear units ``r = s (max(d^2, d0^2) / d0^2)^(-n/2)``: the source intensity ``s`` is
+    what is read at the reference distance ``d0`` and anywhere closer (the law is flat inside
+    ``d0``, so a reading there says only "within ``d0``"; :meth:`squared_distance` then gives
+    ``d0^2``). ``n = 2``, ``d0 = 1`` differs from the paper's ``s / (1 + d^2)`` only near the
+    towers. ``d^2`` comes back with relative precision (``offset = 0``).
+
+    Parameters
+    ----------
+    exponent : float
+        The path-loss exponent ``n > 0`` (2 in free space, 2..4 indoors and in cities).
+    reference_distance : float
+        ``d0 > 0``, in the scene's length unit.
+    """
+
+    exponent: float = 2.0
+    reference_distance: float = 1.0
+    name: str = "log-distance"
+    offset: float = 0.0
+
+    def __post_init__(self) -> None:
+        for field_name in ("exponent", "reference_distance"):
+            value = getattr(self, field_name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise InputError(field_name, f"must be a finite number > 0, got {value!r}")
+
+    def _attenuation(self, d2):
+        """``(max(d^2, d0^2) / d0^2)^(-n/2)``."""
+        d02 = self.reference_distance**2
+        return (np.maximum(d2, d02) / d02) ** (-0.5 * self.exponent)
+
+    def intensity(self, source, d2):
+        return source * self._attenuation(d2)
+
+    def squared_distance(self, source, r):
+        return self.reference_distance**2 * (source / r) ** (2.0 / self.exponent)
+
+    def source_for(self, source, d2_true, d2_believed):
+        """``s_c (max(d_true, d0) / max(d_believed, d0))^n``."""
+        return source * self._attenuation(d2_believed) / self._attenuation(d2_true)
+
+    def slope(self, source, d2):
+        d02 = self.reference_distance**2
+        inside = d2 < d02
+        slope = -0.5 * self.exponent * source * self._attenuation(d2) / np.maximum(d2, d02)
+        return np.where(inside, 0.0, slope)
+
 
 #: The paper's law.
 CALIBRATED = CalibratedLaw()
 
+#: The free-space law (it holds no parameter).
+FREE_SPACE = FreeSpaceLaw()
+
+
+def _log_distance(section) -> LogDistanceLaw:
+    """The law from a section's ``exponent`` and ``reference_distance`` (defaults 2 and 1)."""
+    exponent = getattr(section, "exponent", None)
+    d0 = getattr(section, "reference_distance", None)
+    return LogDistanceLaw(2.0 if exponent is None else exponent, 1.0 if d0 is None else d0)
+
+
 register("law", "calibrated", lambda section: CALIBRATED, summary="r = s / (1 + d^2) (the paper)")
+register("law", "free-space", lambda section: FREE_SPACE, summary="r = s / d^2")
+register(
+    "law",
+    "log-distance",
+    _log_distance,
+    summary="r_dB = s_dB - 10 n log10(max(d, d0) / d0)",
+)

@@ -24,6 +24,7 @@ import numpy as np
 
 from illusion.errors import InputError
 from illusion.world.laws import CALIBRATED, SignalLaw
+from illusion.world.noise import NO_NOISE, NoiseModel
 
 #: Largest magnitude of a coordinate (tower positions, receiver start and goal, producer
 #: goal) and of a bound of ``Theta``. Then every distance is below ``3e9``, ``1 + d^2`` below
@@ -242,12 +243,17 @@ class CalibratedSensor:
         Relative tolerance of the circle test (see :data:`CIRCLE_RTOL`).
     law : SignalLaw
         The agent's model of the signal law; the paper's by default.
+    noise : NoiseModel
+        The agent's model of the measurement noise; none by default (the paper). The
+        trilateration ignores it (the paper's receivers assume exact readings); the
+        noise-tolerant receivers weigh by it.
     """
 
     towers: np.ndarray
     calibration: np.ndarray
     rtol: float = CIRCLE_RTOL
     law: SignalLaw = CALIBRATED
+    noise: NoiseModel = NO_NOISE
     # The trilateration in centred coordinates: centroid c, pseudo-inverse of T_c (from its
     # SVD), rho_i = ||t^(i) - c||^2 and the singular values of T_c.
     _centroid: np.ndarray = field(init=False, repr=False, compare=False)
@@ -427,6 +433,14 @@ class CalibratedSensor:
                 f"{allowed[i]:.3g}): no preimage",
             )
         return Fix(x, error_bound, scale)
+
+    def linear_fix(self, d2: np.ndarray) -> np.ndarray:
+        """The least-squares point of the linearised circles of Prop. (circles) for perceived
+        squared distances ``d2`` (``(n_towers,) array``), consistent or not: the start of the
+        noise-tolerant estimators (``illusion.receivers.estimation``). ``(2,) array``."""
+        d2 = np.asarray(d2, dtype=float)
+        rhs = 0.5 * (self._rho_centred - d2 + d2.sum() / self.n_towers)
+        return self._centroid + (self._centroid_lo + self._Tc_pinv @ rhs)
 
     def preimage(self, y: np.ndarray) -> np.ndarray | None:
         """``(h^r)^{-1}(y)``, eq. (ITF_simple_rec) by Prop. (circles): one point or empty.

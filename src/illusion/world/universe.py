@@ -5,8 +5,9 @@ The world is separate from every agent's model of it: it holds the towers, their
 calibration, the signal law the towers really follow, and the robot's true position and the
 intensities the towers transmit. Each receiver and producer carries its own sensor model
 (:class:`~illusion.world.sensing.CalibratedSensor`), which may differ from the world (another
-law, a miscalibration). Any randomness of a run (measurement or motion noise, in later
-worlds) is drawn here, from the one ``numpy.random.Generator`` the world is given.
+law, a miscalibration). Any randomness of the world (measurement noise, motion noise) is
+drawn here, each source from its own ``numpy.random.Generator`` (the streams of
+:func:`illusion.config.build.seed_streams`); a source that is off draws nothing.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from illusion.errors import InputError
 from illusion.world.laws import CALIBRATED, SignalLaw
+from illusion.world.noise import NO_NOISE, NoiseModel
 from illusion.world.sensing import received_intensity
 
 __all__ = ["Universe"]
@@ -41,7 +44,14 @@ class Universe:
     law : SignalLaw
         The true signal law; the paper's by default.
     rng : numpy.random.Generator, optional
-        The world's only source of randomness (the paper's world draws none).
+        The measurement noise's stream (the paper's world draws none).
+    noise : NoiseModel, optional
+        The noise on every measured intensity; none by default (the paper).
+    motion_noise : float, optional
+        Standard deviation per axis of the robot's true motion: ``omega^r += u^r + w``,
+        ``w ~ N(0, motion_noise^2 I)``; 0 by default (the paper).
+    motion_rng : numpy.random.Generator, optional
+        The motion noise's stream (needed when ``motion_noise > 0``).
     """
 
     towers: np.ndarray
@@ -50,10 +60,21 @@ class Universe:
     calibration: np.ndarray | None = None
     law: SignalLaw = CALIBRATED
     rng: np.random.Generator | None = field(default=None, repr=False)
+    noise: NoiseModel = NO_NOISE
+    motion_noise: float = 0.0
+    motion_rng: np.random.Generator | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.calibration is None:
             self.calibration = np.array(self.intensity, dtype=float)
+        if not (np.isfinite(self.motion_noise) and self.motion_noise >= 0):
+            raise InputError(
+                "motion_noise", f"must be a finite number >= 0, got {self.motion_noise!r}"
+            )
+        if not self.noise.is_none and self.rng is None:
+            raise InputError("rng", "a noisy world needs its generator (rng)")
+        if self.motion_noise > 0 and self.motion_rng is None:
+            raise InputError("motion_rng", "motion noise needs its generator (motion_rng)")
 
     def sensor_map(self) -> np.ndarray:
         """Eq. (extr_sensor_map): ``h-bar^r(omega) = y``, what is measured at ``omega^r``.
@@ -61,11 +82,17 @@ class Universe:
         Returns
         -------
         y : (n_towers,) array
-            ``r^(i)`` by the world's law from the *actual* ``s^(i)`` at the true position.
+            ``r^(i)`` by the world's law from the *actual* ``s^(i)`` at the true position,
+            perturbed by the world's noise (one draw per tower from :attr:`rng`).
         """
-        return received_intensity(self.towers, self.intensity, self.position, self.law)
+        r = received_intensity(self.towers, self.intensity, self.position, self.law)
+        if self.noise.is_none:
+            return r
+        return self.noise.sample(r, self.rng)
 
     def transition(self, u_r: np.ndarray, intensity_next: np.ndarray) -> None:
-        """Eq. (UTF): ``omega^r += u^r``; the towers transmit ``omega^t_{k+1}`` next."""
+        """Eq. (UTF): ``omega^r += u^r (+ w)``; the towers transmit ``omega^t_{k+1}`` next."""
+        if self.motion_noise > 0:
+            u_r = u_r + self.motion_noise * self.motion_rng.standard_normal(2)
         self.position = self.position + u_r
         self.intensity = intensity_next

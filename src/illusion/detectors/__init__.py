@@ -1,0 +1,1 @@
+"""Receiver-side detectors: filled in by the detectors work."""

@@ -1,0 +1,1 @@
+"""The honest (``none``) and ``stealth`` producers: filled in by the stealth work."""

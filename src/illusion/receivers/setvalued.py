@@ -1,0 +1,1 @@
+"""The set-valued receiver (bounded noise): filled in by the set-valued work."""
