@@ -175,8 +175,8 @@ CASES = [
     (
         "unknown-model",
         _set("receiver", model="clever"),
-        'receiver.model: unknown receiver "clever", expected one of simple, advanced, motion-aware, '
-        "least-squares, kalman, set-valued",
+        'receiver.model: unknown receiver "clever", expected one of simple, advanced, '
+        "motion-aware, least-squares, kalman, set-valued",
     ),
     ("tolerance-zero", _set("run", tolerance=0), "run.tolerance: input should be greater than 0"),
     # Issue 9: sizes bounded by the machine, magnitudes by float64.

@@ -148,7 +148,8 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
         return float(e @ e), lin, e
 
     cost, lin, e = cost_at(x)
-    for iteration in range(1, MAX_ITERATIONS + 1):
+    iteration = 0
+    for iteration in range(1, MAX_ITERATIONS + 1):  # noqa: B007 (reported after the loop)
         J = lin.H / lin.std[:, None]
         JtJ = J.T @ J
         g = J.T @ e
