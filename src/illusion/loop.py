@@ -250,6 +250,8 @@ def simulate(
     names = [d.name for d in detectors]
     if len(set(names)) != len(names):
         raise InputError("detectors", f"detectors need distinct names, got {names}")
+    if hasattr(producer, "face"):  # a producer that knows the receiver's tests (stealth)
+        producer.face(detectors)
     loop = _Loop(scenario, receiver, producer, world, detectors, tuple(observers), on_stage)
     return loop.run()
 

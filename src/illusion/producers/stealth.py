@@ -3,19 +3,52 @@
 ``none`` (:class:`HonestProducer`) leaves the towers alone: they transmit their true
 calibration every stage, so the receiver sees only the world's own noise. It is what the
 detectors' false-alarm rates are measured and calibrated against (``illusion roc``).
+
+``stealth`` (:class:`StealthProducer`) is the receding-horizon producer of Algorithm 1 against
+a Kalman receiver (:mod:`illusion.receivers.kalman`) with detectors: it steers the robot to
+the producer's goal while every detector's per-stage probability of an alarm stays at most
+``alarm_budget`` times its false-alarm rate. Bounding the expected statistic would bound
+nothing; the constraint is on the distribution. A matched filter's honest innovation is
+``N(0, S_k)``; the producer adds ``nu_a`` (the least-NIS reading that moves the posterior mean
+by ``delta = u^p_k - u^r_k`` from the filter's prediction, :meth:`KalmanReceiver.intensity_for`),
+so the chi-square statistic is non-central chi-square with ``n`` degrees of freedom and
+non-centrality ``lambda = delta^T M_k delta`` (``M_k`` of
+:meth:`~illusion.receivers.kalman.Prediction.shift_metric`). Its alarm probability
+``P(chi2_n(lambda) > h)`` grows with ``lambda``, so "at most ``b alpha``" is
+``lambda <= lambda_max`` (:func:`noncentrality_budget`): an ellipse in ``delta``, convex. It is
+imposed through an inscribed polygon (:data:`POLYGON_SIDES` sides), so the QP's answer is inside
+the ellipse; see :func:`stealth_budgets` for each detector kind.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
+from illusion.errors import InputError
+from illusion.producers.model import StageConstraint, producer_model, stage_constraint
 from illusion.producers.observation import Observation
 from illusion.producers.producer import Producer
 from illusion.registry import register
 
-__all__ = ["HonestProducer"]
+__all__ = [
+    "POLYGON_SIDES",
+    "HonestProducer",
+    "StageBudget",
+    "StealthProducer",
+    "noncentrality_budget",
+    "stealth_budgets",
+]
+
+#: Sides of the regular polygon inscribed in the circle ``|L^T delta| <= sqrt(lambda_max)``
+#: (``M = L L^T``) that stands for the ellipse in the QP: its edges are at
+#: ``cos(pi / 16) = 0.981`` of the radius, so the producer forgoes under 4 % of its budget.
+POLYGON_SIDES = 16
 
 
 class HonestProducer(Producer):
@@ -48,3 +81,259 @@ def build_none(section: Any, receiver: Any) -> HonestProducer:
 
 
 register("producer", "none", build_none, summary="honest towers: their true calibration")
+
+
+def noncentrality_budget(dof: int, false_alarm: float, alarm_budget: float) -> float:
+    """The largest ``lambda`` with ``P(chi2_dof(lambda) > h) <= alarm_budget * false_alarm``,
+    ``h = chi2.ppf(1 - false_alarm, dof)`` (the chi-square test's threshold); ``inf`` when
+    the budget allows any alarm rate (``alarm_budget * false_alarm >= 1``).
+
+    About 0.327 for 3 degrees of freedom at ``false_alarm = 1e-3``, ``alarm_budget = 2``.
+    """
+    from scipy.optimize import brentq
+    from scipy.stats import chi2, ncx2
+
+    target = alarm_budget * false_alarm
+    if target >= 1.0:
+        return math.inf
+    h = chi2.ppf(1.0 - false_alarm, dof)
+
+    def excess(lam: float) -> float:
+        return float(ncx2.sf(h, dof, lam)) - target
+
+    hi = 1.0
+    while excess(hi) < 0:
+        hi *= 2.0
+    return float(brentq(excess, 0.0, hi, xtol=1e-12, rtol=1e-10))
+
+
+@dataclass(frozen=True)
+class StageBudget:
+    """What the stealth producer may do to one stage's innovation for one detector.
+
+    Attributes
+    ----------
+    detector : str
+        The detector's name.
+    noncentrality : float or None
+        The largest ``lambda = delta^T M delta`` per stage (``None``: no bound needed).
+    why : str
+        How it was derived (for the run's record and the README).
+    """
+
+    detector: str
+    noncentrality: float | None
+    why: str
+
+
+def stealth_budgets(
+    detectors: Sequence[Any], n_towers: int, alarm_budget: float
+) -> tuple[StageBudget, ...]:
+    """Each detector's per-stage bound on the non-centrality of the innovation.
+
+    * ``chi-square``: :func:`noncentrality_budget` with ``n`` degrees of freedom (exact for a
+      matched, linear-Gaussian filter);
+    * ``window`` of ``w`` stages: its sum of ``w`` NIS is ``chi2_(n w)(sum lambda)``, so every
+      stage keeps ``lambda <= noncentrality_budget(n w) / w``;
+    * ``residual``: none (the least-NIS reading is the reading of a point, so the fix's
+      residual does not change to first order);
+    * ``gate``: none here (its box is a linear constraint on ``u^p``, added as such);
+    * ``cusum``: the CUSUM of the NIS with drift ``d`` grows only while the NIS exceeds
+      ``n + d`` on average; the stage's mean NIS under attack is ``n + lambda``, so the
+      producer keeps ``lambda <= noncentrality_budget(n)`` *and* ``lambda <= d / 2`` (the
+      recursion keeps a negative drift, ``lambda - d <= -d / 2``). That bounds the CUSUM's
+      alarm rate only approximately (stated; the calibrated threshold already assumes the
+      honest drift ``-d``).
+
+    Raises
+    ------
+    InputError
+        At ``detectors``: a detector kind the producer cannot bound (it would be a guess).
+    """
+    out = []
+    for d in detectors:
+        alpha = getattr(d, "false_alarm", None)
+        if d.kind == "chi-square":
+            lam = noncentrality_budget(n_towers, alpha, alarm_budget)
+            out.append(StageBudget(d.name, lam, f"chi2_{n_towers} tail at {alarm_budget:g} alpha"))
+        elif d.kind == "window":
+            w = int(d.window)
+            lam = noncentrality_budget(n_towers * w, alpha, alarm_budget) / w
+            out.append(StageBudget(d.name, lam, f"chi2_{n_towers * w} tail over {w} stages"))
+        elif d.kind == "cusum":
+            lam = min(noncentrality_budget(n_towers, alpha, alarm_budget), 0.5 * float(d.drift))
+            out.append(StageBudget(d.name, lam, "the CUSUM's drift kept negative"))
+        elif d.kind in ("residual", "gate"):
+            out.append(StageBudget(d.name, None, "first-order invisible / a linear constraint"))
+        else:
+            raise InputError(
+                "detectors",
+                f"the stealth producer cannot bound a {d.kind!r} detector ({d.name!r}): "
+                "its alarm probability under attack has no model here",
+            )
+    return tuple(out)
+
+
+class StealthProducer(Producer):
+    """C-OPT(k, N) with every detector's per-stage alarm probability within budget.
+
+    At stage ``k`` it reads the receiver's filter (omniscient: mean and covariance), forms
+    ``M_k`` and adds, at every stage of the horizon, the inscribed polygon of
+    ``(u_i - K_r e_i)^T M_k (u_i - K_r e_i) <= lambda_max`` (``u_i - K_r e_i`` is the shift of
+    the posterior mean from the filter's prediction, in the model of eq. lin_model) and the
+    box of a ``gate`` detector. Only the first action is applied and ``M`` is formed again at
+    the next stage, so the bound is exact for the action applied and a model of the future
+    for the rest of the plan.
+
+    Parameters
+    ----------
+    receiver : KalmanReceiver
+    goal : (2,) array
+    Q, R : weights of eq. (cost_func)
+    horizon : int
+    alarm_budget : float
+        ``>= 1``: every detector's per-stage alarm probability at most this times its
+        ``false_alarm``.
+    """
+
+    def __init__(self, receiver, goal, Q, R, horizon: int, alarm_budget: float) -> None:
+        super().__init__(receiver, self._solve, goal)
+        if not hasattr(receiver, "prediction"):
+            raise InputError(
+                "policy",
+                f"the stealth producer steers a filter's belief; the {receiver.model!r} "
+                "receiver has none (use receiver model 'kalman')",
+            )
+        self.A, self.B = producer_model(receiver.gain)
+        self.Q, self.R, self.horizon = Q, R, horizon
+        self.alarm_budget = float(alarm_budget)
+        self.budgets: tuple[StageBudget, ...] = ()
+        self.gates: tuple[Any, ...] = ()
+        self._metric: np.ndarray | None = None
+        self._condensed: _Condensed | None = None
+
+    def face(self, detectors: Sequence[Any]) -> None:
+        """Learn the receiver's detectors (omniscient): their budgets and gates."""
+        n = self.receiver.sensor.n_towers
+        self.budgets = stealth_budgets(detectors, n, self.alarm_budget)
+        self.gates = tuple(d.gate for d in detectors if d.kind == "gate")
+
+    def _lambda_max(self) -> float | None:
+        bounds = [b.noncentrality for b in self.budgets if b.noncentrality is not None]
+        return min(bounds) if bounds else None
+
+    def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
+        belief = observation.istate
+        action = observation.action
+        pred = self.receiver.prediction(belief.mean, belief.cov, action)
+        self._metric = pred.shift_metric()
+        return super().act(observation, stage)
+
+    def constraint(self) -> StageConstraint | None:
+        """The stage constraint of this stage's C-OPT: the polygon rows and the gates' rows."""
+        gain = self.receiver.gain
+        parts = [stage_constraint(g.linear_form(), gain) for g in self.gates]
+        lam = self._lambda_max()
+        if lam is not None and math.isfinite(lam):
+            L = np.linalg.cholesky(self._metric)  # M = L L^T, |L^T delta|^2 = delta^T M delta
+            angles = 2.0 * np.pi * (np.arange(POLYGON_SIDES) + 0.5) / POLYGON_SIDES
+            normals = np.column_stack([np.cos(angles), np.sin(angles)]) @ L.T  # rows a_j^T L^T
+            radius = math.sqrt(lam) * math.cos(math.pi / POLYGON_SIDES)
+            policy_map = np.hstack([np.zeros((2, 2)), gain * np.eye(2)])  # u^r_i = K_r [0,I] z
+            rows = np.full(POLYGON_SIDES, radius)
+            parts.append(StageConstraint(-normals @ policy_map, normals, -np.inf * rows, rows))
+        parts = [p for p in parts if p is not None]
+        if not parts:
+            return None
+        return StageConstraint(
+            np.vstack([p.F for p in parts]),
+            np.vstack([p.G for p in parts]),
+            np.concatenate([p.lower for p in parts]),
+            np.concatenate([p.upper for p in parts]),
+        )
+
+    def _solve(self, z: np.ndarray) -> np.ndarray:
+        """``u_k`` of this stage's C-OPT(k, N), condensed (``z_{k+j} = Phi_j z_k + Gamma_j
+        U``) and handed to DAQP; the prediction and the Hessian are built once, the
+        constraint rows (which move with ``M_k``) every stage."""
+        from illusion.solvers.qp import make_qp_solver
+
+        if self._condensed is None:
+            self._condensed = _Condensed(self.A, self.B, self.Q, self.R, self.horizon)
+        qp = self._condensed
+        constraint = self.constraint()
+        f = qp.f_of_z @ z
+        if constraint is None:
+            U = make_qp_solver("daqp", qp.H, np.zeros((0, qp.H.shape[0]))).solve(f, [], [])
+        else:
+            C, E = qp.rows(constraint.F, constraint.G)
+            lower = np.tile(constraint.lower, qp.steps) - E @ z
+            upper = np.tile(constraint.upper, qp.steps) - E @ z
+            U = make_qp_solver("daqp", qp.H, C).solve(f, lower, upper)
+        return U[: self.B.shape[1]]
+
+
+class _Condensed:
+    """The condensed cost of C-OPT(k, N) (as :class:`~illusion.solvers.condensed.MPCPolicy`
+    builds it) with constraint rows formed per call."""
+
+    def __init__(self, A, B, Q, R, horizon: int) -> None:
+        from illusion.solvers.condensed import condense
+
+        n, m = B.shape
+        self.steps = steps = horizon + 1
+        Phi, Gamma = condense(A, B, horizon)
+        Qbar = np.kron(np.eye(steps), Q)
+        Gamma_cost = Gamma[n:]
+        self.f_of_z = Gamma_cost.T @ Qbar @ Phi[n:]
+        H = Gamma_cost.T @ Qbar @ Gamma_cost + np.kron(np.eye(steps), R)
+        self.H = 0.5 * (H + H.T)
+        self._Phi = Phi[: steps * n].reshape(steps, n, n)  # z_j = Phi_j z_k + Gamma_j U
+        self._Gamma = Gamma[: steps * n].reshape(steps, n, steps * m)
+        self._m = m
+
+    def rows(self, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``C, E`` with ``F z_j + G u_j = (C U + E z_k)`` stacked over ``j = 0 .. N``."""
+        steps, m = self.steps, self._m
+        C = np.einsum("rn,jnc->jrc", F, self._Gamma)
+        for j in range(steps):
+            C[j, :, j * m : (j + 1) * m] += G
+        E = np.einsum("rn,jnk->jrk", F, self._Phi)
+        return C.reshape(-1, steps * m), E.reshape(-1, F.shape[1])
+
+
+class StealthFields(BaseModel):
+    """The stealth producer's own field."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    alarm_budget: float = Field(
+        default=2.0, ge=1.0, le=1e6, description="per-stage alarm probability <= budget x alpha"
+    )
+
+
+def build_stealth(section: Any, receiver: Any) -> StealthProducer:
+    """``policy = "stealth"``: C-OPT(k, N) within every detector's alarm budget."""
+    from illusion.producers.model import weight_pair
+
+    if section.horizon > 200:
+        raise InputError("horizon", f"at most 200 for the stealth producer, got {section.horizon}")
+    Q, R = weight_pair(section.Q, section.R)
+    return StealthProducer(
+        receiver,
+        np.array(section.goal),
+        Q,
+        R,
+        section.horizon,
+        section.options["alarm_budget"],
+    )
+
+
+register(
+    "producer",
+    "stealth",
+    build_stealth,
+    uses=("horizon",),
+    schema=StealthFields,
+    summary="MPC with every detector's per-stage alarm probability <= alarm_budget x alpha",
+)
