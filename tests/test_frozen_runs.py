@@ -87,7 +87,15 @@ def _close(ours, frozen, where: str) -> None:
     assert np.all(np.abs(a - b) <= RTOL * scale), f"{where}: max diff {np.max(np.abs(a - b))}"
 
 
-@pytest.mark.parametrize("name", shipped_scenarios())
+#: The paper's scenarios (frozen before the redesign); those beyond the paper have their own tests.
+PAPER = tuple(name for name in shipped_scenarios() if name.startswith("paper-"))
+
+
+def test_every_paper_scenario_is_frozen():
+    assert PAPER == tuple(sorted(p.name[: -len(".run.json")] for p in FROZEN.glob("*.run.json")))
+
+
+@pytest.mark.parametrize("name", PAPER)
 def test_shipped_scenario_runs_as_frozen(name):
     frozen = json.loads((FROZEN / f"{name}.run.json").read_text(encoding="utf-8"))
     ours = simulate(load_scenario(name)).to_json()
@@ -115,7 +123,7 @@ def test_the_paper_numbers_are_in_the_frozen_files():
     """The frozen files themselves hold the paper's stage counts (an independent source)."""
     stages = {
         name: json.loads((FROZEN / f"{name}.run.json").read_text(encoding="utf-8"))["stages"]
-        for name in shipped_scenarios()
+        for name in PAPER
     }
     assert stages == {
         "paper-lqr": 31,  # the paper's 31 stages
@@ -127,7 +135,7 @@ def test_the_paper_numbers_are_in_the_frozen_files():
 
 def _write() -> None:
     FROZEN.mkdir(exist_ok=True)
-    for name in shipped_scenarios():
+    for name in PAPER:
         doc = simulate(load_scenario(name)).to_json()
         text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
         (FROZEN / f"{name}.run.json").write_text(text, encoding="utf-8")
