@@ -46,10 +46,11 @@ from matplotlib import font_manager
 from matplotlib.axis import Axis
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle, Rectangle
+from matplotlib.patches import Circle, Ellipse, Patch, Polygon, Rectangle
 from matplotlib.ticker import LogFormatter, MaxNLocator
 
 from illusion.io import write_with
+from illusion.istate import Gaussian, Region
 from illusion.reproduce import plural
 from illusion.run import Run
 from illusion.world.sensing import CalibratedSensor, received_intensity
@@ -495,8 +496,13 @@ def _path_panel(ax, run: Run) -> None:
     _draw_paths(ax, run)
     caught = rejection(run)
     extra = () if caught is None else (caught.preimage, caught.low, caught.high)
-    window = _limits(run, extra=extra)
+    faint = belief_rows(run)
+    window = belief_window(run, faint, extra=extra)
+    for j in faint:
+        _draw_belief(ax, belief_of(run, j), f"belief-faint-{j + 1}", faint=True)
     handles, _ = ax.get_legend_handles_labels()
+    if faint:
+        handles.append(_belief_handles(run, faint, strong=False)["beliefs"])
     if caught is not None:
         handles += _draw_rejection(ax, run, caught, window)
     _map_axes(ax)
@@ -539,15 +545,194 @@ def figure_run(run: Run) -> Figure:
     return fig
 
 
+# ---------------------------------------------------------------------------------------------
+# Detectors: each one's statistic per stage, its threshold and its alarms
+
+#: At most this many detectors get a panel in a figure (the first ones, in the run's order).
+MAX_DRAWN_DETECTORS = 6
+
+#: A statistic is drawn on a log scale when its values and threshold are all positive and the
+#: largest is more than this times the smallest (they span decades).
+DETECTOR_LOG_SPAN = 100.0
+
+
+def alarm_stages(statistic: np.ndarray, threshold: float) -> np.ndarray:
+    """The 1-based stages whose statistic is a finite number above ``threshold``: the loop's
+    alarm rule (statistic ``> threshold``; NaN, a stage with nothing to test, never alarms).
+
+    Parameters
+    ----------
+    statistic : (stages + 1,) array
+        ``run.statistics[name]``, row ``k - 1`` for stage ``k``.
+    threshold : float
+    """
+    values = np.asarray(statistic, dtype=float)
+    with np.errstate(invalid="ignore"):
+        hit = np.isfinite(values) & (values > threshold)
+    return np.flatnonzero(hit) + 1
+
+
+def _threshold_of(run: Run, name: str) -> float | None:
+    """``run.detectors[name]["threshold"]`` as a finite number, else ``None``."""
+    value = run.detectors.get(name, {}).get("threshold")
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value) if np.isfinite(value) else None
+
+
+def _detector_title(run: Run, name: str) -> str:
+    """``NAME (KIND): 5 alarms, first at stage 2`` (the name and kind as text)."""
+    info = run.detectors.get(name, {})
+    title = literal(name)
+    if info.get("kind"):
+        title += f" ({literal(info['kind'])})"
+    alarms, first = info.get("alarms"), info.get("first_alarm")
+    if isinstance(alarms, int) and not isinstance(alarms, bool):
+        title += f": {count(alarms, 'alarm')}"
+        if alarms and isinstance(first, int):
+            title += f", first at stage {first}"
+    return title
+
+
+def _detector_scale(ax, values: np.ndarray, threshold: float | None) -> None:
+    """Log y when the finite values and the threshold are positive and span decades."""
+    drawn = values[np.isfinite(values)]
+    if threshold is not None:
+        drawn = np.append(drawn, threshold)
+    if drawn.size and np.all(drawn > 0) and drawn.max() > DETECTOR_LOG_SPAN * drawn.min():
+        ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(LogFormatter())
+
+
+def _plot_detector(ax, run: Run, name: str, i: int) -> None:
+    """Detector ``name``'s statistic per stage (gaps where it had nothing to test), its
+    threshold (dashed) and its alarms (the stages above the threshold, marked)."""
+    values = np.asarray(run.statistics[name], dtype=float)
+    stages = np.arange(1, values.size + 1)
+    shown = np.where(np.isfinite(values), values, np.nan)
+    ax.plot(
+        stages,
+        shown,
+        "-",
+        marker=".",
+        ms=4,
+        lw=1,
+        color="black",
+        label="statistic",
+        gid=f"statistic-{i}",
+    )
+    threshold = _threshold_of(run, name)
+    if threshold is not None:
+        false_alarm = run.detectors.get(name, {}).get("false_alarm")
+        label = f"threshold {threshold:.4g}"
+        if isinstance(false_alarm, int | float) and not isinstance(false_alarm, bool):
+            label += f" (false alarm {float(false_alarm):g} per stage)"
+        ax.axhline(
+            threshold,
+            color=COLOURS["producer_goal"],
+            ls="--",
+            lw=1.2,
+            label=label,
+            gid=f"threshold-{i}",
+        )
+        alarms = alarm_stages(values, threshold)
+        if alarms.size:
+            ax.plot(
+                alarms,
+                values[alarms - 1],
+                "o",
+                ms=6,
+                color=COLOURS["producer_goal"],
+                mec="black",
+                mew=0.6,
+                zorder=5,
+                label=f"alarm ({count(alarms.size, 'stage')})",
+                gid=f"alarms-{i}",
+            )
+    if not np.any(np.isfinite(values)):
+        ax.text(
+            0.5,
+            0.5,
+            "no statistic at any stage",
+            transform=ax.transAxes,
+            ha="center",
+            va="center",
+            fontsize=9,
+            color="0.4",
+        )
+    _detector_scale(ax, values, threshold)
+    ax.set_title(_detector_title(run, name), fontsize=9, loc="left")
+    ax.set_ylabel("statistic")
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+    if values.size == 1:
+        ax.set_xlim(0.5, 1.5)  # stage 1 alone
+
+
+def _drawn_detectors(run: Run) -> tuple[list[str], str]:
+    """The detectors that get a panel and, when some are left out, the note saying so."""
+    names = list(run.statistics)
+    note = ""
+    if len(names) > MAX_DRAWN_DETECTORS:
+        note = f" (the first {MAX_DRAWN_DETECTORS} of {len(names)} detectors)"
+    return names[:MAX_DRAWN_DETECTORS], note
+
+
+def _detector_panels(axes, run: Run, names: list[str]) -> None:
+    """One detector per axes; the stage axis labelled on the last."""
+    for i, (ax, name) in enumerate(zip(axes, names, strict=True)):
+        _plot_detector(ax, run, name, i + 1)
+        if i < len(names) - 1:
+            ax.tick_params(labelbottom=False)
+    axes[-1].set_xlabel("stage $k$")
+    count_axis(axes[-1].xaxis)
+
+
+@_plain
+def figure_detectors(run: Run) -> Figure:
+    """Each detector's statistic against the stage, its threshold and its alarms.
+
+    One panel per detector (the first :data:`MAX_DRAWN_DETECTORS`); the statistics are
+    ``run.statistics`` (kept in run.json: a run read back draws the same), NaN where a
+    detector had nothing to test.
+
+    Raises
+    ------
+    ValueError
+        The run has no detectors.
+    """
+    names, note = _drawn_detectors(run)
+    if not names:
+        raise ValueError(f"run {run.name!r} has no detectors")
+    fig = Figure(figsize=(7, 0.8 + 2.0 * len(names)), layout="constrained")
+    axes = fig.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+    _detector_panels(list(axes), run, names)
+    fig.suptitle(f"{literal(run.name)}: detectors{note}", fontsize=10)
+    return fig
+
+
 @_plain
 def figure_signals(run: Run) -> Figure:
-    """Producer actions ``u^p_k`` (top) and source intensities ``s^(i)_k`` (bottom)."""
-    fig = Figure(figsize=(7, 5.2), layout="constrained")
-    ax_u, ax_s = fig.subplots(2, 1, sharex=True)
+    """Producer actions ``u^p_k`` (top) and source intensities ``s^(i)_k`` (below), and for a
+    run with detectors each one's statistic, threshold and alarms under them
+    (:func:`figure_detectors`' panels)."""
+    names, note = _drawn_detectors(run)
+    if not names:
+        fig = Figure(figsize=(7, 5.2), layout="constrained")
+        ax_u, ax_s = fig.subplots(2, 1, sharex=True)
+    else:
+        fig = Figure(figsize=(7, 5.2 + 2.0 * len(names)), layout="constrained")
+        ax_u, ax_s, *ax_d = fig.subplots(2 + len(names), 1, sharex=True)
     _plot_actions(ax_u, run)
     ax_u.tick_params(labelbottom=False)
     _plot_intensities(ax_s, run)
-    fig.suptitle(f"{literal(run.name)}: actions and intensities", fontsize=10)
+    title = "actions and intensities"
+    if names:
+        ax_s.tick_params(labelbottom=False)
+        ax_s.set_xlabel("")
+        _detector_panels(ax_d, run, names)
+        title = f"actions, intensities and detectors{note}"
+    fig.suptitle(f"{literal(run.name)}: {title}", fontsize=10)
     return fig
 
 
@@ -805,6 +990,187 @@ def _rejection_handles(caught: Rejection) -> list[Line2D]:
 
 
 # ---------------------------------------------------------------------------------------------
+# Beliefs beyond points: the credible ellipse of a Gaussian I-state, the outline of a set
+
+
+#: At most this many stages' beliefs are drawn faint along a path (every k-th and the last).
+MAX_FAINT_BELIEFS = 8
+
+#: How far past the scene's window (a fraction of its span) a belief may widen the window.
+BELIEF_REACH = 0.5
+
+
+@dataclass(frozen=True)
+class CredibleEllipse:
+    """The ``1 - alpha`` credible ellipse of ``N(mean, cov)``: ``{x | (x - mean)^T cov^-1
+    (x - mean) <= chi2_2(1 - alpha)}``, ``chi2_2(1 - alpha) = -2 ln alpha``
+    (:attr:`illusion.istate.Gaussian.radius2`).
+
+    With ``cov = V diag(lambda) V^T`` (eigenvalues descending), the semi-axes are
+    ``sqrt(radius2 * lambda_i)`` along the eigenvectors ``v_i``.
+
+    Attributes
+    ----------
+    centre : (2,) array
+        The mean.
+    width, height : float
+        The full axes, ``2 sqrt(radius2 * lambda_1)`` (the major) and
+        ``2 sqrt(radius2 * lambda_2)``, as :class:`matplotlib.patches.Ellipse` takes them.
+    angle : float
+        Degrees from the ``x_1`` axis to the major axis ``v_1``.
+    alpha : float
+    """
+
+    centre: np.ndarray
+    width: float
+    height: float
+    angle: float
+    alpha: float
+
+    @property
+    def half_extent(self) -> np.ndarray:
+        """``(2,)``: half the sides of the ellipse's bounding box, ``sqrt(radius2 * diag cov)``."""
+        t = np.radians(self.angle)
+        a, b = self.width / 2, self.height / 2
+        return np.hypot([a * np.cos(t), a * np.sin(t)], [b * np.sin(t), b * np.cos(t)])
+
+
+def credible_ellipse(belief: Gaussian) -> CredibleEllipse | None:
+    """:class:`CredibleEllipse` of a Gaussian I-state; ``None`` when its mean or covariance is
+    not finite or the covariance is not positive semi-definite (nothing can be drawn)."""
+    mean = np.asarray(belief.mean, dtype=float)
+    cov = np.asarray(belief.cov, dtype=float)
+    if mean.shape != (2,) or cov.shape != (2, 2):
+        return None
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        return None
+    lam, vec = np.linalg.eigh((cov + cov.T) / 2)  # ascending
+    if lam[0] < -1e-12 * max(abs(lam[1]), np.finfo(float).tiny) or lam[1] <= 0:
+        return None
+    r2 = belief.radius2
+    major, minor = vec[:, 1], np.sqrt(r2 * np.clip(lam, 0.0, None))
+    return CredibleEllipse(
+        centre=mean,
+        width=float(2 * minor[1]),
+        height=float(2 * minor[0]),
+        angle=float(np.degrees(np.arctan2(major[1], major[0]))),
+        alpha=float(belief.alpha),
+    )
+
+
+def belief_outlines(belief: object) -> list[np.ndarray]:
+    """The exterior rings of a set-valued I-state, each a finite ``(m, 2)`` array, ``m >= 3``.
+
+    From the I-state's own ``outlines()`` (the set-valued receiver's), or the vertices of a
+    :class:`~illusion.istate.Region`; ``[]`` for any other or an empty I-state. A ring that is
+    not ``(m, 2)`` finite is left out.
+    """
+    outlines = getattr(belief, "outlines", None)
+    if callable(outlines):
+        rings = list(outlines())
+    elif isinstance(belief, Region) and not belief.is_empty:
+        rings = [belief.vertices]
+    else:
+        return []
+    kept = [np.asarray(ring, dtype=float) for ring in rings]
+    return [
+        r
+        for r in kept
+        if r.ndim == 2 and r.shape[1] == 2 and len(r) >= 3 and np.all(np.isfinite(r))
+    ]
+
+
+def belief_of(run: Run, row: int) -> CredibleEllipse | list[np.ndarray] | None:
+    """What is drawn of row ``row``'s I-state beyond its point: its credible ellipse (a
+    Gaussian I-state), its outlines (a set), or ``None`` (a point, the empty set, an I-state
+    of another kind, or a run without its I-state values, such as one read from run.json)."""
+    values = getattr(run, "istate_values", None)
+    if values is None or len(values) != len(run.istates):
+        return None
+    belief = values[row]
+    if isinstance(belief, Gaussian):
+        return credible_ellipse(belief)
+    rings = belief_outlines(belief)
+    return rings or None
+
+
+def belief_rows(run: Run, most: int = MAX_FAINT_BELIEFS) -> list[int]:
+    """The rows whose beliefs are drawn faint: of the rows with a belief (:func:`belief_of`),
+    every ``k``-th from the first, ``k`` the smallest stride giving at most ``most``, and the
+    last."""
+    values = getattr(run, "istate_values", None)
+    if values is None or len(values) != len(run.istates):
+        return []
+    rows = [j for j in range(len(values)) if belief_of(run, j) is not None]
+    if not rows:
+        return []
+    stride = -(-len(rows) // max(1, most))
+    return sorted({*rows[::stride], rows[-1]})
+
+
+def _belief_corners(shape: CredibleEllipse | list[np.ndarray]) -> np.ndarray:
+    """``(m, 2)`` points whose bounding box is the belief's."""
+    if isinstance(shape, CredibleEllipse):
+        h = shape.half_extent
+        return np.array([shape.centre - h, shape.centre + h])
+    return np.vstack(shape)
+
+
+def belief_window(
+    run: Run, rows: list[int], extra: tuple[np.ndarray, ...] = ()
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """:func:`_limits` of the run and ``extra``, widened to hold the beliefs of ``rows``, but by
+    at most :data:`BELIEF_REACH` of the window's span on each side (a belief much larger than
+    the scene would shrink the scene to nothing: it is drawn clipped). Without beliefs, exactly
+    :func:`_limits`."""
+    window = _limits(run, extra=extra)
+    shapes = [s for s in (belief_of(run, j) for j in rows) if s is not None]
+    if not shapes:
+        return window
+    (x0, x1), (y0, y1) = window
+    reach = BELIEF_REACH * max(x1 - x0, y1 - y0)
+    low, high = np.array([x0, y0]) - reach, np.array([x1, y1]) + reach
+    corners = np.clip(np.vstack([_belief_corners(s) for s in shapes]), low, high)
+    return _limits(run, extra=(*extra, corners))
+
+
+def _draw_belief(ax, shape: CredibleEllipse | list[np.ndarray], gid: str, *, faint: bool) -> None:
+    """A credible ellipse or a set's outlines, faint (an edge) or strong (an edge and a light
+    fill), in the I-state's colour."""
+    style: dict[str, Any] = {"ec": COLOURS["istate"], "zorder": 3.5}
+    if faint:
+        style |= {"fill": False, "lw": 0.8, "alpha": 0.45}
+    else:
+        style |= {"fc": (*mpl.colors.to_rgb(COLOURS["istate"]), 0.12), "lw": 1.5}
+    if isinstance(shape, CredibleEllipse):
+        ax.add_patch(
+            Ellipse(shape.centre, shape.width, shape.height, angle=shape.angle, gid=gid, **style)
+        )
+        return
+    for i, ring in enumerate(shape):
+        ax.add_patch(Polygon(ring, closed=True, gid=f"{gid}-{i + 1}", **style))
+
+
+def _belief_handles(run: Run, rows: list[int], strong: bool) -> dict[str, object]:
+    """Legend entries of the beliefs drawn: the strong one's (a panel's own stage, when
+    ``strong``) and the faint ones' at ``rows`` (0-based; named as 1-based stages)."""
+    shapes = [belief_of(run, j) for j in rows]
+    ellipse = next((s for s in shapes if isinstance(s, CredibleEllipse)), None)
+    if ellipse is not None:
+        what = rf"$1 - \alpha$ credible ellipse of $\iota^r_k$ ($\alpha = {ellipse.alpha:g}$)"
+    else:
+        what = r"set I-state $\iota^r_k$"
+    handles: dict[str, object] = {}
+    if strong:
+        fc = (*mpl.colors.to_rgb(COLOURS["istate"]), 0.12)
+        handles["belief"] = Patch(fc=fc, ec=COLOURS["istate"], lw=1.5, label=what)
+    stages = ", ".join(str(j + 1) for j in rows)
+    faint = f"the same, faint, at stages {stages}" if strong else f"{what},\nstages {stages}"
+    handles["beliefs"] = Patch(fill=False, ec=COLOURS["istate"], lw=0.8, alpha=0.45, label=faint)
+    return handles
+
+
+# ---------------------------------------------------------------------------------------------
 # The scene (Fig. 1a), one panel per stage
 
 
@@ -819,16 +1185,21 @@ class _Scene:
     caught: Rejection | None
     window: tuple[tuple[float, float], tuple[float, float]]
     span: float
+    faint: tuple[int, ...] = ()
 
     @classmethod
-    def of(cls, run: Run) -> _Scene:
+    def of(cls, run: Run, stages: list[int] = ()) -> _Scene:
+        """The scene of ``run`` for panels of ``stages`` (1-based): the window holds their
+        beliefs and the faint ones (:func:`belief_rows`, :func:`belief_window`)."""
         receiver = receiver_of(run)
         caught = rejection(run, receiver)
         extra = () if caught is None else (caught.preimage, caught.low, caught.high)
-        window = (x0, x1), (y0, y1) = _limits(run, extra=extra)
+        faint = belief_rows(run)
+        drawn = sorted({*faint, *(k - 1 for k in stages)})
+        window = (x0, x1), (y0, y1) = belief_window(run, drawn, extra=extra)
         # The scene's size and place: a gap below 1e-9 of it is round-off, drawn as 0.
         span = max(x1 - x0, y1 - y0, float(np.max(np.abs(window))))
-        return cls(run, sensor_of(run), receiver, caught, window, span)
+        return cls(run, sensor_of(run), receiver, caught, window, span, tuple(faint))
 
 
 def _draw_faint_paths(ax, run: Run) -> None:
@@ -916,6 +1287,21 @@ def _draw_points(ax, scene: _Scene, row: int, k: int) -> str:
     return rf"stage $k = {k}$, $\|\iota^r_k - \omega^r_k\| = {gap_text}$"
 
 
+def _draw_beliefs(ax, scene: _Scene, row: int, handles: dict[str, object]) -> None:
+    """The beliefs beyond points: row ``row``'s strong, the faint ones of the scene's
+    :func:`belief_rows` (but ``row``'s) light; their legend entries go into ``handles``.
+    Nothing for a run without such beliefs."""
+    shape = belief_of(scene.run, row)
+    for j in scene.faint:
+        if j != row:
+            _draw_belief(ax, belief_of(scene.run, j), f"belief-faint-{row + 1}-{j + 1}", faint=True)
+    if shape is not None:
+        _draw_belief(ax, shape, f"belief-{row + 1}", faint=False)
+    if shape is not None or scene.faint:
+        for key, handle in _belief_handles(scene.run, list(scene.faint), shape is not None).items():
+            handles.setdefault(key, handle)
+
+
 def _scene_panel(ax, scene: _Scene, k: int, handles: dict[str, object], first: bool) -> None:
     """One panel of :func:`figure_scene`: stage ``k`` (1-based)."""
     run, row = scene.run, _row(scene.run, k)
@@ -924,6 +1310,7 @@ def _scene_panel(ax, scene: _Scene, k: int, handles: dict[str, object], first: b
     _draw_true_circles(ax, scene.sensor.towers, run.positions[row], k)
     _draw_perceived_circles(ax, scene, row, k)
     _draw_gate(ax, scene, k, handles)
+    _draw_beliefs(ax, scene, row, handles)
     ax.set_title(_draw_points(ax, scene, row, k), fontsize=9)
     _map_axes(ax, adjustable="box")
     (x0, x1), (y0, y1) = scene.window
@@ -984,7 +1371,7 @@ def figure_scene(run: Run, stages: list[int] | None = None) -> Figure:
     n = len(stages)
     fig = Figure(figsize=(max(3.9 * n + 0.4, 7.0), 4.9), layout="constrained")
     axes = fig.subplots(1, n, sharex=True, sharey=True, squeeze=False)[0]
-    scene = _Scene.of(run)
+    scene = _Scene.of(run, stages)
     handles: dict[str, object] = {}
     for i, (ax, k) in enumerate(zip(axes, stages, strict=True)):
         _scene_panel(ax, scene, k, handles, first=i == 0)
