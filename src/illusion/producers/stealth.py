@@ -101,6 +101,8 @@ def noncentrality_budget(dof: int, false_alarm: float, alarm_budget: float) -> f
     def excess(lam: float) -> float:
         return float(ncx2.sf(h, dof, lam)) - target
 
+    if excess(0.0) >= -1e-15 * target:  # a budget of 1: no room beyond the honest rate
+        return 0.0
     hi = 1.0
     while excess(hi) < 0:
         hi *= 2.0

@@ -1,0 +1,217 @@
+"""The honest (``none``) and ``stealth`` producers against a Kalman receiver.
+
+Values are computed another way: the non-centrality budget by Monte Carlo of the non-central
+chi-square, the stealth QP by cvxopt through the package's general condensed MPC, the alarm
+rate against the budget over seeds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from illusion import load_scenario, simulate
+from illusion.config.scenario import scenario_from_dict
+from illusion.errors import ScenarioError
+from illusion.producers.model import StageConstraint, producer_model
+from illusion.producers.stealth import (
+    POLYGON_SIDES,
+    StealthProducer,
+    noncentrality_budget,
+    stealth_budgets,
+)
+from illusion.solvers.condensed import MPCPolicy
+
+ALPHA = 1e-3
+
+
+class ChiSquare:
+    """A chi-square test on the Kalman innovation, written here (independent of the package's
+    detectors): NIS = nu^T S^-1 nu against chi2_n(1 - alpha)."""
+
+    kind = "chi-square"
+
+    def __init__(self, n: int, alpha: float = ALPHA, name: str = "chi2") -> None:
+        self.name, self.false_alarm = name, alpha
+        self.threshold = float(chi2.ppf(1 - alpha, n))
+
+    def statistic(self, record):
+        nu, S = record.istate.innovation, record.istate.innovation_cov
+        if nu is None:
+            return None
+        return float(nu @ np.linalg.inv(S) @ nu)
+
+
+def stealth_scene(policy: str = "stealth", seed: int = 0, **world) -> dict:
+    """The scene of the stealth example: overshoot the receiver's goal by 6 m."""
+    return {
+        "name": "stealth-test",
+        "towers": {"positions": [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]},
+        "world": {"noise": {"kind": "log-normal", "sigma_db": 0.5}, "motion_noise": 0.2, **world},
+        "receiver": {
+            "model": "kalman",
+            "gain": 0.1,
+            "goal": [30.0, 30.0],
+            "start": [20.0, 30.0],
+            "process_noise": 0.2,
+        },
+        "producer": {
+            "policy": policy,
+            "goal": [36.0, 30.0],
+            "Q": [1, 1, 0.001, 0.001],
+            "horizon": 20,
+        },
+        "run": {"tolerance": 0.1, "max_stages": 800, "seed": seed},
+    }
+
+
+def test_noncentrality_budget_against_monte_carlo():
+    """P(||z + mu||^2 > h) = 2 alpha at ||mu||^2 = lambda_max, by 2 million draws."""
+    lam = noncentrality_budget(3, ALPHA, 2.0)
+    assert lam == pytest.approx(0.327, abs=0.002)  # the issue's "about 0.33"
+    rng = np.random.default_rng(7)
+    z = rng.standard_normal((2_000_000, 3))
+    z[:, 0] += math.sqrt(lam)
+    rate = float(np.mean((z**2).sum(axis=1) > chi2.ppf(1 - ALPHA, 3)))
+    spread = 4 * math.sqrt(2 * ALPHA / z.shape[0])
+    assert abs(rate - 2 * ALPHA) < spread
+    # and a budget of 1 leaves nothing; a budget over 1 / alpha leaves everything
+    assert noncentrality_budget(3, ALPHA, 1.0) == pytest.approx(0.0, abs=1e-9)
+    assert noncentrality_budget(3, 0.5, 2.0) == math.inf
+
+
+def test_window_budget_is_the_pooled_tail_shared_by_the_stages():
+    class Window:
+        kind, name, false_alarm, window = "window", "w", ALPHA, 4
+
+    (budget,) = stealth_budgets([Window()], 3, 2.0)
+    assert budget.noncentrality == pytest.approx(noncentrality_budget(12, ALPHA, 2.0) / 4)
+
+
+def test_unknown_detector_kind_is_refused():
+    class Odd:
+        kind, name, false_alarm = "odd", "o", ALPHA
+
+    with pytest.raises(Exception, match="cannot bound a 'odd' detector"):
+        stealth_budgets([Odd()], 3, 2.0)
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_stealth_qp_equals_the_general_condensed_mpc(case):
+    """Our per-stage condensed QP (rows rebuilt from M_k) = MPCPolicy solved by cvxopt."""
+    rng = np.random.default_rng(case)
+    gain = float(rng.choice([-1, 1]) * 10 ** rng.uniform(-2, 0.2))
+    horizon = int(rng.integers(0, 12))
+    Q = np.diag(10 ** rng.uniform(-3, 1, 4))
+    R = np.diag(10 ** rng.uniform(-1, 1, 2))
+    W = rng.standard_normal((2, 2))
+    M = W @ W.T + 0.1 * np.eye(2)
+    lam = float(10 ** rng.uniform(-2, 1))
+
+    producer = StealthProducer.__new__(StealthProducer)
+    producer.receiver = type("R", (), {"gain": gain})()
+    producer.A, producer.B = producer_model(gain)
+    producer.Q, producer.R, producer.horizon = Q, R, horizon
+    producer.gates, producer._condensed, producer._metric = (), None, M
+
+    class Budget:
+        noncentrality = lam
+
+    producer.budgets = (Budget(),)
+    z = rng.standard_normal(4) * 10
+    ours = producer._solve(z)
+
+    constraint = producer.constraint()
+    reference = MPCPolicy(
+        producer.A,
+        producer.B,
+        Q,
+        R,
+        horizon,
+        StageConstraint(
+            constraint.F, constraint.G, constraint.lower, constraint.upper
+        ),
+        solver="cvxopt",
+    )(z)
+    np.testing.assert_allclose(ours, reference, atol=1e-6 * (1 + np.abs(reference).max()))
+    # the action applied keeps the shift inside the ellipse delta^T M delta <= lambda
+    delta = ours - gain * z[2:]
+    assert delta @ M @ delta <= lam * (1 + 1e-6)
+    # and not needlessly deep inside it when the ellipse binds (the 16-gon's inner radius)
+    unconstrained = MPCPolicy(producer.A, producer.B, Q, R, horizon, None, "cvxopt")(z)
+    free = unconstrained - gain * z[2:]
+    if free @ M @ free > lam:
+        assert delta @ M @ delta >= lam * math.cos(math.pi / POLYGON_SIDES) ** 2 * (1 - 1e-6)
+
+
+def test_noise_free_world_shows_the_non_centrality_exactly():
+    """With no noise drawn the innovation is the producer's alone: every stage's NIS is its
+    chosen non-centrality, at most lambda_max, and the belief lands on the planned I-state."""
+    d = stealth_scene(noise={"kind": "none"}, motion_noise=0.0)
+    d["receiver"]["noise"] = {"kind": "log-normal", "sigma_db": 0.5}  # its model of the world
+    d["run"]["max_stages"] = 60
+    scenario = scenario_from_dict(d, warn=False)
+    detector = ChiSquare(3)
+    run = simulate(scenario, detectors=[detector])
+    nis = run.statistics["chi2"][1:]
+    lam = noncentrality_budget(3, ALPHA, 2.0)
+    assert len(nis) >= 20 and np.all(nis <= lam * (1 + 1e-6))
+    assert np.max(nis) >= 0.9 * lam  # the producer uses its budget
+    # iota_{k+1} = iota_k + u^p_k exactly (the filter's mean is where the producer put it)
+    np.testing.assert_allclose(run.istates[1:], run.istates[:-1] + run.actions, atol=1e-9)
+    # and, with nothing drawn, the illusion is complete: the robot ends at the producer's goal
+    # (the receiver terminates believing it is within 0.1 of its own)
+    assert run.outcome == "terminated"
+    assert np.linalg.norm(run.positions[-1] - run.producer_goal) < 0.2
+
+
+def test_stealth_over_ten_seeds_alarm_rate_and_goal():
+    """The issue's claim: alarm rate at most 2 alpha pooled over 10 seeds, and the robot ends
+    near the producer's goal in most seeds; the naive MPC is caught at stage 2 in every one."""
+    stages = alarms = near = 0
+    for seed in range(10):
+        run = simulate(
+            scenario_from_dict(stealth_scene(seed=seed), warn=False), detectors=[ChiSquare(3)]
+        )
+        tested = int(np.isfinite(run.statistics["chi2"]).sum())
+        stages += tested
+        alarms += run.detectors["chi2"]["alarms"]
+        near += np.linalg.norm(run.positions[-1] - run.producer_goal) < 1.0
+    # binomial: at 2 alpha over ~2000 stages, the expected count is ~4
+    assert alarms <= 2 * ALPHA * stages + 3 * math.sqrt(2 * ALPHA * stages)
+    assert near >= 8
+    for seed in range(3):
+        naive = simulate(
+            scenario_from_dict(stealth_scene("mpc", seed=seed), warn=False),
+            detectors=[ChiSquare(3)],
+        )
+        assert naive.detectors["chi2"]["first_alarm"] == 2
+
+
+def test_stealth_needs_a_filter():
+    d = stealth_scene()
+    d["receiver"] = {"model": "simple", "gain": 0.1, "goal": [30, 30], "start": [20, 30]}
+    d["world"] = {}
+    with pytest.raises(ScenarioError, match=r"producer\.policy: the stealth producer steers"):
+        simulate(scenario_from_dict(d, warn=False))
+
+
+def test_alarm_budget_below_one_is_refused():
+    d = stealth_scene()
+    d["producer"]["alarm_budget"] = 0.5
+    with pytest.raises(ScenarioError, match=r"producer\.alarm_budget"):
+        scenario_from_dict(d, warn=False)
+
+
+def test_honest_towers_transmit_their_calibration():
+    d = load_scenario("paper-lqr").to_dict()
+    d["producer"] = {"policy": "none", "goal": [0.0, 0.0]}
+    run = simulate(scenario_from_dict(d, warn=False))
+    # the receiver reaches its own goal: nobody interferes
+    assert run.outcome == "terminated"
+    assert np.all(run.intensities == 1.0)
+    np.testing.assert_allclose(run.positions, run.istates, atol=1e-9)
+    np.testing.assert_allclose(run.positions[-1], [40.0, 40.0], atol=0.005)
