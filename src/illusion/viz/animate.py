@@ -8,6 +8,10 @@ comes with matplotlib); an MP4 too when ``ffmpeg`` is on the PATH.
 When a gate caught the producer, the frame of that stage shows the gate and the preimage it
 rejected, as the run's figure does (:func:`illusion.viz.plots.rejection`).
 
+For a run whose I-states are beliefs beyond points (a run just simulated, which carries its
+I-state values), each frame shows the current stage's: the ``1 - alpha`` credible ellipse of a
+Gaussian I-state, the outlines of a set (:func:`illusion.viz.plots.belief_of`).
+
 Circles are drawn for the first :data:`illusion.viz.plots.MAX_DRAWN_TOWERS` towers only.
 
 Frames are drawn by blitting: the towers, goals, axes and legend are rendered once, and each
@@ -29,18 +33,25 @@ from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
-from matplotlib.patches import Circle, Rectangle
+from matplotlib.patches import Circle, Ellipse, PathPatch, Rectangle
+from matplotlib.path import Path as Outline
 
 from illusion.run import Run
 from illusion.viz.plots import (
     COLOURS,
     MAX_DRAWN_TOWERS,
     REJECTED_STYLE,
+    CredibleEllipse,
     Rejection,
+    _belief_handles,
     _draw_towers_and_goals,
     _limits,
     _map_axes,
+    belief_of,
+    belief_rows,
+    belief_window,
     finite_rows,
     literal,
     plain_text,
@@ -104,14 +115,22 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
     drawn = sensor.towers[:MAX_DRAWN_TOWERS]
     caught = rejection(run)
     extra = () if caught is None else (caught.preimage, caught.low, caught.high)
-    (x0, x1), (y0, y1) = _limits(run, extra=extra)
+    faint = belief_rows(run)
+    (x0, x1), (y0, y1) = (
+        belief_window(run, faint, extra=extra) if faint else _limits(run, extra=extra)
+    )
     _draw_towers_and_goals(ax, run)
     artists = _draw_moving(ax, drawn)
     artists.caught = [] if caught is None else _draw_caught(ax, caught)
+    artists.belief = _draw_belief_artists(ax, run)
     _map_axes(ax, adjustable="box")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncols=3, fontsize=8, frameon=False)
+    legend = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.12), "ncols": 3, "fontsize": 8}
+    if faint:
+        handles = ax.get_legend_handles_labels()[0]
+        legend["handles"] = [*handles, _belief_handles(run, faint, strong=True)["belief"]]
+    ax.legend(**legend, frameon=False)
     rows = run.positions.shape[0]
     name = _name(run, len(sensor.towers))
     # A title of the longest form, so the layout leaves room for every frame's title.
@@ -122,6 +141,7 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
         *artists.actual,
         *artists.perceived,
         *artists.caught,
+        *artists.belief,
         artists.true_path,
         artists.belief_path,
         artists.true_dot,
@@ -144,6 +164,7 @@ class _Moving:
     perceived: list[Circle]
     caught: list = field(default_factory=list)
     title: Any = None
+    belief: list = field(default_factory=list)
 
 
 def _draw_moving(ax, drawn: np.ndarray) -> _Moving:
@@ -164,6 +185,49 @@ def _draw_moving(ax, drawn: np.ndarray) -> _Moving:
     for patch in (*actual, *perceived):
         ax.add_patch(patch)
     return _Moving(true_path, belief_path, true_dot, belief_dot, actual, perceived)
+
+
+#: How the current stage's belief is drawn in a frame (as the scene's strong one).
+BELIEF_STYLE: dict[str, Any] = {
+    "fc": (*to_rgb(COLOURS["istate"]), 0.12),
+    "ec": COLOURS["istate"],
+    "lw": 1.5,
+    "zorder": 3.5,
+}
+
+
+def _draw_belief_artists(ax, run: Run) -> list:
+    """An ellipse (gid ``belief-ellipse``) when some I-state of the run is Gaussian, a patch of
+    outlines (gid ``belief-set``) when some is a set, both hidden until moved; ``[]`` for a run
+    without such I-states."""
+    shapes = [belief_of(run, j) for j in range(len(run.istates))]
+    artists: list = []
+    if any(isinstance(s, CredibleEllipse) for s in shapes):
+        ellipse = Ellipse((0.0, 0.0), 0.0, 0.0, visible=False, gid="belief-ellipse", **BELIEF_STYLE)
+        artists.append(ax.add_patch(ellipse))
+    if any(isinstance(s, list) for s in shapes):
+        outline = Outline(np.zeros((4, 2)), closed=True)
+        patch = PathPatch(outline, visible=False, gid="belief-set", **BELIEF_STYLE)
+        artists.append(ax.add_patch(patch))
+    return artists
+
+
+def _move_belief(artists: list, shape: CredibleEllipse | list[np.ndarray] | None) -> None:
+    """Show ``shape`` (a stage's :func:`~illusion.viz.plots.belief_of`) on its artist, hide the
+    others: the ellipse's centre, axes and angle, or the set's rings as one compound path."""
+    for artist in artists:
+        if artist.get_gid() == "belief-ellipse" and isinstance(shape, CredibleEllipse):
+            artist.set_center(shape.centre)
+            artist.set_width(shape.width)
+            artist.set_height(shape.height)
+            artist.set_angle(shape.angle)
+            artist.set_visible(True)
+        elif artist.get_gid() == "belief-set" and isinstance(shape, list):
+            rings = [Outline(np.vstack([r, r[:1]]), closed=True) for r in shape]
+            artist.set_path(Outline.make_compound_path(*rings))
+            artist.set_visible(True)
+        else:
+            artist.set_visible(False)
 
 
 def _mover(
@@ -192,6 +256,8 @@ def _mover(
             circle.set_visible(radii is not None)
             if radii is not None:
                 circle.set_radius(float(radii[i]))
+        if artists.belief:
+            _move_belief(artists.belief, belief_of(run, j))
         at_catch = caught is not None and caught.stage == j + 1
         for artist in artists.caught:
             artist.set_visible(at_catch)
