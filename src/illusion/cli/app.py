@@ -49,6 +49,7 @@ COMMANDS = (
     "illusion.cli.check",
     "illusion.cli.reproduce",
     "illusion.cli.report",
+    "illusion.cli.roc",
 )
 #: Commands of other parts of the package, by name: module with ``register(subparsers)``.
 PLUGIN_COMMANDS = {"sweep": "illusion.sweeps.command"}

@@ -7,6 +7,8 @@ what went wrong. Only the machinery failing (a worker dying) stops a sweep.
 
 from __future__ import annotations
 
+import json
+import math
 import warnings
 from typing import Any
 
@@ -15,7 +17,7 @@ import numpy as np
 from illusion.config.scenario import scenario_from_dict
 from illusion.errors import InputError, ScenarioWarning
 from illusion.loop import simulate
-from illusion.sweeps.spec import Sweep
+from illusion.sweeps.spec import Sweep, split_detector_column
 
 #: ``reason`` prefix of a case whose scenario did not validate.
 INVALID = "invalid scenario: "
@@ -25,9 +27,12 @@ FAILED = "failed: "
 
 def cell(value: Any) -> str:
     """One CSV cell: floats by ``repr`` (round-trip exact), booleans ``true``/``false``,
-    ``None`` empty, text on one line."""
+    ``None`` empty, a table (``world.noise``) as compact JSON with sorted keys, text on one
+    line."""
     if value is None:
         return ""
+    if isinstance(value, dict):
+        return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=False)
     if isinstance(value, bool | np.bool_):
         return "true" if value else "false"
     if isinstance(value, int | np.integer):
@@ -53,7 +58,7 @@ def run_case(sweep: Sweep, i: int) -> list[str]:
     try:
         run = simulate(scenario)
         result = [getattr(run, name) for name in RUN_COLUMNS]
-        result += [run.reason, *(getattr(run, name) for name in later)]
+        result += [run.reason, *(later_value(run, name) for name in later)]
     except Exception as exc:  # a case that raises is a result of the sweep, not its end
         return failed_row(sweep, i, f"{FAILED}{type(exc).__name__}: {exc}")
     return [cell(v) for v in (*head, *result)]
@@ -61,6 +66,37 @@ def run_case(sweep: Sweep, i: int) -> list[str]:
 
 #: The result columns read off the run before ``reason``.
 RUN_COLUMNS = ("stages", "terminated", "all_plausible", "producer_goal_error", "belief_error")
+
+
+def later_value(run: Any, column: str) -> Any:
+    """The value of a result column after ``reason``: a run attribute (``outcome``), or a
+    detector's (``detectors.NAME.KEY``, :func:`detector_value`)."""
+    split = split_detector_column(column)
+    if split is None:
+        return getattr(run, column)
+    return detector_value(run, *split)
+
+
+def detector_value(run: Any, name: str, key: str) -> Any:
+    """Detector ``name``'s ``key`` in ``run``.
+
+    ``alarms`` and ``first_alarm`` (``None``: never) as ``run.detectors[name]`` records them;
+    ``alarm_rate`` = alarms / the stages with a statistic (``None`` when there is none);
+    ``statistics``: its per-stage statistics as a JSON list, ``null`` where the stage had none
+    (NaN), each number exact (``repr``).
+    """
+    record = run.detectors[name]
+    statistics = run.statistics[name]
+    if key in ("alarms", "first_alarm"):
+        value = record[key]
+        return None if value is None else int(value)
+    if key == "alarm_rate":
+        tested = int(np.count_nonzero(~np.isnan(statistics)))
+        return record["alarms"] / tested if tested else None
+    if key == "statistics":
+        values = [None if math.isnan(x) else x for x in map(float, statistics)]
+        return json.dumps(values, separators=(",", ":"), allow_nan=False)
+    raise KeyError(f"no detector column {key!r}")
 
 
 def failed_row(sweep: Sweep, i: int, reason: str) -> list[str]:

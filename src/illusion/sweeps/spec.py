@@ -12,6 +12,18 @@ A sweep varies fields of one base scenario, named by dotted paths into the scena
     n = 100
     "receiver.start" = {low = [-20.0, -20.0], high = [60.0, 60.0]}
 
+A field whose value is a table of a section (``world.noise``, ``producer.observation``) is
+varied in [grid] by listing tables, one column whose cells are the tables' compact JSON::
+
+    [grid]
+    "world.noise" = [{kind = "none"}, {kind = "log-normal", sigma_db = 1.0}]
+    "run.seed" = [0, 1, 2]
+
+and, where the base scenario sets that table, its own fields by dotted paths
+(``world.noise.sigma_db``), in [grid] or [random] alike. A whole section (``receiver``) is not
+a field; nor are the detectors' names (``detectors.0.name``, ``.kind``, the list itself): they
+name results.csv's detector columns (:attr:`Sweep.result_columns`).
+
 Case ids are ``0 .. len(sweep) - 1``; case ``i`` is grid point ``i // n`` (row-major over the
 grid fields in file order) combined with random draw ``i % n``, so every grid point meets the
 same draws (common random numbers). Draw ``r`` of field ``path`` comes from its own generator,
@@ -71,6 +83,10 @@ RESULT_COLUMNS = (
 #: Later result columns, after :data:`RESULT_COLUMNS` (INTERFACE.md: "then any later columns"):
 #: the run's ``outcome`` and ``producer_goal_reached`` (with the case's ``run.goal_radius``).
 LATER_COLUMNS = ("outcome", "producer_goal_reached")
+#: Each detector's result columns, ``detectors.NAME.FIELD``, after :data:`LATER_COLUMNS` (only
+#: for a base scenario with [[detectors]]): its alarms, its first alarm's stage (empty: none)
+#: and its alarm rate, alarms / the stages it had a statistic for (empty: no such stage).
+DETECTOR_COLUMNS = ("alarms", "first_alarm", "alarm_rate")
 #: Default radius of "producer goal reached": ``producer_goal_error < goal_radius``.
 DEFAULT_GOAL_RADIUS = 0.01
 #: Most cases in one sweep. A row of results.csv takes about 200 bytes and a case about
@@ -168,9 +184,18 @@ class Sweep:
         return math.prod(self.grid_shape) * self.draws
 
     @property
+    def detector_names(self) -> tuple[str, ...]:
+        """The names of the base scenario's detectors (a detector's name defaults to its kind)."""
+        return tuple(d.get("name") or d["kind"] for d in self.base.get("detectors") or ())
+
+    @property
     def result_columns(self) -> tuple[str, ...]:
-        """The run's columns of results.csv: :data:`RESULT_COLUMNS`, then the later ones."""
-        return (*RESULT_COLUMNS, *LATER_COLUMNS)
+        """The run's columns of results.csv: :data:`RESULT_COLUMNS`, then the later ones, then
+        :data:`DETECTOR_COLUMNS` of each detector (none without [[detectors]])."""
+        detectors = (
+            detector_column(name, key) for name in self.detector_names for key in DETECTOR_COLUMNS
+        )
+        return (*RESULT_COLUMNS, *LATER_COLUMNS, *detectors)
 
     @property
     def columns(self) -> list[str]:
@@ -224,6 +249,27 @@ class Sweep:
         varied = ", ".join(f.path for f in self.fields) or "nothing"
         base = self.base.get("name")
         return f"<Sweep {self.name!r}: {len(self)} cases of {base!r}, varying {varied}>"
+
+
+def allow_long_cells() -> None:
+    """Let :mod:`csv` read cells of any length (a run's per-stage statistics, one JSON list,
+    are longer than its default limit of 131,072 characters for runs of ~10^4 stages)."""
+    import csv
+
+    csv.field_size_limit(max(csv.field_size_limit(), 2**31 - 1))
+
+
+def detector_column(name: str, key: str) -> str:
+    """The results.csv column of detector ``name``'s ``key``: ``detectors.NAME.KEY``."""
+    return f"detectors.{name}.{key}"
+
+
+def split_detector_column(column: str) -> tuple[str, str] | None:
+    """``(NAME, KEY)`` of a column ``detectors.NAME.KEY`` (:func:`detector_column`), else None."""
+    head, dot, key = column.rpartition(".")
+    if not column.startswith("detectors.") or not dot or len(head) <= len("detectors."):
+        return None
+    return head[len("detectors.") :], key
 
 
 def case_seed(seed: int | None, i: int) -> int:
@@ -414,9 +460,9 @@ def _grid(table: Any, base: dict, valid: list[str]) -> tuple[Field, ...]:
     for path, values in _dotted(table, stop=lambda v: not isinstance(v, dict)):
         where = f"grid.{path}"
         current = _check_path(path, valid, where, base)
-        _check_leaf(path, current, where)
         if not isinstance(values, list) or not values:
             raise ScenarioError(where, "expected a non-empty list of values")
+        _check_leaf(path, current, where, values)
         shapes = [_shape(v) for v in values]
         for k, s in enumerate(shapes):
             if s is None:
@@ -523,12 +569,30 @@ def _check_drawable(where: str, current: Any, low: Any) -> None:
         raise ScenarioError(where, _depth_message(current, [low], bounds=True))
 
 
-def _check_leaf(path: str, current: Any, where: str) -> None:
-    """Refuse varying a whole table (``receiver``): a sweep varies leaf fields (or list items)."""
-    if isinstance(current, dict):
+def _check_leaf(path: str, current: Any, where: str, values: list[Any] | None = None) -> None:
+    """Refuse varying a whole table (``receiver``): a sweep varies leaf fields (or list items).
+
+    A table-valued field of a section (``world.noise``: a dot in its path) may be listed in
+    [grid] as tables (``values`` all dicts); it cannot be drawn in [random] (``values`` None).
+    A detector's name or kind, or the detector list, is never varied (:func:`_check_named`).
+    """
+    _check_named(path, where)
+    table_values = values is not None and all(isinstance(v, dict) for v in values)
+    if isinstance(current, dict) and not ("." in path and table_values):
         keys = ", ".join(f"{path}.{k}" for k in current)
         raise ScenarioError(
             where, f"{path!r} is a table, not a field; vary its fields instead ({keys})"
+        )
+
+
+def _check_named(path: str, where: str) -> None:
+    """Refuse ``detectors``, ``detectors.N``, ``detectors.N.name`` and ``detectors.N.kind``."""
+    parts = path.split(".")
+    if parts[0] == "detectors" and (len(parts) <= 2 or parts[2] in ("name", "kind")):
+        raise ScenarioError(
+            where,
+            "the detectors' names and kinds name results.csv's detector columns; vary their "
+            "other fields (detectors.0.false_alarm), or sweep each detector set on its own",
         )
 
 

@@ -42,7 +42,7 @@ from illusion import __version__
 from illusion.errors import DamagedOutputError, UsageError
 from illusion.io import write_json
 from illusion.sweeps.cases import FAILED, INVALID, cell
-from illusion.sweeps.spec import Sweep
+from illusion.sweeps.spec import Sweep, allow_long_cells, split_detector_column
 
 RESULTS = "results.csv"
 SWEEP_JSON = "sweep.json"
@@ -58,6 +58,7 @@ def _csv_line(row: list[str]) -> str:
 
 
 def _parse_line(line: str) -> list[str]:
+    allow_long_cells()
     return next(csv.reader([line]))
 
 
@@ -275,6 +276,9 @@ def _result_problem(cells: dict[str, str]) -> str | None:
 
         if cells["outcome"] not in (("",) if failed else OUTCOMES):
             return f"outcome is {cells['outcome']!r}"
+    detector = _detector_problem(cells, failed)
+    if detector:
+        return detector
     if failed:
         empty = [k for k in ("producer_goal_error", "belief_error") if cells[k] != ""]
         return f"{empty[0]} is set for a case that did not run" if empty else None
@@ -289,3 +293,40 @@ def _result_problem(cells: dict[str, str]) -> str | None:
         if not value >= 0.0 or (key == "producer_goal_error" and not text):
             return f"{key} is {text!r}"
     return None
+
+
+def _detector_problem(cells: dict[str, str], failed: bool) -> str | None:
+    """What is wrong with a row's detector cells (``detectors.NAME.KEY``), or ``None``.
+
+    Empty for a case that did not run; else ``alarms`` a count, ``first_alarm`` a stage or
+    empty, ``alarm_rate`` in [0, 1] or empty, ``statistics`` a JSON list.
+    """
+    for column, text in cells.items():
+        split = split_detector_column(column)
+        if split is None:
+            continue
+        key = split[1]
+        if failed:
+            if text != "":
+                return f"{column} is set for a case that did not run"
+            continue
+        if not _detector_cell_ok(key, text):
+            return f"{column} is {text[:40]!r}"
+    return None
+
+
+def _detector_cell_ok(key: str, text: str) -> bool:
+    """Whether ``text`` is a well-formed cell of a detector's ``key``."""
+    if key == "alarms":
+        return text.isascii() and text.isdigit()
+    if key == "first_alarm":
+        return text == "" or (text.isascii() and text.isdigit())
+    if key == "alarm_rate":
+        try:
+            return text == "" or 0.0 <= float(text) <= 1.0
+        except ValueError:
+            return False
+    try:
+        return isinstance(json.loads(text), list)
+    except ValueError:
+        return False

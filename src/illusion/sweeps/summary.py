@@ -11,6 +11,10 @@ Counts, over the rows present:
   has it (each case with its ``run.goal_radius``, which the sweep's ``goal_radius`` sets),
   else ``producer_goal_error < goal_radius``.
 * ``success``: all three at once: the illusion worked.
+* ``detectors`` (a base scenario with [[detectors]] only), per detector over the cases that
+  ran: ``alarms`` (their sum), ``cases_alarmed`` (cases with at least one), the distribution
+  of ``first_alarm`` (over the cases alarmed) and of ``alarm_rate`` (alarms / stages with a
+  statistic, per case).
 """
 
 from __future__ import annotations
@@ -25,7 +29,12 @@ from typing import Any
 import numpy as np
 
 from illusion.errors import DamagedOutputError
-from illusion.sweeps.spec import Sweep
+from illusion.sweeps.spec import (
+    DETECTOR_COLUMNS,
+    Sweep,
+    allow_long_cells,
+    split_detector_column,
+)
 
 #: Percentiles reported in each distribution.
 PERCENTILES = (5, 25, 50, 75, 95)
@@ -52,6 +61,9 @@ class Results:
     fields: dict[str, np.ndarray] = field(default_factory=dict)
     reached: np.ndarray | None = None
     outcomes: Counter | None = None
+    #: ``{NAME: {KEY: array}}`` of the detector columns (:data:`DETECTOR_COLUMNS`), NaN where
+    #: empty.
+    detectors: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.case.shape[0])
@@ -92,10 +104,13 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
     outcomes: Counter = Counter()
     file = str(path)
     lineno = 1
+    allow_long_cells()
     try:
         with open(path, newline="", encoding="utf-8") as handle:
             reader = csv.DictReader(handle)
             has_reached = "producer_goal_reached" in (reader.fieldnames or ())
+            detector_cols = _detector_columns(reader.fieldnames or ())
+            detector_values: dict[str, list[float]] = {c: [] for c in detector_cols}
             for lineno, row in enumerate(reader, start=2):  # noqa: B007 (read in the except)
                 cols["case"].append(int(row["case"]))
                 cols["stages"].append(_float(row["stages"]))
@@ -114,6 +129,8 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
                         extra[k].append(float(row[k]))
                     except ValueError:
                         extra[k].append(np.nan)
+                for k in detector_cols:
+                    detector_values[k].append(_float(row[k]))
     except OSError as exc:
         raise DamagedOutputError("", f"cannot read it: {exc.strerror}", file) from None
     except (ValueError, KeyError, TypeError, UnicodeDecodeError, csv.Error):
@@ -133,7 +150,38 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
         fields={k: np.array(v, dtype=float)[order] for k, v in extra.items()},
         reached=np.array(flags["reached"], dtype=bool)[order] if has_reached else None,
         outcomes=outcomes if "outcome" in (reader.fieldnames or ()) else None,
+        detectors=_by_detector(detector_values, order),
     )
+
+
+def _detector_columns(names) -> list[str]:
+    """The detector columns of a header whose key is one of :data:`DETECTOR_COLUMNS`."""
+    return [c for c in names if (split_detector_column(c) or ("", ""))[1] in DETECTOR_COLUMNS]
+
+
+def _by_detector(values: dict[str, list[float]], order: np.ndarray) -> dict[str, dict]:
+    """``{NAME: {KEY: array by case}}`` of the detector columns read."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for column, cells in values.items():
+        name, key = split_detector_column(column)
+        out.setdefault(name, {})[key] = np.array(cells, dtype=float)[order]
+    return out
+
+
+def detector_summary(results: Results) -> dict[str, dict[str, Any]]:
+    """Per detector, over the cases that ran: alarms, cases alarmed, first alarm, alarm rate."""
+    ran = ~results.failed
+    out = {}
+    for name, columns in results.detectors.items():
+        alarms = columns["alarms"][ran]
+        first = columns["first_alarm"][ran]
+        out[name] = {
+            "alarms": int(np.nansum(alarms)),
+            "cases_alarmed": int(np.count_nonzero(alarms > 0)),
+            "first_alarm": distribution(first[np.isfinite(first)]),
+            "alarm_rate": distribution(columns["alarm_rate"][ran]),
+        }
+    return out
 
 
 def distribution(values: np.ndarray) -> dict[str, Any]:
@@ -187,10 +235,19 @@ def summarise(results: Results, sweep: Sweep) -> dict[str, Any]:
             "success": "terminated and all_plausible and producer_goal_reached",
             "outcomes": "cases per outcome of the run (see illusion.run.OUTCOMES)",
             "distributions": "over the cases that ran",
+            **(
+                {
+                    "detectors": "per detector: alarms summed, cases with an alarm, the first "
+                    "alarm's stage (cases alarmed), alarms / stages with a statistic (per case)"
+                }
+                if results.detectors
+                else {}
+            ),
         },
         **({"outcomes": dict(sorted(results.outcomes.items()))} if results.outcomes else {}),
         "reasons": listed,
         "stages": distribution(results.stages[ran]),
         "producer_goal_error": distribution(results.producer_goal_error[ran]),
         "belief_error": distribution(results.belief_error[ran]),
+        **({"detectors": detector_summary(results)} if results.detectors else {}),
     }
