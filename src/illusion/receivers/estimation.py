@@ -21,11 +21,35 @@ from illusion.world.sensing import CalibratedSensor
 
 __all__ = ["Linearisation", "MLFix", "fisher_information", "linearise", "ml_fix"]
 
-#: Gauss-Newton iterations before the fix is declared not converged.
-MAX_ITERATIONS = 50
+#: Newton iterations before a descent is declared not converged.
+MAX_ITERATIONS = 100
 
-#: A step shorter than this fraction of the scene's scale ends the iteration.
-STEP_RTOL = 1e-12
+#: A step shorter than this fraction of the scene's scale (the point's distance to the
+#: towers' centroid plus their extent) ends the iteration.
+STEP_RTOL = 1e-10
+
+#: The log-polar grid of starts (:func:`_grid_starts`): radii, angles, starts kept.
+GRID_RADII = 30
+GRID_ANGLES = 36
+GRID_STARTS = 3
+
+#: Gauss-Newton iterations before the cost's full Hessian is used (:func:`_descend`).
+GAUSS_NEWTON_FIRST = 3
+
+#: The central-difference step of the cost's Hessian, relative to the distance to the
+#: nearest tower.
+HESSIAN_STEP = 1e-5
+
+#: A Newton decrement ``g^T B^-1 g`` (about the cost still to gain, chi-square units) below
+#: this ends the iteration: the fix is then within ``1e-7`` of its own standard deviation.
+DECREMENT_ATOL = 1e-14
+
+#: The line search's sufficient decrease (Armijo's constant).
+ARMIJO = 1e-4
+
+#: The information ``J^T W J`` at the fix is singular when ``sigma_min / sigma_max`` is below
+#: this (the covariance would be round-off).
+INFO_RTOL = 1e-14
 
 
 @dataclass(frozen=True)
@@ -97,26 +121,182 @@ class MLFix:
     why: str | None = None
 
 
-def _start(sensor: CalibratedSensor, y: np.ndarray) -> np.ndarray:
-    """A start for Gauss-Newton: the linear trilateration of the readings' distances (those
-    no distance gives, a non-positive reading under additive noise, count as the farthest)."""
+def _measurement_of(
+    sensor: CalibratedSensor, y: np.ndarray
+) -> tuple[np.ndarray | None, str | None]:
+    """``z = g(y)`` in the noise model's measurement space, or why the readings cannot be used."""
+    n = sensor.n_towers
+    if sensor.noise.is_none:
+        return None, "the sensor models no noise: a maximum-likelihood fix needs a noise model"
+    if y.shape != (n,):
+        return None, f"expected {n} measured intensities (one per tower), got shape {y.shape}"
+    bad = np.flatnonzero(~np.isfinite(y))
+    if bad.size:
+        i = int(bad[0])
+        return None, f"the measured intensity r^({i + 1}) = {y[i]} is not finite: no fix"
+    with np.errstate(all="ignore"):
+        z = sensor.noise.to_measurement(y)
+    bad = np.flatnonzero(~np.isfinite(z))
+    if bad.size:
+        i = int(bad[0])
+        return None, (
+            f"the measured intensity r^({i + 1}) = {y[i]!r} is not positive: its "
+            f"{sensor.noise.kind} reading (in dB) is undefined, no fix"
+        )
+    return z, None
+
+
+def _linear_start(sensor: CalibratedSensor, y: np.ndarray) -> np.ndarray:
+    """The linear trilateration of the readings' perceived distances (readings no distance
+    gives, a non-positive one under additive noise, count as the farthest; one above
+    calibration as distance 0); the towers' centroid when none is usable. ``(2,)``."""
     with np.errstate(all="ignore"):
         d2 = sensor.law.squared_distance(sensor.calibration, y)
     good = np.isfinite(d2) & (y > 0)
+    centroid = sensor.towers.mean(axis=0)
     if not good.any():
-        return sensor.towers.mean(axis=0)
+        return centroid
     d2 = np.where(good, np.maximum(d2, 0.0), np.max(np.where(good, d2, 0.0)))
-    return sensor.linear_fix(d2)
+    linear = sensor.linear_fix(d2)
+    return linear if np.all(np.isfinite(linear)) else centroid
+
+
+def _grid_starts(sensor: CalibratedSensor, z: np.ndarray, around: np.ndarray) -> np.ndarray:
+    """Starts where the readings disagree (the cost of received-signal-strength fixes has
+    local minima): the cost's local minima on a log-polar grid about the towers' centroid
+    ``c`` (:data:`GRID_RADII` radii from ``1e-3`` of the towers' extent ``E`` to ``3 max(E,
+    ||around - c||)``, :data:`GRID_ANGLES` angles; ``around`` is the linear start), the
+    :data:`GRID_STARTS` of least cost. ``(k, 2)`` array, best first."""
+    centroid = sensor.towers.mean(axis=0)
+    extent = float(sensor._extent)
+    far = 3.0 * max(extent, float(np.linalg.norm(around - centroid)))
+    radii = np.geomspace(1e-3 * extent, far, GRID_RADII)
+    angles = np.linspace(0.0, 2.0 * math.pi, GRID_ANGLES, endpoint=False)
+    unit = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (A, 2)
+    points = centroid + radii[:, None, None] * unit[None, :, :]  # (R, A, 2)
+    with np.errstate(all="ignore"):
+        d2 = ((points[:, :, None, :] - sensor.towers) ** 2).sum(axis=3)  # (R, A, n)
+        r = sensor.law.intensity(sensor.calibration, d2)
+        e = (z - sensor.noise.to_measurement(r)) / sensor.noise.std(r)
+        cost = (e * e).sum(axis=2)  # (R, A)
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    padded = np.pad(cost, ((1, 1), (0, 0)), constant_values=np.inf)
+    lower = np.ones_like(cost, dtype=bool)
+    for dr, da in ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)):
+        neighbour = np.roll(padded, -da, axis=1)[1 + dr : 1 + dr + cost.shape[0]]
+        lower &= cost <= neighbour
+    flat = np.flatnonzero(lower & np.isfinite(cost))
+    best = flat[np.argsort(cost.flat[flat])[:GRID_STARTS]]
+    return points.reshape(-1, 2)[best]
+
+
+def _weighted(sensor: CalibratedSensor, z: np.ndarray, x: np.ndarray):
+    """``(cost, e, J)`` at ``x``: the weighted residuals ``e_i = (z_i - g(r_i(x))) / std_i``,
+    ``cost = e^T e`` (``inf`` where not finite) and ``J = dg(r(x))/dx / std`` (``(n, 2)``)."""
+    with np.errstate(all="ignore"):
+        lin = linearise(sensor, x)
+        e = (z - lin.z) / lin.std
+        J = lin.H / lin.std[:, None]
+        cost = float(e @ e)
+        if not (math.isfinite(cost) and math.isfinite(float(J.sum()))):
+            cost = math.inf
+    return cost, e, J
+
+
+@dataclass(frozen=True)
+class _Descent:
+    """One descent (:func:`_descend`): where it ended and whether it converged."""
+
+    x: np.ndarray
+    cost: float
+    J: np.ndarray
+    iterations: int
+    converged: bool
+
+
+def _hessian(sensor: CalibratedSensor, z: np.ndarray, x: np.ndarray, e, J) -> np.ndarray:
+    """``B = J^T J - sum_i e_i d J_i / dx``, the Hessian of ``cost / 2`` at ``x`` (``(2, 2)``):
+    Gauss-Newton's ``J^T J`` plus the residuals' curvature, the second term by central
+    differences of ``J^T e`` (``e`` held) over a step of :data:`HESSIAN_STEP` of the distance
+    to the nearest tower. Where the readings disagree (a large residual) the curvature term
+    turns the slow zig-zag of Gauss-Newton along a flat valley into Newton's steps."""
+    h = HESSIAN_STEP * float(np.sqrt(np.min(((sensor.towers - x) ** 2).sum(axis=1))))
+    if not (h > 0 and math.isfinite(h)):
+        return J.T @ J
+    columns = []
+    for k in range(2):
+        dx = np.zeros(2)
+        dx[k] = h
+        _, _, J_plus = _weighted(sensor, z, x + dx)
+        _, _, J_minus = _weighted(sensor, z, x - dx)
+        columns.append((J_plus - J_minus).T @ e / (2.0 * h))
+    B = J.T @ J - np.column_stack(columns)
+    B = 0.5 * (B + B.T)
+    return B if np.all(np.isfinite(B)) else J.T @ J
+
+
+def _newton_direction(B: np.ndarray, JtJ: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``B^-1 g`` where ``B`` is positive definite, else ``(J^T J)^-1 g`` (Gauss-Newton, a
+    descent direction whenever ``J`` has rank 2), with a ridge of ``1e-14 trace`` when even
+    that is singular; ``(2,)``, possibly not finite."""
+    for M in (B, JtJ, JtJ + 1e-14 * float(np.trace(JtJ)) * np.eye(2)):
+        a, b, c = float(M[0, 0]), float(M[0, 1]), float(M[1, 1])
+        det = a * c - b * b
+        if a > 0 and det > 0 and math.isfinite(det):
+            return np.array([c * g[0] - b * g[1], a * g[1] - b * g[0]]) / det
+    return np.full(2, np.nan)
+
+
+def _descend(sensor: CalibratedSensor, z: np.ndarray, x0: np.ndarray) -> _Descent:
+    """Minimise ``sum_i ((z_i - g(r_i(x))) / std_i)^2`` from ``x0`` by Newton's method with a
+    backtracking (Armijo) line search: the direction ``B^-1 J^T e`` with ``B`` Gauss-Newton's
+    ``J^T J`` for the first :data:`GAUSS_NEWTON_FIRST` iterations (enough where the readings
+    agree), then the cost's Hessian (:func:`_hessian`) where it is positive definite
+    (:func:`_newton_direction`). Both are affine invariant, so a fix whose
+    information spans many orders of magnitude (a strong and a weak tower) converges as fast
+    as a round one. Converged: the Newton decrement ``g^T B^-1 g`` (half the cost still to
+    gain, in chi-square units) is below :data:`DECREMENT_ATOL`, the step is below
+    :data:`STEP_RTOL` of the scene (``||x - c||`` plus the towers' extent), or no step along
+    the direction lowers the cost (a minimum to round-off)."""
+    x = np.asarray(x0, dtype=float)
+    cost, e, J = _weighted(sensor, z, x)
+    if not math.isfinite(cost):
+        return _Descent(x, cost, J, 0, False)
+    scene = float(sensor._extent)
+    centroid = sensor.towers.mean(axis=0)
+    for iteration in range(1, MAX_ITERATIONS + 1):
+        g = J.T @ e
+        JtJ = J.T @ J
+        B = JtJ if iteration <= GAUSS_NEWTON_FIRST else _hessian(sensor, z, x, e, J)
+        step = _newton_direction(B, JtJ, g)
+        decrement = float(g @ step)
+        if not (math.isfinite(decrement) and decrement > DECREMENT_ATOL):
+            return _Descent(x, cost, J, iteration - 1, math.isfinite(decrement))
+        t = 1.0
+        while True:
+            trial = x + t * step
+            new_cost, new_e, new_J = _weighted(sensor, z, trial)
+            if new_cost <= cost - ARMIJO * 2.0 * t * decrement:
+                break
+            t *= 0.5
+            if t < 1e-20:  # no step lowers the cost: a minimum to round-off
+                return _Descent(x, cost, J, iteration, True)
+        moved = t * float(np.linalg.norm(step))
+        x, cost, e, J = trial, new_cost, new_e, new_J
+        if moved <= STEP_RTOL * (float(np.linalg.norm(x - centroid)) + scene):
+            return _Descent(x, cost, J, iteration, True)
+    return _Descent(x, cost, J, MAX_ITERATIONS, False)
 
 
 def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = None) -> MLFix:
     """The fix maximising the likelihood of ``y`` under ``sensor``'s law and noise model.
 
-    Minimises ``sum_i ((g(y_i) - g(r_i(x))) / std_i)^2`` by Gauss-Newton with Levenberg
-    damping (a step that does not lower the cost is retried with a larger damping), from
-    ``start`` or the linear trilateration of the readings (:func:`_start`). For noise whose
-    variance depends on ``x`` (bounded relative noise) the weights are re-evaluated each step
-    (iteratively reweighted least squares; then it is the weighted least-squares fix, not the
+    Minimises ``sum_i ((g(y_i) - g(r_i(x))) / std_i)^2`` by a damped Newton method
+    (:func:`_descend`) from ``start``, or from each of the linear trilateration of the
+    readings (:func:`_linear_start`) and the cost's best local minima on a grid over the
+    scene (:func:`_grid_starts`), keeping the lowest cost. For noise
+    whose variance depends on ``x`` (bounded relative noise) the weights are those at each
+    iterate (iteratively reweighted least squares: the weighted least-squares fix, not the
     maximum-likelihood one).
 
     Parameters
@@ -130,46 +310,62 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
     Returns
     -------
     MLFix
+        With ``x = None`` and the reason in ``why`` when the readings cannot be used (not
+        finite; not positive under log-normal noise; no noise model), when no descent
+        converged within :data:`MAX_ITERATIONS`, or when the information ``J^T J`` at the fix
+        is singular (e.g. a log-distance law flat within ``d0`` of the towers).
     """
     y = np.asarray(y, dtype=float)
-    if not np.all(np.isfinite(y)):
-        return MLFix(None, None, math.inf, 0, "a measured intensity is not finite: no fix")
-    with np.errstate(all="ignore"):
-        z = sensor.noise.to_measurement(y)
-    if not np.all(np.isfinite(z)):
-        return MLFix(None, None, math.inf, 0, "a measured intensity is not positive: no fix")
-    x = _start(sensor, y) if start is None else np.asarray(start, dtype=float)
-    scale = float(np.max(np.linalg.norm(sensor.towers - sensor.towers.mean(axis=0), axis=1)))
-    damping = 0.0
+    z, why = _measurement_of(sensor, y)
+    if why is not None:
+        return MLFix(None, None, math.inf, 0, why)
+    best: _Descent | None = None
+    iterations = 0
+    starts = 0
 
-    def cost_at(point):
-        lin = linearise(sensor, point)
-        e = (z - lin.z) / lin.std
-        return float(e @ e), lin, e
+    def descend_from(x0: np.ndarray) -> None:
+        nonlocal best, iterations, starts
+        descent = _descend(sensor, z, x0)
+        iterations += descent.iterations
+        starts += 1
+        if descent.converged and (best is None or descent.cost < best.cost):
+            best = descent
 
-    cost, lin, e = cost_at(x)
-    iteration = 0
-    for iteration in range(1, MAX_ITERATIONS + 1):  # noqa: B007 (reported after the loop)
-        J = lin.H / lin.std[:, None]
-        JtJ = J.T @ J
-        g = J.T @ e
-        while True:
-            step = np.linalg.solve(JtJ + damping * np.diag(np.diag(JtJ)) + 1e-300 * np.eye(2), g)
-            new_cost, new_lin, new_e = cost_at(x + step)
-            if new_cost <= cost or not np.isfinite(cost):
-                x, cost, lin, e = x + step, new_cost, new_lin, new_e
-                damping = damping / 10.0
-                break
-            damping = max(1e-6, 10.0 * damping)
-            if damping > 1e12:
-                break
-        if float(np.linalg.norm(step)) <= STEP_RTOL * scale or damping > 1e12:
-            break
+    if start is not None:
+        descend_from(np.asarray(start, dtype=float))
     else:
-        return MLFix(None, None, cost, MAX_ITERATIONS, "the least-squares fix did not converge")
-    J = lin.H / lin.std[:, None]
-    info = J.T @ J
-    if not (np.all(np.isfinite(x)) and np.linalg.cond(info) < 1e14):
-        return MLFix(None, None, cost, iteration, "the fix is not determined (singular Jacobian)")
-    cov = np.linalg.inv(info)
-    return MLFix(x, 0.5 * (cov + cov.T), cost, iteration)
+        linear = _linear_start(sensor, y)
+        descend_from(linear)
+        for x0 in _grid_starts(sensor, z, linear):
+            descend_from(x0)
+    if best is None:
+        return MLFix(
+            None,
+            None,
+            math.inf,
+            iterations,
+            f"the least-squares fix did not converge within {MAX_ITERATIONS} iterations "
+            f"from {starts} start(s)",
+        )
+    info = best.J.T @ best.J
+    sv = np.linalg.svd(info, compute_uv=False)
+    if not (np.all(np.isfinite(best.x)) and sv[1] > INFO_RTOL * sv[0]):
+        return MLFix(
+            None,
+            None,
+            best.cost,
+            iterations,
+            "the fix is not determined: the information J^T W J at "
+            f"{best.x.tolist()} is singular (sigma_min / sigma_max = "
+            f"{sv[1] / sv[0] if sv[0] > 0 else 0.0:.3g}); the readings do not locate the "
+            "receiver (towers' law flat there, or the point too far from them)",
+        )
+    cov = _inverse_2x2(info)
+    return MLFix(best.x, cov, best.cost, iterations)
+
+
+def _inverse_2x2(A: np.ndarray) -> np.ndarray:
+    """The inverse of a symmetric positive definite ``(2, 2)`` matrix, symmetric."""
+    a, b, c = float(A[0, 0]), 0.5 * float(A[0, 1] + A[1, 0]), float(A[1, 1])
+    det = a * c - b * b
+    return np.array([[c, -b], [-b, a]]) / det

@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from illusion.errors import InfeasibleError, InputError
 from illusion.istate import Empty, Gaussian, IState
-from illusion.receivers.estimation import linearise, ml_fix
+from illusion.receivers.estimation import ml_fix
 from illusion.receivers.paper import Receiver
 from illusion.registry import register
 from illusion.world.sensing import CalibratedSensor
@@ -38,6 +38,30 @@ __all__ = ["KalmanBelief", "KalmanReceiver", "LeastSquaresReceiver", "Prediction
 
 #: The credible level of the Gaussian I-states unless a scenario says otherwise.
 DEFAULT_ALPHA = 0.01
+
+_EYE2 = np.eye(2)
+_EYE2.setflags(write=False)
+
+
+def _measurement_model(sensor: CalibratedSensor, x: np.ndarray):
+    """``(h(x), H, var)`` at ``x``: the predicted reading in the measurement space, its
+    Jacobian ``(n, 2)`` and the readings' variances ``(n,)`` (the formulas of
+    :func:`~illusion.receivers.estimation.linearise`, without its record)."""
+    diff = x - sensor.towers
+    d2 = (diff * diff).sum(axis=1)
+    law, noise, s_c = sensor.law, sensor.noise, sensor.calibration
+    r = law.intensity(s_c, d2)
+    H = diff * (2.0 * noise.derivative(r) * law.slope(s_c, d2))[:, None]
+    std = noise.std(r)
+    return noise.to_measurement(r), H, std * std
+
+
+def _gain(H: np.ndarray, P: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``S = H P H^T + diag(var)`` (symmetrised) and ``K = P H^T S^-1``."""
+    HP = H @ P
+    S = HP @ H.T
+    S = 0.5 * (S + S.T) + np.diag(var)
+    return S, np.linalg.solve(S, HP).T
 
 
 @dataclass(frozen=True)
@@ -161,19 +185,23 @@ class KalmanReceiver(Receiver):
             raise InputError("process_noise", f"must be a finite number > 0, got {q!r}")
 
     def prediction(self, mean: np.ndarray, cov: np.ndarray, action: np.ndarray) -> Prediction:
-        """The prediction step and the linearised measurement model at ``x^-``."""
+        """The prediction step ``x^- = mean + u^r``, ``P^- = cov + q^2 I`` and the linearised
+        measurement model at ``x^-`` (:func:`~illusion.receivers.estimation.linearise`):
+        ``S = H P^- H^T + R``, ``K = P^- H^T S^-1``."""
         x = np.asarray(mean, dtype=float) + np.asarray(action, dtype=float)
-        P = np.asarray(cov, dtype=float) + self.process_noise**2 * np.eye(2)
-        lin = linearise(self.sensor, x)
-        R = np.diag(lin.std**2)
-        S = lin.H @ P @ lin.H.T + R
-        S = 0.5 * (S + S.T)
-        K = np.linalg.solve(S, lin.H @ P).T  # P H^T S^-1 (S and P symmetric)
-        return Prediction(x, P, lin.z, lin.H, R, S, K)
+        P = np.asarray(cov, dtype=float) + self.process_noise**2 * _EYE2
+        z, H, var = _measurement_model(self.sensor, x)
+        S, K = _gain(H, P, var)
+        return Prediction(x, P, z, H, np.diag(var), S, K)
 
     def itf(self, istate_prev: IState | None, action_prev: Any, y: np.ndarray) -> IState:
         """``iota_k``: the EKF update of ``iota_{k-1}`` by ``u^r_{k-1}`` and ``y_k`` (Joseph
-        form, so the covariance stays symmetric positive definite); the ML fix at stage 1."""
+        form ``(I - K H) P^- (I - K H)^T + K R K^T``, so the covariance stays symmetric
+        positive definite); the ML fix at stage 1.
+
+        Its innovation ``nu_k = z_k - h(x^-)`` and ``S_k`` are kept in the
+        :class:`KalmanBelief`. A reading that is not finite, or not positive under
+        log-normal noise, gives the empty I-state with the reason."""
         y = np.asarray(y, dtype=float)
         if istate_prev is None:
             fix = ml_fix(self.sensor, y)
@@ -184,14 +212,22 @@ class KalmanReceiver(Receiver):
             raise InputError("istate_prev", "the Kalman receiver's I-state is a Gaussian belief")
         with np.errstate(all="ignore"):
             z = self.sensor.noise.to_measurement(y)
-        if not np.all(np.isfinite(z)):
-            return Empty("a measured intensity is not positive: the filter cannot use it")
-        pred = self.prediction(istate_prev.mean, istate_prev.cov, action_prev)
-        nu = z - pred.z
-        mean = pred.mean + pred.K @ nu
-        IKH = np.eye(2) - pred.K @ pred.H
-        cov = IKH @ pred.cov @ IKH.T + pred.K @ pred.R @ pred.K.T
-        return KalmanBelief(mean, 0.5 * (cov + cov.T), self.alpha, nu, pred.S)
+        if not np.isfinite(z.sum()):
+            bad = int(np.flatnonzero(~np.isfinite(z))[0])
+            return Empty(
+                f"the measured intensity r^({bad + 1}) = {y[bad]!r} is not "
+                + ("finite" if not np.isfinite(y[bad]) else "positive")
+                + f" (a {self.sensor.noise.kind} reading): the filter cannot use it"
+            )
+        # The prediction step (as :meth:`prediction`, without building its record).
+        x = istate_prev.mean + action_prev
+        P = istate_prev.cov + self.process_noise**2 * _EYE2
+        z_pred, H, var = _measurement_model(self.sensor, x)
+        S, K = _gain(H, P, var)
+        nu = z - z_pred
+        IKH = _EYE2 - K @ H
+        cov = IKH @ P @ IKH.T + (K * var) @ K.T
+        return KalmanBelief(x + K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, S)
 
     def intensity_for(
         self, target: np.ndarray, position: np.ndarray, istate: IState, action: np.ndarray

@@ -122,8 +122,14 @@ class LogDistanceLaw(SignalLaw):
     In linear units ``r = s (max(d^2, d0^2) / d0^2)^(-n/2)``: the source intensity ``s`` is
     what is read at the reference distance ``d0`` and anywhere closer (the law is flat inside
     ``d0``, so a reading there says only "within ``d0``"; :meth:`squared_distance` then gives
-    ``d0^2``). ``n = 2``, ``d0 = 1`` differs from the paper's ``s / (1 + d^2)`` only near the
-    towers. ``d^2`` comes back with relative precision (``offset = 0``).
+    ``d0^2``, and a reading above ``s`` is refused). What this means in a scene: a robot
+    *truly* within ``d0`` of a tower changes nothing for an omniscient producer
+    (:meth:`source_for` divides by the flat attenuation, 1, and the reading is still the one
+    of the believed point); a *believed* point within ``d0`` cannot be produced (its reading,
+    ``s``, is read back as ``d0``: the paper's receivers find the circles do not meet), and
+    the estimators see no gradient from that tower (:meth:`slope` is 0 there). ``n = 2``,
+    ``d0 = 1`` differs from the paper's ``s / (1 + d^2)`` only near the towers. ``d^2``
+    comes back with relative precision (``offset = 0``).
 
     Parameters
     ----------
@@ -141,7 +147,9 @@ class LogDistanceLaw(SignalLaw):
     def __post_init__(self) -> None:
         for field_name in ("exponent", "reference_distance"):
             value = getattr(self, field_name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (
+                isinstance(value, (int, float)) and np.isfinite(value) and value > 0
+            ):
                 raise InputError(field_name, f"must be a finite number > 0, got {value!r}")
 
     def _attenuation(self, d2):
@@ -153,7 +161,14 @@ class LogDistanceLaw(SignalLaw):
         return source * self._attenuation(d2)
 
     def squared_distance(self, source, r):
-        return self.reference_distance**2 * (source / r) ** (2.0 / self.exponent)
+        """``d0^2 (s / r)^(2 / n)`` for ``r <= s``. A reading above the source intensity
+        (beyond :data:`ABOVE_SOURCE_RTOL`, round-off) is one no distance gives (the law is
+        flat at ``s`` within ``d0``): it comes back as ``s / r - 1 < 0``, refused by the
+        trilateration as above calibration, like the paper's law does. A reading of ``s``
+        itself says only "within ``d0``"; it comes back as ``d0^2``, the disc's edge."""
+        ratio = source / r
+        d2 = self.reference_distance**2 * np.maximum(ratio, 1.0) ** (2.0 / self.exponent)
+        return np.where(ratio >= 1.0 - ABOVE_SOURCE_RTOL, d2, ratio - 1.0)
 
     def source_for(self, source, d2_true, d2_believed):
         """``s_c (max(d_true, d0) / max(d_believed, d0))^n``."""
@@ -165,6 +180,10 @@ class LogDistanceLaw(SignalLaw):
         slope = -0.5 * self.exponent * source * self._attenuation(d2) / np.maximum(d2, d02)
         return np.where(inside, 0.0, slope)
 
+
+#: A log-distance reading within this relative amount above the source intensity is
+#: round-off of a reading at ``d0`` or closer (as ``CALIBRATION_RTOL`` of the trilateration).
+ABOVE_SOURCE_RTOL = 1e-12
 
 #: The paper's law.
 CALIBRATED = CalibratedLaw()
