@@ -194,6 +194,7 @@ class FakeSet(IState):
     """An I-state with ``outlines()``, as the set-valued receiver's."""
 
     rings: tuple
+    inner: tuple = ()
 
     @property
     def is_empty(self) -> bool:
@@ -209,18 +210,23 @@ class FakeSet(IState):
     def outlines(self) -> list[np.ndarray]:
         return [np.asarray(r, dtype=float) for r in self.rings]
 
+    def holes(self) -> list[np.ndarray]:
+        return [np.asarray(r, dtype=float) for r in self.inner]
+
 
 TRIANGLE = ((20.0, 30.0), (26.5, 31.25), (21.0, 36.125))
 L_SHAPE = ((0.0, 0.0), (4.0, 0.0), (4.0, 1.0), (1.0, 1.0), (1.0, 3.0), (0.0, 3.0))
 CLOSED = ((40.0, 40.0), (43.0, 40.0), (41.5, 42.0), (40.0, 40.0))  # first vertex repeated
+SQUARE = ((10.0, 10.0), (30.0, 10.0), (30.0, 30.0), (10.0, 30.0))
+HOLE = ((15.0, 15.0), (15.0, 20.0), (20.0, 20.0), (20.0, 15.0))
 
 
 def _with_sets(run: Run) -> tuple[Run, dict[int, tuple]]:
     """``run`` with set I-states at a few stages (Points elsewhere, an Empty at one)."""
     values = list(run.istate_values)
-    sets = {1: (TRIANGLE,), 3: (L_SHAPE, CLOSED), len(values): (CLOSED,)}
+    sets = {1: (TRIANGLE,), 3: (L_SHAPE, CLOSED), 5: (SQUARE,), len(values): (CLOSED,)}
     for k, rings in sets.items():
-        values[k - 1] = FakeSet(rings)
+        values[k - 1] = FakeSet(rings, (HOLE,) if k == 5 else ())
     values[1] = Empty("a test")
     return dataclasses.replace(run, istate_values=tuple(values)), sets
 
@@ -239,8 +245,13 @@ def test_scene_draws_the_sets_vertices_exactly(paper_run):
         for i, ring in enumerate(rings, 1):
             assert np.array_equal(drawn[f"belief-{k}-{i}"].get_xy(), _closed(ring))
         assert f"belief-{k}-{len(rings) + 1}" not in drawn
+    hole = drawn["belief-5-hole-1"]
+    assert np.array_equal(hole.get_xy(), _closed(HOLE)) and not hole.get_fill()
+    assert [key for key in drawn if "hole" in key and not key.startswith("belief-faint")] == [
+        "belief-5-hole-1"
+    ]
     # Faint: the stages with a set (3 of them, all within MAX_FAINT_BELIEFS), not the panel's.
-    faint = {key for key in drawn if key.startswith("belief-faint-")}
+    faint = {key for key in drawn if key.startswith("belief-faint-") and "hole" not in key}
     expected = {
         f"belief-faint-{k}-{j}-{i}"
         for k in stages
@@ -262,6 +273,7 @@ def test_animation_draws_the_current_set(paper_run):
         rings = sets.get(j + 1)
         assert patch.get_visible() == (rings is not None)
         if rings is not None:
+            rings = (*rings, HOLE) if j + 1 == 5 else rings
             vertices = np.vstack([np.vstack([np.asarray(r), np.asarray(r)[:1]]) for r in rings])
             assert np.array_equal(patch.get_path().vertices, vertices)
 

@@ -45,6 +45,7 @@ from illusion.viz.plots import (
     REJECTED_STYLE,
     CredibleEllipse,
     Rejection,
+    SetOutline,
     _belief_handles,
     _draw_towers_and_goals,
     _limits,
@@ -205,16 +206,17 @@ def _draw_belief_artists(ax, run: Run) -> list:
     if any(isinstance(s, CredibleEllipse) for s in shapes):
         ellipse = Ellipse((0.0, 0.0), 0.0, 0.0, visible=False, gid="belief-ellipse", **BELIEF_STYLE)
         artists.append(ax.add_patch(ellipse))
-    if any(isinstance(s, list) for s in shapes):
+    if any(isinstance(s, SetOutline) for s in shapes):
         outline = Outline(np.zeros((4, 2)), closed=True)
         patch = PathPatch(outline, visible=False, gid="belief-set", **BELIEF_STYLE)
         artists.append(ax.add_patch(patch))
     return artists
 
 
-def _move_belief(artists: list, shape: CredibleEllipse | list[np.ndarray] | None) -> None:
+def _move_belief(artists: list, shape: CredibleEllipse | SetOutline | None) -> None:
     """Show ``shape`` (a stage's :func:`~illusion.viz.plots.belief_of`) on its artist, hide the
-    others: the ellipse's centre, axes and angle, or the set's rings as one compound path."""
+    others: the ellipse's centre, axes and angle, or the set's rings (exteriors, then holes) as
+    one compound path."""
     for artist in artists:
         if artist.get_gid() == "belief-ellipse" and isinstance(shape, CredibleEllipse):
             artist.set_center(shape.centre)
@@ -222,8 +224,10 @@ def _move_belief(artists: list, shape: CredibleEllipse | list[np.ndarray] | None
             artist.set_height(shape.height)
             artist.set_angle(shape.angle)
             artist.set_visible(True)
-        elif artist.get_gid() == "belief-set" and isinstance(shape, list):
-            rings = [Outline(np.vstack([r, r[:1]]), closed=True) for r in shape]
+        elif artist.get_gid() == "belief-set" and isinstance(shape, SetOutline):
+            rings = [
+                Outline(np.vstack([r, r[:1]]), closed=True) for r in (*shape.rings, *shape.holes)
+            ]
             artist.set_path(Outline.make_compound_path(*rings))
             artist.set_visible(True)
         else:

@@ -1058,20 +1058,24 @@ def credible_ellipse(belief: Gaussian) -> CredibleEllipse | None:
     )
 
 
-def belief_outlines(belief: object) -> list[np.ndarray]:
-    """The exterior rings of a set-valued I-state, each a finite ``(m, 2)`` array, ``m >= 3``.
+@dataclass(frozen=True)
+class SetOutline:
+    """What is drawn of a set-valued I-state: its pieces' exterior rings and their holes.
 
-    From the I-state's own ``outlines()`` (the set-valued receiver's), or the vertices of a
-    :class:`~illusion.istate.Region`; ``[]`` for any other or an empty I-state. A ring that is
-    not ``(m, 2)`` finite is left out.
+    Attributes
+    ----------
+    rings : list of (m, 2) arrays
+        Exterior rings, as the I-state's ``outlines()`` gives them (closed or not).
+    holes : list of (m, 2) arrays
+        Interior rings (its ``holes()``, when it has them).
     """
-    outlines = getattr(belief, "outlines", None)
-    if callable(outlines):
-        rings = list(outlines())
-    elif isinstance(belief, Region) and not belief.is_empty:
-        rings = [belief.vertices]
-    else:
-        return []
+
+    rings: list[np.ndarray]
+    holes: list[np.ndarray]
+
+
+def _rings(rings: object) -> list[np.ndarray]:
+    """The rings that can be drawn: finite ``(m, 2)`` arrays, ``m >= 3``."""
     kept = [np.asarray(ring, dtype=float) for ring in rings]
     return [
         r
@@ -1080,7 +1084,25 @@ def belief_outlines(belief: object) -> list[np.ndarray]:
     ]
 
 
-def belief_of(run: Run, row: int) -> CredibleEllipse | list[np.ndarray] | None:
+def belief_outlines(belief: object) -> SetOutline | None:
+    """The outline of a set-valued I-state, or ``None`` (another kind, an empty set).
+
+    From the I-state's own ``outlines()`` (the exterior rings of the set-valued receiver's
+    pieces) and ``holes()`` when it has one, or the vertices of a
+    :class:`~illusion.istate.Region`. A ring that is not a finite ``(m, 2)`` array is left out.
+    """
+    outlines = getattr(belief, "outlines", None)
+    if callable(outlines):
+        rings = _rings(outlines())
+    elif isinstance(belief, Region) and not belief.is_empty:
+        rings = _rings([belief.vertices])
+    else:
+        return None
+    holes = getattr(belief, "holes", None)
+    return SetOutline(rings, _rings(holes()) if callable(holes) else []) if rings else None
+
+
+def belief_of(run: Run, row: int) -> CredibleEllipse | SetOutline | None:
     """What is drawn of row ``row``'s I-state beyond its point: its credible ellipse (a
     Gaussian I-state), its outlines (a set), or ``None`` (a point, the empty set, an I-state
     of another kind, or a run without its I-state values, such as one read from run.json)."""
@@ -1090,8 +1112,7 @@ def belief_of(run: Run, row: int) -> CredibleEllipse | list[np.ndarray] | None:
     belief = values[row]
     if isinstance(belief, Gaussian):
         return credible_ellipse(belief)
-    rings = belief_outlines(belief)
-    return rings or None
+    return belief_outlines(belief)
 
 
 def belief_rows(run: Run, most: int = MAX_FAINT_BELIEFS) -> list[int]:
@@ -1108,12 +1129,12 @@ def belief_rows(run: Run, most: int = MAX_FAINT_BELIEFS) -> list[int]:
     return sorted({*rows[::stride], rows[-1]})
 
 
-def _belief_corners(shape: CredibleEllipse | list[np.ndarray]) -> np.ndarray:
+def _belief_corners(shape: CredibleEllipse | SetOutline) -> np.ndarray:
     """``(m, 2)`` points whose bounding box is the belief's."""
     if isinstance(shape, CredibleEllipse):
         h = shape.half_extent
         return np.array([shape.centre - h, shape.centre + h])
-    return np.vstack(shape)
+    return np.vstack(shape.rings)
 
 
 def belief_window(
@@ -1134,9 +1155,9 @@ def belief_window(
     return _limits(run, extra=(*extra, corners))
 
 
-def _draw_belief(ax, shape: CredibleEllipse | list[np.ndarray], gid: str, *, faint: bool) -> None:
+def _draw_belief(ax, shape: CredibleEllipse | SetOutline, gid: str, *, faint: bool) -> None:
     """A credible ellipse or a set's outlines, faint (an edge) or strong (an edge and a light
-    fill), in the I-state's colour."""
+    fill), in the I-state's colour; a set's holes as dashed edges (gids ``GID-hole-i``)."""
     style: dict[str, Any] = {"ec": COLOURS["istate"], "zorder": 3.5}
     if faint:
         style |= {"fill": False, "lw": 0.8, "alpha": 0.45}
@@ -1147,8 +1168,11 @@ def _draw_belief(ax, shape: CredibleEllipse | list[np.ndarray], gid: str, *, fai
             Ellipse(shape.centre, shape.width, shape.height, angle=shape.angle, gid=gid, **style)
         )
         return
-    for i, ring in enumerate(shape):
+    for i, ring in enumerate(shape.rings):
         ax.add_patch(Polygon(ring, closed=True, gid=f"{gid}-{i + 1}", **style))
+    hole = style | {"fill": False, "ls": "--"}
+    for i, ring in enumerate(shape.holes):
+        ax.add_patch(Polygon(ring, closed=True, gid=f"{gid}-hole-{i + 1}", **hole))
 
 
 def _belief_handles(run: Run, rows: list[int], strong: bool) -> dict[str, object]:
