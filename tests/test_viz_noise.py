@@ -352,3 +352,24 @@ def test_detector_figure_of_a_run_read_back(kalman_run):
         _check_detector_axes(ax, back, name, threshold)
     with pytest.raises(ValueError, match="no detectors"):
         plots.figure_detectors(simulate(load_scenario("paper-lqr"), detectors=[]))
+
+
+def test_a_belief_that_cannot_be_drawn_is_left_out(kalman_run):
+    values = list(kalman_run.istate_values)
+    last = len(values)
+    bad = values[-1]
+    values[-1] = Gaussian(bad.mean, np.full((2, 2), np.nan), bad.alpha)
+    run = dataclasses.replace(kalman_run, istate_values=tuple(values))
+    rows = plots.belief_rows(run)
+    assert last - 1 not in rows and rows == [
+        j for j in plots.belief_rows(kalman_run) if j != last - 1
+    ]
+    drawn = _patches(plots.figure_scene(run, [last]), Ellipse)
+    assert f"belief-{last}" not in drawn
+    assert sorted(drawn) == sorted(f"belief-faint-{last}-{j + 1}" for j in rows)
+    _, moving, update = animate._scene(run)
+    (patch,) = [a for a in moving if a.get_gid() == "belief-ellipse"]
+    update(last - 1)
+    assert not patch.get_visible()
+    update(0)
+    assert patch.get_visible()

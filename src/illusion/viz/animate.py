@@ -50,6 +50,7 @@ from illusion.viz.plots import (
     _draw_towers_and_goals,
     _limits,
     _map_axes,
+    belief_kinds,
     belief_of,
     belief_rows,
     belief_window,
@@ -201,12 +202,12 @@ def _draw_belief_artists(ax, run: Run) -> list:
     """An ellipse (gid ``belief-ellipse``) when some I-state of the run is Gaussian, a patch of
     outlines (gid ``belief-set``) when some is a set, both hidden until moved; ``[]`` for a run
     without such I-states."""
-    shapes = [belief_of(run, j) for j in range(len(run.istates))]
+    kinds = belief_kinds(run)
     artists: list = []
-    if any(isinstance(s, CredibleEllipse) for s in shapes):
+    if "ellipse" in kinds:
         ellipse = Ellipse((0.0, 0.0), 0.0, 0.0, visible=False, gid="belief-ellipse", **BELIEF_STYLE)
         artists.append(ax.add_patch(ellipse))
-    if any(isinstance(s, SetOutline) for s in shapes):
+    if "set" in kinds:
         outline = Outline(np.zeros((4, 2)), closed=True)
         patch = PathPatch(outline, visible=False, gid="belief-set", **BELIEF_STYLE)
         artists.append(ax.add_patch(patch))

@@ -1115,18 +1115,37 @@ def belief_of(run: Run, row: int) -> CredibleEllipse | SetOutline | None:
     return belief_outlines(belief)
 
 
+def belief_kind(value: object) -> str | None:
+    """``"ellipse"`` for a Gaussian I-state, ``"set"`` for a set-valued one (an ``outlines()``
+    or a non-empty :class:`~illusion.istate.Region`), else ``None``: what :func:`belief_of`
+    would draw, told from the type alone (cheap for every row of a long run)."""
+    if isinstance(value, Gaussian):
+        return "ellipse"
+    if callable(getattr(value, "outlines", None)):
+        return "set"
+    return "set" if isinstance(value, Region) and not value.is_empty else None
+
+
+def belief_kinds(run: Run) -> set[str]:
+    """:func:`belief_kind` of every I-state value of the run (``set()`` without them)."""
+    values = getattr(run, "istate_values", None)
+    if values is None or len(values) != len(run.istates):
+        return set()
+    return {kind for kind in map(belief_kind, values) if kind is not None}
+
+
 def belief_rows(run: Run, most: int = MAX_FAINT_BELIEFS) -> list[int]:
-    """The rows whose beliefs are drawn faint: of the rows with a belief (:func:`belief_of`),
+    """The rows whose beliefs are drawn faint: of the rows with a belief (:func:`belief_kind`),
     every ``k``-th from the first, ``k`` the smallest stride giving at most ``most``, and the
-    last."""
+    last; of those, the ones that can be drawn (:func:`belief_of`)."""
     values = getattr(run, "istate_values", None)
     if values is None or len(values) != len(run.istates):
         return []
-    rows = [j for j in range(len(values)) if belief_of(run, j) is not None]
+    rows = [j for j, value in enumerate(values) if belief_kind(value) is not None]
     if not rows:
         return []
     stride = -(-len(rows) // max(1, most))
-    return sorted({*rows[::stride], rows[-1]})
+    return [j for j in sorted({*rows[::stride], rows[-1]}) if belief_of(run, j) is not None]
 
 
 def _belief_corners(shape: CredibleEllipse | SetOutline) -> np.ndarray:
