@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from illusion.config.scenario import Scenario
+from illusion.detectors.calibration import calibrate, needs_calibration
 from illusion.errors import InputError, ScenarioError
 from illusion.registry import component
 from illusion.world.noise import noise_model
@@ -108,9 +109,24 @@ def build_world(scenario: Scenario, receiver: Any) -> Universe:
 
 
 def build_detectors(scenario: Scenario, receiver: Any) -> tuple[Any, ...]:
-    """The scenario's ``[[detectors]]``, each built by its kind's part."""
+    """The scenario's ``[[detectors]]``, each built by its kind's part.
+
+    A detector whose threshold has no closed form (its ``calibration`` pending: ``cusum``,
+    ``residual`` with ``calibrate = true``) is calibrated here on seeded honest runs of this
+    scenario (:func:`illusion.detectors.calibration.calibrate`, cached); an error of either
+    step is reported at ``detectors.N.<field>``.
+    """
     out = []
     for i, section in enumerate(scenario.detectors):
         part = component("detector", section.kind)
-        out.append(_within(f"detectors.{i}", lambda p=part, s=section: p.build(s, receiver)))
+        prefix = f"detectors.{i}"
+        detector = _within(prefix, lambda p=part, s=section: p.build(s, receiver))
+        if needs_calibration(detector):
+            detector = _within(
+                prefix,
+                lambda d=detector: calibrate(
+                    d, scenario, build_receiver=build_receiver, build_world=build_world
+                ),
+            )
+        out.append(detector)
     return tuple(out)
