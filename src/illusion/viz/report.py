@@ -38,8 +38,12 @@ CAPTIONS = {
     "scene": "What the receiver measures and believes (as the paper's Fig. 1a): the dashed "
     "circles of the trilateration, of radius d\u1d62 = \u221a(s_c\u207d\u2071\u207e / "
     "r\u207d\u2071\u207e \u2212 1) from the measured intensities, meet at the I-state; the "
-    "dotted circles of the true distances meet at the true position.",
-    "signals": "Producer actions and tower source intensities against the stage.",
+    "dotted circles of the true distances meet at the true position. A Gaussian I-state "
+    "(least-squares, Kalman) is drawn as its 1 \u2212 \u03b1 credible ellipse and a set I-state "
+    "as its outline, shaded at the panel's stage and faint at others (for a run just "
+    "simulated: run.json keeps only their points).",
+    "signals": "Producer actions and tower source intensities against the stage; for a run "
+    "with detectors, each one's statistic, its threshold (dashed) and its alarms (dots).",
     "sensor-model": "The sensor model (as the paper's Fig. 1b): the receiver's calibrated "
     "intensity law against distance (orange) and the law of a changed source intensity "
     "(blue). The measured intensity (black) meets the actual law at the actual distance and "
