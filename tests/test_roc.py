@@ -16,6 +16,7 @@ process (a spawned worker would not have it).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass
@@ -356,3 +357,35 @@ def test_a_sweep_refuses_what_it_cannot_vary(toy, table, message):
 def test_nan_is_never_a_threshold():
     curve = roc_curve(np.array([1.0, np.nan, 2.0]), np.array([np.nan, 3.0]))
     assert all(math.isfinite(t) for t in curve.threshold) and curve.auc == 1.0
+
+
+def test_the_sweep_command_reads_noise_tables_and_prints_the_alarms(toy, tmp_path, capsys):
+    write_scenario(tmp_path, noisy_lqr())
+    noises = [{"kind": "log-normal", "sigma_db": 0.5}, {"kind": "log-normal", "sigma_db": 1.5}]
+    sweep = tmp_path / "noise.toml"
+    sweep.write_text(
+        dumps({"scenario": "scenario.toml", "grid": {"world.noise": noises, "run.seed": [1, 2]}})
+    )
+    out = tmp_path / "out"
+    argv = ["sweep", str(sweep), "--out", str(out), "--workers", "1", "--quiet", "--no-plots"]
+    assert main(argv) == 0
+    rows = _rows(out)
+    assert [json.loads(r["world.noise"]) for r in rows] == [noises[0]] * 2 + [noises[1]] * 2
+    alarms = sum(int(r["detectors.jump.alarms"]) for r in rows)
+    alarmed = sum(int(r["detectors.jump.alarms"]) > 0 for r in rows)
+    rate = np.mean([float(r["detectors.jump.alarm_rate"]) for r in rows])
+    line = f"jump: {alarms} alarms, in {alarmed} of 4 cases run, mean alarm rate {rate:.4g} per"
+    assert line in capsys.readouterr().out
+    assert main(argv) == 0  # resumed: every row read back and checked
+    text = (out / "results.csv").read_text().splitlines(keepends=True)
+    cells = next(csv.reader([text[1]]))
+    column = next(csv.reader([text[0]])).index("detectors.jump.alarm_rate")
+    cells[column] = "1.5"  # not a rate
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerow(cells)
+    text[1] = buffer.getvalue()
+    (out / "results.csv").write_text("".join(text))
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "line 2: case" in err and "detectors.jump.alarm_rate is '1.5'" in err

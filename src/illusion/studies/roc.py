@@ -35,6 +35,11 @@ resumes, and every executor gives the same rows, hence the same ``DIR/roc.json``
 (``auc`` is null, and the lists empty, when an arm has no statistic of that detector), beside
 ``DIR/roc.png`` and ``DIR/roc.svg`` (:func:`figure_roc`) and the sweep's ``summary.json``
 (over both arms).
+
+The runs are built from the scenario in the worker processes, whose parts come from the
+registry's entry points: a part registered at run time in Python (:func:`illusion.register`)
+exists in this process only, so a study of it runs in this process (``workers=1``); on a pool
+or on Dask its runs would be failed rows ("unknown detector kind").
 """
 
 from __future__ import annotations

@@ -5,8 +5,11 @@
 
 writes ``DIR/results.csv`` (one row per case, appended as batches finish), ``DIR/summary.json``,
 ``DIR/sweep.json`` (the definition, to refuse resuming a changed sweep) and the figures of
-:mod:`illusion.sweeps.plots`. Running the same command again on the same DIR resumes; a lost
-worker process is replaced and its cases rerun (:mod:`illusion.sweeps.executors`).
+:mod:`illusion.sweeps.plots`. A base scenario with ``[[detectors]]`` adds each detector's
+``detectors.NAME.alarms``, ``.first_alarm`` and ``.alarm_rate`` to every row, and its counts to
+the summary (:mod:`illusion.sweeps.summary`). Running the same command again on the same DIR
+resumes; a lost worker process is replaced and its cases rerun
+(:mod:`illusion.sweeps.executors`).
 
 Everything that can be checked before a case runs is: the sweep file (every grid value,
 and every grid point of a grid of at most
@@ -400,5 +403,12 @@ def _print_done(sweep: Sweep, done: SweepRun, args: argparse.Namespace) -> None:
         f"{summary['producer_goal_reached']} reached the producer goal "
         f"(< {summary['goal_radius']:g}), {summary['success']} successes"
     )
+    for name, counts in summary.get("detectors", {}).items():
+        rate = counts["alarm_rate"]["mean"]
+        mean = "" if rate is None else f", mean alarm rate {rate:.4g} per stage tested"
+        print(
+            f"{' '.join(name.split())}: {counts['alarms']} alarms, in "
+            f"{counts['cases_alarmed']} of {summary['ran']} cases run{mean}"
+        )
     extra = "" if args.no_plots else " and the figures"
     print(f"wrote {Path(args.out) / 'results.csv'}, summary.json{extra}")
