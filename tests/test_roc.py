@@ -240,6 +240,8 @@ def test_roc_refuses_bad_options(toy, tmp_path, capsys, args, message):
 
 
 def test_the_study_reads_the_statistics_it_wrote(toy, tmp_path):
+    stopping = roc_study(scenario_from_dict(noisy_lqr(stop_on_alarm=True), warn=False), 2)
+    assert stopping.scenario_dict(3)["run"]["stop_on_alarm"] is False  # every stage tested
     study = roc_study(scenario_from_dict(noisy_lqr(), warn=False), 2)
     assert len(study) == 4 and [study.arm(c) for c in range(4)] == [
         "honest",
