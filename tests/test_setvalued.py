@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -33,6 +32,7 @@ from illusion.receivers.setvalued import (
     SetValuedReceiver,
     annulus_radii,
     minkowski_box,
+    pocket_depth,
     simplify_outer,
 )
 from illusion.world.laws import CALIBRATED, LogDistanceLaw
@@ -104,11 +104,11 @@ def exact_member(sens: CalibratedSensor, y: np.ndarray, pts: np.ndarray, grow=0.
     return ok
 
 
-def in_gate(prev: BoundedSet, u: np.ndarray, theta: np.ndarray, pts: np.ndarray):
+def in_gate(prev: BoundedSet, u: np.ndarray, theta: np.ndarray, pts: np.ndarray, grow=0.0):
     """``x in prev (+) Theta + u`` iff the box ``x - u - Theta`` meets ``prev`` (a box test,
-    independent of the Minkowski construction)."""
-    lo = pts - u - theta[:, 1]
-    hi = pts - u - theta[:, 0]
+    independent of the Minkowski construction); ``grow`` widens the box by that."""
+    lo = pts - u - theta[:, 1] - grow
+    hi = pts - u - theta[:, 0] + grow
     boxes = shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1])
     return shapely.intersects(boxes, prev.shape)
 
@@ -129,10 +129,10 @@ def sandwich(sens, y, istate, rng, prev=None, u=None, theta=None, n=40_000):
     pts = lo + span * rng.random((n, 2))
     exact = exact_member(sens, y, pts)
     grown = exact_member(sens, y, pts, grow=istate.excess * (1 + 1e-9))
-    if prev is not None:
-        gate = in_gate(prev, u, theta, pts)
-        exact &= gate
-        grown &= gate
+    if prev is not None:  # the gate may be the previous set's hull's, within resolution x D
+        exact &= in_gate(prev, u, theta, pts)
+        x0, y0, x1, y1 = prev.shape.bounds
+        grown &= in_gate(prev, u, theta, pts, grow=2.5e-4 * math.hypot(x1 - x0, y1 - y0))
     inside = shapely.contains_xy(istate.shape, pts[:, 0], pts[:, 1])
     assert not np.any(exact & ~inside), "a point of the exact set is outside the polygon"
     assert not np.any(inside & ~grown), "a point of the polygon is beyond the stated excess"
@@ -203,6 +203,16 @@ def test_polygon_sandwich_and_area_first_stage(bound, towers, x):
     area, exact, grown, se = sandwich(rx.sensor, y, istate, rng)
     assert exact - 4 * se <= area <= grown + 4 * se
     assert abs(area - exact) <= 0.01 * exact + 4 * se  # the stated accuracy, in area
+    # the Chebyshev centre: inside, its radius the distance to the boundary, and no sampled
+    # point of the polygon deeper than that (to the centre's tolerance, 1 % of the diagonal)
+    c = shapely.Point(*istate.estimate)
+    assert istate.shape.contains(c)
+    assert math.isclose(istate.inradius, shapely.distance(c, istate.shape.boundary), rel_tol=1e-9)
+    pts = shapely.points(rng.uniform(istate.shape.bounds[:2], istate.shape.bounds[2:], (4000, 2)))
+    pts = pts[shapely.contains(istate.shape, pts)]
+    deepest = shapely.distance(pts, istate.shape.boundary).max()
+    x0, y0, x1, y1 = istate.shape.bounds
+    assert deepest <= istate.inradius + 0.01 * math.hypot(x1 - x0, y1 - y0)
     if towers is not TOWERS and towers[2, 1] == 0.3:
         assert len(istate.outlines()) == 2  # the mirror images about the towers' line
         for ring in istate.outlines():
@@ -277,6 +287,31 @@ def test_minkowski_box_against_box_test_and_mixed_area():
     x0, y0, x1, y1 = hexagon.bounds
     area = hexagon.area + w * (y1 - y0) + h * (x1 - x0) + w * h
     assert math.isclose(minkowski_box(hexagon, low, high).area, area, rel_tol=1e-12)
+
+
+def test_pocket_depth_and_the_hull_shortcut():
+    rng = np.random.default_rng(8)
+    # a square with a V notch 0.3 deep: the hull reaches 0.3 beyond it
+    notch = shapely.Polygon([(0, 0), (1, 0), (1, 1), (0.5, 0.7), (0, 1)])
+    assert math.isclose(pocket_depth(notch, notch.convex_hull), 0.3, rel_tol=1e-12)
+    square = shapely.box(0, 0, 1, 1)
+    assert pocket_depth(square, square.convex_hull) == 0.0
+    # a thin annular arc: the hull's excess, measured on its densified boundary
+    arc = shapely.Point(0, 0).buffer(30.0, 256).difference(shapely.Point(0, 0).buffer(29.7, 256))
+    arc = arc.intersection(shapely.box(20.0, 20.0, 21.0, 22.0))
+    hull = arc.convex_hull
+    depth = pocket_depth(arc, hull)
+    edge = shapely.segmentize(hull.exterior, 1e-3)
+    far = shapely.distance(shapely.points(np.asarray(edge.coords)), arc).max()
+    assert far <= depth * (1 + 1e-9) and far >= 0.5 * depth
+    low, high = np.array([-0.5, -0.5]), np.array([0.5, 0.5])
+    exact = minkowski_box(arc, low, high)
+    quick = minkowski_box(arc, low, high, tol=depth)
+    assert quick.covers(exact)
+    assert shapely.hausdorff_distance(quick, exact, densify=0.01) <= depth * (1 + 1e-6)
+    assert quick.area - exact.area <= quick.length * depth
+    pts = rng.uniform([19, 19], [22, 23], (5000, 2))
+    assert not np.any(shapely.contains_xy(exact, *pts.T) & ~shapely.contains_xy(quick, *pts.T))
 
 
 def test_simplify_outer_keeps_every_point():
@@ -378,11 +413,11 @@ def test_refuses_noise_that_is_not_bounded(noise):
     assert err.value.path == "noise" and "bounded" in err.value.message
 
 
+@pytest.mark.filterwarnings("ignore::illusion.errors.ScenarioWarning")
 def test_scenario_errors_at_the_fields():
     d = scenario().to_dict()
     d["world"]["noise"] = {"kind": "none"}
-    with pytest.raises(ScenarioError) as err, warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with pytest.raises(ScenarioError) as err:
         simulate(scenario_from_dict(d))
     assert err.value.path == "receiver.noise"
     d["world"]["noise"] = {"kind": "log-normal", "sigma_db": 1.0}

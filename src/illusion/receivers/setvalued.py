@@ -38,8 +38,9 @@ its own result (two or three passes). So the polygon ``P_k`` of a stage satisfie
 
 with ``A^(+delta) = {r - delta <= ||x - t|| <= R + delta}``, ``D_k`` the largest diagonal of
 ``P_k``'s pieces, ``G_k = P_{k-1} (+) Theta + u^r_{k-1}`` the gate built from the previous
-polygon (exactly, :func:`minkowski_box`; a piece convex to :data:`CONVEX_RTOL` of its area by
-its hull) and ``delta`` recorded as :attr:`BoundedSet.excess`. With the default ``resolution
+polygon (:func:`minkowski_box`: exactly, or within ``resolution D_(k-1)`` of it by a piece's
+convex hull where its pockets are no deeper; read ``G_k`` on the right grown by that) and
+``delta`` recorded as :attr:`BoundedSet.excess`. With the default ``resolution
 = 2.5e-4``: ``delta <= 5e-4 D_k``, an area excess of about ``perimeter x delta`` (0.2 % to
 0.6 % in the tests, against a Monte Carlo estimate of the exact set). The bound is relative to
 the I-state's own size, not the towers' distance: the same scene at any scale gives the same
@@ -79,6 +80,7 @@ __all__ = [
     "annulus_polygon",
     "annulus_radii",
     "minkowski_box",
+    "pocket_depth",
     "simplify_outer",
 ]
 
@@ -94,11 +96,9 @@ MAX_SEGMENTS = 8192
 MIN_SEGMENTS = 16
 #: A set with more vertices than this is simplified conservatively.
 MAX_VERTICES = 200
-#: A piece whose convex hull exceeds it by less than this fraction of its area is convex (its
-#: Minkowski sum is then its hull's: a conservative choice, by at most that fraction).
-CONVEX_RTOL = 1e-9
-#: The Chebyshev centre's tolerance as a fraction of the set's bounding-box diagonal.
-CENTRE_RTOL = 1e-3
+#: The Chebyshev centre's tolerance as a fraction of the set's bounding-box diagonal (far
+#: below the set's own extent, the receiver's uncertainty).
+CENTRE_RTOL = 1e-2
 
 
 @dataclass(frozen=True, eq=False)
@@ -342,14 +342,16 @@ def _squares_window(towers: np.ndarray, outer: np.ndarray) -> tuple[Any, int | N
     return shapely.box(low[0], low[1], high[0], high[1]), None
 
 
-def minkowski_box(shape: Any, low: np.ndarray, high: np.ndarray) -> Any:
-    """``shape (+) [low, high]``: the Minkowski sum of a polygon and the box ``Theta``, exact.
+def minkowski_box(shape: Any, low: np.ndarray, high: np.ndarray, tol: float = 0.0) -> Any:
+    """``shape (+) [low, high]``: the Minkowski sum of a polygon and the box ``Theta``.
 
-    ``P (+) B = (P + b_0) cup U_edges (e (+) B)`` for any ``b_0`` in the convex ``B``: a point
-    ``p + b`` either lies in ``P + b_0`` or, moving ``b`` to ``b_0`` inside ``B``, its
-    ``x - b'`` crosses the boundary of ``P``. Each ``e (+) B`` is the hull of the edge's ends
-    plus the corners. A (numerically) convex piece uses its hull instead (see
-    :data:`CONVEX_RTOL`), ``hull(vertices + corners)``.
+    Exact: ``P (+) B = (P + b_0) cup U_edges (e (+) B)`` for any ``b_0`` in the convex ``B`` (a
+    point ``p + b`` either lies in ``P + b_0`` or, moving ``b`` to ``b_0`` inside ``B``, its
+    ``x - b'`` crosses the boundary of ``P``); each ``e (+) B`` is the hull of the edge's ends
+    plus the box's corners. A piece without holes whose convex hull's pockets are at most
+    ``tol`` deep (:func:`pocket_depth`) is summed as its hull instead, ``hull(vertices +
+    corners)``: a superset within ``tol`` of the exact sum (the sum with a convex set does not
+    increase Hausdorff distances), one hull instead of a union of ``n`` hexagons.
     """
     import shapely
 
@@ -357,7 +359,7 @@ def minkowski_box(shape: Any, low: np.ndarray, high: np.ndarray) -> Any:
     out = []
     for piece in shapely.get_parts(shape):
         hull = piece.convex_hull
-        if not piece.interiors and hull.area - piece.area <= CONVEX_RTOL * hull.area:
+        if not piece.interiors and pocket_depth(piece, hull) <= tol:
             pts = np.asarray(hull.exterior.coords)[:-1]
             out.append(shapely.MultiPoint((pts[:, None, :] + corners).reshape(-1, 2)).convex_hull)
             continue
@@ -366,7 +368,30 @@ def minkowski_box(shape: Any, low: np.ndarray, high: np.ndarray) -> Any:
         swept = (edges[:, :, None, :] + corners).reshape(len(edges), 8, 2)  # ends + corners
         out.extend(shapely.convex_hull(shapely.multipoints(swept)))
         out.append(shapely.transform(piece, lambda xy: xy + low))
-    return _polygonal(shapely.union_all(out))
+    return _polygonal(shapely.union_all(out)) if len(out) > 1 else out[0]
+
+
+def pocket_depth(piece: Any, hull: Any) -> float:
+    """How far the convex hull of a polygon (no holes) reaches beyond it: at most the largest
+    distance of a vertex of the exterior ring from the hull edge that bridges its pocket.
+
+    Every point of a bridge edge is within that of the pocket's chain (the chain joins the
+    bridge's ends, so its projection on the bridge covers it), so the hull lies within this
+    depth of the polygon. 0 for a convex polygon; ``inf`` when the hull is degenerate.
+    """
+    ring = np.asarray(piece.exterior.coords)[:-1]
+    corners = np.asarray(hull.exterior.coords)[:-1] if hull.geom_type == "Polygon" else ()
+    if len(corners) < 3:
+        return math.inf
+    on_hull = np.flatnonzero((ring[:, None, :] == corners[None, :, :]).all(axis=2).any(axis=1))
+    if len(on_hull) < 3:
+        return math.inf
+    bridge = np.searchsorted(on_hull, np.arange(len(ring)), side="right") - 1  # -1: the last
+    p = ring[on_hull[bridge]]
+    q = ring[on_hull[(bridge + 1) % len(on_hull)]]
+    pq, pr = q - p, ring - p
+    cross = np.abs(pq[:, 0] * pr[:, 1] - pq[:, 1] * pr[:, 0])
+    return float((cross / np.hypot(pq[:, 0], pq[:, 1])).max())
 
 
 def simplify_outer(shape: Any, tol: float) -> Any:
@@ -500,8 +525,9 @@ class SetValuedReceiver(Receiver):
                 "istate_prev", "the set-valued receiver's I-state is a BoundedSet (or None)"
             )
         u = np.zeros(2) if action_prev is None else np.asarray(action_prev, dtype=float)
-        theta = self.disturbance
-        return minkowski_box(istate_prev.shape, theta[:, 0] + u, theta[:, 1] + u)
+        theta, shape = self.disturbance, istate_prev.shape
+        tol = self.resolution * _size(shape)
+        return minkowski_box(shape, theta[:, 0] + u, theta[:, 1] + u, tol)
 
     def _intersect(self, radii, gate) -> tuple[Any, float, str | None]:
         """(SV) as a polygon: ``(shape, delta, None)``, or ``(empty, 0, why)``."""
