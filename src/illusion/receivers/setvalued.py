@@ -84,7 +84,7 @@ __all__ = [
     "simplify_outer",
 ]
 
-#: The default relative accuracy of the polygons: ``delta <= resolution x diag``.
+#: The default relative accuracy of the polygons: ``delta <= 2 resolution D`` (module docstring).
 DEFAULT_RESOLUTION = 2.5e-4
 #: The first pass's relative accuracy (it only finds the window of the second).
 COARSE_RESOLUTION = 2e-2
@@ -445,13 +445,6 @@ def _vertices(shape: Any) -> int:
     return int(shapely.get_num_coordinates(shape))
 
 
-def _describe_annulus(i: int, inner: np.ndarray, outer: np.ndarray) -> str:
-    return (
-        f"annulus {i + 1} (tower {i + 1}, {math.sqrt(inner[i]):.6g} <= d <= "
-        f"{math.sqrt(outer[i]):.6g})"
-    )
-
-
 @dataclass(frozen=True)
 class SetValuedReceiver(Receiver):
     """The receiver of (SV): the set where the annuli of bounded noise and the gate meet.
@@ -514,7 +507,7 @@ class SetValuedReceiver(Receiver):
         shape, delta, why = self._intersect(radii, gate)
         if why is not None:
             return Empty(why)
-        return _bounded_set(shape, delta, self.resolution)
+        return _bounded_set(shape, delta)
 
     def _gate_set(self, istate_prev: IState | None, action_prev: Any) -> Any | None:
         """``iota_{k-1} (+) Theta + u^r_{k-1}`` as a polygon, ``None`` for the whole plane."""
@@ -549,17 +542,19 @@ class SetValuedReceiver(Receiver):
             shape, _, _ = _meet(towers[:n], inner_r[:n], outer_r[:n], None, self.resolution)
             if shape.is_empty:
                 return self._why_annuli(i, inner_r, outer_r)
+        if gate is None:  # only at the polygons' resolution (a set of no area, or round-off)
+            return "the annuli of the readings meet in no area: no position reads them"
         return self._why_gate(gate)
 
     def _why_annuli(self, i: int, inner_r, outer_r) -> str:
         before = ", ".join(str(j + 1) for j in range(i))
         return (
-            f"{_describe_annulus(i, inner_r**2, outer_r**2)} does not meet annuli {before}: "
-            f"no position reads these intensities within the noise bound "
-            f"b = {self.sensor.noise.bound:g}"
+            f"annulus {i + 1} (tower {i + 1}, {inner_r[i]:.6g} <= d <= {outer_r[i]:.6g}) does "
+            f"not meet annuli {before}: no position reads these intensities within the noise "
+            f"bound b = {self.sensor.noise.bound:g}"
         )
 
-    def _why_gate(self, gate) -> str:
+    def _why_gate(self, gate: Any) -> str:
         x0, y0, x1, y1 = gate.bounds
         return (
             "the annuli of the readings do not meet the motion gate iota_(k-1) + u^r_(k-1) + "
@@ -567,7 +562,7 @@ class SetValuedReceiver(Receiver):
         )
 
 
-def _bounded_set(shape: Any, delta: float, resolution: float) -> BoundedSet:
+def _bounded_set(shape: Any, delta: float) -> BoundedSet:
     """The I-state of a non-empty polygon: its Chebyshev centre and excess."""
     import shapely
 
