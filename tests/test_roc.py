@@ -391,3 +391,21 @@ def test_the_sweep_command_reads_noise_tables_and_prints_the_alarms(toy, tmp_pat
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "line 2: case" in err and "detectors.jump.alarm_rate is '1.5'" in err
+
+
+def test_a_sweep_varies_every_noise_field(toy):
+    grid = {
+        "world.motion_noise": [0.0, 0.1],
+        "receiver.process_noise": [0.05, 0.2],
+        "receiver.noise": [{"kind": "log-normal", "sigma_db": 2.0}],
+        "detectors.0.false_alarm": [0.01],
+    }
+    sweep = sweep_from_dict({"grid": grid}, base=noisy_lqr())
+    assert len(sweep) == 4
+    d = sweep.scenario_dict(3)
+    assert (d["world"]["motion_noise"], d["receiver"]["process_noise"]) == (0.1, 0.2)
+    assert d["receiver"]["noise"] == {"kind": "log-normal", "sigma_db": 2.0}
+    assert d["detectors"][0]["false_alarm"] == 0.01
+    assert d["run"]["seed"] == case_seed(None, 3)  # each case its own seed
+    scenario = scenario_from_dict(d, warn=False)  # a valid scenario
+    assert scenario.to_dict()["receiver"]["noise"]["sigma_db"] == 2.0
