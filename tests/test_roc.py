@@ -215,6 +215,10 @@ def test_roc_resumes_and_refuses_a_changed_study(toy, tmp_path, capsys):
     [
         ({"detectors": []}, "detectors: no [[detectors]]"),
         ({"producer": {"policy": "none", "goal": [0.0, 0.0]}}, "producer.policy: is 'none'"),
+        (  # refused before any run, as `illusion run` refuses it
+            {"world": {**noisy_lqr()["world"], "noise": None}},
+            "receiver.noise: the 'kalman' receiver needs a noise model",
+        ),
     ],
 )
 def test_roc_refuses_a_scenario_it_cannot_study(toy, tmp_path, capsys, change, where):

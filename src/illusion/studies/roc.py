@@ -149,7 +149,8 @@ def roc_study(scenario: Any, runs: int, *, file: str | None = None) -> RocStudy:
         ``--runs`` below 1 or above :data:`MAX_RUNS`.
     ScenarioError
         The scenario has no ``[[detectors]]``, or its producer is already ``none`` (there would
-        be nothing to tell apart), or the honest arm's scenario does not validate.
+        be nothing to tell apart), or an arm's scenario does not validate or its parts do
+        not build (a Kalman receiver without a noise model).
     """
     _check_runs(runs)
     base = _base(scenario)
@@ -168,7 +169,7 @@ def roc_study(scenario: Any, runs: int, *, file: str | None = None) -> RocStudy:
         runs=runs,
         honest_producer={"policy": HONEST_POLICY, "goal": base["producer"]["goal"]},
     )
-    _check_honest(study, file)
+    _check_arms(study, file)
     return study
 
 
@@ -207,21 +208,38 @@ def _check_scenario(base: dict[str, Any], file: str | None) -> None:
         )
 
 
-def _check_honest(study: RocStudy, file: str | None) -> None:
-    """The honest arm's scenario must validate (run 0's; the others differ in the seed)."""
+def _check_arms(study: RocStudy, file: str | None) -> None:
+    """Each arm's run 0 must validate and its parts build (the other runs differ in the seed
+    alone), so that a scenario ``illusion run`` refuses is refused here too, before any run."""
     import warnings
 
-    from illusion.config.scenario import scenario_from_dict
-    from illusion.errors import ScenarioWarning
+    from illusion.errors import InputError, ScenarioWarning
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ScenarioWarning)
-        try:
-            scenario_from_dict(study.scenario_dict(0))
-        except ScenarioError as exc:
-            raise ScenarioError(
-                exc.path, f"the honest arm ({HONEST_POLICY!r} producer): {exc.message}", file
-            ) from None
+    for case in (study.runs, 0):  # the scenario itself first, then its honest arm
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ScenarioWarning)
+            try:
+                _build_parts(study.scenario_dict(case))
+            except InputError as exc:
+                where = f"the honest arm ({HONEST_POLICY!r} producer): " if case == 0 else ""
+                raise ScenarioError(exc.path, where + exc.message, file) from None
+
+
+def _build_parts(data: dict[str, Any]) -> None:
+    """Validate ``data`` and build its receiver, producer, world and detectors, as a run does."""
+    from illusion.config.build import (
+        build_detectors,
+        build_producer,
+        build_receiver,
+        build_world,
+    )
+    from illusion.config.scenario import scenario_from_dict
+
+    scenario = scenario_from_dict(data)
+    receiver = build_receiver(scenario)
+    build_producer(scenario, receiver)
+    build_world(scenario, receiver)
+    build_detectors(scenario, receiver)
 
 
 # -- the curve --------------------------------------------------------------------------------
