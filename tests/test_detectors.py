@@ -423,3 +423,33 @@ def test_bad_detector_input_is_reported_at_its_field():
     assert _path({**paper, "detectors": [{"kind": "residual", "false_alarm": 0.01}]}) == (
         "detectors.0.kind"
     )
+
+
+def test_window_warm_up_scale_over_dimensions_and_scales():
+    rng = np.random.default_rng(23)
+    for _ in range(300):
+        n, w = int(rng.integers(1, 9)), int(rng.integers(2, 21))
+        m = int(rng.integers(1, w))
+        total = float(10.0 ** rng.uniform(-3, 4))
+        detector = WindowDetector("w", n, w, float(10.0 ** rng.uniform(-6, -1)))
+        value = detector.full_scale(total, m)
+        assert math.isfinite(value)
+        tail = _sf(total, n * m)
+        if tail > 1e-290:
+            assert _sf(value, n * w) == pytest.approx(tail, rel=1e-7, abs=1e-300)
+        else:  # beyond the float range of the tail: an alarm all the same
+            assert value > detector.threshold
+
+
+def test_the_detectors_load_no_scipy(tmp_path):
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, illusion.detectors, illusion.detectors.calibration, illusion.config.build\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('scipy', 'matplotlib')))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tmp_path
+    )
+    assert out.stdout.strip() == "[]"
