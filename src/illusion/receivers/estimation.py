@@ -19,7 +19,14 @@ import numpy as np
 
 from illusion.world.sensing import CalibratedSensor
 
-__all__ = ["Linearisation", "MLFix", "fisher_information", "linearise", "ml_fix"]
+__all__ = [
+    "Linearisation",
+    "MLFix",
+    "fisher_information",
+    "linearise",
+    "ml_fix",
+    "ml_fix_batch",
+]
 
 #: Newton iterations before a descent is declared not converged.
 MAX_ITERATIONS = 100
@@ -34,15 +41,15 @@ GRID_ANGLES = 36
 GRID_STARTS = 3
 
 #: Gauss-Newton iterations before the cost's full Hessian is used (:func:`_descend`).
-GAUSS_NEWTON_FIRST = 3
+GAUSS_NEWTON_FIRST = 10
 
 #: The central-difference step of the cost's Hessian, relative to the distance to the
 #: nearest tower.
 HESSIAN_STEP = 1e-5
 
 #: A Newton decrement ``g^T B^-1 g`` (about the cost still to gain, chi-square units) below
-#: this ends the iteration: the fix is then within ``1e-7`` of its own standard deviation.
-DECREMENT_ATOL = 1e-14
+#: this ends the iteration: the fix is then within ``1e-6`` of its own standard deviation.
+DECREMENT_ATOL = 1e-12
 
 #: The line search's sufficient decrease (Armijo's constant).
 ARMIJO = 1e-4
@@ -161,12 +168,15 @@ def _linear_start(sensor: CalibratedSensor, y: np.ndarray) -> np.ndarray:
     return linear if np.all(np.isfinite(linear)) else centroid
 
 
-def _grid_starts(sensor: CalibratedSensor, z: np.ndarray, around: np.ndarray) -> np.ndarray:
+def _grid_starts(sensor: CalibratedSensor, z: np.ndarray, y: np.ndarray, around: np.ndarray):
     """Starts where the readings disagree (the cost of received-signal-strength fixes has
     local minima): the cost's local minima on a log-polar grid about the towers' centroid
     ``c`` (:data:`GRID_RADII` radii from ``1e-3`` of the towers' extent ``E`` to ``3 max(E,
     ||around - c||)``, :data:`GRID_ANGLES` angles; ``around`` is the linear start), the
-    :data:`GRID_STARTS` of least cost. ``(k, 2)`` array, best first."""
+    :data:`GRID_STARTS` of least cost, then the best point on the towers' perceived circles
+    (:data:`GRID_ANGLES` points on each circle ``||x - t^(i)|| = d_i`` of the readings,
+    where the minimum lies when one tower's reading dominates, or a law is flat within
+    ``d0``). ``(k, 2)`` array."""
     centroid = sensor.towers.mean(axis=0)
     extent = float(sensor._extent)
     far = 3.0 * max(extent, float(np.linalg.norm(around - centroid)))
@@ -174,20 +184,32 @@ def _grid_starts(sensor: CalibratedSensor, z: np.ndarray, around: np.ndarray) ->
     angles = np.linspace(0.0, 2.0 * math.pi, GRID_ANGLES, endpoint=False)
     unit = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (A, 2)
     points = centroid + radii[:, None, None] * unit[None, :, :]  # (R, A, 2)
-    with np.errstate(all="ignore"):
-        d2 = ((points[:, :, None, :] - sensor.towers) ** 2).sum(axis=3)  # (R, A, n)
-        r = sensor.law.intensity(sensor.calibration, d2)
-        e = (z - sensor.noise.to_measurement(r)) / sensor.noise.std(r)
-        cost = (e * e).sum(axis=2)  # (R, A)
-    cost = np.where(np.isfinite(cost), cost, np.inf)
+    cost = _grid_cost(sensor, z, points)  # (R, A)
     padded = np.pad(cost, ((1, 1), (0, 0)), constant_values=np.inf)
     lower = np.ones_like(cost, dtype=bool)
     for dr, da in ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)):
         neighbour = np.roll(padded, -da, axis=1)[1 + dr : 1 + dr + cost.shape[0]]
         lower &= cost <= neighbour
     flat = np.flatnonzero(lower & np.isfinite(cost))
-    best = flat[np.argsort(cost.flat[flat])[:GRID_STARTS]]
-    return points.reshape(-1, 2)[best]
+    best = points.reshape(-1, 2)[flat[np.argsort(cost.flat[flat])[:GRID_STARTS]]]
+    with np.errstate(all="ignore"):
+        d = np.sqrt(np.maximum(sensor.law.squared_distance(sensor.calibration, y), 0.0))
+    d = np.where(np.isfinite(d), d, 0.0)
+    circles = sensor.towers[:, None, :] + d[:, None, None] * unit[None, :, :]  # (n, A, 2)
+    on_circles = _grid_cost(sensor, z, circles)
+    if np.isfinite(on_circles).any():
+        best = np.vstack([best, circles.reshape(-1, 2)[int(np.argmin(on_circles))]])
+    return best
+
+
+def _grid_cost(sensor: CalibratedSensor, z: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The cost at every point of a ``(..., 2)`` array (``inf`` where not finite)."""
+    with np.errstate(all="ignore"):
+        d2 = ((points[..., None, :] - sensor.towers) ** 2).sum(axis=-1)  # (..., n)
+        r = sensor.law.intensity(sensor.calibration, d2)
+        e = (z - sensor.noise.to_measurement(r)) / sensor.noise.std(r)
+        cost = (e * e).sum(axis=-1)
+    return np.where(np.isfinite(cost), cost, np.inf)
 
 
 def _weighted(sensor: CalibratedSensor, z: np.ndarray, x: np.ndarray):
@@ -271,7 +293,9 @@ def _descend(sensor: CalibratedSensor, z: np.ndarray, x0: np.ndarray) -> _Descen
         step = _newton_direction(B, JtJ, g)
         decrement = float(g @ step)
         if not (math.isfinite(decrement) and decrement > DECREMENT_ATOL):
-            return _Descent(x, cost, J, iteration - 1, math.isfinite(decrement))
+            # Converged, or stationary where the readings hold no information (g = 0).
+            stationary = math.isfinite(decrement) or not np.any(g)
+            return _Descent(x, cost, J, iteration - 1, stationary)
         t = 1.0
         while True:
             trial = x + t * step
@@ -336,7 +360,7 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
     else:
         linear = _linear_start(sensor, y)
         descend_from(linear)
-        for x0 in _grid_starts(sensor, z, linear):
+        for x0 in _grid_starts(sensor, z, y, linear):
             descend_from(x0)
     if best is None:
         return MLFix(
@@ -369,3 +393,115 @@ def _inverse_2x2(A: np.ndarray) -> np.ndarray:
     a, b, c = float(A[0, 0]), 0.5 * float(A[0, 1] + A[1, 0]), float(A[1, 1])
     det = a * c - b * b
     return np.array([[c, -b], [-b, a]]) / det
+
+
+def _weighted_batch(sensor: CalibratedSensor, Z: np.ndarray, X: np.ndarray):
+    """:func:`_weighted` for ``m`` points at once: ``cost (m,)``, ``e (m, n)``, ``J (m, n, 2)``."""
+    with np.errstate(all="ignore"):
+        diff = X[:, None, :] - sensor.towers  # (m, n, 2)
+        d2 = (diff * diff).sum(axis=2)
+        law, noise, s_c = sensor.law, sensor.noise, sensor.calibration
+        r = law.intensity(s_c, d2)
+        std = noise.std(r)
+        e = (Z - noise.to_measurement(r)) / std
+        J = diff * (2.0 * noise.derivative(r) * law.slope(s_c, d2) / std)[:, :, None]
+        cost = (e * e).sum(axis=1)
+        cost = np.where(np.isfinite(cost) & np.isfinite(J.sum(axis=(1, 2))), cost, np.inf)
+    return cost, e, J
+
+
+def _solve_2x2_batch(A: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``A_k^-1 g_k`` for ``(m, 2, 2)`` symmetric ``A`` and ``(m, 2)`` ``g`` (NaN where
+    ``A_k`` is not positive definite)."""
+    a, b, c = A[:, 0, 0], 0.5 * (A[:, 0, 1] + A[:, 1, 0]), A[:, 1, 1]
+    det = a * c - b * b
+    ok = (a > 0) & (det > 0)
+    with np.errstate(all="ignore"):
+        x = np.stack([c * g[:, 0] - b * g[:, 1], a * g[:, 1] - b * g[:, 0]], axis=1) / det[:, None]
+    return np.where(ok[:, None], x, np.nan)
+
+
+def ml_fix_batch(
+    sensor: CalibratedSensor, Y: np.ndarray, start: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Maximum-likelihood fixes of ``m`` readings at once (for studies of many draws): the
+    iteration of :func:`_descend` (Gauss-Newton, then the cost's Hessian where it is positive
+    definite, an Armijo line search), vectorised over the rows, from ``start``.
+
+    Unlike :func:`ml_fix` it makes no search for the global minimum: start it near the truth
+    (e.g. at the true position, for the Cramer-Rao comparisons of an estimator's RMSE).
+
+    Parameters
+    ----------
+    sensor : CalibratedSensor
+        With a noise model.
+    Y : (m, n_towers) array
+        The readings.
+    start : (2,) or (m, 2) array
+
+    Returns
+    -------
+    X : (m, 2) array
+        The fixes (NaN rows where a reading is unusable or the iteration did not converge).
+    cost : (m,) array
+        The weighted residuals' sum of squares there.
+    converged : (m,) bool array
+    """
+    Y = np.asarray(Y, dtype=float)
+    m = Y.shape[0]
+    with np.errstate(all="ignore"):
+        Z = sensor.noise.to_measurement(Y)
+    usable = np.all(np.isfinite(Z), axis=1)
+    X = np.broadcast_to(np.asarray(start, dtype=float), (m, 2)).copy()
+    cost, e, J = _weighted_batch(sensor, Z, X)
+    active = usable & np.isfinite(cost)
+    converged = np.zeros(m, dtype=bool)
+    for iteration in range(1, MAX_ITERATIONS + 1):
+        if not active.any():
+            break
+        g = np.einsum("kni,kn->ki", J, e)
+        JtJ = np.einsum("kni,knj->kij", J, J)
+        step = _solve_2x2_batch(JtJ, g)
+        if iteration > GAUSS_NEWTON_FIRST:
+            newton = _solve_2x2_batch(_hessian_batch(sensor, Z, X, e, J), g)
+            step = np.where(np.isfinite(newton), newton, step)
+        decrement = np.einsum("ki,ki->k", g, step)
+        done = active & ~(decrement > DECREMENT_ATOL)
+        converged |= done & np.isfinite(decrement)
+        active &= ~done
+        t = np.where(active, 1.0, 0.0)
+        trial_cost = cost.copy()
+        pending = active.copy()
+        while pending.any():
+            trial = X + t[:, None] * np.nan_to_num(step)
+            c, _, _ = _weighted_batch(sensor, Z, trial)
+            ok = pending & (c <= cost - ARMIJO * 2.0 * t * decrement)
+            trial_cost = np.where(ok, c, trial_cost)
+            pending &= ~ok
+            t = np.where(pending, 0.5 * t, t)
+            stuck = pending & (t < 1e-20)
+            converged |= stuck
+            active &= ~stuck
+            pending &= ~stuck
+            t = np.where(stuck, 0.0, t)
+        X = X + (t * active)[:, None] * np.nan_to_num(step)
+        cost, e, J = _weighted_batch(sensor, Z, X)
+    X = np.where(converged[:, None], X, np.nan)
+    return X, cost, converged
+
+
+def _hessian_batch(sensor, Z, X, e, J) -> np.ndarray:
+    """:func:`_hessian` for ``m`` points at once, ``(m, 2, 2)``."""
+    d = np.sqrt(np.min(((X[:, None, :] - sensor.towers) ** 2).sum(axis=2), axis=1))
+    h = HESSIAN_STEP * d
+    columns = []
+    for k in range(2):
+        dx = np.zeros_like(X)
+        dx[:, k] = h
+        _, _, J_plus = _weighted_batch(sensor, Z, X + dx)
+        _, _, J_minus = _weighted_batch(sensor, Z, X - dx)
+        with np.errstate(all="ignore"):
+            columns.append(np.einsum("kni,kn->ki", J_plus - J_minus, e) / (2.0 * h[:, None]))
+    B = np.einsum("kni,knj->kij", J, J) - np.stack(columns, axis=2)
+    B = 0.5 * (B + np.swapaxes(B, 1, 2))
+    return np.where(np.isfinite(B), B, np.einsum("kni,knj->kij", J, J))
