@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import math
 from dataclasses import dataclass
@@ -118,7 +119,8 @@ def test_the_area_is_the_mann_whitney_probability(trial):
         neg = rng.normal(0.0, 1.0, size=n) * scale - scale * (trial % 2)
         pos = rng.normal(rng.uniform(-1, 2), 1.0, size=m) * scale
     neg_nan = np.concatenate([neg, [np.nan, np.nan]])  # no statistic: dropped
-    curve = roc_curve(neg_nan, pos)
+    curve = roc_curve(neg_nan, pos, every_threshold=True)
+    assert curve.threshold.size == 1 + np.unique(np.concatenate([neg, pos])).size
     u = mannwhitneyu(pos, neg, alternative="two-sided").statistic
     assert curve.auc == pytest.approx(u / (n * m), rel=1e-12, abs=1e-12)
     assert curve.auc == pytest.approx(_pairs_auc(neg, pos), rel=1e-12, abs=1e-12)
@@ -128,11 +130,30 @@ def test_the_area_is_the_mann_whitney_probability(trial):
     for t, fa, det in zip(curve.threshold, curve.false_alarm, curve.detection, strict=True):
         assert fa == np.mean(neg >= t) and det == np.mean(pos >= t)  # by hand
     assert curve.negatives == n and curve.positives == m
+    _check_corners(curve, roc_curve(neg_nan, pos))
+
+
+def _check_corners(full, corners) -> None:
+    """The corners are points of the full curve, its ends among them, the same area, and
+    every point left out lies on an axis-parallel run between two corners kept."""
+    assert corners.auc == full.auc
+    kept = np.flatnonzero(np.isin(full.threshold, corners.threshold))
+    assert kept.size == corners.threshold.size and kept[0] == 0
+    assert kept[-1] == full.threshold.size - 1
+    np.testing.assert_array_equal(full.false_alarm[kept], corners.false_alarm)
+    np.testing.assert_array_equal(full.detection[kept], corners.detection)
+    for a, b in itertools.pairwise(kept):
+        run_fa, run_det = full.false_alarm[a : b + 1], full.detection[a : b + 1]
+        if b > a + 1:
+            assert np.all(run_fa == run_fa[0]) or np.all(run_det == run_det[0])
 
 
 def test_perfectly_separated_and_identical_arms():
     assert roc_curve(np.array([0.0, 1.0]), np.array([2.0, 3.0])).auc == 1.0
     assert roc_curve(np.array([2.0, 3.0]), np.array([0.0, 1.0])).auc == 0.0
+    apart = roc_curve(np.arange(100.0), np.arange(100.0) + 1000.0)  # 201 thresholds
+    assert list(zip(apart.false_alarm, apart.detection, strict=True)) == [(0, 0), (0, 1), (1, 1)]
+    assert list(apart.threshold) == [np.nextafter(1099.0, np.inf), 1000.0, 0.0]
     same = np.array([1.0, 2.0, 2.0, 5.0])
     assert roc_curve(same, same).auc == pytest.approx(0.5, abs=1e-15)
     empty = roc_curve(np.array([np.nan]), np.array([1.0]))
@@ -176,8 +197,10 @@ def test_roc_command_pools_the_runs_of_both_arms(toy, tmp_path, capsys):
     u = mannwhitneyu(pos, neg).statistic
     assert doc["jump"]["auc"] == pytest.approx(u / (neg.size * pos.size), rel=1e-12)
     assert doc["jump"]["auc"] > 0.5  # the attack jumps more than honest noise
-    pooled = np.unique(np.concatenate([neg, pos]))
-    assert doc["jump"]["threshold"][1:] == pytest.approx(list(pooled[::-1]), rel=0, abs=0)
+    full = roc_curve(neg, pos, every_threshold=True)
+    assert set(doc["jump"]["threshold"]) <= set(full.threshold)  # the curve's corners
+    _check_corners(full, roc_curve(neg, pos))
+    assert doc["jump"] == roc_curve(neg, pos).to_dict()
     assert f"jump: AUC {doc['jump']['auc']:.4f}" in printed
     assert (out / "roc.png").stat().st_size > 0 and (out / "roc.svg").stat().st_size > 0
     # run i of each arm has the same seed; the honest arm's producer is off

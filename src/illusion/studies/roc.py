@@ -277,12 +277,19 @@ class RocCurve:
         }
 
 
-def roc_curve(negatives: np.ndarray, positives: np.ndarray) -> RocCurve:
+def roc_curve(
+    negatives: np.ndarray, positives: np.ndarray, *, every_threshold: bool = False
+) -> RocCurve:
     """The ROC of ``positives`` (attacked) against ``negatives`` (honest), alarm ``s >= t``.
 
     Thresholds: just above the largest pooled value (``np.nextafter``: no alarm), then every
     distinct pooled value, decreasing. NaN values are dropped. The AUC is the trapezoid rule
     over the points, which is ``(#{p > n} + #{p = n} / 2) / (#p #n)`` over all pairs.
+
+    Unless ``every_threshold``, only the curve's corners are kept (:func:`_corners`): a
+    threshold inside a run of steps that move along the false-alarm axis alone (or the
+    detection axis alone) adds a point on a straight segment, so leaving it out changes
+    neither the curve nor its area; a study of 10^6 stages then writes a few thousand points.
     """
     neg = np.sort(_finite(negatives))
     pos = np.sort(_finite(positives))
@@ -294,7 +301,20 @@ def roc_curve(negatives: np.ndarray, positives: np.ndarray) -> RocCurve:
     false_alarm = _fraction_at_least(neg, threshold)
     detection = _fraction_at_least(pos, threshold)
     auc = float(np.sum(np.diff(false_alarm) * (detection[1:] + detection[:-1]) / 2.0))
-    return RocCurve(threshold, false_alarm, detection, auc, int(neg.size), int(pos.size))
+    keep = slice(None) if every_threshold else _corners(false_alarm, detection)
+    return RocCurve(
+        threshold[keep], false_alarm[keep], detection[keep], auc, int(neg.size), int(pos.size)
+    )
+
+
+def _corners(false_alarm: np.ndarray, detection: np.ndarray) -> np.ndarray:
+    """The points of a curve that are not inside a straight axis-parallel run: the ends, and
+    every point whose steps before and after do not both keep ``detection`` (or both keep
+    ``false_alarm``) fixed. A boolean mask."""
+    flat = np.diff(detection) == 0  # step j -> j+1 along the false-alarm axis only
+    upright = np.diff(false_alarm) == 0  # along the detection axis only
+    inside = (flat[:-1] & flat[1:]) | (upright[:-1] & upright[1:])
+    return np.concatenate([[True], ~inside, [True]])
 
 
 def _finite(values: np.ndarray) -> np.ndarray:
