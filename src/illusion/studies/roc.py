@@ -289,7 +289,8 @@ def roc_curve(
     Unless ``every_threshold``, only the curve's corners are kept (:func:`_corners`): a
     threshold inside a run of steps that move along the false-alarm axis alone (or the
     detection axis alone) adds a point on a straight segment, so leaving it out changes
-    neither the curve nor its area; a study of 10^6 stages then writes a few thousand points.
+    neither the curve nor its area (the paper's LQR against chi-square, 50 runs per arm:
+    569 of 1,393 points; arms far apart: three points, whatever the stages).
     """
     neg = np.sort(_finite(negatives))
     pos = np.sort(_finite(positives))
