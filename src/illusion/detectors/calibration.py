@@ -26,10 +26,12 @@ is built with its threshold pending; :func:`calibrate` (called by
    a per-stage rate ``<= false_alarm`` (bisection); for the residual the empirical quantile.
 4. **Caches.** In process: the pooled inputs (keyed by what determines the honest runs: the
    scenario's ``[towers]``, ``[receiver]`` and ``[world]``, the input, the run length and the
-   seed entropy; not the producer, ``[run]``, the name or the other detectors) and the
-   thresholds (that key plus the detector's settings and ``S``). On disk: one small JSON file
-   per threshold in ``$ILLUSION_CACHE/detectors`` (default ``~/.cache/illusion``), holding its
-   full key (checked on reading); an unreadable or unwritable cache is ignored.
+   seed entropy, the versions of this package and NumPy; not the producer, ``[run]``, the name
+   or the other detectors) and the thresholds (that key plus the detector's settings and
+   ``S``). On disk: one small JSON file per threshold in ``$ILLUSION_CACHE/detectors``
+   (default ``~/.cache/illusion``), holding its full key (checked on reading); an unreadable
+   or unwritable cache is ignored. The key knows the package's version, not its source: after
+   changing a receiver's code in place, delete the directory.
 
 The detector says where its threshold came from: ``calibration = "simulation (K runs, S
 stages)"``.
@@ -38,6 +40,7 @@ stages)"``.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 import math
 import os
@@ -115,11 +118,21 @@ def stages_needed(false_alarm: float) -> int:
     return math.ceil(CALIBRATION_ALARMS / false_alarm)
 
 
+def _code_versions() -> dict[str, str]:
+    """The versions of the code the honest runs go through (this package, NumPy's streams)."""
+    try:
+        package = importlib.metadata.version("illusion")
+    except importlib.metadata.PackageNotFoundError:
+        package = "unknown"
+    return {"illusion": package, "numpy": np.__version__}
+
+
 def _honest_key(scenario: Any, input_name: str) -> str:
     data = scenario.to_dict()
     return json.dumps(
         {
             "version": CALIBRATION_VERSION,
+            "code": _code_versions(),
             "towers": data["towers"],
             "receiver": data["receiver"],
             "world": data["world"],
