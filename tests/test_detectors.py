@@ -453,3 +453,18 @@ def test_the_detectors_load_no_scipy(tmp_path):
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tmp_path
     )
     assert out.stdout.strip() == "[]"
+
+
+def test_detectors_built_directly_refuse_bad_arguments_by_name():
+    cases = [
+        (lambda: ChiSquareDetector("c", 3, 1.5), "false_alarm"),
+        (lambda: ChiSquareDetector("c", 3, 0.0), "false_alarm"),
+        (lambda: WindowDetector("w", 3, 0, 0.01), "window"),
+        (lambda: WindowDetector("w", 3, True, 0.01), "window"),
+        (lambda: CusumDetector("c", 3, 0.01, -1.0), "drift"),
+        (lambda: CusumDetector("c", 3, 0.01, math.inf), "drift"),
+    ]
+    for make, path in cases:
+        with pytest.raises(InputError) as err:
+            make()
+        assert err.value.path == path

@@ -49,8 +49,19 @@ class OwnFields(BaseModel):
 def chi2_threshold(false_alarm: float, dof: int) -> float:
     """``h = chi2.ppf(1 - false_alarm, dof)``, computed as the inverse survival function
     ``chi2.isf(false_alarm, dof)`` (the same quantile, without rounding ``1 - alpha``):
-    ``P(chi2_dof > h) = false_alarm``."""
+    ``P(chi2_dof > h) = false_alarm``.
+
+    Raises
+    ------
+    InputError
+        At ``false_alarm`` outside (0, 1).
+    """
     from scipy.stats import chi2
+
+    if isinstance(false_alarm, bool) or not (
+        isinstance(false_alarm, (int, float)) and 0.0 < false_alarm < 1.0
+    ):
+        raise InputError("false_alarm", f"must be a number in (0, 1), got {false_alarm!r}")
 
     return float(chi2.isf(false_alarm, dof))
 

@@ -215,6 +215,11 @@ class CusumDetector(_Staged):
     _stage: int = field(default=0, init=False, repr=False)
     _last: float | None = field(default=None, init=False, repr=False)
 
+    def __post_init__(self) -> None:
+        d = self.drift
+        if isinstance(d, bool) or not (isinstance(d, (int, float)) and 0.0 <= d < math.inf):
+            raise InputError("drift", f"must be a finite number >= 0, got {d!r}")
+
     def _reset(self) -> None:
         self._g, self._stage, self._last = 0.0, 0, None
 
