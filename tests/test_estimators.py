@@ -302,9 +302,11 @@ def test_ekf_update_equals_the_information_form():
 
 def test_joseph_form_keeps_the_covariance_spd_over_a_long_stiff_run():
     """A vague prior (1e8) met by readings 1e-3 dB precise, 2,000 updates: the covariance
-    stays symmetric positive definite and equal to the information form's."""
+    stays symmetric positive definite, and every update equals the information form's
+    (``P+ = (P-^-1 + H^T R^-1 H)^-1``, H by hand) to 1e-6."""
     sensor = CalibratedSensor(PAPER_TOWERS, np.ones(3), noise=LogNormal(1e-3))
-    rx = KalmanReceiver(sensor, 0.3, np.zeros(2), process_noise=1e-6)
+    q = 1e-6
+    rx = KalmanReceiver(sensor, 0.3, np.zeros(2), process_noise=q)
     rng = np.random.default_rng(9)
     x = np.array([20.0, 30.0])
     belief = KalmanBelief(x + 1.0, 1e8 * np.eye(2), 0.01)
@@ -314,9 +316,9 @@ def test_joseph_form_keeps_the_covariance_spd_over_a_long_stiff_run():
         belief = rx.itf(belief, np.zeros(2), y)
         assert np.array_equal(belief.cov, belief.cov.T)
         assert np.linalg.eigvalsh(belief.cov).min() > 0
-    H = linearise(sensor, prev.mean).H
-    info = np.linalg.inv(prev.cov + 1e-12 * np.eye(2)) + H.T @ H / 1e-6
-    np.testing.assert_allclose(belief.cov, np.linalg.inv(info), rtol=1e-4)
+        H = gradient_by_hand(CALIBRATED, sensor.noise, np.ones(3), PAPER_TOWERS, prev.mean)
+        info = np.linalg.inv(prev.cov + q**2 * np.eye(2)) + H.T @ H / 1e-6
+        np.testing.assert_allclose(belief.cov, np.linalg.inv(info), rtol=1e-6)
 
 
 def honest_matched(stages: int, seed: int = 0) -> dict:
