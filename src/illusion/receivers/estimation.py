@@ -214,14 +214,19 @@ def _grid_cost(sensor: CalibratedSensor, z: np.ndarray, points: np.ndarray) -> n
 
 def _weighted(sensor: CalibratedSensor, z: np.ndarray, x: np.ndarray):
     """``(cost, e, J)`` at ``x``: the weighted residuals ``e_i = (z_i - g(r_i(x))) / std_i``,
-    ``cost = e^T e`` (``inf`` where not finite) and ``J = dg(r(x))/dx / std`` (``(n, 2)``)."""
-    with np.errstate(all="ignore"):
-        lin = linearise(sensor, x)
-        e = (z - lin.z) / lin.std
-        J = lin.H / lin.std[:, None]
-        cost = float(e @ e)
-        if not (math.isfinite(cost) and math.isfinite(float(J.sum()))):
-            cost = math.inf
+    ``cost = e^T e`` (``inf`` where not finite) and ``J = dg(r(x))/dx / std`` (``(n, 2)``):
+    the formulas of :func:`linearise`, without its record (the caller ignores floating-point
+    warnings: a point at a tower of a free-space law gives ``inf``)."""
+    diff = x - sensor.towers
+    d2 = (diff * diff).sum(axis=1)
+    law, noise, s_c = sensor.law, sensor.noise, sensor.calibration
+    r = law.intensity(s_c, d2)
+    std = noise.std(r)
+    e = (z - noise.to_measurement(r)) / std
+    J = diff * (2.0 * noise.derivative(r) * law.slope(s_c, d2) / std)[:, None]
+    cost = float(e @ e)
+    if not (math.isfinite(cost) and math.isfinite(float(J.sum()))):
+        cost = math.inf
     return cost, e, J
 
 
@@ -261,11 +266,16 @@ def _newton_direction(B: np.ndarray, JtJ: np.ndarray, g: np.ndarray) -> np.ndarr
     """``B^-1 g`` where ``B`` is positive definite, else ``(J^T J)^-1 g`` (Gauss-Newton, a
     descent direction whenever ``J`` has rank 2), with a ridge of ``1e-14 trace`` when even
     that is singular; ``(2,)``, possibly not finite."""
-    for M in (B, JtJ, JtJ + 1e-14 * float(np.trace(JtJ)) * np.eye(2)):
+    g0, g1 = float(g[0]), float(g[1])
+    for k in range(3):
+        M = (B, JtJ, JtJ)[k]
         a, b, c = float(M[0, 0]), float(M[0, 1]), float(M[1, 1])
+        if k == 2:
+            ridge = 1e-14 * (a + c)
+            a, c = a + ridge, c + ridge
         det = a * c - b * b
         if a > 0 and det > 0 and math.isfinite(det):
-            return np.array([c * g[0] - b * g[1], a * g[1] - b * g[0]]) / det
+            return np.array([(c * g0 - b * g1) / det, (a * g1 - b * g0) / det])
     return np.full(2, np.nan)
 
 
@@ -305,9 +315,10 @@ def _descend(sensor: CalibratedSensor, z: np.ndarray, x0: np.ndarray) -> _Descen
             t *= 0.5
             if t < 1e-20:  # no step lowers the cost: a minimum to round-off
                 return _Descent(x, cost, J, iteration, True)
-        moved = t * float(np.linalg.norm(step))
+        moved = t * math.hypot(float(step[0]), float(step[1]))
         x, cost, e, J = trial, new_cost, new_e, new_J
-        if moved <= STEP_RTOL * (float(np.linalg.norm(x - centroid)) + scene):
+        offset = math.hypot(float(x[0] - centroid[0]), float(x[1] - centroid[1]))
+        if moved <= STEP_RTOL * (offset + scene):
             return _Descent(x, cost, J, iteration, True)
     return _Descent(x, cost, J, MAX_ITERATIONS, False)
 
@@ -355,13 +366,14 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
         if descent.converged and (best is None or descent.cost < best.cost):
             best = descent
 
-    if start is not None:
-        descend_from(np.asarray(start, dtype=float))
-    else:
-        linear = _linear_start(sensor, y)
-        descend_from(linear)
-        for x0 in _grid_starts(sensor, z, y, linear):
-            descend_from(x0)
+    with np.errstate(all="ignore"):
+        if start is not None:
+            descend_from(np.asarray(start, dtype=float))
+        else:
+            linear = _linear_start(sensor, y)
+            descend_from(linear)
+            for x0 in _grid_starts(sensor, z, y, linear):
+                descend_from(x0)
     if best is None:
         return MLFix(
             None,
