@@ -45,7 +45,7 @@ def log_distance_db(s, d, n, d0):
 # --- laws -------------------------------------------------------------------------------
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(s=scales, d=scales, n=exponents, d0=scales)
 def test_log_distance_intensity_is_the_db_form(s, d, n, d0):
     law = LogDistanceLaw(n, d0)
@@ -56,7 +56,7 @@ def test_log_distance_intensity_is_the_db_form(s, d, n, d0):
     assert d2 == pytest.approx(max(d, d0) ** 2, rel=1e-9 * max(1.0, 2 / n))
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(s=scales, d=scales)
 def test_free_space_and_calibrated_intensities_and_inverses(s, d):
     src, d2 = np.array([s]), np.array([d * d])
@@ -80,7 +80,12 @@ def _laws():
     )
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=300,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(law=_laws(), s=scales, d=scales)
 def test_slope_is_the_finite_difference_of_the_intensity(law, s, d):
     """``dr/d(d^2)`` against a central difference in ``d^2`` (away from the kink at ``d0``,
@@ -105,7 +110,7 @@ def test_slope_is_the_finite_difference_of_the_intensity(law, s, d):
         assert slope == pytest.approx(fd, rel=1e-5, abs=roundoff)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 @given(law=_laws(), s=scales, d_true=scales, d_believed=scales)
 def test_source_for_makes_the_true_point_read_as_the_believed_one(law, s, d_true, d_believed):
     """Eq. (Istate_to_intensity): the reading of ``source_for`` at the true distance is the
@@ -120,7 +125,7 @@ def test_source_for_makes_the_true_point_read_as_the_believed_one(law, s, d_true
     np.testing.assert_allclose(law.intensity(law.source_for_reading(r, dt2), dt2), r, rtol=1e-12)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 @given(s=scales, n=exponents, d0=scales, above=st.floats(min_value=1e-9, max_value=1e6))
 def test_log_distance_refuses_a_reading_above_its_source(s, n, d0, above):
     """No distance reads more than ``s`` (the law is flat at ``s`` within ``d0``): such a
