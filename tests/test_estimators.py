@@ -238,6 +238,21 @@ def test_least_squares_rmse_reaches_the_cramer_rao_bound(law, noise, capsys):
     assert all(0.85 <= q <= 1.15 for q in ratios), ratios
 
 
+def test_ml_fix_itself_reaches_the_cramer_rao_bound():
+    """The receiver's own fix (its global search included), 800 draws at one point: RMSE
+    within 15 % of the bound written out by hand."""
+    noise = LogNormal(1.0)
+    sensor = CalibratedSensor(FIVE_TOWERS, np.ones(5), noise=noise)
+    x = CRB_POINTS[0]
+    rng = np.random.default_rng(99)
+    r = law_by_hand(CALIBRATED, np.ones(5), ((FIVE_TOWERS - x) ** 2).sum(axis=1))
+    fixes = [ml_fix(sensor, noise.sample(r, rng)) for _ in range(800)]
+    assert all(f.x is not None for f in fixes)
+    rmse = math.sqrt(np.mean([((f.x - x) ** 2).sum() for f in fixes]))
+    info = fisher_by_hand(CALIBRATED, noise, np.ones(5), FIVE_TOWERS, x)
+    assert 0.85 <= rmse / math.sqrt(np.trace(np.linalg.inv(info))) <= 1.15
+
+
 # --- the Kalman filter ---------------------------------------------------------------------
 
 
