@@ -161,6 +161,33 @@ def test_ml_fix_against_scipy_least_squares_on_random_scenes():
     assert cases == 120 and same_minimum >= 110
 
 
+def test_ml_fix_under_bounded_noise_minimises_the_intensity_weighted_residuals():
+    """Bounded relative noise weighs by ``std = b r(x) / sqrt(3)``, which moves with ``x``:
+    the fix minimises ``sum ((y - r(x)) / std(r(x)))^2`` itself (scipy from the truth and
+    from the fix finds nothing lower), not a reweighting's fixed point."""
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        scene, x, r = random_scene(rng, trial)
+        sensor = CalibratedSensor(
+            scene.towers, scene.calibration, law=scene.law, noise=BoundedRelative(0.1)
+        )
+        y = sensor.noise.sample(r, rng)
+        fix = ml_fix(sensor, y)
+        assert fix.x is not None, fix.why
+
+        def e(q, sensor=sensor, y=y):
+            rq = law_by_hand(sensor.law, sensor.calibration, ((sensor.towers - q) ** 2).sum(1))
+            return (y - rq) / (0.1 * rq / math.sqrt(3.0))
+
+        sols = [
+            optimize.least_squares(e, x0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)
+            for x0 in (x, fix.x)
+        ]
+        lowest = min(float(sol.fun @ sol.fun) for sol in sols)
+        assert fix.residual <= lowest * (1 + 1e-7) + 1e-12
+        assert fix.residual == pytest.approx(float(e(fix.x) @ e(fix.x)), rel=1e-9)
+
+
 @pytest.mark.parametrize("law", [CALIBRATED, FREE_SPACE, LogDistanceLaw(3.0, 0.7)])
 @pytest.mark.parametrize(
     "noise", [LogNormal(2.0), AdditiveGaussian(1e-4), BoundedRelative(0.05)], ids=str

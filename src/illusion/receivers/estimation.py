@@ -213,17 +213,20 @@ def _grid_cost(sensor: CalibratedSensor, z: np.ndarray, points: np.ndarray) -> n
 
 
 def _weighted(sensor: CalibratedSensor, z: np.ndarray, x: np.ndarray):
-    """``(cost, e, J)`` at ``x``: the weighted residuals ``e_i = (z_i - g(r_i(x))) / std_i``,
-    ``cost = e^T e`` (``inf`` where not finite) and ``J = dg(r(x))/dx / std`` (``(n, 2)``):
-    the formulas of :func:`linearise`, without its record (the caller ignores floating-point
-    warnings: a point at a tower of a free-space law gives ``inf``)."""
+    """``(cost, e, J)`` at ``x``: the weighted residuals ``e_i = (z_i - g(r_i(x))) /
+    std_i(x)``, ``cost = e^T e`` (``inf`` where not finite) and ``J = -de/dx`` (``(n, 2)``):
+    ``(g'(r) + e std'(r)) / std * dr/dx``, the formulas of :func:`linearise` plus the
+    derivative of the weights where the noise depends on the intensity (bounded relative
+    noise; 0 otherwise). The caller ignores floating-point warnings (a point at a tower of a
+    free-space law gives ``inf``)."""
     diff = x - sensor.towers
     d2 = (diff * diff).sum(axis=1)
     law, noise, s_c = sensor.law, sensor.noise, sensor.calibration
     r = law.intensity(s_c, d2)
     std = noise.std(r)
     e = (z - noise.to_measurement(r)) / std
-    J = diff * (2.0 * noise.derivative(r) * law.slope(s_c, d2) / std)[:, None]
+    de_dr = (noise.derivative(r) + e * noise.std_derivative(r)) / std
+    J = diff * (2.0 * de_dr * law.slope(s_c, d2))[:, None]
     cost = float(e @ e)
     if not (math.isfinite(cost) and math.isfinite(float(J.sum()))):
         cost = math.inf
@@ -330,9 +333,10 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
     (:func:`_descend`) from ``start``, or from each of the linear trilateration of the
     readings (:func:`_linear_start`) and the cost's best local minima on a grid over the
     scene (:func:`_grid_starts`), keeping the lowest cost. For noise
-    whose variance depends on ``x`` (bounded relative noise) the weights are those at each
-    iterate (iteratively reweighted least squares: the weighted least-squares fix, not the
-    maximum-likelihood one).
+    whose variance depends on the intensity (bounded relative noise) the weights are those at
+    ``x`` and their derivative is in the Jacobian: the fix minimises the weighted residuals
+    ``sum_i ((y_i - r_i(x)) / std(r_i(x)))^2`` (a second-moment fit, not the likelihood of
+    the uniform noise; the set-valued receiver uses the bound itself).
 
     Parameters
     ----------
@@ -383,7 +387,7 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
             f"the least-squares fix did not converge within {MAX_ITERATIONS} iterations "
             f"from {starts} start(s)",
         )
-    info = best.J.T @ best.J
+    info = fisher_information(sensor, best.x)  # H^T W H (J^T J without the weights' term)
     sv = np.linalg.svd(info, compute_uv=False)
     if not (np.all(np.isfinite(best.x)) and sv[1] > INFO_RTOL * sv[0]):
         return MLFix(
@@ -416,7 +420,8 @@ def _weighted_batch(sensor: CalibratedSensor, Z: np.ndarray, X: np.ndarray):
         r = law.intensity(s_c, d2)
         std = noise.std(r)
         e = (Z - noise.to_measurement(r)) / std
-        J = diff * (2.0 * noise.derivative(r) * law.slope(s_c, d2) / std)[:, :, None]
+        de_dr = (noise.derivative(r) + e * noise.std_derivative(r)) / std
+        J = diff * (2.0 * de_dr * law.slope(s_c, d2))[:, :, None]
         cost = (e * e).sum(axis=1)
         cost = np.where(np.isfinite(cost) & np.isfinite(J.sum(axis=(1, 2))), cost, np.inf)
     return cost, e, J

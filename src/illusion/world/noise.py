@@ -70,6 +70,12 @@ class NoiseModel:
         """Standard deviation of ``z = g(r~)`` around ``g(r)`` given the exact ``r``."""
         raise NotImplementedError
 
+    def std_derivative(self, r: np.ndarray) -> np.ndarray:
+        """``d std / dr``, ``(n_towers,) array``: 0 where the noise does not depend on the
+        intensity (log-normal in dB, additive Gaussian); the weighted least-squares fix's
+        Jacobian needs it where it does (bounded relative noise)."""
+        return np.zeros_like(np.asarray(r, dtype=float))
+
     def describe(self) -> dict[str, float | str]:
         """The model as its scenario table (``{"kind": ..., ...}``)."""
         raise NotImplementedError
@@ -184,6 +190,9 @@ class BoundedRelative(NoiseModel):
 
     def std(self, r):
         return self.bound * np.abs(np.asarray(r, dtype=float)) / math.sqrt(3.0)
+
+    def std_derivative(self, r):
+        return self.bound * np.sign(np.asarray(r, dtype=float)) / math.sqrt(3.0)
 
     def describe(self):
         return {"kind": self.kind, "bound": float(self.bound)}
