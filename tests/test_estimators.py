@@ -590,6 +590,8 @@ def test_ml_fix_says_why_it_cannot_fix():
     noisy = CalibratedSensor(PAPER_TOWERS, np.ones(3), noise=LogNormal(1.0))
     assert "expected 3" in ml_fix(noisy, np.ones(4)).why
     assert "not finite" in ml_fix(noisy, np.array([1.0, np.nan, 1.0])).why
+    assert "start" in ml_fix(noisy, noisy.h(x), start=np.array([np.inf, 0.0])).why
+    assert "start" in ml_fix(noisy, noisy.h(x), start=np.zeros(3)).why
     # Every tower flat: a log-distance law whose d0 holds the whole scene locates nothing.
     flat = CalibratedSensor(
         PAPER_TOWERS, np.ones(3), law=LogDistanceLaw(2.0, 1e3), noise=LogNormal(1.0)

@@ -356,6 +356,10 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
     """
     y = np.asarray(y, dtype=float)
     z, why = _measurement_of(sensor, y)
+    if why is None and start is not None:
+        start = np.asarray(start, dtype=float)
+        if start.shape != (2,) or not np.all(np.isfinite(start)):
+            why = f"the start must be a finite (2,) point, got {start.tolist()}"
     if why is not None:
         return MLFix(None, None, math.inf, 0, why)
     best: _Descent | None = None
