@@ -7,7 +7,13 @@ measurement space (dB for log-normal shadowing, the linear intensity otherwise) 
 
 with ``g`` the model's :meth:`~illusion.world.noise.NoiseModel.to_measurement`. Its Jacobian in
 ``x`` is ``dz_i/dx = g'(r_i) slope_i 2 (x - t^(i))`` (``slope_i = dr/d(d^2)``, the law's), which
-the Gauss-Newton fix, the Kalman filter and the Fisher information share.
+the ML fix, the Kalman filter and the Fisher information share.
+
+The ML fix (:func:`ml_fix`) minimises the weighted residuals by damped Newton steps from the
+linear trilateration and from the cost's local minima on a grid (the cost of a
+received-signal-strength fix has several where the readings disagree); every failure comes
+back as a reason (:attr:`MLFix.why`), never as a silent point. :func:`ml_fix_batch` iterates
+many readings at once from given starts (studies of many draws).
 """
 
 from __future__ import annotations
