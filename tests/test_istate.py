@@ -123,8 +123,14 @@ def test_every_module_declaring_parts_is_an_entry_point():
         == points
         == {
             "illusion.receivers.paper",
+            "illusion.receivers.kalman",
+            "illusion.receivers.setvalued",
             "illusion.producers.paper",
+            "illusion.producers.stealth",
             "illusion.world.laws",
+            "illusion.detectors.innovation",
+            "illusion.detectors.residual",
+            "illusion.detectors.gate",
         }
     )
 

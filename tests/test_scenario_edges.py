@@ -133,9 +133,9 @@ def test_goal_radius():
 # --- 2. fields the chosen model ignores ----------------------------------------------------
 
 DISTURBANCE_WHY = (
-    "ignored: the 'simple' receiver has no gate Theta (advanced and motion-aware only)"
+    "ignored: the 'simple' receiver has no gate Theta (advanced, motion-aware and set-valued only)"
 )
-HORIZON_WHY = "ignored: the 'lqr' policy has no horizon (mpc only)"
+HORIZON_WHY = "ignored: the 'lqr' policy has no horizon (mpc and stealth only)"
 SOLVER_WHY = "ignored: the 'lqr' policy solves no QP (mpc only)"
 
 
@@ -162,7 +162,7 @@ def test_ignored_fields_warn_once_each():
     expected = copy.deepcopy(scenario.to_dict())
     del expected["receiver"]["disturbance"], expected["producer"]["horizon"]
     del expected["producer"]["solver"]
-    del expected["receiver"]["law"]  # None: the receiver models the world's law (the default)
+    _drop_world_defaults(expected)
     assert applied == expected
 
 
@@ -178,8 +178,17 @@ def test_fields_that_apply_are_not_ignored():
     scenario = _quiet(_mpc(horizon=5, solver="daqp"))
     assert scenario.ignored_fields() == ()
     shown = scenario.to_dict()
-    del shown["receiver"]["law"]  # None: the receiver models the world's law (the default)
+    _drop_world_defaults(shown)
     assert scenario.applied_dict() == shown
+
+
+def _drop_world_defaults(data: dict) -> None:
+    """The fields whose ``None`` means "as the world" (the receiver's law, its parameters and
+    its noise) or "not log-distance" (the world's law parameters): not shown when unset."""
+    for key in ("law", "exponent", "reference_distance", "noise"):
+        assert data["receiver"].pop(key) is None
+    for key in ("exponent", "reference_distance"):
+        assert data["world"].pop(key) is None
 
 
 def test_warn_false_for_sweeps():

@@ -131,9 +131,7 @@ def test_stealth_qp_equals_the_general_condensed_mpc(case):
         Q,
         R,
         horizon,
-        StageConstraint(
-            constraint.F, constraint.G, constraint.lower, constraint.upper
-        ),
+        StageConstraint(constraint.F, constraint.G, constraint.lower, constraint.upper),
         solver="cvxopt",
     )(z)
     np.testing.assert_allclose(ours, reference, atol=1e-6 * (1 + np.abs(reference).max()))

@@ -279,6 +279,8 @@ class _Loop:
         self.first_alarm: list[int | None] = [None] * len(detectors)
         # The paper's ITF reuses the fix the loop made (its round-off bound is checked here).
         self.reuse_fix = hasattr(receiver, "itf_fix") and type(receiver).itf is Receiver.itf
+        noise = getattr(getattr(receiver, "sensor", None), "noise", None)
+        self.exact = self.reuse_fix or noise is None or noise.is_none
 
     def run(self) -> Run:
         istate_prev: IState | None = None
@@ -304,7 +306,9 @@ class _Loop:
         bad = _measurement_fault(y, world.intensity.shape, k)
         if bad is not None:
             return self.unsensed(k, istate_prev, y, bad)
-        fix = receiver.sensor.trilaterate(y)
+        # The exact trilateration (and its round-off check) is the paper's receivers'; a
+        # receiver that models noise makes its own estimate and is not held to it.
+        fix = receiver.sensor.trilaterate(y) if self.exact else NO_FIX
         prev_point = previous_point(istate_prev)
         if self.reuse_fix:
             istate = receiver.itf_fix(istate_prev, u_r_prev, fix)
@@ -481,6 +485,7 @@ class _Loop:
                 "false_alarm": None if d.false_alarm is None else float(d.false_alarm),
                 "first_alarm": self.first_alarm[i],
                 "alarms": self.alarms[i],
+                **({"calibration": d.calibration} if hasattr(d, "calibration") else {}),
             }
             for i, d in enumerate(self.detectors)
         }
@@ -505,6 +510,10 @@ class _Loop:
             producer=producer,
             istate_values=tuple(self.values),
         )
+
+
+#: The placeholder fix of a receiver that models noise (no exact trilateration is made).
+NO_FIX = Fix(None, float("inf"), 0.0, "not trilaterated: the receiver models noise")
 
 
 def _measurement_fault(y: Any, shape: tuple[int, ...], k: int) -> str | None:

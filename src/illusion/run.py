@@ -120,7 +120,8 @@ class Run:
     gain : (2, 4) array or None
         ``K_p`` of an LQR producer.
     detectors : dict
-        ``{name: {"kind", "threshold", "false_alarm", "first_alarm", "alarms"}}``.
+        ``{name: {"kind", "threshold", "false_alarm", "first_alarm", "alarms"}}``, and
+        ``"calibration"`` (how the threshold was set) for the package's detectors.
     statistics : dict of (stages + 1,) arrays
         Each detector's statistic per stage, aligned with ``istates``.
     receiver, producer : optional

@@ -899,8 +899,12 @@ class Scenario(_Section):
         data = self.to_dict()
         for section, key, _ in self._not_applying():
             data[section].pop(key, None)
-        if self.receiver.law is None:  # the default: the receiver models the world's law
-            data["receiver"].pop("law")
+        for key in ("law", "exponent", "reference_distance", "noise"):
+            if getattr(self.receiver, key) is None:  # the default: the receiver models the world's
+                data["receiver"].pop(key, None)
+        for key in ("exponent", "reference_distance"):
+            if getattr(self.world, key) is None:  # not log-distance, or its default
+                data["world"].pop(key, None)
         return data
 
     def with_changes(

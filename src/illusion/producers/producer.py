@@ -138,8 +138,7 @@ class Producer:
         eq. Istate_to_intensity for the paper's)."""
         position_next = est.position + est.action
         receiver = self.receiver
-        if type(receiver).intensity_for is Receiver.intensity_for or not hasattr(
-            receiver, "intensity_for"
-        ):
+        own = getattr(type(receiver), "intensity_for", Receiver.intensity_for)
+        if own is Receiver.intensity_for:  # the paper's receivers (and duck-typed ones)
             return receiver.sensor.intensity_for_istate(target, position_next)
         return receiver.intensity_for(target, position_next, est.belief, est.action)

@@ -50,6 +50,10 @@ __all__ = [
 #: ``cos(pi / 16) = 0.981`` of the radius, so the producer forgoes under 4 % of its budget.
 POLYGON_SIDES = 16
 
+#: A ``gate`` detector's box is tightened by this many standard deviations of the honest
+#: scatter of the posterior mean (per row: about 0.27 % of stages cross one edge by noise).
+GATE_MARGIN_SIGMAS = 3.0
+
 
 class HonestProducer(Producer):
     """No producer: the towers keep transmitting what they transmit at stage 1 (their true
@@ -139,7 +143,8 @@ def stealth_budgets(
       stage keeps ``lambda <= noncentrality_budget(n w) / w``;
     * ``residual``: none (the least-NIS reading is the reading of a point, so the fix's
       residual does not change to first order);
-    * ``gate``: none here (its box is a linear constraint on ``u^p``, added as such);
+    * ``gate``: none here (its box is a linear constraint on ``u^p``, added as such, tightened
+      by :data:`GATE_MARGIN_SIGMAS` standard deviations of the noise's scatter of the mean);
     * ``cusum``: the CUSUM of the NIS with drift ``d`` grows only while the NIS exceeds
       ``n + d`` on average; the stage's mean NIS under attack is ``n + lambda``, so the
       producer keeps ``lambda <= noncentrality_budget(n)`` *and* ``lambda <= d / 2`` (the
@@ -234,7 +239,7 @@ class StealthProducer(Producer):
     def constraint(self) -> StageConstraint | None:
         """The stage constraint of this stage's C-OPT: the polygon rows and the gates' rows."""
         gain = self.receiver.gain
-        parts = [stage_constraint(g.linear_form(), gain) for g in self.gates]
+        parts = [self._gate_rows(g, gain) for g in self.gates]
         lam = self._lambda_max()
         if lam is not None and math.isfinite(lam):
             L = np.linalg.cholesky(self._metric)  # M = L L^T, |L^T delta|^2 = delta^T M delta
@@ -253,6 +258,18 @@ class StealthProducer(Producer):
             np.concatenate([p.lower for p in parts]),
             np.concatenate([p.upper for p in parts]),
         )
+
+    def _gate_rows(self, gate: Any, gain: float) -> StageConstraint:
+        """A ``gate`` detector's box as stage rows, tightened by :data:`GATE_MARGIN_SIGMAS`
+        standard deviations of the honest scatter of the posterior mean (``K S K^T =
+        M^-1``): the producer plans the mean, the noise moves it by ``K nu``."""
+        rows = stage_constraint(gate.linear_form(), gain)
+        spread = rows.G @ np.linalg.inv(self._metric) @ rows.G.T
+        margin = GATE_MARGIN_SIGMAS * np.sqrt(np.maximum(np.diag(spread), 0.0))
+        mid = 0.5 * (rows.lower + rows.upper)
+        lower = np.minimum(rows.lower + margin, mid)  # a box narrower than the margin: its centre
+        upper = np.maximum(rows.upper - margin, mid)
+        return StageConstraint(rows.F, rows.G, lower, upper)
 
     def _solve(self, z: np.ndarray) -> np.ndarray:
         """``u_k`` of this stage's C-OPT(k, N), condensed (``z_{k+j} = Phi_j z_k + Gamma_j

@@ -232,6 +232,9 @@ def noise_model(spec: dict | NoiseModel | None) -> NoiseModel:
     unknown = [k for k in spec if k != "kind" and k not in fields]
     if unknown:
         raise InputError(unknown[0], f"unknown key {unknown[0]!r} for {kind!r} noise")
+    missing = [k for k in fields if k not in spec]
+    if missing:  # a noise level is a modelling choice: never a silent default
+        raise InputError(missing[0], f"{kind!r} noise needs {missing[0]!r}")
     return cls(**{k: spec[k] for k in fields if k in spec})
 
 
