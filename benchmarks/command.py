@@ -56,7 +56,7 @@ PACKAGES = (
 )
 
 #: The parts of the benchmark, in the order they run (``--skip`` leaves some out).
-PARTS = ("per_solve", "closed_loop", "horizon_scaling", "throughput")
+PARTS = ("per_solve", "closed_loop", "horizon_scaling", "throughput", "noisy_loop")
 
 #: Upper bounds of the sizes, refused up front (exit 2): each is far above the full run's
 #: counts, and keeps the benchmark's memory and time bounded on a small machine.

@@ -1,9 +1,11 @@
-"""The four measurements of the benchmark, each returning its part of bench.json.
+"""The measurements of the benchmark, each returning its part of bench.json.
 
 * :func:`per_solve` -- one C-OPT solve at every stage of the paper's MPC closed loops;
 * :func:`closed_loop` -- the whole closed loop (``simulate``) with each project back-end;
 * :func:`horizon_scaling` -- one solve's median over the closed-loop stages against ``N``;
-* :func:`throughput` -- many closed loops from random starts on 1 core and on 2 processes.
+* :func:`throughput` -- many closed loops from random starts on 1 core and on 2 processes;
+* :func:`noisy_loop` -- a long run of a Kalman receiver in a noisy world against the same
+  loop written the obvious way (:mod:`benchmarks.noisy`).
 """
 
 from __future__ import annotations
@@ -98,6 +100,8 @@ class Config:
     chunks_per_worker: int = 4
     segments: int = 4
     solvers: tuple[str, ...] = ORDER
+    noisy_stages: int = 20_000
+    noisy_repeats: int = 3
     quick: bool = False
 
     def to_json(self) -> dict[str, Any]:
@@ -116,6 +120,8 @@ class Config:
             "chunks_per_worker": self.chunks_per_worker,
             "segments": self.segments,
             "solvers": list(self.solvers),
+            "noisy_stages": self.noisy_stages,
+            "noisy_repeats": self.noisy_repeats,
         }
 
 
@@ -130,6 +136,8 @@ QUICK = replace(
     runs=200,
     chunks_per_worker=2,
     segments=2,
+    noisy_stages=500,
+    noisy_repeats=1,
     quick=True,
 )
 
@@ -561,3 +569,16 @@ def _throughput_json(
             "max": int(stages.max()) if stages.size else None,
         },
     }
+
+
+# -- the noisy loop --------------------------------------------------------------------------
+
+
+def noisy_loop(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
+    """``cfg.noisy_stages`` stages of an honest Kalman run with a chi-square detector, ours
+    (``simulate``) against the obvious numpy loop, ``cfg.noisy_repeats`` interleaved runs."""
+    from benchmarks import noisy
+
+    log(f"noisy loop: {cfg.noisy_stages} stages x {cfg.noisy_repeats} ...")
+    with quiet_stdout(), no_gc():
+        return noisy.noisy_loop(cfg.noisy_stages, cfg.noisy_repeats)

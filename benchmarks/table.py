@@ -43,6 +43,13 @@ def table(result: dict[str, Any]) -> str:
     if result.get("throughput"):
         load = result.get("load_average", {}).get("throughput", {})
         lines += _throughput(result["throughput"], load)
+    if result.get("noisy_loop"):
+        n = result["noisy_loop"]
+        lines += [
+            f"\nNoisy loop (Kalman receiver, chi-square detector): {n['stages']} stages in "
+            f"{n['ours_s']} s ({n['ours_us_per_stage']} us per stage); the obvious numpy loop "
+            f"{n['obvious_loop_s']} s; ratio {n['ratio']}"
+        ]
     if result.get("targets"):
         lines += _targets(result["targets"], list(result.get("per_solve", {})))
     lines.append(f"\nelapsed {result['elapsed_s']} s")

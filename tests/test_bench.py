@@ -191,6 +191,7 @@ def test_command_writes_bench_json(tmp_path):
         "closed_loop",
         "horizon_scaling",
         "throughput",
+        "noisy_loop",
         "machine",
         "threads",
         "ratios",
