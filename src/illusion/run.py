@@ -418,7 +418,8 @@ class Run:
 
         E.g. ``31 stages, terminated; producer goal error 0.00482669 (reached: < goal radius
         0.01); belief error 0.00434654; illusion`` -- or ``(NOT reached: >= goal radius 0.01)``
-        for a run that terminated (the receiver believes it arrived) away from ``x_G^p``.
+        for a run that terminated (the receiver believes it arrived) away from ``x_G^p``; with
+        detectors, each one's alarms (``; alarms: chi-square 4 (first at stage 2)``).
         """
         stages = f"{self.stages} stage" + ("" if self.stages == 1 else "s")
         if self.outcome == "terminated" or not self.reason:
@@ -435,7 +436,15 @@ class Run:
         belief = "empty" if self.belief_error is None else _num(self.belief_error)
         illusion = "illusion" if self.illusion else "no illusion"
         plausible = "" if self.all_plausible else ", not all plausible"
-        return f"{stages}, {end}; {goal}; belief error {belief}; {illusion}{plausible}"
+        alarms = ""
+        if self.detectors:
+            parts = []
+            for name, d in self.detectors.items():
+                first = d.get("first_alarm")
+                when = "" if first is None else f" (first at stage {first})"
+                parts.append(f"{name} {d.get('alarms', 0)}{when}")
+            alarms = "; alarms: " + ", ".join(parts)
+        return f"{stages}, {end}; {goal}; belief error {belief}; {illusion}{plausible}{alarms}"
 
 
 def _num(value: float) -> str:
