@@ -82,9 +82,32 @@ def test_the_tutorial_runs_as_written(workdir, capsys):
     assert f"error: my-towers.toml: {expected}" in TUTORIAL
 
     # Step 5: the Python snippet.
-    (python,) = blocks("python")
+    python, _ = blocks("python")
     exec(compile(python, "tutorial", "exec"), {})
     assert (workdir / "scene.pdf").exists()
+
+
+def test_the_tutorial_noise_section(workdir, capsys):
+    """Step 7: the noisy LQR run prints the line the tutorial shows; its claims hold."""
+    cmds = {c[0] + " " + c[1]: c for c in commands()}
+    assert {"roc noise-naive", "roc noise-stealth", "run noise-stealth"} <= set(cmds)
+    assert main([*cmds["run noise-lqr-vs-kalman"], "--quiet"]) == 0
+    line = capsys.readouterr().out.splitlines()[0]
+    assert line.startswith("<Run 'noise-lqr-vs-kalman'") and f"\n{line}\n" in TUTORIAL
+    doc = json.loads((workdir / "out/noise-lqr/run.json").read_text())
+    stat = doc["trajectory"]["detector"]["chi-square"][1]
+    assert round(stat) == 271 and "is 271 against a threshold of 16.3" in TUTORIAL
+    # Paper's receiver under noise: implausible at stage 1, with the reason quoted.
+    from illusion import load_scenario, simulate
+    from illusion.config.scenario import scenario_from_dict
+
+    data = load_scenario("paper-lqr").to_dict()
+    data["world"]["noise"] = {"kind": "log-normal", "sigma_db": 1.0}
+    run = simulate(scenario_from_dict(data, warn=False))
+    assert run.outcome == "implausible" and "at stage 1" in run.reason
+    assert "the circles of the trilateration do not meet at one point" in run.reason
+    (_, noisy) = blocks("python")
+    exec(compile(noisy, "tutorial", "exec"), {})
 
 
 def test_the_tutorial_sweep(workdir):
