@@ -450,7 +450,9 @@ def test_a_kalman_scenario_under_an_omniscient_producer_is_led_exactly():
     producer: every posterior mean is the producer's planned I-state (the calibrated run's
     own plan iota_{k+1} = iota_k + u^p_k)."""
     d = load_scenario("paper-lqr").applied_dict()
-    d["receiver"].update(model="kalman", noise={"kind": "log-normal", "sigma_db": 1.0})
+    d["receiver"].update(
+        model="kalman", noise={"kind": "log-normal", "sigma_db": 1.0}, process_noise=0.1
+    )
     d["run"]["max_stages"] = 40
     run = simulate(scenario_from_dict(d))
     means = run.istates
@@ -505,7 +507,7 @@ def test_ml_fix_uses_non_positive_readings_under_additive_noise():
     lognormal = CalibratedSensor(PAPER_TOWERS, np.ones(3), noise=LogNormal(1.0))
     fix = ml_fix(lognormal, np.array([1e-3, -1e-4, 1e-3]))
     assert fix.x is None and "r^(2)" in fix.why and "not positive" in fix.why
-    rx = KalmanReceiver(lognormal, 0.3, np.zeros(2))
+    rx = KalmanReceiver(lognormal, 0.3, np.zeros(2), process_noise=0.1)
     out = rx.itf(KalmanBelief(x, np.eye(2), 0.01), np.zeros(2), np.array([1e-3, 0.0, 1e-3]))
     assert isinstance(out, Empty) and "r^(2)" in out.why and "not positive" in out.why
 
@@ -601,4 +603,9 @@ def test_ml_fix_says_why_it_cannot_fix():
     with pytest.raises(InputError, match="noise model"):
         LeastSquaresReceiver(exact, 0.3, np.zeros(2))
     with pytest.raises(InputError, match="noise model"):
-        KalmanReceiver(CalibratedSensor(PAPER_TOWERS, np.ones(3), noise=NO_NOISE), 0.3, np.zeros(2))
+        KalmanReceiver(
+            CalibratedSensor(PAPER_TOWERS, np.ones(3), noise=NO_NOISE),
+            0.3,
+            np.zeros(2),
+            process_noise=0.1,
+        )

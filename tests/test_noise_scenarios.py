@@ -49,3 +49,22 @@ def test_same_seed_same_run_bit_for_bit():
     a = json.dumps(simulate(load_scenario("noise-stealth")).to_json(), sort_keys=True)
     b = json.dumps(simulate(load_scenario("noise-stealth")).to_json(), sort_keys=True)
     assert a == b
+
+
+def test_check_builds_the_receiver(tmp_path, capsys):
+    """`illusion check` refuses what `illusion run` would (a Kalman receiver that models no
+    noise), exit 2 and one line naming the file and the field."""
+    from illusion.cli import main
+
+    path = tmp_path / "k.toml"
+    path.write_text(
+        "[towers]\npositions = [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]\n"
+        '[receiver]\nmodel = "kalman"\ngain = 0.3\ngoal = [40.0, 40.0]\nstart = [20.0, 30.0]\n'
+        "process_noise = 0.1\n"
+    )
+    assert main(["check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"error: {path}: receiver.noise: the 'kalman' receiver needs a noise model: set "
+        "[world] noise or [receiver] noise\n"
+    )

@@ -8,6 +8,7 @@ rate against the budget over seeds.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -116,6 +117,7 @@ def test_stealth_qp_equals_the_general_condensed_mpc(case):
     producer.A, producer.B = producer_model(gain)
     producer.Q, producer.R, producer.horizon = Q, R, horizon
     producer.gates, producer._condensed, producer._metric = (), None, M
+    producer.solver = "daqp"
 
     class Budget:
         noncentrality = lam
@@ -213,3 +215,110 @@ def test_honest_towers_transmit_their_calibration():
     assert np.all(run.intensities == 1.0)
     np.testing.assert_allclose(run.positions, run.istates, atol=1e-9)
     np.testing.assert_allclose(run.positions[-1], [40.0, 40.0], atol=0.005)
+
+
+# --- edges found in review ------------------------------------------------------------------
+
+
+def test_budget_of_a_tiny_false_alarm_is_finite_and_right():
+    """1 - 1e-17 rounds to 1: the threshold is the inverse survival function, not ppf."""
+    from scipy.stats import ncx2
+
+    lam = noncentrality_budget(3, 1e-17, 2.0)
+    h = chi2.isf(1e-17, 3)
+    assert math.isfinite(lam) and lam > 0
+    assert ncx2.sf(h, 3, lam) == pytest.approx(2e-17, rel=1e-6)
+
+
+def test_a_budget_of_one_allows_no_shift():
+    d = stealth_scene()
+    d["producer"]["alarm_budget"] = 1.0
+    d["run"]["max_stages"] = 30
+    run = simulate(scenario_from_dict(d, warn=False), detectors=[ChiSquare(3)])
+    assert run.stages == 30 and run.outcome == "budget"
+    # u^p = u^r: the belief is moved only as the filter's own prediction moves it
+    shift = run.actions - 0.1 * (run.receiver_goal - run.istates[:-1])
+    assert np.abs(shift).max() < 1e-9
+
+
+def test_against_a_residual_test_stealth_sends_readings_of_a_point():
+    """Noise-free world: the reading is exactly some point's, so the ML fix's residual is 0
+    (to round-off) at every stage, while the chi-square budget still holds."""
+    d = stealth_scene(noise={"kind": "none"}, motion_noise=0.0)
+    d["receiver"]["noise"] = {"kind": "log-normal", "sigma_db": 0.5}
+    d["run"]["max_stages"] = 40
+    d["detectors"] = [
+        {"kind": "residual", "false_alarm": 1e-3},
+        {"kind": "chi-square", "false_alarm": 1e-3},
+    ]
+    run = simulate(scenario_from_dict(d, warn=False))
+    residual = run.statistics["residual"]
+    assert np.nanmax(residual) < 1e-12
+    assert np.nanmax(run.statistics["chi-square"]) <= noncentrality_budget(3, ALPHA, 2.0) * (
+        1 + 1e-6
+    )
+    assert run.producer_goal_error < 6.0  # it still moves the robot towards its goal
+
+
+def test_the_papers_lqr_against_a_residual_test_is_seen():
+    """The least-NIS reading of a large shift is no point's reading (README, paper-notes)."""
+    d = load_scenario("paper-lqr").applied_dict()
+    d["receiver"].update(model="kalman", noise={"kind": "log-normal", "sigma_db": 1.0})
+    d["receiver"]["process_noise"] = 0.05
+    d["detectors"] = [{"kind": "residual", "false_alarm": 1e-3}]
+    d["run"]["max_stages"] = 5
+    run = simulate(scenario_from_dict(d, warn=False))
+    det = run.detectors["residual"]
+    assert det["first_alarm"] == 2
+    assert run.statistics["residual"][1] > 10 * det["threshold"]
+
+
+def test_a_producer_that_knows_the_world_uses_its_law():
+    """The world transmits by log-distance (n = 3), the Kalman receiver believes the paper's
+    law: from stage 2 on every posterior mean is exactly the producer's plan."""
+    d = load_scenario("paper-lqr").applied_dict()
+    d["world"] = {"law": "log-distance", "exponent": 3.0}
+    d["receiver"].update(model="kalman", law="calibrated", process_noise=0.1)
+    d["receiver"]["noise"] = {"kind": "log-normal", "sigma_db": 1.0}
+    d["run"]["max_stages"] = 20
+    run = simulate(scenario_from_dict(d, warn=False))
+    np.testing.assert_allclose(
+        run.istates[1:], run.istates[:-1] + run.actions, rtol=1e-9, atol=1e-9
+    )
+
+
+def test_stealth_solvers_agree_and_riccati_is_refused():
+    d = stealth_scene()
+    d["run"]["max_stages"] = 15
+    runs = {}
+    for solver in ("daqp", "cvxopt"):
+        d["producer"]["solver"] = solver
+        runs[solver] = simulate(scenario_from_dict(d, warn=False), detectors=[ChiSquare(3)])
+    np.testing.assert_allclose(runs["daqp"].actions, runs["cvxopt"].actions, atol=1e-6)
+    d["producer"]["solver"] = "riccati"
+    with pytest.raises(ScenarioError, match=r"producer\.solver: the stealth producer's"):
+        simulate(scenario_from_dict(d, warn=False))
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "message"),
+    [
+        ("world.noise", {"kind": "log-normal", "sigma_db": 1e-7}, "must be within [1e-06, 100]"),
+        ("world.noise", {"kind": "gaussian", "sigma": 1e-300}, "must be within [1e-100, 1e+100]"),
+        ("world.noise", {"kind": "bounded"}, "'bounded' noise needs 'bound'"),
+        ("receiver.process_noise", 1e9, "less than or equal to 1000000"),
+    ],
+)
+def test_noise_levels_out_of_range_are_refused(path, value, message):
+    d = stealth_scene()
+    section, key = path.split(".")
+    d[section][key] = value
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        scenario_from_dict(d, warn=False)
+
+
+def test_process_noise_is_required():
+    d = stealth_scene()
+    del d["receiver"]["process_noise"]
+    with pytest.raises(ScenarioError, match=r"receiver\.process_noise: missing required key"):
+        scenario_from_dict(d, warn=False)

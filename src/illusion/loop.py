@@ -252,6 +252,8 @@ def simulate(
         raise InputError("detectors", f"detectors need distinct names, got {names}")
     if hasattr(producer, "face"):  # a producer that knows the receiver's tests (stealth)
         producer.face(detectors)
+    if isinstance(producer, Producer) and producer.observation.omniscient:
+        producer.world_law = world.law  # it reads the universe: the law the towers follow
     loop = _Loop(scenario, receiver, producer, world, detectors, tuple(observers), on_stage)
     return loop.run()
 
@@ -531,7 +533,10 @@ def _istate_of(receiver: Any, istate_prev, u_r_prev, y, k: int) -> tuple[IState,
     one); a ``(2,)`` point must be finite (otherwise the run ends ``numerical``, not
     ``implausible``: a NaN is not an illusion caught).
     """
-    value = receiver.itf(istate_prev, u_r_prev, y)
+    try:
+        value = receiver.itf(istate_prev, u_r_prev, y)
+    except (NumericalError, np.linalg.LinAlgError) as exc:
+        return EMPTY, f"the receiver's estimate failed numerically at stage {k}: {exc}"
     if isinstance(value, IState):
         return value, None
     if value is None:

@@ -28,8 +28,20 @@ def load(path: str, solver: str | None = None) -> Scenario:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    """``SCENARIO: ok (MODEL receiver, POLICY producer)``; exit 0."""
+    """``SCENARIO: ok (MODEL receiver, POLICY producer)``; exit 0.
+
+    Beyond the schema, the receiver is built (its sensor model and its parts' own checks: a
+    Kalman receiver without a noise model is refused here, as by ``run``); the producer and
+    the detectors are not (their set-up loads SciPy, which ``check`` never does).
+    """
+    from illusion.config.build import build_receiver
+    from illusion.errors import InputError, ScenarioError
+
     scenario = load(args.scenario)
+    try:
+        build_receiver(scenario)
+    except InputError as exc:
+        raise ScenarioError(exc.path, exc.message, exc.file or args.scenario) from None
     kinds = f"{scenario.receiver.model} receiver, {scenario.producer.policy} producer"
     print(f"{one_line(args.scenario)}: ok ({kinds})")
     return 0

@@ -707,6 +707,9 @@ class DetectorSection(_Section):
         if not self.name.strip() or not self.name.isprintable():
             raise _FieldError("name", "must be a non-empty name of printable characters")
         part = registry.component("detector", self.kind)
+        for key, what in part.requires.items():
+            if getattr(self, key, None) is None:
+                raise _FieldError(key, f"the {self.kind!r} detector needs {what}")
         extra = dict(self.__pydantic_extra__ or {})
         unknown = [k for k in extra if k not in part.own_fields]
         if unknown:

@@ -346,6 +346,7 @@ register(
     "detector",
     "chi-square",
     build_chi_square,
+    requires={"false_alarm": "a per-stage false-alarm rate (it sets the threshold)"},
     summary="NIS of a Kalman receiver's innovation > chi2_n quantile (exact)",
 )
 register(
@@ -353,6 +354,7 @@ register(
     "window",
     build_window,
     schema=WindowFields,
+    requires={"false_alarm": "a per-stage false-alarm rate (it sets the threshold)"},
     summary="sum of the last `window` NIS > chi2_(n w) quantile (exact)",
 )
 register(
@@ -360,5 +362,6 @@ register(
     "cusum",
     build_cusum,
     schema=CusumFields,
+    requires={"false_alarm": "a per-stage false-alarm rate (it sets the threshold)"},
     summary="one-sided CUSUM of the NIS with restarts; threshold calibrated on honest runs",
 )

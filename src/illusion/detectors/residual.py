@@ -142,5 +142,6 @@ register(
     "residual",
     build_residual,
     schema=ResidualFields,
+    requires={"false_alarm": "a per-stage false-alarm rate (it sets the threshold)"},
     summary="weighted residual of the ML fix > chi2_(n-2) quantile (first order; RAIM-like)",
 )

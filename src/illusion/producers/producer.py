@@ -74,6 +74,9 @@ class Producer:
         self.policy = policy
         self.goal = np.array(goal, dtype=float)
         self.observation = observation
+        #: The world's true signal law when the producer knows it (an omniscient producer
+        #: reads the universe; :func:`illusion.simulate` sets it). ``None``: the receiver's.
+        self.world_law = None
 
     def state(self, position: np.ndarray, istate: np.ndarray) -> np.ndarray:
         """``z = (omega^r - x_G^p, x_G^r - iota^r)``, ``(4,)`` array (paper-notes item 7)."""
@@ -138,6 +141,13 @@ class Producer:
         eq. Istate_to_intensity for the paper's)."""
         position_next = est.position + est.action
         receiver = self.receiver
+        law = self.world_law
+        if law is not None and law != receiver.sensor.law:
+            # The world transmits by another law than the receiver believes: make the reading
+            # the receiver's model needs, by the world's law at the robot's true position.
+            reading = receiver.reading_for(target, est.belief, est.action)
+            d2 = ((receiver.sensor.towers - position_next) ** 2).sum(axis=1)
+            return law.source_for_reading(reading, d2)
         own = getattr(type(receiver), "intensity_for", Receiver.intensity_for)
         if own is Receiver.intensity_for:  # the paper's receivers (and duck-typed ones)
             return receiver.sensor.intensity_for_istate(target, position_next)

@@ -100,7 +100,9 @@ def noncentrality_budget(dof: int, false_alarm: float, alarm_budget: float) -> f
     target = alarm_budget * false_alarm
     if target >= 1.0:
         return math.inf
-    h = chi2.ppf(1.0 - false_alarm, dof)
+    h = chi2.isf(false_alarm, dof)  # not ppf(1 - alpha): 1 - 1e-17 rounds to 1
+    if not math.isfinite(h):
+        raise InputError("false_alarm", f"{false_alarm!r} is too small for a chi-square tail")
 
     def excess(lam: float) -> float:
         return float(ncx2.sf(h, dof, lam)) - target
@@ -108,8 +110,10 @@ def noncentrality_budget(dof: int, false_alarm: float, alarm_budget: float) -> f
     if excess(0.0) >= -1e-15 * target:  # a budget of 1: no room beyond the honest rate
         return 0.0
     hi = 1.0
-    while excess(hi) < 0:
+    while excess(hi) < 0:  # the tail tends to 1 as lambda grows: this ends
         hi *= 2.0
+        if hi > 1e12:
+            raise InputError("false_alarm", "no non-centrality reaches the alarm budget")
     return float(brentq(excess, 0.0, hi, xtol=1e-12, rtol=1e-10))
 
 
@@ -141,8 +145,9 @@ def stealth_budgets(
       matched, linear-Gaussian filter);
     * ``window`` of ``w`` stages: its sum of ``w`` NIS is ``chi2_(n w)(sum lambda)``, so every
       stage keeps ``lambda <= noncentrality_budget(n w) / w``;
-    * ``residual``: none (the least-NIS reading is the reading of a point, so the fix's
-      residual does not change to first order);
+    * ``residual``: no bound on ``lambda``; the producer sends only the exact reading of a
+      point (:meth:`StealthProducer.intensities`), so the fix's residual keeps its honest
+      distribution (its alarm rate is its ``false_alarm``) whatever the shift;
     * ``gate``: none here (its box is a linear constraint on ``u^p``, added as such, tightened
       by :data:`GATE_MARGIN_SIGMAS` standard deviations of the noise's scatter of the mean);
     * ``cusum``: the CUSUM of the NIS with drift ``d`` grows only while the NIS exceeds
@@ -170,8 +175,10 @@ def stealth_budgets(
         elif d.kind == "cusum":
             lam = min(noncentrality_budget(n_towers, alpha, alarm_budget), 0.5 * float(d.drift))
             out.append(StageBudget(d.name, lam, "the CUSUM's drift kept negative"))
-        elif d.kind in ("residual", "gate"):
-            out.append(StageBudget(d.name, None, "first-order invisible / a linear constraint"))
+        elif d.kind == "residual":
+            out.append(StageBudget(d.name, None, "readings of a point: the honest residual"))
+        elif d.kind == "gate":
+            out.append(StageBudget(d.name, None, "a linear constraint on u^p"))
         else:
             raise InputError(
                 "detectors",
@@ -203,7 +210,9 @@ class StealthProducer(Producer):
         ``false_alarm``.
     """
 
-    def __init__(self, receiver, goal, Q, R, horizon: int, alarm_budget: float) -> None:
+    def __init__(
+        self, receiver, goal, Q, R, horizon: int, alarm_budget: float, solver: str = "daqp"
+    ) -> None:
         super().__init__(receiver, self._solve, goal)
         if not hasattr(receiver, "prediction"):
             raise InputError(
@@ -213,17 +222,56 @@ class StealthProducer(Producer):
             )
         self.A, self.B = producer_model(receiver.gain)
         self.Q, self.R, self.horizon = Q, R, horizon
+        self.solver = solver
         self.alarm_budget = float(alarm_budget)
         self.budgets: tuple[StageBudget, ...] = ()
         self.gates: tuple[Any, ...] = ()
         self._metric: np.ndarray | None = None
         self._condensed: _Condensed | None = None
+        self.consistent = False
 
     def face(self, detectors: Sequence[Any]) -> None:
-        """Learn the receiver's detectors (omniscient): their budgets and gates."""
+        """Learn the receiver's detectors (omniscient): their budgets and gates. Against a
+        ``residual`` detector it sends only readings of a point (:meth:`intensities`)."""
         n = self.receiver.sensor.n_towers
         self.budgets = stealth_budgets(detectors, n, self.alarm_budget)
         self.gates = tuple(d.gate for d in detectors if d.kind == "gate")
+        self.consistent = any(d.kind == "residual" for d in detectors)
+
+    def intensities(self, target: np.ndarray, est: Any) -> np.ndarray:
+        """``omega^t_{k+1}``. Against a ``residual`` detector: the exact reading of one point,
+        ``x^- + s P^- M delta`` (the point whose reading is, to first order, the least-NIS
+        one), with the largest ``s <= 1`` whose innovation keeps ``nu^T S^-1 nu <=
+        lambda_max``. The receiver then reads a real point's reading plus the world's noise,
+        so the fix's residual has exactly its honest distribution; the mean lands within
+        second order of ``target`` (the plan is redone next stage). Otherwise the least-NIS
+        reading itself (:meth:`KalmanReceiver.reading_for`), which lands exactly."""
+        if not self.consistent:
+            return super().intensities(target, est)
+        from illusion.receivers.estimation import linearise
+
+        receiver = self.receiver
+        pred = receiver.prediction(est.belief.mean, est.belief.cov, est.action)
+        step = pred.cov @ (pred.shift_metric() @ (np.asarray(target) - pred.mean))
+        S_inv = np.linalg.inv(pred.S)
+        lam = self._lambda_max()
+
+        def nis(scale: float) -> float:
+            nu = linearise(receiver.sensor, pred.mean + scale * step).z - pred.z
+            return float(nu @ S_inv @ nu)
+
+        scale = 1.0
+        if lam is not None and math.isfinite(lam) and not nis(1.0) <= lam:
+            low, high = 0.0, 1.0  # nis(0) = 0 <= lam
+            for _ in range(40):
+                mid = 0.5 * (low + high)
+                low, high = (mid, high) if nis(mid) <= lam else (low, mid)
+            scale = low
+        point = pred.mean + scale * step
+        position_next = est.position + est.action
+        law = self.world_law or receiver.sensor.law
+        d2 = ((receiver.sensor.towers - position_next) ** 2).sum(axis=1)
+        return law.source_for_reading(receiver.sensor.h(point), d2)
 
     def _lambda_max(self) -> float | None:
         bounds = [b.noncentrality for b in self.budgets if b.noncentrality is not None]
@@ -248,7 +296,8 @@ class StealthProducer(Producer):
             radius = math.sqrt(lam) * math.cos(math.pi / POLYGON_SIDES)
             policy_map = np.hstack([np.zeros((2, 2)), gain * np.eye(2)])  # u^r_i = K_r [0,I] z
             rows = np.full(POLYGON_SIDES, radius)
-            parts.append(StageConstraint(-normals @ policy_map, normals, -np.inf * rows, rows))
+            lower = np.full(POLYGON_SIDES, -np.inf)  # one-sided: the polygon's inside
+            parts.append(StageConstraint(-normals @ policy_map, normals, lower, rows))
         parts = [p for p in parts if p is not None]
         if not parts:
             return None
@@ -283,12 +332,12 @@ class StealthProducer(Producer):
         constraint = self.constraint()
         f = qp.f_of_z @ z
         if constraint is None:
-            U = make_qp_solver("daqp", qp.H, np.zeros((0, qp.H.shape[0]))).solve(f, [], [])
+            U = make_qp_solver(self.solver, qp.H, np.zeros((0, qp.H.shape[0]))).solve(f, [], [])
         else:
             C, E = qp.rows(constraint.F, constraint.G)
             lower = np.tile(constraint.lower, qp.steps) - E @ z
             upper = np.tile(constraint.upper, qp.steps) - E @ z
-            U = make_qp_solver("daqp", qp.H, C).solve(f, lower, upper)
+            U = make_qp_solver(self.solver, qp.H, C).solve(f, lower, upper)
         return U[: self.B.shape[1]]
 
 
@@ -338,6 +387,12 @@ def build_stealth(section: Any, receiver: Any) -> StealthProducer:
     if section.horizon > 200:
         raise InputError("horizon", f"at most 200 for the stealth producer, got {section.horizon}")
     Q, R = weight_pair(section.Q, section.R)
+    if section.solver == "riccati":
+        raise InputError(
+            "solver",
+            "the stealth producer's constraints (an ellipse's polygon) are not a box: use "
+            "'auto' (DAQP), 'daqp', 'osqp' or 'cvxopt'",
+        )
     return StealthProducer(
         receiver,
         np.array(section.goal),
@@ -345,6 +400,7 @@ def build_stealth(section: Any, receiver: Any) -> StealthProducer:
         R,
         section.horizon,
         section.options["alarm_budget"],
+        solver="daqp" if section.solver == "auto" else section.solver,
     )
 
 
@@ -352,7 +408,7 @@ register(
     "producer",
     "stealth",
     build_stealth,
-    uses=("horizon",),
+    uses=("horizon", "solver"),
     schema=StealthFields,
     summary="MPC with every detector's per-stage alarm probability <= alarm_budget x alpha",
 )

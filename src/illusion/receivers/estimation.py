@@ -132,6 +132,9 @@ class MLFix:
     residual: float
     iterations: int
     why: str | None = None
+    #: Whether no fix is a numerical failure (no convergence, a singular information matrix)
+    #: rather than readings that cannot be used.
+    numerical: bool = False
 
 
 def _measurement_of(
@@ -396,6 +399,7 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
             iterations,
             f"the least-squares fix did not converge within {MAX_ITERATIONS} iterations "
             f"from {starts} start(s)",
+            numerical=True,
         )
     info = fisher_information(sensor, best.x)  # H^T W H (J^T J without the weights' term)
     sv = np.linalg.svd(info, compute_uv=False)
@@ -409,6 +413,7 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
             f"{best.x.tolist()} is singular (sigma_min / sigma_max = "
             f"{sv[1] / sv[0] if sv[0] > 0 else 0.0:.3g}); the readings do not locate the "
             "receiver (towers' law flat there, or the point too far from them)",
+            numerical=True,
         )
     cov = _inverse_2x2(info)
     return MLFix(best.x, cov, best.cost, iterations)

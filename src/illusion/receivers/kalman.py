@@ -21,13 +21,13 @@ moves the filter's mean exactly to a chosen point with the smallest chi-square s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from illusion.errors import InfeasibleError, InputError
+from illusion.errors import InfeasibleError, InputError, NumericalError
 from illusion.istate import Empty, Gaussian, IState
 from illusion.receivers.estimation import ml_fix
 from illusion.receivers.paper import Receiver
@@ -156,7 +156,7 @@ class LeastSquaresReceiver(Receiver):
         """The ML fix of ``y`` (:func:`~illusion.receivers.estimation.ml_fix`) as a Gaussian."""
         fix = ml_fix(self.sensor, y)
         if fix.x is None:
-            return Empty(fix.why)
+            return _no_fix(fix)
         return KalmanBelief(fix.x, fix.cov, self.alpha, residual=fix.residual)
 
 
@@ -172,7 +172,7 @@ class KalmanReceiver(Receiver):
         The credible level of the I-state's ellipse.
     """
 
-    process_noise: float = 0.1
+    process_noise: float = field(kw_only=True)  # required: a noise level is never a default
     alpha: float = DEFAULT_ALPHA
     model: ClassVar[str] = "kalman"
 
@@ -206,7 +206,7 @@ class KalmanReceiver(Receiver):
         if istate_prev is None:
             fix = ml_fix(self.sensor, y)
             if fix.x is None:
-                return Empty(fix.why)
+                return _no_fix(fix)
             return KalmanBelief(fix.x, fix.cov, self.alpha, residual=fix.residual)
         if not isinstance(istate_prev, Gaussian):
             raise InputError("istate_prev", "the Kalman receiver's I-state is a Gaussian belief")
@@ -229,17 +229,15 @@ class KalmanReceiver(Receiver):
         cov = IKH @ P @ IKH.T + (K * var) @ K.T
         return KalmanBelief(x + K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, S)
 
-    def intensity_for(
-        self, target: np.ndarray, position: np.ndarray, istate: IState, action: np.ndarray
-    ) -> np.ndarray:
-        """The source intensities that move the filter's next mean exactly to ``target``.
+    def reading_for(self, target: np.ndarray, istate: IState, action: np.ndarray) -> np.ndarray:
+        """The reading (``(n_towers,)`` intensities) that moves the filter's next mean exactly
+        to ``target`` from ``istate`` after the action ``action``.
 
         With ``delta = target - x^-``, the innovation ``nu = S K^T (K S K^T)^-1 delta =
         H P^- M delta`` (``M`` of :meth:`Prediction.shift_metric`) is the one of least
-        ``nu^T S^-1 nu`` with ``K nu = delta``; it lies in the range of ``H``, so to first
-        order it is the reading of a point (the trilateration residual does not see it). The
-        reading ``g^-1(h(x^-) + nu)`` is then made at the robot's true next ``position`` by
-        the law's inverse in the source intensity.
+        ``nu^T S^-1 nu`` with ``K nu = delta``. It lies in the range of ``H``: for a small
+        shift it is, to first order, the reading of the point ``x^- + P^- M delta``; for a
+        large one it is no point's reading, and a trilateration residual sees it.
 
         Raises
         ------
@@ -249,11 +247,22 @@ class KalmanReceiver(Receiver):
         pred = self.prediction(istate.mean, istate.cov, action)
         delta = np.asarray(target, dtype=float) - pred.mean
         nu = pred.H @ (pred.cov @ (pred.shift_metric() @ delta))
-        reading = _from_measurement(self.sensor, pred.z + nu)
+        with np.errstate(over="ignore"):
+            reading = _from_measurement(self.sensor, pred.z + nu)
         if not (np.all(np.isfinite(reading)) and reading.min() > 0):
             raise InfeasibleError(
                 f"no positive intensity gives the reading that moves the filter by {delta.tolist()}"
             )
+        return reading
+
+    def intensity_for(
+        self, target: np.ndarray, position: np.ndarray, istate: IState, action: np.ndarray
+    ) -> np.ndarray:
+        """The source intensities, by this receiver's own law, that make the robot at its true
+        next ``position`` read :meth:`reading_for` (the producer realises it by the world's
+        law when it knows the world, :meth:`illusion.producers.producer.Producer.intensities`).
+        """
+        reading = self.reading_for(target, istate, action)
         d2 = ((self.sensor.towers - np.asarray(position, dtype=float)) ** 2).sum(axis=1)
         return self.sensor.law.source_for_reading(reading, d2)
 
@@ -263,6 +272,13 @@ def _from_measurement(sensor: CalibratedSensor, z: np.ndarray) -> np.ndarray:
     if sensor.noise.kind == "log-normal":
         return 10.0 ** (0.1 * z)
     return np.asarray(z, dtype=float)
+
+
+def _no_fix(fix: Any) -> IState:
+    """The empty I-state of readings no fix can use; a numerical failure is an error."""
+    if fix.numerical:
+        raise NumericalError(fix.why)
+    return Empty(fix.why)
 
 
 def _check_alpha(alpha: float) -> None:
@@ -284,7 +300,7 @@ class KalmanFields(GaussianFields):
     """The Kalman receiver's own fields."""
 
     process_noise: float = Field(
-        default=0.1, gt=0, le=1e9, description="q, std per axis of w in its motion model"
+        gt=0, le=1e6, description="q, std per axis of w in its motion model (required)"
     )
 
 

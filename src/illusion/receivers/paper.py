@@ -111,6 +111,12 @@ class Receiver:
         """The intrinsic XTF ``f^r(x, u) = x + u`` (the centre of the motion-aware gate)."""
         return x + u
 
+    def reading_for(self, target: np.ndarray, istate: IState, action: np.ndarray) -> np.ndarray:
+        """The reading that gives this receiver the I-state ``target``: ``h^r(target)`` by its
+        own sensor model for the paper's receivers (their I-state is the reading's preimage).
+        ``(n_towers,) array``."""
+        return self.sensor.h(target)
+
     def intensity_for(
         self, target: np.ndarray, position: np.ndarray, istate: IState, action: np.ndarray
     ) -> np.ndarray:

@@ -37,6 +37,17 @@ __all__ = [
     "noise_model",
 ]
 
+#: Log-normal shadowing's ``sigma_db`` range: below 1e-6 dB its weights ``sigma^-2`` leave
+#: the range where a fix's information matrix is resolved; 100 dB is beyond any channel.
+SIGMA_DB_RANGE = (1e-6, 100.0)
+
+#: Additive Gaussian noise's ``sigma`` range (intensities are within ``1e-100 .. 1e100``
+#: of their calibration, :data:`illusion.config.scenario.CALIBRATION_RANGE`): ``sigma^-2``
+#: stays finite in float64.
+SIGMA_RANGE = (1e-100, 1e100)
+
+BOUNDS_WHY = "the estimators' weights 1 / sigma^2 must stay finite and resolvable in float64"
+
 #: ``10 / ln 10``: ``d(10 log10 r) / dr = DB_PER_NEPER / r``.
 DB_PER_NEPER = 10.0 / math.log(10.0)
 
@@ -115,7 +126,7 @@ class LogNormal(NoiseModel):
     kind: str = "log-normal"
 
     def __post_init__(self) -> None:
-        _positive("sigma_db", self.sigma_db)
+        _positive("sigma_db", self.sigma_db, SIGMA_DB_RANGE)
 
     def sample(self, r, rng):
         x = rng.standard_normal(np.shape(r))
@@ -151,7 +162,7 @@ class AdditiveGaussian(NoiseModel):
     kind: str = "gaussian"
 
     def __post_init__(self) -> None:
-        _positive("sigma", self.sigma)
+        _positive("sigma", self.sigma, SIGMA_RANGE)
 
     def sample(self, r, rng):
         return r + self.sigma * rng.standard_normal(np.shape(r))
@@ -238,8 +249,12 @@ def noise_model(spec: dict | NoiseModel | None) -> NoiseModel:
     return cls(**{k: spec[k] for k in fields if k in spec})
 
 
-def _positive(name: str, value: float) -> None:
+def _positive(name: str, value: float, bounds: tuple[float, float] | None = None) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(name, f"must be a number, got {value!r}")
     if not (math.isfinite(value) and value > 0):
         raise InputError(name, f"must be a finite number > 0, got {value!r}")
+    if bounds is not None and not bounds[0] <= value <= bounds[1]:
+        raise InputError(
+            name, f"must be within [{bounds[0]:g}, {bounds[1]:g}] ({BOUNDS_WHY}), got {value!r}"
+        )
