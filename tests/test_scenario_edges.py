@@ -136,7 +136,7 @@ DISTURBANCE_WHY = (
     "ignored: the 'simple' receiver has no gate Theta (advanced, motion-aware and set-valued only)"
 )
 HORIZON_WHY = "ignored: the 'lqr' policy has no horizon (mpc and stealth only)"
-SOLVER_WHY = "ignored: the 'lqr' policy solves no QP (mpc only)"
+SOLVER_WHY = "ignored: the 'lqr' policy solves no QP (mpc and stealth only)"
 
 
 def test_ignored_fields_warn_once_each():
