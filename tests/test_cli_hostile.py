@@ -54,7 +54,7 @@ def _summary(folder: str, doc: object) -> None:
     (Path(folder) / "summary.json").write_text(text)
 
 
-COMMANDS = "'run', 'check', 'reproduce', 'plot', 'report', 'roc', 'sweep'"
+COMMANDS = "'run', 'check', 'reproduce', 'plot', 'report', 'roc', 'reach', 'sweep'"
 
 # (id, argv, setup or None, exit code, the one stderr line ({cwd} is the working folder))
 CASES = [

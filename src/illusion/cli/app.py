@@ -50,6 +50,7 @@ COMMANDS = (
     "illusion.cli.reproduce",
     "illusion.cli.report",
     "illusion.cli.roc",
+    "illusion.cli.reach",
 )
 #: Commands of other parts of the package, by name: module with ``register(subparsers)``.
 PLUGIN_COMMANDS = {"sweep": "illusion.sweeps.command"}
