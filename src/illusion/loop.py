@@ -298,16 +298,28 @@ class _Loop:
 
     def stage(self, k: int, istate_prev: IState | None, u_r_prev: np.ndarray | None):
         """Stage ``k``: ``(outcome or None, reason, iota_k, u^r_k)``."""
+        ended, record, istate, u_r = self.receive(k, istate_prev, u_r_prev)
+        if ended is not None:
+            return ended
+        ended = self.produce(k, record, istate, u_r)
+        if ended is not None:
+            return ended
+        return None, None, istate, u_r
+
+    def receive(self, k: int, istate_prev: IState | None, u_r_prev: np.ndarray | None):
+        """The receiver's half of stage ``k`` (the world's reading, the ITF, the tests, the
+        receiver's action): ``(ended or None, record, iota_k, u^r_k)``, ``ended`` the stage's
+        ``(outcome, reason, iota_k, None)`` when the run ends before the producer acts."""
         world, receiver = self.world, self.receiver
         bad = _not_finite(
             f"the receiver's true position omega^r at stage {k}", world.position, "omega^r"
         ) or _not_finite(f"the tower intensities omega^t at stage {k}", world.intensity, "s")
         if bad is not None:
-            return self.unsensed(k, istate_prev, None, bad)
+            return self.unsensed(k, istate_prev, None, bad), None, None, None
         y = world.sensor_map()
         bad = _measurement_fault(y, world.intensity.shape, k)
         if bad is not None:
-            return self.unsensed(k, istate_prev, y, bad)
+            return self.unsensed(k, istate_prev, y, bad), None, None, None
         # The exact trilateration (and its round-off check) is the paper's receivers'; a
         # receiver that models noise makes its own estimate and is not held to it.
         fix = receiver.sensor.trilaterate(y) if self.exact else NO_FIX
@@ -317,7 +329,7 @@ class _Loop:
         else:
             istate, bad = _istate_of(receiver, istate_prev, u_r_prev, y, k)
             if bad is not None:
-                return self.unsensed(k, istate_prev, y, bad)
+                return self.unsensed(k, istate_prev, y, bad), None, None, None
         self.positions.append(world.position)
         self.intensities.append(world.intensity)
         self.values.append(istate)
@@ -326,15 +338,12 @@ class _Loop:
         )
         ended = self.sense(k, record, fix, prev_point, u_r_prev)
         if ended is not None:
-            return (*ended, istate, None)
+            return (*ended, istate, None), record, istate, None
         u_r = np.asarray(receiver.policy(istate.estimate), dtype=float)
         bad = _action_fault(f"the receiver's action u^r at stage {k}", u_r, "u^r", istate.estimate)
         if bad is not None:
-            return self.end(record, Outcome.NUMERICAL, bad, istate)
-        ended = self.produce(k, record, istate, u_r)
-        if ended is not None:
-            return ended
-        return None, None, istate, u_r
+            return self.end(record, Outcome.NUMERICAL, bad, istate), record, istate, None
+        return None, record, istate, u_r
 
     def unsensed(self, k: int, istate_prev: IState | None, y: np.ndarray | None, bad: str):
         """End stage ``k`` as ``numerical`` before the receiver has an I-state (a state, a

@@ -1,0 +1,169 @@
+"""A Gymnasium environment in which the agent is the producer: ``"illusion/Producer-v0"``.
+
+``gymnasium.make("illusion/Producer-v0", scenario="paper-mpc")`` (optional extra ``gym``).
+Each episode is one run of the scenario's closed loop (:mod:`illusion.loop`) in which the
+agent chooses the producer's action:
+
+* **observation**: the producer's state ``z_k = (omega^r_k - x_G^p, x_G^r - iota_k)`` of eq.
+  (lin_model), ``(4,)`` float64, after the receiver has formed its I-state at stage ``k``;
+* **action**: ``u^p_k``, ``(2,)`` float64, the change of the receiver's I-state it asks for,
+  realised by the towers' intensities (eq. Istate_to_intensity, or the receiver's own inverse);
+* **reward**: minus the stage cost of eq. (cost_func), ``-(z_(k+1)' Q z_(k+1) + u' R u)``,
+  with the scenario's ``Q`` and ``R``; an implausible I-state, an infeasible or numerical
+  failure, or an alarm (with ``[run] stop_on_alarm``) ends the episode with an extra
+  ``-penalty``;
+* **terminated**: the paper's test ``||x_G^r - iota_k|| < tolerance``, or one of the ends
+  above; **truncated**: ``max_stages`` actions applied;
+* ``info["expert_action"]``: the scenario's own producer's action on the same stage (so a
+  learned producer can be compared on the same episodes), ``info["outcome"]`` when it ends;
+* seeded by ``reset(seed=...)``: the run's seed (``[run] seed``), so the world's noise is
+  the same for the same seed.
+
+The spaces are in the scene's own units (positions and I-state shifts, bounded by the
+coordinate bound of :data:`~illusion.world.sensing.MAX_COORDINATE`), not normalised: a
+learning library that wants ``[-1, 1]`` can rescale with a wrapper.
+
+:meth:`ProducerEnv.run` returns the episode as a :class:`~illusion.run.Run`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from illusion.config.build import build_detectors, build_producer, build_receiver, build_world
+from illusion.config.scenario import Scenario, load_scenario
+from illusion.errors import IllusionError, InputError
+from illusion.loop import _Loop
+from illusion.producers.model import weight_pair
+from illusion.producers.producer import Producer
+from illusion.run import Outcome, Run
+from illusion.world.sensing import MAX_COORDINATE
+
+__all__ = ["ENV_ID", "ProducerEnv"]
+
+#: The registered id.
+ENV_ID = "illusion/Producer-v0"
+
+
+class _Agent(Producer):
+    """The producer whose decision is the agent's action of the current step."""
+
+    def __init__(self, receiver: Any, goal: np.ndarray) -> None:
+        super().__init__(receiver, lambda z: np.zeros(2), goal)
+        self.pending = np.zeros(2)
+
+    def decide(self, z: np.ndarray, stage: int) -> np.ndarray:
+        return np.asarray(self.pending, dtype=float)
+
+
+class ProducerEnv(gymnasium.Env):
+    """The producer as a Gymnasium agent (see the module's docstring).
+
+    Parameters
+    ----------
+    scenario : str or Scenario
+        A shipped scenario's name, a file, or a loaded scenario.
+    penalty : float
+        Subtracted from the reward of a step that ends the episode other than by the
+        paper's test or the budget (implausible, detected, infeasible, numerical).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(self, scenario: str | Scenario = "paper-mpc", penalty: float = 1000.0) -> None:
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        if not (np.isfinite(penalty) and penalty >= 0):
+            raise InputError("penalty", f"must be a finite number >= 0, got {penalty!r}")
+        self.penalty = float(penalty)
+        px = self.scenario.producer
+        self.Q, self.R = weight_pair(px.Q, px.R)
+        bound = np.float64(MAX_COORDINATE)
+        self.observation_space = spaces.Box(-4 * bound, 4 * bound, (4,), np.float64)
+        self.action_space = spaces.Box(-bound, bound, (2,), np.float64)
+        self._loop: _Loop | None = None
+        self._ended: tuple[Any, Any] | None = None
+
+    # -- the episode ---------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        run_seed = int(seed) if seed is not None else int(self.np_random.integers(2**63 - 1))
+        sc = self.scenario.with_changes({"run.seed": run_seed}, warn=False)
+        receiver = build_receiver(sc)
+        world = build_world(sc, receiver)
+        detectors = build_detectors(sc, receiver)
+        self._expert = build_producer(sc, receiver)
+        self._agent = _Agent(receiver, np.array(sc.producer.goal))
+        for producer in (self._expert, self._agent):
+            if hasattr(producer, "face"):
+                producer.face(detectors)
+            producer.world_law = world.law
+        self._loop = _Loop(sc, receiver, self._agent, world, detectors, (), None)
+        self._k, self._istate_prev, self._u_r_prev = 1, None, None
+        self._ended = None
+        obs, info = self._receive()
+        if self._ended is not None:  # ended before any action (stage 1 implausible, ...)
+            info["outcome"] = str(self._ended[0])
+        return obs, info
+
+    def step(self, action):
+        if self._loop is None:
+            raise RuntimeError("call reset() before step()")
+        if self._ended is not None:
+            raise RuntimeError("the episode has ended: call reset()")
+        u = np.asarray(action, dtype=np.float64).reshape(2)
+        self._agent.pending = u
+        k = self._k
+        ended = self._loop.produce(k, self._record, self._istate, self._u_r)
+        if ended is not None:
+            self._ended = (ended[0], ended[1])
+            return self._z, -self.penalty, True, False, {"outcome": str(ended[0])}
+        self._istate_prev, self._u_r_prev = self._istate, self._u_r
+        self._k = k + 1
+        obs, info = self._receive()
+        reward = -float(obs @ self.Q @ obs + u @ self.R @ u)
+        terminated = truncated = False
+        if self._ended is not None:
+            outcome = self._ended[0]
+            info["outcome"] = str(outcome)
+            truncated = outcome is Outcome.BUDGET
+            terminated = not truncated
+            if outcome not in (Outcome.TERMINATED, Outcome.BUDGET):
+                reward -= self.penalty
+        return obs, reward, terminated, truncated, info
+
+    def _receive(self):
+        """The receiver's half of stage ``k``; the observation ``z_k`` and the expert's action."""
+        ended, record, istate, u_r = self._loop.receive(self._k, self._istate_prev, self._u_r_prev)
+        world = self._loop.world
+        self._record, self._istate, self._u_r = record, istate, u_r
+        if ended is not None:
+            self._ended = (ended[0], ended[1])
+        if istate is not None and not istate.is_empty:
+            self._z = self._agent.state(world.position, istate.estimate)
+        elif not hasattr(self, "_z") or self._k == 1:
+            self._z = np.zeros(4)
+        info: dict[str, Any] = {"stage": self._k}
+        if self._ended is None:
+            observation = self._expert.observation.observe(
+                self._k, world.position, world.intensity, istate, u_r
+            )
+            try:
+                info["expert_action"] = np.asarray(self._expert.act(observation, self._k)[0])
+            except (IllusionError, np.linalg.LinAlgError) as exc:  # information, not our failure
+                info["expert_error"] = f"{exc.__class__.__name__}: {exc}"
+        return np.array(self._z, dtype=np.float64), info
+
+    def run(self) -> Run:
+        """The episode so far as a :class:`~illusion.run.Run` (its outcome when it ended)."""
+        if self._loop is None:
+            raise RuntimeError("call reset() first")
+        outcome, reason = self._ended if self._ended is not None else (Outcome.BUDGET, None)
+        return self._loop.record(outcome, reason)
+
+
+gymnasium.register(id=ENV_ID, entry_point="illusion.gym:ProducerEnv")
