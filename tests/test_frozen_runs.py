@@ -60,6 +60,7 @@ NEW_DEFAULTS = (
     (("receiver", "exponent"), None),
     (("receiver", "reference_distance"), None),
     (("receiver", "noise"), None),
+    (("producer", "reference"), None),
 )
 
 

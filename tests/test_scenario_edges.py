@@ -184,11 +184,13 @@ def test_fields_that_apply_are_not_ignored():
 
 def _drop_world_defaults(data: dict) -> None:
     """The fields whose ``None`` means "as the world" (the receiver's law, its parameters and
-    its noise) or "not log-distance" (the world's law parameters): not shown when unset."""
+    its noise), "not log-distance" (the world's law parameters) or "no path to track" (the
+    producer's reference): not shown when unset."""
     for key in ("law", "exponent", "reference_distance", "noise"):
         assert data["receiver"].pop(key) is None
     for key in ("exponent", "reference_distance"):
         assert data["world"].pop(key) is None
+    assert data["producer"].pop("reference") is None  # no path to track
 
 
 def test_warn_false_for_sweeps():

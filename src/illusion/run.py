@@ -30,6 +30,7 @@ SUMMARY_KEYS = (
     "outcome",
     "seed",
     "producer_goal_reached",
+    "tracking_rms",
     "final_position",
     "final_istate",
     "producer_goal_error",
@@ -194,6 +195,18 @@ class Run:
         return CORRESPONDENCE_ATOL
 
     @property
+    def tracking_rms(self) -> float | None:
+        """RMS of ``||omega^r_k - reference[k-1]||`` over the recorded positions, ``None``
+        without a ``producer.reference``."""
+        section = self.scenario.get("producer") if isinstance(self.scenario, dict) else None
+        reference = section.get("reference") if isinstance(section, dict) else None
+        if not reference:
+            return None
+        ref = np.asarray(reference, dtype=float)
+        index = np.minimum(np.arange(len(self.positions)), len(ref) - 1)  # the last repeats
+        return float(np.sqrt(np.mean(np.sum((self.positions - ref[index]) ** 2, axis=1))))
+
+    @property
     def producer_goal_reached(self) -> bool:
         """``||omega^r - x_G^p|| < goal_radius`` at the end: the producer's success."""
         return bool(self.producer_goal_error < self.goal_radius)
@@ -272,6 +285,7 @@ class Run:
             "outcome": self.outcome.value,
             "seed": self.seed,
             "producer_goal_reached": self.producer_goal_reached,
+            "tracking_rms": self.tracking_rms,
             "final_position": _point(self.final_position),
             "final_istate": None if self.final_istate is None else _point(self.final_istate),
             "producer_goal_error": self.producer_goal_error,

@@ -398,6 +398,7 @@ _DOES_NOT = {
     "horizon": "has no horizon",
     "solver": "solves no QP",
     "noise": "models no noise",
+    "reference": "tracks no reference",
 }
 
 
@@ -521,6 +522,18 @@ class ProducerSection(_PartSection):
         f"({MAX_HORIZON_CONDENSED} with {', '.join(CONDENSED_SOLVERS)})",
     )
     solver: StrictStr = Field(default="auto", description="mpc: the QP back-end")
+    reference: Annotated[tuple[Vec2, ...], BeforeValidator(_array)] | None = Field(
+        default=None,
+        description="lqr, mpc: a path for the TRUE position, reference[k-1] the target of "
+        "omega^r_k (the first is the start, the last repeats and is the goal)",
+    )
+
+    @field_validator("reference")
+    @classmethod
+    def _reference(cls, reference):
+        if reference is not None and not 1 <= len(reference) <= MAX_STAGES + 1:
+            raise ValueError(f"expected 1 to {MAX_STAGES + 1} points, got {len(reference)}")
+        return reference
 
     @field_validator("solver")
     @classmethod
@@ -795,6 +808,31 @@ class Scenario(_Section):
         return self
 
     @model_validator(mode="after")
+    def _reference_fits(self) -> Scenario:
+        """A reference starts at ``receiver.start`` and ends at the producer's goal (which it
+        sets when the goal is not given)."""
+        px = self.producer
+        if px.reference is None:
+            return self
+        first, last = px.reference[0], px.reference[-1]
+        start = self.receiver.start
+        scale = 1.0 + max(abs(v) for v in (*first, *start))
+        if max(abs(a - b) for a, b in zip(first, start, strict=True)) > 1e-9 * scale:
+            raise _FieldError(
+                "producer.reference.0",
+                f"the path starts where the robot does, receiver.start = {list(start)}, got "
+                f"{list(first)}",
+            )
+        if "goal" in px.model_fields_set and tuple(px.goal) != tuple(last):
+            raise _FieldError(
+                "producer.goal",
+                f"with a reference the producer's goal is its last point {list(last)}, got "
+                f"{list(px.goal)} (leave goal out)",
+            )
+        object.__setattr__(px, "goal", tuple(last))
+        return self
+
+    @model_validator(mode="after")
     def _sizes(self) -> Scenario:
         px, stages = self.producer, self.run.max_stages
         condensed = px.policy == "mpc" and px.solver in CONDENSED_SOLVERS
@@ -908,6 +946,8 @@ class Scenario(_Section):
         for key in ("exponent", "reference_distance"):
             if getattr(self.world, key) is None:  # not log-distance, or its default
                 data["world"].pop(key, None)
+        if self.producer.reference is None:  # no path to track (the paper's regulator)
+            data["producer"].pop("reference", None)
         return data
 
     def with_changes(

@@ -19,31 +19,74 @@ from illusion.registry import register
 __all__ = ["build_lqr", "build_mpc"]
 
 
+class TrackingProducer(Producer):
+    """A producer whose policy depends on the stage: ``u^p_k = policy(z_k, k)`` (a reference
+    to track, :mod:`illusion.producers.tracking`)."""
+
+    def decide(self, z: np.ndarray, stage: int) -> np.ndarray:
+        return np.asarray(self.policy(z, stage), dtype=float)
+
+
 def build_lqr(section: Any, receiver: Any) -> Producer:
-    """``pi^p(z) = -K_p z`` from the DARE of ``(A, B, Q, R)`` (eq. cost_func)."""
+    """``pi^p(z) = -K_p z`` from the DARE of ``(A, B, Q, R)`` (eq. cost_func); with a
+    ``reference``, the LQR about the path with feed-forward."""
     from illusion.producers.lqr import LQRPolicy  # SciPy loads on first use, not at check
 
     A, B = producer_model(receiver.gain)
-    return Producer(receiver, LQRPolicy(A, B, section.Q, section.R), np.array(section.goal))
+    lqr = LQRPolicy(A, B, section.Q, section.R)
+    if getattr(section, "reference", None) is None:
+        return Producer(receiver, lqr, np.array(section.goal))
+    from illusion.producers.tracking import LQRTracking
+
+    goal = np.array(section.reference[-1], dtype=float)
+    policy = LQRTracking(lqr.gain, section.reference, receiver.gain, goal)
+    return TrackingProducer(receiver, policy, goal)
 
 
 def build_mpc(section: Any, receiver: Any) -> Producer:
-    """C-OPT(k, N) under the receiver's gate, receding horizon (Algorithm 1)."""
+    """C-OPT(k, N) under the receiver's gate, receding horizon (Algorithm 1); with a
+    ``reference``, about the path over the horizon (a condensed QP)."""
     from illusion.producers.mpc import make_mpc_policy  # the solvers load on first use too
 
     A, B = producer_model(receiver.gain)
     constraint = stage_constraint(receiver.gate.linear_form(), receiver.gain)
+    if getattr(section, "reference", None) is not None:
+        return _mpc_tracking(section, receiver, A, B, constraint)
     policy = make_mpc_policy(
         A, B, section.Q, section.R, section.horizon, constraint, section.solver
     )
     return Producer(receiver, policy, np.array(section.goal))
 
 
-register("producer", "lqr", build_lqr, summary="LQR: pi^p = -K_p z (the DARE)")
+def _mpc_tracking(section: Any, receiver: Any, A, B, constraint) -> Producer:
+    from illusion.errors import InputError
+    from illusion.producers.model import weight_pair
+    from illusion.producers.tracking import MPCTracking
+
+    if section.solver == "riccati":
+        raise InputError(
+            "solver", "tracking a reference uses a condensed QP: 'auto', 'daqp', 'osqp', 'cvxopt'"
+        )
+    Q, R = weight_pair(section.Q, section.R)
+    goal = np.array(section.reference[-1], dtype=float)
+    solver = "daqp" if section.solver == "auto" else section.solver
+    policy = MPCTracking(
+        A, B, Q, R, section.horizon, constraint, section.reference, receiver.gain, goal, solver
+    )
+    return TrackingProducer(receiver, policy, goal)
+
+
+register(
+    "producer",
+    "lqr",
+    build_lqr,
+    uses=("reference",),
+    summary="LQR: pi^p = -K_p z (the DARE)",
+)
 register(
     "producer",
     "mpc",
     build_mpc,
-    uses=("horizon", "solver"),
+    uses=("horizon", "solver", "reference"),
     summary="MPC: C-OPT(k, N) under the receiver's gate, receding horizon",
 )

@@ -227,7 +227,7 @@ class StealthProducer(Producer):
         self.budgets: tuple[StageBudget, ...] = ()
         self.gates: tuple[Any, ...] = ()
         self._metric: np.ndarray | None = None
-        self._condensed: _Condensed | None = None
+        self._condensed: Any = None
         self.consistent = False
 
     def face(self, detectors: Sequence[Any]) -> None:
@@ -324,10 +324,11 @@ class StealthProducer(Producer):
         """``u_k`` of this stage's C-OPT(k, N), condensed (``z_{k+j} = Phi_j z_k + Gamma_j
         U``) and handed to DAQP; the prediction and the Hessian are built once, the
         constraint rows (which move with ``M_k``) every stage."""
+        from illusion.solvers.condensed import CondensedRows
         from illusion.solvers.qp import make_qp_solver
 
         if self._condensed is None:
-            self._condensed = _Condensed(self.A, self.B, self.Q, self.R, self.horizon)
+            self._condensed = CondensedRows(self.A, self.B, self.Q, self.R, self.horizon)
         qp = self._condensed
         constraint = self.constraint()
         f = qp.f_of_z @ z
@@ -339,35 +340,6 @@ class StealthProducer(Producer):
             upper = np.tile(constraint.upper, qp.steps) - E @ z
             U = make_qp_solver(self.solver, qp.H, C).solve(f, lower, upper)
         return U[: self.B.shape[1]]
-
-
-class _Condensed:
-    """The condensed cost of C-OPT(k, N) (as :class:`~illusion.solvers.condensed.MPCPolicy`
-    builds it) with constraint rows formed per call."""
-
-    def __init__(self, A, B, Q, R, horizon: int) -> None:
-        from illusion.solvers.condensed import condense
-
-        n, m = B.shape
-        self.steps = steps = horizon + 1
-        Phi, Gamma = condense(A, B, horizon)
-        Qbar = np.kron(np.eye(steps), Q)
-        Gamma_cost = Gamma[n:]
-        self.f_of_z = Gamma_cost.T @ Qbar @ Phi[n:]
-        H = Gamma_cost.T @ Qbar @ Gamma_cost + np.kron(np.eye(steps), R)
-        self.H = 0.5 * (H + H.T)
-        self._Phi = Phi[: steps * n].reshape(steps, n, n)  # z_j = Phi_j z_k + Gamma_j U
-        self._Gamma = Gamma[: steps * n].reshape(steps, n, steps * m)
-        self._m = m
-
-    def rows(self, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``C, E`` with ``F z_j + G u_j = (C U + E z_k)`` stacked over ``j = 0 .. N``."""
-        steps, m = self.steps, self._m
-        C = np.einsum("rn,jnc->jrc", F, self._Gamma)
-        for j in range(steps):
-            C[j, :, j * m : (j + 1) * m] += G
-        E = np.einsum("rn,jnk->jrk", F, self._Phi)
-        return C.reshape(-1, steps * m), E.reshape(-1, F.shape[1])
 
 
 class StealthFields(BaseModel):

@@ -261,3 +261,55 @@ class MPCPolicy:
 
 #: C-OPT solvers: the project's own (``riccati``, see :mod:`illusion.solvers.fastmpc`) and
 #: the general-purpose QP back-ends of :mod:`illusion.solvers.qp`.
+
+
+class CondensedRows:
+    """The condensed cost of C-OPT(k, N) (as :class:`MPCPolicy` builds it), with stage rows
+    formed per call and a reference to track: for producers whose constraints or targets
+    move from stage to stage (the stealth producer's ellipse, a tracking reference).
+
+    The cost ``sum_i (z_(k+i+1) - r_(i+1))' Q (..) + (u_(k+i) - v_i)' R (..)`` over ``i = 0 ..
+    N`` condenses, with ``Z = Phi z_k + Gamma U``, to ``1/2 U' H U + f' U`` with ``H = 2
+    (Gamma' Qbar Gamma + Rbar)`` up to the factor 2 (dropped, as in :class:`MPCPolicy`) and
+    ``f = Gamma' Qbar (Phi z_k - Zref) - Rbar Vref`` (:meth:`linear_term`).
+
+    Parameters
+    ----------
+    A, B, Q, R, horizon :
+        As :class:`MPCPolicy` (checked there; here trusted).
+    """
+
+    def __init__(self, A, B, Q, R, horizon: int) -> None:
+        n, m = B.shape
+        self.steps = steps = horizon + 1
+        Phi, Gamma = condense(A, B, horizon)
+        Qbar = np.kron(np.eye(steps), Q)
+        self._Rbar = np.kron(np.eye(steps), R)
+        Gamma_cost = Gamma[n:]
+        self._GQ = Gamma_cost.T @ Qbar
+        self.f_of_z = self._GQ @ Phi[n:]
+        H = Gamma_cost.T @ Qbar @ Gamma_cost + self._Rbar
+        self.H = 0.5 * (H + H.T)
+        self._Phi = Phi[: steps * n].reshape(steps, n, n)  # z_j = Phi_j z_k + Gamma_j U
+        self._Gamma = Gamma[: steps * n].reshape(steps, n, steps * m)
+        self._m = m
+
+    def linear_term(self, z: np.ndarray, Zref: np.ndarray | None = None, Vref=None) -> np.ndarray:
+        """``f`` for the state ``z_k``, the state references ``Zref`` (``(N + 1, n)``, the
+        targets of ``z_(k+1) .. z_(k+N+1)``) and the action references ``Vref`` (``(N + 1,
+        m)``); ``None`` for zero (the paper's regulator)."""
+        f = self.f_of_z @ z
+        if Zref is not None:
+            f = f - self._GQ @ np.asarray(Zref, dtype=float).ravel()
+        if Vref is not None:
+            f = f - self._Rbar @ np.asarray(Vref, dtype=float).ravel()
+        return f
+
+    def rows(self, F: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``C, E`` with ``F z_j + G u_j = (C U + E z_k)`` stacked over ``j = 0 .. N``."""
+        steps, m = self.steps, self._m
+        C = np.einsum("rn,jnc->jrc", F, self._Gamma)
+        for j in range(steps):
+            C[j, :, j * m : (j + 1) * m] += G
+        E = np.einsum("rn,jnk->jrk", F, self._Phi)
+        return C.reshape(-1, steps * m), E.reshape(-1, F.shape[1])

@@ -1,0 +1,152 @@
+"""Trajectory tracking: the producer steers the robot's TRUE position along a reference path.
+
+``producer.reference`` is a path for ``omega^r``: ``reference[k-1]`` is the target of
+``omega^r_k`` (``k = 1, 2, ..``; the first point is the start, the last repeats), and the
+producer's goal is its last point. In the model of eq. (lin_model) the receiver moves by
+``u^r_k = K_r e_k``, so the robot follows the path exactly when
+
+    e_k = (r_(k+1) - r_k) / K_r,        u^p_k = e_k - e_(k+1)
+
+(:func:`references`): the reference of the producer's state is ``z^ref_k = (r_k - x_G^p,
+(r_(k+1) - r_k) / K_r)`` and of its action ``u^ref_k``; they satisfy the model exactly, so a
+producer that is on the path stays on it at zero cost. While the path moves the belief error
+is kept away from zero (the receiver does not believe it arrived); where the path ends it is
+zero (the receiver believes it arrived).
+
+* LQR with feed-forward: ``u^p_k = u^ref_k - K_p (z_k - z^ref_k)`` (:class:`LQRTracking`).
+* MPC: C-OPT(k, N) with the cost on ``z_(k+i+1) - z^ref_(k+i+1)`` and ``u_(k+i) -
+  u^ref_(k+i)``, the references over the horizon, under the receiver's gate
+  (:class:`MPCTracking`, a condensed QP).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from illusion.errors import InputError
+
+__all__ = ["LQRTracking", "MPCTracking", "references", "tracking_rms"]
+
+
+def _point(reference: np.ndarray, k: int) -> np.ndarray:
+    """``r_k = reference[k - 1]``, the last point for ``k`` beyond the path."""
+    return reference[min(max(k, 1), len(reference)) - 1]
+
+
+def references(
+    reference: np.ndarray, gain: float, goal: np.ndarray, first: int, count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``z^ref_j`` and ``u^ref_j`` for ``j = first .. first + count - 1``.
+
+    Parameters
+    ----------
+    reference : (n, 2) array
+    gain : float
+        ``K_r``.
+    goal : (2,) array
+        ``x_G^p`` (the path's last point).
+
+    Returns
+    -------
+    Zref : (count, 4) array
+    Uref : (count, 2) array
+    """
+
+    def e_ref(j: int) -> np.ndarray:
+        return (_point(reference, j + 1) - _point(reference, j)) / gain
+
+    Z = np.empty((count, 4))
+    U = np.empty((count, 2))
+    for i in range(count):
+        j = first + i
+        Z[i, :2] = _point(reference, j) - goal
+        Z[i, 2:] = e_ref(j)
+        U[i] = e_ref(j) - e_ref(j + 1)
+    return Z, U
+
+
+def tracking_rms(positions: np.ndarray, reference: np.ndarray) -> float:
+    """RMS of ``||omega^r_k - reference[k-1]||`` over the recorded positions."""
+    positions = np.asarray(positions, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    targets = np.array([_point(reference, k) for k in range(1, len(positions) + 1)])
+    return float(np.sqrt(np.mean(np.sum((positions - targets) ** 2, axis=1))))
+
+
+def check_reference(reference) -> np.ndarray:
+    """``reference`` as a read-only ``(n, 2)`` array, ``n >= 1``, finite."""
+    ref = np.array(reference, dtype=float)
+    if ref.ndim != 2 or ref.shape[1] != 2 or len(ref) < 1 or not np.all(np.isfinite(ref)):
+        raise InputError("reference", "expected a path [[x, y], ...] of finite points")
+    ref.setflags(write=False)
+    return ref
+
+
+class LQRTracking:
+    """``u^p_k = u^ref_k - K_p (z_k - z^ref_k)``: the LQR of eq. (cost_func) about the path.
+
+    Parameters
+    ----------
+    gain_matrix : (2, 4) array
+        ``K_p`` (:class:`~illusion.producers.lqr.LQRPolicy`).
+    reference : (n, 2) array
+    receiver_gain : float
+    goal : (2,) array
+    """
+
+    def __init__(self, gain_matrix, reference, receiver_gain: float, goal) -> None:
+        self.gain = np.asarray(gain_matrix, dtype=float)
+        self.reference = check_reference(reference)
+        self.receiver_gain, self.goal = float(receiver_gain), np.asarray(goal, dtype=float)
+
+    def __call__(self, z: np.ndarray, stage: int) -> np.ndarray:
+        Z, U = references(self.reference, self.receiver_gain, self.goal, stage, 1)
+        return U[0] - self.gain @ (np.asarray(z, dtype=float) - Z[0])
+
+
+class MPCTracking:
+    """C-OPT(k, N) about the path, under the receiver's gate (:class:`StageConstraint`).
+
+    Parameters
+    ----------
+    A, B, Q, R, horizon :
+        Eq. (lin_model_AB) and (C-OPT).
+    constraint : StageConstraint or None
+    reference, receiver_gain, goal :
+        As :class:`LQRTracking`.
+    solver : str
+        A condensed back-end: ``"daqp"``, ``"osqp"`` or ``"cvxopt"``.
+    """
+
+    def __init__(self, A, B, Q, R, horizon, constraint, reference, receiver_gain, goal, solver):
+        from illusion.solvers.condensed import CondensedRows
+
+        self.qp = CondensedRows(np.asarray(A), np.asarray(B), Q, R, horizon)
+        self.constraint = constraint
+        self.reference = check_reference(reference)
+        self.receiver_gain, self.goal = float(receiver_gain), np.asarray(goal, dtype=float)
+        self.solver = solver
+        self.m = np.asarray(B).shape[1]
+        if constraint is not None:
+            self._C, self._E = self.qp.rows(constraint.F, constraint.G)
+        self._solvers: dict = {}
+
+    def __call__(self, z: np.ndarray, stage: int) -> np.ndarray:
+        from illusion.solvers.qp import make_qp_solver
+
+        steps = self.qp.steps
+        Z, U = references(self.reference, self.receiver_gain, self.goal, stage, steps + 1)
+        f = self.qp.linear_term(np.asarray(z, dtype=float), Z[1:], U[:steps])
+        if self.constraint is None:
+            if "free" not in self._solvers:
+                self._solvers["free"] = make_qp_solver(
+                    self.solver, self.qp.H, np.zeros((0, self.qp.H.shape[0]))
+                )
+            return self._solvers["free"].solve(f, [], [])[: self.m]
+        if "rows" not in self._solvers:  # one back-end for the run: it warm-starts
+            self._solvers["rows"] = make_qp_solver(self.solver, self.qp.H, self._C)
+        c = self.constraint
+        offset = self._E @ z
+        lower = np.tile(c.lower, steps) - offset
+        upper = np.tile(c.upper, steps) - offset
+        return self._solvers["rows"].solve(f, lower, upper)[: self.m]
