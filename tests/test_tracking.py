@@ -155,3 +155,15 @@ def test_a_policy_that_does_not_track_warns_about_the_reference():
     d["producer"]["reference"] = [d["receiver"]["start"], [36.0, 30.0]]
     with pytest.warns(Warning, match="producer.reference: ignored"):
         scenario_from_dict(d)
+
+
+def test_the_trajectory_figure_draws_the_reference():
+    from illusion.viz.plots import figure_run
+
+    run = simulate(scenario_from_dict(scene(), warn=False))
+    fig = figure_run(run)
+    lines = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_gid() == "reference"]
+    assert len(lines) == 1
+    np.testing.assert_array_equal(np.column_stack(lines[0].get_data()), circle())
+    plain = figure_run(simulate(load_scenario("paper-mpc-motion-aware")))
+    assert not [ln for ax in plain.axes for ln in ax.get_lines() if ln.get_gid() == "reference"]

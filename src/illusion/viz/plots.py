@@ -476,6 +476,17 @@ def _draw_paths(ax, run: Run) -> None:
         gid="start",
     )
     _draw_towers_and_goals(ax, run)
+    reference = reference_of(run)
+    if reference is not None:  # a tracking run: the path the true position should follow
+        ax.plot(
+            *reference.T,
+            "--",
+            color="0.35",
+            lw=1.2,
+            label=r"reference $r_k$ (target of $\omega^r_k$)",
+            gid="reference",
+            zorder=1,
+        )
     empty = _empty_rows(run)
     if empty.size:
         ax.plot(
@@ -488,6 +499,13 @@ def _draw_paths(ax, run: Run) -> None:
             label=f"I-state empty (stage {empty[0] + 1})",
             gid="istate-empty",
         )
+
+
+def reference_of(run: Run) -> np.ndarray | None:
+    """The run's ``producer.reference``, ``(n, 2)`` array, or ``None``."""
+    section = run.scenario.get("producer") if isinstance(run.scenario, dict) else None
+    reference = section.get("reference") if isinstance(section, dict) else None
+    return None if not reference else np.asarray(reference, dtype=float)
 
 
 def _path_panel(ax, run: Run) -> None:
