@@ -37,7 +37,7 @@ from gymnasium import spaces
 from illusion.config.build import build_detectors, build_producer, build_receiver, build_world
 from illusion.config.scenario import Scenario, load_scenario
 from illusion.errors import IllusionError, InputError
-from illusion.loop import _Loop
+from illusion.loop import _Loop, prepare
 from illusion.producers.model import weight_pair
 from illusion.producers.producer import Producer
 from illusion.run import Outcome, Run
@@ -99,9 +99,7 @@ class ProducerEnv(gymnasium.Env):
         self._expert = build_producer(sc, receiver)
         self._agent = _Agent(receiver, np.array(sc.producer.goal))
         for producer in (self._expert, self._agent):
-            if hasattr(producer, "face"):
-                producer.face(detectors)
-            producer.world_law = world.law
+            prepare(producer, detectors, world)
         self._loop = _Loop(sc, receiver, self._agent, world, detectors, (), None)
         self._k, self._istate_prev, self._u_r_prev = 1, None, None
         self._ended = None

@@ -250,12 +250,19 @@ def simulate(
     names = [d.name for d in detectors]
     if len(set(names)) != len(names):
         raise InputError("detectors", f"detectors need distinct names, got {names}")
-    if hasattr(producer, "face"):  # a producer that knows the receiver's tests (stealth)
-        producer.face(detectors)
-    if isinstance(producer, Producer) and producer.observation.omniscient:
-        producer.world_law = world.law  # it reads the universe: the law the towers follow
+    prepare(producer, detectors, world)
     loop = _Loop(scenario, receiver, producer, world, detectors, tuple(observers), on_stage)
     return loop.run()
+
+
+def prepare(producer: Any, detectors: Sequence[Detector], world: Universe) -> None:
+    """What an omniscient producer knows before stage 1: the receiver's tests (a producer
+    with ``face``, the stealth one) and the law the towers really follow (it reads the
+    universe)."""
+    if hasattr(producer, "face"):
+        producer.face(detectors)
+    if isinstance(producer, Producer) and producer.observation.omniscient:
+        producer.world_law = world.law
 
 
 class _Loop:

@@ -145,10 +145,17 @@ class Producer:
         if law is not None and law != receiver.sensor.law:
             # The world transmits by another law than the receiver believes: make the reading
             # the receiver's model needs, by the world's law at the robot's true position.
-            reading = receiver.reading_for(target, est.belief, est.action)
-            d2 = ((receiver.sensor.towers - position_next) ** 2).sum(axis=1)
-            return law.source_for_reading(reading, d2)
+            return self.realise(receiver.reading_for(target, est.belief, est.action), est)
         own = getattr(type(receiver), "intensity_for", Receiver.intensity_for)
         if own is Receiver.intensity_for:  # the paper's receivers (and duck-typed ones)
             return receiver.sensor.intensity_for_istate(target, position_next)
         return receiver.intensity_for(target, position_next, est.belief, est.action)
+
+    def realise(self, reading: np.ndarray, est: Estimate) -> np.ndarray:
+        """The source intensities that the robot, at ``omega^r_k + u^r_k``, reads as
+        ``reading`` (``(n_towers,) array``): by the world's law when the producer knows it,
+        else by the receiver's model of it."""
+        position_next = est.position + est.action
+        law = self.world_law or self.receiver.sensor.law
+        d2 = ((self.receiver.sensor.towers - position_next) ** 2).sum(axis=1)
+        return law.source_for_reading(reading, d2)

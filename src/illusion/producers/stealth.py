@@ -95,12 +95,14 @@ def noncentrality_budget(dof: int, false_alarm: float, alarm_budget: float) -> f
     About 0.327 for 3 degrees of freedom at ``false_alarm = 1e-3``, ``alarm_budget = 2``.
     """
     from scipy.optimize import brentq
-    from scipy.stats import chi2, ncx2
+    from scipy.stats import ncx2
+
+    from illusion.detectors.base import chi2_threshold
 
     target = alarm_budget * false_alarm
     if target >= 1.0:
         return math.inf
-    h = chi2.isf(false_alarm, dof)  # not ppf(1 - alpha): 1 - 1e-17 rounds to 1
+    h = chi2_threshold(false_alarm, dof)  # the detector's own threshold
     if not math.isfinite(h):
         raise InputError("false_alarm", f"{false_alarm!r} is too small for a chi-square tail")
 
@@ -227,6 +229,7 @@ class StealthProducer(Producer):
         self.budgets: tuple[StageBudget, ...] = ()
         self.gates: tuple[Any, ...] = ()
         self._metric: np.ndarray | None = None
+        self._prediction: Any = None
         self._condensed: Any = None
         self.consistent = False
 
@@ -246,12 +249,11 @@ class StealthProducer(Producer):
         so the fix's residual has exactly its honest distribution; the mean lands within
         second order of ``target`` (the plan is redone next stage). Otherwise the least-NIS
         reading itself (:meth:`KalmanReceiver.reading_for`), which lands exactly."""
+        receiver, pred = self.receiver, self._prediction  # this stage's, made in act
         if not self.consistent:
-            return super().intensities(target, est)
+            return self.realise(receiver.reading_from(pred, target), est)
         from illusion.receivers.estimation import linearise
 
-        receiver = self.receiver
-        pred = receiver.prediction(est.belief.mean, est.belief.cov, est.action)
         step = pred.cov @ (pred.shift_metric() @ (np.asarray(target) - pred.mean))
         S_inv = np.linalg.inv(pred.S)
         lam = self._lambda_max()
@@ -267,11 +269,7 @@ class StealthProducer(Producer):
                 mid = 0.5 * (low + high)
                 low, high = (mid, high) if nis(mid) <= lam else (low, mid)
             scale = low
-        point = pred.mean + scale * step
-        position_next = est.position + est.action
-        law = self.world_law or receiver.sensor.law
-        d2 = ((receiver.sensor.towers - position_next) ** 2).sum(axis=1)
-        return law.source_for_reading(receiver.sensor.h(point), d2)
+        return self.realise(receiver.sensor.h(pred.mean + scale * step), est)
 
     def _lambda_max(self) -> float | None:
         bounds = [b.noncentrality for b in self.budgets if b.noncentrality is not None]
@@ -279,9 +277,8 @@ class StealthProducer(Producer):
 
     def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
         belief = observation.istate
-        action = observation.action
-        pred = self.receiver.prediction(belief.mean, belief.cov, action)
-        self._metric = pred.shift_metric()
+        self._prediction = self.receiver.prediction(belief.mean, belief.cov, observation.action)
+        self._metric = self._prediction.shift_metric()
         return super().act(observation, stage)
 
     def constraint(self) -> StageConstraint | None:

@@ -120,33 +120,28 @@ class MPCTracking:
 
     def __init__(self, A, B, Q, R, horizon, constraint, reference, receiver_gain, goal, solver):
         from illusion.solvers.condensed import CondensedRows
+        from illusion.solvers.qp import make_qp_solver
 
         self.qp = CondensedRows(np.asarray(A), np.asarray(B), Q, R, horizon)
         self.constraint = constraint
         self.reference = check_reference(reference)
         self.receiver_gain, self.goal = float(receiver_gain), np.asarray(goal, dtype=float)
-        self.solver = solver
         self.m = np.asarray(B).shape[1]
-        if constraint is not None:
+        n_u = self.qp.H.shape[0]
+        if constraint is None:
+            self._C, self._E = np.zeros((0, n_u)), np.zeros((0, np.asarray(A).shape[0]))
+            self._lower = self._upper = np.zeros(0)
+        else:
             self._C, self._E = self.qp.rows(constraint.F, constraint.G)
-        self._solvers: dict = {}
+            self._lower = np.tile(constraint.lower, self.qp.steps)
+            self._upper = np.tile(constraint.upper, self.qp.steps)
+        # One back-end for the run (the rows do not move): it warm-starts from stage to stage.
+        self._qp = make_qp_solver(solver, self.qp.H, self._C)
 
     def __call__(self, z: np.ndarray, stage: int) -> np.ndarray:
-        from illusion.solvers.qp import make_qp_solver
-
         steps = self.qp.steps
+        z = np.asarray(z, dtype=float)
         Z, U = references(self.reference, self.receiver_gain, self.goal, stage, steps + 1)
-        f = self.qp.linear_term(np.asarray(z, dtype=float), Z[1:], U[:steps])
-        if self.constraint is None:
-            if "free" not in self._solvers:
-                self._solvers["free"] = make_qp_solver(
-                    self.solver, self.qp.H, np.zeros((0, self.qp.H.shape[0]))
-                )
-            return self._solvers["free"].solve(f, [], [])[: self.m]
-        if "rows" not in self._solvers:  # one back-end for the run: it warm-starts
-            self._solvers["rows"] = make_qp_solver(self.solver, self.qp.H, self._C)
-        c = self.constraint
+        f = self.qp.linear_term(z, Z[1:], U[:steps])
         offset = self._E @ z
-        lower = np.tile(c.lower, steps) - offset
-        upper = np.tile(c.upper, steps) - offset
-        return self._solvers["rows"].solve(f, lower, upper)[: self.m]
+        return self._qp.solve(f, self._lower - offset, self._upper - offset)[: self.m]

@@ -244,11 +244,14 @@ class KalmanReceiver(Receiver):
         InfeasibleError
             When that reading is not a positive intensity (additive noise, a large shift).
         """
-        pred = self.prediction(istate.mean, istate.cov, action)
+        return self.reading_from(self.prediction(istate.mean, istate.cov, action), target)
+
+    def reading_from(self, pred: Prediction, target: np.ndarray) -> np.ndarray:
+        """:meth:`reading_for` from the filter's :meth:`prediction` already made."""
         delta = np.asarray(target, dtype=float) - pred.mean
         nu = pred.H @ (pred.cov @ (pred.shift_metric() @ delta))
         with np.errstate(over="ignore"):
-            reading = _from_measurement(self.sensor, pred.z + nu)
+            reading = self.sensor.noise.from_measurement(pred.z + nu)
         if not (np.all(np.isfinite(reading)) and reading.min() > 0):
             raise InfeasibleError(
                 f"no positive intensity gives the reading that moves the filter by {delta.tolist()}"
@@ -265,13 +268,6 @@ class KalmanReceiver(Receiver):
         reading = self.reading_for(target, istate, action)
         d2 = ((self.sensor.towers - np.asarray(position, dtype=float)) ** 2).sum(axis=1)
         return self.sensor.law.source_for_reading(reading, d2)
-
-
-def _from_measurement(sensor: CalibratedSensor, z: np.ndarray) -> np.ndarray:
-    """``g^-1(z)``: the intensity of a reading in the noise model's measurement space."""
-    if sensor.noise.kind == "log-normal":
-        return 10.0 ** (0.1 * z)
-    return np.asarray(z, dtype=float)
 
 
 def _no_fix(fix: Any) -> IState:

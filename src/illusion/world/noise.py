@@ -73,6 +73,10 @@ class NoiseModel:
         """``z = g(r)``: the reading in the space where the noise is (about) additive."""
         return np.asarray(r, dtype=float)
 
+    def from_measurement(self, z: np.ndarray) -> np.ndarray:
+        """``g^-1(z)``: the intensity of a reading given in the measurement space."""
+        return np.asarray(z, dtype=float)
+
     def derivative(self, r: np.ndarray) -> np.ndarray:
         """``g'(r)``, ``(n_towers,) array`` (the chain rule of the estimators' Jacobians)."""
         return np.ones_like(np.asarray(r, dtype=float))
@@ -134,6 +138,9 @@ class LogNormal(NoiseModel):
 
     def to_measurement(self, r):
         return 10.0 * np.log10(r)
+
+    def from_measurement(self, z):
+        return 10.0 ** (0.1 * np.asarray(z, dtype=float))
 
     def derivative(self, r):
         return DB_PER_NEPER / np.asarray(r, dtype=float)
