@@ -204,3 +204,25 @@ def test_cli_refuses_a_receiver_without_a_gate_and_bad_stages(tmp_path, capsys):
     assert err.count("\n") == 1
     assert main(["reach", "paper-mpc", "--stages", "0", "--out", str(tmp_path / "b")]) == 2
     assert "--stages" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("receiver_class", [AdvancedReceiver, MotionAwareReceiver])
+def test_the_set_scales_and_translates_with_the_scene(receiver_class):
+    """The model is linear: scaling the scene by s (1e-9 .. 1e9) scales the polygon by s, and
+    a translation moves it; the LPs are solved in the data's own units, so each scale gets
+    the same digits (without that, HiGHS's absolute tolerances broke the small scenes)."""
+
+    def reach(scale, offset=0.0):
+        rx = receiver_class(
+            CalibratedSensor(TOWERS * scale + offset, np.ones(3)),
+            0.3,
+            np.array([40.0, 40.0]) * scale + offset,
+            disturbance=np.array([[-1.0, 1.0], [-0.5, 2.0]]) * scale,
+        )
+        return reachable_set(rx, np.array([20.0, 30.0]) * scale + offset, 15).vertices
+
+    unit = reach(1.0)
+    for scale in (1e-9, 1e-6, 1e-3, 1e3, 1e6, 1e9):
+        np.testing.assert_allclose(reach(scale) / scale, unit, rtol=1e-9, atol=1e-9)
+    far = reach(1.0, offset=1e6)
+    np.testing.assert_allclose(far - 1e6, unit, atol=1e-8)

@@ -10,7 +10,9 @@ from ``omega_1 = iota_1 = receiver.start`` and ``e_1 = x_G^r - omega_1``. Every 
 K_r e_k <= upper`` (:meth:`~illusion.receivers.gates.Gate.linear_form`). Both the end point
 ``omega_(K+1)`` and the constraints are affine in ``U = (u^p_1, .., u^p_K)``, so the set of
 end points is the image of a polytope under a linear map: a convex polygon. It is computed
-exactly (to the LP solver's tolerance) by the support-function method: the polygon's
+exactly (to the LP solver's tolerance, relative to the size of the gate's bounds and of
+``e_1``: the LPs are solved in those units, around the set's centre of the model) by the
+support-function method: the polygon's
 vertices in a few directions, then, for each edge of the polygon found so far, an LP in its
 outward normal; a vertex beyond the edge is added, and the method stops when no edge moves
 (at most one LP per edge of the final polygon, plus one per vertex). Each vertex comes with
@@ -195,10 +197,17 @@ def reachable_set(
     L, _, _ = end_map(gain, K)
     e1 = np.asarray(receiver.goal, float) - np.asarray(start, float)
     base = np.asarray(start, float) + K * gain * e1
+    # The LP's tolerances are absolute: solve in units of the data's own size (the bounds
+    # scale with Theta and e_1), relative to ``base``, so a scene of any size and anywhere
+    # gets the same digits. U = sigma U', omega_(K+1) = base + sigma L U'.
+    sigma = max(float(np.max(np.abs(b_ub), initial=0.0)), _largest(b_eq))
+    sigma = sigma if sigma > 0 else 1.0
+    b_ub = b_ub / sigma
+    b_eq = None if b_eq is None else b_eq / sigma
 
     def vertex(direction):
         U = _support(direction, L, A_ub, b_ub, A_eq, b_eq)
-        return base + L @ U, U
+        return L @ U, U
 
     found = [vertex(d) for d in ((1, 0), (0, 1), (-1, 0), (0, -1))]
     points, seqs = _hull(found)
@@ -224,7 +233,12 @@ def reachable_set(
             if lps > MAX_LPS:
                 raise NumericalError(f"the reachable polygon did not close within {MAX_LPS} LPs")
         points, seqs = _hull(found)
-    return Reach(K, points, seqs.reshape(len(points), K, 2), True, believed_arrived)
+    vertices = base + sigma * points
+    return Reach(K, vertices, sigma * seqs.reshape(len(points), K, 2), True, believed_arrived)
+
+
+def _largest(values: np.ndarray | None) -> float:
+    return 0.0 if values is None else float(np.max(np.abs(values), initial=0.0))
 
 
 def _hull(found: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
