@@ -167,3 +167,33 @@ def test_the_trajectory_figure_draws_the_reference():
     np.testing.assert_array_equal(np.column_stack(lines[0].get_data()), circle())
     plain = figure_run(simulate(load_scenario("paper-mpc-motion-aware")))
     assert not [ln for ax in plain.axes for ln in ax.get_lines() if ln.get_gid() == "reference"]
+
+
+@pytest.mark.parametrize("policy", ["mpc", "lqr"])
+def test_tracking_is_the_same_at_every_scale_of_the_scene(policy):
+    """Scaled by s (1e-3 .. 1e6; below that the paper's law cannot resolve the tolerance and
+    the scenario is refused), the run scales by s: same stages, errors over s the same."""
+
+    def run(s):
+        ref = circle(start=(20 * s, 30 * s), radius=5 * s)
+        rx = {"gain": 0.3, "goal": [40 * s, 40 * s], "start": [20 * s, 30 * s]}
+        if policy == "mpc":
+            rx.update(model="motion-aware", disturbance=[[-s, s], [-s, s]])
+        d = {
+            "towers": {"positions": (np.array(TOWERS_SCENE) * s).tolist()},
+            "receiver": rx,
+            "producer": {"policy": policy, "reference": ref.tolist()},
+            "run": {"tolerance": 0.005 * s, "max_stages": 200},
+        }
+        r = simulate(scenario_from_dict(d, warn=False))
+        index = np.minimum(np.arange(len(r.positions)), len(ref) - 1)
+        return r.stages, np.linalg.norm(r.positions - ref[index], axis=1) / s
+
+    stages, unit = run(1.0)
+    for s in (1e-3, 1e3, 1e6):
+        k, err = run(s)
+        assert k == stages
+        np.testing.assert_allclose(err, unit, rtol=1e-6, atol=1e-9)
+
+
+TOWERS_SCENE = [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]

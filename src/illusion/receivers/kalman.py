@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from illusion.errors import InfeasibleError, InputError, NumericalError
 from illusion.istate import Empty, Gaussian, IState
-from illusion.receivers.estimation import ml_fix
+from illusion.receivers.estimation import linearise, ml_fix
 from illusion.receivers.paper import Receiver
 from illusion.registry import register
 from illusion.world.sensing import CalibratedSensor
@@ -41,19 +41,6 @@ DEFAULT_ALPHA = 0.01
 
 _EYE2 = np.eye(2)
 _EYE2.setflags(write=False)
-
-
-def _measurement_model(sensor: CalibratedSensor, x: np.ndarray):
-    """``(h(x), H, var)`` at ``x``: the predicted reading in the measurement space, its
-    Jacobian ``(n, 2)`` and the readings' variances ``(n,)`` (the formulas of
-    :func:`~illusion.receivers.estimation.linearise`, without its record)."""
-    diff = x - sensor.towers
-    d2 = (diff * diff).sum(axis=1)
-    law, noise, s_c = sensor.law, sensor.noise, sensor.calibration
-    r = law.intensity(s_c, d2)
-    H = diff * (2.0 * noise.derivative(r) * law.slope(s_c, d2))[:, None]
-    std = noise.std(r)
-    return noise.to_measurement(r), H, std * std
 
 
 def _gain(H: np.ndarray, P: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -102,8 +89,8 @@ class Prediction:
     z : (n_towers,) array
         ``h(x^-)`` in the measurement space.
     H : (n_towers, 2) array
-    R : (n_towers, n_towers) array
-        ``diag(std^2)`` at ``x^-``.
+    var : (n_towers,) array
+        The readings' variances ``std^2`` at ``x^-`` (``R = diag(var)``).
     S : (n_towers, n_towers) array
         ``H P^- H^T + R``.
     K : (2, n_towers) array
@@ -114,9 +101,14 @@ class Prediction:
     cov: np.ndarray
     z: np.ndarray
     H: np.ndarray
-    R: np.ndarray
+    var: np.ndarray
     S: np.ndarray
     K: np.ndarray
+
+    @property
+    def R(self) -> np.ndarray:
+        """``diag(var)``, the readings' covariance."""
+        return np.diag(self.var)
 
     def shift_metric(self) -> np.ndarray:
         """``M = (K S K^T)^-1``, ``(2, 2) array``: moving the posterior mean by ``delta`` from
@@ -154,10 +146,7 @@ class LeastSquaresReceiver(Receiver):
 
     def itf(self, istate_prev: IState | None, action_prev: Any, y: np.ndarray) -> IState:
         """The ML fix of ``y`` (:func:`~illusion.receivers.estimation.ml_fix`) as a Gaussian."""
-        fix = ml_fix(self.sensor, y)
-        if fix.x is None:
-            return _no_fix(fix)
-        return KalmanBelief(fix.x, fix.cov, self.alpha, residual=fix.residual)
+        return _fix_belief(self.sensor, y, self.alpha)
 
 
 @dataclass(frozen=True)
@@ -190,9 +179,10 @@ class KalmanReceiver(Receiver):
         ``S = H P^- H^T + R``, ``K = P^- H^T S^-1``."""
         x = np.asarray(mean, dtype=float) + np.asarray(action, dtype=float)
         P = np.asarray(cov, dtype=float) + self.process_noise**2 * _EYE2
-        z, H, var = _measurement_model(self.sensor, x)
-        S, K = _gain(H, P, var)
-        return Prediction(x, P, z, H, np.diag(var), S, K)
+        lin = linearise(self.sensor, x)
+        var = lin.std * lin.std
+        S, K = _gain(lin.H, P, var)
+        return Prediction(x, P, lin.z, lin.H, var, S, K)
 
     def itf(self, istate_prev: IState | None, action_prev: Any, y: np.ndarray) -> IState:
         """``iota_k``: the EKF update of ``iota_{k-1}`` by ``u^r_{k-1}`` and ``y_k`` (Joseph
@@ -204,10 +194,7 @@ class KalmanReceiver(Receiver):
         log-normal noise, gives the empty I-state with the reason."""
         y = np.asarray(y, dtype=float)
         if istate_prev is None:
-            fix = ml_fix(self.sensor, y)
-            if fix.x is None:
-                return _no_fix(fix)
-            return KalmanBelief(fix.x, fix.cov, self.alpha, residual=fix.residual)
+            return _fix_belief(self.sensor, y, self.alpha)
         if not isinstance(istate_prev, Gaussian):
             raise InputError("istate_prev", "the Kalman receiver's I-state is a Gaussian belief")
         with np.errstate(all="ignore"):
@@ -219,15 +206,12 @@ class KalmanReceiver(Receiver):
                 + ("finite" if not np.isfinite(y[bad]) else "positive")
                 + f" (a {self.sensor.noise.kind} reading): the filter cannot use it"
             )
-        # The prediction step (as :meth:`prediction`, without building its record).
-        x = istate_prev.mean + action_prev
-        P = istate_prev.cov + self.process_noise**2 * _EYE2
-        z_pred, H, var = _measurement_model(self.sensor, x)
-        S, K = _gain(H, P, var)
-        nu = z - z_pred
-        IKH = _EYE2 - K @ H
-        cov = IKH @ P @ IKH.T + (K * var) @ K.T
-        return KalmanBelief(x + K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, S)
+        pred = self.prediction(istate_prev.mean, istate_prev.cov, action_prev)
+        K = pred.K
+        nu = z - pred.z
+        IKH = _EYE2 - K @ pred.H
+        cov = IKH @ pred.cov @ IKH.T + (K * pred.var) @ K.T
+        return KalmanBelief(pred.mean + K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, pred.S)
 
     def reading_for(self, target: np.ndarray, istate: IState, action: np.ndarray) -> np.ndarray:
         """The reading (``(n_towers,)`` intensities) that moves the filter's next mean exactly
@@ -268,6 +252,15 @@ class KalmanReceiver(Receiver):
         reading = self.reading_for(target, istate, action)
         d2 = ((self.sensor.towers - np.asarray(position, dtype=float)) ** 2).sum(axis=1)
         return self.sensor.law.source_for_reading(reading, d2)
+
+
+def _fix_belief(sensor: CalibratedSensor, y: np.ndarray, alpha: float) -> IState:
+    """The ML fix of ``y`` as a Gaussian I-state (the least-squares receiver's every stage,
+    the Kalman receiver's first)."""
+    fix = ml_fix(sensor, y)
+    if fix.x is None:
+        return _no_fix(fix)
+    return KalmanBelief(fix.x, fix.cov, alpha, residual=fix.residual)
 
 
 def _no_fix(fix: Any) -> IState:

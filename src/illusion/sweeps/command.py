@@ -74,9 +74,6 @@ __all__ = [
 ]
 
 
-#: What ``--out ""`` is told (``Path("")`` is the current folder: never meant).
-
-
 def _batches(pending, size: int):
     batch: list[int] = []
     for i in pending:

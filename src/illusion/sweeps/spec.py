@@ -186,7 +186,7 @@ class Sweep:
     @property
     def detector_names(self) -> tuple[str, ...]:
         """The names of the base scenario's detectors (a detector's name defaults to its kind)."""
-        return tuple(d.get("name") or d["kind"] for d in self.base.get("detectors") or ())
+        return tuple(d["name"] for d in self.base.get("detectors") or ())  # validated: named
 
     @property
     def result_columns(self) -> tuple[str, ...]:

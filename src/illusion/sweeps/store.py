@@ -58,7 +58,6 @@ def _csv_line(row: list[str]) -> str:
 
 
 def _parse_line(line: str) -> list[str]:
-    allow_long_cells()
     return next(csv.reader([line]))
 
 
@@ -200,6 +199,7 @@ class ResultsFile:
         )
 
     def _read_existing(self) -> None:
+        allow_long_cells()  # once per file read: its cells may hold long statistics
         columns = self.columns
         file = str(self.path)
         with open(self.path, "r+b") as handle:
