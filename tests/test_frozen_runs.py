@@ -61,6 +61,8 @@ NEW_DEFAULTS = (
     (("receiver", "reference_distance"), None),
     (("receiver", "noise"), None),
     (("producer", "reference"), None),
+    (("producer", "limits"), None),
+    (("producer", "observation"), None),
 )
 
 

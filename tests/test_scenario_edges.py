@@ -190,7 +190,8 @@ def _drop_world_defaults(data: dict) -> None:
         assert data["receiver"].pop(key) is None
     for key in ("exponent", "reference_distance"):
         assert data["world"].pop(key) is None
-    assert data["producer"].pop("reference") is None  # no path to track
+    for key in ("reference", "limits", "observation"):  # no path, no limits, omniscient
+        assert data["producer"].pop(key) is None
 
 
 def test_warn_false_for_sweeps():

@@ -501,6 +501,68 @@ class ReceiverSection(_PartSection):
         return law if law is None else _registered_law(law)
 
 
+class LimitsTable(_Section):
+    """``[producer] limits``: what the transmitters can do, in units of the towers' TRUE
+    calibration ``s_c`` (``[world] calibration``): ``min s_c <= s_k <= max s_c`` and
+    ``|s_(k+1) - s_k| <= rate s_c`` per tower and stage. The towers start at ``s_c``, so
+    ``min <= 1 <= max``."""
+
+    min: Number = Field(default=0.0, ge=0, le=1, description="lowest source, x s_c (0: none)")
+    max: Number | None = Field(
+        default=None, ge=1, le=1e12, description="highest source, x s_c (none: unbounded)"
+    )
+    rate: Number | None = Field(
+        default=None, gt=0, le=1e12, description="largest change per stage, x s_c (none: any)"
+    )
+
+    @model_validator(mode="after")
+    def _some(self) -> LimitsTable:
+        if self.min == 0 and self.max is None and self.rate is None:
+            raise ValueError("give at least one of min > 0, max or rate")
+        return self
+
+
+#: The producer's observation models (``[producer] observation.kind``).
+OBSERVATION_KINDS = ("omniscient", "noisy")
+
+
+class ObservationTable(_Section):
+    """``[producer] observation``: what the producer sees. ``omniscient`` (the paper's): the
+    universe and the receiver's state. ``noisy``: the robot's true position plus Gaussian
+    noise of ``sigma`` per axis, and nothing of the receiver's state; it models the robot's
+    motion noise as ``motion_noise`` (default: the receiver's ``process_noise``)."""
+
+    kind: StrictStr = "omniscient"
+    sigma: Number | None = Field(
+        default=None, gt=0, le=MAX_COORDINATE, description="noisy: std per axis of its sight"
+    )
+    motion_noise: Number | None = Field(
+        default=None, ge=0, le=MAX_COORDINATE, description="noisy: its model of w's std"
+    )
+
+    @model_validator(mode="after")
+    def _kind_fields(self) -> ObservationTable:
+        if self.kind not in OBSERVATION_KINDS:
+            near = difflib.get_close_matches(self.kind[:100], OBSERVATION_KINDS, n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise _FieldError(
+                "kind",
+                f"unknown observation {quote(self.kind)}, expected one of "
+                f"{', '.join(OBSERVATION_KINDS)}{hint}",
+            )
+        if self.kind == "noisy" and self.sigma is None:
+            raise _FieldError("sigma", "a 'noisy' observation needs sigma (its std per axis)")
+        if self.kind == "omniscient":
+            for key in ("sigma", "motion_noise"):
+                if getattr(self, key) is not None:
+                    raise _FieldError(key, "only a 'noisy' observation has " + repr(key))
+        return self
+
+
+#: The policies that keep ``[producer] limits``.
+LIMITED_POLICIES = ("mpc", "none")
+
+
 class ProducerSection(_PartSection):
     """``[producer]``: the policy, ``x_G^p``, the weights ``Q, R`` and the MPC settings.
 
@@ -526,6 +588,15 @@ class ProducerSection(_PartSection):
         default=None,
         description="lqr, mpc: a path for the TRUE position, reference[k-1] the target of "
         "omega^r_k (the first is the start, the last repeats and is the goal)",
+    )
+
+    limits: LimitsTable | None = Field(
+        default=None,
+        description="mpc: {min, max, rate} x the towers' true calibration (not with lqr)",
+    )
+    observation: ObservationTable | None = Field(
+        default=None,
+        description="{kind = 'omniscient'} (default) | {kind = 'noisy', sigma}",
     )
 
     @field_validator("reference")
@@ -566,6 +637,19 @@ class ProducerSection(_PartSection):
     @classmethod
     def _r(cls, R):
         return _spd(R, 2)
+
+    @model_validator(mode="after")
+    def _limits_apply(self) -> ProducerSection:
+        """Limits need a producer that plans its intensities (``mpc``; ``none`` transmits the
+        calibration, within any limits); the LQR law and the stealth producer cannot honour
+        them, so they are refused rather than ignored."""
+        if self.limits is not None and self.policy not in LIMITED_POLICIES:
+            why = {
+                "lqr": "the LQR law -K_p z has no constraints: it cannot honour transmitter "
+                "limits (use policy 'mpc')",
+            }.get(self.policy, f"the {self.policy!r} policy does not honour transmitter limits")
+            raise _FieldError("limits", f"{why}; limits are kept by {', '.join(LIMITED_POLICIES)}")
+        return self
 
     @model_validator(mode="after")
     def _weights_together(self) -> ProducerSection:
@@ -946,8 +1030,9 @@ class Scenario(_Section):
         for key in ("exponent", "reference_distance"):
             if getattr(self.world, key) is None:  # not log-distance, or its default
                 data["world"].pop(key, None)
-        if self.producer.reference is None:  # no path to track (the paper's regulator)
-            data["producer"].pop("reference", None)
+        for key in ("reference", "limits", "observation"):  # not given: the paper's producer
+            if getattr(self.producer, key) is None:
+                data["producer"].pop(key, None)
         return data
 
     def with_changes(
