@@ -77,7 +77,27 @@ def build_producer(scenario: Scenario, receiver: Any):
     """The producer the scenario describes, facing ``receiver`` (omniscient: it knows it)."""
     px = scenario.producer
     part = component("producer", px.policy)
-    return _within("producer", lambda: part.build(px, receiver))
+    producer = _within("producer", lambda: part.build(px, receiver))
+    seen = px.observation
+    if seen is not None and seen.kind == "noisy" and px.policy != "none":  # honest: nothing to see
+        _within("producer", lambda: _sight(producer, scenario, receiver))
+    return producer
+
+
+def _sight(producer: Any, scenario: Scenario, receiver: Any) -> None:
+    """A producer that sees the robot through noise (``observation = {kind = "noisy"}``):
+    its sightings draw from the ``observation`` stream of :func:`seed_streams`; it models the
+    robot's motion noise as ``motion_noise``, by default the receiver's own process noise."""
+    from illusion.producers.observation import NoisyObservation
+    from illusion.producers.tracker import BeliefTracker
+
+    seen = scenario.producer.observation
+    motion = seen.motion_noise
+    if motion is None:
+        motion = getattr(receiver, "process_noise", 0.0)
+    tracker = BeliefTracker(receiver, seen.sigma, motion)
+    rng = seed_streams(scenario.run.seed)["observation"]
+    producer.sees_through(NoisyObservation(seen.sigma, rng), tracker)
 
 
 def build_world(scenario: Scenario, receiver: Any) -> Universe:

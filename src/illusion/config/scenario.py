@@ -892,6 +892,24 @@ class Scenario(_Section):
         return self
 
     @model_validator(mode="after")
+    def _sight_fits(self) -> Scenario:
+        """A producer that sees the robot through noise estimates a filter's belief: it faces
+        a ``kalman`` receiver (against the paper's exact receivers any error in the position
+        it assumes breaks the circles)."""
+        seen = self.producer.observation
+        if seen is None or seen.kind != "noisy" or self.producer.policy == "none":
+            return self
+        if self.receiver.model != "kalman":
+            raise _FieldError(
+                "producer.observation",
+                f"a producer that sees the robot through noise estimates a filter's belief; "
+                f"the {self.receiver.model!r} receiver has none, and against the paper's exact "
+                "receivers any error in the position it assumes breaks the circles (use "
+                "receiver model 'kalman')",
+            )
+        return self
+
+    @model_validator(mode="after")
     def _reference_fits(self) -> Scenario:
         """A reference starts at ``receiver.start`` and ends at the producer's goal (which it
         sets when the goal is not given)."""

@@ -9,13 +9,15 @@ another :class:`ObservationModel` returning what it sees, with the same
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from illusion.errors import InputError
 from illusion.istate import IState
 
-__all__ = ["OMNISCIENT", "Observation", "ObservationModel", "Omniscient"]
+__all__ = ["OMNISCIENT", "NoisyObservation", "Observation", "ObservationModel", "Omniscient"]
 
 
 @dataclass(frozen=True)
@@ -71,3 +73,32 @@ class Omniscient(ObservationModel):
 
 #: The omniscient observation model (it holds no state).
 OMNISCIENT = Omniscient()
+
+
+@dataclass
+class NoisyObservation(ObservationModel):
+    """A producer that sees the robot through its own sensor: ``omega^r_k + n_k``, ``n_k ~
+    N(0, sigma^2 I)``, and the intensities it set itself; nothing of the receiver's state.
+
+    Parameters
+    ----------
+    sigma : float
+        ``> 0``, the standard deviation per axis of its sight (metres of the scene).
+    rng : numpy.random.Generator
+        The run's ``observation`` stream (:func:`illusion.config.build.seed_streams`).
+    """
+
+    sigma: float
+    rng: np.random.Generator = field(repr=False)
+    omniscient = False
+
+    def __post_init__(self) -> None:
+        s = self.sigma
+        if isinstance(s, bool) or not (isinstance(s, (int, float)) and math.isfinite(s) and s > 0):
+            raise InputError("sigma", f"must be a finite number > 0, got {s!r}")
+        if not isinstance(self.rng, np.random.Generator):
+            raise InputError("rng", "must be a numpy.random.Generator")
+
+    def observe(self, stage, position, intensity, istate, action) -> Observation:
+        seen = np.asarray(position, dtype=float) + self.sigma * self.rng.standard_normal(2)
+        return Observation(stage, seen, np.array(intensity, dtype=float), None, None)

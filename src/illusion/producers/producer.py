@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -77,6 +78,16 @@ class Producer:
         #: The world's true signal law when the producer knows it (an omniscient producer
         #: reads the universe; :func:`illusion.simulate` sets it). ``None``: the receiver's.
         self.world_law = None
+        #: The estimator of a producer that is not omniscient
+        #: (:class:`~illusion.producers.tracker.BeliefTracker`), ``None`` when omniscient.
+        self.tracker = None
+
+    def sees_through(self, observation: ObservationModel, tracker: Any) -> None:
+        """Make this producer see by ``observation`` and estimate by ``tracker`` (a
+        :class:`~illusion.producers.tracker.BeliefTracker`: ``estimate(observation)`` and
+        ``predict(est, target)``)."""
+        self.observation = observation
+        self.tracker = tracker
 
     def state(self, position: np.ndarray, istate: np.ndarray) -> np.ndarray:
         """``z = (omega^r - x_G^p, x_G^r - iota^r)``, ``(4,)`` array (paper-notes item 7)."""
@@ -85,9 +96,12 @@ class Producer:
     def estimate(self, observation: Observation) -> Estimate:
         """The receiver's position, I-state and action from what was observed.
 
-        Omniscient: read off the observation. Otherwise the I-state is the preimage of what
-        the towers send at the observed position, and the action the receiver's policy on it.
+        Omniscient: read off the observation. With a tracker: its filter's estimate.
+        Otherwise the I-state is the preimage of what the towers send at the observed
+        position, and the action the receiver's policy on it.
         """
+        if self.tracker is not None:
+            return self.tracker.estimate(observation)
         position = observation.position
         istate = None if observation.istate is None else observation.istate.estimate
         if istate is None:
@@ -120,6 +134,7 @@ class Producer:
             ``omega^r_k + u^r_k``, read ``iota_k + u^p_k`` (eq. Istate_to_intensity).
         """
         est = self.estimate(observation)
+        self.plan_for(est)
         u_p = self.decide(self.state(est.position, est.istate), stage)
         if u_p.shape != (2,):
             raise NumericalError(
@@ -133,7 +148,14 @@ class Producer:
                 f"puts the I-state at {target.tolist()}, beyond the coordinate bound "
                 f"{MAX_COORDINATE:g} (no finite positive intensities realise it)"
             )
-        return u_p, self.intensities(target, est)
+        intensity = self.intensities(target, est)
+        if self.tracker is not None:
+            self.tracker.predict(est, target)
+        return u_p, intensity
+
+    def plan_for(self, est: Estimate) -> None:
+        """Called with each stage's estimate before :meth:`decide` (a producer whose
+        constraints move with the receiver's state, the stealth one, forms them here)."""
 
     def intensities(self, target: np.ndarray, est: Estimate) -> np.ndarray:
         """``omega^t_{k+1}``: what makes the receiver, at ``omega^r_k + u^r_k``, hold the

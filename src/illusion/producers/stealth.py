@@ -41,6 +41,7 @@ __all__ = [
     "HonestProducer",
     "StageBudget",
     "StealthProducer",
+    "innovation_inflation",
     "noncentrality_budget",
     "stealth_budgets",
 ]
@@ -87,12 +88,16 @@ def build_none(section: Any, receiver: Any) -> HonestProducer:
 register("producer", "none", build_none, summary="honest towers: their true calibration")
 
 
-def noncentrality_budget(dof: int, false_alarm: float, alarm_budget: float) -> float:
-    """The largest ``lambda`` with ``P(chi2_dof(lambda) > h) <= alarm_budget * false_alarm``,
-    ``h = chi2.ppf(1 - false_alarm, dof)`` (the chi-square test's threshold); ``inf`` when
-    the budget allows any alarm rate (``alarm_budget * false_alarm >= 1``).
+def noncentrality_budget(
+    dof: int, false_alarm: float, alarm_budget: float, inflation: float = 1.0
+) -> float:
+    """The largest ``lambda`` with ``P(inflation chi2_dof(lambda) > h) <= alarm_budget *
+    false_alarm``, ``h = chi2.ppf(1 - false_alarm, dof)`` (the chi-square test's threshold);
+    ``inf`` when the budget allows any alarm rate (``alarm_budget * false_alarm >= 1``), ``0``
+    when not even ``lambda = 0`` keeps it.
 
     About 0.327 for 3 degrees of freedom at ``false_alarm = 1e-3``, ``alarm_budget = 2``.
+    ``inflation`` bounds a statistic that is not chi-square (:func:`innovation_inflation`).
     """
     from scipy.optimize import brentq
     from scipy.stats import ncx2
@@ -105,6 +110,7 @@ def noncentrality_budget(dof: int, false_alarm: float, alarm_budget: float) -> f
     h = chi2_threshold(false_alarm, dof)  # the detector's own threshold
     if not math.isfinite(h):
         raise InputError("false_alarm", f"{false_alarm!r} is too small for a chi-square tail")
+    h = h / float(inflation)
 
     def excess(lam: float) -> float:
         return float(ncx2.sf(h, dof, lam)) - target
@@ -138,8 +144,25 @@ class StageBudget:
     why: str
 
 
+def innovation_inflation(S: np.ndarray, T: np.ndarray) -> tuple[float, float]:
+    """``(rho, tr(S^-1 T))`` for an innovation ``nu ~ N(nu*, T)`` tested as if ``N(0, S)``.
+
+    With ``nu = T^(1/2) (a + zeta)``, ``zeta ~ N(0, I)``, ``a = T^(-1/2) nu*``: ``nu^T S^-1 nu
+    <= rho |a + zeta|^2`` with ``rho = lambda_max(S^-1 T)``, and ``|a + zeta|^2`` is
+    chi-square with non-centrality ``nu*^T T^-1 nu*``; so ``P(NIS > h) <= P(rho
+    chi2_n(nu*^T T^-1 nu*) > h)`` (:func:`noncentrality_budget` with ``inflation = rho``).
+    """
+    from scipy.linalg import eigh
+
+    rho = float(eigh(T, S, eigvals_only=True)[-1])
+    return rho, float(np.trace(np.linalg.solve(S, T)))
+
+
 def stealth_budgets(
-    detectors: Sequence[Any], n_towers: int, alarm_budget: float
+    detectors: Sequence[Any],
+    n_towers: int,
+    alarm_budget: float,
+    inflation: tuple[float, float] | None = None,
 ) -> tuple[StageBudget, ...]:
     """Each detector's per-stage bound on the non-centrality of the innovation.
 
@@ -159,23 +182,32 @@ def stealth_budgets(
       alarm rate only approximately (stated; the calibrated threshold already assumes the
       honest drift ``-d``).
 
+    With ``inflation = (rho, trace)`` (:func:`innovation_inflation`: a producer that is not
+    omniscient, whose innovation is ``N(nu*, T)``), the budgets bound ``nu*^T T^-1 nu*``
+    instead: the chi-square tails are those of ``rho chi2``, and the CUSUM's mean NIS
+    ``trace + nu*^T S^-1 nu* <= trace + rho lambda`` is kept at most ``n + d / 2``.
+
     Raises
     ------
     InputError
         At ``detectors``: a detector kind the producer cannot bound (it would be a guess).
     """
+    rho = 1.0 if inflation is None else inflation[0]
     out = []
     for d in detectors:
         alpha = getattr(d, "false_alarm", None)
         if d.kind == "chi-square":
-            lam = noncentrality_budget(n_towers, alpha, alarm_budget)
+            lam = noncentrality_budget(n_towers, alpha, alarm_budget, rho)
             out.append(StageBudget(d.name, lam, f"chi2_{n_towers} tail at {alarm_budget:g} alpha"))
         elif d.kind == "window":
             w = int(d.window)
-            lam = noncentrality_budget(n_towers * w, alpha, alarm_budget) / w
+            lam = noncentrality_budget(n_towers * w, alpha, alarm_budget, rho) / w
             out.append(StageBudget(d.name, lam, f"chi2_{n_towers * w} tail over {w} stages"))
         elif d.kind == "cusum":
-            lam = min(noncentrality_budget(n_towers, alpha, alarm_budget), 0.5 * float(d.drift))
+            drift = 0.5 * float(d.drift)
+            if inflation is not None:
+                drift = max(0.0, n_towers + drift - inflation[1]) / rho
+            lam = min(noncentrality_budget(n_towers, alpha, alarm_budget, rho), drift)
             out.append(StageBudget(d.name, lam, "the CUSUM's drift kept negative"))
         elif d.kind == "residual":
             out.append(StageBudget(d.name, None, "readings of a point: the honest residual"))
@@ -228,7 +260,10 @@ class StealthProducer(Producer):
         self.alarm_budget = float(alarm_budget)
         self.budgets: tuple[StageBudget, ...] = ()
         self.gates: tuple[Any, ...] = ()
-        self._metric: np.ndarray | None = None
+        self.detectors: tuple[Any, ...] = ()
+        self._metric: np.ndarray | None = None  # M of the polygon: lambda = delta^T M delta
+        self._weight: np.ndarray | None = None  # W of the NIS bounded: lambda = nu^T W nu
+        self._scatter: np.ndarray | None = None  # the next mean's scatter about the plan
         self._prediction: Any = None
         self._condensed: Any = None
         self.consistent = False
@@ -237,6 +272,7 @@ class StealthProducer(Producer):
         """Learn the receiver's detectors (omniscient): their budgets and gates. Against a
         ``residual`` detector it sends only readings of a point (:meth:`intensities`)."""
         n = self.receiver.sensor.n_towers
+        self.detectors = tuple(detectors)
         self.budgets = stealth_budgets(detectors, n, self.alarm_budget)
         self.gates = tuple(d.gate for d in detectors if d.kind == "gate")
         self.consistent = any(d.kind == "residual" for d in detectors)
@@ -255,12 +291,12 @@ class StealthProducer(Producer):
         from illusion.receivers.estimation import linearise
 
         step = pred.cov @ (pred.shift_metric() @ (np.asarray(target) - pred.mean))
-        S_inv = np.linalg.inv(pred.S)
+        weight = self._weight
         lam = self._lambda_max()
 
         def nis(scale: float) -> float:
             nu = linearise(receiver.sensor, pred.mean + scale * step).z - pred.z
-            return float(nu @ S_inv @ nu)
+            return float(nu @ weight @ nu)
 
         scale = 1.0
         if lam is not None and math.isfinite(lam) and not nis(1.0) <= lam:
@@ -275,11 +311,35 @@ class StealthProducer(Producer):
         bounds = [b.noncentrality for b in self.budgets if b.noncentrality is not None]
         return min(bounds) if bounds else None
 
-    def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
-        belief = observation.istate
-        self._prediction = self.receiver.prediction(belief.mean, belief.cov, observation.action)
-        self._metric = self._prediction.shift_metric()
-        return super().act(observation, stage)
+    def plan_for(self, est: Any) -> None:
+        """This stage's filter prediction (from the belief read, or estimated by the
+        producer's tracker) and the metric of its budgets.
+
+        Omniscient: the innovation it makes is ``nu* + v``, bounded as if it were ``N(nu*,
+        S)`` (``v ~ N(0, R)``, ``R <= S``: conservative), ``lambda = delta^T M delta``. Not
+        omniscient: its own errors make it ``N(nu*, T)`` (:meth:`BeliefTracker.
+        innovation_cov`); the budgets bound ``nu*^T T^-1 nu*`` with the inflation of
+        :func:`innovation_inflation`, and the gates' margins grow by its scatter of the
+        receiver's next mean."""
+        belief = est.belief
+        if self.tracker is None:
+            pred = self.receiver.prediction(belief.mean, belief.cov, est.action)
+            self._prediction = pred
+            self._metric = pred.shift_metric()
+            self._weight = np.linalg.inv(pred.S)
+            self._scatter = np.linalg.inv(self._metric)
+            return
+        pred, J = self.tracker.jacobians(est)
+        self._prediction = pred
+        T = self.tracker.innovation_cov(pred, J)
+        N = pred.H @ pred.cov @ pred.shift_metric()  # nu* = N delta (reading_from)
+        self._weight = np.linalg.inv(T)
+        metric = N.T @ self._weight @ N
+        self._metric = 0.5 * (metric + metric.T)
+        self._scatter = self.tracker.belief_scatter(pred, J)
+        n = self.receiver.sensor.n_towers
+        inflation = innovation_inflation(pred.S, T)
+        self.budgets = stealth_budgets(self.detectors, n, self.alarm_budget, inflation)
 
     def constraint(self) -> StageConstraint | None:
         """The stage constraint of this stage's C-OPT: the polygon rows and the gates' rows."""
@@ -307,10 +367,11 @@ class StealthProducer(Producer):
 
     def _gate_rows(self, gate: Any, gain: float) -> StageConstraint:
         """A ``gate`` detector's box as stage rows, tightened by :data:`GATE_MARGIN_SIGMAS`
-        standard deviations of the honest scatter of the posterior mean (``K S K^T =
-        M^-1``): the producer plans the mean, the noise moves it by ``K nu``."""
+        standard deviations of the scatter of the posterior mean about the plan (``K S K^T =
+        M^-1`` when omniscient, the tracker's when not): the producer plans the mean, the
+        noise (and its own errors) move it."""
         rows = stage_constraint(gate.linear_form(), gain)
-        spread = rows.G @ np.linalg.inv(self._metric) @ rows.G.T
+        spread = rows.G @ self._scatter @ rows.G.T
         margin = GATE_MARGIN_SIGMAS * np.sqrt(np.maximum(np.diag(spread), 0.0))
         mid = 0.5 * (rows.lower + rows.upper)
         lower = np.minimum(rows.lower + margin, mid)  # a box narrower than the margin: its centre

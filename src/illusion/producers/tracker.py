@@ -1,0 +1,236 @@
+"""The estimator of a producer that is not omniscient: where the robot is and what it believes.
+
+A producer with ``observation = {kind = "noisy", sigma}`` sees ``y_k = omega^r_k + n_k``,
+``n_k ~ N(0, sigma^2 I)``, and knows what it transmitted. Facing a Kalman receiver
+(:class:`~illusion.receivers.kalman.KalmanReceiver`, whose filter it knows: its gain, goal,
+sensor model and process noise) it runs one Kalman filter on the pair ``(omega^r, mu)``: the
+robot's position and the receiver's posterior mean. The two are coupled: the robot moves by
+the receiver's policy ``u^r = K_r (x_G^r - mu)`` (so seeing the robot tells about the belief),
+and the receiver's update reads what the towers send at the robot's TRUE position (so an
+error in the producer's idea of the position becomes an error in the belief it produces).
+
+With ``xi = (omega^r - omega-hat, mu - mu-hat)`` (the producer's errors) and the producer's
+stage-``k`` reading ``z*`` made for the position it predicts, ``omega-hat^- = omega-hat +
+u-hat^r``, to first order (docs/paper-notes.md, "A producer that is not omniscient")::
+
+    xi_x' = xi_x - K_r xi_mu + w
+    xi_mu' = (I - K H)(1 - K_r) xi_mu + K J xi_x' + K v
+
+``H`` the receiver's measurement Jacobian at its predicted mean, ``K`` its Kalman gain, ``J``
+the Jacobian of the reading at the robot's position from the sources sent, ``w`` the robot's
+motion noise (``motion_noise``), ``v`` the readings' noise. The producer's means move exactly
+(``omega-hat' = omega-hat + u-hat^r``, ``mu-hat' = `` the mean it planned); the covariance of
+``xi`` by the linear map above; a sighting updates both (their correlation carries it to the
+belief). The receiver's own covariance ``P`` does not depend on its readings: the producer
+computes it by the receiver's equations at its estimate.
+
+The receiver's next innovation is then ``nu = nu* + J xi_x - (K_r J + (1 - K_r) H) xi_mu + J w
++ v`` (:meth:`BeliefTracker.innovation_cov`): the producer knows its mean ``nu*`` and its
+covariance ``T``, which the stealth producer bounds (:mod:`illusion.producers.stealth`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from illusion.errors import InputError, NumericalError
+from illusion.producers.observation import Observation
+from illusion.producers.producer import Estimate
+
+__all__ = ["BeliefTracker", "TrackerState"]
+
+_I2 = np.eye(2)
+_I4 = np.eye(4)
+
+
+@dataclass(frozen=True)
+class TrackerState:
+    """The producer's estimate at one stage (plain data).
+
+    Attributes
+    ----------
+    position : (2,) array
+        ``omega-hat^r``.
+    mean : (2,) array
+        ``mu-hat``, its estimate of the receiver's posterior mean.
+    receiver_cov : (2, 2) array
+        ``P``, the receiver's own posterior covariance, by the receiver's equations.
+    cov : (4, 4) array
+        ``Sigma``, the covariance of ``(omega^r - omega-hat, mu - mu-hat)``.
+    """
+
+    position: np.ndarray
+    mean: np.ndarray
+    receiver_cov: np.ndarray
+    cov: np.ndarray
+
+
+class BeliefTracker:
+    """The producer's Kalman filter on ``(omega^r, mu)`` from noisy sightings.
+
+    Parameters
+    ----------
+    receiver : KalmanReceiver
+        The receiver the producer models (its filter, policy and sensor model).
+    sigma : float
+        The sightings' standard deviation per axis.
+    motion_noise : float
+        Its model of the robot's motion noise (std per axis of ``w``).
+    """
+
+    def __init__(self, receiver: Any, sigma: float, motion_noise: float) -> None:
+        if not hasattr(receiver, "prediction"):
+            raise InputError(
+                "observation",
+                f"a producer that sees the robot through noise estimates a filter's belief; "
+                f"the {getattr(receiver, 'model', type(receiver).__name__)!r} receiver has "
+                "none, and against the paper's exact receivers any error in its position "
+                "breaks the circles (use receiver model 'kalman')",
+            )
+        for name, value in (("sigma", sigma), ("motion_noise", motion_noise)):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if not (ok and math.isfinite(value) and value >= 0) or (name == "sigma" and value == 0):
+                raise InputError(
+                    name,
+                    f"must be a finite number {'>' if name == 'sigma' else '>='} 0, got {value!r}",
+                )
+        self.receiver = receiver
+        self.sigma = float(sigma)
+        self.motion_noise = float(motion_noise)
+        self.state: TrackerState | None = None
+
+    # -- the filter ------------------------------------------------------------------------
+
+    def start(self, seen: np.ndarray) -> TrackerState:
+        """Stage 1: the towers are honest and the receiver starts from the ML fix of its
+        first reading, ``mu_1 = omega^r_1 + e``, ``e ~ N(0, F^-1)`` (``F`` the Fisher
+        information at the position): so ``mu-hat_1 = omega-hat_1 = y_1`` with
+        ``Sigma = [[s^2 I, s^2 I], [s^2 I, s^2 I + F^-1]]``."""
+        from illusion.receivers.estimation import fisher_information
+
+        seen = np.asarray(seen, dtype=float)
+        info = fisher_information(self.receiver.sensor, seen)
+        P = _spd_inverse(info, "the Fisher information at the first sighting")
+        s2 = self.sigma**2 * _I2
+        cov = np.block([[s2, s2], [s2, s2 + P]])
+        self.state = TrackerState(seen.copy(), seen.copy(), P, cov)
+        return self.state
+
+    def update(self, seen: np.ndarray) -> TrackerState:
+        """A sighting ``y = omega^r + n``: the Kalman update of ``(omega-hat, mu-hat)`` (Joseph
+        form), the receiver's covariance unchanged."""
+        st = self._now()
+        S = st.cov[:2, :2] + self.sigma**2 * _I2
+        gain = np.linalg.solve(S, st.cov[:2, :]).T  # (4, 2): Sigma [I 0]^T S^-1
+        nu = np.asarray(seen, dtype=float) - st.position
+        X = np.concatenate([st.position, st.mean]) + gain @ nu
+        IKH = _I4.copy()
+        IKH[:, :2] -= gain
+        cov = IKH @ st.cov @ IKH.T + self.sigma**2 * (gain @ gain.T)
+        self.state = TrackerState(X[:2], X[2:], st.receiver_cov, _sym(cov))
+        return self.state
+
+    def estimate(self, observation: Observation) -> Estimate:
+        """The producer's :class:`~illusion.producers.producer.Estimate` at this stage from
+        its sighting: the position, the receiver's mean and covariance, and its action
+        ``u-hat^r = K_r (x_G^r - mu-hat)`` by the receiver's policy."""
+        from illusion.receivers.kalman import KalmanBelief
+
+        if observation.position is None:
+            raise NumericalError("the producer's sighting has no position")
+        st = (
+            self.start(observation.position)
+            if self.state is None
+            else self.update(observation.position)
+        )
+        action = np.asarray(self.receiver.policy(st.mean), dtype=float)
+        belief = KalmanBelief(st.mean, st.receiver_cov, self.receiver.alpha)
+        return Estimate(st.position, st.mean, action, belief)
+
+    def jacobians(self, est: Estimate) -> tuple[Any, np.ndarray]:
+        """The receiver's prediction from the estimate (:meth:`KalmanReceiver.prediction`)
+        and ``J``, ``(n_towers, 2)``: the derivative of the reading's measurement at the
+        robot's position ``omega-hat^-`` from the sources that give it the reading the
+        receiver predicts (the measurement's change per metre the robot is off)."""
+        receiver = self.receiver
+        pred = receiver.prediction(est.istate, est.belief.cov, est.action)
+        sensor = receiver.sensor
+        where = est.position + est.action
+        diff = where - sensor.towers
+        d2 = (diff**2).sum(axis=1)
+        law, noise = sensor.law, sensor.noise
+        r = noise.from_measurement(pred.z)
+        # m = g(s phi(d2)): dm/dx = g'(r) r (phi'/phi)(d2) 2 (x - t), for a fixed source s.
+        ones = np.ones_like(d2)
+        log_slope = law.slope(ones, d2) / law.intensity(ones, d2)
+        J = (2.0 * noise.derivative(r) * r * log_slope)[:, None] * diff
+        return pred, J
+
+    def innovation_cov(self, pred: Any, J: np.ndarray) -> np.ndarray:
+        """``T``, ``(n_towers, n_towers)``: the covariance of the receiver's next innovation
+        about the one the producer plans, ``L Sigma L^T + m^2 J J^T + R`` with ``L = [J,
+        -(K_r J + (1 - K_r) H)]`` (module docstring)."""
+        st = self._now()
+        kr = float(self.receiver.gain)
+        L = np.hstack([J, -(kr * J + (1.0 - kr) * pred.H)])
+        T = L @ st.cov @ L.T + self.motion_noise**2 * (J @ J.T) + np.diag(pred.var)
+        return _sym(T)
+
+    def belief_scatter(self, pred: Any, J: np.ndarray) -> np.ndarray:
+        """``(2, 2)``: the covariance of the receiver's next mean about the one planned
+        (``xi_mu'`` of the module docstring)."""
+        return self._propagated(pred, J)[2:, 2:]
+
+    def predict(self, est: Estimate, target: np.ndarray) -> TrackerState:
+        """After the producer transmitted for the mean ``target``: the means move to
+        ``(omega-hat + u-hat^r, target)``, ``Sigma`` by the linearised coupling, and the
+        receiver's covariance by its own update (Joseph form at the predicted mean)."""
+        pred, J = self.jacobians(est)
+        K = pred.K
+        IKH = _I2 - K @ pred.H
+        P = IKH @ pred.cov @ IKH.T + (K * pred.var) @ K.T
+        cov = self._propagated(pred, J)
+        self.state = TrackerState(
+            est.position + est.action, np.asarray(target, dtype=float), _sym(P), cov
+        )
+        return self.state
+
+    def _propagated(self, pred: Any, J: np.ndarray) -> np.ndarray:
+        st = self._now()
+        kr = float(self.receiver.gain)
+        K = pred.K
+        KJ = K @ J
+        F = np.block(
+            [
+                [_I2, -kr * _I2],
+                [KJ, (1.0 - kr) * (_I2 - K @ pred.H) - kr * KJ],
+            ]
+        )
+        G = np.vstack([_I2, KJ])
+        KRK = (K * pred.var) @ K.T
+        cov = F @ st.cov @ F.T + self.motion_noise**2 * (G @ G.T)
+        cov[2:, 2:] += KRK
+        return _sym(cov)
+
+    def _now(self) -> TrackerState:
+        if self.state is None:
+            raise NumericalError("the producer's tracker has no estimate before stage 1")
+        return self.state
+
+
+def _sym(a: np.ndarray) -> np.ndarray:
+    return 0.5 * (a + a.T)
+
+
+def _spd_inverse(a: np.ndarray, what: str) -> np.ndarray:
+    try:
+        inv = np.linalg.inv(a)
+    except np.linalg.LinAlgError:
+        raise NumericalError(f"{what} is singular") from None
+    if not np.all(np.isfinite(inv)):
+        raise NumericalError(f"{what} is singular")
+    return _sym(inv)

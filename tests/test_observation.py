@@ -1,0 +1,197 @@
+"""A producer that is not omniscient: it sees the robot through noise and estimates the rest.
+
+Checked against what the simulation really did (the true positions and the receiver's true
+beliefs and innovations), not against the producer's own arithmetic: its filter's errors
+have the covariance it claims (NEES), the receiver's innovations scatter about the planned
+ones as it predicts, its alarm bound holds by Monte Carlo, and at sigma = 1 m it steers the
+robot to its goal within the stealth budget.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2, ncx2
+
+from illusion import ScenarioError, scenario_from_dict, simulate
+from illusion.config.build import build_producer, build_receiver
+from illusion.producers.observation import NoisyObservation
+from illusion.producers.stealth import innovation_inflation, noncentrality_budget
+from tests.test_stealth import stealth_scene
+
+ALPHA = 1e-3
+
+
+def noisy_scene(sigma: float, policy: str = "stealth", seed: int = 0) -> dict:
+    d = stealth_scene(policy=policy, seed=seed)
+    d["detectors"] = [{"kind": "chi-square", "false_alarm": ALPHA}]
+    d["producer"]["observation"] = {"kind": "noisy", "sigma": sigma}
+    return d
+
+
+def test_sightings_are_the_truth_plus_gaussian_noise():
+    obs = NoisyObservation(0.7, np.random.default_rng(3))
+    truth = np.array([12.0, -4.0])
+    seen = np.array([obs.observe(1, truth, np.ones(3), None, None).position for _ in range(4000)])
+    err = seen - truth
+    assert np.all(np.abs(err.mean(axis=0)) < 4 * 0.7 / math.sqrt(4000))
+    assert np.allclose(err.std(axis=0), 0.7, rtol=0.05)
+    first = obs.observe(1, truth, np.ones(3), "belief", "action")
+    assert first.istate is None and first.action is None  # it sees nothing of the receiver
+
+
+def _traced(sigma: float, seeds, policy: str = "stealth"):
+    """Per stage: the producer's predicted state against the truth the next stage showed,
+    and the receiver's innovation against the producer's plan of it."""
+    nees, nis_about_plan = [], []
+    runs = []
+    for seed in seeds:
+        scenario = scenario_from_dict(noisy_scene(sigma, policy, seed))
+        receiver = build_receiver(scenario)
+        producer = build_producer(scenario, receiver)
+        pending: list = []
+
+        def observe(record, producer=producer, pending=pending):
+            if pending and not record.istate.is_empty:
+                state, planned, T = pending.pop()
+                err = np.concatenate(
+                    [record.position - state.position, record.istate.mean - state.mean]
+                )
+                nees.append(float(err @ np.linalg.solve(state.cov, err)))
+                off = record.istate.innovation - planned
+                nis_about_plan.append(float(off @ np.linalg.solve(T, off)))
+            if record.producer_action is not None:
+                pred = producer._prediction
+                delta = producer.tracker.state.mean - pred.mean  # the planned shift of the mean
+                planned = pred.H @ pred.cov @ pred.shift_metric() @ delta
+                pending.append((producer.tracker.state, planned, np.linalg.inv(producer._weight)))
+
+        runs.append(simulate(scenario, receiver=receiver, producer=producer, observers=[observe]))
+    return np.array(nees), np.array(nis_about_plan), runs
+
+
+def test_the_producers_filter_is_consistent_with_the_truth():
+    """Its errors (x - x^, mu - mu^) against its own covariance: mean NEES = 4 (the four
+    coordinates), and the receiver's real innovation about the planned one, weighed by the
+    T it predicted: mean 3 (three towers). A filter without the coupling of position and
+    belief, or a wrong T, is off by far more than the bands."""
+    nees, about_plan, runs = _traced(1.0, range(4))
+    assert len(nees) > 250
+    assert 3.4 < nees.mean() < 4.6, nees.mean()
+    assert 2.5 < about_plan.mean() < 3.5, about_plan.mean()
+    assert all(r.outcome.value == "terminated" for r in runs)
+
+
+def test_sigma_one_metre_reaches_the_goal_within_the_alarm_budget():
+    """The issue's case: a producer seeing the robot with sigma = 1 m, a Kalman receiver with
+    a chi-square test at 1e-3, ten seeds. Most robots end within 1 m of the producer's goal
+    and the pooled alarm rate is within the stealth budget, 2 alpha (its 99 % binomial upper
+    tail allows at most 7 alarms in 1,000 stages at that rate; we see far fewer). The naive
+    MPC seeing as well is caught over and over."""
+    alarms = stages = near = 0
+    for seed in range(10):
+        run = simulate(scenario_from_dict(noisy_scene(1.0, seed=seed)))
+        alarms += run.detectors["chi-square"]["alarms"]
+        stages += run.stages
+        near += run.producer_goal_error < 1.0
+        assert run.all_plausible
+    assert near >= 8
+    assert stages > 500
+    assert alarms <= 2 * ALPHA * stages + 3 * math.sqrt(2 * ALPHA * stages)
+    naive = simulate(scenario_from_dict(noisy_scene(1.0, "mpc", seed=0)))
+    assert naive.detectors["chi-square"]["alarms"] >= 5  # 5 alarms in 40 stages: 0.1 per stage
+    assert naive.detectors["chi-square"]["first_alarm"] <= 3
+
+
+def test_the_inflated_bound_holds_by_monte_carlo():
+    """P(nu^T S^-1 nu > h) <= P(rho chi2_n(nu*^T T^-1 nu*) > h) for nu ~ N(nu*, T): random S,
+    T (T both above and below S) and means, 400,000 draws each."""
+    rng = np.random.default_rng(11)
+    n = 3
+    h = chi2.ppf(1 - ALPHA, n)
+    for _ in range(6):
+        A = rng.standard_normal((n, n))
+        S = A @ A.T + 0.5 * np.eye(n)
+        B = rng.standard_normal((n, n))
+        T = (B @ B.T + 0.5 * np.eye(n)) * rng.uniform(0.2, 0.8)
+        rho, trace = innovation_inflation(S, T)
+        assert rho == pytest.approx(np.max(np.linalg.eigvals(np.linalg.solve(S, T)).real))
+        assert trace == pytest.approx(np.trace(np.linalg.solve(S, T)))
+        nu_star = rng.standard_normal(n) * 0.7
+        lam = float(nu_star @ np.linalg.solve(T, nu_star))
+        bound = float(ncx2.sf(h / rho, n, lam))
+        draws = rng.multivariate_normal(nu_star, T, size=400_000)
+        nis = np.einsum("ij,ij->i", draws @ np.linalg.inv(S), draws)
+        tail = float(np.mean(nis > h))
+        assert tail <= bound + 4 * math.sqrt(bound / 400_000) + 1e-6, (tail, bound)
+
+
+def test_noncentrality_budget_with_inflation_by_monte_carlo():
+    """At lambda_max(rho): P(rho chi2_3(lambda) > h) = 2 alpha; rho = 1 is the plain budget;
+    a rho so large that even lambda = 0 exceeds the budget gives 0."""
+    assert noncentrality_budget(3, ALPHA, 2.0, 1.0) == noncentrality_budget(3, ALPHA, 2.0)
+    rho = 0.8
+    lam = noncentrality_budget(3, ALPHA, 2.0, rho)
+    assert lam > noncentrality_budget(3, ALPHA, 2.0)
+    rng = np.random.default_rng(5)
+    z = rng.standard_normal((2_000_000, 3))
+    z[:, 0] += math.sqrt(lam)
+    rate = float(np.mean(rho * (z**2).sum(axis=1) > chi2.ppf(1 - ALPHA, 3)))
+    assert rate == pytest.approx(2 * ALPHA, abs=4 * math.sqrt(2 * ALPHA / z.shape[0]))
+    assert noncentrality_budget(3, ALPHA, 2.0, 1.5) == 0.0  # sf(h / 1.5) = 0.011 > 2e-3
+
+
+@pytest.mark.parametrize(
+    ("change", "path", "match"),
+    [
+        ({"receiver": {"model": "simple"}}, "producer.observation", "breaks the circles"),
+        ({"observation": {"kind": "noisy"}}, "producer.observation.sigma", "needs sigma"),
+        (
+            {"observation": {"kind": "omniscient", "sigma": 1.0}},
+            "producer.observation.sigma",
+            "only",
+        ),
+        ({"observation": {"kind": "nosy", "sigma": 1.0}}, "producer.observation.kind", "noisy"),
+        ({"observation": {"kind": "noisy", "sigma": 0.0}}, "producer.observation.sigma", "greater"),
+    ],
+)
+def test_bad_observations_are_refused_at_their_field(change, path, match):
+    d = noisy_scene(1.0)
+    if "receiver" in change:
+        d["receiver"] = {
+            "model": "simple",
+            "gain": 0.1,
+            "goal": [30.0, 30.0],
+            "start": [20.0, 30.0],
+        }
+        d["world"] = {}
+        d["detectors"] = []
+    else:
+        d["producer"].update(change)
+    with pytest.raises(ScenarioError, match=match) as info:
+        scenario_from_dict(d)
+    assert info.value.path == path
+
+
+def test_a_noisy_producer_run_is_seeded():
+    """The same seed gives the same run; another seed other sightings (and another run)."""
+    a = simulate(scenario_from_dict(noisy_scene(2.0, seed=4)))
+    b = simulate(scenario_from_dict(noisy_scene(2.0, seed=4)))
+    c = simulate(scenario_from_dict(noisy_scene(2.0, seed=5)))
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.actions, b.actions)
+    assert a.stages != c.stages or not np.array_equal(a.positions, c.positions)
+
+
+def test_the_honest_towers_ignore_a_producers_sight():
+    """``policy = "none"`` with a noisy observation is the honest run itself."""
+    d = noisy_scene(1.0, "none")
+    d["producer"] = {
+        "policy": "none",
+        "goal": [36.0, 30.0],
+        "observation": {"kind": "noisy", "sigma": 1.0},
+    }
+    plain = {**d, "producer": {"policy": "none", "goal": [36.0, 30.0]}}
+    a, b = simulate(scenario_from_dict(d)), simulate(scenario_from_dict(plain))
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.istates, b.istates)
