@@ -31,6 +31,7 @@ SUMMARY_KEYS = (
     "seed",
     "producer_goal_reached",
     "tracking_rms",
+    "limits_respected",
     "final_position",
     "final_istate",
     "producer_goal_error",
@@ -207,6 +208,25 @@ class Run:
         return float(np.sqrt(np.mean(np.sum((self.positions - ref[index]) ** 2, axis=1))))
 
     @property
+    def limits_respected(self) -> bool | None:
+        """Whether every recorded intensity keeps ``producer.limits`` (scaled by the towers'
+        true calibration, ``[world] calibration`` else ``[towers] calibration``), by the one
+        check of :meth:`illusion.producers.limits.TransmitterLimits.violation`; ``None``
+        without limits."""
+        scenario = self.scenario if isinstance(self.scenario, dict) else {}
+        section = scenario.get("producer")
+        limits = section.get("limits") if isinstance(section, dict) else None
+        if not limits:
+            return None
+        from illusion.producers.limits import TransmitterLimits
+
+        world = scenario.get("world")
+        calibration = world.get("calibration") if isinstance(world, dict) else None
+        if calibration is None:
+            calibration = scenario["towers"]["calibration"]
+        return TransmitterLimits.from_table(limits, calibration).respected(self.intensities)
+
+    @property
     def producer_goal_reached(self) -> bool:
         """``||omega^r - x_G^p|| < goal_radius`` at the end: the producer's success."""
         return bool(self.producer_goal_error < self.goal_radius)
@@ -286,6 +306,7 @@ class Run:
             "seed": self.seed,
             "producer_goal_reached": self.producer_goal_reached,
             "tracking_rms": self.tracking_rms,
+            "limits_respected": self.limits_respected,
             "final_position": _point(self.final_position),
             "final_istate": None if self.final_istate is None else _point(self.final_istate),
             "producer_goal_error": self.producer_goal_error,

@@ -50,6 +50,8 @@ def build_mpc(section: Any, receiver: Any) -> Producer:
 
     A, B = producer_model(receiver.gain)
     constraint = stage_constraint(receiver.gate.linear_form(), receiver.gain)
+    if getattr(section, "limits", None) is not None:
+        return _mpc_limited(section, receiver, A, B, constraint)
     if getattr(section, "reference", None) is not None:
         return _mpc_tracking(section, receiver, A, B, constraint)
     policy = make_mpc_policy(
@@ -74,6 +76,49 @@ def _mpc_tracking(section: Any, receiver: Any, A, B, constraint) -> Producer:
         A, B, Q, R, section.horizon, constraint, section.reference, receiver.gain, goal, solver
     )
     return TrackingProducer(receiver, policy, goal)
+
+
+def _mpc_limited(section: Any, receiver: Any, A, B, constraint) -> Producer:
+    """C-OPT(k, N) under the gate and the transmitter limits, sequentially convexified
+    (:class:`~illusion.producers.limits.LimitedMPC`); with or without a ``reference``."""
+    from illusion.errors import InputError
+    from illusion.producers.limits import LimitedMPC, check_receiver
+    from illusion.producers.model import weight_pair
+    from illusion.producers.mpc import make_mpc_policy
+    from illusion.producers.tracking import check_reference
+
+    if section.solver == "riccati":
+        raise InputError(
+            "solver",
+            "transmitter limits add rows to a condensed QP: 'auto', 'daqp', 'osqp', 'cvxopt'",
+        )
+    check_receiver(receiver)
+    Q, R = weight_pair(section.Q, section.R)
+    solver = "daqp" if section.solver == "auto" else section.solver
+    reference = getattr(section, "reference", None)
+    if reference is None:
+        goal = np.array(section.goal, dtype=float)
+        plain = make_mpc_policy(
+            A, B, section.Q, section.R, section.horizon, constraint, section.solver
+        )
+    else:
+        reference = check_reference(reference)
+        goal = np.array(reference[-1], dtype=float)
+        plain = None
+    return LimitedMPC(
+        receiver,
+        plain,
+        A,
+        B,
+        Q,
+        R,
+        section.horizon,
+        constraint,
+        section.limits,
+        goal,
+        solver,
+        reference,
+    )
 
 
 register(

@@ -1,0 +1,502 @@
+"""Transmitter limits (``[producer] limits``) and the MPC producer that keeps them.
+
+Real transmitters have a power range and a slew rate. In units of the towers' TRUE
+calibration ``s_c`` (``[world] calibration``) the limits are, per tower ``i`` and stage ``k``,
+
+    min s_c^(i) <= s_k^(i) <= max s_c^(i),        |s_(k+1)^(i) - s_k^(i)| <= rate s_c^(i),
+
+checked by one rule, :meth:`TransmitterLimits.violation`, wherever they are checked (the
+producer before it transmits, :attr:`illusion.run.Run.limits_respected` after the run).
+
+The intensity that makes the receiver, truly at ``omega``, hold the I-state ``iota`` is eq.
+(Istate_to_intensity) under the world's law ``W`` and the receiver's model ``R`` (its law and
+calibration): ``s^(i) = W.source_for_reading(R.reading^(i)(iota), ||omega - t^(i)||^2)``. In
+the producer's state ``z = (omega^r - x_G^p, e = x_G^r - iota)`` of eq. (lin_model) the limits
+are non-convex (annuli around the towers in I-state space). :class:`LimitedMPC` solves
+C-OPT(k, N) under the receiver's gate and the limits by sequential convexification: ``s`` is
+linearised about the predicted plan (:class:`IntensityModel`, analytic gradient), the limit
+rows are added to the condensed QP, it is solved and linearised again; the intensity it would
+actually send is then checked through the physics, and violated first-stage rows are backed
+off until it is within the limits. No intensity outside the limits is ever returned: when none
+is found the stage raises :class:`~illusion.errors.InfeasibleError` naming the tower and the
+limit, and the run ends ``infeasible``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from illusion.errors import InfeasibleError, InputError
+from illusion.producers.model import StageConstraint
+from illusion.producers.observation import Observation
+from illusion.producers.producer import Estimate, Producer
+from illusion.receivers import Receiver
+
+__all__ = ["IntensityModel", "LimitedMPC", "TransmitterLimits"]
+
+#: The producer aims this far (relative to ``s_c``) inside every limit, so that round-off in
+#: any reasonable re-check (``|s' - s| <= rate s_c`` against ``s' <= s + rate s_c``) agrees.
+MARGIN_RTOL = 1e-9
+
+#: Linearise-and-solve rounds per stage (sequential convexification), and first-stage
+#: back-offs after them when the physics still finds a limit broken.
+SCP_ROUNDS = 6
+BACKOFF_ROUNDS = 8
+
+#: The plan has converged when no action moves by more than this, relative to the largest.
+CONVERGED_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class TransmitterLimits:
+    """``[producer] limits`` in absolute units: ``min``, ``max`` and ``rate`` times ``s_c``.
+
+    Attributes
+    ----------
+    min : float
+        Lowest source, times ``s_c`` (0: none).
+    max : float or None
+        Highest source, times ``s_c`` (None: unbounded).
+    rate : float or None
+        Largest change per stage, times ``s_c`` (None: any).
+    calibration : (n_towers,) array
+        The towers' true calibration ``s_c``.
+    """
+
+    min: float
+    max: float | None
+    rate: float | None
+    calibration: np.ndarray
+
+    @classmethod
+    def from_table(cls, table: Any, calibration: Any) -> TransmitterLimits:
+        """From ``producer.limits`` (a mapping or the validated table) and ``s_c``."""
+        get = table.get if isinstance(table, dict) else lambda key: getattr(table, key, None)
+        low = get("min")
+        high, rate = get("max"), get("rate")
+        c = np.array(calibration, dtype=float)
+        c.setflags(write=False)
+        return cls(
+            0.0 if low is None else float(low),
+            None if high is None else float(high),
+            None if rate is None else float(rate),
+            c,
+        )
+
+    def bounds(self, s_prev: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)``, ``(n_towers,)`` arrays each: the intensities allowed after ``s_prev``
+        (``None``: the first stage, no rate), ``lo = max(min s_c, s_prev - rate s_c)``,
+        ``hi = min(max s_c, s_prev + rate s_c)``."""
+        c = self.calibration
+        lo = self.min * c
+        hi = np.full_like(c, np.inf) if self.max is None else self.max * c
+        if self.rate is not None and s_prev is not None:
+            s_prev = np.asarray(s_prev, dtype=float)
+            lo = np.maximum(lo, s_prev - self.rate * c)
+            hi = np.minimum(hi, s_prev + self.rate * c)
+        return lo, hi
+
+    def violation(self, s_prev: np.ndarray | None, s_next: np.ndarray) -> float:
+        """The exact check: the largest excess of ``s_next`` over :meth:`bounds` of ``s_prev``,
+        relative to ``s_c`` (0.0 when every limit is kept; NaN counts as broken)."""
+        lo, hi = self.bounds(s_prev)
+        s = np.asarray(s_next, dtype=float)
+        excess = np.maximum(lo - s, s - hi) / self.calibration
+        if np.any(np.isnan(excess)):
+            return float("inf")
+        return float(max(np.max(excess, initial=0.0), 0.0))
+
+    def respected(self, intensities: np.ndarray) -> bool:
+        """Whether every row of ``intensities`` (``(stages, n_towers)``, a run's record)
+        keeps the limits after the row before it (the first: ``min`` and ``max`` only)."""
+        rows = np.asarray(intensities, dtype=float)
+        prev = None
+        for s in rows:
+            if self.violation(prev, s) > 0.0:
+                return False
+            prev = s
+        return True
+
+    def why(self, s_prev: np.ndarray | None, s_next: np.ndarray) -> str:
+        """The worst broken limit, naming the tower (1-based) and the limit, in ``s_c``."""
+        c = self.calibration
+        s = np.asarray(s_next, dtype=float) / c
+        worst = ("", -np.inf)
+        for i, v in enumerate(s.tolist()):
+            candidates = [(f"min {self.min:g}", self.min - v)]
+            if self.max is not None:
+                candidates.append((f"max {self.max:g}", v - self.max))
+            if self.rate is not None and s_prev is not None:
+                step = v - float(s_prev[i]) / c[i]
+                candidates.append(
+                    (f"rate {self.rate:g} (a step of {step:+.6g})", abs(step) - self.rate)
+                )
+            for limit, excess in candidates:
+                if excess > worst[1]:
+                    worst = (
+                        f"tower {i + 1} would transmit {v:.6g} s_c, beyond its {limit}",
+                        excess,
+                    )
+        return worst[0]
+
+
+@dataclass(frozen=True)
+class IntensityModel:
+    """Eq. (Istate_to_intensity) as a function of the producer state, and its gradient.
+
+    ``s^(i)(z) = W.source_for_reading(R.reading^(i)(iota), ||omega - t^(i)||^2)`` with
+    ``omega = z[:2] + x_G^p`` and ``iota = x_G^r - z[2:]``; every law is linear in the source,
+    ``source_for_reading(r, d2) = r / W(1, d2)``, so with ``a = W(1, d_t^2)``, ``r =
+    R(s_c^r, d_b^2)``:
+
+        ds/d omega = -r W'(1, d_t^2) / a^2 * 2 (omega - t),
+        ds/d iota  =  R'(s_c^r, d_b^2) / a * 2 (iota - t)      (``'`` = ``slope``, d/d(d^2)).
+
+    Attributes
+    ----------
+    towers : (n_towers, 2) array
+    calibration : (n_towers,) array
+        The receiver's calibration ``s_c^r`` (its model of the readings).
+    receiver_law, world_law : SignalLaw
+    producer_goal, receiver_goal : (2,) arrays
+    """
+
+    towers: np.ndarray
+    calibration: np.ndarray
+    receiver_law: Any
+    world_law: Any
+    producer_goal: np.ndarray
+    receiver_goal: np.ndarray
+
+    def intensity(self, Z: np.ndarray) -> np.ndarray:
+        """``s(z)`` for each row of ``Z`` (``(M, 4)``) -> ``(M, n_towers)``."""
+        return self.gradient(Z)[0]
+
+    def gradient(self, Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``s(z)`` and ``ds/dz`` for each row of ``Z`` (``(M, 4)``): ``(M, n_towers)`` and
+        ``(M, n_towers, 4)`` arrays."""
+        Z = np.asarray(Z, dtype=float)
+        omega = Z[:, None, :2] + self.producer_goal  # (M, 1, 2)
+        iota = self.receiver_goal - Z[:, None, 2:]
+        dt = omega - self.towers  # (M, n, 2)
+        db = iota - self.towers
+        d2t = np.sum(dt * dt, axis=2)
+        d2b = np.sum(db * db, axis=2)
+        ones = np.ones_like(d2t)
+        a = self.world_law.intensity(ones, d2t)
+        r = self.receiver_law.intensity(self.calibration, d2b)
+        s = self.world_law.source_for_reading(r, d2t)
+        ds_dd2t = -r * self.world_law.slope(ones, d2t) / (a * a)
+        ds_dd2b = self.receiver_law.slope(self.calibration, d2b) / a
+        J = np.concatenate([2.0 * ds_dd2t[..., None] * dt, -2.0 * ds_dd2b[..., None] * db], axis=2)
+        return s, J
+
+
+class LimitedMPC(Producer):
+    """C-OPT(k, N) under the receiver's gate and the transmitter limits (module docstring).
+
+    Parameters
+    ----------
+    receiver : Receiver
+        One of the paper's receivers (point I-states, eq. Istate_to_intensity).
+    plain : callable
+        The plain MPC policy (without the limits): ``solve(z) -> (N + 1, 2)`` for the
+        regulator (Algorithm 1), or ``None`` with a ``reference`` (then the plain plan is this
+        class's own QP without the limit rows).
+    A, B, Q, R, horizon :
+        Eq. (lin_model_AB) and (C-OPT).
+    constraint : StageConstraint or None
+        The receiver's gate in the producer's coordinates.
+    limits : LimitsTable or mapping
+        ``producer.limits``; scaled by the towers' true calibration, read off the universe at
+        stage 1 (the towers transmit ``s_c`` then) or set by :meth:`know_calibration`.
+    goal : (2,) array
+        ``x_G^p`` (with a reference, its last point).
+    solver : str
+        A condensed QP back-end: ``"daqp"``, ``"osqp"`` or ``"cvxopt"``.
+    reference : (n, 2) array or None
+        ``producer.reference``: a path for the true position (:mod:`illusion.producers.tracking`).
+    """
+
+    def __init__(
+        self,
+        receiver: Receiver,
+        plain: Any,
+        A: np.ndarray,
+        B: np.ndarray,
+        Q: np.ndarray,
+        R: np.ndarray,
+        horizon: int,
+        constraint: StageConstraint | None,
+        limits: Any,
+        goal: np.ndarray,
+        solver: str,
+        reference: np.ndarray | None = None,
+    ) -> None:
+        from illusion.solvers.condensed import CondensedRows, condense
+
+        super().__init__(receiver, plain, goal)
+        self.table = limits
+        self.limits: TransmitterLimits | None = None  # known once s_c is (stage 1)
+        self.qp = CondensedRows(np.asarray(A), np.asarray(B), Q, R, horizon)
+        Phi, Gamma = condense(np.asarray(A, dtype=float), np.asarray(B, dtype=float), horizon)
+        steps, n = self.qp.steps, np.asarray(A).shape[0]
+        self._Phi = Phi.reshape(steps + 1, n, n)  # z_j = Phi_j z_k + Gamma_j U, j = 0 .. N+1
+        self._Gamma = Gamma.reshape(steps + 1, n, -1)
+        self.solver = solver
+        self.reference = reference
+        self.receiver_gain = float(receiver.gain)
+        if constraint is None:
+            self._Cg, self._Eg = np.zeros((0, 2 * steps)), np.zeros((0, n))
+            self._lower = self._upper = np.zeros(0)
+        else:
+            self._Cg, self._Eg = self.qp.rows(constraint.F, constraint.G)
+            self._lower = np.tile(constraint.lower, steps)
+            self._upper = np.tile(constraint.upper, steps)
+        self._gate_qp = None  # the plain tracking QP (rows fixed), made on first use
+        self._previous: np.ndarray | None = None  # the last stage's plan, (N + 1, 2)
+        self._now: tuple[Estimate, np.ndarray] | None = None
+        #: Stages at which the limits changed the plain plan (for the record and tests).
+        self.limited_stages: list[int] = []
+
+    def know_calibration(self, calibration: np.ndarray) -> None:
+        """Scale the limits by the towers' true calibration ``s_c``, ``(n_towers,)``."""
+        self.limits = TransmitterLimits.from_table(self.table, calibration)
+
+    def model(self) -> IntensityModel:
+        """Eq. (Istate_to_intensity) in the producer's state, by the laws the producer knows."""
+        sensor = self.receiver.sensor
+        return IntensityModel(
+            sensor.towers,
+            sensor.calibration,
+            sensor.law,
+            self.world_law or sensor.law,
+            self.goal,
+            self.receiver.goal,
+        )
+
+    def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`Producer.act` with the plan kept within the limits; the intensities it
+        returns are checked once more by :meth:`TransmitterLimits.violation`."""
+        if self.limits is None or stage == 1:
+            if stage == 1 and observation.intensity is not None:
+                self.know_calibration(observation.intensity)  # the towers send s_c at stage 1
+            elif self.limits is None:
+                self.know_calibration(self.receiver.sensor.calibration)
+        if stage == 1:
+            self._previous = None
+        s_now = np.asarray(observation.intensity, dtype=float)
+        self._now = (self.estimate(observation), s_now)
+        u_p, s_next = super().act(observation, stage)
+        if not self.limits.violation(s_now, s_next) == 0.0:  # never sent: a bug if reached
+            raise InfeasibleError(self.limits.why(s_now, s_next))
+        return u_p, s_next
+
+    def decide(self, z: np.ndarray, stage: int) -> np.ndarray:
+        """``u^p_k``: the first action of the plan within the limits (:meth:`plan`)."""
+        est, s_now = self._now
+        return self.plan(z, stage, est, s_now)[0]
+
+    # --- the stage's problem ----------------------------------------------------------------
+
+    def _linear_term(self, z: np.ndarray, stage: int) -> np.ndarray:
+        if self.reference is None:
+            return self.qp.linear_term(z)
+        from illusion.producers.tracking import references
+
+        steps = self.qp.steps
+        Z, U = references(self.reference, self.receiver_gain, self.goal, stage, steps + 1)
+        return self.qp.linear_term(z, Z[1:], U[:steps])
+
+    def _plain(self, z: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """The plan of C-OPT(k, N) under the gate alone, ``(N + 1, 2)``."""
+        if self.reference is None:
+            return np.asarray(self.policy.solve(z), dtype=float).reshape(-1, 2)
+        if self._gate_qp is None:
+            from illusion.solvers.qp import make_qp_solver
+
+            self._gate_qp = make_qp_solver(self.solver, self.qp.H, self._Cg)
+        offset = self._Eg @ z
+        return self._gate_qp.solve(f, self._lower - offset, self._upper - offset).reshape(-1, 2)
+
+    def _states(self, z: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """``z_(k+j)``, ``j = 0 .. N + 1``, of the plan ``U``: ``(N + 2, 4)``."""
+        return self._Phi @ z + self._Gamma @ U.ravel()
+
+    def _within(self, z: np.ndarray, U: np.ndarray, s_now: np.ndarray) -> bool:
+        """Whether the whole plan's predicted intensities keep the limits (exact check)."""
+        S = self.model().intensity(self._states(z, U)[1:])
+        prev = s_now
+        for s in S:
+            if self.limits.violation(prev, s) > 0.0:
+                return False
+            prev = s
+        return True
+
+    def plan(self, z: np.ndarray, stage: int, est: Estimate, s_now: np.ndarray) -> np.ndarray:
+        """The plan ``(u_k .. u_(k+N))``, ``(N + 1, 2)``, whose first action makes the towers
+        send intensities within the limits (checked through the physics).
+
+        The plain plan when its predicted intensities keep the limits over the horizon (then
+        the run is the plain MPC's); otherwise sequential convexification about the last
+        stage's plan shifted (or the plain plan), with the limits over the horizon, else on
+        the first stage only.
+
+        Raises
+        ------
+        InfeasibleError
+            No action within the gate keeps the limits, naming the tower and the limit.
+        """
+        z = np.asarray(z, dtype=float)
+        f = self._linear_term(z, stage)
+        plain = self._plain(z, f)
+        if self._within(z, plain, s_now) and self._sent_within(plain[0], est, s_now):
+            self._previous = plain
+            return plain
+        self.limited_stages.append(stage)
+        start = plain
+        if self._previous is not None:
+            start = np.vstack([self._previous[1:], np.zeros((1, 2))])
+        for horizon_rows in (True, False):
+            try:
+                U = self._convexified(z, f, start, est, s_now, horizon_rows)
+            except InfeasibleError:
+                continue
+            self._previous = U
+            return U
+        raise InfeasibleError(self._why_infeasible(z, f, est, s_now))
+
+    def _sent(self, u: np.ndarray, est: Estimate) -> np.ndarray:
+        """What the towers would send for ``u^p_k = u``: the very map :meth:`act` uses."""
+        return self.intensities(est.istate + u, est)
+
+    def _sent_within(self, u: np.ndarray, est: Estimate, s_now: np.ndarray) -> bool:
+        return self.limits.violation(s_now, self._sent(u, est)) == 0.0
+
+    def _convexified(self, z, f, start, est, s_now, horizon_rows: bool) -> np.ndarray:
+        """Sequential convexification from the plan ``start``; the last plan whose first
+        action the physics finds within the limits. InfeasibleError when the linearised
+        problem is, or when the back-offs find no such action."""
+        c = self.limits.calibration
+        backoff = np.zeros((2, c.shape[0]))  # extra tightening of stage 1's (lo, hi), in s
+        plan, found = start, None
+        for _ in range(SCP_ROUNDS + BACKOFF_ROUNDS):
+            U = self._solve_linearised(z, f, plan, s_now, backoff, horizon_rows)
+            s1 = self._sent(U[0], est)
+            lo, hi = self.limits.bounds(s_now)
+            moved = float(np.max(np.abs(U - plan)))
+            size = float(np.max(np.abs(U)))
+            if self.limits.violation(s_now, s1) == 0.0:
+                found = U
+                if moved <= CONVERGED_RTOL * size:
+                    break
+            else:  # the linearisation was off at stage 1: back off by what the physics says
+                margin = MARGIN_RTOL * c
+                backoff[0] += np.where(s1 < lo + margin, lo + 2 * margin - s1, 0.0)
+                backoff[1] += np.where(s1 > hi - margin, s1 - hi + 2 * margin, 0.0)
+            plan = U
+        if found is None:
+            raise InfeasibleError(self.limits.why(s_now, s1))
+        return found
+
+    def _solve_linearised(self, z, f, plan, s_now, backoff, horizon_rows: bool) -> np.ndarray:
+        """C-OPT(k, N) with the gate and the limits linearised about ``plan``: rows
+        ``lo <= s_j + L_j (U - plan) <= hi`` (``L_j = ds/dz Gamma_j``) for stage 1 (level and
+        rate against the current intensity ``s_now``) and, with ``horizon_rows``, for the
+        stages 2 .. N + 1 (levels, and rates between successive stages)."""
+        from illusion.solvers.qp import make_qp_solver
+
+        lim, c = self.limits, self.limits.calibration
+        margin = MARGIN_RTOL * c
+        S, J = self.model().gradient(self._states(z, plan)[1:])  # (N+1, n), (N+1, n, 4)
+        L = np.einsum("jtn,jnc->jtc", J, self._Gamma[1:])  # (N+1, n, nU)
+        const = S - L @ plan.ravel()  # s_j(U) ~ const_j + L_j U
+        lo1, hi1 = lim.bounds(s_now)
+        half = 0.5 * (hi1 - lo1)
+        rows = [L[0] / c[:, None]]
+        lows = [(lo1 + np.minimum(margin, half) + backoff[0] - const[0]) / c]
+        highs = [(hi1 - np.minimum(margin, half) - backoff[1] - const[0]) / c]
+        if horizon_rows:
+            level_lo = lim.min * c + margin
+            level_hi = np.full_like(c, np.inf) if lim.max is None else lim.max * c - margin
+            for j in range(1, L.shape[0]):
+                rows.append(L[j] / c[:, None])
+                lows.append((level_lo - const[j]) / c)
+                highs.append((level_hi - const[j]) / c)
+                if lim.rate is not None:
+                    rows.append((L[j] - L[j - 1]) / c[:, None])
+                    step = const[j] - const[j - 1]
+                    lows.append((-lim.rate * c + margin - step) / c)
+                    highs.append((lim.rate * c - margin - step) / c)
+        C = np.vstack([self._Cg, *rows])
+        offset = self._Eg @ z
+        lower = np.concatenate([self._lower - offset, *lows])
+        upper = np.concatenate([self._upper - offset, *highs])
+        keep = np.isfinite(lower) | np.isfinite(upper)
+        norms = np.linalg.norm(C, axis=1)
+        moves = norms > 1e-12 * np.max(norms, initial=0.0)
+        if np.any(~moves & keep & ((lower > 0) | (upper < 0))):
+            raise InfeasibleError("a linearised limit that no action moves is broken")
+        keep &= moves
+        qp = make_qp_solver(self.solver, self.qp.H, C[keep])
+        return qp.solve(f, lower[keep], upper[keep]).reshape(-1, 2)
+
+    def _why_infeasible(self, z, f, est, s_now) -> str:
+        """Name the tower and the limit: the first tower whose stage-1 limit alone (linearised
+        about the plain plan), with the gate, leaves no action; else the physics' verdict on
+        the plain plan's first action."""
+        from illusion.solvers.qp import make_qp_solver
+
+        lim, c = self.limits, self.limits.calibration
+        plain = self._plain(z, f)
+        S, J = self.model().gradient(self._states(z, plain)[1:2])
+        L = J[0] @ self._Gamma[1]
+        const = S[0] - L @ plain.ravel()
+        lo1, hi1 = lim.bounds(s_now)
+        offset = self._Eg @ z
+        for i in range(c.shape[0]):
+            for side, bound in (("at least", lo1[i]), ("at most", hi1[i])):
+                if not np.isfinite(bound) or (side == "at least" and bound <= 0.0):
+                    continue
+                row = (bound - const[i]) / c[i]
+                C = np.vstack([self._Cg, L[i : i + 1] / c[i]])
+                lower = np.concatenate(
+                    [self._lower - offset, [row if side == "at least" else -np.inf]]
+                )
+                upper = np.concatenate(
+                    [self._upper - offset, [row if side == "at most" else np.inf]]
+                )
+                try:
+                    make_qp_solver(self.solver, self.qp.H, C).solve(f, lower, upper)
+                except InfeasibleError:
+                    limit = "min" if side == "at least" else "max"
+                    if lim.rate is not None and bound != (
+                        lim.min * c[i] if limit == "min" else (lim.max or np.inf) * c[i]
+                    ):
+                        limit = "rate"
+                    return (
+                        f"transmitter limits: no action within the receiver's gate keeps tower "
+                        f"{i + 1} {side} {bound / c[i]:.6g} s_c (its {limit} limit; it sends "
+                        f"{s_now[i] / c[i]:.6g} s_c now)"
+                    )
+        return (
+            "transmitter limits: no action within the receiver's gate keeps every tower within "
+            "its limits together (each alone could be); the plain plan's first action: "
+            + lim.why(s_now, self._sent(plain[0], est))
+        )
+
+
+def check_receiver(receiver: Any) -> None:
+    """Limits are planned through eq. (Istate_to_intensity): a receiver with its own
+    intensity map (a filter) is refused at ``limits``."""
+    own = getattr(type(receiver), "intensity_for", Receiver.intensity_for)
+    if own is not Receiver.intensity_for:
+        raise InputError(
+            "limits",
+            f"transmitter limits are planned for the paper's receivers (point I-states); "
+            f"the {getattr(receiver, 'model', type(receiver).__name__)!r} receiver has its own "
+            "intensity map",
+        )
