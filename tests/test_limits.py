@@ -458,3 +458,16 @@ def test_input_error_names_limits_for_duck_receivers():
 
     with pytest.raises(InputError, match="limits"):
         check_receiver(Filterish())
+
+
+def test_the_shipped_scenario_does_what_its_comment_says():
+    plain = simulate(load_scenario("paper-mpc"))
+    run = simulate(load_scenario("limits-mpc"))
+    limits = {"max": 5.0, "rate": 0.5}
+    assert broken(plain.intensities, limits, [1.0] * 3) == ["max", "rate"]
+    assert float(plain.intensities.max()) == pytest.approx(9.38, abs=0.01)
+    assert float(np.abs(np.diff(plain.intensities, axis=0)).max()) == pytest.approx(0.77, abs=0.01)
+    assert broken(run.intensities, limits, [1.0] * 3) == []
+    assert (run.stages, run.outcome, plain.stages) == (112, "terminated", 84)
+    assert run.producer_goal_reached and run.all_plausible and run.illusion
+    assert run.to_json()["limits_respected"] is True
