@@ -195,3 +195,49 @@ def test_the_honest_towers_ignore_a_producers_sight():
     plain = {**d, "producer": {"policy": "none", "goal": [36.0, 30.0]}}
     a, b = simulate(scenario_from_dict(d)), simulate(scenario_from_dict(plain))
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.istates, b.istates)
+
+
+def test_wilson_interval_by_hand():
+    """3 of 10 at 95 %: (0.1078, 0.6032), the textbook values; 0 of 0 is undefined."""
+    from illusion.sweeps.plots import _wilson
+
+    p, low, high = _wilson(3, 10)
+    assert (
+        p == 0.3
+        and low == pytest.approx(0.1078, abs=1e-4)
+        and high == pytest.approx(0.6032, abs=1e-4)
+    )
+    assert _wilson(0, 20)[1] == 0.0 and _wilson(20, 20)[2] == 1.0
+    assert all(math.isnan(v) for v in _wilson(0, 0))
+
+
+def test_a_sweep_over_the_producers_sight_draws_its_rates(tmp_path):
+    """A grid over sigma and seeds with a detector: rates.png and .svg are written, from the
+    rows (two identical sweeps give identical figures); without detectors there is none."""
+    from illusion.sweeps.command import load_sweep, run_sweep
+    from illusion.sweeps.plots import figure_rates
+    from illusion.sweeps.summary import load_results
+    from tests.test_sweep import write_sweep
+
+    base = noisy_scene(1.0)
+    base["run"]["max_stages"] = 12
+    grid = {"grid": {"producer.observation.sigma": [0.5, 5.0], "run.seed": [0, 1]}, "seed": 3}
+    written = []
+    for name in ("a", "b"):
+        path = write_sweep(tmp_path / name, grid, base)
+        run_sweep(load_sweep(path), tmp_path / name / "out", workers=1)
+        written.append((tmp_path / name / "out" / "rates.svg").read_bytes())
+        assert (tmp_path / name / "out" / "rates.png").exists()
+    assert written[0] == written[1]
+    sweep = load_sweep(write_sweep(tmp_path / "c", grid, {**base, "detectors": []}))
+    results = load_results(tmp_path / "a" / "out" / "results.csv", ())
+    assert figure_rates(results, sweep) is None
+
+
+def test_the_shipped_sight_scenario_runs():
+    """``noise-sight`` (sigma = 1 m, seed 0) reaches the goal with no alarm."""
+    from illusion import load_scenario
+
+    run = simulate(load_scenario("noise-sight"))
+    assert run.outcome.value == "terminated" and run.producer_goal_reached
+    assert run.detectors["chi-square"]["alarms"] == 0

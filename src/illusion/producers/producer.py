@@ -135,6 +135,10 @@ class Producer:
         """
         est = self.estimate(observation)
         self.plan_for(est)
+        return self._act_on(est, stage)
+
+    def _act_on(self, est: Estimate, stage: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`act` from this stage's estimate (its constraints formed)."""
         u_p = self.decide(self.state(est.position, est.istate), stage)
         if u_p.shape != (2,):
             raise NumericalError(

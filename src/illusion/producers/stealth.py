@@ -267,6 +267,8 @@ class StealthProducer(Producer):
         self._prediction: Any = None
         self._condensed: Any = None
         self.consistent = False
+        #: Whether it has begun to steer (a producer that is not omniscient waits first).
+        self.started = False
 
     def face(self, detectors: Sequence[Any]) -> None:
         """Learn the receiver's detectors (omniscient): their budgets and gates. Against a
@@ -310,6 +312,24 @@ class StealthProducer(Producer):
     def _lambda_max(self) -> float | None:
         bounds = [b.noncentrality for b in self.budgets if b.noncentrality is not None]
         return min(bounds) if bounds else None
+
+    def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
+        """One stage (:meth:`Producer.act`). A producer that is not omniscient keeps the towers
+        honest until it can act within its budget: while its budget leaves no room
+        (``lambda_max = 0``: its own uncertainty alone would exceed the alarm budget) or its
+        errors are too large for the first-order model it bounds the alarms by
+        (:meth:`BeliefTracker.first_order`). An honest reading has exactly the honest
+        statistics; a reading made for a position it does not know yet does not."""
+        if self.tracker is None or self.started:
+            return super().act(observation, stage)
+        est = self.estimate(observation)
+        self.plan_for(est)
+        if self._lambda_max() != 0.0 and self.tracker.first_order():
+            self.started = True
+            return self._act_on(est, stage)
+        target = self.tracker.honest_mean(est, self._prediction)
+        self.tracker.predict(est, target)
+        return target - est.istate, np.array(observation.intensity, dtype=float)
 
     def plan_for(self, est: Any) -> None:
         """This stage's filter prediction (from the belief read, or estimated by the

@@ -46,6 +46,11 @@ __all__ = ["BeliefTracker", "TrackerState"]
 _I2 = np.eye(2)
 _I4 = np.eye(4)
 
+#: The first-order model of the module docstring holds while the producer's 3-sigma error is
+#: at most this fraction of the distance to the nearest tower (the readings' Jacobians vary
+#: by about that fraction across its uncertainty); :meth:`BeliefTracker.first_order`.
+FIRST_ORDER_FRACTION = 0.3
+
 
 @dataclass(frozen=True)
 class TrackerState:
@@ -184,6 +189,27 @@ class BeliefTracker:
         """``(2, 2)``: the covariance of the receiver's next mean about the one planned
         (``xi_mu'`` of the module docstring)."""
         return self._propagated(pred, J)[2:, 2:]
+
+    def first_order(self) -> bool:
+        """Whether its errors are small enough for the first-order model: ``3 sqrt(
+        lambda_max(Sigma)) <= FIRST_ORDER_FRACTION x`` the distance from its estimates of the
+        robot and of the belief to the nearest tower."""
+        st = self._now()
+        spread = 3.0 * math.sqrt(max(float(np.linalg.eigvalsh(st.cov)[-1]), 0.0))
+        towers = self.receiver.sensor.towers
+        near = min(
+            float(np.min(np.linalg.norm(towers - p, axis=1))) for p in (st.position, st.mean)
+        )
+        return spread <= FIRST_ORDER_FRACTION * near
+
+    def honest_mean(self, est: Estimate, pred: Any) -> np.ndarray:
+        """The receiver's next mean if the towers stay honest, as the producer expects it:
+        ``mu-hat^- + K (h(omega-hat^-) - h(mu-hat^-))`` (the reading of where it thinks the
+        robot will be; its errors enter ``Sigma`` as for any reading, :meth:`predict`)."""
+        from illusion.receivers.estimation import linearise
+
+        where = est.position + est.action
+        return pred.mean + pred.K @ (linearise(self.receiver.sensor, where).z - pred.z)
 
     def predict(self, est: Estimate, target: np.ndarray) -> TrackerState:
         """After the producer transmitted for the mean ``target``: the means move to

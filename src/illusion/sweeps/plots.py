@@ -12,6 +12,11 @@
   field (each component of a random vector), the field's value against the producer goal
   error, coloured by outcome; a grid field's values are spread apart (a fixed jitter per case).
 * ``distributions.png`` / ``.svg``: histograms of stages, producer goal error and belief error.
+* ``rates.png`` / ``.svg`` (when the base scenario has detectors and a ``[grid]`` field other
+  than ``run.seed`` varies): per value of each such field, over the cases that share it (the
+  seeds, say), the fraction that reached the producer's goal (Wilson 95 % interval) and each
+  detector's mean alarm rate per stage tested (+- 1.96 standard errors), with its
+  ``false_alarm`` and, for a stealth producer, ``alarm_budget`` x it drawn.
 
 Counts (stages, cases) have integer ticks. The scatter layers are rasterised in the SVGs, so
 those stay small for big sweeps, and :func:`illusion.viz.plots.save_figure` saves every figure, so
@@ -440,6 +445,90 @@ def _figure_distributions(results: Results, sweep: Sweep) -> Figure:
     return fig
 
 
+def rate_fields(sweep: Sweep) -> tuple[Field, ...]:
+    """The grid fields :func:`figure_rates` draws: not the seed, not the start."""
+    if not sweep.detector_names:
+        return ()
+    return tuple(f for f in sweep.grid if f.path != "run.seed" and not _is_start(f))
+
+
+def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float, float]:
+    """``(k / n, low, high)``: the Wilson score interval of a binomial proportion."""
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return p, max(0.0, centre - half), min(1.0, centre + half)
+
+
+def figure_rates(results: Results, sweep: Sweep) -> Figure | None:
+    """Success and alarm rates against each grid field (module docstring), or ``None``."""
+    fields = rate_fields(sweep)
+    if not fields:
+        return None
+    with plain_text():
+        return _figure_rates(results, sweep, fields)
+
+
+def _figure_rates(results: Results, sweep: Sweep, fields: tuple[Field, ...]) -> Figure:
+    fig = Figure(figsize=(11, 0.8 + 3.6 * len(fields)), layout="constrained")
+    axes = fig.subplots(len(fields), 2, squeeze=False)
+    index = np.array(np.unravel_index(_grid_point(sweep, results.case), sweep.grid_shape))
+    reached = results.goal_reached(sweep.goal_radius)
+    ran = ~results.failed
+    detectors = {d["name"]: d for d in sweep.base.get("detectors") or ()}
+    producer = sweep.base.get("producer") or {}
+    budget = producer.get("alarm_budget") if producer.get("policy") == "stealth" else None
+    markers = "osD^v<>"
+    for row, f in enumerate(fields):
+        k = [g.path for g in sweep.grid].index(f.path)
+        x = np.arange(len(f.values))
+        ax_s, ax_a = axes[row]
+        frac = np.array([_wilson(int((reached & ran & (index[k] == v)).sum()),
+                                 int((ran & (index[k] == v)).sum())) for v in x])  # fmt: skip
+        ax_s.errorbar(
+            x, frac[:, 0], yerr=[frac[:, 0] - frac[:, 1], frac[:, 2] - frac[:, 0]],
+            fmt="o-", color=OUTCOMES[-1][1], capsize=3,
+        )  # fmt: skip
+        ax_s.set_ylim(-0.03, 1.03)
+        ax_s.set_ylabel(f"reached the producer's goal\n(within {sweep.goal_radius:g})")
+        for j, name in enumerate(sweep.detector_names):
+            rate = results.detectors.get(name, {}).get("alarm_rate")
+            if rate is None:
+                continue
+            stats = []
+            for v in x:
+                r = rate[ran & (index[k] == v) & np.isfinite(rate)]
+                se = r.std(ddof=1) / math.sqrt(r.size) if r.size > 1 else 0.0
+                stats.append((r.mean() if r.size else np.nan, 1.96 * se))
+            stats = np.array(stats)
+            ax_a.errorbar(
+                x + 0.08 * (j - 0.5 * (len(detectors) - 1)), stats[:, 0], yerr=stats[:, 1],
+                fmt=markers[j % len(markers)] + "-", capsize=3, label=literal(name),
+            )  # fmt: skip
+            alpha = detectors.get(name, {}).get("false_alarm")
+            if alpha is not None:
+                ax_a.axhline(alpha, color="#7f7f7f", ls="--", lw=1)
+                if budget is not None:
+                    ax_a.axhline(budget * alpha, color="#d62728", ls=":", lw=1)
+        ax_a.set_ylim(bottom=0)
+        ax_a.set_ylabel("mean alarm rate per stage tested")
+        ax_a.legend(fontsize=7, framealpha=0.9)
+        for ax in (ax_s, ax_a):
+            ax.set_xticks(x)
+            ax.set_xticklabels([literal(_text(v)) for v in f.values], fontsize=8)
+            ax.set_xlabel(literal(f.path))
+            ax.grid(True, alpha=0.3)
+    note = "dashed: false_alarm" + ("; dotted: alarm_budget x false_alarm" if budget else "")
+    fig.suptitle(
+        f"sweep {literal(sweep.name)}: success and alarms per value ({int(ran.sum())} runs; "
+        f"{note})",
+        fontsize=11,
+    )
+    return fig
+
+
 def write_plots(results: Results, sweep: Sweep, out: str | Path) -> list[Path]:
     """Write the sweep's figures into ``out``; return the files written."""
     out = Path(out)
@@ -453,6 +542,9 @@ def write_plots(results: Results, sweep: Sweep, out: str | Path) -> list[Path]:
     if fields is not None:
         figures.append(("fields", fields))
     figures.append(("distributions", figure_distributions(results, sweep)))
+    rates = figure_rates(results, sweep)
+    if rates is not None:
+        figures.append(("rates", rates))
     for stem, fig in figures:
         for fmt in ("png", "svg"):
             path = out / f"{stem}.{fmt}"
