@@ -259,6 +259,7 @@ class LimitedMPC(Producer):
         self._gate_qp = None  # the plain tracking QP (rows fixed), made on first use
         self._previous: np.ndarray | None = None  # the last stage's plan, (N + 1, 2)
         self._now: tuple[Estimate, np.ndarray] | None = None
+        self._last_sent: np.ndarray | None = None
         #: Stages at which the limits changed the plain plan (for the record and tests).
         self.limited_stages: list[int] = []
 
@@ -281,18 +282,23 @@ class LimitedMPC(Producer):
     def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`Producer.act` with the plan kept within the limits; the intensities it
         returns are checked once more by :meth:`TransmitterLimits.violation`."""
-        if self.limits is None or stage == 1:
-            if stage == 1 and observation.intensity is not None:
-                self.know_calibration(observation.intensity)  # the towers send s_c at stage 1
-            elif self.limits is None:
-                self.know_calibration(self.receiver.sensor.calibration)
-        if stage == 1:
-            self._previous = None
-        s_now = np.asarray(observation.intensity, dtype=float)
+        if stage == 1:  # a new run: the towers transmit their true calibration s_c now
+            self._previous, self.limited_stages = None, []
+            seen = observation.intensity
+            self.know_calibration(self.receiver.sensor.calibration if seen is None else seen)
+        elif self.limits is None:  # not started by the loop: the calibration it knows
+            self.know_calibration(self.receiver.sensor.calibration)
+        if observation.intensity is not None:
+            s_now = np.asarray(observation.intensity, dtype=float)
+        elif self._last_sent is not None:  # it knows what it sent
+            s_now = self._last_sent
+        else:
+            s_now = self.limits.calibration
         self._now = (self.estimate(observation), s_now)
         u_p, s_next = super().act(observation, stage)
         if not self.limits.violation(s_now, s_next) == 0.0:  # never sent: a bug if reached
             raise InfeasibleError(self.limits.why(s_now, s_next))
+        self._last_sent = np.asarray(s_next, dtype=float)
         return u_p, s_next
 
     def decide(self, z: np.ndarray, stage: int) -> np.ndarray:
