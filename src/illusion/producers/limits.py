@@ -46,8 +46,10 @@ MARGIN_RTOL = 1e-9
 SCP_ROUNDS = 6
 BACKOFF_ROUNDS = 8
 
-#: The plan has converged when no action moves by more than this, relative to the largest.
-CONVERGED_RTOL = 1e-9
+#: The plan has converged when its first action (the one applied) moves by at most this
+#: between rounds, relative to the plan's largest action (the rounds converge linearly, by
+#: a factor of about 0.1 to 0.3 on the paper's scenes).
+CONVERGED_RTOL = 1e-7
 
 
 @dataclass(frozen=True)
@@ -393,7 +395,7 @@ class LimitedMPC(Producer):
             U = self._solve_linearised(z, f, plan, s_now, backoff, horizon_rows)
             s1 = self._sent(U[0], est)
             lo, hi = self.limits.bounds(s_now)
-            moved = float(np.max(np.abs(U - plan)))
+            moved = float(np.max(np.abs(U[0] - plan[0])))
             size = float(np.max(np.abs(U)))
             if self.limits.violation(s_now, s1) == 0.0:
                 found = U
