@@ -471,3 +471,24 @@ def test_the_shipped_scenario_does_what_its_comment_says():
     assert (run.stages, run.outcome, plain.stages) == (112, "terminated", 84)
     assert run.producer_goal_reached and run.all_plausible and run.illusion
     assert run.to_json()["limits_respected"] is True
+
+
+def test_the_last_resort_finds_an_action_within_the_gate_and_the_limits():
+    limits = {"min": 0.5, "max": 2.0, "rate": 0.05}
+    scenario, c = _stage(scene("paper-mpc-motion-aware", limits), 12)
+    receiver = build_receiver(scenario)
+    producer = build_producer(scenario, receiver)
+    prepare(producer, (), build_world(scenario, receiver))
+    producer.know_calibration(np.ones(3))
+    z, est, s_now = c["z"], c["est"], c["s_now"]
+    plain = producer._plain(z, producer._linear_term(z, 12))
+    U = producer._restored(z, est, s_now, plain)
+    sent = producer.intensities(est.istate + U[0], est)
+    assert broken(np.vstack([s_now, sent]), limits, [1.0] * 3) == []
+    v = U[0] - receiver.gain * z[2:]  # the motion-aware gate: u - K_r e in [-1, 1]^2
+    assert np.all(np.abs(v) <= 1.0)
+    # It is the feasible grid point nearest the plain action: no farther from it than the
+    # convexified plan's action (feasible too) plus the grid's spacing (2 / 400 per axis).
+    best = producer.plan(z, 12, est, s_now)[0]
+    gap = np.linalg.norm(U[0] - plain[0]) - np.linalg.norm(best - plain[0])
+    assert gap <= np.sqrt(2) * 2.0 / 400

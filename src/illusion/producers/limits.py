@@ -46,6 +46,11 @@ MARGIN_RTOL = 1e-9
 SCP_ROUNDS = 6
 BACKOFF_ROUNDS = 8
 
+#: The last resort's grid over the gate's box (per axis), and how many of its points the
+#: physics is asked about.
+RESTORE_GRID = 401
+RESTORE_TRIES = 8
+
 #: The plan has converged when its first action (the one applied) moves by at most this
 #: between rounds, relative to the plan's largest action (the rounds converge linearly, by
 #: a factor of about 0.1 to 0.3 on the paper's scenes).
@@ -251,6 +256,7 @@ class LimitedMPC(Producer):
         self.solver = solver
         self.reference = reference
         self.receiver_gain = float(receiver.gain)
+        self.constraint = constraint
         if constraint is None:
             self._Cg, self._Eg = np.zeros((0, 2 * steps)), np.zeros((0, n))
             self._lower = self._upper = np.zeros(0)
@@ -365,17 +371,54 @@ class LimitedMPC(Producer):
             self._previous = plain
             return plain
         self.limited_stages.append(stage)
-        start = plain
+        starts = [plain]
         if self._previous is not None:
-            start = np.vstack([self._previous[1:], np.zeros((1, 2))])
+            starts.insert(0, np.vstack([self._previous[1:], np.zeros((1, 2))]))
         for horizon_rows in (True, False):
-            try:
-                U = self._convexified(z, f, start, est, s_now, horizon_rows)
-            except InfeasibleError:
-                continue
+            for start in starts:
+                try:
+                    U = self._convexified(z, f, start, est, s_now, horizon_rows)
+                except InfeasibleError:
+                    continue
+                self._previous = U
+                return U
+        U = self._restored(z, est, s_now, plain)
+        if U is not None:
             self._previous = U
             return U
         raise InfeasibleError(self._why_infeasible(z, f, est, s_now))
+
+    def _restored(self, z, est, s_now, plain) -> np.ndarray | None:
+        """The last resort when every linearisation failed: the first actions of a
+        :data:`RESTORE_GRID` grid over the gate's box at stage ``k`` (``v = F z_k + G u_k``,
+        ``G`` invertible), judged by the model and then by the physics; the one nearest the
+        plain plan's first action, the plain plan's tail after it. ``None`` when none keeps
+        the limits (or the gate is not such a box)."""
+        constraint = self.constraint
+        if constraint is None or constraint.G.shape != (2, 2):
+            return None
+        G = constraint.G
+        if not np.linalg.cond(G) < 1e12 or not np.all(np.isfinite(constraint.lower)):
+            return None
+        if not np.all(np.isfinite(constraint.upper)):
+            return None
+        width = constraint.upper - constraint.lower
+        t = np.linspace(0.0, 1.0, RESTORE_GRID)
+        inset = 1e-9 * width  # inside the box by more than the round-off of G^-1
+        a = constraint.lower[0] + inset[0] + t * (width[0] - 2 * inset[0])
+        b = constraint.lower[1] + inset[1] + t * (width[1] - 2 * inset[1])
+        V = np.stack(np.meshgrid(a, b, indexing="ij"), axis=-1).reshape(-1, 2)
+        u = np.linalg.solve(G, (V - constraint.F @ z).T).T
+        Z1 = self._Phi[1] @ z + u @ self._Gamma[1][:, :2].T
+        S = self.model().intensity(Z1)
+        lo, hi = self.limits.bounds(s_now)
+        margin = MARGIN_RTOL * self.limits.calibration
+        ok = np.all((S >= lo + margin) & (S <= hi - margin), axis=1)
+        order = np.argsort(np.sum((u - plain[0]) ** 2, axis=1))
+        for i in order[ok[order]][:RESTORE_TRIES]:
+            if self._sent_within(u[i], est, s_now):
+                return np.vstack([u[i], plain[1:]])
+        return None
 
     def _sent(self, u: np.ndarray, est: Estimate) -> np.ndarray:
         """What the towers would send for ``u^p_k = u``: the very map :meth:`act` uses."""
