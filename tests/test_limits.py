@@ -398,7 +398,8 @@ def test_one_stage_against_slsqp(stage):
     )
     assert agree or both_ok, (U[0], first, cost(ours), res.fun)
     assert producer.limited_stages == [stage]  # the plain plan broke the limits here
-    print(f"stage {stage}: ours {U[0]}, SLSQP {first}, costs {cost(ours)!r} {res.fun!r}")
+    rel = np.linalg.norm(U[0] - first) / np.linalg.norm(first)
+    print(f"stage {stage}: first actions {rel:.2e} apart, costs {cost(ours) / res.fun - 1:.2e}")
 
 
 # --- scale --------------------------------------------------------------------------------
