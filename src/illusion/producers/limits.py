@@ -35,7 +35,7 @@ from illusion.producers.observation import Observation
 from illusion.producers.producer import Estimate, Producer
 from illusion.receivers import Receiver
 
-__all__ = ["IntensityModel", "LimitedMPC", "TransmitterLimits"]
+__all__ = ["IntensityModel", "LimitedMPC", "TransmitterLimits", "check_receiver"]
 
 #: The producer aims this far (relative to ``s_c``) inside every limit, so that round-off in
 #: any reasonable re-check (``|s' - s| <= rate s_c`` against ``s' <= s + rate s_c``) agrees.
@@ -356,8 +356,9 @@ class LimitedMPC(Producer):
 
         The plain plan when its predicted intensities keep the limits over the horizon (then
         the run is the plain MPC's); otherwise sequential convexification about the last
-        stage's plan shifted (or the plain plan), with the limits over the horizon, else on
-        the first stage only.
+        stage's plan shifted, then about the plain plan, with the limits over the horizon,
+        else on the first stage only; as a last resort a grid over the gate's box
+        (:meth:`_restored`).
 
         Raises
         ------
@@ -533,10 +534,14 @@ class LimitedMPC(Producer):
                         f"{i + 1} {side} {bound / c[i]:.6g} s_c (its {limit} limit; it sends "
                         f"{s_now[i] / c[i]:.6g} s_c now)"
                     )
+        verdict = (
+            lim.why(s_now, self._sent(plain[0], est))
+            if not self._sent_within(plain[0], est, s_now)
+            else "it keeps them, but no plan found from it does"
+        )
         return (
             "transmitter limits: no action within the receiver's gate keeps every tower within "
-            "its limits together (each alone could be); the plain plan's first action: "
-            + lim.why(s_now, self._sent(plain[0], est))
+            f"its limits together (each alone could be); the plain plan's first action: {verdict}"
         )
 
 
