@@ -77,7 +77,7 @@ def _without_new_defaults(scenario: dict) -> dict:
     return out
 
 
-def _close(ours, frozen, where: str) -> None:
+def _close(ours, frozen, where: str, scale: float | None = None) -> None:
     if frozen is None or ours is None:
         assert ours is frozen, where
         return
@@ -86,7 +86,8 @@ def _close(ours, frozen, where: str) -> None:
     assert a.shape == b.shape, where
     # Relative to the size of the whole quantity (a trajectory's scale), so a component that
     # is round-off-small next to the others is not held to digits it never had.
-    scale = float(np.max(np.abs(b))) if b.size else 0.0
+    if scale is None:
+        scale = float(np.max(np.abs(b))) if b.size else 0.0
     assert np.all(np.abs(a - b) <= RTOL * scale), f"{where}: max diff {np.max(np.abs(a - b))}"
 
 
@@ -98,14 +99,21 @@ def test_every_paper_scenario_is_frozen():
     assert PAPER == tuple(sorted(p.name[: -len(".run.json")] for p in FROZEN.glob("*.run.json")))
 
 
+@pytest.mark.parametrize("engine", ["reference", "auto"])
 @pytest.mark.parametrize("name", PAPER)
-def test_shipped_scenario_runs_as_frozen(name):
+def test_shipped_scenario_runs_as_frozen(name, engine):
+    """The reference loop and the default engine (the compiled loop where it applies) both
+    give the frozen runs. The compiled loop sums in another order, so its end point may differ
+    by round-off of the trajectory's size; it is held to 1e-12 of that size."""
     frozen = json.loads((FROZEN / f"{name}.run.json").read_text(encoding="utf-8"))
-    ours = simulate(load_scenario(name)).to_json()
+    ours = simulate(load_scenario(name), engine=engine).to_json()
     for key in EXACT:
         assert ours[key] == frozen[key], key
+    path = np.asarray(frozen["trajectory"]["position"], dtype=float)
     for key in NUMERIC:
-        _close(ours[key], frozen[key], key)
+        end_point = key in ("final_position", "final_istate", "producer_goal_error", "belief_error")
+        size = float(np.max(np.abs(path))) if end_point and engine == "auto" else None
+        _close(ours[key], frozen[key], key, size)
     assert _without_new_defaults(ours["scenario"]) == frozen["scenario"]
     assert ours["seed"] == 0 and ours["outcome"] == frozen["outcome"]
     assert ours["detectors"] == {} and ours["trajectory"]["detector"] == {}

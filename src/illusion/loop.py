@@ -20,8 +20,11 @@ loop can be compiled for the common families without changing its meaning.
 
 from __future__ import annotations
 
+import json
 import math
+import threading
 import warnings
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any, Protocol
@@ -140,7 +143,31 @@ def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
             raise ScenarioError(
                 "", f"expected a Scenario (see load_scenario), got {type(scenario).__name__}"
             )
-        return scenario_from_dict(data)
+        try:
+            key = json.dumps(data, sort_keys=True, default=repr)
+        except (TypeError, ValueError):  # not plain data: validation says what is wrong
+            return scenario_from_dict(data)
+        with _VALID_LOCK:
+            known = _VALID.get(key)
+            if known is not None:
+                _VALID.move_to_end(key)
+                return known
+        checked = scenario_from_dict(data)
+        with _VALID_LOCK:
+            _VALID[key] = checked
+            while len(_VALID) > VALID_MEMO_SIZE:
+                _VALID.popitem(last=False)
+        return checked
+
+
+#: Scenarios validated by :func:`revalidate`, by their exact data (validation is a
+#: millisecond, a compiled run of the paper's about as much; a study validates the same
+#: scenario again and again). Only valid scenarios are kept (an invalid one raises every
+#: time), at most this many, the least recently used dropped first. A Scenario is frozen, so
+#: the one kept can be shared.
+VALID_MEMO_SIZE = 64
+_VALID: OrderedDict[str, Scenario] = OrderedDict()
+_VALID_LOCK = threading.Lock()
 
 
 def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
@@ -203,6 +230,7 @@ def simulate(
     detectors: Sequence[Detector] | None = None,
     observers: Sequence[Observer] = (),
     on_stage: Callable[[int], None] | None = None,
+    engine: str = "auto",
 ) -> Run:
     """Run the closed loop of a scenario until termination, an empty I-state or the budget.
 
@@ -230,6 +258,12 @@ def simulate(
         Each called with every stage's complete :class:`StageRecord`.
     on_stage : callable, optional
         Called with the stage index after each stage (for progress bars).
+    engine : {"auto", "reference", "compiled"}
+        ``"reference"``: this module's loop, the specification. ``"compiled"``: the compiled
+        kernel of :mod:`illusion.fastloop` (the paper's receivers, law and producers, no noise,
+        no detectors, no observers); it hands a run it cannot finish (an empty I-state, a
+        numerical failure) back to the reference loop, so the answer is the same. ``"auto"``
+        (default): compiled where it applies, else the reference loop.
 
     Returns
     -------
@@ -251,8 +285,35 @@ def simulate(
     if len(set(names)) != len(names):
         raise InputError("detectors", f"detectors need distinct names, got {names}")
     prepare(producer, detectors, world)
+    if engine not in ENGINES:
+        raise InputError("engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine != "reference":
+        run = _compiled(scenario, receiver, producer, world, detectors, observers, engine)
+        if run is not None:
+            if on_stage is not None:  # the stages were made in one call: report them now
+                for k in range(1, run.stages + 1):
+                    on_stage(k)
+            return run
     loop = _Loop(scenario, receiver, producer, world, detectors, tuple(observers), on_stage)
     return loop.run()
+
+
+#: The engines of :func:`simulate`.
+ENGINES = ("auto", "reference", "compiled")
+
+
+def _compiled(scenario, receiver, producer, world, detectors, observers, engine) -> Run | None:
+    """The compiled kernel's run, or ``None`` (the reference loop runs): outside its family,
+    or deferred by it. ``engine = "compiled"`` outside the family is an error naming why."""
+    from illusion import fastloop
+
+    why = "detectors" if detectors else "observers" if observers else None
+    why = why or fastloop.why_not(receiver, producer, world)
+    if why is not None:
+        if engine == "compiled":
+            raise InputError("engine", f"the compiled loop does not apply to this run: {why}")
+        return None
+    return fastloop.simulate_family(scenario, receiver, producer, world)
 
 
 def prepare(producer: Any, detectors: Sequence[Detector], world: Universe) -> None:

@@ -7,6 +7,9 @@ scenario's field (``receiver.gain``).
 
 from __future__ import annotations
 
+import json
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -54,8 +57,55 @@ def _law(section: Any, field: str):
     return part.build(section)
 
 
+#: Receivers built by :func:`build_receiver`, by the data they are built from: a study builds
+#: the same receiver for every case (its sensor model's checks and factorisation cost a
+#: millisecond). Only immutable ones (frozen dataclasses) are kept, at most this many.
+RECEIVER_MEMO_SIZE = 64
+_RECEIVERS: OrderedDict[str, Any] = OrderedDict()
+_RECEIVERS_LOCK = threading.Lock()
+
+#: The receiver models whose builders do not read ``receiver.start`` (the package's own): a
+#: sweep of starts builds them once.
+_START_FREE = frozenset(
+    {"simple", "advanced", "motion-aware", "least-squares", "kalman", "set-valued"}
+)
+
+
 def build_receiver(scenario: Scenario):
-    """The receiver agent the scenario describes: its own sensor model and its model part."""
+    """The receiver agent the scenario describes: its own sensor model and its model part.
+
+    The same data give the same (immutable) receiver: it is built once and shared."""
+    rx = scenario.receiver
+    section = rx.model_dump(mode="json")
+    section.update(rx.options)
+    if rx.model in _START_FREE:
+        section.pop("start", None)
+    key = json.dumps(
+        [
+            scenario.towers.model_dump(mode="json"),
+            section,
+            scenario.receiver_law_section().model_dump(mode="json"),
+            scenario.receiver_noise(),
+        ],
+        sort_keys=True,
+        default=repr,
+    )
+    with _RECEIVERS_LOCK:
+        known = _RECEIVERS.get(key)
+        if known is not None:
+            _RECEIVERS.move_to_end(key)
+            return known
+    receiver = _build_receiver(scenario)
+    params = getattr(type(receiver), "__dataclass_params__", None)
+    if params is not None and params.frozen:
+        with _RECEIVERS_LOCK:
+            _RECEIVERS[key] = receiver
+            while len(_RECEIVERS) > RECEIVER_MEMO_SIZE:
+                _RECEIVERS.popitem(last=False)
+    return receiver
+
+
+def _build_receiver(scenario: Scenario):
     rx = scenario.receiver
     field = "world.law" if scenario.receiver.law is None else "receiver.law"
     law = _law(scenario.receiver_law_section(), field)

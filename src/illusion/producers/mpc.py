@@ -9,11 +9,50 @@ solver of :mod:`illusion.solvers`: the project's own Riccati/condensed solver
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from typing import Any
+
 import numpy as np
 
 from illusion.errors import InputError
 from illusion.producers.model import MPC_SOLVERS, StageConstraint
 from illusion.solvers.condensed import MPCPolicy, condense
+
+#: Set-ups of the ``riccati`` solver kept for reuse (a sweep or a study builds the same
+#: C-OPT(k, N) for every case): at most this many, the least recently used dropped first.
+RICCATI_MEMO_SIZE = 32
+_RICCATI_MEMO: OrderedDict[bytes, Any] = OrderedDict()
+_RICCATI_LOCK = threading.Lock()
+
+
+def _riccati(A, B, Q, R, horizon: int, constraint: StageConstraint | None):
+    """A cold :class:`~illusion.solvers.fastmpc.RiccatiMPC` of this problem. Its set-up (the
+    condensed blocks, the choice of step, the certificate's data: milliseconds) depends only
+    on the problem's numbers, so it is made once per problem and each caller gets
+    :meth:`~illusion.solvers.fastmpc.RiccatiMPC.fresh` copy with its own warm start."""
+    from illusion.solvers.fastmpc import RiccatiMPC
+
+    parts = [np.asarray(A, dtype=float), np.asarray(B, dtype=float)]
+    parts += [np.asarray(Q, dtype=float), np.asarray(R, dtype=float)]
+    if constraint is not None:
+        parts += [
+            np.asarray(getattr(constraint, f), dtype=float) for f in ("F", "G", "lower", "upper")
+        ]
+    key = repr((int(horizon), constraint is None, [(p.shape, p.tobytes()) for p in parts]))
+    key = key.encode()
+    with _RICCATI_LOCK:
+        proto = _RICCATI_MEMO.get(key)
+        if proto is not None:
+            _RICCATI_MEMO.move_to_end(key)
+    if proto is None:
+        proto = RiccatiMPC(A, B, Q, R, horizon, constraint)
+        with _RICCATI_LOCK:
+            _RICCATI_MEMO[key] = proto
+            while len(_RICCATI_MEMO) > RICCATI_MEMO_SIZE:
+                _RICCATI_MEMO.popitem(last=False)
+    return proto.fresh()
+
 
 __all__ = ["MPC_SOLVERS", "MPCPolicy", "condense", "make_mpc_policy", "riccati_applies"]
 
@@ -45,7 +84,5 @@ def make_mpc_policy(A, B, Q, R, horizon: int, constraint: StageConstraint | None
             "'riccati' needs one stage-constraint row per action with G invertible",
         )
     if solver == "riccati" or (solver == "auto" and riccati_applies(constraint, n_action)):
-        from illusion.solvers.fastmpc import RiccatiMPC
-
-        return RiccatiMPC(A, B, Q, R, horizon, constraint)
+        return _riccati(A, B, Q, R, horizon, constraint)
     return MPCPolicy(A, B, Q, R, horizon, constraint, solver="daqp" if solver == "auto" else solver)

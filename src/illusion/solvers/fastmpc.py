@@ -32,6 +32,8 @@ common scale is divided out first (the argmin does not depend on it).
 
 from __future__ import annotations
 
+import copy
+
 import numba
 import numpy as np
 import scipy.linalg
@@ -1187,6 +1189,24 @@ class RiccatiMPC:
     def __call__(self, z: np.ndarray) -> np.ndarray:
         """The action ``u_k`` of Algorithm 1, ``(m,)`` array."""
         return self.solve(z)[0]
+
+    def fresh(self) -> RiccatiMPC:
+        """A solver of the same problem with its own warm start and workspaces (cold, as if
+        just built): the matrices, which a solve never changes, are shared; what a solve
+        writes (the working set, the scratch arrays) is the copy's own."""
+        other = copy.copy(self)
+        other._v = np.empty_like(self._v)
+        other._W = np.empty_like(self._W)
+        other._work = tuple(np.empty_like(a) for a in self._work)
+        other._cert_work = tuple(np.empty_like(a) for a in self._cert_work)
+        other._head = (self._mats, self._Qs, self._bounds, self._index, other._v, other._W)
+        other._tail = (self._max_iter, *other._work, self._Hd, self._Fd, self._Mu, self._Nu)
+        other._fallbacks = None
+        other.answered_by = ""
+        other.iterations = 0
+        other.last_solution = None
+        other.reset()
+        return other
 
     def reset(self) -> None:
         """Forget the warm start (the next solve starts from an empty working set)."""

@@ -1,0 +1,453 @@
+"""The closed loop of :mod:`illusion.loop`, compiled, for the paper's family of runs.
+
+The reference loop (:class:`illusion.loop._Loop`) is the specification: readable Python, one
+small numpy call per step. For the runs of the paper itself, whose parts are all plain data,
+this module runs the same stages in one compiled kernel (numba):
+
+* the world: the paper's law ``r = s / (1 + d^2)``, no noise, no motion noise;
+* the receiver: ``simple``, ``advanced`` or ``motion-aware`` (a point I-state, the exact
+  trilateration of Prop. (circles) with its round-off bound, the box gate with its slack);
+* the producer: omniscient, the LQR law ``-K_p z`` or the ``riccati`` C-OPT solver (its own
+  compiled, certified solve, :func:`illusion.solvers.fastmpc._solve_certified`);
+* no detectors and no observers (nothing outside the kernel reads a stage).
+
+Each stage does exactly what the reference loop does, in the same order and the same
+floating-point operations (the sensor map, the trilateration and its round-off bound and
+circle test, the precision test, the gate with :func:`~illusion.receivers.gates.gate_slack`,
+the paper's termination test, the stage budget, the receiver's policy, the producer's action,
+eq. (Istate_to_intensity), the step). A run that ends ``terminated`` or ``budget`` is finished
+in the kernel. Anything else (an empty I-state, a lost precision, a value that is not finite,
+a solve that is not certified) is rare and has a reason to explain, so the kernel stops and
+the run is made again, from its start, by the reference loop, which gives the reason in its
+own words: the two never disagree on an outcome they both reach.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+from illusion.producers.producer import Producer
+from illusion.receivers.gates import GATE_RTOL, BoxGate, NoGate
+from illusion.receivers.paper import AdvancedReceiver, MotionAwareReceiver, Receiver
+from illusion.solvers.fastmpc import _solve_certified
+from illusion.world.laws import CalibratedLaw
+from illusion.world.sensing import (
+    CALIBRATION_RTOL,
+    EPS,
+    MAX_COORDINATE,
+    PRECISION_FRACTION,
+    ROUNDOFF_STEPS,
+)
+
+__all__ = ["Family", "family", "run_family", "simulate_family", "why_not"]
+
+#: The kernel's ends: the paper's test met, the stage budget spent, or "ask the reference".
+TERMINATED, BUDGET, DEFER = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class Family:
+    """A run the compiled kernel can make: its parts' numbers as arrays.
+
+    Built by :func:`family`; consumed by :func:`run_family`.
+    """
+
+    receiver: Any
+    producer: Any
+    world: Any
+    tolerance: float
+    max_stages: int
+    sensor: tuple
+    gate: tuple
+    policy: str
+
+
+def why_not(receiver: Any, producer: Any, world: Any) -> str | None:
+    """Why this run is outside the compiled family (``None``: inside)."""
+    if type(receiver) not in (Receiver, AdvancedReceiver, MotionAwareReceiver):
+        return f"the receiver is a {type(receiver).__name__}"
+    gate = receiver.gate
+    if not (type(gate) is NoGate or type(gate) is BoxGate):
+        return f"its gate is a {type(gate).__name__}"
+    sensor = receiver.sensor
+    if type(sensor.law) is not CalibratedLaw or type(world.law) is not CalibratedLaw:
+        return "a signal law other than the paper's"
+    if not (sensor.noise.is_none and world.noise.is_none and world.motion_noise == 0):
+        return "noise"
+    if type(producer) is not Producer or not producer.observation.omniscient:
+        return "the producer is not the paper's omniscient one"
+    if producer.tracker is not None:
+        return "the producer estimates"
+    if _policy_kind(producer.policy) is None:
+        return f"its policy is a {type(producer.policy).__name__}"
+    if producer.receiver is not receiver:
+        return "the producer models another receiver"
+    return None
+
+
+def _policy_kind(policy: Any) -> str | None:
+    from illusion.producers.lqr import LQRPolicy
+    from illusion.solvers.fastmpc import RiccatiMPC
+
+    if type(policy) is LQRPolicy:
+        return "lqr"
+    if type(policy) is RiccatiMPC:
+        return "riccati"
+    return None
+
+
+def family(scenario: Any, receiver: Any, producer: Any, world: Any) -> Family | None:
+    """The run as a :class:`Family`, or ``None`` when a part is outside it (module
+    docstring)."""
+    if why_not(receiver, producer, world) is not None:
+        return None
+    s = receiver.sensor
+    sensor = (
+        np.ascontiguousarray(s.towers),
+        np.ascontiguousarray(s.calibration),
+        np.ascontiguousarray(s._centroid),
+        np.ascontiguousarray(s._centroid_lo),
+        np.ascontiguousarray(s._Tc_pinv),
+        np.ascontiguousarray(s._rho),
+        np.ascontiguousarray(s._rho_centred),
+        float(s._extent),
+        float(s._sqrt_n),
+        float(s._sigma_min),
+        float(s._centroid_norm),
+        float(s.rtol),
+        float(s.law.offset),
+    )
+    gate = receiver.gate
+    if type(gate) is BoxGate:
+        gate_data = (1, np.array(gate.theta_min), np.array(gate.theta_max), float(gate.motion))
+    else:
+        gate_data = (0, np.zeros(2), np.zeros(2), 0.0)
+    return Family(
+        receiver,
+        producer,
+        world,
+        float(scenario.run.tolerance),
+        int(scenario.run.max_stages),
+        sensor,
+        gate_data,
+        _policy_kind(producer.policy),
+    )
+
+
+def run_family(
+    fam: Family,
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Run the kernel: ``(end, positions, istates, error_bounds, actions, intensities)``,
+    the arrays cut to the stages made; ``end`` is :data:`TERMINATED`, :data:`BUDGET` or
+    :data:`DEFER` (the reference loop must make this run)."""
+    world, receiver, producer = fam.world, fam.receiver, fam.producer
+    n = world.towers.shape[0]
+    K = fam.max_stages
+    positions = np.empty((K + 1, 2))
+    istates = np.empty((K + 1, 2))
+    bounds = np.empty(K + 1)
+    actions = np.empty((K, 2))
+    intensities = np.empty((K + 1, n))
+    common = (
+        fam.sensor,
+        fam.gate,
+        np.ascontiguousarray(world.towers, dtype=float),
+        np.array(world.position, dtype=float),
+        np.array(world.intensity, dtype=float),
+        np.array(receiver.goal, dtype=float),
+        float(receiver.gain),
+        np.array(producer.goal, dtype=float),
+        fam.tolerance,
+        K,
+        positions,
+        istates,
+        bounds,
+        actions,
+        intensities,
+    )
+    policy = producer.policy
+    if fam.policy == "lqr":
+        end, stages = _run_lqr(*common, np.ascontiguousarray(policy.gain, dtype=float))
+    else:
+        U = np.empty(policy._U_shape)
+        end, stages = _run_riccati(
+            *common, policy._head, U, policy._tail, policy._problem, policy._cert_work
+        )
+    return (
+        int(end),
+        positions[:stages],
+        istates[:stages],
+        bounds[:stages],
+        actions[: stages - 1],
+        intensities[:stages],
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, tolerance, x_out):
+    """The receiver's half of stage ``k``: the world's reading, the trilateration, the
+    precision test and the ITF (``loop._Loop.receive`` and ``sense``). Returns ``(ok,
+    error_bound)``; ``ok`` False when the reference loop must take over."""
+    (_, calib, centroid, centroid_lo, Tc_pinv, rho, rho_centred, extent, sqrt_n,
+     sigma_min, centroid_norm, rtol, offset) = sensor  # fmt: skip
+    n = towers.shape[0]
+    d = np.empty(n)
+    d2 = np.empty(n)
+    y = np.empty(n)
+    # The world's sensor map (eq. extr_sensor_map): the paper's law at the true position.
+    for i in range(n):
+        a = towers[i, 0] - position[0]
+        b = towers[i, 1] - position[1]
+        y[i] = intensity[i] / (1.0 + (a * a + b * b))
+        if not (math.isfinite(y[i]) and y[i] > 0.0):
+            return False, 0.0
+    # Prop. (circles): radii, the centred linear system, the round-off bound, the circles.
+    for i in range(n):
+        v = calib[i] / y[i] - 1.0
+        if not (v >= -CALIBRATION_RTOL and v < np.inf):
+            return False, 0.0
+        d[i] = math.sqrt(max(v, 0.0))
+        d2[i] = d[i] * d[i]
+    total = 0.0
+    for i in range(n):
+        total += d2[i]
+    mean = total / n
+    w0 = 0.0
+    w1 = 0.0
+    for i in range(n):
+        r = 0.5 * (rho_centred[i] - d2[i] + mean)
+        w0 += Tc_pinv[0, i] * r
+        w1 += Tc_pinv[1, i] * r
+    x0 = centroid[0] + (centroid_lo[0] + w0)
+    x1 = centroid[1] + (centroid_lo[1] + w1)
+    if not (math.isfinite(x0) and math.isfinite(x1)):
+        return False, 0.0
+    scale = extent
+    top = d2[0] + rho[0]
+    for i in range(n):
+        scale = max(scale, d[i])
+        top = max(top, d2[i] + rho[i])
+    error_bound = (
+        ROUNDOFF_STEPS
+        * EPS
+        * (sqrt_n * (offset + top) / sigma_min + centroid_norm + math.hypot(w0, w1))
+    )
+    for i in range(n):
+        a = towers[i, 0] - x0
+        b = towers[i, 1] - x1
+        misfit = abs(math.sqrt(a * a + b * b) - d[i])
+        dd2 = ROUNDOFF_STEPS * EPS * (offset + d2[i])
+        allowed = (rtol * scale + error_bound) + dd2 / (d[i] + math.sqrt(dd2))
+        if misfit > allowed:
+            return False, 0.0  # the circles do not meet: the reference says why
+    # The precision test (loop._precision_lost), then the gate (Receiver.itf_fix).
+    if error_bound > PRECISION_FRACTION * tolerance:
+        return False, 0.0
+    kind, theta_min, theta_max, motion = gate
+    if kind == 1 and k > 1:
+        c0 = prev[0]
+        c1 = prev[1]
+        if motion != 0.0:
+            c0 = prev[0] + u_prev[0]
+            c1 = prev[1] + u_prev[1]
+        lo0 = c0 + theta_min[0]
+        lo1 = c1 + theta_min[1]
+        hi0 = c0 + theta_max[0]
+        hi1 = c1 + theta_max[1]
+        width = max(hi0 - lo0, hi1 - lo1)  # the box's own, as the reference measures it
+        if width > 0 and error_bound > PRECISION_FRACTION * width:
+            return False, 0.0
+        corners = max(max(abs(lo0), abs(lo1)), max(abs(hi0), abs(hi1)))
+        slack = GATE_RTOL * width + error_bound + ROUNDOFF_STEPS * EPS * corners
+        if x0 < lo0 - slack or x0 > hi0 + slack or x1 < lo1 - slack or x1 > hi1 + slack:
+            return False, 0.0  # implausible: the reference gives the reason
+    x_out[0] = x0
+    x_out[1] = x1
+    return True, error_bound
+
+
+@numba.njit(cache=True, inline="always")
+def _produce(sensor, towers, position, x, u_r, target, s_next):
+    """Eq. (Istate_to_intensity) for the I-state ``target`` at ``omega^r + u^r`` into
+    ``s_next``; False when the reference loop must take over (a coordinate too large, an
+    intensity not finite or not positive)."""
+    calib = sensor[1]
+    if max(abs(target[0]), abs(target[1])) > MAX_COORDINATE:
+        return False
+    p0 = position[0] + u_r[0]
+    p1 = position[1] + u_r[1]
+    for i in range(towers.shape[0]):
+        a = towers[i, 0] - p0
+        b = towers[i, 1] - p1
+        c = towers[i, 0] - target[0]
+        e = towers[i, 1] - target[1]
+        s_next[i] = calib[i] * (1.0 + (a * a + b * b)) / (1.0 + (c * c + e * e))
+        if not (math.isfinite(s_next[i]) and s_next[i] > 0.0):
+            return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _stage_start(position, intensity, positions, istates, intensities, k):
+    for j in range(2):
+        positions[k - 1, j] = position[j]
+    for i in range(intensity.shape[0]):
+        intensities[k - 1, i] = intensity[i]
+    ok = math.isfinite(position[0]) and math.isfinite(position[1])
+    for i in range(intensity.shape[0]):
+        ok = ok and math.isfinite(intensity[i])
+    return ok
+
+
+@numba.njit(cache=True)
+def _run_lqr(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, tolerance,
+             max_stages, positions, istates, bounds, actions, intensities, K_p):  # fmt: skip
+    """The closed loop with ``u^p = -K_p z``: ``(end, stages recorded)``."""
+    n = towers.shape[0]
+    x = np.empty(2)
+    prev = np.zeros(2)
+    u_prev = np.zeros(2)
+    u_r = np.empty(2)
+    z = np.empty(4)
+    target = np.empty(2)
+    s_next = np.empty(n)
+    k = 1
+    while True:
+        if not _stage_start(position, intensity, positions, istates, intensities, k):
+            return DEFER, k
+        ok, eb = _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, tolerance, x)
+        if not ok:
+            return DEFER, k
+        istates[k - 1, 0] = x[0]
+        istates[k - 1, 1] = x[1]
+        bounds[k - 1] = eb
+        e0 = goal_r[0] - x[0]
+        e1 = goal_r[1] - x[1]
+        if math.sqrt(e0 * e0 + e1 * e1) < tolerance:
+            return TERMINATED, k
+        if k - 1 >= max_stages:
+            return BUDGET, k
+        u_r[0] = gain * e0
+        u_r[1] = gain * e1
+        z[0] = position[0] - goal_p[0]
+        z[1] = position[1] - goal_p[1]
+        z[2] = e0
+        z[3] = e1
+        for j in range(2):
+            acc = 0.0
+            for c in range(4):
+                acc += K_p[j, c] * z[c]
+            actions[k - 1, j] = -acc
+            target[j] = x[j] + (-acc)
+        if not (math.isfinite(target[0]) and math.isfinite(target[1])):
+            return DEFER, k
+        if not _produce(sensor, towers, position, x, u_r, target, s_next):
+            return DEFER, k
+        position = position + u_r
+        intensity = s_next.copy()
+        prev[0] = x[0]
+        prev[1] = x[1]
+        u_prev[0] = u_r[0]
+        u_prev[1] = u_r[1]
+        k += 1
+
+
+@numba.njit(cache=True)
+def _run_riccati(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, tolerance,
+                 max_stages, positions, istates, bounds, actions, intensities, head, U, tail,
+                 problem, cert):  # fmt: skip
+    """The closed loop with the certified ``riccati`` C-OPT solve: ``(end, stages)``."""
+    n = towers.shape[0]
+    x = np.empty(2)
+    prev = np.zeros(2)
+    u_prev = np.zeros(2)
+    u_r = np.empty(2)
+    z = np.empty(4)
+    target = np.empty(2)
+    s_next = np.empty(n)
+    k = 1
+    while True:
+        if not _stage_start(position, intensity, positions, istates, intensities, k):
+            return DEFER, k
+        ok, eb = _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, tolerance, x)
+        if not ok:
+            return DEFER, k
+        istates[k - 1, 0] = x[0]
+        istates[k - 1, 1] = x[1]
+        bounds[k - 1] = eb
+        e0 = goal_r[0] - x[0]
+        e1 = goal_r[1] - x[1]
+        if math.sqrt(e0 * e0 + e1 * e1) < tolerance:
+            return TERMINATED, k
+        if k - 1 >= max_stages:
+            return BUDGET, k
+        u_r[0] = gain * e0
+        u_r[1] = gain * e1
+        z[0] = position[0] - goal_p[0]
+        z[1] = position[1] - goal_p[1]
+        z[2] = e0
+        z[3] = e1
+        _, _, ratio = _solve_certified(head, z, U, tail, problem, cert)
+        if not ratio <= 1.0:
+            return DEFER, k  # the Python solver falls back (Riccati step, DAQP) and says so
+        for j in range(2):
+            actions[k - 1, j] = U[0, j]
+            target[j] = x[j] + U[0, j]
+        if not (math.isfinite(target[0]) and math.isfinite(target[1])):
+            return DEFER, k
+        if not _produce(sensor, towers, position, x, u_r, target, s_next):
+            return DEFER, k
+        position = position + u_r
+        intensity = s_next.copy()
+        prev[0] = x[0]
+        prev[1] = x[1]
+        u_prev[0] = u_r[0]
+        u_prev[1] = u_r[1]
+        k += 1
+
+
+def simulate_family(scenario: Any, receiver: Any, producer: Any, world: Any):
+    """The run by the compiled kernel as a :class:`~illusion.run.Run` (the same fields as
+    the reference loop's :meth:`~illusion.loop._Loop.record`), or ``None`` when the run is
+    outside the family or the kernel deferred (the caller then runs the reference loop; the
+    producer's warm start is reset first)."""
+    from illusion.run import Outcome, Run
+
+    fam = family(scenario, receiver, producer, world)
+    if fam is None:
+        return None
+    end, positions, istates, _, actions, intensities = run_family(fam)
+    if end == DEFER:
+        reset = getattr(producer.policy, "reset", None)
+        if reset is not None:
+            reset()
+        return None
+    outcome = Outcome.TERMINATED if end == TERMINATED else Outcome.BUDGET
+    reason = None
+    if end == BUDGET:
+        reason = f"max_stages ({fam.max_stages}) reached before ||e|| < {fam.tolerance!r}"
+    gain = getattr(producer.policy, "gain", None)
+    return Run(
+        name=scenario.name,
+        scenario=scenario.to_dict(),
+        positions=positions.copy(),
+        istates=istates.copy(),
+        actions=actions.reshape(-1, 2).copy(),
+        intensities=intensities.copy(),
+        terminated=outcome is Outcome.TERMINATED,
+        reason=reason,
+        receiver_goal=receiver.goal,
+        producer_goal=producer.goal,
+        gain=None if gain is None else np.array(gain),
+        outcome=outcome,
+        detectors={},
+        statistics={},
+        receiver=receiver,
+        producer=producer,
+        istate_values=None,  # points: the rows are the I-states (Run reads them so)
+    )
