@@ -56,7 +56,15 @@ PACKAGES = (
 )
 
 #: The parts of the benchmark, in the order they run (``--skip`` leaves some out).
-PARTS = ("per_solve", "closed_loop", "horizon_scaling", "throughput", "noisy_loop")
+PARTS = (
+    "per_solve",
+    "closed_loop",
+    "obvious_loop",
+    "horizon_scaling",
+    "throughput",
+    "sweep",
+    "noisy_loop",
+)
 
 #: Upper bounds of the sizes, refused up front (exit 2): each is far above the full run's
 #: counts, and keeps the benchmark's memory and time bounded on a small machine.
@@ -64,6 +72,7 @@ MAX_ROUNDS = 1000
 MAX_REPEATS = 1000
 MAX_RUNS = 1_000_000
 MAX_HORIZONS = 20  # values of --horizons
+MAX_SWEEP_CASES = 1_000_000
 
 
 def _int_list(text: str) -> tuple[int, ...]:
@@ -140,6 +149,12 @@ def parser() -> argparse.ArgumentParser:
         type=_positive,
         help=f"closed loops of the throughput benchmark, at most {MAX_RUNS:,} ({_both('runs')})",
     )
+    p.add_argument(
+        "--sweep-cases",
+        type=_positive,
+        help=f"random starts of the sweep benchmark, at most {MAX_SWEEP_CASES:,} "
+        f"({_both('sweep_cases')}); its memory check runs a quarter of them",
+    )
     p.add_argument("--seed", type=int, help="seed of the throughput starts (0)")
     p.add_argument(
         "--solvers", type=_names, help=f"solvers to time (ours always): {','.join(ORDER)}"
@@ -159,6 +174,7 @@ def _check_sizes(cfg: Config) -> None:
         ("--rounds", cfg.rounds, MAX_ROUNDS),
         ("--repeats", cfg.closed_loop_repeats, MAX_REPEATS),
         ("--runs", cfg.runs, MAX_RUNS),
+        ("--sweep-cases", cfg.sweep_cases, MAX_SWEEP_CASES),
     ):
         if value > bound:
             raise UsageError(f"must be at most {bound:,}, got {value:,}", option)
@@ -190,6 +206,9 @@ def config(args: argparse.Namespace) -> Config:
         value = getattr(args, arg, None)
         if value is not None:
             changes[key] = value
+    if getattr(args, "sweep_cases", None) is not None:
+        changes["sweep_cases"] = args.sweep_cases
+        changes["sweep_small_cases"] = max(1, args.sweep_cases // 4)
     unknown = [s for s in changes.get("solvers", ()) if s not in ORDER]
     if unknown:
         raise UsageError(f"unknown solver {unknown[0]!r}; expected {ORDER}", "--solvers")
@@ -261,14 +280,21 @@ def _preamble(cfg: Config) -> dict[str, Any]:
 
 
 def ratios(result: dict[str, Any]) -> dict[str, Any]:
-    """``{"per_solve": {scenario: {peer: ratio}}, "closed_loop": {...}}`` (peer / ours)."""
+    """``{"per_solve": {scenario: {peer: ratio}}, "closed_loop": {...}, "obvious_loop":
+    {...}, "sweep": {command: ratio}}`` (peer / ours; the sweep: obvious serial / command)."""
     out: dict[str, Any] = {}
-    for part in ("per_solve", "closed_loop"):
+    for part, key in (
+        ("per_solve", "solvers"),
+        ("closed_loop", "solvers"),
+        ("obvious_loop", "loops"),
+    ):
         if part in result:
             out[part] = {
-                sc: {name: e["ratio"] for name, e in block["solvers"].items() if name != "ours"}
+                sc: {name: e["ratio"] for name, e in block[key].items() if name != "ours"}
                 for sc, block in result[part].items()
             }
+    if "sweep" in result and "ratio" in result["sweep"]:
+        out["sweep"] = dict(result["sweep"]["ratio"])
     return out
 
 
@@ -287,6 +313,29 @@ def targets(result: dict[str, Any]) -> dict[str, Any]:
             "ours_max_abs_diff": None if ours is None else ours["max_abs_diff"],
             "ours_within_1e-6": None if ours is None else ours["correct"],
         }
+    for sc, block in result.get("obvious_loop", {}).items():
+        loops = block["loops"]
+        daqp = loops.get("obvious-daqp", {})
+        cvx = loops.get("obvious-cvxopt", {})
+        out.setdefault("obvious_loop", {})[sc] = {
+            "ratio_vs_obvious_daqp": daqp.get("ratio"),
+            "at_least_3x_obvious_daqp": None if daqp.get("ratio") is None else daqp["ratio"] >= 3,
+            "ratio_vs_obvious_cvxopt": cvx.get("ratio"),
+            "at_least_50x_obvious_cvxopt": None if cvx.get("ratio") is None else cvx["ratio"] >= 50,
+            "same_runs": all(e.get("same_run") for e in loops.values()),
+        }
+    if "sweep" in result and "ratio" in result["sweep"]:
+        sw = result["sweep"]
+        r = sw["ratio"].get("with_figures")
+        mem = sw["memory"]["ratio_large_to_small"]
+        out["sweep"] = {
+            "ratio_vs_obvious_serial": r,
+            "ratio_vs_obvious_serial_no_plots": sw["ratio"].get("no_plots"),
+            "at_least_10x": None if r is None else r >= 10,
+            "peak_rss_ratio_large_to_small": mem,
+            "memory_flat": None if mem is None else mem <= 1.2,
+            "mismatches": sw["mismatches"],
+        }
     if "horizon_scaling" in result:
         hs = result["horizon_scaling"]
         e = hs["ours_exponent"]
@@ -294,6 +343,7 @@ def targets(result: dict[str, Any]) -> dict[str, Any]:
             "ours_exponent": e,
             "fit_range": hs["fit_range"],
             "at_most_linear": None if e is None else e <= 1.0,
+            "below_1.2": None if e is None else e < 1.2,
         }
     return out
 

@@ -3,7 +3,11 @@
 * :func:`per_solve` -- one C-OPT solve at every stage of the paper's MPC closed loops;
 * :func:`closed_loop` -- the whole closed loop (``simulate``) with each project back-end;
 * :func:`horizon_scaling` -- one solve's median over the closed-loop stages against ``N``;
+* :func:`obvious_loop` -- ``simulate`` against the same closed loop written the obvious way
+  around DAQP and around cvxopt (:mod:`benchmarks.obvious`);
 * :func:`throughput` -- many closed loops from random starts on 1 core and on 2 processes;
+* :func:`sweep` -- the whole ``illusion sweep`` command over random starts, in a subprocess,
+  against the obvious DAQP loop run serially over the same starts; peak memory at two sizes;
 * :func:`noisy_loop` -- a long run of a Kalman receiver in a noisy world against the same
   loop written the obvious way (:mod:`benchmarks.noisy`).
 """
@@ -11,12 +15,20 @@
 from __future__ import annotations
 
 import concurrent.futures
+import csv
+import importlib.util
+import inspect
 import multiprocessing
 import os
+import subprocess
+import sys
+import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -85,6 +97,18 @@ class Config:
         on the pool in turn.
     solvers : tuple of str
         Which solvers to time (``ours`` is always timed, the reference always computed).
+    noisy_stages, noisy_repeats : int
+        Stages of the noisy loop and its timed runs.
+    obvious_repeats : int
+        Timed runs of each closed loop in :func:`obvious_loop`.
+    sweep_cases : int
+        Random starts of the sweep benchmark (the issue's 4,096).
+    sweep_small_cases : int
+        Starts of the second, smaller sweep whose peak memory is compared (1,024).
+    sweep_seed : int
+        The sweep file's ``seed`` (the starts are the sweep's own draws).
+    sweep_timeout_s : float
+        A sweep command running longer is killed (and the part records it).
     """
 
     rounds: int = 20
@@ -102,6 +126,11 @@ class Config:
     solvers: tuple[str, ...] = ORDER
     noisy_stages: int = 20_000
     noisy_repeats: int = 3
+    obvious_repeats: int = 7
+    sweep_cases: int = 4096
+    sweep_small_cases: int = 1024
+    sweep_seed: int = 2024
+    sweep_timeout_s: float = 3600.0
     quick: bool = False
 
     def to_json(self) -> dict[str, Any]:
@@ -122,6 +151,10 @@ class Config:
             "solvers": list(self.solvers),
             "noisy_stages": self.noisy_stages,
             "noisy_repeats": self.noisy_repeats,
+            "obvious_repeats": self.obvious_repeats,
+            "sweep_cases": self.sweep_cases,
+            "sweep_small_cases": self.sweep_small_cases,
+            "sweep_seed": self.sweep_seed,
         }
 
 
@@ -138,6 +171,9 @@ QUICK = replace(
     segments=2,
     noisy_stages=500,
     noisy_repeats=1,
+    obvious_repeats=2,
+    sweep_cases=64,
+    sweep_small_cases=16,
     quick=True,
 )
 
@@ -340,6 +376,117 @@ def _time_runs(runners: dict[str, Callable[[], Run]], repeats: int) -> dict[str,
                 runners[b]()
                 times[b].append(clock() - t0)
     return times
+
+
+# -- the closed loop against the obvious loops -----------------------------------------------
+
+#: How close the obvious loops' actions must come to ours to count as the same run: DAQP is
+#: exact (its diff is round-off), cvxopt at its default tolerances stops about 1e-4 short.
+OBVIOUS_TOL = {"obvious-daqp": 1e-6, "obvious-cvxopt": 1e-3, "reference": 1e-9}
+
+
+def has_engine() -> bool:
+    """Whether :func:`illusion.simulate` takes ``engine`` (``"reference"``: the Python loop)."""
+    return "engine" in inspect.signature(simulate).parameters
+
+
+def compiled_loop_available() -> bool:
+    """Whether the package has its compiled closed loop (:mod:`illusion.fastloop`)."""
+    try:
+        return importlib.util.find_spec("illusion.fastloop") is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def _obvious_runners(scenario: Scenario) -> dict[str, tuple[Callable[[], Any], str]]:
+    """The closed loops :func:`obvious_loop` times, each with how it is made."""
+    from benchmarks import obvious
+
+    scene = obvious.Scene.of(scenario)
+    runners: dict[str, tuple[Callable[[], Any], str]] = {
+        "ours": (lambda: simulate(scenario), "simulate(scenario)"),
+    }
+    if has_engine():
+        runners["reference"] = (
+            lambda: simulate(scenario, engine="reference"),
+            'simulate(scenario, engine="reference")',
+        )
+    runners["obvious-daqp"] = (
+        lambda: obvious.run(scene, "daqp"),
+        "benchmarks.obvious.run(scene, 'daqp'): daqp.solve(H, f, A, bupper, blower, sense) "
+        "per stage",
+    )
+    runners["obvious-cvxopt"] = (
+        lambda: obvious.run(scene, "cvxopt"),
+        "benchmarks.obvious.run(scene, 'cvxopt'): cvxopt.solvers.qp(P, q, G, h) per stage, "
+        "default tolerances",
+    )
+    return runners
+
+
+def obvious_loop(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
+    """The whole closed loop of each paper MPC scenario: ours against the obvious loops.
+
+    Timed, interleaved round by round (an order rotated from round to round, one untimed run
+    of each first), ``cfg.obvious_repeats`` runs each: ``simulate(scenario)`` (the package's
+    dispatch: its compiled loop where the run is in its family), ``simulate(scenario,
+    engine="reference")`` when ``simulate`` has ``engine`` (the readable Python loop), and
+    the loop written the obvious way (:mod:`benchmarks.obvious`) around DAQP and around
+    cvxopt. Each timer covers one whole run from the scenario to its last stage: ours its
+    validation, the receiver's and producer's set-up and every stage; the obvious loops the
+    condensed matrices and every stage. ``ratio`` = entry time / ours; ``diff`` = the largest
+    ``|u^p_k - ours|`` over the run (``None`` when the stage counts differ).
+    """
+    out: dict[str, Any] = {}
+    for name in PAPER_SCENARIOS:
+        scenario = load_scenario(name)
+        made = _obvious_runners(scenario)
+        log(f"obvious loop: {name}: {len(made)} loops x {cfg.obvious_repeats} ...")
+        runners, first, excluded = {}, {}, {}
+        for b, (runner, _) in made.items():
+            try:
+                with quiet_stdout():
+                    first[b] = runner()
+                runners[b] = runner
+            except RUN_ERRORS as exc:
+                excluded[b] = f"failed: {exc}"
+        times = _time_runs(runners, cfg.obvious_repeats)
+        ours = first.get("ours")
+        entries = {}
+        for b in runners:
+            run = first[b]
+            entry = stats(np.array(times[b]), "ms")
+            diff = None
+            if ours is not None and run.stages == ours.stages:
+                diff = float(np.max(np.abs(run.actions - ours.actions), initial=0.0))
+            tol = OBVIOUS_TOL.get(b, 0.0)
+            entry.update(
+                via=made[b][1],
+                runs_ms=[round(t / 1e6, 3) for t in times[b]],
+                stages=run.stages,
+                outcome=str(run.outcome),
+                us_per_stage=round(entry["median_ms"] * 1e3 / max(run.stages, 1), 2),
+                diff=diff,
+                diff_tol=tol if b != "ours" else None,
+                same_run=None
+                if ours is None
+                else (
+                    run.stages == ours.stages
+                    and str(run.outcome) == str(ours.outcome)
+                    and diff is not None
+                    and (b == "ours" or diff <= tol)
+                ),
+            )
+            entries[b] = entry
+        _add_ratios(entries, "median_ms")
+        out[name] = {
+            "loops": entries,
+            "excluded": excluded,
+            "compiled_loop_available": compiled_loop_available(),
+            "engine_parameter": has_engine(),
+            "ratio": "loop time / ours (> 1: ours is faster)",
+        }
+    return out
 
 
 # -- horizon scaling -------------------------------------------------------------------------
@@ -567,6 +714,260 @@ def _throughput_json(
             "median": float(np.median(stages)) if stages.size else None,
             "min": int(stages.min()) if stages.size else None,
             "max": int(stages.max()) if stages.size else None,
+        },
+    }
+
+
+# -- the sweep command -----------------------------------------------------------------------
+
+
+def shipped_scenario_path(name: str) -> Path:
+    """The file of a shipped scenario: ``paper-mpc`` is ``illusion/scenarios/paper-mpc.toml``."""
+    return Path(str(resources.files("illusion") / "scenarios" / f"{name}.toml"))
+
+
+def write_sweep_file(
+    path: Path, scenario: Path, n: int, seed: int, box: tuple[tuple[float, float], ...]
+) -> Path:
+    """A sweep file of ``n`` random ``receiver.start`` in ``box`` around ``scenario``."""
+    (x0, x1), (y0, y1) = box
+    path.write_text(
+        f"scenario = {str(scenario)!r}\n"
+        f"seed = {int(seed)}\n\n"
+        "[random]\n"
+        f"n = {int(n)}\n"
+        f'"receiver.start" = {{low = [{float(x0)!r}, {float(y0)!r}], '
+        f"high = [{float(x1)!r}, {float(y1)!r}]}}\n"
+    )
+    return path
+
+
+def illusion_command() -> list[str]:
+    """How the CLI is started: the ``illusion`` entry point beside this Python (pyproject's
+    ``[project.scripts]``), else ``python -m illusion.cli``."""
+    entry = Path(sys.executable).with_name("illusion")
+    if entry.exists() and os.access(entry, os.X_OK):
+        return [str(entry)]
+    return [sys.executable, "-m", "illusion.cli"]
+
+
+@dataclass
+class Command:
+    """One whole command, run in a subprocess: wall time, peak memory, exit code, output."""
+
+    argv: list[str]
+    seconds: float
+    peak_rss_mib: float | None
+    returncode: int
+    stdout: str
+    stderr: str
+    timed_out: bool = False
+
+
+def run_command(argv: list[str], cwd: Path, timeout_s: float) -> Command:
+    """Run ``argv`` in ``cwd``; its wall time from start to exit and its peak resident memory.
+
+    The memory is ``ru_maxrss`` of :func:`os.wait4` on the child: the largest resident set of
+    any one process of its tree (the command or a worker it waited for), in MiB. Output goes
+    to files (no pipe to fill). A command past ``timeout_s`` is killed (``timed_out``).
+    """
+    out_path, err_path = cwd / "stdout.txt", cwd / "stderr.txt"
+    timed_out = False
+    with out_path.open("wb") as out, err_path.open("wb") as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(argv, cwd=cwd, stdout=out, stderr=err, stdin=subprocess.DEVNULL)
+        status, usage = _wait(proc, timeout_s)
+        seconds = time.perf_counter() - t0
+        if status is None:
+            timed_out = True
+            proc.kill()
+            _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    rss = None if usage is None else round(usage.ru_maxrss / 1024.0, 1)  # KiB on Linux
+    return Command(
+        argv=argv,
+        seconds=seconds,
+        peak_rss_mib=rss,
+        returncode=proc.returncode,
+        stdout=out_path.read_text(errors="replace"),
+        stderr=err_path.read_text(errors="replace"),
+        timed_out=timed_out,
+    )
+
+
+def _wait(proc: subprocess.Popen, timeout_s: float) -> tuple[int | None, Any]:
+    """``(status, rusage)`` of the child once it exits, ``(None, None)`` after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        if pid == proc.pid:
+            return status, usage
+        if time.monotonic() > deadline:
+            return None, None
+        time.sleep(0.005)
+
+
+def read_results(path: Path) -> dict[int, tuple[np.ndarray, int, str]]:
+    """results.csv of a start sweep: ``{case: (start (2,), stages, outcome)}``; a case with
+    no run has ``stages = -1`` and ``outcome = "error"``."""
+    rows: dict[int, tuple[np.ndarray, int, str]] = {}
+    with path.open(newline="") as fh:
+        for row in csv.DictReader(fh):
+            start = np.array([float(row["receiver.start.0"]), float(row["receiver.start.1"])])
+            stages = int(row["stages"]) if row["stages"] else -1
+            rows[int(row["case"])] = (start, stages, row.get("outcome") or "error")
+    return rows
+
+
+def _sweep_entry(cmd: Command, cases: int, plots: bool, placeholder: dict[str, str]) -> dict:
+    """bench.json's record of one sweep command."""
+
+    def shown(arg: str) -> str:
+        for real, name in placeholder.items():
+            arg = arg.replace(real, name)
+        return arg
+
+    report = next((ln for ln in cmd.stdout.splitlines() if ln.startswith("ran ")), None)
+    return {
+        "command": " ".join(shown(a) for a in cmd.argv),
+        "cases": cases,
+        "figures": plots,
+        "seconds": round(cmd.seconds, 3),
+        "cases_per_s": round(cases / cmd.seconds, 1) if cmd.seconds > 0 else None,
+        "peak_rss_mib": cmd.peak_rss_mib,
+        "returncode": cmd.returncode,
+        "timed_out": cmd.timed_out,
+        "reported": report,
+        "stderr_tail": cmd.stderr.strip().splitlines()[-3:] if cmd.returncode else [],
+    }
+
+
+def sweep(cfg: Config, log: Log = _nolog) -> dict[str, Any]:
+    """``illusion sweep`` of ``cfg.sweep_cases`` random starts of paper-mpc as a whole command,
+    against the obvious DAQP loop run serially in this process over the same starts.
+
+    The sweep file (in a temporary folder) names the shipped ``paper-mpc.toml`` and draws
+    ``receiver.start`` uniformly in ``cfg.start_box`` with seed ``cfg.sweep_seed``. Each
+    command, ``illusion sweep FILE --out DIR --workers cfg.workers --quiet`` with and without
+    ``--no-plots`` (a fresh ``DIR`` each: no resuming), is one subprocess timed by the wall
+    clock from its start to its exit (interpreter start-up, imports, the pool, every case,
+    results.csv, summary and figures included), with its peak resident memory
+    (:func:`run_command`). The obvious loop (:func:`benchmarks.obvious.run_starts`) runs over
+    the starts read from the sweep's results.csv, warmed by one untimed case, the garbage
+    collector off; its stage counts and outcomes are compared with the sweep's row by row.
+    ``ratio`` = obvious serial seconds / sweep command seconds. Memory: a second sweep of
+    ``cfg.sweep_small_cases`` starts without figures; its peak against the large one's.
+    """
+    from benchmarks import obvious
+
+    base = shipped_scenario_path("paper-mpc")
+    scene = obvious.Scene.of(load_scenario(base))
+    cli = illusion_command()
+    with tempfile.TemporaryDirectory(prefix="illusion-bench-sweep-") as tmp:
+        root = Path(tmp)
+        placeholder = {str(root): "TMP", str(base): "paper-mpc.toml", sys.executable: "python"}
+        big = write_sweep_file(
+            root / "big.toml", base, cfg.sweep_cases, cfg.sweep_seed, cfg.start_box
+        )
+        small = write_sweep_file(
+            root / "small.toml", base, cfg.sweep_small_cases, cfg.sweep_seed, cfg.start_box
+        )
+        commands: dict[str, dict[str, Any]] = {}
+        outs: dict[str, Path] = {}
+        for key, file, cases, plots in (
+            ("with_figures", big, cfg.sweep_cases, True),
+            ("no_plots", big, cfg.sweep_cases, False),
+            ("small_no_plots", small, cfg.sweep_small_cases, False),
+        ):
+            folder = root / key
+            folder.mkdir()
+            outs[key] = folder / "out"
+            argv = [*cli, "sweep", str(file), "--out", str(outs[key])]
+            argv += ["--workers", str(cfg.workers), "--quiet"]
+            argv += [] if plots else ["--no-plots"]
+            log(f"sweep: {cases} starts of paper-mpc, {'with' if plots else 'no'} figures ...")
+            cmd = run_command(argv, folder, cfg.sweep_timeout_s)
+            commands[key] = _sweep_entry(cmd, cases, plots, placeholder)
+        csv_path = outs["no_plots"] / "results.csv"
+        if not csv_path.exists():
+            return {"commands": commands, "error": "the sweep wrote no results.csv"}
+        rows = read_results(csv_path)
+        figures_csv = outs["with_figures"] / "results.csv"
+        same_rows = figures_csv.exists() and _csv_rows(figures_csv) == _csv_rows(csv_path)
+        figures = sorted(p.name for p in outs["with_figures"].glob("*.png"))
+    cases = sorted(rows)
+    starts = np.array([rows[c][0] for c in cases]).reshape(-1, 2)
+    log(f"sweep: the obvious DAQP loop over the same {len(cases)} starts, serially ...")
+    with quiet_stdout():
+        obvious.run_starts(scene, starts[:1])  # warm: imports, daqp's first call
+    with quiet_stdout(), no_gc():
+        t0 = time.perf_counter()
+        plain = obvious.run_starts(scene, starts)
+        serial_s = time.perf_counter() - t0
+    return _sweep_json(cfg, commands, rows, cases, plain, serial_s, same_rows, figures)
+
+
+def _csv_rows(path: Path) -> list[str]:
+    """results.csv's lines, sorted (rows are written in the order cases finish)."""
+    return sorted(path.read_text().splitlines())
+
+
+def _sweep_json(
+    cfg: Config,
+    commands: dict[str, dict[str, Any]],
+    rows: dict[int, tuple[np.ndarray, int, str]],
+    cases: list[int],
+    plain: list[tuple[int, str]],
+    serial_s: float,
+    same_rows: bool,
+    figures: list[str],
+) -> dict[str, Any]:
+    """bench.json's ``sweep`` part."""
+    mismatches = [
+        {
+            "case": c,
+            "start": rows[c][0].tolist(),
+            "sweep": [rows[c][1], rows[c][2]],
+            "obvious": list(p),
+        }
+        for c, p in zip(cases, plain, strict=True)
+        if (rows[c][1], rows[c][2]) != p
+    ]
+    n = len(cases)
+    ratios = {
+        key: None if not e["seconds"] or e["returncode"] else round(serial_s / e["seconds"], 3)
+        for key, e in commands.items()
+        if key != "small_no_plots"
+    }
+    big, small = commands["no_plots"]["peak_rss_mib"], commands["small_no_plots"]["peak_rss_mib"]
+    stages = np.array([s for s, _ in plain if s >= 0])
+    return {
+        "scenario": "paper-mpc",
+        "cases": cfg.sweep_cases,
+        "seed": cfg.sweep_seed,
+        "start_box": [list(b) for b in cfg.start_box],
+        "workers": cfg.workers,
+        "commands": commands,
+        "same_rows_with_and_without_figures": same_rows,
+        "figures": figures,
+        "obvious_serial": {
+            "via": "benchmarks.obvious.run_starts(scene, starts, 'daqp'): one process, one "
+            "case after another, daqp.solve per stage",
+            "cases": n,
+            "seconds": round(serial_s, 3),
+            "cases_per_s": round(n / serial_s, 1) if serial_s > 0 else None,
+            "stages_median": float(np.median(stages)) if stages.size else None,
+        },
+        "ratio": ratios,
+        "ratio_means": "obvious serial seconds / sweep command seconds (> 1: the sweep is faster)",
+        "mismatches": len(mismatches),
+        "mismatch_examples": mismatches[:10],
+        "outcomes": dict(sorted(Counter(o for _, _, o in rows.values()).items())),
+        "memory": {
+            "peak_rss_mib": {str(cfg.sweep_small_cases): small, str(cfg.sweep_cases): big},
+            "ratio_large_to_small": None if not big or not small else round(big / small, 3),
+            "measured": "ru_maxrss of os.wait4 on the command: the largest resident set of any "
+            "one process of its tree (main process or a worker), without figures",
         },
     }
 

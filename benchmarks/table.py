@@ -38,11 +38,15 @@ def table(result: dict[str, Any]) -> str:
         lines += _per_solve(sc, block, result["config"]["rounds"])
     for sc, block in result.get("closed_loop", {}).items():
         lines += _closed_loop(sc, block, result["config"]["closed_loop_repeats"])
+    for sc, block in result.get("obvious_loop", {}).items():
+        lines += _obvious_loop(sc, block, result["config"].get("obvious_repeats"))
     if result.get("horizon_scaling"):
         lines += _horizon_scaling(result["horizon_scaling"])
     if result.get("throughput"):
         load = result.get("load_average", {}).get("throughput", {})
         lines += _throughput(result["throughput"], load)
+    if result.get("sweep"):
+        lines += _sweep(result["sweep"])
     if result.get("noisy_loop"):
         n = result["noisy_loop"]
         lines += [
@@ -112,6 +116,67 @@ def _closed_loop(sc: str, block: dict[str, Any], repeats: int) -> list[str]:
     return ["", title, _rows(header, rows), *_excluded(block)]
 
 
+def _obvious_loop(sc: str, block: dict[str, Any], repeats: int | None) -> list[str]:
+    header = ["loop", "median", "min", "max", "us/stage", "ratio", "stages", "outcome", "diff"]
+    rows = [
+        [
+            name,
+            *(_f(e[k], 2) for k in ("median_ms", "min_ms", "max_ms", "us_per_stage", "ratio")),
+            str(e["stages"]),
+            e["outcome"],
+            _f(e["diff"]),
+        ]
+        for name, e in block["loops"].items()
+    ]
+    title = (
+        f"Closed loop against the obvious loops: {sc} ({repeats} runs each, interleaved; "
+        "ratio = loop / ours; diff = max |u^p - ours|), milliseconds"
+    )
+    return ["", title, _rows(header, rows), *_excluded(block)]
+
+
+def _sweep(sw: dict[str, Any]) -> list[str]:
+    if "error" in sw:
+        return ["", f"Sweep: {sw['error']}"]
+    header = ["run", "cases", "seconds", "cases/s", "peak MiB", "ratio", "exit"]
+    rows = [
+        [
+            key,
+            str(e["cases"]),
+            _f(e["seconds"], 2),
+            _f(e["cases_per_s"]),
+            _f(e["peak_rss_mib"]),
+            _f(sw["ratio"].get(key), 2),
+            str(e["returncode"]),
+        ]
+        for key, e in sw["commands"].items()
+    ]
+    ob = sw["obvious_serial"]
+    rows.append(
+        [
+            "obvious DAQP, serial",
+            str(ob["cases"]),
+            _f(ob["seconds"], 2),
+            _f(ob["cases_per_s"]),
+            "-",
+            "1.00",
+            "-",
+        ]
+    )
+    mem = sw["memory"]
+    return [
+        "",
+        f"Sweep: `illusion sweep` of {sw['cases']} random starts of {sw['scenario']} in "
+        f"{sw['start_box']} (seed {sw['seed']}) on {sw['workers']} workers, whole command; "
+        "ratio = obvious serial seconds / command seconds",
+        _rows(header, rows),
+        f"stage counts and outcomes against the obvious loop: {sw['mismatches']} mismatches; "
+        f"same rows with and without figures: {_f(sw['same_rows_with_and_without_figures'])}; "
+        f"outcomes {sw['outcomes']}; peak memory large / small "
+        f"{_f(mem['ratio_large_to_small'], 2)}",
+    ]
+
+
 def _horizon_scaling(hs: dict[str, Any]) -> list[str]:
     header = [
         "solver",
@@ -159,6 +224,23 @@ def _targets(tg: dict[str, Any], scenarios: list[str]) -> list[str]:
             f"{_f(g['at_least_40x_cvxopt'])}), vs daqp {_f(g['ratio_vs_daqp'], 2)}x "
             f"(>= 1: {_f(g['no_slower_than_daqp'])}), ours diff "
             f"{_f(g['ours_max_abs_diff'])} (<= 1e-6: {_f(g['ours_within_1e-6'])})"
+        )
+    for sc, g in tg.get("obvious_loop", {}).items():
+        lines.append(
+            f"  closed loop {sc}: vs the obvious DAQP loop {_f(g['ratio_vs_obvious_daqp'], 2)}x "
+            f"(>= 3: {_f(g['at_least_3x_obvious_daqp'])}), vs the obvious cvxopt loop "
+            f"{_f(g['ratio_vs_obvious_cvxopt'])}x (>= 50: {_f(g['at_least_50x_obvious_cvxopt'])})"
+            f", same runs: {_f(g['same_runs'])}"
+        )
+    if "sweep" in tg:
+        g = tg["sweep"]
+        lines.append(
+            "  sweep command vs the obvious DAQP loop serially: "
+            f"{_f(g['ratio_vs_obvious_serial'], 2)}x"
+            f" (>= 10: {_f(g['at_least_10x'])}; without figures "
+            f"{_f(g['ratio_vs_obvious_serial_no_plots'], 2)}x), peak memory large / small "
+            f"{_f(g['peak_rss_ratio_large_to_small'], 2)} (flat: {_f(g['memory_flat'])}), "
+            f"{g['mismatches']} stage-count mismatches"
         )
     if "horizon_scaling" in tg:
         g = tg["horizon_scaling"]
