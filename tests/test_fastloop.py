@@ -1,0 +1,153 @@
+"""The compiled closed loop against the reference loop (the specification).
+
+Every shipped scenario and 80 random ones (towers, receivers, gains of both signs and
+beyond 2, gates, LQR and MPC with random weights and horizons, far scenes): the same stage
+count, outcome and reason, and the same numbers to 1e-9 of their size. The runs the
+kernel cannot finish (caught, numerical) are handed back and come out as the reference
+makes them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from illusion import (
+    InputError,
+    ScenarioError,
+    fastloop,
+    load_scenario,
+    scenario_from_dict,
+    shipped_scenarios,
+    simulate,
+)
+from illusion.config.build import build_producer, build_receiver, build_world
+from illusion.loop import prepare
+
+
+def _same(scenario) -> tuple[object, object]:
+    ref = simulate(scenario, engine="reference")
+    ours = simulate(scenario)
+    assert (ours.stages, ours.outcome, ours.reason) == (ref.stages, ref.outcome, ref.reason)
+    for name in ("positions", "istates", "actions", "intensities"):
+        a, b = getattr(ours, name), getattr(ref, name)
+        assert a.shape == b.shape, name
+        finite = np.isfinite(b)
+        assert np.array_equal(np.isfinite(a), finite), name
+        scale = float(np.max(np.abs(b[finite]))) if finite.any() else 1.0
+        assert np.all(np.abs(a[finite] - b[finite]) <= 1e-9 * scale), name
+    assert ours.summary().keys() == ref.summary().keys()
+    for key in ("terminated", "all_plausible", "illusion", "producer_goal_reached", "outcome"):
+        assert ours.summary()[key] == ref.summary()[key], key
+    return ours, ref
+
+
+def _compiled_applies(scenario) -> bool:
+    receiver = build_receiver(scenario)
+    producer = build_producer(scenario, receiver)
+    world = build_world(scenario, receiver)
+    prepare(producer, (), world)
+    return fastloop.family(scenario, receiver, producer, world) is not None
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_every_shipped_scenario_is_the_reference_run(name):
+    _same(load_scenario(name))
+
+
+def test_the_paper_family_is_compiled_and_the_rest_is_not():
+    inside = {n for n in shipped_scenarios() if _compiled_applies(load_scenario(n))}
+    assert {"paper-lqr", "paper-mpc", "paper-mpc-motion-aware", "paper-lqr-vs-advanced"} <= inside
+    assert not any(n.startswith("noise-") for n in inside)  # noise, filters, detectors
+    with pytest.raises(InputError, match="does not apply to this run: detectors"):
+        simulate(load_scenario("noise-naive"), engine="compiled")
+    with pytest.raises(InputError, match="engine"):
+        simulate(load_scenario("paper-lqr"), engine="fast")
+
+
+def _random_scene(rng: np.random.Generator) -> dict:
+    n = int(rng.integers(3, 6))
+    spread = float(10 ** rng.uniform(0.5, 2.5))
+    offset = rng.uniform(-1, 1, 2) * float(10 ** rng.uniform(0, 3))
+    towers = (offset + spread * rng.uniform(-1, 1, (n, 2))).tolist()
+    model = str(rng.choice(["simple", "advanced", "motion-aware"]))
+    gain = float(rng.choice([rng.uniform(0.05, 1.0), rng.uniform(1.0, 1.99), -0.2, 2.5]))
+    centre = offset + spread * rng.uniform(-0.5, 0.5, 2)
+    point = lambda: (centre + spread * rng.uniform(-0.4, 0.4, 2)).tolist()  # noqa: E731
+    receiver = {"model": model, "gain": gain, "goal": point(), "start": point()}
+    if model != "simple":
+        a, b = rng.uniform(0.05, 1.0, 2) * spread / 20
+        receiver["disturbance"] = [[-float(a), float(b)], [-float(b), float(a)]]
+    policy = str(rng.choice(["lqr", "mpc"]))
+    producer = {
+        "policy": policy,
+        "goal": point(),
+        "Q": (10 ** rng.uniform(-3, 1, 4)).tolist(),
+        "R": (10 ** rng.uniform(-2, 1, 2)).tolist(),
+    }
+    if policy == "mpc":
+        producer["horizon"] = int(rng.integers(0, 25))
+    run = {"tolerance": float(spread * 10 ** rng.uniform(-4, -2)), "max_stages": 100}
+    return {"name": "random", "towers": {"positions": towers}, "receiver": receiver,
+            "producer": producer, "run": run}  # fmt: skip
+
+
+def test_random_scenarios_are_the_reference_runs():
+    rng = np.random.default_rng(20261214)
+    ran = outcomes = 0
+    seen = set()
+    for _ in range(200):
+        try:
+            scenario = scenario_from_dict(_random_scene(rng), warn=False)
+        except ScenarioError:
+            continue
+        try:
+            ours, _ = _same(scenario)
+        except InputError:  # a part refuses (an unstable LQR, say): both engines alike
+            with pytest.raises(InputError):
+                simulate(scenario, engine="reference")
+            continue
+        ran += 1
+        seen.add(ours.outcome.value)
+        outcomes += ours.outcome.value in ("terminated", "budget")
+        if ran == 80:
+            break
+    assert ran == 80
+    assert outcomes >= 20  # finished in the kernel
+    assert {"terminated", "implausible"} <= seen  # and handed back
+
+
+def test_a_fresh_riccati_solver_is_a_new_one():
+    """The memo's copy solves exactly as a solver built from scratch, and a used copy does not
+    warm-start another."""
+    from illusion.producers.model import producer_model, stage_constraint
+    from illusion.solvers.fastmpc import RiccatiMPC
+
+    scenario = load_scenario("paper-mpc")
+    receiver = build_receiver(scenario)
+    A, B = producer_model(receiver.gain)
+    c = stage_constraint(receiver.gate.linear_form(), receiver.gain)
+    new = RiccatiMPC(A, B, scenario.producer.Q, scenario.producer.R, 10, c)
+    copy = new.fresh()
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        z = rng.normal(0, 20, 4)
+        assert np.array_equal(
+            copy.solve(z),
+            RiccatiMPC(A, B, scenario.producer.Q, scenario.producer.R, 10, c).solve(z),
+        )
+    assert np.all(new._W == copy.fresh()._W)
+
+
+def test_the_validation_memo_keeps_refusing_what_is_invalid():
+    """A scenario built without validation is refused every time, memo or not; a valid one
+    comes back equal."""
+    scenario = load_scenario("paper-lqr")
+    rx = scenario.receiver.model_construct(**{**scenario.receiver.model_dump(), "gain": 0.0})
+    bad = scenario.model_construct(**{**dict(scenario), "receiver": rx})
+    for _ in range(3):
+        with pytest.raises(ScenarioError, match=r"receiver\.gain"):
+            simulate(bad)
+    from illusion.loop import revalidate
+
+    assert revalidate(scenario).to_dict() == scenario.to_dict()
