@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from illusion.errors import InfeasibleError, InputError
+from illusion.errors import InfeasibleError, InputError, NumericalError
 from illusion.producers.model import StageConstraint
 from illusion.producers.observation import Observation
 from illusion.producers.producer import Estimate, Producer
@@ -375,11 +375,15 @@ class LimitedMPC(Producer):
         starts = [plain]
         if self._previous is not None:
             starts.insert(0, np.vstack([self._previous[1:], np.zeros((1, 2))]))
+        failed: list[str] = []  # back-ends that failed numerically on a linearised QP
         for horizon_rows in (True, False):
             for start in starts:
                 try:
                     U = self._convexified(z, f, start, est, s_now, horizon_rows)
                 except InfeasibleError:
+                    continue
+                except NumericalError as exc:  # a borderline linearisation: try the next
+                    failed.append(str(exc))
                     continue
                 self._previous = U
                 return U
@@ -387,6 +391,12 @@ class LimitedMPC(Producer):
         if U is not None:
             self._previous = U
             return U
+        if failed:
+            raise NumericalError(
+                "transmitter limits: no plan found, and a linearised QP failed ("
+                + "; ".join(failed)
+                + ")"
+            )
         raise InfeasibleError(self._why_infeasible(z, f, est, s_now))
 
     def _restored(self, z, est, s_now, plain) -> np.ndarray | None:
