@@ -13,8 +13,12 @@ hits every solver alike):
   solvers a user would pick (cvxopt, OSQP, DAQP, ProxQP, PIQP, Clarabel, QPALM, quadprog
   through qpsolvers), each behind ``solve(z) -> U``;
 * :mod:`~benchmarks.timing` -- the interleaved timer, statistics and machine facts;
-* :mod:`~benchmarks.suites` -- per solve, whole closed loop, horizon scaling and throughput
-  of many closed loops on 1 and 2 cores;
+* :mod:`~benchmarks.suites` -- per solve, whole closed loop, the closed loop against the
+  obvious loops, horizon scaling, throughput of many closed loops on 1 and 2 cores, the whole
+  ``illusion sweep`` command, the noisy loop;
+* :mod:`~benchmarks.obvious` -- the closed loop of ``paper-mpc`` written the obvious way
+  (numpy, ``daqp.solve`` or ``cvxopt.solvers.qp`` per stage), what the issue's targets are
+  measured against; :mod:`~benchmarks.noisy` the same for the noisy loop;
 * :mod:`~benchmarks.command` -- the options, ``bench.json``; :mod:`~benchmarks.table` the
   printed table.
 """

@@ -2,8 +2,10 @@
 
 Run from the repository's root: ``python -m benchmarks --out out/bench`` (``make bench``).
 Measures, in one process and interleaved (see :mod:`benchmarks`): one C-OPT solve at every
-stage of ``paper-mpc`` and ``paper-mpc-motion-aware``; the whole closed loop; one solve
-against the horizon ``N``; and the throughput of many closed loops on 1 and 2 cores. Writes
+stage of ``paper-mpc`` and ``paper-mpc-motion-aware``; the whole closed loop, per back-end
+and against the same loop written the obvious way around DAQP and cvxopt; one solve against
+the horizon ``N``; the throughput of many closed loops on 1 and 2 cores; the whole
+``illusion sweep`` command over random starts against the obvious loop run serially. Writes
 ``DIR/bench.json`` atomically and prints a table. It is a benchmark, not a test: it asserts
 nothing about the numbers, it records them (and the issue's targets beside them).
 
@@ -135,7 +137,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--repeats",
         type=_positive,
-        help=f"timed runs per back-end of a closed loop, at most {MAX_REPEATS:,} "
+        help=f"timed runs per back-end of a closed loop (closed_loop and obvious_loop), at "
+        f"most {MAX_REPEATS:,} "
         f"({_both('closed_loop_repeats')})",
     )
     p.add_argument(
@@ -206,6 +209,8 @@ def config(args: argparse.Namespace) -> Config:
         value = getattr(args, arg, None)
         if value is not None:
             changes[key] = value
+    if getattr(args, "repeats", None) is not None:  # both closed-loop parts
+        changes["obvious_repeats"] = args.repeats
     if getattr(args, "sweep_cases", None) is not None:
         changes["sweep_cases"] = args.sweep_cases
         changes["sweep_small_cases"] = max(1, args.sweep_cases // 4)

@@ -363,7 +363,7 @@ def _first_runs(
     return runners, how, first, excluded
 
 
-def _time_runs(runners: dict[str, Callable[[], Run]], repeats: int) -> dict[str, list[int]]:
+def _time_runs(runners: dict[str, Callable[[], Any]], repeats: int) -> dict[str, list[int]]:
     """Nanoseconds of ``repeats`` runs of each runner, interleaved in a rotated order."""
     times: dict[str, list[int]] = {b: [] for b in runners}
     names = list(runners)

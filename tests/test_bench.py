@@ -12,16 +12,18 @@ import json
 import subprocess
 import sys
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import setuptools
 
+from benchmarks import obvious, suites
 from benchmarks.command import main
 from benchmarks.peers import ORDER, make_peer
 from benchmarks.problem import Problem, kkt_polish, record_reference, with_producer
-from benchmarks.suites import _runner
+from benchmarks.suites import QUICK, _runner, run_command
 from benchmarks.timing import fit_exponent, interleave, stats
 from illusion.config.scenario import load_scenario, scenario_from_dict
 from illusion.loop import build_producer, build_receiver, simulate
@@ -175,6 +177,7 @@ def test_command_writes_bench_json(tmp_path):
     out = tmp_path / "bench"
     argv = ["--quick", "--out", str(out), "--rounds", "1", "--repeats", "1"]
     argv += ["--horizons", "3,20,30", "--runs", "6", "--solvers", "daqp,cvxopt"]
+    argv += ["--skip", "sweep"]  # a part of its own below (three sweep commands)
     done = _benchmark(*argv)
     assert done.returncode == 0, done.stderr
     assert "Per solve: paper-mpc" in done.stdout and "Throughput" in done.stdout
@@ -190,6 +193,7 @@ def test_command_writes_bench_json(tmp_path):
         "per_solve",
         "closed_loop",
         "horizon_scaling",
+        "obvious_loop",
         "throughput",
         "noisy_loop",
         "machine",
@@ -233,6 +237,21 @@ def test_command_writes_bench_json(tmp_path):
         assert loop["ours"]["stages"] == loop["cvxopt"]["stages"]
         assert "median_ms" in loop["ours"] and "ratio" in loop["daqp"]
 
+        obv = result["obvious_loop"][scenario]["loops"]
+        assert {"ours", "obvious-daqp", "obvious-cvxopt"} <= set(obv)
+        for name, entry in obv.items():
+            assert entry["stages"] == loop["ours"]["stages"], name
+            assert entry["same_run"] is True, (name, entry)
+            assert entry["ratio"] > 0 and entry["samples"] == 1
+        assert obv["obvious-daqp"]["diff"] <= 1e-6
+        assert obv["obvious-cvxopt"]["diff"] <= 1e-3
+        assert set(result["ratios"]["obvious_loop"][scenario]) == set(obv) - {"ours"}
+        target = result["targets"]["obvious_loop"][scenario]
+        assert isinstance(target["at_least_3x_obvious_daqp"], bool)
+        assert isinstance(target["at_least_50x_obvious_cvxopt"], bool)
+    assert "Closed loop against the obvious loops: paper-mpc" in done.stdout
+    assert "sweep" not in result
+
     hs = result["horizon_scaling"]
     assert hs["horizons"] == [3, 20, 30]
     assert len(hs["solvers"]["ours"]["median_us"]) == 3
@@ -246,11 +265,99 @@ def test_command_writes_bench_json(tmp_path):
     assert tp["two_cores"]["workers"] == 2
 
 
+# -- the obvious loops and the sweep ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["paper-mpc", "paper-mpc-motion-aware"])
+def test_obvious_condensing_is_the_packages(name):
+    """The obvious loop's own condensed QP (written from A, B, Q, R and the gate) is the
+    package's (``MPCPolicy``'s matrices): the same C-OPT(k, N), built independently."""
+    scenario = with_producer(load_scenario(name), solver="daqp")
+    ref = Problem.of_policy(build_producer(scenario, build_receiver(scenario)).policy).qp
+    qp = obvious.condensed_qp(obvious.Scene.of(scenario))
+    for key, theirs in (("H", ref.H), ("Fz", ref.F), ("C", ref.C), ("E", ref.E)):
+        np.testing.assert_allclose(qp[key], theirs, atol=1e-9, err_msg=key)
+    np.testing.assert_array_equal(qp["lower"], ref.lower)
+    np.testing.assert_array_equal(qp["upper"], ref.upper)
+
+
+@pytest.mark.parametrize("name", ["paper-mpc", "paper-mpc-motion-aware"])
+def test_obvious_loops_reproduce_the_package(name):
+    """The obvious DAQP and cvxopt loops give simulate()'s run: the same stage count (84 and
+    62) and outcome, the actions to 1e-6 (DAQP) and 1e-3 (cvxopt at its defaults)."""
+    scenario = load_scenario(name)
+    ours = simulate(scenario)
+    scene = obvious.Scene.of(scenario)
+    for solver, tol in (("daqp", 1e-6), ("cvxopt", 1e-3)):
+        run = obvious.run(scene, solver)
+        assert (run.stages, run.outcome) == (ours.stages, str(ours.outcome)), solver
+        np.testing.assert_allclose(run.actions, ours.actions, atol=tol, err_msg=solver)
+
+
+def test_obvious_loop_budget_and_random_starts():
+    """A budget of 5 ends both loops at 5 stages; from random starts the obvious DAQP loop
+    takes the package's stage counts (what the sweep benchmark compares)."""
+    data = load_scenario("paper-mpc").to_dict()
+    data["run"]["max_stages"] = 5
+    short = scenario_from_dict(data)
+    run = obvious.run(obvious.Scene.of(short))
+    assert (run.stages, run.outcome) == (5, "budget") == (simulate(short).stages, "budget")
+    starts = np.random.default_rng(3).uniform(0.0, 40.0, (3, 2))
+    scene = obvious.Scene.of(load_scenario("paper-mpc"))
+    expected = []
+    for x, y in starts:
+        data = load_scenario("paper-mpc").to_dict()
+        data["receiver"]["start"] = [float(x), float(y)]
+        r = simulate(scenario_from_dict(data))
+        expected.append((r.stages, str(r.outcome)))
+    assert obvious.run_starts(scene, starts) == expected
+
+
+def test_obvious_scene_refuses_other_families():
+    """The obvious loop is the paper's MPC family only: LQR, noise, detectors are refused."""
+    for name in ("paper-lqr", "noise-lqr-vs-kalman", "noise-stealth"):
+        with pytest.raises(ValueError):
+            obvious.Scene.of(load_scenario(name))
+
+
+def test_run_command_exit_code_memory_and_timeout(tmp_path):
+    """A whole command's exit code, wall time and peak memory; one past its time is killed."""
+    code = "import sys; b = bytearray(64 * 2**20); print('ok'); sys.exit(3)"
+    done = run_command([sys.executable, "-c", code], tmp_path, 60)
+    assert done.returncode == 3 and done.stdout == "ok\n" and not done.timed_out
+    assert done.peak_rss_mib >= 64 and done.seconds > 0
+    slow = run_command([sys.executable, "-c", "import time; time.sleep(30)"], tmp_path, 0.5)
+    assert slow.timed_out and slow.seconds < 10
+
+
+def test_sweep_part_at_a_tiny_size():
+    """The sweep part: three whole ``illusion sweep`` commands (figures, none, the smaller
+    memory run), the obvious loop over the same starts with no mismatch, bench.json's keys."""
+    cfg = replace(QUICK, sweep_cases=6, sweep_small_cases=3)
+    sw = suites.sweep(cfg)
+    assert set(sw["commands"]) == {"with_figures", "no_plots", "small_no_plots"}
+    for key, entry in sw["commands"].items():
+        assert entry["returncode"] == 0, (key, entry)
+        assert entry["seconds"] > 0 and entry["peak_rss_mib"] > 0
+        assert " sweep TMP/" in entry["command"] and "--workers 2 --quiet" in entry["command"]
+        assert ("--no-plots" in entry["command"]) is (not entry["figures"])
+    assert sw["commands"]["small_no_plots"]["cases"] == 3
+    assert sw["obvious_serial"]["cases"] == 6 and sw["mismatches"] == 0
+    assert sw["same_rows_with_and_without_figures"] is True and sw["figures"]
+    assert set(sw["ratio"]) == {"with_figures", "no_plots"}
+    assert set(sw["memory"]["peak_rss_mib"]) == {"3", "6"}
+    assert sum(sw["outcomes"].values()) == 6
+
+
 BAD_OPTIONS = [
     (["--solvers", "gurobi"], "error: --solvers: unknown solver 'gurobi'; expected ("),
     (["--skip", "everything"], "error: --skip: unknown part 'everything'; expected ("),
     (["--runs", "1000000000"], "error: --runs: must be at most 1,000,000, got 1,000,000,000"),
     (["--rounds", "1001"], "error: --rounds: must be at most 1,000, got 1,001"),
+    (
+        ["--sweep-cases", "2000000"],
+        "error: --sweep-cases: must be at most 1,000,000, got 2,000,000",
+    ),
     (["--repeats", "1000000"], "error: --repeats: must be at most 1,000, got 1,000,000"),
     (
         ["--horizons", "5,201"],
