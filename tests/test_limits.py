@@ -423,7 +423,7 @@ def test_a_scaled_scene_gives_the_scaled_run():
 
     unit = run(1.0)
     assert unit.producer.limited_stages and unit.outcome == "terminated"
-    for lam in (1e-3, 1e3):
+    for lam in (1e-3, 1e3, 1e6):
         r = run(lam)
         assert (r.stages, r.outcome) == (unit.stages, unit.outcome)
         np.testing.assert_allclose(r.positions / lam, unit.positions, rtol=0, atol=1e-7 * 100)

@@ -264,6 +264,10 @@ class LimitedMPC(Producer):
             self._Cg, self._Eg = self.qp.rows(constraint.F, constraint.G)
             self._lower = np.tile(constraint.lower, steps)
             self._upper = np.tile(constraint.upper, steps)
+        finite = np.abs(np.concatenate([self._lower, self._upper]))
+        finite = finite[np.isfinite(finite) & (finite > 0)]
+        #: The gate's length (its largest finite bound), the scale of the limit rows.
+        self._length = float(finite.max()) if finite.size else 1.0
         self._gate_qp = None  # the plain tracking QP (rows fixed), made on first use
         self._previous: np.ndarray | None = None  # the last stage's plan, (N + 1, 2)
         self._now: tuple[Estimate, np.ndarray] | None = None
@@ -493,10 +497,14 @@ class LimitedMPC(Producer):
                     step = const[j] - const[j - 1]
                     lows.append((-lim.rate * c + margin - step) / c)
                     highs.append((lim.rate * c - margin - step) / c)
-        C = np.vstack([self._Cg, *rows])
+        # The limit rows are in units of s_c (dimensionless); times the gate's own length
+        # they weigh like the gate's rows in the back-end's tolerances (relative to the
+        # largest bound), whatever the scene's scale.
+        ell = self._length
+        C = np.vstack([self._Cg, *(ell * r for r in rows)])
         offset = self._Eg @ z
-        lower = np.concatenate([self._lower - offset, *lows])
-        upper = np.concatenate([self._upper - offset, *highs])
+        lower = np.concatenate([self._lower - offset, *(ell * b for b in lows)])
+        upper = np.concatenate([self._upper - offset, *(ell * b for b in highs)])
         keep = np.isfinite(lower) | np.isfinite(upper)
         norms = np.linalg.norm(C, axis=1)
         moves = norms > 1e-12 * np.max(norms, initial=0.0)
@@ -523,8 +531,8 @@ class LimitedMPC(Producer):
             for side, bound in (("at least", lo1[i]), ("at most", hi1[i])):
                 if not np.isfinite(bound) or (side == "at least" and bound <= 0.0):
                     continue
-                row = (bound - const[i]) / c[i]
-                C = np.vstack([self._Cg, L[i : i + 1] / c[i]])
+                row = self._length * (bound - const[i]) / c[i]
+                C = np.vstack([self._Cg, self._length * L[i : i + 1] / c[i]])
                 lower = np.concatenate(
                     [self._lower - offset, [row if side == "at least" else -np.inf]]
                 )
