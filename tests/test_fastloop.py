@@ -151,3 +151,53 @@ def test_the_validation_memo_keeps_refusing_what_is_invalid():
     from illusion.loop import revalidate
 
     assert revalidate(scenario).to_dict() == scenario.to_dict()
+
+
+def test_a_batch_of_starts_gives_the_rows_of_one_case_at_a_time(tmp_path):
+    """The batched engine of the sweeps (one validated scenario and one set of parts, the
+    compiled loop per case) against the one-case path (each case validated, built and run
+    alone): identical rows, including starts that validation refuses (an integer, beyond the
+    coordinate bound), runs the kernel hands back (caught) and an LQR scene."""
+    from illusion.sweeps.cases import _Starts, run_batch, run_case
+    from illusion.sweeps.command import load_sweep
+    from tests.test_sweep import write_sweep
+
+    for base, starts in (
+        ("paper-mpc", [[20.0, 30.0], [5, 5], [0.0, 1e9], [-30.0, 80.0], [40.0, 1.5]]),
+        ("paper-lqr-vs-advanced", [[20.0, 30.0], [3.0, 4.0]]),
+        ("paper-lqr", [[20.0, 30.0], [35.0, -10.0]]),
+    ):
+        scenario = _no_none(load_scenario(base).applied_dict())
+        grid = {"grid": {"receiver.start": starts}, "seed": 5}
+        sweep = load_sweep(write_sweep(tmp_path / base, grid, scenario))
+        ids = list(range(len(sweep)))
+        assert _Starts.of(sweep, 0) is not None  # the batch path is taken
+        assert run_batch(sweep, ids) == [run_case(sweep, i) for i in ids]
+    random = {
+        "random": {"n": 40, "receiver.start": {"low": [-40.0, -40.0], "high": [100.0, 100.0]}},
+        "seed": 9,
+    }
+    sweep = load_sweep(
+        write_sweep(tmp_path / "random", random, _no_none(load_scenario("paper-mpc").applied_dict()))
+    )
+    ids = list(range(len(sweep)))
+    assert run_batch(sweep, ids) == [run_case(sweep, i) for i in ids]
+
+
+def test_a_batch_that_varies_more_than_the_start_is_one_case_at_a_time(tmp_path):
+    from illusion.sweeps.cases import _Starts
+    from illusion.sweeps.command import load_sweep
+    from tests.test_sweep import write_sweep
+
+    grid = {"grid": {"receiver.gain": [0.2, 0.3]}, "seed": 5}
+    sweep = load_sweep(
+        write_sweep(tmp_path / "g", grid, _no_none(load_scenario("paper-mpc").applied_dict()))
+    )
+    assert _Starts.of(sweep, 0) is None
+
+
+def _no_none(data):
+    """A scenario dictionary without its unset (``None``) fields, which TOML cannot hold."""
+    if isinstance(data, dict):
+        return {k: _no_none(v) for k, v in data.items() if v is not None}
+    return data

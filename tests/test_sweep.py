@@ -214,7 +214,10 @@ def test_shipped_sweeps_load():
     for path in files:
         sweep = load_sweep(path)
         assert len(sweep) >= 100
-        assert {"receiver.start.0", "receiver.start.1"} <= set(sweep.columns)
+        if path.name.startswith("start-map"):  # the maps vary the start
+            assert {"receiver.start.0", "receiver.start.1"} <= set(sweep.columns)
+        else:  # sight.toml: the producer's sight over seeds
+            assert {"producer.observation.sigma", "run.seed"} <= set(sweep.columns)
 
 
 # -- bad sweep files: exit 2 and one line naming the file and the field ------------------------

@@ -246,6 +246,10 @@ class Run:
     @property
     def plausible(self) -> np.ndarray:
         """``(stages + 1,)`` bools: Definition (Plausibility) for each I-state."""
+        if self.istate_values is None or len(self.istate_values) != len(self.istates):
+            # Point rows (NaN for an empty I-state): a point is plausible, NaN is not; the
+            # same answer as is_plausible on each row, without a Python call per stage.
+            return np.all(np.isfinite(self.istates), axis=1)
         return np.array([is_plausible(i) for i in self._istates_judged()])
 
     @property

@@ -43,7 +43,6 @@ from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 
 from illusion.errors import InfeasibleError, InputError, NumericalError
 
@@ -284,6 +283,8 @@ class _DenseQP:
         grad = self._Hs @ x + f
         rows = np.vstack([self.C[at_hi], -self.C[at_lo]])
         if rows.shape[0]:
+            import scipy.optimize  # on first use: a fifth of a second to import
+
             nu, _ = scipy.optimize.nnls(rows.T, -grad)
             residual = grad + rows.T @ nu
             size_nu = np.abs(rows.T) @ nu
@@ -305,6 +306,8 @@ class _DenseQP:
         Otherwise the back-end's claim was wrong: :class:`NumericalError`.
         """
         up, down = np.isfinite(hi), np.isfinite(lo)
+        import scipy.optimize
+
         lp = scipy.optimize.linprog(
             np.zeros(self.n),
             A_ub=np.vstack([self.C[up], -self.C[down]]),

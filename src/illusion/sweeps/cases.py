@@ -17,7 +17,7 @@ import numpy as np
 from illusion.config.scenario import scenario_from_dict
 from illusion.errors import InputError, ScenarioWarning
 from illusion.loop import simulate
-from illusion.sweeps.spec import Sweep, split_detector_column
+from illusion.sweeps.spec import SEED_PATH, Sweep, case_seed, split_detector_column
 
 #: ``reason`` prefix of a case whose scenario did not validate.
 INVALID = "invalid scenario: "
@@ -107,5 +107,101 @@ def failed_row(sweep: Sweep, i: int, reason: str) -> list[str]:
 
 
 def run_batch(sweep: Sweep, ids: list[int]) -> list[list[str]]:
-    """The rows of the cases ``ids`` (one task of an executor)."""
-    return [run_case(sweep, i) for i in ids]
+    """The rows of the cases ``ids`` (one task of an executor).
+
+    Where it applies (:class:`_Starts`) the cases share one validated scenario and one
+    receiver and producer, and each runs in the compiled loop; every other case, and every
+    case the compiled loop hands back, is :func:`run_case`. The rows are the same."""
+    starts = _Starts.of(sweep, ids[0]) if ids else None
+    if starts is None:
+        return [run_case(sweep, i) for i in ids]
+    return [starts.row(i) for i in ids]
+
+
+#: The fields a batch of cases may vary and still share their validated scenario and parts:
+#: the robot's start and the run's seed (which neither the receiver nor the producer reads).
+SHARED_EXCEPT = frozenset({"receiver.start", SEED_PATH})
+
+
+class _Starts:
+    """Cases that differ only in ``receiver.start`` (and ``run.seed``) of a run in the
+    compiled family (:mod:`illusion.fastloop`): the scenario is validated and its receiver
+    and producer built once; per case only the start is checked (two finite floats within
+    the coordinate bound, as validation would accept them; anything else goes through
+    :func:`run_case`) and a new world is made."""
+
+    def __init__(self, sweep: Sweep, scenario: Any, receiver: Any, producer: Any) -> None:
+        self.sweep, self.scenario = sweep, scenario
+        self.receiver, self.producer = receiver, producer
+        self.later = sweep.result_columns[len(RUN_COLUMNS) + 1 :]
+
+    @classmethod
+    def of(cls, sweep: Sweep, first: int) -> _Starts | None:
+        from illusion import fastloop
+        from illusion.config.build import build_producer, build_receiver, build_world
+        from illusion.loop import prepare
+
+        if not sweep.fields or any(f.path not in SHARED_EXCEPT for f in sweep.fields):
+            return None
+        if sweep.detector_names:
+            return None
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ScenarioWarning)
+                scenario = scenario_from_dict(sweep.scenario_dict(first))
+            if scenario.producer.reference is not None:  # its first point is the start
+                return None
+            receiver = build_receiver(scenario)
+            producer = build_producer(scenario, receiver)
+            world = build_world(scenario, receiver)
+        except Exception:  # the case's own row says what is wrong
+            return None
+        prepare(producer, (), world)
+        if fastloop.family(scenario, receiver, producer, world) is None:
+            return None
+        return cls(sweep, scenario, receiver, producer)
+
+    def row(self, i: int) -> list[str]:
+        from illusion import fastloop
+        from illusion.config.build import build_world
+        from illusion.loop import prepare
+
+        sweep = self.sweep
+        overrides = sweep.case(i)
+        start = overrides.get("receiver.start", self.scenario.receiver.start)
+        if not _plain_point(start):
+            return run_case(sweep, i)
+        seed = overrides.get(SEED_PATH, case_seed(sweep.seed, i))
+        scenario = self.scenario.model_copy(
+            update={
+                "receiver": self.scenario.receiver.model_copy(
+                    update={"start": (float(start[0]), float(start[1]))}
+                ),
+                "run": self.scenario.run.model_copy(update={"seed": int(seed)}),
+            }
+        )
+        world = build_world(scenario, self.receiver)
+        prepare(self.producer, (), world)
+        reset = getattr(self.producer.policy, "reset", None)
+        if reset is not None:
+            reset()  # each case starts cold, as a producer built for it would
+        try:
+            run = fastloop.simulate_family(scenario, self.receiver, self.producer, world)
+        except Exception:
+            run = None
+        if run is None:
+            return run_case(sweep, i)
+        result = [getattr(run, name) for name in RUN_COLUMNS]
+        result += [run.reason, *(later_value(run, name) for name in self.later)]
+        return [cell(v) for v in (i, *sweep.cells(overrides), *result)]
+
+
+def _plain_point(value: Any) -> bool:
+    """Two finite Python floats within the coordinate bound: what validation keeps as is."""
+    from illusion.config.scenario import MAX_COORDINATE
+
+    return (
+        isinstance(value, (list, tuple))
+        and len(value) == 2
+        and all(type(v) is float and math.isfinite(v) and abs(v) <= MAX_COORDINATE for v in value)
+    )
