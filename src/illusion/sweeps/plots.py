@@ -38,7 +38,7 @@ from matplotlib.ticker import MaxNLocator
 
 from illusion.sweeps.spec import Field, Sweep
 from illusion.sweeps.summary import Results
-from illusion.viz.plots import COLOURS, literal, plain_text, save_figure
+from illusion.viz.plots import COLOURS, literal, plain_text, save_all
 
 START = ("receiver.start.0", "receiver.start.1")
 #: Most rows of facets in the map; a bigger grid is drawn in its first ``MAX_FACETS`` points,
@@ -545,9 +545,6 @@ def write_plots(results: Results, sweep: Sweep, out: str | Path) -> list[Path]:
     rates = figure_rates(results, sweep)
     if rates is not None:
         figures.append(("rates", rates))
-    for stem, fig in figures:
-        for fmt in ("png", "svg"):
-            path = out / f"{stem}.{fmt}"
-            save_figure(fig, path)
-            written.append(path)
+    for stem, fig in figures:  # laid out once for both formats
+        written.extend(save_all(fig, out / stem, ("png", "svg")))
     return written
