@@ -98,3 +98,22 @@ def test_the_readme_example_runs(capsys):
         ["expert", "terminated"],
         ["shrunk", "terminated"],
     ]
+
+
+def test_the_agent_is_held_to_the_transmitters_limits():
+    """With limits, an action whose intensities break them ends the episode infeasible with
+    the penalty; the expert's actions keep them, so its episode is the scenario's run."""
+    from illusion import load_scenario, simulate
+
+    env = gymnasium.make("illusion/Producer-v0", scenario="limits-mpc")
+    obs, info = env.reset(seed=0)
+    _, reward, terminated, _, info = env.step(np.array([15.0, 0.0]))  # a far jump of the belief
+    assert terminated and info["outcome"] == "infeasible" and reward == -1000.0
+    assert "limits" in env.unwrapped.run().reason
+    _, info = env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, terminated, truncated, info = env.step(info["expert_action"])
+        done = terminated or truncated
+    run = env.unwrapped.run()
+    assert run.limits_respected and run.stages == simulate(load_scenario("limits-mpc")).stages

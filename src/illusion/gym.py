@@ -52,12 +52,28 @@ ENV_ID = "illusion/Producer-v0"
 class _Agent(Producer):
     """The producer whose decision is the agent's action of the current step."""
 
-    def __init__(self, receiver: Any, goal: np.ndarray) -> None:
+    def __init__(self, receiver: Any, goal: np.ndarray, limits: Any = None) -> None:
         super().__init__(receiver, lambda z: np.zeros(2), goal)
         self.pending = np.zeros(2)
+        #: The transmitters' limits (:class:`~illusion.producers.limits.TransmitterLimits`)
+        #: the agent is held to, as the scenario's own producer is.
+        self.limits = limits
 
     def decide(self, z: np.ndarray, stage: int) -> np.ndarray:
         return np.asarray(self.pending, dtype=float)
+
+    def act(self, observation, stage: int):
+        """The agent's action and its intensities; an action whose intensities break the
+        transmitters' limits ends the episode ``infeasible`` (never sent)."""
+        u_p, s_next = super().act(observation, stage)
+        if self.limits is not None and self.limits.violation(observation.intensity, s_next) > 0:
+            from illusion.errors import InfeasibleError
+
+            raise InfeasibleError(
+                "the agent's action needs intensities beyond the transmitters' limits: "
+                + self.limits.why(observation.intensity, s_next)
+            )
+        return u_p, s_next
 
 
 class ProducerEnv(gymnasium.Env):
@@ -97,7 +113,12 @@ class ProducerEnv(gymnasium.Env):
         world = build_world(sc, receiver)
         detectors = build_detectors(sc, receiver)
         self._expert = build_producer(sc, receiver)
-        self._agent = _Agent(receiver, np.array(sc.producer.goal))
+        limits = None
+        if sc.producer.limits is not None:
+            from illusion.producers.limits import TransmitterLimits
+
+            limits = TransmitterLimits.from_table(sc.producer.limits, world.calibration)
+        self._agent = _Agent(receiver, np.array(sc.producer.goal), limits)
         for producer in (self._expert, self._agent):
             prepare(producer, detectors, world)
         self._loop = _Loop(sc, receiver, self._agent, world, detectors, (), None)
