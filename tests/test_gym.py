@@ -106,7 +106,7 @@ def test_the_agent_is_held_to_the_transmitters_limits():
     from illusion import load_scenario, simulate
 
     env = gymnasium.make("illusion/Producer-v0", scenario="limits-mpc")
-    obs, info = env.reset(seed=0)
+    env.reset(seed=0)
     _, reward, terminated, _, info = env.step(np.array([15.0, 0.0]))  # a far jump of the belief
     assert terminated and info["outcome"] == "infeasible" and reward == -1000.0
     assert "limits" in env.unwrapped.run().reason
