@@ -177,9 +177,8 @@ def test_a_batch_of_starts_gives_the_rows_of_one_case_at_a_time(tmp_path):
         "random": {"n": 40, "receiver.start": {"low": [-40.0, -40.0], "high": [100.0, 100.0]}},
         "seed": 9,
     }
-    sweep = load_sweep(
-        write_sweep(tmp_path / "random", random, _no_none(load_scenario("paper-mpc").applied_dict()))
-    )
+    base = _no_none(load_scenario("paper-mpc").applied_dict())
+    sweep = load_sweep(write_sweep(tmp_path / "random", random, base))
     ids = list(range(len(sweep)))
     assert run_batch(sweep, ids) == [run_case(sweep, i) for i in ids]
 
