@@ -411,17 +411,22 @@ def _run_riccati(sensor, gate, towers, position, intensity, goal_r, gain, goal_p
         k += 1
 
 
-def simulate_family(scenario: Any, receiver: Any, producer: Any, world: Any):
+def simulate_family(
+    scenario: Any, receiver: Any, producer: Any, world: Any, *, values: bool = True
+):
     """The run by the compiled kernel as a :class:`~illusion.run.Run` (the same fields as
     the reference loop's :meth:`~illusion.loop._Loop.record`), or ``None`` when the run is
     outside the family or the kernel deferred (the caller then runs the reference loop; the
-    producer's warm start is reset first)."""
+    producer's warm start is reset first). ``values = False`` leaves out
+    :attr:`~illusion.run.Run.istate_values` (the I-states as :class:`~illusion.istate.Point`
+    objects, with their round-off bounds; the rows hold the same points), for a sweep's rows."""
+    from illusion.istate import Point
     from illusion.run import Outcome, Run
 
     fam = family(scenario, receiver, producer, world)
     if fam is None:
         return None
-    end, positions, istates, _, actions, intensities = run_family(fam)
+    end, positions, istates, bounds, actions, intensities = run_family(fam)
     if end == DEFER:
         reset = getattr(producer.policy, "reset", None)
         if reset is not None:
@@ -449,5 +454,9 @@ def simulate_family(scenario: Any, receiver: Any, producer: Any, world: Any):
         statistics={},
         receiver=receiver,
         producer=producer,
-        istate_values=None,  # points: the rows are the I-states (Run reads them so)
+        istate_values=(
+            tuple(Point(x, b) for x, b in zip(istates.copy(), bounds.tolist(), strict=True))
+            if values
+            else None  # the rows are the points (Run reads them so)
+        ),
     )

@@ -186,7 +186,9 @@ class _Starts:
         if reset is not None:
             reset()  # each case starts cold, as a producer built for it would
         try:
-            run = fastloop.simulate_family(scenario, self.receiver, self.producer, world)
+            run = fastloop.simulate_family(
+                scenario, self.receiver, self.producer, world, values=False
+            )
         except Exception:
             run = None
         if run is None:
