@@ -1,8 +1,9 @@
 """The compiled closed loop against the reference loop (the specification).
 
 Every shipped scenario and 80 random ones (towers, receivers, gains of both signs and
-beyond 2, gates, LQR and MPC with random weights and horizons, far scenes): the same stage
-count, outcome and reason, and the same numbers to 1e-9 of their size. The runs the
+beyond 2, gates, the three laws, LQR and MPC with random weights and horizons, far
+scenes): the same stage count, outcome and reason, and the same numbers to 1e-9 of their
+size. The runs the
 kernel cannot finish (caught, numerical) are handed back and come out as the reference
 makes them.
 """
@@ -88,14 +89,20 @@ def _random_scene(rng: np.random.Generator) -> dict:
     if policy == "mpc":
         producer["horizon"] = int(rng.integers(0, 25))
     run = {"tolerance": float(spread * 10 ** rng.uniform(-4, -2)), "max_stages": 100}
+    law = str(rng.choice(["calibrated", "free-space", "log-distance"]))
+    world = {"law": law}
+    if law == "log-distance":
+        world.update(
+            exponent=float(rng.uniform(1.5, 4.0)), reference_distance=float(rng.uniform(0.2, 2.0))
+        )
     return {"name": "random", "towers": {"positions": towers}, "receiver": receiver,
-            "producer": producer, "run": run}  # fmt: skip
+            "producer": producer, "run": run, "world": world}  # fmt: skip
 
 
 def test_random_scenarios_are_the_reference_runs():
     rng = np.random.default_rng(20261214)
     ran = outcomes = 0
-    seen = set()
+    seen, laws = set(), set()
     for _ in range(200):
         try:
             scenario = scenario_from_dict(_random_scene(rng), warn=False)
@@ -109,12 +116,14 @@ def test_random_scenarios_are_the_reference_runs():
             continue
         ran += 1
         seen.add(ours.outcome.value)
+        laws.add(scenario.world.law)
         outcomes += ours.outcome.value in ("terminated", "budget")
         if ran == 80:
             break
     assert ran == 80
     assert outcomes >= 20  # finished in the kernel
     assert {"terminated", "implausible"} <= seen  # and handed back
+    assert laws == {"calibrated", "free-space", "log-distance"}
 
 
 def test_a_fresh_riccati_solver_is_a_new_one():

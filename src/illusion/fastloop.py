@@ -4,7 +4,8 @@ The reference loop (:class:`illusion.loop._Loop`) is the specification: readable
 small numpy call per step. For the runs of the paper itself, whose parts are all plain data,
 this module runs the same stages in one compiled kernel (numba):
 
-* the world: the paper's law ``r = s / (1 + d^2)``, no noise, no motion noise;
+* the world: the paper's law ``r = s / (1 + d^2)``, free space or log-distance (the
+  receiver's model the same as the world's), no noise, no motion noise;
 * the receiver: ``simple``, ``advanced`` or ``motion-aware`` (a point I-state, the exact
   trilateration of Prop. (circles) with its round-off bound, the box gate with its slack);
 * the producer: omniscient, the LQR law ``-K_p z`` or the ``riccati`` C-OPT solver (its own
@@ -35,7 +36,7 @@ from illusion.producers.producer import Producer
 from illusion.receivers.gates import GATE_RTOL, BoxGate, NoGate
 from illusion.receivers.paper import AdvancedReceiver, MotionAwareReceiver, Receiver
 from illusion.solvers.fastmpc import _solve_certified
-from illusion.world.laws import CalibratedLaw
+from illusion.world.laws import ABOVE_SOURCE_RTOL, CalibratedLaw, FreeSpaceLaw, LogDistanceLaw
 from illusion.world.sensing import (
     CALIBRATION_RTOL,
     EPS,
@@ -75,8 +76,8 @@ def why_not(receiver: Any, producer: Any, world: Any) -> str | None:
     if not (type(gate) is NoGate or type(gate) is BoxGate):
         return f"its gate is a {type(gate).__name__}"
     sensor = receiver.sensor
-    if type(sensor.law) is not CalibratedLaw or type(world.law) is not CalibratedLaw:
-        return "a signal law other than the paper's"
+    if _law_code(sensor.law) is None or world.law != sensor.law:
+        return "a signal law the kernel does not know, or the world's differs from the receiver's"
     if not (sensor.noise.is_none and world.noise.is_none and world.motion_noise == 0):
         return "noise"
     if type(producer) is not Producer or not producer.observation.omniscient:
@@ -87,6 +88,18 @@ def why_not(receiver: Any, producer: Any, world: Any) -> str | None:
         return f"its policy is a {type(producer.policy).__name__}"
     if producer.receiver is not receiver:
         return "the producer models another receiver"
+    return None
+
+
+def _law_code(law: Any) -> tuple[int, float, float] | None:
+    """``(kind, n, d0)`` of a law the kernel computes: 0 the paper's, 1 free space, 2
+    log-distance (its exponent and reference distance); ``None`` for another."""
+    if type(law) is CalibratedLaw:
+        return (0, 0.0, 0.0)
+    if type(law) is FreeSpaceLaw:
+        return (1, 0.0, 0.0)
+    if type(law) is LogDistanceLaw:
+        return (2, float(law.exponent), float(law.reference_distance))
     return None
 
 
@@ -121,6 +134,7 @@ def family(scenario: Any, receiver: Any, producer: Any, world: Any) -> Family | 
         float(s._centroid_norm),
         float(s.rtol),
         float(s.law.offset),
+        _law_code(s.law),
     )
     gate = receiver.gate
     if type(gate) is BoxGate:
@@ -189,26 +203,69 @@ def run_family(
 
 
 @numba.njit(cache=True, inline="always")
+def _attenuation(d2, n, d0):
+    """Log-distance ``(max(d^2, d0^2) / d0^2)^(-n/2)`` (``LogDistanceLaw._attenuation``)."""
+    d02 = d0**2
+    return (max(d2, d02) / d02) ** (-0.5 * n)
+
+
+@numba.njit(cache=True, inline="always")
+def _intensity(law, source, d2):
+    """``SignalLaw.intensity``: the reading of ``source`` at squared distance ``d2``."""
+    kind, n, d0 = law
+    if kind == 0:
+        return source / (1.0 + d2)
+    if kind == 1:
+        return source / d2
+    return source * _attenuation(d2, n, d0)
+
+
+@numba.njit(cache=True, inline="always")
+def _squared_distance(law, source, r):
+    """``SignalLaw.squared_distance``: the squared distance a reading ``r`` says."""
+    kind, n, d0 = law
+    if kind == 0:
+        return source / r - 1.0
+    if kind == 1:
+        return source / r
+    ratio = source / r
+    if ratio >= 1.0 - ABOVE_SOURCE_RTOL:
+        return d0**2 * max(ratio, 1.0) ** (2.0 / n)
+    return ratio - 1.0
+
+
+@numba.njit(cache=True, inline="always")
+def _source_for(law, source, d2_true, d2_believed):
+    """``SignalLaw.source_for``: eq. (Istate_to_intensity) in the law's terms."""
+    kind, n, d0 = law
+    if kind == 0:
+        return source * (1.0 + d2_true) / (1.0 + d2_believed)
+    if kind == 1:
+        return source * d2_true / d2_believed
+    return source * _attenuation(d2_believed, n, d0) / _attenuation(d2_true, n, d0)
+
+
+@numba.njit(cache=True, inline="always")
 def _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, tolerance, x_out):
     """The receiver's half of stage ``k``: the world's reading, the trilateration, the
     precision test and the ITF (``loop._Loop.receive`` and ``sense``). Returns ``(ok,
     error_bound)``; ``ok`` False when the reference loop must take over."""
     (_, calib, centroid, centroid_lo, Tc_pinv, rho, rho_centred, extent, sqrt_n,
-     sigma_min, centroid_norm, rtol, offset) = sensor  # fmt: skip
+     sigma_min, centroid_norm, rtol, offset, law) = sensor  # fmt: skip
     n = towers.shape[0]
     d = np.empty(n)
     d2 = np.empty(n)
     y = np.empty(n)
-    # The world's sensor map (eq. extr_sensor_map): the paper's law at the true position.
+    # The world's sensor map (eq. extr_sensor_map): the law at the true position.
     for i in range(n):
         a = towers[i, 0] - position[0]
         b = towers[i, 1] - position[1]
-        y[i] = intensity[i] / (1.0 + (a * a + b * b))
+        y[i] = _intensity(law, intensity[i], a * a + b * b)
         if not (math.isfinite(y[i]) and y[i] > 0.0):
             return False, 0.0
     # Prop. (circles): radii, the centred linear system, the round-off bound, the circles.
     for i in range(n):
-        v = calib[i] / y[i] - 1.0
+        v = _squared_distance(law, calib[i], y[i])
         if not (v >= -CALIBRATION_RTOL and v < np.inf):
             return False, 0.0
         d[i] = math.sqrt(max(v, 0.0))
@@ -277,6 +334,7 @@ def _produce(sensor, towers, position, x, u_r, target, s_next):
     ``s_next``; False when the reference loop must take over (a coordinate too large, an
     intensity not finite or not positive)."""
     calib = sensor[1]
+    law = sensor[13]
     if max(abs(target[0]), abs(target[1])) > MAX_COORDINATE:
         return False
     p0 = position[0] + u_r[0]
@@ -286,7 +344,7 @@ def _produce(sensor, towers, position, x, u_r, target, s_next):
         b = towers[i, 1] - p1
         c = towers[i, 0] - target[0]
         e = towers[i, 1] - target[1]
-        s_next[i] = calib[i] * (1.0 + (a * a + b * b)) / (1.0 + (c * c + e * e))
+        s_next[i] = _source_for(law, calib[i], a * a + b * b, c * c + e * e)
         if not (math.isfinite(s_next[i]) and s_next[i] > 0.0):
             return False
     return True
