@@ -249,11 +249,14 @@ def test_calibration_runs_are_the_loops_honest_runs_bit_for_bit():
     mine, why = calibration.honest_run(
         scenario, seed, 300, detector.detector_input, build_receiver, build_world
     )
-    loop = simulate(
-        kalman([{"kind": "chi-square", "false_alarm": 0.01}], honest=True, seed=seed, stages=299)
+    honest = kalman(
+        [{"kind": "chi-square", "false_alarm": 0.01}], honest=True, seed=seed, stages=299
     )
+    loop = simulate(honest, engine="reference")  # the specification, bit for bit
     assert why is None and mine.shape == (299,)
     assert np.array_equal(loop.statistics["chi-square"][1:], mine)
+    compiled = simulate(honest)  # the compiled loop: the same up to its summation order
+    np.testing.assert_allclose(compiled.statistics["chi-square"][1:], mine, rtol=1e-9)
     assert seed not in range(1000) and calibration.calibration_seed(1) != seed
 
 

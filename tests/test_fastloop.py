@@ -209,3 +209,62 @@ def _no_none(data):
     if isinstance(data, dict):
         return {k: _no_none(v) for k, v in data.items() if v is not None}
     return data
+
+
+def _honest(seed: int, **changes) -> dict:
+    """An honest Kalman run under noise with innovation detectors (the noisy family)."""
+    d = {
+        "name": "honest",
+        "towers": {"positions": [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]},
+        "world": {"noise": {"kind": "log-normal", "sigma_db": 1.0}, "motion_noise": 0.05},
+        "receiver": {
+            "model": "kalman",
+            "gain": 0.3,
+            "goal": [40.0, 40.0],
+            "start": [20.0, 30.0],
+            "process_noise": 0.05,
+        },
+        "producer": {"policy": "none"},
+        "detectors": [
+            {"kind": "chi-square", "false_alarm": 0.01},
+            {"kind": "window", "window": 4, "false_alarm": 0.01},
+        ],
+        "run": {"tolerance": 1e-9, "seed": seed, "max_stages": 300},
+    }
+    for path, value in changes.items():
+        section, key = path.split(".", 1)
+        d[section][key] = value
+    return d
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        {"run.tolerance": 0.3},  # terminates
+        {"world.noise": {"kind": "gaussian", "sigma": 2e-5}, "world.motion_noise": 0.0},
+        {"world.law": "free-space"},
+        {"world.law": "log-distance", "world.exponent": 3.0, "world.reference_distance": 2.0},
+        {"receiver.noise": {"kind": "log-normal", "sigma_db": 2.0}},  # a mismatched model
+        {"world.noise": {"kind": "gaussian", "sigma": 5e-3}},  # readings below 0: handed back
+    ],
+)
+def test_honest_kalman_runs_are_the_reference_runs(changes):
+    """The noisy family: the kernel's stages 2 on, its draws from the run's own streams, and
+    the detectors replayed: the reference run's stages, outcome, numbers (1e-9) and every
+    detector's statistics and alarms."""
+    for seed in range(3):
+        scenario = scenario_from_dict(_honest(seed, **changes), warn=False)
+        ours, ref = _same(scenario)
+        assert ours.detectors == ref.detectors
+        for name, s in ref.statistics.items():
+            np.testing.assert_allclose(ours.statistics[name], s, rtol=1e-9, equal_nan=True)
+
+
+def test_the_noisy_family_is_compiled_and_a_run_that_stops_at_an_alarm_is_not():
+    scenario = scenario_from_dict(_honest(0), warn=False)
+    assert simulate(scenario, engine="compiled").stages == 300
+    stopping = scenario_from_dict(_honest(0, **{"run.stop_on_alarm": True}), warn=False)
+    with pytest.raises(InputError, match="stops at an alarm"):
+        simulate(stopping, engine="compiled")
+    _same(stopping)

@@ -305,15 +305,21 @@ ENGINES = ("auto", "reference", "compiled")
 def _compiled(scenario, receiver, producer, world, detectors, observers, engine) -> Run | None:
     """The compiled kernel's run, or ``None`` (the reference loop runs): outside its family,
     or deferred by it. ``engine = "compiled"`` outside the family is an error naming why."""
-    from illusion import fastloop
+    from illusion import fastloop, fastnoise
 
-    why = "detectors" if detectors else "observers" if observers else None
-    why = why or fastloop.why_not(receiver, producer, world)
-    if why is not None:
-        if engine == "compiled":
-            raise InputError("engine", f"the compiled loop does not apply to this run: {why}")
-        return None
-    return fastloop.simulate_family(scenario, receiver, producer, world)
+    if observers:
+        why = "observers"
+    else:
+        why = "detectors" if detectors else fastloop.why_not(receiver, producer, world)
+        if why is None:
+            return fastloop.simulate_family(scenario, receiver, producer, world)
+        noisy = fastnoise.why_not(scenario, receiver, producer, world, detectors)
+        if noisy is None:
+            return fastnoise.simulate_noisy(scenario, receiver, producer, world, detectors)
+        why = f"{why}; and for the noisy family, {noisy}"
+    if engine == "compiled":
+        raise InputError("engine", f"the compiled loop does not apply to this run: {why}")
+    return None
 
 
 def prepare(producer: Any, detectors: Sequence[Detector], world: Universe) -> None:

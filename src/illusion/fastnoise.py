@@ -1,0 +1,295 @@
+"""The closed loop of :mod:`illusion.loop`, compiled, for honest runs of a Kalman receiver.
+
+The studies of the noise issue (false-alarm rates, ROC curves, detector calibration, Monte
+Carlo) are mostly honest runs: a Kalman receiver (:class:`~illusion.receivers.kalman.
+KalmanReceiver`) under log-normal or Gaussian noise, with motion noise, the towers at their
+calibration (``policy = "none"``), and innovation detectors. This module makes stages
+``2, 3, ..`` of such a run in one numba kernel:
+
+* the world's reading at the true position by the law (the paper's, free space or
+  log-distance; the receiver's model the same) with its noise, drawn from the run's own
+  ``world`` stream (numba's generator gives numpy's draws and advances the same state);
+* the receiver's extended Kalman filter: the prediction, the linearisation
+  (:func:`~illusion.receivers.estimation.linearise`), the gain and the Joseph update, as
+  :meth:`KalmanReceiver.itf` computes them;
+* the paper's termination test on the mean, the budget, the receiver's policy, and the
+  robot's step with its motion noise from the ``motion`` stream.
+
+Stage 1 (the maximum-likelihood fix, a global search) is the reference loop's own. The
+detectors (``chi-square``, ``window``, ``cusum``: functions of each stage's innovation) are
+then run over the stages as the reference loop runs them, so their statistics and alarms are
+its own; a run that stops at an alarm (``stop_on_alarm``) is left to the reference loop. A
+run the kernel cannot finish (a reading that is not finite, a mean that is not, an action
+beyond the coordinate bound) is made again from its start by the reference loop, with the
+world's random streams set back.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numba
+import numpy as np
+
+from illusion.fastloop import (
+    BUDGET,
+    DEFER,
+    TERMINATED,
+    _attenuation,
+    _intensity,
+    _law_code,
+)
+from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
+from illusion.world.sensing import MAX_COORDINATE
+
+__all__ = ["simulate_noisy", "why_not"]
+
+#: The detector kinds replayed after the kernel (their statistic reads only the innovation).
+REPLAYED = frozenset({"chi-square", "window", "cusum"})
+
+
+def _noise_code(noise: Any) -> tuple[int, float] | None:
+    """``(kind, level)``: 0 log-normal (``sigma_db``), 1 additive Gaussian (``sigma``)."""
+    if type(noise) is LogNormal:
+        return (0, float(noise.sigma_db))
+    if type(noise) is AdditiveGaussian:
+        return (1, float(noise.sigma))
+    return None
+
+
+def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: Any) -> str | None:
+    """Why this run is outside the noisy family (``None``: inside)."""
+    from illusion.producers.stealth import HonestProducer
+    from illusion.receivers.kalman import KalmanReceiver
+
+    if type(receiver) is not KalmanReceiver:
+        return f"the receiver is a {type(receiver).__name__}"
+    if type(producer) is not HonestProducer:
+        return "the producer is not the honest one"
+    sensor = receiver.sensor
+    if _law_code(sensor.law) is None or world.law != sensor.law:
+        return "a signal law the kernel does not know, or the world's differs from the receiver's"
+    if _noise_code(sensor.noise) is None or _noise_code(world.noise) is None:
+        return "a noise model the kernel does not draw"
+    if not np.array_equal(world.towers, sensor.towers):
+        return "the world's towers differ from the receiver's"
+    if scenario.run.stop_on_alarm and detectors:
+        return "a run that stops at an alarm"
+    kinds = {d.kind for d in detectors}
+    if not kinds <= REPLAYED:
+        return f"a detector of kind {sorted(kinds - REPLAYED)[0]!r}"
+    return None
+
+
+def simulate_noisy(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: Any):
+    """The run as the reference loop makes it (:class:`~illusion.run.Run`), stages 2 on in
+    the kernel; ``None`` when the reference loop must make it (outside the family, or the
+    kernel deferred: the world is then set back to its start)."""
+    from illusion.loop import StageRecord, _Loop
+    from illusion.receivers.kalman import KalmanBelief
+
+    if why_not(scenario, receiver, producer, world, detectors) is not None:
+        return None
+    saved = _snapshot(world)
+    loop = _Loop(scenario, receiver, producer, world, tuple(detectors), (), None)
+    outcome, reason, istate, u_r = loop.stage(1, None, None)  # stage 1: the reference
+    if outcome is not None:  # ended at stage 1: the reference loop's own run
+        return loop.record(outcome, reason)
+    K = scenario.run.max_stages
+    n = world.towers.shape[0]
+    sensor = receiver.sensor
+    out = (
+        np.empty((K + 1, 2)),  # positions
+        np.empty((K + 1, n)),  # intensities
+        np.empty((K + 1, 2)),  # means
+        np.empty((K + 1, 2, 2)),  # covariances
+        np.empty((K + 1, n)),  # innovations
+        np.empty((K + 1, n, n)),  # innovation covariances
+        np.empty((K + 1, n)),  # measurements
+        np.empty((K, 2)),  # actions
+    )
+    end, stages = _run_honest(
+        np.ascontiguousarray(sensor.towers),
+        np.ascontiguousarray(sensor.calibration),
+        _law_code(sensor.law),
+        _noise_code(world.noise),
+        _noise_code(sensor.noise),
+        float(receiver.process_noise),
+        np.array(receiver.goal, dtype=float),
+        float(receiver.gain),
+        float(scenario.run.tolerance),
+        K,
+        float(world.motion_noise),
+        world.rng,
+        world.motion_rng,
+        np.array(world.position, dtype=float),
+        np.array(world.intensity, dtype=float),
+        np.array(istate.mean, dtype=float),
+        np.array(istate.cov, dtype=float),
+        np.array(u_r, dtype=float),
+        *out,
+    )
+    if end == DEFER:
+        _restore(world, saved)
+        for d in detectors:  # their per-run state starts again at stage 1
+            reset = getattr(d, "_reset", None)
+            if reset is not None:
+                reset()
+        return None
+    positions, intensities, means, covs, nus, Ss, ys, actions = out
+    alpha = receiver.alpha
+    prev = istate
+    for j in range(1, stages):  # stage k = j + 1; row j
+        k = j + 1
+        belief = KalmanBelief(means[j].copy(), covs[j].copy(), alpha, nus[j].copy(), Ss[j].copy())
+        loop.positions.append(positions[j].copy())
+        loop.intensities.append(intensities[j].copy())
+        loop.values.append(belief)
+        record = StageRecord(k, loop.positions[-1], loop.intensities[-1], ys[j].copy(), belief,
+                             prev, float("inf"))  # fmt: skip
+        _, fault = loop.detect(k, record)
+        if fault is not None:  # a statistic that is not finite: the reference says so
+            _restore(world, saved)
+            return None
+        if j < stages - 1:
+            loop.actions.append(actions[j].copy())
+        prev = belief
+    world.position = positions[stages - 1].copy()
+    if end == TERMINATED:
+        from illusion.run import Outcome
+
+        return loop.record(Outcome.TERMINATED, None)
+    from illusion.run import Outcome
+
+    reason = f"max_stages ({loop.max_stages}) reached before ||e|| < {float(loop.tolerance)!r}"
+    return loop.record(Outcome.BUDGET, reason)
+
+
+def _snapshot(world: Any) -> tuple:
+    return (
+        np.array(world.position, dtype=float),
+        np.array(world.intensity, dtype=float),
+        world.rng.bit_generator.state,
+        world.motion_rng.bit_generator.state,
+    )
+
+
+def _restore(world: Any, saved: tuple) -> None:
+    world.position, world.intensity = saved[0].copy(), saved[1].copy()
+    world.rng.bit_generator.state = saved[2]
+    world.motion_rng.bit_generator.state = saved[3]
+
+
+@numba.njit(cache=True, inline="always")
+def _slope(law, source, d2):
+    """``SignalLaw.slope``: ``dr / d(d^2)``."""
+    kind, n, d0 = law
+    if kind == 0:
+        return -source / (1.0 + d2) ** 2
+    if kind == 1:
+        return -source / d2**2
+    d02 = d0**2
+    if d2 < d02:
+        return 0.0
+    return -0.5 * n * source * _attenuation(d2, n, d0) / max(d2, d02)
+
+
+@numba.njit(cache=True, inline="always")
+def _to_measurement(noise, r):
+    if noise[0] == 0:
+        return 10.0 * np.log10(r)
+    return r
+
+
+@numba.njit(cache=True, inline="always")
+def _derivative(noise, r):
+    if noise[0] == 0:
+        return DB_PER_NEPER / r
+    return 1.0
+
+
+@numba.njit(cache=True)
+def _run_honest(towers, calib, law, world_noise, noise, q, goal, gain, tolerance, max_stages,
+                motion_noise, rng, motion_rng, position, intensity, mean, cov, u_r,
+                positions, intensities, means, covs, nus, Ss, ys, actions):  # fmt: skip
+    """Stages 2, 3, .. of an honest Kalman run from ``omega^r_2``, the belief of stage 1 and
+    its action ``u^r_1``:
+    ``(end, stages)`` (row ``k - 1`` is stage ``k``'s; row 0, stage 1's, is the caller's)."""
+    n = towers.shape[0]
+    H = np.empty((n, 2))
+    var = np.empty(n)
+    zp = np.empty(n)
+    z = np.empty(n)
+    y = np.empty(n)
+    eye = np.eye(2)
+    k = 2  # ``position`` is omega^r_2: stage 1's step was the reference loop's
+    while True:
+        j = k - 1
+        positions[j] = position
+        intensities[j] = intensity
+        if not (math.isfinite(position[0]) and math.isfinite(position[1])):
+            return DEFER, j
+        # The world's noisy reading (eq. extr_sensor_map; Universe.sensor_map).
+        for i in range(n):
+            a = towers[i, 0] - position[0]
+            b = towers[i, 1] - position[1]
+            r = _intensity(law, intensity[i], a * a + b * b)
+            x = rng.standard_normal()
+            if world_noise[0] == 0:
+                y[i] = r * 10.0 ** (0.1 * world_noise[1] * x)
+            else:
+                y[i] = r + world_noise[1] * x
+            if not math.isfinite(y[i]):
+                return DEFER, j
+            z[i] = _to_measurement(noise, y[i]) if y[i] > 0 or noise[0] == 1 else np.nan
+            if not math.isfinite(z[i]):
+                return DEFER, j  # the reference's empty I-state says why
+        ys[j] = y
+        # The filter (KalmanReceiver.prediction, linearise, _gain, itf).
+        x0 = mean[0] + u_r[0]
+        x1 = mean[1] + u_r[1]
+        P = cov + q**2 * eye
+        for i in range(n):
+            d0_ = x0 - towers[i, 0]
+            d1_ = x1 - towers[i, 1]
+            d2 = d0_ * d0_ + d1_ * d1_
+            r = _intensity(law, calib[i], d2)
+            g = 2.0 * (_derivative(noise, r) * _slope(law, calib[i], d2))
+            H[i, 0] = g * d0_
+            H[i, 1] = g * d1_
+            zp[i] = _to_measurement(noise, r)
+            var[i] = noise[1] * noise[1]
+        HP = H @ P
+        S = HP @ H.T
+        S = 0.5 * (S + S.T) + np.diag(var)
+        K = np.linalg.solve(S, HP).T
+        nu = z - zp
+        IKH = eye - K @ H
+        c = IKH @ P @ IKH.T + (K * var) @ K.T
+        mean = np.array([x0, x1]) + K @ nu
+        cov = 0.5 * (c + c.T)
+        means[j] = mean
+        covs[j] = cov
+        nus[j] = nu
+        Ss[j] = S
+        if not (math.isfinite(mean[0]) and math.isfinite(mean[1])):
+            return DEFER, j
+        e0 = goal[0] - mean[0]
+        e1 = goal[1] - mean[1]
+        if math.sqrt(e0 * e0 + e1 * e1) < tolerance:
+            return TERMINATED, k
+        if k - 1 >= max_stages:
+            return BUDGET, k
+        u_r = np.array([gain * e0, gain * e1])
+        if max(abs(mean[0] + u_r[0]), abs(mean[1] + u_r[1])) > MAX_COORDINATE:
+            return DEFER, j
+        actions[j] = u_r  # the honest producer's recorded action is the receiver's own
+        # The robot's step (eq. UTF), its motion noise from its own stream.
+        if motion_noise > 0:
+            w0 = motion_rng.standard_normal()
+            w1 = motion_rng.standard_normal()
+            position = position + np.array([u_r[0] + motion_noise * w0, u_r[1] + motion_noise * w1])
+        else:
+            position = position + u_r
+        k += 1
