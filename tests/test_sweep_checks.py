@@ -183,8 +183,9 @@ def test_empty_out_is_refused(tmp_path, capsys, monkeypatch):
 def test_ctrl_c_while_a_pool_sweep_starts(tmp_path, delay):
     """Ctrl-C (SIGINT to the whole process group, as a terminal sends it) ``delay`` seconds
     after the sweep's folder is made, i.e. while the pool's workers are still importing numpy
-    and scipy or are running: exit 130, the 'interrupted' line, and no traceback."""
-    file = write_sweep(tmp_path, {"seed": 7, "random": {"n": 40, "receiver.start": START}})
+    and scipy or are running: exit 130, the 'interrupted' line, and no traceback. (Enough
+    cases that the compiled loop is still running them at the last delay.)"""
+    file = write_sweep(tmp_path, {"seed": 7, "random": {"n": 10000, "receiver.start": START}})
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "illusion.cli", "sweep", str(file), "--out", str(out)]
     proc = subprocess.Popen(

@@ -32,18 +32,11 @@ from typing import Any
 import numba
 import numpy as np
 
-from illusion.fastloop import (
-    BUDGET,
-    DEFER,
-    TERMINATED,
-    _attenuation,
-    _intensity,
-    _law_code,
-)
+from illusion.fastloop import BUDGET, DEFER, TERMINATED, _attenuation, _intensity, _law_code
 from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
 from illusion.world.sensing import MAX_COORDINATE
 
-__all__ = ["simulate_noisy", "why_not"]
+__all__ = ["restore", "run_stages", "snapshot", "why_not"]
 
 #: The detector kinds replayed after the kernel (their statistic reads only the innovation).
 REPLAYED = frozenset({"chi-square", "window", "cusum"})
@@ -82,32 +75,23 @@ def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: 
     return None
 
 
-def simulate_noisy(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: Any):
-    """The run as the reference loop makes it (:class:`~illusion.run.Run`), stages 2 on in
-    the kernel; ``None`` when the reference loop must make it (outside the family, or the
-    kernel deferred: the world is then set back to its start)."""
-    from illusion.loop import StageRecord, _Loop
-    from illusion.receivers.kalman import KalmanBelief
-
-    if why_not(scenario, receiver, producer, world, detectors) is not None:
-        return None
-    saved = _snapshot(world)
-    loop = _Loop(scenario, receiver, producer, world, tuple(detectors), (), None)
-    outcome, reason, istate, u_r = loop.stage(1, None, None)  # stage 1: the reference
-    if outcome is not None:  # ended at stage 1: the reference loop's own run
-        return loop.record(outcome, reason)
+def run_stages(scenario: Any, receiver: Any, world: Any, istate: Any, u_r: np.ndarray):
+    """Stages 2, 3, .. in the kernel from stage 1's belief ``istate`` and action ``u_r``
+    (the world already stepped): ``(end, stages, rows)``, ``rows`` the arrays ``(positions,
+    intensities, means, covariances, innovations, innovation covariances, measurements,
+    actions)``, row ``k - 1`` for stage ``k``."""
     K = scenario.run.max_stages
     n = world.towers.shape[0]
     sensor = receiver.sensor
-    out = (
-        np.empty((K + 1, 2)),  # positions
-        np.empty((K + 1, n)),  # intensities
-        np.empty((K + 1, 2)),  # means
-        np.empty((K + 1, 2, 2)),  # covariances
-        np.empty((K + 1, n)),  # innovations
-        np.empty((K + 1, n, n)),  # innovation covariances
-        np.empty((K + 1, n)),  # measurements
-        np.empty((K, 2)),  # actions
+    rows = (
+        np.empty((K + 1, 2)),
+        np.empty((K + 1, n)),
+        np.empty((K + 1, 2)),
+        np.empty((K + 1, 2, 2)),
+        np.empty((K + 1, n)),
+        np.empty((K + 1, n, n)),
+        np.empty((K + 1, n)),
+        np.empty((K, 2)),
     )
     end, stages = _run_honest(
         np.ascontiguousarray(sensor.towers),
@@ -128,45 +112,13 @@ def simulate_noisy(scenario: Any, receiver: Any, producer: Any, world: Any, dete
         np.array(istate.mean, dtype=float),
         np.array(istate.cov, dtype=float),
         np.array(u_r, dtype=float),
-        *out,
+        *rows,
     )
-    if end == DEFER:
-        _restore(world, saved)
-        for d in detectors:  # their per-run state starts again at stage 1
-            reset = getattr(d, "_reset", None)
-            if reset is not None:
-                reset()
-        return None
-    positions, intensities, means, covs, nus, Ss, ys, actions = out
-    alpha = receiver.alpha
-    prev = istate
-    for j in range(1, stages):  # stage k = j + 1; row j
-        k = j + 1
-        belief = KalmanBelief(means[j].copy(), covs[j].copy(), alpha, nus[j].copy(), Ss[j].copy())
-        loop.positions.append(positions[j].copy())
-        loop.intensities.append(intensities[j].copy())
-        loop.values.append(belief)
-        record = StageRecord(k, loop.positions[-1], loop.intensities[-1], ys[j].copy(), belief,
-                             prev, float("inf"))  # fmt: skip
-        _, fault = loop.detect(k, record)
-        if fault is not None:  # a statistic that is not finite: the reference says so
-            _restore(world, saved)
-            return None
-        if j < stages - 1:
-            loop.actions.append(actions[j].copy())
-        prev = belief
-    world.position = positions[stages - 1].copy()
-    if end == TERMINATED:
-        from illusion.run import Outcome
-
-        return loop.record(Outcome.TERMINATED, None)
-    from illusion.run import Outcome
-
-    reason = f"max_stages ({loop.max_stages}) reached before ||e|| < {float(loop.tolerance)!r}"
-    return loop.record(Outcome.BUDGET, reason)
+    return int(end), int(stages), rows
 
 
-def _snapshot(world: Any) -> tuple:
+def snapshot(world: Any) -> tuple:
+    """The world's state and its random streams' (to set it back on a deferral)."""
     return (
         np.array(world.position, dtype=float),
         np.array(world.intensity, dtype=float),
@@ -175,7 +127,8 @@ def _snapshot(world: Any) -> tuple:
     )
 
 
-def _restore(world: Any, saved: tuple) -> None:
+def restore(world: Any, saved: tuple) -> None:
+    """Set the world back to :func:`snapshot`'s state."""
     world.position, world.intensity = saved[0].copy(), saved[1].copy()
     world.rng.bit_generator.state = saved[2]
     world.motion_rng.bit_generator.state = saved[3]

@@ -315,7 +315,7 @@ def _compiled(scenario, receiver, producer, world, detectors, observers, engine)
             return fastloop.simulate_family(scenario, receiver, producer, world)
         noisy = fastnoise.why_not(scenario, receiver, producer, world, detectors)
         if noisy is None:
-            return fastnoise.simulate_noisy(scenario, receiver, producer, world, detectors)
+            return _compiled_noisy(scenario, receiver, producer, world, detectors)
         why = f"{why}; and for the noisy family, {noisy}"
     if engine == "compiled":
         raise InputError("engine", f"the compiled loop does not apply to this run: {why}")
@@ -595,6 +595,58 @@ class _Loop:
             producer=producer,
             istate_values=tuple(self.values),
         )
+
+
+def _compiled_noisy(scenario, receiver, producer, world, detectors) -> Run | None:
+    """An honest Kalman run with stages 2 on in :mod:`illusion.fastnoise`'s kernel: stage 1
+    and the detectors by this loop's own code (:meth:`_Loop.stage`, :meth:`_Loop.detect`),
+    so their records, statistics and alarms are the reference's. ``None`` (the world set
+    back to its start) when the kernel defers."""
+    from illusion import fastnoise
+    from illusion.receivers.kalman import KalmanBelief
+
+    saved = fastnoise.snapshot(world)
+    loop = _Loop(scenario, receiver, producer, world, tuple(detectors), (), None)
+    outcome, reason, istate, u_r = loop.stage(1, None, None)
+    if outcome is not None:  # ended at stage 1: the reference loop's own run
+        return loop.record(outcome, reason)
+    end, stages, rows = fastnoise.run_stages(scenario, receiver, world, istate, u_r)
+
+    def deferred() -> None:
+        fastnoise.restore(world, saved)
+        for d in detectors:  # their per-run state starts again at stage 1
+            reset = getattr(d, "_reset", None)
+            if reset is not None:
+                reset()
+
+    if end == fastnoise.DEFER:
+        deferred()
+        return None
+    positions, intensities, means, covs, nus, Ss, ys, actions = rows
+    prev = istate
+    for j in range(1, stages):  # stage k = j + 1 is row j
+        k = j + 1
+        belief = KalmanBelief(
+            means[j].copy(), covs[j].copy(), receiver.alpha, nus[j].copy(), Ss[j].copy()
+        )
+        loop.positions.append(positions[j].copy())
+        loop.intensities.append(intensities[j].copy())
+        loop.values.append(belief)
+        record = StageRecord(
+            k, loop.positions[-1], loop.intensities[-1], ys[j].copy(), belief, prev, math.inf
+        )
+        _, fault = loop.detect(k, record)
+        if fault is not None:  # a statistic that is not finite: the reference says so
+            deferred()
+            return None
+        if j < stages - 1:
+            loop.actions.append(actions[j].copy())
+        prev = belief
+    world.position = positions[stages - 1].copy()
+    if end == fastnoise.TERMINATED:
+        return loop.record(Outcome.TERMINATED, None)
+    reason = f"max_stages ({loop.max_stages}) reached before ||e|| < {float(loop.tolerance)!r}"
+    return loop.record(Outcome.BUDGET, reason)
 
 
 #: The placeholder fix of a receiver that models noise (no exact trilateration is made).
