@@ -241,3 +241,30 @@ def test_the_shipped_sight_scenario_runs():
     run = simulate(load_scenario("noise-sight"))
     assert run.outcome.value == "terminated" and run.producer_goal_reached
     assert run.detectors["chi-square"]["alarms"] == 0
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_the_noisy_producer_scales_with_the_scene(scale):
+    """Under the free-space law and log-normal noise (in dB) a scene scaled by ``c`` (towers,
+    start, goals, sight, process and motion noise, tolerance) is the same run scaled: every
+    reading moves by the same -20 log10 c dB, the filters and the bound see the same
+    numbers. So the producer's decisions, and the stages, are the unscaled ones."""
+
+    def scene(c: float) -> dict:
+        d = noisy_scene(1.0, seed=2)
+        d["world"]["law"] = "free-space"
+        d["towers"]["positions"] = [[c * x, c * y] for x, y in d["towers"]["positions"]]
+        for part, key in (("receiver", "goal"), ("receiver", "start"), ("producer", "goal")):
+            d[part][key] = [c * v for v in d[part][key]]
+        d["receiver"]["process_noise"] *= c
+        d["world"]["motion_noise"] *= c
+        d["producer"]["observation"]["sigma"] *= c
+        d["run"]["tolerance"] *= c
+        return d
+
+    base = simulate(scenario_from_dict(scene(1.0)))
+    scaled = simulate(scenario_from_dict(scene(scale)))
+    assert scaled.stages == base.stages and scaled.outcome == base.outcome
+    np.testing.assert_allclose(scaled.positions / scale, base.positions, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(scaled.istates / scale, base.istates, rtol=1e-9, atol=1e-9)
+    assert scaled.detectors["chi-square"]["alarms"] == base.detectors["chi-square"]["alarms"]
