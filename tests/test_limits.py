@@ -493,3 +493,30 @@ def test_the_last_resort_finds_an_action_within_the_gate_and_the_limits():
     best = producer.plan(z, 12, est, s_now)[0]
     gap = np.linalg.norm(U[0] - plain[0]) - np.linalg.norm(best - plain[0])
     assert gap <= np.sqrt(2) * 2.0 / 400
+
+
+def test_limits_that_no_producer_can_keep_are_refused_by_check(tmp_path, capsys):
+    """`illusion check` (which builds no producer) refuses them as `run` does: with the
+    riccati solver, and against a Kalman receiver (its readings are not planned here)."""
+    from illusion import load_scenario
+    from illusion.cli.app import main
+    from tests.tomlwrite import dumps
+
+    for name, change, field in (
+        ("limits-mpc", {"solver": "riccati"}, "producer.solver"),
+        ("noise-naive", {"limits": {"max": 3.0}}, "producer.limits"),
+    ):
+        data = load_scenario(name).applied_dict()
+        data["producer"].update(change)
+        path = tmp_path / f"{name}.toml"
+        path.write_text(dumps(_no_none(data)))
+        assert main(["check", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"{field}:" in err, err
+
+
+def _no_none(data):
+    """A scenario dictionary without its unset (``None``) fields, which TOML cannot hold."""
+    if isinstance(data, dict):
+        return {k: _no_none(v) for k, v in data.items() if v is not None}
+    return data

@@ -559,6 +559,10 @@ class ObservationTable(_Section):
         return self
 
 
+#: The receiver models whose readings the producer makes by the receiver's own map (a
+#: filter's least-NIS reading, not eq. Istate_to_intensity): limits are not planned for them.
+OWN_READINGS = ("kalman",)
+
 #: The policies that keep ``[producer] limits``.
 LIMITED_POLICIES = ("mpc", "none")
 
@@ -649,6 +653,12 @@ class ProducerSection(_PartSection):
                 "limits (use policy 'mpc')",
             }.get(self.policy, f"the {self.policy!r} policy does not honour transmitter limits")
             raise _FieldError("limits", f"{why}; limits are kept by {', '.join(LIMITED_POLICIES)}")
+        if self.limits is not None and self.policy == "mpc" and self.solver == "riccati":
+            raise _FieldError(
+                "solver",
+                "transmitter limits add rows to a condensed QP: use 'auto' (DAQP), 'daqp', "
+                "'osqp' or 'cvxopt', not 'riccati'",
+            )
         return self
 
     @model_validator(mode="after")
@@ -889,6 +899,19 @@ class Scenario(_Section):
                     "their records apart: give each its own `name`)",
                 )
             seen[d.name] = i
+        return self
+
+    @model_validator(mode="after")
+    def _limits_fit(self) -> Scenario:
+        """Transmitter limits are planned through eq. (Istate_to_intensity), the paper's
+        receivers' intensity map; a filter receiver makes its readings otherwise."""
+        px = self.producer
+        if px.limits is not None and px.policy == "mpc" and self.receiver.model in OWN_READINGS:
+            raise _FieldError(
+                "producer.limits",
+                f"transmitter limits are planned for the paper's receivers (point I-states); "
+                f"the {self.receiver.model!r} receiver has its own intensity map",
+            )
         return self
 
     @model_validator(mode="after")
