@@ -268,3 +268,75 @@ def test_the_noisy_family_is_compiled_and_a_run_that_stops_at_an_alarm_is_not():
     with pytest.raises(InputError, match="stops at an alarm"):
         simulate(stopping, engine="compiled")
     _same(stopping)
+
+
+# -- found in review: each was a run the kernel accepted and made otherwise -----------------
+
+
+@pytest.mark.parametrize("policy", ["lqr", "mpc"])
+def test_a_receivers_action_beyond_the_coordinate_bound_is_the_references_numerical(policy):
+    """The receiver's own action can leave the scene (gain 1.2 at 9e8 from its goal): the
+    reference ends ``numerical`` naming u^r; the kernel hands the run back, never finishes it."""
+    d = load_scenario("paper-lqr").to_dict()
+    d["towers"]["positions"] = [[-1e9, -1e9], [1e9, -1e9], [0.0, 1e9]]
+    d["receiver"].update(gain=1.2, start=[0.0, 0.0], goal=[9e8, 0.0])
+    d["producer"].update(goal=[9e8, 0.0], policy=policy)
+    d["run"].update(tolerance=1000.0, max_stages=30)
+    _, ref = _same(scenario_from_dict(d, warn=False))
+    assert ref.outcome.value == "numerical" and "u^r" in ref.reason
+
+
+def test_a_world_with_other_towers_runs_in_the_reference_loop():
+    """A world whose towers differ from the receiver's model of them (by 1e-5) is outside
+    the compiled family: the same run as the reference's."""
+    from illusion.world.universe import Universe
+
+    scenario = load_scenario("paper-mpc-motion-aware")
+    receiver = build_receiver(scenario)
+    w0 = build_world(scenario, receiver)
+
+    def world():
+        towers = np.array(w0.towers) + 1e-5
+        return Universe(
+            towers=towers,
+            position=w0.position.copy(),
+            intensity=w0.intensity.copy(),
+            calibration=w0.calibration,
+            law=w0.law,
+        )
+
+    a = simulate(scenario, world=world(), engine="reference")
+    b = simulate(scenario, world=world())
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.istates, b.istates)
+    with pytest.raises(InputError, match="towers differ"):
+        simulate(scenario, world=world(), engine="compiled")
+
+
+def test_the_validation_memo_tells_arrays_apart():
+    """Scenarios given with numpy arrays that differ beyond their repr's 8 digits are two
+    scenarios (arrays are validated, not memoised)."""
+    from illusion.loop import revalidate
+
+    d = load_scenario("paper-lqr").to_dict()
+    a = revalidate({**d, "receiver": {**d["receiver"], "start": np.array([20.0, 30.0])}})
+    b = revalidate({**d, "receiver": {**d["receiver"], "start": np.array([20.0, 30.0000000001])}})
+    assert a.receiver.start == (20.0, 30.0) and b.receiver.start == (20.0, 30.0000000001)
+
+
+def test_an_honest_producer_that_does_not_see_the_receiver_runs_in_the_reference_loop():
+    """An honest producer with a noisy observation records the action it sees (none: zeros),
+    not the receiver's: outside the noisy family, the reference's run."""
+    from illusion.producers.observation import NoisyObservation
+    from illusion.producers.stealth import HonestProducer
+
+    scenario = scenario_from_dict(_honest(0, **{"run.max_stages": 20}), warn=False)
+    receiver = build_receiver(scenario)
+
+    def producer():
+        p = HonestProducer(receiver, np.zeros(2))
+        p.observation = NoisyObservation(0.5, np.random.default_rng(1))
+        return p
+
+    a = simulate(scenario, producer=producer(), engine="reference")
+    b = simulate(scenario, producer=producer())
+    assert np.array_equal(a.actions, b.actions) and not np.any(a.actions)

@@ -268,3 +268,17 @@ def test_the_noisy_producer_scales_with_the_scene(scale):
     np.testing.assert_allclose(scaled.positions / scale, base.positions, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(scaled.istates / scale, base.istates, rtol=1e-9, atol=1e-9)
     assert scaled.detectors["chi-square"]["alarms"] == base.detectors["chi-square"]["alarms"]
+
+
+def test_a_producer_used_for_a_second_run_starts_afresh():
+    """The same non-omniscient producer given to a second run (its sight stream re-seeded)
+    makes the first run again: its filter and its honest wait start over at stage 1."""
+    from illusion.config.build import seed_streams
+
+    scenario = scenario_from_dict(noisy_scene(1.0, seed=3))
+    receiver = build_receiver(scenario)
+    producer = build_producer(scenario, receiver)
+    first = simulate(scenario, producer=producer)
+    producer.observation.rng = seed_streams(scenario.run.seed)["observation"]
+    again = simulate(scenario, producer=producer)
+    assert again.stages == first.stages and np.array_equal(again.positions, first.positions)

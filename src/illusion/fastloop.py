@@ -43,6 +43,7 @@ from illusion.world.sensing import (
     MAX_COORDINATE,
     PRECISION_FRACTION,
     ROUNDOFF_STEPS,
+    CalibratedSensor,
 )
 
 __all__ = ["Family", "family", "run_family", "simulate_family", "why_not"]
@@ -76,6 +77,10 @@ def why_not(receiver: Any, producer: Any, world: Any) -> str | None:
     if not (type(gate) is NoGate or type(gate) is BoxGate):
         return f"its gate is a {type(gate).__name__}"
     sensor = receiver.sensor
+    if type(sensor) is not CalibratedSensor:
+        return f"its sensor model is a {type(sensor).__name__}"
+    if world.towers.shape != sensor.towers.shape or not np.array_equal(world.towers, sensor.towers):
+        return "the world's towers differ from the receiver's"
     if _law_code(sensor.law) is None or world.law != sensor.law:
         return "a signal law the kernel does not know, or the world's differs from the receiver's"
     if not (sensor.noise.is_none and world.noise.is_none and world.motion_noise == 0):
@@ -351,6 +356,15 @@ def _produce(sensor, towers, position, x, u_r, target, s_next):
 
 
 @numba.njit(cache=True, inline="always")
+def _action_ok(x, u_r):
+    """``loop._action_fault``: the receiver's action is finite and keeps ``iota + u^r``
+    within the coordinate bound."""
+    if not (math.isfinite(u_r[0]) and math.isfinite(u_r[1])):
+        return False
+    return max(abs(x[0] + u_r[0]), abs(x[1] + u_r[1])) <= MAX_COORDINATE
+
+
+@numba.njit(cache=True, inline="always")
 def _stage_start(position, intensity, positions, istates, intensities, k):
     for j in range(2):
         positions[k - 1, j] = position[j]
@@ -392,6 +406,8 @@ def _run_lqr(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, to
             return BUDGET, k
         u_r[0] = gain * e0
         u_r[1] = gain * e1
+        if not _action_ok(x, u_r):
+            return DEFER, k  # loop._action_fault: the reference says why
         z[0] = position[0] - goal_p[0]
         z[1] = position[1] - goal_p[1]
         z[2] = e0
@@ -446,6 +462,8 @@ def _run_riccati(sensor, gate, towers, position, intensity, goal_r, gain, goal_p
             return BUDGET, k
         u_r[0] = gain * e0
         u_r[1] = gain * e1
+        if not _action_ok(x, u_r):
+            return DEFER, k  # loop._action_fault: the reference says why
         z[0] = position[0] - goal_p[0]
         z[1] = position[1] - goal_p[1]
         z[2] = e0

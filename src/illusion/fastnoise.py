@@ -34,7 +34,7 @@ import numpy as np
 
 from illusion.fastloop import BUDGET, DEFER, TERMINATED, _attenuation, _intensity, _law_code
 from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
-from illusion.world.sensing import MAX_COORDINATE
+from illusion.world.sensing import MAX_COORDINATE, CalibratedSensor
 
 __all__ = ["restore", "run_stages", "snapshot", "why_not"]
 
@@ -58,14 +58,16 @@ def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: 
 
     if type(receiver) is not KalmanReceiver:
         return f"the receiver is a {type(receiver).__name__}"
-    if type(producer) is not HonestProducer:
-        return "the producer is not the honest one"
+    if type(producer) is not HonestProducer or not producer.observation.omniscient:
+        return "the producer is not the honest one (reading the receiver's action)"
     sensor = receiver.sensor
     if _law_code(sensor.law) is None or world.law != sensor.law:
         return "a signal law the kernel does not know, or the world's differs from the receiver's"
     if _noise_code(sensor.noise) is None or _noise_code(world.noise) is None:
         return "a noise model the kernel does not draw"
-    if not np.array_equal(world.towers, sensor.towers):
+    if type(sensor) is not CalibratedSensor:
+        return f"its sensor model is a {type(sensor).__name__}"
+    if world.towers.shape != sensor.towers.shape or not np.array_equal(world.towers, sensor.towers):
         return "the world's towers differ from the receiver's"
     if scenario.run.stop_on_alarm and detectors:
         return "a run that stops at an alarm"

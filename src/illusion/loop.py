@@ -143,9 +143,9 @@ def revalidate(scenario: Scenario | dict[str, Any]) -> Scenario:
             raise ScenarioError(
                 "", f"expected a Scenario (see load_scenario), got {type(scenario).__name__}"
             )
-        try:
-            key = json.dumps(data, sort_keys=True, default=repr)
-        except (TypeError, ValueError):  # not plain data: validation says what is wrong
+        try:  # plain data only: an array's repr keeps 8 digits, not a key
+            key = json.dumps(data, sort_keys=True)
+        except (TypeError, ValueError):  # numpy arrays, other objects: validated, not kept
             return scenario_from_dict(data)
         with _VALID_LOCK:
             known = _VALID.get(key)

@@ -80,16 +80,18 @@ def build_receiver(scenario: Scenario):
     section.update(rx.options)
     if rx.model in _START_FREE:
         section.pop("start", None)
-    key = json.dumps(
-        [
-            scenario.towers.model_dump(mode="json"),
-            section,
-            scenario.receiver_law_section().model_dump(mode="json"),
-            scenario.receiver_noise(),
-        ],
-        sort_keys=True,
-        default=repr,
-    )
+    try:  # plain data only (as validated); anything else is built, not kept
+        key = json.dumps(
+            [
+                scenario.towers.model_dump(mode="json"),
+                section,
+                scenario.receiver_law_section().model_dump(mode="json"),
+                scenario.receiver_noise(),
+            ],
+            sort_keys=True,
+        )
+    except (TypeError, ValueError):
+        return _build_receiver(scenario)
     with _RECEIVERS_LOCK:
         known = _RECEIVERS.get(key)
         if known is not None:

@@ -320,6 +320,8 @@ class StealthProducer(Producer):
         errors are too large for the first-order model it bounds the alarms by
         (:meth:`BeliefTracker.first_order`). An honest reading has exactly the honest
         statistics; a reading made for a position it does not know yet does not."""
+        if stage == 1:  # a new run: the producer has not acted yet
+            self.started = False
         if self.tracker is None or self.started:
             return super().act(observation, stage)
         est = self.estimate(observation)

@@ -147,11 +147,10 @@ class BeliefTracker:
 
         if observation.position is None:
             raise NumericalError("the producer's sighting has no position")
-        st = (
-            self.start(observation.position)
-            if self.state is None
-            else self.update(observation.position)
-        )
+        if self.state is None or observation.stage == 1:  # a new run starts afresh
+            st = self.start(observation.position)
+        else:
+            st = self.update(observation.position)
         action = np.asarray(self.receiver.policy(st.mean), dtype=float)
         belief = KalmanBelief(st.mean, st.receiver_cov, self.receiver.alpha)
         return Estimate(st.position, st.mean, action, belief)
