@@ -116,3 +116,24 @@ def test_the_tutorial_sweep(workdir):
     assert main(argv) == 0
     rows = (workdir / "out/my-sweep/results.csv").read_text().splitlines()
     assert len(rows) == 1 + 2 * 20
+
+
+def test_the_tutorial_producers_section(workdir, capsys):
+    """Step 8: the limited and the non-omniscient producers print the lines shown, and the
+    claims made of them hold."""
+    cmds = {c[0] + " " + c[1]: c for c in commands()}
+    for name, out in (("limits-mpc", "out/limits-mpc"), ("noise-sight", "out/noise-sight")):
+        assert main([*cmds[f"run {name}"], "--quiet"]) == 0
+        line = capsys.readouterr().out.splitlines()[0]
+        assert line.startswith(f"<Run '{name}'") and f"\n{line}\n" in TUTORIAL
+        doc = json.loads((workdir / out / "run.json").read_text())
+        assert doc["all_plausible"] and doc["illusion"]
+    doc = json.loads((workdir / "out/limits-mpc/run.json").read_text())
+    assert doc["limits_respected"] is True and doc["stages"] == 112
+    from illusion import load_scenario, simulate
+
+    tight = load_scenario("limits-mpc").with_changes(
+        {"producer.limits": {"min": 0.8, "max": 1.2}}, warn=False
+    )
+    run = simulate(tight)
+    assert run.outcome == "infeasible" and run.stages == 0 and "tower" in run.reason
