@@ -61,7 +61,7 @@ def test_the_paper_family_is_compiled_and_the_rest_is_not():
     assert {"paper-lqr", "paper-mpc", "paper-mpc-motion-aware", "paper-lqr-vs-advanced"} <= inside
     assert not any(n.startswith("noise-") for n in inside)  # noise, filters, detectors
     with pytest.raises(InputError, match="does not apply to this run: detectors"):
-        simulate(load_scenario("noise-naive"), engine="compiled")
+        simulate(load_scenario("noise-stealth"), engine="compiled")  # stealth: not compiled
     with pytest.raises(InputError, match="engine"):
         simulate(load_scenario("paper-lqr"), engine="fast")
 
@@ -340,3 +340,34 @@ def test_an_honest_producer_that_does_not_see_the_receiver_runs_in_the_reference
     a = simulate(scenario, producer=producer(), engine="reference")
     b = simulate(scenario, producer=producer())
     assert np.array_equal(a.actions, b.actions) and not np.any(a.actions)
+
+
+@pytest.mark.parametrize("name", ["noise-naive", "noise-lqr-vs-kalman"])
+def test_attacks_on_a_kalman_receiver_are_the_reference_runs(name):
+    """The omniscient LQR and riccati MPC against a Kalman receiver (the producer's
+    least-NIS reading of the filter, realised at the robot's next position) in the kernel:
+    the reference run, detectors included, over seeds."""
+    for seed in range(3):
+        scenario = load_scenario(name).with_changes({"run.seed": seed}, warn=False)
+        ours, ref = _same(scenario)
+        assert ours.detectors == ref.detectors
+    simulate(load_scenario(name), engine="compiled")  # in the family: not refused
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"world.law": "log-distance", "world.exponent": 2.5},
+        {"world.noise": {"kind": "gaussian", "sigma": 2e-5}, "world.motion_noise": 0.0},
+        {"world.noise": {"kind": "gaussian", "sigma": 5e-3}},  # readings the kernel hands back
+    ],
+)
+@pytest.mark.parametrize("policy", ["lqr", "mpc"])
+def test_attacks_in_other_worlds_are_the_reference_runs(policy, changes):
+    producer = {"policy": policy, "goal": [30.0, 25.0], "Q": [1, 1, 0.01, 0.01], "horizon": 8}
+    for seed in range(2):
+        d = _honest(seed, **{"run.max_stages": 80, **changes})
+        d["producer"] = producer
+        scenario = scenario_from_dict(d, warn=False)
+        ours, ref = _same(scenario)
+        assert ours.detectors == ref.detectors

@@ -1,10 +1,10 @@
-"""The closed loop of :mod:`illusion.loop`, compiled, for honest runs of a Kalman receiver.
+"""The closed loop of :mod:`illusion.loop`, compiled, for runs of a Kalman receiver.
 
 The studies of the noise issue (false-alarm rates, ROC curves, detector calibration, Monte
-Carlo) are mostly honest runs: a Kalman receiver (:class:`~illusion.receivers.kalman.
-KalmanReceiver`) under log-normal or Gaussian noise, with motion noise, the towers at their
-calibration (``policy = "none"``), and innovation detectors. This module makes stages
-``2, 3, ..`` of such a run in one numba kernel:
+Carlo) run a Kalman receiver (:class:`~illusion.receivers.kalman.KalmanReceiver`) under
+log-normal or Gaussian noise, with motion noise, again and again: honest (``policy =
+"none"``, the towers at their calibration) or attacked by the paper's omniscient producers.
+This module makes stages ``2, 3, ..`` of such a run in one numba kernel:
 
 * the world's reading at the true position by the law (the paper's, free space or
   log-distance; the receiver's model the same) with its noise, drawn from the run's own
@@ -12,20 +12,26 @@ calibration (``policy = "none"``), and innovation detectors. This module makes s
 * the receiver's extended Kalman filter: the prediction, the linearisation
   (:func:`~illusion.receivers.estimation.linearise`), the gain and the Joseph update, as
   :meth:`KalmanReceiver.itf` computes them;
-* the paper's termination test on the mean, the budget, the receiver's policy, and the
-  robot's step with its motion noise from the ``motion`` stream.
+* the paper's termination test on the mean, the budget, the receiver's policy;
+* the producer: the honest towers, or the LQR law ``-K_p z`` or the certified riccati C-OPT
+  on the filter's mean, with the least-NIS reading that puts the filter's next mean at the
+  target (:meth:`KalmanReceiver.reading_from`) realised at the robot's next position;
+* the robot's step with its motion noise from the ``motion`` stream.
 
 Stage 1 (the maximum-likelihood fix, a global search) is the reference loop's own. The
 detectors (``chi-square``, ``window``, ``cusum``: functions of each stage's innovation) are
-then run over the stages as the reference loop runs them, so their statistics and alarms are
-its own; a run that stops at an alarm (``stop_on_alarm``) is left to the reference loop. A
-run the kernel cannot finish (a reading that is not finite, a mean that is not, an action
-beyond the coordinate bound) is made again from its start by the reference loop, with the
-world's random streams set back.
+then run over the stages as the reference loop runs them (``loop._compiled_noisy``), so
+their statistics and alarms are its own; a run that stops at an alarm (``stop_on_alarm``)
+is left to the reference loop, as are the stealth producer and producers that are not
+omniscient. A run the kernel cannot finish (a reading that is not finite, a mean that is
+not, an action beyond the coordinate bound, a reading no positive intensity gives, a solve
+that is not certified) is made again from its start by the reference loop, with the world's
+random streams and the solver's warm start set back.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -33,6 +39,7 @@ import numba
 import numpy as np
 
 from illusion.fastloop import BUDGET, DEFER, TERMINATED, _attenuation, _intensity, _law_code
+from illusion.solvers.fastmpc import _solve_certified
 from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
 from illusion.world.sensing import MAX_COORDINATE, CalibratedSensor
 
@@ -51,15 +58,48 @@ def _noise_code(noise: Any) -> tuple[int, float] | None:
     return None
 
 
+#: The producers of the kernel: the honest towers, ``-K_p z``, the certified riccati C-OPT.
+HONEST, LQR, RICCATI = 0, 1, 2
+
+
+def _policy_code(producer: Any) -> int | None:
+    """:data:`HONEST`, :data:`LQR` or :data:`RICCATI` for a producer the kernel makes (it
+    reads the receiver's state: omniscient, no tracker), else ``None``."""
+    from illusion.fastloop import _policy_kind
+    from illusion.producers.producer import Producer
+    from illusion.producers.stealth import HonestProducer
+
+    if not producer.observation.omniscient or getattr(producer, "tracker", None) is not None:
+        return None
+    if type(producer) is HonestProducer:
+        return HONEST
+    if type(producer) is not Producer:
+        return None
+    kind = _policy_kind(producer.policy)
+    return {"lqr": LQR, "riccati": RICCATI}.get(kind)
+
+
+@functools.cache
+def _placeholder() -> Any:
+    """A riccati solver of the same array types as any (the kernel's arguments when the
+    producer has none; never solved)."""
+    from illusion.producers.model import producer_model, stage_constraint
+    from illusion.receivers.gates import BoxGate
+    from illusion.solvers.fastmpc import RiccatiMPC
+
+    A, B = producer_model(0.5)
+    c = stage_constraint(BoxGate(np.array([[-1.0, 1.0], [-1.0, 1.0]])).linear_form(), 0.5)
+    return RiccatiMPC(A, B, (1.0, 1.0, 1.0, 1.0), (1.0, 1.0), 1, c)
+
+
 def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: Any) -> str | None:
     """Why this run is outside the noisy family (``None``: inside)."""
-    from illusion.producers.stealth import HonestProducer
     from illusion.receivers.kalman import KalmanReceiver
 
     if type(receiver) is not KalmanReceiver:
         return f"the receiver is a {type(receiver).__name__}"
-    if type(producer) is not HonestProducer or not producer.observation.omniscient:
-        return "the producer is not the honest one (reading the receiver's action)"
+    if _policy_code(producer) is None:
+        return "the producer is neither the honest one nor the omniscient LQR or riccati MPC"
     sensor = receiver.sensor
     if _law_code(sensor.law) is None or world.law != sensor.law:
         return "a signal law the kernel does not know, or the world's differs from the receiver's"
@@ -77,7 +117,9 @@ def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: 
     return None
 
 
-def run_stages(scenario: Any, receiver: Any, world: Any, istate: Any, u_r: np.ndarray):
+def run_stages(
+    scenario: Any, receiver: Any, producer: Any, world: Any, istate: Any, u_r: np.ndarray
+):
     """Stages 2, 3, .. in the kernel from stage 1's belief ``istate`` and action ``u_r``
     (the world already stepped): ``(end, stages, rows)``, ``rows`` the arrays ``(positions,
     intensities, means, covariances, innovations, innovation covariances, measurements,
@@ -95,7 +137,20 @@ def run_stages(scenario: Any, receiver: Any, world: Any, istate: Any, u_r: np.nd
         np.empty((K + 1, n)),
         np.empty((K, 2)),
     )
-    end, stages = _run_honest(
+    kind = _policy_code(producer)
+    policy = producer.policy if kind == RICCATI else _placeholder()
+    K_p = (
+        np.ascontiguousarray(producer.policy.gain, dtype=float) if kind == LQR else np.zeros((2, 4))
+    )
+    end, stages = _run_kalman(
+        kind,
+        K_p,
+        policy._head,
+        np.empty(policy._U_shape),
+        policy._tail,
+        policy._problem,
+        policy._cert_work,
+        np.array(producer.goal, dtype=float),
         np.ascontiguousarray(sensor.towers),
         np.ascontiguousarray(sensor.calibration),
         _law_code(sensor.law),
@@ -164,19 +219,46 @@ def _derivative(noise, r):
     return 1.0
 
 
+@numba.njit(cache=True, inline="always")
+def _linearised(towers, calib, law, noise, x0, x1, H, zp, var):
+    """:func:`~illusion.receivers.estimation.linearise` at ``(x0, x1)`` into ``H``, ``zp``
+    (``h(x)`` in the measurement space) and ``var``."""
+    for i in range(towers.shape[0]):
+        d0_ = x0 - towers[i, 0]
+        d1_ = x1 - towers[i, 1]
+        d2 = d0_ * d0_ + d1_ * d1_
+        r = _intensity(law, calib[i], d2)
+        g = 2.0 * (_derivative(noise, r) * _slope(law, calib[i], d2))
+        H[i, 0] = g * d0_
+        H[i, 1] = g * d1_
+        zp[i] = _to_measurement(noise, r)
+        var[i] = noise[1] * noise[1]
+
+
+@numba.njit(cache=True, inline="always")
+def _gain(H, P, var):
+    """``S = H P H^T + diag(var)`` (symmetrised) and ``K = P H^T S^-1`` (``kalman._gain``)."""
+    HP = H @ P
+    S = HP @ H.T
+    S = 0.5 * (S + S.T) + np.diag(var)
+    return S, np.linalg.solve(S, HP).T
+
+
 @numba.njit(cache=True)
-def _run_honest(towers, calib, law, world_noise, noise, q, goal, gain, tolerance, max_stages,
-                motion_noise, rng, motion_rng, position, intensity, mean, cov, u_r,
-                positions, intensities, means, covs, nus, Ss, ys, actions):  # fmt: skip
-    """Stages 2, 3, .. of an honest Kalman run from ``omega^r_2``, the belief of stage 1 and
-    its action ``u^r_1``:
-    ``(end, stages)`` (row ``k - 1`` is stage ``k``'s; row 0, stage 1's, is the caller's)."""
+def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, law,
+                world_noise, noise, q, goal, gain, tolerance, max_stages, motion_noise, rng,
+                motion_rng, position, intensity, mean, cov, u_r, positions, intensities,
+                means, covs, nus, Ss, ys, actions):  # fmt: skip
+    """Stages 2, 3, .. of a Kalman run from ``omega^r_2``, the belief of stage 1 and its
+    action ``u^r_1``: ``(end, stages)`` (row ``k - 1`` is stage ``k``'s; row 0, stage 1's,
+    is the caller's). ``kind``: the honest towers, ``-K_p z`` or the riccati C-OPT."""
     n = towers.shape[0]
     H = np.empty((n, 2))
     var = np.empty(n)
     zp = np.empty(n)
     z = np.empty(n)
     y = np.empty(n)
+    zs = np.empty(4)
     eye = np.eye(2)
     k = 2  # ``position`` is omega^r_2: stage 1's step was the reference loop's
     while True:
@@ -205,20 +287,8 @@ def _run_honest(towers, calib, law, world_noise, noise, q, goal, gain, tolerance
         x0 = mean[0] + u_r[0]
         x1 = mean[1] + u_r[1]
         P = cov + q**2 * eye
-        for i in range(n):
-            d0_ = x0 - towers[i, 0]
-            d1_ = x1 - towers[i, 1]
-            d2 = d0_ * d0_ + d1_ * d1_
-            r = _intensity(law, calib[i], d2)
-            g = 2.0 * (_derivative(noise, r) * _slope(law, calib[i], d2))
-            H[i, 0] = g * d0_
-            H[i, 1] = g * d1_
-            zp[i] = _to_measurement(noise, r)
-            var[i] = noise[1] * noise[1]
-        HP = H @ P
-        S = HP @ H.T
-        S = 0.5 * (S + S.T) + np.diag(var)
-        K = np.linalg.solve(S, HP).T
+        _linearised(towers, calib, law, noise, x0, x1, H, zp, var)
+        S, K = _gain(H, P, var)
         nu = z - zp
         IKH = eye - K @ H
         c = IKH @ P @ IKH.T + (K * var) @ K.T
@@ -239,7 +309,60 @@ def _run_honest(towers, calib, law, world_noise, noise, q, goal, gain, tolerance
         u_r = np.array([gain * e0, gain * e1])
         if max(abs(mean[0] + u_r[0]), abs(mean[1] + u_r[1])) > MAX_COORDINATE:
             return DEFER, j
-        actions[j] = u_r  # the honest producer's recorded action is the receiver's own
+        if kind == 0:
+            actions[j] = u_r  # the honest towers: the recorded action is the receiver's own
+        else:
+            # Producer.act: z, the policy, the target, then the least-NIS reading that puts
+            # the filter's next mean there (KalmanReceiver.reading_from), realised at the
+            # robot's next position by the law (eq. Istate_to_intensity's counterpart).
+            zs[0] = position[0] - goal_p[0]
+            zs[1] = position[1] - goal_p[1]
+            zs[2] = e0
+            zs[3] = e1
+            if kind == 1:
+                u0 = -(
+                    K_p[0, 0] * zs[0] + K_p[0, 1] * zs[1] + K_p[0, 2] * zs[2] + K_p[0, 3] * zs[3]
+                )
+                u1 = -(
+                    K_p[1, 0] * zs[0] + K_p[1, 1] * zs[1] + K_p[1, 2] * zs[2] + K_p[1, 3] * zs[3]
+                )
+            else:
+                _, _, ratio = _solve_certified(head, zs, U, tail, problem, cert)
+                if not ratio <= 1.0:
+                    return DEFER, j
+                u0 = U[0, 0]
+                u1 = U[0, 1]
+            t0 = mean[0] + u0
+            t1 = mean[1] + u1
+            if not (math.isfinite(t0) and math.isfinite(t1)):
+                return DEFER, j
+            if max(abs(t0), abs(t1)) > MAX_COORDINATE:
+                return DEFER, j
+            p0 = mean[0] + u_r[0]
+            p1 = mean[1] + u_r[1]
+            Pm = cov + q**2 * eye
+            _linearised(towers, calib, law, noise, p0, p1, H, zp, var)
+            Sm, Km = _gain(H, Pm, var)
+            KSK = Km @ Sm @ Km.T
+            M = np.linalg.inv(0.5 * (KSK + KSK.T))
+            delta = np.array([t0 - p0, t1 - p1])
+            nu_a = H @ (Pm @ (M @ delta))
+            s_next = np.empty(n)
+            w0 = position[0] + u_r[0]
+            w1 = position[1] + u_r[1]
+            for i in range(n):
+                zi = zp[i] + nu_a[i]
+                reading = 10.0 ** (0.1 * zi) if noise[0] == 0 else zi
+                if not (math.isfinite(reading) and reading > 0.0):
+                    return DEFER, j  # the reference: infeasible, no positive intensity
+                a = towers[i, 0] - w0
+                b = towers[i, 1] - w1
+                s_next[i] = reading / _intensity(law, 1.0, a * a + b * b)
+                if not (math.isfinite(s_next[i]) and s_next[i] > 0.0):
+                    return DEFER, j
+            actions[j, 0] = u0
+            actions[j, 1] = u1
+            intensity = s_next
         # The robot's step (eq. UTF), its motion noise from its own stream.
         if motion_noise > 0:
             w0 = motion_rng.standard_normal()

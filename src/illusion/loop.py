@@ -610,10 +610,13 @@ def _compiled_noisy(scenario, receiver, producer, world, detectors) -> Run | Non
     outcome, reason, istate, u_r = loop.stage(1, None, None)
     if outcome is not None:  # ended at stage 1: the reference loop's own run
         return loop.record(outcome, reason)
-    end, stages, rows = fastnoise.run_stages(scenario, receiver, world, istate, u_r)
+    end, stages, rows = fastnoise.run_stages(scenario, receiver, producer, world, istate, u_r)
 
     def deferred() -> None:
         fastnoise.restore(world, saved)
+        reset = getattr(producer.policy, "reset", None)
+        if reset is not None:  # the riccati solver's warm start: cold, as the run begins
+            reset()
         for d in detectors:  # their per-run state starts again at stage 1
             reset = getattr(d, "_reset", None)
             if reset is not None:
