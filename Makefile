@@ -40,8 +40,9 @@ demo: install
 test-system-packages:
 	@PYTHON=$(PYTHON) sh .ci/system-packages $(TEST_SYSTEM_PACKAGES)
 
+# Two workers (pytest-xdist): the suite's figures and subprocesses keep both cores busy.
 test: test-system-packages install-dev
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 lint: install-dev
 	$(BIN)/ruff check src tests benchmarks
