@@ -371,3 +371,24 @@ def test_attacks_in_other_worlds_are_the_reference_runs(policy, changes):
         scenario = scenario_from_dict(d, warn=False)
         ours, ref = _same(scenario)
         assert ours.detectors == ref.detectors
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3, 1e7])
+@pytest.mark.parametrize("policy", ["lqr", "mpc"])
+def test_scaled_scenes_are_the_reference_runs(scale, policy):
+    """The motion-aware scene under the free-space law, scaled (towers, points, Theta,
+    tolerance): the compiled loop makes the reference's run at every scale the scenario
+    accepts (beyond 1e7 its towers leave the coordinate bound; below 1e-3 its tolerance is
+    under the trilateration's round-off floor, which validation computes with the paper's
+    law)."""
+    d = load_scenario("paper-mpc-motion-aware").to_dict()
+    d["world"]["law"] = "free-space"
+    d["towers"]["positions"] = [[scale * v for v in t] for t in d["towers"]["positions"]]
+    for part, key in (("receiver", "goal"), ("receiver", "start"), ("producer", "goal")):
+        d[part][key] = [scale * v for v in d[part][key]]
+    d["receiver"]["disturbance"] = [[scale * v for v in r] for r in d["receiver"]["disturbance"]]
+    d["producer"]["policy"] = policy
+    d["run"]["tolerance"] *= scale
+    scenario = scenario_from_dict(d, warn=False)
+    ours, ref = _same(scenario)
+    assert ours.outcome == ref.outcome

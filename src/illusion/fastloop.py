@@ -25,6 +25,7 @@ own words: the two never disagree on an outcome they both reach.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -189,14 +190,19 @@ def run_family(
         actions,
         intensities,
     )
-    policy = producer.policy
-    if fam.policy == "lqr":
-        end, stages = _run_lqr(*common, np.ascontiguousarray(policy.gain, dtype=float))
-    else:
-        U = np.empty(policy._U_shape)
-        end, stages = _run_riccati(
-            *common, policy._head, U, policy._tail, policy._problem, policy._cert_work
-        )
+    lqr = fam.policy == "lqr"
+    solver = placeholder_solver() if lqr else producer.policy
+    K_p = np.ascontiguousarray(producer.policy.gain, dtype=float) if lqr else np.zeros((2, 4))
+    end, stages = _run(
+        *common,
+        lqr,
+        K_p,
+        solver._head,
+        np.empty(solver._U_shape),
+        solver._tail,
+        solver._problem,
+        solver._cert_work,
+    )
     return (
         int(end),
         positions[:stages],
@@ -377,9 +383,11 @@ def _stage_start(position, intensity, positions, istates, intensities, k):
 
 
 @numba.njit(cache=True)
-def _run_lqr(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, tolerance,
-             max_stages, positions, istates, bounds, actions, intensities, K_p):  # fmt: skip
-    """The closed loop with ``u^p = -K_p z``: ``(end, stages recorded)``."""
+def _run(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, tolerance,
+         max_stages, positions, istates, bounds, actions, intensities, lqr, K_p, head, U,
+         tail, problem, cert):  # fmt: skip
+    """The closed loop with ``u^p = -K_p z`` (``lqr``) or the certified ``riccati`` C-OPT
+    solve: ``(end, stages recorded)``."""
     n = towers.shape[0]
     x = np.empty(2)
     prev = np.zeros(2)
@@ -412,12 +420,20 @@ def _run_lqr(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, to
         z[1] = position[1] - goal_p[1]
         z[2] = e0
         z[3] = e1
+        if lqr:
+            for j in range(2):
+                acc = 0.0
+                for c in range(4):
+                    acc += K_p[j, c] * z[c]
+                actions[k - 1, j] = -acc
+        else:
+            _, _, ratio = _solve_certified(head, z, U, tail, problem, cert)
+            if not ratio <= 1.0:
+                return DEFER, k  # the Python solver falls back (Riccati step, DAQP) and says so
+            actions[k - 1, 0] = U[0, 0]
+            actions[k - 1, 1] = U[0, 1]
         for j in range(2):
-            acc = 0.0
-            for c in range(4):
-                acc += K_p[j, c] * z[c]
-            actions[k - 1, j] = -acc
-            target[j] = x[j] + (-acc)
+            target[j] = x[j] + actions[k - 1, j]
         if not (math.isfinite(target[0]) and math.isfinite(target[1])):
             return DEFER, k
         if not _produce(sensor, towers, position, x, u_r, target, s_next):
@@ -431,60 +447,16 @@ def _run_lqr(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, to
         k += 1
 
 
-@numba.njit(cache=True)
-def _run_riccati(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, tolerance,
-                 max_stages, positions, istates, bounds, actions, intensities, head, U, tail,
-                 problem, cert):  # fmt: skip
-    """The closed loop with the certified ``riccati`` C-OPT solve: ``(end, stages)``."""
-    n = towers.shape[0]
-    x = np.empty(2)
-    prev = np.zeros(2)
-    u_prev = np.zeros(2)
-    u_r = np.empty(2)
-    z = np.empty(4)
-    target = np.empty(2)
-    s_next = np.empty(n)
-    k = 1
-    while True:
-        if not _stage_start(position, intensity, positions, istates, intensities, k):
-            return DEFER, k
-        ok, eb = _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, tolerance, x)
-        if not ok:
-            return DEFER, k
-        istates[k - 1, 0] = x[0]
-        istates[k - 1, 1] = x[1]
-        bounds[k - 1] = eb
-        e0 = goal_r[0] - x[0]
-        e1 = goal_r[1] - x[1]
-        if math.sqrt(e0 * e0 + e1 * e1) < tolerance:
-            return TERMINATED, k
-        if k - 1 >= max_stages:
-            return BUDGET, k
-        u_r[0] = gain * e0
-        u_r[1] = gain * e1
-        if not _action_ok(x, u_r):
-            return DEFER, k  # loop._action_fault: the reference says why
-        z[0] = position[0] - goal_p[0]
-        z[1] = position[1] - goal_p[1]
-        z[2] = e0
-        z[3] = e1
-        _, _, ratio = _solve_certified(head, z, U, tail, problem, cert)
-        if not ratio <= 1.0:
-            return DEFER, k  # the Python solver falls back (Riccati step, DAQP) and says so
-        for j in range(2):
-            actions[k - 1, j] = U[0, j]
-            target[j] = x[j] + U[0, j]
-        if not (math.isfinite(target[0]) and math.isfinite(target[1])):
-            return DEFER, k
-        if not _produce(sensor, towers, position, x, u_r, target, s_next):
-            return DEFER, k
-        position = position + u_r
-        intensity = s_next.copy()
-        prev[0] = x[0]
-        prev[1] = x[1]
-        u_prev[0] = u_r[0]
-        u_prev[1] = u_r[1]
-        k += 1
+@functools.cache
+def placeholder_solver() -> Any:
+    """A riccati solver whose arrays have the types of any (the kernels' arguments when the
+    producer has none; never solved)."""
+    from illusion.producers.model import producer_model, stage_constraint
+    from illusion.solvers.fastmpc import RiccatiMPC
+
+    A, B = producer_model(0.5)
+    c = stage_constraint(BoxGate(np.array([[-1.0, 1.0], [-1.0, 1.0]])).linear_form(), 0.5)
+    return RiccatiMPC(A, B, (1.0, 1.0, 1.0, 1.0), (1.0, 1.0), 1, c)
 
 
 def simulate_family(
@@ -497,7 +469,7 @@ def simulate_family(
     :attr:`~illusion.run.Run.istate_values` (the I-states as :class:`~illusion.istate.Point`
     objects, with their round-off bounds; the rows hold the same points), for a sweep's rows."""
     from illusion.istate import Point
-    from illusion.run import Outcome, Run
+    from illusion.run import Outcome, Run, budget_reason
 
     fam = family(scenario, receiver, producer, world)
     if fam is None:
@@ -511,7 +483,7 @@ def simulate_family(
     outcome = Outcome.TERMINATED if end == TERMINATED else Outcome.BUDGET
     reason = None
     if end == BUDGET:
-        reason = f"max_stages ({fam.max_stages}) reached before ||e|| < {fam.tolerance!r}"
+        reason = budget_reason(fam.max_stages, fam.tolerance)
     gain = getattr(producer.policy, "gain", None)
     return Run(
         name=scenario.name,

@@ -31,14 +31,21 @@ random streams and the solver's warm start set back.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
 import numba
 import numpy as np
 
-from illusion.fastloop import BUDGET, DEFER, TERMINATED, _attenuation, _intensity, _law_code
+from illusion.fastloop import (
+    BUDGET,
+    DEFER,
+    TERMINATED,
+    _attenuation,
+    _intensity,
+    _law_code,
+    placeholder_solver,
+)
 from illusion.solvers.fastmpc import _solve_certified
 from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
 from illusion.world.sensing import MAX_COORDINATE, CalibratedSensor
@@ -77,19 +84,6 @@ def _policy_code(producer: Any) -> int | None:
         return None
     kind = _policy_kind(producer.policy)
     return {"lqr": LQR, "riccati": RICCATI}.get(kind)
-
-
-@functools.cache
-def _placeholder() -> Any:
-    """A riccati solver of the same array types as any (the kernel's arguments when the
-    producer has none; never solved)."""
-    from illusion.producers.model import producer_model, stage_constraint
-    from illusion.receivers.gates import BoxGate
-    from illusion.solvers.fastmpc import RiccatiMPC
-
-    A, B = producer_model(0.5)
-    c = stage_constraint(BoxGate(np.array([[-1.0, 1.0], [-1.0, 1.0]])).linear_form(), 0.5)
-    return RiccatiMPC(A, B, (1.0, 1.0, 1.0, 1.0), (1.0, 1.0), 1, c)
 
 
 def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: Any) -> str | None:
@@ -138,7 +132,7 @@ def run_stages(
         np.empty((K, 2)),
     )
     kind = _policy_code(producer)
-    policy = producer.policy if kind == RICCATI else _placeholder()
+    policy = producer.policy if kind == RICCATI else placeholder_solver()
     K_p = (
         np.ascontiguousarray(producer.policy.gain, dtype=float) if kind == LQR else np.zeros((2, 4))
     )
@@ -260,6 +254,10 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
     y = np.empty(n)
     zs = np.empty(4)
     eye = np.eye(2)
+    P = eye.copy()
+    S = np.eye(n)
+    K = np.zeros((2, n))
+    predicted = False
     k = 2  # ``position`` is omega^r_2: stage 1's step was the reference loop's
     while True:
         j = k - 1
@@ -286,9 +284,10 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
         # The filter (KalmanReceiver.prediction, linearise, _gain, itf).
         x0 = mean[0] + u_r[0]
         x1 = mean[1] + u_r[1]
-        P = cov + q**2 * eye
-        _linearised(towers, calib, law, noise, x0, x1, H, zp, var)
-        S, K = _gain(H, P, var)
+        if not predicted:  # else the producer made this very prediction last stage
+            P = cov + q**2 * eye
+            _linearised(towers, calib, law, noise, x0, x1, H, zp, var)
+            S, K = _gain(H, P, var)
         nu = z - zp
         IKH = eye - K @ H
         c = IKH @ P @ IKH.T + (K * var) @ K.T
@@ -338,15 +337,18 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
                 return DEFER, j
             if max(abs(t0), abs(t1)) > MAX_COORDINATE:
                 return DEFER, j
+            # The filter's next prediction (KalmanReceiver.prediction): the next stage's
+            # update starts from it too (H, zp, var, P, S, K are kept).
             p0 = mean[0] + u_r[0]
             p1 = mean[1] + u_r[1]
-            Pm = cov + q**2 * eye
+            P = cov + q**2 * eye
             _linearised(towers, calib, law, noise, p0, p1, H, zp, var)
-            Sm, Km = _gain(H, Pm, var)
-            KSK = Km @ Sm @ Km.T
+            S, K = _gain(H, P, var)
+            predicted = True
+            KSK = K @ S @ K.T
             M = np.linalg.inv(0.5 * (KSK + KSK.T))
             delta = np.array([t0 - p0, t1 - p1])
-            nu_a = H @ (Pm @ (M @ delta))
+            nu_a = H @ (P @ (M @ delta))
             s_next = np.empty(n)
             w0 = position[0] + u_r[0]
             w1 = position[1] + u_r[1]

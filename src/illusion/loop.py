@@ -37,7 +37,7 @@ from illusion.errors import InfeasibleError, InputError, NumericalError, Scenari
 from illusion.istate import EMPTY, Empty, IState, as_istate
 from illusion.producers.producer import Producer
 from illusion.receivers import BoxGate, Receiver, previous_point
-from illusion.run import Outcome, Run
+from illusion.run import Outcome, Run, budget_reason
 from illusion.world.sensing import PRECISION_FRACTION, Fix
 from illusion.world.universe import Universe
 
@@ -481,9 +481,7 @@ class _Loop:
             outcome = Outcome.TERMINATED
         if outcome is None and len(self.actions) >= self.max_stages:
             outcome = Outcome.BUDGET
-            reason = (
-                f"max_stages ({self.max_stages}) reached before ||e|| < {float(self.tolerance)!r}"
-            )
+            reason = budget_reason(self.max_stages, self.tolerance)
         if outcome is not None:
             self.notify(record, outcome)
             return outcome, reason
@@ -612,15 +610,11 @@ def _compiled_noisy(scenario, receiver, producer, world, detectors) -> Run | Non
         return loop.record(outcome, reason)
     end, stages, rows = fastnoise.run_stages(scenario, receiver, producer, world, istate, u_r)
 
-    def deferred() -> None:
+    def deferred() -> None:  # the detectors start again by themselves at stage 1
         fastnoise.restore(world, saved)
         reset = getattr(producer.policy, "reset", None)
         if reset is not None:  # the riccati solver's warm start: cold, as the run begins
             reset()
-        for d in detectors:  # their per-run state starts again at stage 1
-            reset = getattr(d, "_reset", None)
-            if reset is not None:
-                reset()
 
     if end == fastnoise.DEFER:
         deferred()
@@ -648,8 +642,7 @@ def _compiled_noisy(scenario, receiver, producer, world, detectors) -> Run | Non
     world.position = positions[stages - 1].copy()
     if end == fastnoise.TERMINATED:
         return loop.record(Outcome.TERMINATED, None)
-    reason = f"max_stages ({loop.max_stages}) reached before ||e|| < {float(loop.tolerance)!r}"
-    return loop.record(Outcome.BUDGET, reason)
+    return loop.record(Outcome.BUDGET, budget_reason(loop.max_stages, loop.tolerance))
 
 
 #: The placeholder fix of a receiver that models noise (no exact trilateration is made).

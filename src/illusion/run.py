@@ -60,6 +60,11 @@ class Outcome(StrEnum):
     NUMERICAL = "numerical"
 
 
+def budget_reason(max_stages: int, tolerance: float) -> str:
+    """The reason of a run that spent its stage budget (outcome ``budget``)."""
+    return f"max_stages ({max_stages}) reached before ||e|| < {float(tolerance)!r}"
+
+
 #: The outcomes' names, in :class:`Outcome`'s order.
 OUTCOMES = tuple(o.value for o in Outcome)
 
