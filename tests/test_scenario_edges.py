@@ -556,6 +556,52 @@ def test_a_local_file_wins_over_a_shipped_name(tmp_path, monkeypatch):
     assert load_scenario("paper-mpc.toml").receiver.gain == 0.7
 
 
+class _BytesPath:
+    """An ``os.PathLike`` whose path is bytes (``Path`` refuses it)."""
+
+    def __fspath__(self) -> bytes:
+        return b"paper-lqr"
+
+
+@pytest.mark.parametrize(
+    ("argument", "what"),
+    [
+        (None, "None"),
+        (5, "an integer 5"),
+        (3.5, "a number 3.5"),
+        (True, "a boolean true"),
+        (b"paper-lqr", 'a Python "bytes"'),
+        (["paper-lqr"], "an array of 1 item"),
+    ],
+)
+def test_load_scenario_refuses_what_is_no_path_naming_the_argument(argument, what):
+    # Issue 19: load_scenario(None) and load_scenario(5) raised TypeError from pathlib.
+    with pytest.raises(InputError) as info:
+        load_scenario(argument)
+    assert not isinstance(info.value, ScenarioError)  # the argument, not a scenario field
+    assert info.value.path == "path"
+    assert info.value.message == (
+        "expected a scenario file (str or os.PathLike), a shipped scenario's name or a "
+        f"mapping of its tables, not {what}"
+    )
+
+
+def test_load_scenario_refuses_a_pathlike_of_bytes():
+    with pytest.raises(InputError) as info:
+        load_scenario(_BytesPath())
+    assert info.value.path == "path"
+    assert info.value.message.startswith("not a usable file name (")
+
+
+def test_load_scenario_of_a_mapping_validates_its_tables():
+    assert load_scenario(_lqr()).to_dict() == scenario_from_dict(_lqr()).to_dict()
+    bad = _lqr()
+    bad["receiver"]["gain"] = "0.3"
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(bad)
+    assert info.value.line() == 'receiver.gain: must be a number, not a string "0.3"'
+
+
 def test_cli_check_by_name(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["check", "paper-lqr"]) == 0

@@ -28,10 +28,11 @@ from __future__ import annotations
 import datetime
 import difflib
 import math
+import os
 import re
 import tomllib
 import warnings
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, ClassVar
@@ -1384,21 +1385,37 @@ def shipped_name(name: str | Path) -> str | None:
     return stem if stem in shipped_scenarios() else None
 
 
-def load_scenario(path: str | Path, *, warn: bool = True) -> Scenario:
-    """Read and validate a scenario: a TOML file, or the name of a shipped scenario.
+def load_scenario(path: str | Path | Mapping[str, Any], *, warn: bool = True) -> Scenario:
+    """Read and validate a scenario: a TOML file, the name of a shipped scenario, or its tables.
 
     ``load_scenario("scenarios/paper-mpc.toml")`` reads that file; ``load_scenario("paper-mpc")``
     (when no such file exists) loads the scenario shipped with the package, from anywhere.
-    ``name`` defaults to the file's stem. ``warn`` as in :func:`scenario_from_dict`.
+    ``name`` defaults to the file's stem. A mapping (the tables as parsed from TOML) is
+    validated as by :func:`scenario_from_dict`. ``warn`` as in :func:`scenario_from_dict`.
 
     Raises
     ------
+    InputError
+        At ``path``: neither a path (``str``, ``os.PathLike``) nor a mapping, or a path that
+        no file system can hold (a NUL character).
     ScenarioError
         The file is missing (and no shipped scenario has that name: the message lists them),
         unreadable, invalid TOML, a sweep file, or an invalid scenario.
     """
-    path = Path(path)
-    if not path.exists() and len(path.parts) == 1:
+    if isinstance(path, Mapping):
+        return scenario_from_dict(dict(path), warn=warn)
+    if isinstance(path, bool) or not isinstance(path, (str, os.PathLike)):
+        raise InputError(
+            "path",
+            f"expected a scenario file (str or os.PathLike), a shipped scenario's name or a "
+            f"mapping of its tables, not {describe(path)}",
+        )
+    try:
+        path = Path(path)
+        exists = path.exists()
+    except (TypeError, ValueError) as exc:  # bytes from os.PathLike, an embedded NUL
+        raise InputError("path", f"not a usable file name ({exc})") from None
+    if not exists and len(path.parts) == 1:
         # A bare name (no folder): a shipped scenario, if there is one.
         stem = shipped_name(path)
         if stem is None:
