@@ -1,6 +1,11 @@
 """``illusion check SCENARIO``: validate a scenario file; prints one line, writes nothing.
 
-Loads no figure library: the scenario is read and validated by :mod:`illusion.config`.
+``check`` refuses exactly what ``run`` refuses before its first stage: beyond the schema it
+builds every part (:func:`illusion.config.build.build_parts`: the receiver, the producer
+facing it, the world, the detectors, and how they fit together), without running the loop
+and without calibrating a detector's threshold by simulation (whose cost it checks,
+:func:`illusion.config.build.check_calibration`). Building the parts loads SciPy and the
+QP back-ends; no figure library is loaded.
 """
 
 from __future__ import annotations
@@ -27,21 +32,23 @@ def load(path: str, solver: str | None = None) -> Scenario:
     return scenario
 
 
-def cmd_check(args: argparse.Namespace) -> int:
-    """``SCENARIO: ok (MODEL receiver, POLICY producer)``; exit 0.
-
-    Beyond the schema, the receiver is built (its sensor model and its parts' own checks: a
-    Kalman receiver without a noise model is refused here, as by ``run``); the producer and
-    the detectors are not (their set-up loads SciPy, which ``check`` never does).
-    """
-    from illusion.config.build import build_receiver
+def load_parts(scenario: Scenario, file: str, *, calibrate: bool):
+    """``build_parts(scenario, calibrate=...)``, its errors attributed to ``file``: the load
+    path that ``check`` and ``run`` share (``run`` calibrates, ``check`` does not)."""
+    from illusion.config.build import build_parts
     from illusion.errors import InputError, ScenarioError
 
-    scenario = load(args.scenario)
     try:
-        build_receiver(scenario)
+        return build_parts(scenario, calibrate=calibrate)
     except InputError as exc:
-        raise ScenarioError(exc.path, exc.message, exc.file or args.scenario) from None
+        raise ScenarioError(exc.path, exc.message, exc.file or file) from None
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """``SCENARIO: ok (MODEL receiver, POLICY producer)``; exit 0. Exit 2 for whatever
+    ``illusion run`` would refuse before its first stage (module docstring)."""
+    scenario = load(args.scenario)
+    load_parts(scenario, args.scenario, calibrate=False)
     kinds = f"{scenario.receiver.model} receiver, {scenario.producer.policy} producer"
     print(f"{one_line(args.scenario)}: ok ({kinds})")
     return 0

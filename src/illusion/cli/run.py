@@ -9,7 +9,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from illusion.cli.check import SCENARIO_HELP, load
+from illusion.cli.check import SCENARIO_HELP, load, load_parts
 from illusion.cli.console import error, wrote
 
 if TYPE_CHECKING:
@@ -67,9 +67,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load(args.scenario, args.solver)
     out = check_output_folder(args.out)  # before the simulation: a usage error, exit 2
+    # The parts as `check` builds them (and checks how they fit), calibrated: exit 2 here.
+    parts = load_parts(scenario, args.scenario, calibrate=True)
     with _stage_progress(scenario.name, args.quiet) as on_stage:
         try:
-            run = simulate(scenario, on_stage=on_stage)
+            run = simulate(
+                scenario,
+                receiver=parts.receiver,
+                producer=parts.producer,
+                world=parts.world,
+                detectors=parts.detectors,
+                on_stage=on_stage,
+            )
         except InputError as exc:  # raised while building the parts: this file's fault
             raise exc if exc.file else exc.with_file(args.scenario) from None
     written = write_run(run, out, animate=args.animate)

@@ -3,6 +3,11 @@
 Each builder gets the validated section and the parts it depends on; a part's own error (an
 :class:`~illusion.errors.InputError` naming its argument, ``gain``) is reported at the
 scenario's field (``receiver.gain``).
+
+:func:`build_parts` builds all of them and checks how they fit together: it is the one
+place where a scenario that the schema accepts can still be refused before a run, so
+``illusion check`` (without calibrating), ``illusion run``, :func:`illusion.loop.simulate` and
+a sweep's checks of its grid all refuse the same scenarios, at the same field.
 """
 
 from __future__ import annotations
@@ -10,20 +15,36 @@ from __future__ import annotations
 import json
 import threading
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+import illusion.detectors.calibration as _calibration  # calibrate() looked up when called
 from illusion.config.scenario import Scenario
-from illusion.detectors.calibration import calibrate, needs_calibration
+from illusion.detectors.calibration import (
+    CALIBRATION_ALARMS,
+    MIN_FALSE_ALARM,
+    needs_calibration,
+    stages_needed,
+)
 from illusion.errors import InputError, ScenarioError
 from illusion.registry import component
 from illusion.world.noise import noise_model
 from illusion.world.sensing import CalibratedSensor
 from illusion.world.universe import Universe
 
-__all__ = ["build_detectors", "build_producer", "build_receiver", "build_world", "seed_streams"]
+__all__ = [
+    "Parts",
+    "build_detectors",
+    "build_parts",
+    "build_producer",
+    "build_receiver",
+    "build_world",
+    "check_calibration",
+    "seed_streams",
+]
 
 #: The independent random streams of a run, in the order they are spawned from ``[run] seed``:
 #: the world's measurement noise, its motion noise, the producer's observation noise. A new
@@ -180,13 +201,39 @@ def build_world(scenario: Scenario, receiver: Any) -> Universe:
     )
 
 
-def build_detectors(scenario: Scenario, receiver: Any) -> tuple[Any, ...]:
+def check_calibration(detector: Any, scenario: Scenario) -> None:
+    """Refuse, before any honest run, a calibration by simulation that cannot be afforded.
+
+    The one check of a pending threshold that :func:`build_detectors` makes whether it then
+    calibrates (``run``) or not (``check``). Today: ``false_alarm`` at least
+    :data:`~illusion.detectors.calibration.MIN_FALSE_ALARM` (the calibration tests
+    ``CALIBRATION_ALARMS / false_alarm`` honest stages).
+
+    Raises
+    ------
+    InputError
+        At ``false_alarm``, with the bound and the stages it would take.
+    """
+    alpha = float(detector.false_alarm)
+    if not alpha >= MIN_FALSE_ALARM:
+        raise InputError(
+            "false_alarm",
+            f"a {detector.kind!r} threshold is calibrated by simulation on "
+            f"{CALIBRATION_ALARMS} / false_alarm honest stages: false_alarm must be at least "
+            f"{MIN_FALSE_ALARM:g} ({stages_needed(MIN_FALSE_ALARM):,} stages), got {alpha:g}",
+        )
+
+
+def build_detectors(
+    scenario: Scenario, receiver: Any, *, calibrate: bool = True
+) -> tuple[Any, ...]:
     """The scenario's ``[[detectors]]``, each built by its kind's part.
 
     A detector whose threshold has no closed form (its ``calibration`` pending: ``cusum``,
-    ``residual`` with ``calibrate = true``) is calibrated here on seeded honest runs of this
-    scenario (:func:`illusion.detectors.calibration.calibrate`, cached); an error of either
-    step is reported at ``detectors.N.<field>``.
+    ``residual`` with ``calibrate = true``) is checked (:func:`check_calibration`) and, with
+    ``calibrate``, calibrated here on seeded honest runs of this scenario
+    (:func:`illusion.detectors.calibration.calibrate`, cached); without, its threshold stays
+    pending. An error of any step is reported at ``detectors.N.<field>``.
     """
     out = []
     for i, section in enumerate(scenario.detectors):
@@ -194,11 +241,77 @@ def build_detectors(scenario: Scenario, receiver: Any) -> tuple[Any, ...]:
         prefix = f"detectors.{i}"
         detector = _within(prefix, lambda p=part, s=section: p.build(s, receiver))
         if needs_calibration(detector):
-            detector = _within(
-                prefix,
-                lambda d=detector: calibrate(
-                    d, scenario, build_receiver=build_receiver, build_world=build_world
-                ),
-            )
+            _within(prefix, lambda d=detector: check_calibration(d, scenario))
+            if calibrate:
+                detector = _within(
+                    prefix,
+                    lambda d=detector: _calibration.calibrate(
+                        d, scenario, build_receiver=build_receiver, build_world=build_world
+                    ),
+                )
         out.append(detector)
     return tuple(out)
+
+
+@dataclass(frozen=True)
+class Parts:
+    """Everything a run of a scenario is made of, built and checked (:func:`build_parts`).
+
+    Attributes
+    ----------
+    receiver : Receiver
+    producer : Producer
+    world : Universe
+    detectors : tuple of Detector
+        With their thresholds pending where ``build_parts(..., calibrate=False)``.
+    """
+
+    receiver: Any
+    producer: Any
+    world: Universe
+    detectors: tuple[Any, ...]
+
+
+def build_parts(
+    scenario: Scenario,
+    *,
+    calibrate: bool = True,
+    receiver: Any = None,
+    producer: Any = None,
+    world: Any = None,
+    detectors: Sequence[Any] | None = None,
+) -> Parts:
+    """Build every part of ``scenario`` and check that they fit together, without running.
+
+    The receiver (:func:`build_receiver`), the producer facing it (:func:`build_producer`),
+    the world (:func:`build_world`) and the detectors (:func:`build_detectors`; calibrated by
+    simulation only with ``calibrate``); then the detectors' names are distinct, and a
+    producer that knows the receiver's tests (``face``, the stealth producer) is shown them,
+    which refuses a test it cannot bound. A part given (``receiver = ...``, as
+    :func:`illusion.loop.simulate` takes) replaces the one the scenario describes.
+
+    Raises
+    ------
+    ScenarioError
+        At the scenario field that is wrong (``producer.horizon``, ``detectors.0.kind``).
+    InputError
+        ``detectors``: two detectors given with one name.
+    NumericalError
+        A part whose set-up has no solution (a Riccati equation with no stabilising one).
+    """
+    receiver = build_receiver(scenario) if receiver is None else receiver
+    producer = build_producer(scenario, receiver) if producer is None else producer
+    world = build_world(scenario, receiver) if world is None else world
+    if detectors is None:
+        detectors = build_detectors(scenario, receiver, calibrate=calibrate)
+    detectors = tuple(detectors)
+    names = [d.name for d in detectors]
+    if len(set(names)) != len(names):
+        raise InputError("detectors", f"detectors need distinct names, got {names}")
+    if hasattr(producer, "face"):  # it learns the tests now; a run shows them again (same)
+        try:
+            producer.face(detectors)
+        except InputError as exc:  # at a detector's field it cannot bound, or at detectors
+            path = exc.path if exc.path.startswith("detectors") else f"detectors.{exc.path}"
+            raise ScenarioError(path if exc.path else "detectors", exc.message) from None
+    return Parts(receiver, producer, world, detectors)
