@@ -3,6 +3,7 @@ and Ctrl-C at any moment of a pool sweep: exit 130, no worker traceback."""
 
 from __future__ import annotations
 
+import copy
 import os
 import signal
 import subprocess
@@ -17,6 +18,7 @@ from illusion.sweeps import spec
 from illusion.sweeps.command import load_sweep, run_case, sweep_from_dict
 
 from .test_sweep import write_sweep
+from .tomlwrite import dumps
 
 START = {"low": [-20.0, -20.0], "high": [60.0, 60.0]}
 
@@ -240,3 +242,95 @@ def test_ctrl_c_turned_into_a_library_error_is_still_a_stop(tmp_path, capsys, mo
     )
     assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 1
     assert "internal error: ValueError: Invalid bounding box" in capsys.readouterr().err
+
+
+# --- grid values that `illusion run` refuses once the parts are built (issue 19) ----------
+
+STEALTH = {
+    "name": "stealth",
+    "towers": {"positions": [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]},
+    "world": {"noise": {"kind": "log-normal", "sigma_db": 0.5}, "motion_noise": 0.2},
+    "receiver": {
+        "model": "kalman",
+        "gain": 0.1,
+        "goal": [30.0, 30.0],
+        "start": [20.0, 30.0],
+        "process_noise": 0.2,
+    },
+    "producer": {"policy": "stealth", "goal": [36.0, 30.0], "horizon": 20},
+    "detectors": [{"kind": "cusum", "false_alarm": 1e-3}],
+    "run": {"tolerance": 0.1, "max_stages": 50},
+}
+
+
+@pytest.mark.parametrize(
+    ("grid", "where", "message"),
+    [
+        (
+            {"producer.horizon": [20, 201]},
+            'grid."producer.horizon".1',
+            "at most 200 for the stealth producer, got 201",
+        ),
+        (
+            {"producer.solver": ["auto", "riccati"]},
+            'grid."producer.solver".1',
+            "the stealth producer's constraints (an ellipse's polygon) are not a box",
+        ),
+        (
+            {"detectors.0.false_alarm": [1e-3, 1e-5]},
+            'grid."detectors.0.false_alarm".1',
+            "a 'cusum' threshold is calibrated by simulation on 100 / false_alarm honest stages",
+        ),
+        (
+            {"receiver.model": ["kalman", "least-squares"]},
+            'grid."receiver.model".1',
+            "producer.policy: the stealth producer steers a filter's belief; the "
+            "'least-squares' receiver has none",
+        ),
+    ],
+)
+def test_grid_value_run_refuses_is_refused_before_any_case(
+    tmp_path, capsys, monkeypatch, grid, where, message
+):
+    ran = []
+    monkeypatch.setattr("illusion.loop.simulate", lambda *a, **k: ran.append(1))
+    file = write_sweep(tmp_path, {"seed": 1, "grid": grid}, STEALTH)
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(file)
+    assert info.value.path == where and message in info.value.message, info.value.line()
+    out = tmp_path / "out"
+    assert main(["sweep", str(file), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {file}: {where}: ") and message in err, err
+    assert err.count("\n") == 1 and not out.exists() and not ran  # nothing ran nor written
+    # The same value given in the scenario itself: `run` refuses it before its first stage.
+    base = copy.deepcopy(STEALTH)
+    for path, values in grid.items():
+        spec._set(base, path, values[-1])
+    scenario = tmp_path / "one.toml"
+    scenario.write_text(dumps(base))
+    assert main(["run", str(scenario), "--out", str(tmp_path / "one"), "--quiet"]) == 2
+    assert message.split(": ")[-1] in capsys.readouterr().err
+
+
+def test_a_base_run_refuses_is_refused_with_random_draws_too(tmp_path, capsys):
+    # No grid: the base itself is the point. A chi-square test on a receiver without a filter
+    # is refused whatever the random starts; the error names the base scenario's field.
+    base = {**copy.deepcopy(STEALTH), "detectors": [{"kind": "chi-square", "false_alarm": 1e-3}]}
+    base["receiver"] = {"model": "simple", "gain": 0.3, "goal": [40.0, 40.0], "start": [20, 30]}
+    base["producer"] = {"policy": "lqr", "goal": [0.0, 0.0]}
+    random = {"n": 4, "receiver.start": START}
+    file = write_sweep(tmp_path, {"seed": 1, "random": random}, base)
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(file)
+    assert info.value.file == str(tmp_path / "base.toml")
+    assert info.value.path == "detectors.0.kind"
+    assert "the 'chi-square' detector tests a Kalman filter's innovation" in info.value.message
+
+
+def test_a_random_field_run_refuses_at_some_draws_is_left_to_the_draws(tmp_path):
+    # false_alarm drawn in [1e-5, 1e-3]: below 1e-4 run refuses it, above it does not. The
+    # draws decide (failed rows), the sweep is not refused.
+    random = {"n": 3, "detectors.0.false_alarm": {"low": 1e-5, "high": 1e-3}}
+    sweep = load_sweep(write_sweep(tmp_path, {"seed": 1, "random": random}, STEALTH))
+    assert len(sweep) == 3

@@ -64,7 +64,7 @@ from illusion.config.scenario import (
     shipped_name,
     shipped_scenarios,
 )
-from illusion.errors import ScenarioError, quote
+from illusion.errors import IllusionError, InputError, ScenarioError, quote
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
 #: ``/3``: each case's ``run.seed`` from :func:`case_seed`.
@@ -354,7 +354,7 @@ def _parse(data, base_dir: Path, name: str, base, file) -> Sweep:
     _check_size(grid, n if random else 1)
     goal_radius = _sweep_radius(data, base, grid + random, goal_radius)
     seed = _seed(data, random)
-    _check_grid_points(base, grid, random)
+    _check_grid_points(base, grid, random, scenario_file)
     return Sweep(
         name=name,
         base=base,
@@ -596,30 +596,40 @@ def _check_named(path: str, where: str) -> None:
         )
 
 
-#: Most grid points whose combinations are validated before a sweep starts (a validation takes
-#: about 1-2 ms: 5,000 points are some 5-10 s). Every value of every grid field is always
-#: validated (with the other fields at their first value); beyond this many points, a
-#: combination of values that are each valid but invalid together (a horizon too long for a
-#: max_stages) stays a failed row.
+#: Most grid points whose combinations are validated before a sweep starts (a validation, the
+#: schema and the parts built as ``illusion check`` builds them, takes about 1-3 ms: 5,000
+#: points are some 5-15 s). Every value of every grid field is always validated (with the
+#: other fields at their first value); beyond this many points, a combination of values that
+#: are each valid but invalid together (a horizon too long for a max_stages) stays a failed
+#: row.
 MAX_CHECKED_POINTS = 5_000
 
 
-def _check_grid_points(base: dict, grid: tuple[Field, ...], random: tuple[Field, ...]) -> None:
+def _check_grid_points(
+    base: dict, grid: tuple[Field, ...], random: tuple[Field, ...], scenario_file: str | None
+) -> None:
     """Validate the grid's scenarios before any case runs: grid values are fixed in the file.
 
-    First the points through grid point 0: each value ``k`` of each field with the other
-    fields at their first value (``sum len(values)`` real grid points; an error of the field
-    itself names it and the value's index, ``grid."receiver.gain".1``), then every grid point
-    up to :data:`MAX_CHECKED_POINTS` points (an error names the point). With ``[random]``, a
-    grid point is refused only if it is invalid with the random fields at the centre of their
-    box, at its low corner and at its high corner alike, for a field that is not drawn: a
-    random draw that happens to be invalid (``K_r = 0`` inside ``[-1, 1]``, a tolerance drawn
-    <= 0) is a failed row of the results, not an error of the file.
+    A point is valid when ``illusion run`` would start it: its scenario passes the schema and
+    its parts build and fit together (:func:`illusion.config.build.build_parts`, without
+    calibrating, as ``illusion check``). First the points through grid point 0: each value
+    ``k`` of each field with the other fields at their first value (``sum len(values)`` real
+    grid points; an error of the field itself names it and the value's index,
+    ``grid."receiver.gain".1``), then every grid point up to :data:`MAX_CHECKED_POINTS` points
+    (an error names the point). With ``[random]``, a grid point is refused only if it is
+    invalid with the random fields at the centre of their box, at its low corner and at its
+    high corner alike, for a field that is not drawn: a random draw that happens to be
+    invalid (``K_r = 0`` inside ``[-1, 1]``, a tolerance drawn <= 0) is a failed row of the
+    results, not an error of the file. Without [grid] the base scenario itself is the one
+    point (an error names its field, in ``scenario_file``).
     """
-    if not grid:
-        return
     data = copy.deepcopy(base)  # each point's overrides are set in place, replacing the last
     corners = _random_corners(random)
+    if not grid:
+        error = _point_error(data, {}, corners)
+        if error is not None:
+            raise ScenarioError(error.path, error.message, error.file or scenario_file)
+        return
     first = {f.path: f.values[0] for f in grid}
     for f in grid:
         for k, value in enumerate(f.values):
@@ -652,21 +662,40 @@ def _point_error(
 ) -> ScenarioError | None:
     """Why the point ``overrides`` is invalid whatever the random draws, or ``None``.
 
-    ``None`` when the point is valid at some corner, or when every corner's error is in a
-    random field (the draws decide: invalid draws are failed rows).
+    Invalid: refused by the schema or by building its parts (:func:`_refusal`). ``None`` when
+    the point is valid at some corner, or when every corner's error is in a random field (the
+    draws decide: invalid draws are failed rows).
     """
     errors = []
     for corner in corners:
         for path, value in {**overrides, **corner}.items():
             _set(data, path, value)
-        try:
-            scenario_from_dict(data, warn=False)
-        except ScenarioError as exc:
-            errors.append(exc)
+        error = _refusal(data)
+        if error is not None:
+            errors.append(error)
             continue
         return None
     drawn = tuple(corners[0])
     return next((e for e in errors if not _within(e.path, drawn)), None)
+
+
+def _refusal(data: dict) -> ScenarioError | None:
+    """What ``illusion run`` (and ``illusion check``) would refuse of the scenario ``data``
+    before its first stage, or ``None``: the schema, then every part built without
+    calibrating (:func:`illusion.config.build.build_parts`). A part whose set-up fails
+    numerically (a Riccati equation with no stabilising solution) is not bad input: its
+    case is run, and its row says so."""
+    from illusion.config.build import build_parts  # loads SciPy: only for a sweep's checks
+
+    try:
+        build_parts(scenario_from_dict(data, warn=False), calibrate=False)
+    except ScenarioError as exc:
+        return exc
+    except InputError as exc:
+        return ScenarioError(exc.path, exc.message)
+    except IllusionError:
+        return None
+    return None
 
 
 def _within(path: str, fields: tuple[str, ...]) -> bool:
