@@ -109,28 +109,13 @@ def _replay(sc, U):
     return simulate(scenario_from_dict(d, warn=False), receiver=rx, producer=producer)
 
 
-def _interior(rx, start, U, shrink=1e-6):
-    """The certificate pulled inside the gate by ``shrink`` of Theta's width (the LP's answer
-    lies on the gate's edge to its own tolerance, the receiver's test to 1e-8)."""
-    theta = rx.gate.disturbance
-    mid, half = theta.mean(axis=1), 0.5 * (theta[:, 1] - theta[:, 0]) * (1 - shrink)
-    e = rx.goal - start
-    out = []
-    for u in U:
-        drift = rx.gate.motion * rx.gain * e
-        u = drift + np.clip(u - drift, mid - half, mid + half)
-        out.append(u)
-        e = e - u
-    return np.array(out)
-
-
 @pytest.mark.parametrize("name", ["paper-mpc", "paper-mpc-motion-aware"])
 def test_vertices_are_reached_through_the_simulator_and_sampled_ends_are_inside(name):
     sc = load_scenario(name)
     rx, start, K = build_receiver(sc), np.array(sc.receiver.start), 15
     reach = reachable_set(rx, start, K)
     for vertex, U in zip(reach.vertices, reach.sequences, strict=True):
-        run = _replay(sc, _interior(rx, start, U))
+        run = _replay(sc, U)  # the certificate as it is: on the gate's edges
         assert run.outcome == "budget" and run.all_plausible
         np.testing.assert_allclose(run.positions[-1], vertex, atol=1e-4)
     # 4,000 random admissible sequences (theta_k uniform in Theta), ends by the model
@@ -208,9 +193,9 @@ def test_cli_refuses_a_receiver_without_a_gate_and_bad_stages(tmp_path, capsys):
 
 @pytest.mark.parametrize("receiver_class", [AdvancedReceiver, MotionAwareReceiver])
 def test_the_set_scales_and_translates_with_the_scene(receiver_class):
-    """The model is linear: scaling the scene by s (1e-9 .. 1e9) scales the polygon by s, and
-    a translation moves it; the LPs are solved in the data's own units, so each scale gets
-    the same digits (without that, HiGHS's absolute tolerances broke the small scenes)."""
+    """The model is linear: scaling the scene by s (1e-9 .. 1e6, the largest whose positions
+    stay within the coordinate bound 1e9) scales the polygon by s, and a translation moves it;
+    nothing depends on an absolute tolerance, so each scale gets the same digits."""
 
     def reach(scale, offset=0.0):
         rx = receiver_class(
@@ -222,7 +207,7 @@ def test_the_set_scales_and_translates_with_the_scene(receiver_class):
         return reachable_set(rx, np.array([20.0, 30.0]) * scale + offset, 15).vertices
 
     unit = reach(1.0)
-    for scale in (1e-9, 1e-6, 1e-3, 1e3, 1e6, 1e9):
+    for scale in (1e-9, 1e-6, 1e-3, 1e3, 1e6):
         np.testing.assert_allclose(reach(scale) / scale, unit, rtol=1e-9, atol=1e-9)
     far = reach(1.0, offset=1e6)
     np.testing.assert_allclose(far - 1e6, unit, atol=1e-8)

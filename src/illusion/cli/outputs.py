@@ -8,6 +8,9 @@
   ``sensor-model.png`` or ``report.html``.
 * ``illusion reproduce --out DIR`` owns ``summary.json``, ``report.html``, ``sensor-model.*``
   and, per example NAME, ``NAME.run.json``, ``NAME.*`` and ``NAME-scene.*``.
+* ``illusion reach --out DIR`` owns ``reach.{json,png,svg}``; ``illusion roc --out DIR``
+  ``roc.{json,png,svg}`` (beside the sweep's own files). Each command's files are one set
+  (:class:`illusion.io.FileSet`), its ``.json`` the marker.
 
 Where a command would still replace a file another command wrote in the same folder (e.g.
 ``plot DIR/run.json`` in a reproduce folder, whose ``sensor-model.png`` is reproduce's), it
@@ -24,6 +27,10 @@ from illusion.errors import UsageError
 FIGURE_FORMATS = ("png", "svg", "pdf")
 #: The files of ``illusion run``; ``run.json`` marks a complete set.
 RUN_FILES = ("run.json", "trajectory.csv", "trajectory.png", "trajectory.gif", "trajectory.mp4")
+#: The files of ``illusion reach``; ``reach.json`` marks a complete set.
+REACH_FILES = ("reach.json", "reach.png", "reach.svg")
+#: The files of ``illusion roc`` (besides the sweep's); ``roc.json`` marks a complete set.
+ROC_FILES = ("roc.json", "roc.png", "roc.svg")
 #: The figures of ``illusion plot``, by file stem.
 PLOT_STEMS = ("trajectory", "scene", "signals", "sensor-model")
 ANIMATION_FILES = ("trajectory.gif", "trajectory.mp4")

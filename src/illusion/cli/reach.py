@@ -3,8 +3,12 @@
 The exact set of true positions reachable after ``K`` actions while every I-state stays
 plausible to the receiver's gate (:mod:`illusion.studies.reach`); with ``--believed-arrived``
 the receiver also believes it reached its goal. Writes ``DIR/reach.json`` and
-``DIR/reach.{png,svg}``. Exit codes: 0 done (an empty set is a result); 2 bad input (a
-receiver without a gate, ``--stages``, ``--out``).
+``DIR/reach.{png,svg}`` as one set (:class:`illusion.io.FileSet`, ``reach.json`` last).
+Exit codes: 0 done (an empty set is a result); 2 bad input (a receiver without a gate,
+``--stages``, ``--out``); 1 a question outside the model (admissible sequences leave the
+coordinate bound within K stages) or an LP that cannot resolve the gate, one ``error:`` line
+and no files written, or a file that cannot be written (the line names it; the folder keeps
+its previous set).
 """
 
 from __future__ import annotations
@@ -36,13 +40,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def cmd_reach(args: argparse.Namespace) -> int:
-    """Compute the set, write its files, print its area and the files written."""
+    """Compute the set, write its files as one set, print its area and the files written."""
     import numpy as np
 
+    from illusion.cli.outputs import REACH_FILES
     from illusion.config.build import build_receiver
-    from illusion.errors import InfeasibleError, InputError, ScenarioError, UsageError
-    from illusion.io import check_output_folder, write_json
+    from illusion.errors import (
+        InfeasibleError,
+        InputError,
+        NumericalError,
+        ScenarioError,
+        UsageError,
+    )
+    from illusion.io import FileSet, check_output_folder, write_json
     from illusion.studies.reach import MAX_STAGES, Reach, figure_reach, reachable_set
+    from illusion.viz.plots import save_figure
 
     out = check_output_folder(args.out)
     if not 1 <= args.stages <= MAX_STAGES:
@@ -64,25 +76,22 @@ def cmd_reach(args: argparse.Namespace) -> int:
         reason = str(exc)
     except InputError as exc:
         raise ScenarioError(exc.path, exc.message, args.scenario) from None
-    out.mkdir(parents=True, exist_ok=True)
+    except NumericalError as exc:  # no answer: nothing written, the folder keeps its set
+        raise NumericalError(f"{scenario.name}: {exc}") from None
     doc = {**reach.to_json(), "scenario": scenario.name}
     if reason is not None:
         doc["reason"] = reason
-    written = [out / "reach.json"]
-    write_json(written[0], doc)
     fig = figure_reach(reach, receiver, start, scenario.producer.goal, title=scenario.name)
-    for ext in ("png", "svg"):
-        path = out / f"reach.{ext}"
-        fig.savefig(path, dpi=150 if ext == "png" else None, metadata=_metadata(ext))
-        written.append(path)
-    what = (
-        "empty: " + reason if reason else f"{len(reach.vertices)} vertices, area {reach.area:.6g}"
-    )
+    with FileSet(out, members=REACH_FILES, marker="reach.json") as files:
+        write_json(files.stage / "reach.json", doc)
+        for ext in ("png", "svg"):
+            save_figure(fig, files.stage / f"reach.{ext}")
+    if reason:
+        what = "empty: " + reason
+    else:
+        what = f"{len(reach.vertices)} vertices, area {reach.area:.6g}"
+        if not reach.exact:
+            what += f" (not exact: {reach.note})"
     print(one_line(f"{scenario.name}: reachable after {args.stages} actions: {what}"))
-    print(wrote(written))
+    print(wrote(files.written))
     return 0
-
-
-def _metadata(ext: str) -> dict:
-    """No dates in the files: the same set gives the same bytes."""
-    return {"Date": None} if ext == "svg" else {}
