@@ -20,7 +20,14 @@ eq. (Istate_to_intensity), the step). A run that ends ``terminated`` or ``budget
 in the kernel. Anything else (an empty I-state, a lost precision, a value that is not finite,
 a solve that is not certified) is rare and has a reason to explain, so the kernel stops and
 the run is made again, from its start, by the reference loop, which gives the reason in its
-own words: the two never disagree on an outcome they both reach.
+own words: the two never disagree on an outcome they both reach. The run says which engine
+made it (:attr:`~illusion.run.Run.engine`: ``"compiled"``, or ``"handed-back"``).
+
+The kernels use numpy's floating-point error model (``error_model="numpy"``): a division
+by zero gives ``inf`` or NaN, as in the reference loop's numpy, never Python's
+``ZeroDivisionError``; every value the reference tests (a reading, a squared distance, an
+intensity, the round-off bound) is tested here the same way, a NaN failing each test, and
+the run handed back.
 """
 
 from __future__ import annotations
@@ -37,13 +44,20 @@ from illusion.producers.producer import Producer
 from illusion.receivers.gates import GATE_RTOL, BoxGate, NoGate
 from illusion.receivers.paper import AdvancedReceiver, MotionAwareReceiver, Receiver
 from illusion.solvers.fastmpc import _solve_certified
-from illusion.world.laws import ABOVE_SOURCE_RTOL, CalibratedLaw, FreeSpaceLaw, LogDistanceLaw
+from illusion.world.laws import (
+    ABOVE_SOURCE_RTOL,
+    SMALLEST_NORMAL,
+    CalibratedLaw,
+    FreeSpaceLaw,
+    LogDistanceLaw,
+)
 from illusion.world.sensing import (
     CALIBRATION_RTOL,
     EPS,
     MAX_COORDINATE,
     PRECISION_FRACTION,
     ROUNDOFF_STEPS,
+    SUBNORMAL_SPACING,
     CalibratedSensor,
 )
 
@@ -141,6 +155,7 @@ def family(scenario: Any, receiver: Any, producer: Any, world: Any) -> Family | 
         float(s.rtol),
         float(s.law.offset),
         _law_code(s.law),
+        float(s._amplification),
     )
     gate = receiver.gate
     if type(gate) is BoxGate:
@@ -213,14 +228,14 @@ def run_family(
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _attenuation(d2, n, d0):
     """Log-distance ``(max(d^2, d0^2) / d0^2)^(-n/2)`` (``LogDistanceLaw._attenuation``)."""
     d02 = d0**2
     return (max(d2, d02) / d02) ** (-0.5 * n)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _intensity(law, source, d2):
     """``SignalLaw.intensity``: the reading of ``source`` at squared distance ``d2``."""
     kind, n, d0 = law
@@ -231,7 +246,7 @@ def _intensity(law, source, d2):
     return source * _attenuation(d2, n, d0)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _squared_distance(law, source, r):
     """``SignalLaw.squared_distance``: the squared distance a reading ``r`` says."""
     kind, n, d0 = law
@@ -245,7 +260,7 @@ def _squared_distance(law, source, r):
     return ratio - 1.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _source_for(law, source, d2_true, d2_believed):
     """``SignalLaw.source_for``: eq. (Istate_to_intensity) in the law's terms."""
     kind, n, d0 = law
@@ -256,26 +271,36 @@ def _source_for(law, source, d2_true, d2_believed):
     return source * _attenuation(d2_believed, n, d0) / _attenuation(d2_true, n, d0)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, tolerance, x_out):
     """The receiver's half of stage ``k``: the world's reading, the trilateration, the
     precision test and the ITF (``loop._Loop.receive`` and ``sense``). Returns ``(ok,
     error_bound)``; ``ok`` False when the reference loop must take over."""
     (_, calib, centroid, centroid_lo, Tc_pinv, rho, rho_centred, extent, sqrt_n,
-     sigma_min, centroid_norm, rtol, offset, law) = sensor  # fmt: skip
+     sigma_min, centroid_norm, rtol, offset, law, amp) = sensor  # fmt: skip
     n = towers.shape[0]
     d = np.empty(n)
     d2 = np.empty(n)
     y = np.empty(n)
-    # The world's sensor map (eq. extr_sensor_map): the law at the true position.
+    # The world's sensor map (eq. extr_sensor_map): the law at the true position. An
+    # intensity, a reading or an attenuation below the smallest normal number underflowed
+    # (Universe.sensor_map); a reading that is not finite is the loop's to report.
     for i in range(n):
         a = towers[i, 0] - position[0]
         b = towers[i, 1] - position[1]
         y[i] = _intensity(law, intensity[i], a * a + b * b)
-        if not (math.isfinite(y[i]) and y[i] > 0.0):
+        if not (
+            intensity[i] >= SMALLEST_NORMAL
+            and y[i] >= SMALLEST_NORMAL
+            and y[i] / intensity[i] >= SMALLEST_NORMAL
+            and y[i] < np.inf
+        ):
             return False, 0.0
-    # Prop. (circles): radii, the centred linear system, the round-off bound, the circles.
+    # Prop. (circles): radii (CalibratedSensor.radii: the attenuation a reading says must be
+    # normal too), the centred linear system, the round-off bound, the circles.
     for i in range(n):
+        if not y[i] / calib[i] >= SMALLEST_NORMAL:
+            return False, 0.0
         v = _squared_distance(law, calib[i], y[i])
         if not (v >= -CALIBRATION_RTOL and v < np.inf):
             return False, 0.0
@@ -296,25 +321,25 @@ def _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, toleran
     if not (math.isfinite(x0) and math.isfinite(x1)):
         return False, 0.0
     scale = extent
-    top = d2[0] + rho[0]
+    top = amp * d2[0] + rho[0]
     for i in range(n):
         scale = max(scale, d[i])
-        top = max(top, d2[i] + rho[i])
+        top = max(top, amp * d2[i] + rho[i])
     error_bound = (
         ROUNDOFF_STEPS
         * EPS
-        * (sqrt_n * (offset + top) / sigma_min + centroid_norm + math.hypot(w0, w1))
+        * (sqrt_n * (amp * offset + top) / sigma_min + centroid_norm + math.hypot(w0, w1))
     )
     for i in range(n):
         a = towers[i, 0] - x0
         b = towers[i, 1] - x1
         misfit = abs(math.sqrt(a * a + b * b) - d[i])
-        dd2 = ROUNDOFF_STEPS * EPS * (offset + d2[i])
+        dd2 = ROUNDOFF_STEPS * EPS * (amp * (offset + d2[i])) + SUBNORMAL_SPACING
         allowed = (rtol * scale + error_bound) + dd2 / (d[i] + math.sqrt(dd2))
-        if misfit > allowed:
+        if not misfit <= allowed:
             return False, 0.0  # the circles do not meet: the reference says why
     # The precision test (loop._precision_lost), then the gate (Receiver.itf_fix).
-    if error_bound > PRECISION_FRACTION * tolerance:
+    if not error_bound <= PRECISION_FRACTION * tolerance:
         return False, 0.0
     kind, theta_min, theta_max, motion = gate
     if kind == 1 and k > 1:
@@ -328,7 +353,7 @@ def _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, toleran
         hi0 = c0 + theta_max[0]
         hi1 = c1 + theta_max[1]
         width = max(hi0 - lo0, hi1 - lo1)  # the box's own, as the reference measures it
-        if width > 0 and error_bound > PRECISION_FRACTION * width:
+        if width > 0 and not error_bound <= PRECISION_FRACTION * width:
             return False, 0.0
         corners = max(max(abs(lo0), abs(lo1)), max(abs(hi0), abs(hi1)))
         slack = GATE_RTOL * width + error_bound + ROUNDOFF_STEPS * EPS * corners
@@ -339,7 +364,7 @@ def _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, toleran
     return True, error_bound
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _produce(sensor, towers, position, x, u_r, target, s_next):
     """Eq. (Istate_to_intensity) for the I-state ``target`` at ``omega^r + u^r`` into
     ``s_next``; False when the reference loop must take over (a coordinate too large, an
@@ -361,7 +386,7 @@ def _produce(sensor, towers, position, x, u_r, target, s_next):
     return True
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _action_ok(x, u_r):
     """``loop._action_fault``: the receiver's action is finite and keeps ``iota + u^r``
     within the coordinate bound."""
@@ -370,7 +395,7 @@ def _action_ok(x, u_r):
     return max(abs(x[0] + u_r[0]), abs(x[1] + u_r[1])) <= MAX_COORDINATE
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _stage_start(position, intensity, positions, istates, intensities, k):
     for j in range(2):
         positions[k - 1, j] = position[j]
@@ -382,7 +407,7 @@ def _stage_start(position, intensity, positions, istates, intensities, k):
     return ok
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _run(sensor, gate, towers, position, intensity, goal_r, gain, goal_p, tolerance,
          max_stages, positions, istates, bounds, actions, intensities, lqr, K_p, head, U,
          tail, problem, cert):  # fmt: skip
@@ -474,7 +499,10 @@ def simulate_family(
     fam = family(scenario, receiver, producer, world)
     if fam is None:
         return None
-    end, positions, istates, bounds, actions, intensities = run_family(fam)
+    if receiver.sensor._law_lost is not None:  # no fix keeps a digit: the reference says so
+        end = DEFER
+    else:
+        end, positions, istates, bounds, actions, intensities = run_family(fam)
     if end == DEFER:
         reset = getattr(producer.policy, "reset", None)
         if reset is not None:
@@ -507,4 +535,5 @@ def simulate_family(
             if values
             else None  # the rows are the points (Run reads them so)
         ),
+        engine="compiled",
     )

@@ -27,6 +27,12 @@ omniscient. A run the kernel cannot finish (a reading that is not finite, a mean
 not, an action beyond the coordinate bound, a reading no positive intensity gives, a solve
 that is not certified) is made again from its start by the reference loop, with the world's
 random streams and the solver's warm start set back.
+
+As in :mod:`illusion.fastloop`, the kernel computes with numpy's floating-point error model
+(a division by zero is ``inf`` or NaN, as in the reference); it hands the run back before a
+linear solve would see a value that is not finite (numba's refuses one, numpy's does not),
+and when a solve finds its matrix singular (numba's ``LinAlgError``; the reference says
+what it makes of that matrix itself).
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ from illusion.fastloop import (
     placeholder_solver,
 )
 from illusion.solvers.fastmpc import _solve_certified
+from illusion.world.laws import SMALLEST_NORMAL
 from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
 from illusion.world.sensing import MAX_COORDINATE, CalibratedSensor
 
@@ -136,7 +143,7 @@ def run_stages(
     K_p = (
         np.ascontiguousarray(producer.policy.gain, dtype=float) if kind == LQR else np.zeros((2, 4))
     )
-    end, stages = _run_kalman(
+    arguments = (
         kind,
         K_p,
         policy._head,
@@ -165,6 +172,10 @@ def run_stages(
         np.array(u_r, dtype=float),
         *rows,
     )
+    try:
+        end, stages = _run_kalman(*arguments)
+    except np.linalg.LinAlgError:  # a singular matrix: the reference says what it makes of it
+        return DEFER, 0, rows
     return int(end), int(stages), rows
 
 
@@ -185,7 +196,7 @@ def restore(world: Any, saved: tuple) -> None:
     world.motion_rng.bit_generator.state = saved[3]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _slope(law, source, d2):
     """``SignalLaw.slope``: ``dr / d(d^2)``."""
     kind, n, d0 = law
@@ -199,21 +210,21 @@ def _slope(law, source, d2):
     return -0.5 * n * source * _attenuation(d2, n, d0) / max(d2, d02)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _to_measurement(noise, r):
     if noise[0] == 0:
         return 10.0 * np.log10(r)
     return r
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _derivative(noise, r):
     if noise[0] == 0:
         return DB_PER_NEPER / r
     return 1.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _linearised(towers, calib, law, noise, x0, x1, H, zp, var):
     """:func:`~illusion.receivers.estimation.linearise` at ``(x0, x1)`` into ``H``, ``zp``
     (``h(x)`` in the measurement space) and ``var``."""
@@ -229,7 +240,14 @@ def _linearised(towers, calib, law, noise, x0, x1, H, zp, var):
         var[i] = noise[1] * noise[1]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _finite(H, zp, P):
+    """Whether every entry of ``H``, ``zp`` and ``P`` is finite (a sum is finite only if
+    every term is; an overflow of finite terms only hands back a run it need not)."""
+    return math.isfinite(H.sum() + zp.sum() + P.sum())
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _gain(H, P, var):
     """``S = H P H^T + diag(var)`` (symmetrised) and ``K = P H^T S^-1`` (``kalman._gain``)."""
     HP = H @ P
@@ -238,7 +256,7 @@ def _gain(H, P, var):
     return S, np.linalg.solve(S, HP).T
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, law,
                 world_noise, noise, q, goal, gain, tolerance, max_stages, motion_noise, rng,
                 motion_rng, position, intensity, mean, cov, u_r, positions, intensities,
@@ -265,11 +283,18 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
         intensities[j] = intensity
         if not (math.isfinite(position[0]) and math.isfinite(position[1])):
             return DEFER, j
-        # The world's noisy reading (eq. extr_sensor_map; Universe.sensor_map).
+        # The world's noisy reading (eq. extr_sensor_map; Universe.sensor_map, which refuses
+        # an intensity or an exact reading that underflowed before it draws).
         for i in range(n):
             a = towers[i, 0] - position[0]
             b = towers[i, 1] - position[1]
             r = _intensity(law, intensity[i], a * a + b * b)
+            if not (
+                intensity[i] >= SMALLEST_NORMAL
+                and r >= SMALLEST_NORMAL
+                and r / intensity[i] >= SMALLEST_NORMAL
+            ):
+                return DEFER, j
             x = rng.standard_normal()
             if world_noise[0] == 0:
                 y[i] = r * 10.0 ** (0.1 * world_noise[1] * x)
@@ -287,6 +312,8 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
         if not predicted:  # else the producer made this very prediction last stage
             P = cov + q**2 * eye
             _linearised(towers, calib, law, noise, x0, x1, H, zp, var)
+            if not _finite(H, zp, P):
+                return DEFER, j  # numba's solve refuses what numpy's makes NaN of
             S, K = _gain(H, P, var)
         nu = z - zp
         IKH = eye - K @ H
@@ -343,6 +370,8 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
             p1 = mean[1] + u_r[1]
             P = cov + q**2 * eye
             _linearised(towers, calib, law, noise, p0, p1, H, zp, var)
+            if not _finite(H, zp, P):
+                return DEFER, j
             S, K = _gain(H, P, var)
             predicted = True
             KSK = K @ S @ K.T

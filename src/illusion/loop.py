@@ -287,14 +287,16 @@ def simulate(
     prepare(producer, detectors, world)
     if engine not in ENGINES:
         raise InputError("engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")
+    applied = False
     if engine != "reference":
-        run = _compiled(scenario, receiver, producer, world, detectors, observers, engine)
+        applied, run = _compiled(scenario, receiver, producer, world, detectors, observers, engine)
         if run is not None:
             if on_stage is not None:  # the stages were made in one call: report them now
                 for k in range(1, run.stages + 1):
                     on_stage(k)
             return run
     loop = _Loop(scenario, receiver, producer, world, detectors, tuple(observers), on_stage)
+    loop.engine = "handed-back" if applied else "reference"
     return loop.run()
 
 
@@ -302,9 +304,12 @@ def simulate(
 ENGINES = ("auto", "reference", "compiled")
 
 
-def _compiled(scenario, receiver, producer, world, detectors, observers, engine) -> Run | None:
-    """The compiled kernel's run, or ``None`` (the reference loop runs): outside its family,
-    or deferred by it. ``engine = "compiled"`` outside the family is an error naming why."""
+def _compiled(
+    scenario, receiver, producer, world, detectors, observers, engine
+) -> tuple[bool, Run | None]:
+    """``(applies, run)``: whether a compiled kernel applies, and its run, ``None`` (the
+    reference loop runs) outside its family or when the kernel handed the run back.
+    ``engine = "compiled"`` outside the family is an error naming why."""
     from illusion import fastloop, fastnoise
 
     if observers:
@@ -312,14 +317,14 @@ def _compiled(scenario, receiver, producer, world, detectors, observers, engine)
     else:
         why = "detectors" if detectors else fastloop.why_not(receiver, producer, world)
         if why is None:
-            return fastloop.simulate_family(scenario, receiver, producer, world)
+            return True, fastloop.simulate_family(scenario, receiver, producer, world)
         noisy = fastnoise.why_not(scenario, receiver, producer, world, detectors)
         if noisy is None:
-            return _compiled_noisy(scenario, receiver, producer, world, detectors)
+            return True, _compiled_noisy(scenario, receiver, producer, world, detectors)
         why = f"{why}; and for the noisy family, {noisy}"
     if engine == "compiled":
         raise InputError("engine", f"the compiled loop does not apply to this run: {why}")
-    return None
+    return False, None
 
 
 def prepare(producer: Any, detectors: Sequence[Detector], world: Universe) -> None:
@@ -357,6 +362,7 @@ class _Loop:
         self.reuse_fix = hasattr(receiver, "itf_fix") and type(receiver).itf is Receiver.itf
         noise = getattr(getattr(receiver, "sensor", None), "noise", None)
         self.exact = self.reuse_fix or noise is None or noise.is_none
+        self.engine = "reference"  # Run.engine: "compiled" when a kernel makes stages 2 on
 
     def run(self) -> Run:
         istate_prev: IState | None = None
@@ -390,7 +396,11 @@ class _Loop:
         ) or _not_finite(f"the tower intensities omega^t at stage {k}", world.intensity, "s")
         if bad is not None:
             return self.unsensed(k, istate_prev, None, bad), None, None, None
-        y = world.sensor_map()
+        try:
+            y = world.sensor_map()
+        except NumericalError as exc:  # the world's reading underflowed: no digit is left
+            bad = f"precision lost at stage {k}: {exc}"
+            return self.unsensed(k, istate_prev, None, bad), None, None, None
         bad = _measurement_fault(y, world.intensity.shape, k)
         if bad is not None:
             return self.unsensed(k, istate_prev, y, bad), None, None, None
@@ -592,6 +602,7 @@ class _Loop:
             receiver=self.receiver,
             producer=producer,
             istate_values=tuple(self.values),
+            engine=self.engine,
         )
 
 
@@ -605,6 +616,7 @@ def _compiled_noisy(scenario, receiver, producer, world, detectors) -> Run | Non
 
     saved = fastnoise.snapshot(world)
     loop = _Loop(scenario, receiver, producer, world, tuple(detectors), (), None)
+    loop.engine = "compiled"  # its stage 1 is the reference's code, as the kernel's family says
     outcome, reason, istate, u_r = loop.stage(1, None, None)
     if outcome is not None:  # ended at stage 1: the reference loop's own run
         return loop.record(outcome, reason)
@@ -703,12 +715,19 @@ def _precision_lost(
 ) -> str | None:
     """Why the receiver's fix is too imprecise for the run's tests, or ``None``.
 
-    The round-off bound of the trilateration is compared with :data:`PRECISION_FRACTION` of
-    the termination tolerance and of the gate's largest width (when the receiver has a gate).
-    The reason says where the I-state and the robot (``omega^r``, ``position``) are now
-    against where the run started (``start``): a scene placed far from its towers, or a
-    closed loop that carried them away (:func:`_why_far`).
+    A fix float64 does not resolve (:attr:`~illusion.world.sensing.Fix.lost`: a reading
+    that underflowed, a distance that overflows, a law that loses every digit) has lost it.
+    Otherwise the round-off bound of the trilateration is compared with
+    :data:`PRECISION_FRACTION` of the termination tolerance and of the gate's largest width
+    (when the receiver has a gate). The reason names the law when it amplifies round-off
+    (:meth:`~illusion.world.laws.SignalLaw.conditioning`) and says where the I-state and the
+    robot (``omega^r``, ``position``) are now against where the run started (``start``): a
+    scene placed far from its towers, or a closed loop that carried them away
+    (:func:`_why_far`).
     """
+    lost = getattr(fix, "lost", None)
+    if lost is not None:
+        return f"precision lost at stage {k}: {lost}"
     if fix.point is None:
         return None
     lengths = [("the termination tolerance", float(tolerance))]
@@ -719,12 +738,15 @@ def _precision_lost(
             if width > 0:
                 lengths.append(("the gate's width", width))
     for what, length in lengths:
-        if fix.error_bound > PRECISION_FRACTION * length:
+        if not fix.error_bound <= PRECISION_FRACTION * length:  # NaN: lost too
             sensor = receiver.sensor
+            law = sensor.law.conditioning()
             return (
                 f"precision lost at stage {k}: the trilateration's round-off bound "
                 f"{fix.error_bound:.3g} exceeds {PRECISION_FRACTION:g} x {what} {length:g} "
-                f"(the towers' layout amplifies round-off {sensor.conditioning:.3g}-fold); "
+                f"(the towers' layout amplifies round-off {sensor.conditioning:.3g}-fold"
+                + (f"; {law}" if law else "")
+                + "); "
                 + _why_far(receiver, fix.point, start, position)
             )
     return None
@@ -792,8 +814,11 @@ def _producer_fault(u_p: Any, intensity_next: Any, shape: tuple[int, ...], k: in
         return bad
     if np.any(s <= 0):
         i = int(np.flatnonzero(s <= 0)[0])
+        why = "a source cannot transmit a non-positive intensity"
+        if s[i] == 0:  # eq. (Istate_to_intensity) of positive numbers gives 0 by underflow
+            why += "; 0 is also what float64 gives when it underflows"
         return (
             f"the producer's intensities for stage {k + 1} are not positive: "
-            f"s[{i}] = {float(s[i])!r} (a source cannot transmit a non-positive intensity)"
+            f"s[{i}] = {float(s[i])!r} ({why})"
         )
     return None

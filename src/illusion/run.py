@@ -138,6 +138,12 @@ class Run:
         The receiver's I-states as it had them, aligned with ``istates`` (a set or a Gaussian
         belief, whose rows in ``istates`` are only their estimates). The Definitions are read
         on them when present; run.json keeps the estimates.
+    engine : str or None
+        Which engine of :func:`~illusion.loop.simulate` made the run: ``"compiled"`` (a
+        kernel of :mod:`illusion.fastloop` or :mod:`illusion.fastnoise`), ``"reference"``
+        (the reference loop), ``"handed-back"`` (the reference loop, from the start, after
+        the compiled kernel handed the run back); ``None`` for a run loaded or made
+        otherwise. Not written to run.json (both engines make the same run).
     """
 
     def __getstate__(self) -> dict[str, Any]:
@@ -166,6 +172,7 @@ class Run:
     receiver: Any = field(default=None, repr=False, compare=False)
     producer: Any = field(default=None, repr=False, compare=False)
     istate_values: tuple[Any, ...] | None = field(default=None, repr=False, compare=False)
+    engine: str | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.outcome is None:

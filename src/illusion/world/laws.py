@@ -15,6 +15,7 @@ Jacobians and the Fisher information need.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,30 @@ class SignalLaw:
 
     name: str = ""
     offset: float = 0.0
+
+    @property
+    def amplification(self) -> float:
+        """``a >= 1``: the law's factor in the round-off model of the perceived squared
+        distances, ``|delta d^2| <~ eps a (offset + d^2)`` per rounding.
+
+        The chain iota -> s (eq. Istate_to_intensity) -> r (eq. extr_sensor_map) -> d^2 (the
+        inverse, :meth:`squared_distance`) rounds each quantity to a relative ``eps``. A
+        relative change ``rho`` of a reading moves the squared distance it says by
+        ``r |d(d^2)/dr| rho``, and the squared distances' own rounding moves it by
+        ``(offset + d^2) rho``; ``a`` is the larger of the two over ``(offset + d^2) rho``:
+        1 for the paper's law (``r |d(d^2)/dr| = 1 + d^2``) and free space (``d^2``).
+        """
+        return 1.0
+
+    def conditioning(self) -> str | None:
+        """Why :attr:`amplification` exceeds 1, in the law's own terms (``None`` if it
+        does not), for the messages of a run whose precision the law loses."""
+        return None
+
+    def unresolved(self) -> str | None:
+        """Why float64 cannot evaluate this law at all (a parameter whose square underflows,
+        say), or ``None``."""
+        return None
 
     def intensity(self, source: np.ndarray, d2: np.ndarray) -> np.ndarray:
         """``r^(i)`` from the source intensities ``s^(i)`` and squared distances ``d_i^2``.
@@ -152,6 +177,32 @@ class LogDistanceLaw(SignalLaw):
             ):
                 raise InputError(field_name, f"must be a finite number > 0, got {value!r}")
 
+    @property
+    def amplification(self) -> float:
+        """``max(1, 2 / n)``: ``d^2 = d0^2 (s / r)^(2/n)`` has ``r |d(d^2)/dr| = (2/n) d^2``,
+        so an exponent below 2 makes the inverse amplify the readings' round-off ``2/n``-fold
+        (near 0 the intensity all but ignores the distance)."""
+        return max(1.0, 2.0 / self.exponent)
+
+    def conditioning(self) -> str | None:
+        if self.exponent >= 2.0:
+            return None
+        return (
+            f"the log-distance law with exponent n = {self.exponent:g} amplifies the readings' "
+            f"round-off 2/n = {2.0 / self.exponent:.3g}-fold (d^2 = d0^2 (s / r)^(2/n))"
+        )
+
+    def unresolved(self) -> str | None:
+        """``d0^2`` must be a normal float64 (``d0 >=`` :data:`MIN_REFERENCE_DISTANCE`):
+        below, it is rounded to a few digits or to 0, and the law's every reading with it."""
+        if self.reference_distance**2 >= SMALLEST_NORMAL:
+            return None
+        return (
+            f"the log-distance law's reference distance d0 = {self.reference_distance:g} is "
+            f"below {MIN_REFERENCE_DISTANCE:.3g}: d0^2 = {self.reference_distance**2:.3g} is "
+            "not a normal float64, and its readings lose their precision"
+        )
+
     def _attenuation(self, d2):
         """``(max(d^2, d0^2) / d0^2)^(-n/2)``."""
         d02 = self.reference_distance**2
@@ -180,6 +231,16 @@ class LogDistanceLaw(SignalLaw):
         slope = -0.5 * self.exponent * source * self._attenuation(d2) / np.maximum(d2, d02)
         return np.where(inside, 0.0, slope)
 
+
+#: The smallest normal float64 (2.2e-308). A reading or a source intensity below it is
+#: subnormal or zero: it has lost relative precision (a reading of 0 is one that underflowed:
+#: positive sources at finite distances never read 0), so a run that meets one has lost its
+#: precision; it has not met an illusion it can catch.
+SMALLEST_NORMAL = float(np.finfo(float).tiny)
+
+#: The smallest log-distance reference distance float64 evaluates: ``d0^2`` is then a normal
+#: number (``sqrt(2.2e-308) = 1.5e-154``).
+MIN_REFERENCE_DISTANCE = math.sqrt(SMALLEST_NORMAL)
 
 #: A log-distance reading within this relative amount above the source intensity is
 #: round-off of a reading at ``d0`` or closer (as ``CALIBRATION_RTOL`` of the trilateration).

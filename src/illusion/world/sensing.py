@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from illusion.errors import InputError
-from illusion.world.laws import CALIBRATED, SignalLaw
+from illusion.world.laws import CALIBRATED, SMALLEST_NORMAL, SignalLaw
 from illusion.world.noise import NO_NOISE, NoiseModel
 
 #: Largest magnitude of a coordinate (tower positions, receiver start and goal, producer
@@ -58,18 +58,47 @@ COINCIDENCE_RTOL = 1e-9
 EPS = float(np.finfo(float).eps)
 
 #: Rounding steps counted in the round-off bound of a fix: each perceived squared distance
-#: ``d_i^2 = s_c / r - 1`` carries ``<= ROUNDOFF_STEPS * eps * (1 + d_i^2)`` from the chain
+#: ``d_i^2 = s_c / r - 1`` carries ``<= ROUNDOFF_STEPS * eps * a (c + d_i^2)`` from the chain
 #: iota -> s (eq. Istate_to_intensity) -> r (eq. extr_sensor_map) -> d_i^2 (about 8 roundings),
-#: with a factor 2 of margin.
+#: with a factor 2 of margin; ``c`` and ``a`` are the law's
+#: :attr:`~illusion.world.laws.SignalLaw.offset` and
+#: :attr:`~illusion.world.laws.SignalLaw.amplification` (1 and 1 for the paper's law).
 ROUNDOFF_STEPS = 16.0
+
+#: The spacing of float64 near 0 (2^-1074): the absolute precision of any squared distance,
+#: added to each one's round-off (a perceived distance 0 would give ``0 / 0`` otherwise).
+SUBNORMAL_SPACING = float(np.nextafter(0.0, 1.0))
 
 
 #: The trilateration's round-off bound (:attr:`Fix.error_bound`) may be at most this fraction
 #: of the smallest length a run must resolve: the termination tolerance and the gate's width.
 #: Beyond it the run ends with outcome ``"numerical"`` (its tests would read round-off, not
 #: the receiver's geometry); a tolerance below :meth:`CalibratedSensor.error_floor` over this
-#: fraction is refused when the scenario is validated.
+#: fraction is refused when the scenario is validated. A law whose round-off per perceived
+#: squared distance, ``ROUNDOFF_STEPS * eps * a`` relative, exceeds this fraction has no
+#: first-order bound (the log-distance law with an exponent below ``2 * 16 eps / 1e-3 =
+#: 7.1e-12``): every fix it gives has lost its precision.
 PRECISION_FRACTION = 1e-3
+
+
+def law_loses_precision(law: SignalLaw) -> str | None:
+    """Why no fix under ``law`` keeps a digit of precision, or ``None``: float64 cannot
+    evaluate it (:meth:`~illusion.world.laws.SignalLaw.unresolved`), or its round-off per
+    perceived squared distance, ``ROUNDOFF_STEPS * eps * a`` relative
+    (:attr:`~illusion.world.laws.SignalLaw.amplification`), exceeds
+    :data:`PRECISION_FRACTION`, beyond which no first-order bound holds."""
+    unresolved = law.unresolved()
+    if unresolved is not None:
+        return unresolved
+    relative = ROUNDOFF_STEPS * EPS * law.amplification
+    if not relative <= PRECISION_FRACTION:
+        return (
+            f"{law.conditioning() or 'the signal law amplifies its round-off'}: a perceived "
+            f"squared distance may be off by {relative:.3g} of itself ({ROUNDOFF_STEPS:g} "
+            f"roundings of eps = {EPS:.3g}), beyond {PRECISION_FRACTION:g}: every distance is "
+            "lost"
+        )
+    return None
 
 
 def received_intensity(
@@ -212,21 +241,28 @@ class Fix:
         The preimage ``(h^r)^{-1}(y)``; ``None`` for the empty set.
     error_bound : float
         First-order bound on ``||point - x_exact||`` from floating-point round-off, in the
-        scene's length unit: ``ROUNDOFF_STEPS * eps * (sqrt(n) max_i (1 + d_i^2 + rho_i) /
+        scene's length unit: ``ROUNDOFF_STEPS * eps * (sqrt(n) max_i (a (c + d_i^2) + rho_i) /
         sigma_min + ||c|| + ||x - c||)``, ``c`` the towers' centroid, ``rho_i = ||t^(i) - c||^2``
         and ``sigma_min`` the smallest singular value of the centred tower matrix (about
-        ``eps D^2 / spread`` for a receiver ``D`` away from towers of a given spread). ``inf``
-        when the observation is not finite.
+        ``eps D^2 / spread`` for a receiver ``D`` away from towers of a given spread), ``a``
+        and ``c`` the law's amplification and offset (:data:`ROUNDOFF_STEPS`). ``inf``
+        when the observation is not finite or there is no point.
     scale : float
         The scene's scale ``S`` the circle test is relative to.
     why : str or None
         Why the preimage is empty.
+    lost : str or None
+        Why float64 does not resolve this preimage (a reading that underflowed, a perceived
+        squared distance that overflows, a law that loses every digit), ``None`` when it
+        does. Such a fix has no point, and its emptiness is round-off, not an illusion caught:
+        the simulator ends the run ``numerical`` with this reason.
     """
 
     point: np.ndarray | None
     error_bound: float
     scale: float
     why: str | None = None
+    lost: str | None = None
 
 
 @dataclass(frozen=True)
@@ -266,6 +302,9 @@ class CalibratedSensor:
     _sqrt_n: float = field(init=False, repr=False, compare=False)
     _sigma_min: float = field(init=False, repr=False, compare=False)
     _centroid_norm: float = field(init=False, repr=False, compare=False)
+    _y_safe: float = field(init=False, repr=False, compare=False)
+    _amplification: float = field(init=False, repr=False, compare=False)
+    _law_lost: str | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         towers = np.array(self.towers, dtype=float)
@@ -296,8 +335,12 @@ class CalibratedSensor:
         object.__setattr__(self, "_sqrt_n", math.sqrt(towers.shape[0]))
         object.__setattr__(self, "_sigma_min", float(sv[1]))
         object.__setattr__(self, "_centroid_norm", float(np.linalg.norm(centroid)))
-        # Readings above this give s_c / r <= 1e300: finite, no warning (radii's fast path).
-        object.__setattr__(self, "_y_safe", float(np.max(self.calibration)) / 1e300)
+        # Readings above this are normal and give s_c / r <= 1e300: finite, no warning
+        # (radii's fast path; a law's inverse may still overflow, which it tests).
+        y_safe = max(float(np.max(self.calibration)) / 1e300, SMALLEST_NORMAL)
+        object.__setattr__(self, "_y_safe", y_safe)
+        object.__setattr__(self, "_amplification", float(self.law.amplification))
+        object.__setattr__(self, "_law_lost", law_loses_precision(self.law))
 
     @property
     def n_towers(self) -> int:
@@ -319,13 +362,16 @@ class CalibratedSensor:
 
     def error_floor(self) -> float:
         """The smallest round-off bound any fix of this layout can have (:attr:`Fix.error_bound`
-        with every ``d_i = 0`` and ``x = c``): ``ROUNDOFF_STEPS * eps * (sqrt(n) (1 +
-        max_i rho_i) / sigma_min + ||c||)``, in the scene's length unit."""
+        with every ``d_i = 0`` and ``x = c``): ``ROUNDOFF_STEPS * eps * (sqrt(n) (a c +
+        max_i rho_i) / sigma_min + ||c||)``, in the scene's length unit (``a c = 1`` for the
+        paper's law)."""
         return (
             ROUNDOFF_STEPS
             * EPS
             * (
-                self._sqrt_n * (self.law.offset + float(self._rho.max())) / self._sigma_min
+                self._sqrt_n
+                * (self._amplification * self.law.offset + float(self._rho.max()))
+                / self._sigma_min
                 + self._centroid_norm
             )
         )
@@ -334,46 +380,98 @@ class CalibratedSensor:
         """Perceived distances ``d_i = sqrt(s_c^(i) / r^(i) - 1)`` of Prop. (circles).
 
         Returns ``None`` when some ``r^(i) > s_c^(i)`` (or is not positive and finite): no
-        point of the plane has a negative squared distance, the preimage is empty. A reading at
-        a tower itself comes back as ``s_c (1 + 1e-16)``; ratios within
+        point of the plane has a negative squared distance, the preimage is empty. Also
+        ``None`` when a reading is below :data:`SMALLEST_NORMAL` or the squared distance it
+        says overflows (:meth:`why_no_radii` and :meth:`lost_precision` tell which). A reading
+        at a tower itself comes back as ``s_c (1 + 1e-16)``; ratios within
         :data:`CALIBRATION_RTOL` of ``s_c`` count as distance 0.
         """
         y = np.asarray(y, dtype=float)
         if y.shape != (self.n_towers,):
             return None
         if y.min() > self._y_safe and y.max() < np.inf:
-            # No division by zero, overflow or NaN can occur: no errstate needed (it costs
-            # more than the arithmetic for a few towers).
+            # No division by zero or NaN can occur: no errstate needed (it costs more than
+            # the arithmetic for a few towers). A law's power may overflow (tested below).
             d2 = self.law.squared_distance(self.calibration, y)
-            if not d2.min() >= -CALIBRATION_RTOL:
+            if not (d2.min() >= -CALIBRATION_RTOL and d2.max() < np.inf):
                 return None
             return np.sqrt(np.maximum(d2, 0.0))
         with np.errstate(all="ignore"):
             d2 = self.law.squared_distance(self.calibration, y)
-        # y > 0 finite and s_c / y - 1 finite and >= -rtol, in one test (NaN compares False).
-        if not (y.min() > 0.0 and d2.min() >= -CALIBRATION_RTOL and d2.max() < np.inf):
+            attenuation = y / self.calibration
+        # y and y / s_c normal, y finite, d^2 finite and >= -rtol (NaN compares False).
+        if not (
+            y.min() >= SMALLEST_NORMAL
+            and attenuation.min() >= SMALLEST_NORMAL
+            and d2.min() >= -CALIBRATION_RTOL
+            and d2.max() < np.inf
+        ):
             return None
         return np.sqrt(np.maximum(d2, 0.0))
 
     def why_no_radii(self, y: np.ndarray) -> str | None:
-        """Which reading makes :meth:`radii` empty, naming the tower (1-based), or ``None``."""
+        """Which reading makes :meth:`radii` empty, naming the tower (1-based), or ``None``.
+
+        A reading no point gives (not finite, negative, above its calibration,
+        :meth:`impossible_reading`) first; then one float64 does not resolve
+        (:meth:`lost_precision`)."""
+        return self.impossible_reading(y) or self.lost_precision(y)
+
+    def impossible_reading(self, y: np.ndarray) -> str | None:
+        """Which reading no point of the plane gives, naming the tower (1-based), or ``None``:
+        one that is not finite, negative, or above its calibration (``r > s_c``, by more than
+        :data:`CALIBRATION_RTOL`). Decided on the reading itself: round-off, however the law
+        amplifies it in the distance, cannot make one."""
         y = np.asarray(y, dtype=float)
         if y.shape != (self.n_towers,):
             return f"expected {self.n_towers} measured intensities, got shape {y.shape}"
         for i, r in enumerate(y.tolist()):
-            if not np.isfinite(r):
+            if not math.isfinite(r):
                 return f"the measured intensity r^({i + 1}) = {r} is not finite: no preimage"
-            if r <= 0:
+            if r < 0:
                 return f"the measured intensity r^({i + 1}) = {r!r} is not positive: no preimage"
-        d2 = self.law.squared_distance(self.calibration, y)
+        with np.errstate(all="ignore"):
+            d2 = self.law.squared_distance(self.calibration, y)
         for i, v in enumerate(d2.tolist()):
             r, s_c = float(y[i]), float(self.calibration[i])
-            if not np.isfinite(v):
-                return f"s_c / r^({i + 1}) overflows (r^({i + 1}) = {r!r}): no preimage"
-            if v < -CALIBRATION_RTOL:
+            if r > 0 and v < -CALIBRATION_RTOL:
                 return (
                     "some measured intensity exceeds its calibration (r > s_c): "
                     f"r^({i + 1}) = {r!r} > s_c^({i + 1}) = {s_c!r}: no preimage"
+                )
+        return None
+
+    def lost_precision(self, y: np.ndarray) -> str | None:
+        """Why float64 does not resolve the preimage of the readings ``y`` (``(n_towers,)
+        array``), or ``None``: the law loses every digit (:func:`law_loses_precision`), a
+        reading or the attenuation ``r / s_c`` it says is below :data:`SMALLEST_NORMAL` (it
+        underflowed: an exact reading is positive, and the law's attenuation at that
+        distance is not a normal number), or the squared distance a reading says overflows.
+        Naming the tower (1-based)."""
+        if self._law_lost is not None:
+            return self._law_lost
+        y = np.asarray(y, dtype=float)
+        with np.errstate(all="ignore"):
+            d2 = self.law.squared_distance(self.calibration, y)
+            attenuation = y / self.calibration
+        rows = zip(y.tolist(), d2.tolist(), attenuation.tolist(), strict=True)
+        for i, (r, v, a) in enumerate(rows):
+            if 0 <= r < SMALLEST_NORMAL:
+                return (
+                    f"the measured intensity r^({i + 1}) = {r!r} underflows float64 (below "
+                    f"{SMALLEST_NORMAL:.3g}, the smallest normal number): its distance is lost"
+                )
+            if 0 <= a < SMALLEST_NORMAL:
+                return (
+                    f"the attenuation r^({i + 1}) / s_c^({i + 1}) = {a!r} that the measured "
+                    f"intensity says underflows float64 (below {SMALLEST_NORMAL:.3g}, the "
+                    "smallest normal number): its distance is lost"
+                )
+            if r > 0 and not math.isfinite(v):
+                return (
+                    f"the squared distance that r^({i + 1}) = {r!r} says, by the "
+                    f"{self.law.name} law from s_c^({i + 1}) = {float(self.calibration[i])!r}, "
+                    "overflows float64"
                 )
         return None
 
@@ -396,7 +494,13 @@ class CalibratedSensor:
         d = self.radii(y)
         extent = self._extent
         if d is None:
-            return Fix(None, float("inf"), extent, self.why_no_radii(y))
+            why = self.impossible_reading(y)
+            if why is not None:
+                return Fix(None, float("inf"), extent, why)
+            lost = self.lost_precision(y)
+            return Fix(None, float("inf"), extent, lost, lost)
+        if self._law_lost is not None:
+            return Fix(None, float("inf"), extent, self._law_lost, self._law_lost)
         d2 = d * d
         n = self.n_towers
         rhs = 0.5 * (self._rho_centred - d2 + d2.sum() / n)
@@ -404,25 +508,29 @@ class CalibratedSensor:
         x = self._centroid + (self._centroid_lo + w)
         w0, w1 = w.tolist()
         scale = max(extent, float(d.max()))
-        delta_d2 = ROUNDOFF_STEPS * EPS * (self.law.offset + d2)
+        a = self._amplification  # 1.0 for the paper's law: a * v is v, bit for bit
+        delta_d2 = self.distance_roundoff(d2)
         error_bound = (
             ROUNDOFF_STEPS
             * EPS
             * (
-                self._sqrt_n * (self.law.offset + float((d2 + self._rho).max())) / self._sigma_min
+                self._sqrt_n
+                * (a * self.law.offset + float((a * d2 + self._rho).max()))
+                / self._sigma_min
                 + self._centroid_norm
                 + math.hypot(w0, w1)
             )
         )
         x0, x1 = x.tolist()
         if not (math.isfinite(x0) and math.isfinite(x1)):
-            return Fix(None, float("inf"), scale, "the trilateration overflows: no preimage")
+            lost = "the trilateration overflows float64"
+            return Fix(None, float("inf"), scale, lost, lost)
         # | ||x - t|| - d | from round-off: the fix's own error plus d's, |delta d| <=
         # delta(d^2) / (d + sqrt(delta(d^2))) (both below sqrt and below delta(d^2) / d).
         delta_d = delta_d2 / (d + np.sqrt(delta_d2))
         misfit = np.abs(np.sqrt(((self.towers - x) ** 2).sum(axis=1)) - d)
         allowed = (self.rtol * scale + error_bound) + delta_d
-        if (misfit > allowed).any():
+        if not (misfit <= allowed).all():  # NaN fails too
             i = int(np.argmax(misfit - allowed))
             return Fix(
                 None,
@@ -433,6 +541,14 @@ class CalibratedSensor:
                 f"{allowed[i]:.3g}): no preimage",
             )
         return Fix(x, error_bound, scale)
+
+    def distance_roundoff(self, d2: np.ndarray) -> np.ndarray:
+        """The round-off bound of perceived squared distances ``d2`` (``(n_towers,) array``)
+        that the trilateration allows: ``ROUNDOFF_STEPS * eps * a (c + d^2)`` plus
+        :data:`SUBNORMAL_SPACING` (:data:`ROUNDOFF_STEPS`)."""
+        a = self._amplification
+        d2 = np.asarray(d2, dtype=float)
+        return ROUNDOFF_STEPS * EPS * (a * (self.law.offset + d2)) + SUBNORMAL_SPACING
 
     def linear_fix(self, d2: np.ndarray) -> np.ndarray:
         """The least-squares point of the linearised circles of Prop. (circles) for perceived

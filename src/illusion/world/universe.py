@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from illusion.errors import InputError
-from illusion.world.laws import CALIBRATED, SignalLaw
+from illusion.errors import InputError, NumericalError
+from illusion.world.laws import CALIBRATED, SMALLEST_NORMAL, SignalLaw
 from illusion.world.noise import NO_NOISE, NoiseModel
 from illusion.world.sensing import received_intensity
 
@@ -84,11 +84,53 @@ class Universe:
         y : (n_towers,) array
             ``r^(i)`` by the world's law from the *actual* ``s^(i)`` at the true position,
             perturbed by the world's noise (one draw per tower from :attr:`rng`).
+
+        Raises
+        ------
+        NumericalError
+            An intensity ``s^(i)``, an exact reading ``r^(i)`` or the attenuation ``r^(i) /
+            s^(i)`` in ``[0, 2.2e-308)`` (:data:`~illusion.world.laws.SMALLEST_NORMAL`):
+            float64 underflowed, and what is measured has lost its precision (an exact
+            reading of a positive source is positive).
         """
         r = received_intensity(self.towers, self.intensity, self.position, self.law)
+        s = np.asarray(self.intensity, dtype=float)
+        if not (
+            s.min() >= SMALLEST_NORMAL
+            and r.min() >= SMALLEST_NORMAL
+            and (r / s).min() >= SMALLEST_NORMAL
+        ):
+            why = self._underflow(s, r)  # NaN and negative values are the caller's to refuse
+            if why is not None:
+                raise NumericalError(why)
         if self.noise.is_none:
             return r
         return self.noise.sample(r, self.rng)
+
+    def _underflow(self, s: np.ndarray, r: np.ndarray) -> str | None:
+        """Which intensity ``s``, exact reading ``r`` or attenuation ``r / s`` underflows
+        float64, naming the tower (1-based); ``None`` if none does."""
+        with np.errstate(all="ignore"):
+            attenuation = r / s
+        for what, symbol, values in (
+            ("intensity", "s^({i})", s),
+            ("reading", "r^({i})", r),
+            ("attenuation", "r^({i}) / s^({i})", attenuation),
+        ):
+            small = np.flatnonzero((values >= 0) & (values < SMALLEST_NORMAL))
+            if small.size == 0:
+                continue
+            i = int(small[0])
+            d = float(np.hypot(*(self.towers[i] - self.position)))
+            cause = self.law.unresolved()
+            return (
+                f"the world's {what} of tower {i + 1} underflows float64: "
+                f"{symbol.format(i=i + 1)} = "
+                f"{float(values[i])!r}, below {SMALLEST_NORMAL:.3g} (the smallest normal "
+                f"number), from s^({i + 1}) = {float(s[i])!r} at distance {d:.6g} by the "
+                f"{self.law.name} law" + (f" ({cause})" if cause else "")
+            )
+        return None
 
     def transition(self, u_r: np.ndarray, intensity_next: np.ndarray) -> None:
         """Eq. (UTF): ``omega^r += u^r (+ w)``; the towers transmit ``omega^t_{k+1}`` next."""
