@@ -21,6 +21,7 @@ moves the filter's mean exactly to a chosen point with the smallest chi-square s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -34,7 +35,13 @@ from illusion.receivers.paper import Receiver
 from illusion.registry import register
 from illusion.world.sensing import CalibratedSensor
 
-__all__ = ["KalmanBelief", "KalmanReceiver", "LeastSquaresReceiver", "Prediction"]
+__all__ = [
+    "DiagPlusLowRank",
+    "KalmanBelief",
+    "KalmanReceiver",
+    "LeastSquaresReceiver",
+    "Prediction",
+]
 
 #: The credible level of the Gaussian I-states unless a scenario says otherwise.
 DEFAULT_ALPHA = 0.01
@@ -43,12 +50,106 @@ _EYE2 = np.eye(2)
 _EYE2.setflags(write=False)
 
 
-def _gain(H: np.ndarray, P: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``S = H P H^T + diag(var)`` (symmetrised) and ``K = P H^T S^-1``."""
-    HP = H @ P
-    S = HP @ H.T
-    S = 0.5 * (S + S.T) + np.diag(var)
-    return S, np.linalg.solve(S, HP).T
+#: The shift metric ``M`` (:meth:`Prediction.shift_metric`) needs information in both
+#: directions: the whitened readings' singular values ``sigma_2 / sigma_1`` below this mean
+#: the filter's mean cannot be moved along one direction (its cost would be round-off).
+SHIFT_RTOL = 1e-12
+
+
+class DiagPlusLowRank:
+    """A covariance ``C = diag(var) + F F^T``, ``(n, n)``, never formed densely.
+
+    Everything is computed in the whitened form ``C = D (I + G G^T) D`` (``D = diag(std)``,
+    ``G = D^-1 F = U diag(s) V^T`` its thin SVD), where
+    ``(I + G G^T)^-1 = I - U diag(s^2 / (1 + s^2)) U^T`` has eigenvalues in ``(0, 1]``: the
+    quadratic form ``v^T C^-1 v`` is ``|w - U U^T w|^2 + sum_k (U^T w)_k^2 / (1 + s_k^2)``
+    (``w = D^-1 v``), each term a sum of squares, so it keeps its relative precision however
+    far apart ``var`` and ``F F^T`` are (``1e-12`` dB^2 readings against a ``1e12`` m^2
+    prior). ``O(n r)`` memory and time for ``r`` columns; ``np.asarray(C)`` forms the dense
+    matrix on demand (small ``n``, tests).
+
+    Parameters
+    ----------
+    var : (n,) array
+        ``> 0`` and finite.
+    F : (n, r) array
+        Finite.
+
+    Raises
+    ------
+    NumericalError
+        A variance that is not positive and finite, or a factor that is not finite.
+    """
+
+    def __init__(self, var: np.ndarray, F: np.ndarray) -> None:
+        var = np.asarray(var, dtype=float)
+        F = np.asarray(F, dtype=float)
+        if F.ndim != 2 or F.shape[0] != var.shape[0]:
+            raise ValueError(f"F must be ({var.shape[0]}, r), got shape {F.shape}")
+        if not (np.all(np.isfinite(var)) and np.all(var > 0)):
+            bad = int(np.flatnonzero(~(np.isfinite(var) & (var > 0)))[0])
+            raise NumericalError(
+                f"the variance of reading {bad + 1} is {float(var[bad]):g}: a covariance needs "
+                "finite positive variances"
+            )
+        self.var = var
+        self.std = np.sqrt(var)
+        self.F = F
+        with np.errstate(over="ignore", invalid="ignore"):
+            G = F / self.std[:, None]
+        if not np.all(np.isfinite(G)):
+            raise NumericalError("a covariance factor is not finite (overflow)")
+        if G.shape[1] == 0:
+            self.U, self.s, self.Vt = np.zeros((len(var), 0)), np.zeros(0), np.zeros((0, 0))
+            return
+        try:
+            self.U, self.s, self.Vt = np.linalg.svd(G, full_matrices=False)
+        except np.linalg.LinAlgError:
+            raise NumericalError("the SVD of a covariance factor did not converge") from None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.var.shape[0], self.var.shape[0])
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        C = self.F @ self.F.T
+        C = 0.5 * (C + C.T) + np.diag(self.var)
+        return C if dtype is None else C.astype(dtype)
+
+    def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(U^T w, w - U U^T w)``, the residual projected out twice (so its part along
+        ``U``, which ``(I + G G^T)^(1/2)`` would amplify by ``s``, is round-off of itself,
+        not of ``w``)."""
+        c = self.U.T @ w
+        rest = w - self.U @ c
+        again = self.U.T @ rest
+        return c + again, rest - self.U @ again
+
+    def quad(self, v: np.ndarray) -> float:
+        """``v^T C^-1 v`` for ``v : (n,)`` (class formula; ``nan`` where ``v`` is not finite)."""
+        c, rest = self._split(np.asarray(v, dtype=float) / self.std)
+        return float(rest @ rest + np.sum(c * c / (1.0 + self.s * self.s)))
+
+    def solve(self, v: np.ndarray) -> np.ndarray:
+        """``C^-1 v`` for ``v : (n,)`` or ``(n, m)``."""
+        v = np.asarray(v, dtype=float)
+        std = self.std if v.ndim == 1 else self.std[:, None]
+        c, rest = self._split(v / std)
+        damp = 1.0 / (1.0 + self.s * self.s)
+        return (rest + self.U @ (c * (damp if v.ndim == 1 else damp[:, None]))) / std
+
+
+def _cholesky_2x2(P: np.ndarray, what: str) -> np.ndarray:
+    """The lower Cholesky factor of a symmetric positive definite ``(2, 2)`` matrix."""
+    a, b, c = float(P[0, 0]), 0.5 * float(P[0, 1] + P[1, 0]), float(P[1, 1])
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and a > 0):
+        raise NumericalError(f"{what} is not positive definite (or not finite): {P.tolist()}")
+    l11 = math.sqrt(a)
+    l21 = b / l11
+    rest = c - l21 * l21
+    if not rest > 0:
+        raise NumericalError(f"{what} is not positive definite: {P.tolist()}")
+    return np.array([[l11, 0.0], [l21, math.sqrt(rest)]])
 
 
 @dataclass(frozen=True)
@@ -59,28 +160,50 @@ class KalmanBelief(Gaussian):
     ----------
     innovation : (n_towers,) array or None
         ``nu_k = z_k - h(x_k^-)``; ``None`` at stage 1 (no prior).
-    innovation_cov : (n_towers, n_towers) array or None
-        ``S_k = H P^- H^T + R``.
+    innovation_cov : DiagPlusLowRank or (n_towers, n_towers) array or None
+        ``S_k = H P^- H^T + R`` (factored by this module's filter; ``np.asarray`` forms it).
     residual : float
         For the ML fix (stage 1 and the least-squares receiver): its weighted residual
         ``sum ((z - h(x)) / std)^2``, else the posterior's (``nan`` when not computed).
     """
 
     innovation: np.ndarray | None = None
-    innovation_cov: np.ndarray | None = None
+    innovation_cov: np.ndarray | DiagPlusLowRank | None = None
     residual: float = float("nan")
 
     @property
     def nis(self) -> float | None:
-        """``nu^T S^-1 nu``, the normalised innovation squared (``None`` at stage 1)."""
+        """``nu^T S^-1 nu``, the normalised innovation squared (``None`` at stage 1; ``nan``
+        when ``S`` is singular in float64, which the loop ends ``numerical``)."""
         if self.innovation is None:
             return None
-        return float(self.innovation @ np.linalg.solve(self.innovation_cov, self.innovation))
+        S = self.innovation_cov
+        if isinstance(S, DiagPlusLowRank):
+            return S.quad(self.innovation)
+        try:
+            return float(self.innovation @ np.linalg.solve(S, self.innovation))
+        except np.linalg.LinAlgError:
+            return float("nan")
 
 
 @dataclass(frozen=True)
 class Prediction:
-    """The filter's prediction step from ``(mean, cov)`` and the action ``u^r``.
+    """The filter's prediction step from ``(mean, cov)`` and the action ``u^r``, and its
+    update's pieces in square-root form.
+
+    With ``P^- = L L^T`` (Cholesky) and the whitened measurement matrix ``G = R^-1/2 H L =
+    U diag(sigma) V^T`` (thin SVD, ``S.U``, ``S.s``, ``S.Vt``; ``sigma_k^2`` is the readings'
+    information along ``V_k`` relative to the prior's), every piece of the EKF update is a
+    product of factors with no difference of large numbers::
+
+        S = H P^- H^T + R = R^1/2 (I + G G^T) R^1/2          (never formed densely)
+        K = P^- H^T S^-1 = L V diag(sigma / (1 + sigma^2)) U^T R^-1/2
+        K S K^T = L V diag(sigma^2 / (1 + sigma^2)) V^T L^T  (the mean's honest update)
+        P^+ = P^- - K S K^T = L V diag(1 / (1 + sigma^2)) V^T L^T
+
+    (the Joseph form's value for the optimal gain, symmetric positive definite by
+    construction), so the update keeps its relative precision from readings of ``1e-6`` dB
+    against a prior of ``1e12`` m^2 and back; ``O(n)`` in the towers.
 
     Attributes
     ----------
@@ -91,10 +214,12 @@ class Prediction:
     H : (n_towers, 2) array
     var : (n_towers,) array
         The readings' variances ``std^2`` at ``x^-`` (``R = diag(var)``).
-    S : (n_towers, n_towers) array
-        ``H P^- H^T + R``.
+    S : DiagPlusLowRank
+        ``H P^- H^T + R`` (``np.asarray(S)`` forms it).
     K : (2, n_towers) array
         ``P^- H^T S^-1``.
+    chol : (2, 2) array
+        ``L``, ``P^- = L L^T``.
     """
 
     mean: np.ndarray
@@ -102,20 +227,98 @@ class Prediction:
     z: np.ndarray
     H: np.ndarray
     var: np.ndarray
-    S: np.ndarray
+    S: DiagPlusLowRank
     K: np.ndarray
+    chol: np.ndarray
+
+    @classmethod
+    def of(cls, mean: np.ndarray, cov: np.ndarray, lin: Any) -> Prediction:
+        """The prediction at ``x^- = mean`` with ``P^- = cov`` and the linearisation ``lin``
+        (:func:`~illusion.receivers.estimation.linearise` at ``x^-``).
+
+        Raises
+        ------
+        NumericalError
+            ``P^-`` not positive definite, a reading's variance not positive, or a
+            factor that overflows.
+        """
+        L = _cholesky_2x2(cov, "the filter's predicted covariance P^-")
+        var = lin.std * lin.std
+        S = DiagPlusLowRank(var, lin.H @ L)
+        K = (L @ (S.Vt.T * (S.s / (1.0 + S.s * S.s)))) @ (S.U.T / S.std)
+        if not np.all(np.isfinite(K)):
+            raise NumericalError("the Kalman gain is not finite (overflow)")
+        return cls(mean, cov, lin.z, lin.H, var, S, K, L)
 
     @property
     def R(self) -> np.ndarray:
         """``diag(var)``, the readings' covariance."""
         return np.diag(self.var)
 
+    def _along(self, weights: np.ndarray) -> np.ndarray:
+        """``L V diag(weights) V^T L^T``, symmetric ``(2, 2)``."""
+        B = self.chol @ self.S.Vt.T * np.sqrt(weights)
+        return B @ B.T
+
+    def posterior_cov(self) -> np.ndarray:
+        """``P^+ = (I - K H) P^- (I - K H)^T + K R K^T`` for the optimal ``K``, as
+        ``L V diag(1 / (1 + sigma^2)) V^T L^T`` (class docstring), ``(2, 2)``."""
+        return self._along(1.0 / (1.0 + self.S.s**2))
+
+    def update_cov(self) -> np.ndarray:
+        """``K S K^T``, ``(2, 2)``: the covariance of the honest update ``K nu`` of the mean."""
+        s2 = self.S.s**2
+        return self._along(s2 / (1.0 + s2))
+
+    def _sigma_checked(self) -> np.ndarray:
+        s = self.S.s
+        if not (s.shape == (2,) and s[1] > SHIFT_RTOL * s[0]):
+            ratio = float(s[1] / s[0]) if s.shape == (2,) and s[0] > 0 else 0.0
+            raise NumericalError(
+                "the filter's mean cannot be moved in every direction: the readings at x^- = "
+                f"{self.mean.tolist()} inform one direction {ratio:.3g} times as much as the "
+                f"other relative to its covariance (below {SHIFT_RTOL:g}), so K has rank 1 "
+                "in float64"
+            )
+        return s
+
+    def shift_factor(self) -> np.ndarray:
+        """``B = L^-T V diag(sqrt((1 + sigma^2) / sigma^2))``, ``(2, 2)``, with ``M = B B^T``
+        (:meth:`shift_metric`): ``|B^T delta|^2 = delta^T M delta`` keeps its relative
+        precision along both directions even where ``M``'s condition number is beyond what
+        its entries can carry (``1e16``).
+
+        Raises
+        ------
+        NumericalError
+            The readings inform one direction by less than :data:`SHIFT_RTOL` of the other
+            (``M`` would be infinite, or round-off, there).
+        """
+        s = self._sigma_checked()
+        return _lower_inverse(self.chol).T @ self.S.Vt.T * np.sqrt(1.0 + 1.0 / (s * s))
+
     def shift_metric(self) -> np.ndarray:
-        """``M = (K S K^T)^-1``, ``(2, 2) array``: moving the posterior mean by ``delta`` from
-        ``x^-`` takes an innovation of at least ``delta^T M delta`` in ``nu^T S^-1 nu`` (the
-        minimum is reached by :meth:`KalmanReceiver.intensity_for`)."""
-        KSK = self.K @ self.S @ self.K.T
-        return np.linalg.inv(0.5 * (KSK + KSK.T))
+        """``M = (K S K^T)^-1 = L^-T V diag((1 + sigma^2) / sigma^2) V^T L^-1``, ``(2, 2)``:
+        moving the posterior mean by ``delta`` from ``x^-`` takes an innovation of at least
+        ``delta^T M delta`` in ``nu^T S^-1 nu`` (the minimum is reached by
+        :meth:`KalmanReceiver.intensity_for`). Formed from :meth:`shift_factor` (raises as
+        it does)."""
+        B = self.shift_factor()
+        return B @ B.T
+
+    def shift_map(self) -> np.ndarray:
+        """``N = H P^- M = R^1/2 U diag((1 + sigma^2) / sigma) V^T L^-1``, ``(n_towers, 2)``:
+        the least-NIS innovation that moves the mean by ``delta`` is ``N delta``
+        (:meth:`KalmanReceiver.reading_from`). Raises as :meth:`shift_metric`."""
+        s = self._sigma_checked()
+        right = (self.S.Vt * ((1.0 + s * s) / s)[:, None]) @ _lower_inverse(self.chol)
+        return (self.S.U * self.S.std[:, None]) @ right
+
+
+def _lower_inverse(L: np.ndarray) -> np.ndarray:
+    """The inverse of a lower triangular ``(2, 2)`` matrix with a positive diagonal."""
+    a, b, c = float(L[0, 0]), float(L[1, 0]), float(L[1, 1])
+    return np.array([[1.0 / a, 0.0], [-b / (a * c), 1.0 / c]])
 
 
 def _noise_needed(sensor: CalibratedSensor, model: str) -> None:
@@ -179,15 +382,19 @@ class KalmanReceiver(Receiver):
         ``S = H P^- H^T + R``, ``K = P^- H^T S^-1``."""
         x = np.asarray(mean, dtype=float) + np.asarray(action, dtype=float)
         P = np.asarray(cov, dtype=float) + self.process_noise**2 * _EYE2
-        lin = linearise(self.sensor, x)
-        var = lin.std * lin.std
-        S, K = _gain(lin.H, P, var)
-        return Prediction(x, P, lin.z, lin.H, var, S, K)
+        with np.errstate(all="ignore"):  # a reading that overflows: the prediction says so
+            lin = linearise(self.sensor, x)
+        if not (np.all(np.isfinite(lin.z)) and np.all(np.isfinite(lin.H))):
+            raise NumericalError(
+                f"the filter's predicted reading at x^- = {x.tolist()} is not finite"
+            )
+        return Prediction.of(x, P, lin)
 
     def itf(self, istate_prev: IState | None, action_prev: Any, y: np.ndarray) -> IState:
-        """``iota_k``: the EKF update of ``iota_{k-1}`` by ``u^r_{k-1}`` and ``y_k`` (Joseph
-        form ``(I - K H) P^- (I - K H)^T + K R K^T``, so the covariance stays symmetric
-        positive definite); the ML fix at stage 1.
+        """``iota_k``: the EKF update of ``iota_{k-1}`` by ``u^r_{k-1}`` and ``y_k`` (the Joseph
+        form ``(I - K H) P^- (I - K H)^T + K R K^T`` in square-root form,
+        :meth:`Prediction.posterior_cov`, so the covariance stays symmetric positive
+        definite); the ML fix at stage 1.
 
         Its innovation ``nu_k = z_k - h(x^-)`` and ``S_k`` are kept in the
         :class:`KalmanBelief`. A reading that is not finite, or not positive under
@@ -207,11 +414,9 @@ class KalmanReceiver(Receiver):
                 + f" (a {self.sensor.noise.kind} reading): the filter cannot use it"
             )
         pred = self.prediction(istate_prev.mean, istate_prev.cov, action_prev)
-        K = pred.K
         nu = z - pred.z
-        IKH = _EYE2 - K @ pred.H
-        cov = IKH @ pred.cov @ IKH.T + (K * pred.var) @ K.T
-        return KalmanBelief(pred.mean + K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, pred.S)
+        cov = pred.posterior_cov()
+        return KalmanBelief(pred.mean + pred.K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, pred.S)
 
     def reading_for(self, target: np.ndarray, istate: IState, action: np.ndarray) -> np.ndarray:
         """The reading (``(n_towers,)`` intensities) that moves the filter's next mean exactly
@@ -233,7 +438,7 @@ class KalmanReceiver(Receiver):
     def reading_from(self, pred: Prediction, target: np.ndarray) -> np.ndarray:
         """:meth:`reading_for` from the filter's :meth:`prediction` already made."""
         delta = np.asarray(target, dtype=float) - pred.mean
-        nu = pred.H @ (pred.cov @ (pred.shift_metric() @ delta))
+        nu = pred.shift_map() @ delta
         with np.errstate(over="ignore"):
             reading = self.sensor.noise.from_measurement(pred.z + nu)
         if not (np.all(np.isfinite(reading)) and reading.min() > 0):

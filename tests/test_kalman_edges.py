@@ -1,0 +1,263 @@
+"""The Kalman receiver's covariance algebra at the edges of float64, and its cost in towers.
+
+Every piece the filter and the producers factor or invert (``S``, ``K``, the posterior
+covariance, the NIS, the shift metric ``M = (K S K^T)^-1``, the least-NIS innovation ``N
+delta``, the structured covariances ``diag(var) + F F^T``) is checked against the textbook
+dense formulas evaluated EXACTLY in rational arithmetic (:class:`fractions.Fraction`) from
+the same float inputs, over scales 1e-9 to 1e9 of the prior, the readings' noise and the
+geometry, and anisotropy to 1e-6. Where float64 cannot answer, the answer is a
+``NumericalError`` with a reason, never ``LinAlgError`` or a wrong number.
+"""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from illusion.errors import NumericalError
+from illusion.receivers.estimation import Linearisation
+from illusion.receivers.kalman import DiagPlusLowRank, KalmanBelief, Prediction
+
+# --- exact reference ------------------------------------------------------------------------
+
+
+def _q(a) -> list:
+    """A float array as nested lists of exact fractions."""
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 1:
+        return [Fraction(float(x)) for x in a]
+    return [[Fraction(float(x)) for x in row] for row in a]
+
+
+def _mul(A: list, B: list) -> list:
+    return [
+        [sum(a * b for a, b in zip(row, col, strict=True)) for col in zip(*B, strict=True)]
+        for row in A
+    ]
+
+
+def _T(A: list) -> list:
+    return [list(r) for r in zip(*A, strict=True)]
+
+
+def _inv(A: list) -> list:
+    """Gauss-Jordan on exact fractions."""
+    n = len(A)
+    M = [list(row) + [Fraction(int(i == j)) for j in range(n)] for i, row in enumerate(A)]
+    for c in range(n):
+        p = next(r for r in range(c, n) if M[r][c] != 0)
+        M[c], M[p] = M[p], M[c]
+        piv = M[c][c]
+        M[c] = [x / piv for x in M[c]]
+        for r in range(n):
+            if r != c and M[r][c] != 0:
+                f = M[r][c]
+                M[r] = [x - f * y for x, y in zip(M[r], M[c], strict=True)]
+    return [row[n:] for row in M]
+
+
+def _vec(A: list, v: list) -> list:
+    return [sum(a * b for a, b in zip(row, v, strict=True)) for row in A]
+
+
+def _f(A) -> np.ndarray:
+    return (
+        np.array([[float(x) for x in row] for row in A])
+        if isinstance(A[0], list)
+        else (np.array([float(x) for x in A]))
+    )
+
+
+def exact_update(H, P, var, nu, delta) -> dict:
+    """The dense EKF formulas, exactly: S, K, P+, NIS, K S K^T, M, N delta."""
+    Hq, Pq = _q(H), _q(P)
+    n = len(Hq)
+    S = _mul(_mul(Hq, Pq), _T(Hq))
+    for i, v in enumerate(_q(var)):
+        S[i][i] += v
+    Si = _inv(S)
+    K = _mul(_mul(Pq, _T(Hq)), Si)
+    KSK = _mul(_mul(K, S), _T(K))
+    Pp = [[Pq[i][j] - KSK[i][j] for j in range(2)] for i in range(2)]
+    nuq = _q(nu)
+    nis = sum(a * b for a, b in zip(nuq, _vec(Si, nuq), strict=True))
+    M = _inv(KSK)
+    N = _mul(_mul(Hq, Pq), M)
+    return {
+        "S": S,
+        "K": K,
+        "P+": Pp,
+        "nis": nis,
+        "KSK": KSK,
+        "M": M,
+        "N delta": _vec(N, _q(delta)),
+        "mean shift": _vec(K, nuq),
+        "n": n,
+    }
+
+
+def _whitened_error(approx: np.ndarray, exact: list) -> float:
+    """``|| E^-1/2 (A - E) E^-1/2 ||_2`` for an exact (2, 2) SPD ``E``: the error in units of
+    the matrix itself along each of its directions (entrywise errors would hide a lost small
+    eigenvalue). Computed exactly (``E = L D L^T``, ``L`` unit lower triangular) up to the
+    final rounding of the whitened entries."""
+    e11, e21, e22 = exact[0][0], exact[1][0], exact[1][1]
+    l = e21 / e11
+    d1, d2 = e11, e22 - l * e21
+    A = _q(approx)
+    X = [[A[i][j] - exact[i][j] for j in range(2)] for i in range(2)]
+    # L^-1 X L^-T with L^-1 = [[1, 0], [-l, 1]]
+    Y = [[X[0][0], X[0][1] - l * X[0][0]], [X[1][0] - l * X[0][0], None]]
+    Y[1][1] = X[1][1] - l * X[0][1] - l * X[1][0] + l * l * X[0][0]
+    d = (d1, d2)
+    W = np.array(
+        [
+            [
+                math.copysign(math.sqrt(float(Y[i][j] ** 2 / (d[i] * d[j]))), float(Y[i][j]))
+                for j in range(2)
+            ]
+            for i in range(2)
+        ]
+    )
+    return float(np.linalg.norm(0.5 * (W + W.T), 2))
+
+
+def _condition(E: list) -> float:
+    """``lambda_max / lambda_min`` of an exact SPD (2, 2) matrix."""
+    tr, det = E[0][0] + E[1][1], E[0][0] * E[1][1] - E[0][1] * E[1][0]
+    return float(tr * tr / det)
+
+
+def _exact_quad(v, A: list) -> float:
+    """``v^T A^-1 v`` exactly for a float ``v`` and an exact SPD ``A``."""
+    vq = _q(v)
+    return float(sum(x * y for x, y in zip(vq, _vec(_inv(A), vq), strict=True)))
+
+
+def _case(rng: np.random.Generator):
+    """A random linearised filter: towers around the origin (2 to 4 of them), a prior of
+    scale 1e-9..1e9 and anisotropy to 1e-6, readings' noise 1e-9..1e9 (relative to the
+    Jacobian's scale), the innovation of that prior and noise."""
+    n = int(rng.integers(2, 5))
+    geometry = 10 ** rng.uniform(-3, 3)
+    H = rng.standard_normal((n, 2)) * geometry
+    p = 10 ** rng.uniform(-9, 9)
+    c = 10 ** rng.uniform(-6, 0)
+    th = rng.uniform(0, math.pi)
+    Rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    P = p * p * Rot @ np.diag([1.0, c]) @ Rot.T
+    P = 0.5 * (P + P.T)
+    std = 10 ** rng.uniform(-9, 9, n) * geometry
+    var = std * std
+    nu = rng.standard_normal(n) * (np.abs(H) @ np.sqrt(np.diag(P)) + std)
+    delta = rng.standard_normal(2) * np.sqrt(np.diag(P)) * 0.3
+    return H, P, var, nu, delta
+
+
+def _prediction(H, P, var) -> Prediction:
+    lin = Linearisation(np.zeros(len(var)), H, np.sqrt(var), np.ones(len(var)))
+    return Prediction.of(np.zeros(2), P, lin)
+
+
+def _conditioning(H, P, var) -> tuple[float, float]:
+    """``(sigma_1 / sigma_2, sigma_1)`` of the whitened ``R^-1/2 H L`` (numpy's SVD): how much
+    more the readings inform one direction than the other, and than the prior. The pieces
+    along the weaker direction are determined by the float inputs only to about ``eps``
+    times the first (for any backward-stable algorithm); the least-NIS innovation, whose
+    part outside the range of ``H`` the NIS counts in full, to ``eps`` times the second."""
+    s = np.linalg.svd(H @ np.linalg.cholesky(P) / np.sqrt(var)[:, None], compute_uv=False)
+    return (float(s[0] / s[1]) if s[1] > 0 else math.inf), float(s[0])
+
+
+def test_the_update_equals_the_exact_dense_formulas_from_1e_minus_9_to_1e9():
+    """150 random filters whose prior, noise and geometry span 1e-9..1e9 (information ratios
+    to 1e36): the innovation covariance, the NIS, the posterior covariance (in its own units
+    along each direction) and the mean's update agree with the exact rational evaluation to
+    1e-8 plus what the rounding of the float inputs moves them by (1e-13 times the
+    conditioning of the weaker direction and of the prior's factor; for the NIS, that of the
+    innovation); so do ``K S K^T``, ``M`` (through its factor, on both its directions) and
+    ``N delta``; or the shift metric says it cannot be computed (one direction informed
+    below 1e-12 of the other)."""
+    rng = np.random.default_rng(2024)
+    refused = 0
+    for _ in range(150):
+        H, P, var, nu, delta = _case(rng)
+        ex = exact_update(H, P, var, nu, delta)
+        pred = _prediction(H, P, var)
+        cond, info = _conditioning(H, P, var)
+        w = np.linalg.eigvalsh(P)
+        tol = 1e-8 + 1e-13 * cond * math.sqrt(w[1] / w[0])  # and the prior's own conditioning
+        nis = float(KalmanBelief(np.zeros(2), np.eye(2), 0.01, nu, pred.S).nis)
+        # the NIS of float readings is determined to eps times |R^-1/2 nu|^2 / NIS (the
+        # rounding of nu itself, which the prior's uncertainty explains, moves it that much)
+        kappa = float(np.sum(nu * nu / var)) / float(ex["nis"])
+        assert nis == pytest.approx(float(ex["nis"]), rel=1e-9 + 1e-14 * kappa)
+        np.testing.assert_allclose(np.asarray(pred.S), _f(ex["S"]), rtol=1e-12, atol=0)
+        # a dense (2, 2) matrix carries its small eigenvalue only to eps times its condition
+        assert _whitened_error(pred.posterior_cov(), ex["P+"]) < tol + 8e-16 * _condition(ex["P+"])
+        # the mean's update K nu, in units of the posterior's spread
+        shift = pred.K @ nu - _f(ex["mean shift"])
+        assert math.sqrt(_exact_quad(shift, ex["P+"])) < (1e-8 + 1e-14 * kappa) * (
+            1 + math.sqrt(nis)
+        )
+        assert _whitened_error(pred.update_cov(), ex["KSK"]) < tol + 8e-16 * _condition(ex["KSK"])
+        try:
+            B, N = pred.shift_factor(), pred.shift_map()
+        except NumericalError as exc:
+            assert "cannot be moved" in str(exc)
+            assert cond > 0.9e12
+            refused += 1
+            continue
+        assert cond < 1.1e12
+        for d in (delta, *np.linalg.eigh(_f(ex["KSK"]))[1].T):  # and M's two directions
+            lam = _exact_quad(d, ex["KSK"])  # delta^T M delta, M = (K S K^T)^-1
+            assert float(np.sum((B.T @ d) ** 2)) == pytest.approx(lam, rel=tol)
+            # N delta: the least-NIS innovation, in the metric it is paid in (S^-1)
+            err = N @ d - _f(_vec(_mul(_mul(_q(H), _q(P)), ex["M"]), _q(d)))
+            assert math.sqrt(_exact_quad(err, ex["S"])) <= (10 * tol + 1e-14 * info) * math.sqrt(
+                lam
+            )
+    assert refused < 30  # most cases are well posed
+
+
+def test_diag_plus_low_rank_equals_the_exact_inverse():
+    """``v^T C^-1 v`` and ``C^-1 v`` for ``C = diag(var) + F F^T`` with var and F spanning
+    1e-9..1e9, against exact rational arithmetic: to 1e-9 (1e-8 for ``C^-1 v``, in the
+    metric ``C``) plus what the rounding of ``v`` itself moves them by."""
+    rng = np.random.default_rng(7)
+    for _ in range(80):
+        n, r = int(rng.integers(2, 6)), int(rng.integers(0, 4))
+        var = 10 ** rng.uniform(-18, 18, n)
+        F = rng.standard_normal((n, r)) * 10 ** rng.uniform(-9, 9, (1, r))
+        v = rng.standard_normal(n) * np.sqrt(var + (F * F).sum(axis=1))
+        C = DiagPlusLowRank(var, F)
+        Cq = _mul(_q(F), _T(_q(F))) if r else [[Fraction(0)] * n for _ in range(n)]
+        for i, x in enumerate(_q(var)):
+            Cq[i][i] += x
+        Ci = _inv(Cq)
+        vq = _q(v)
+        exact = _vec(Ci, vq)
+        quad = sum(a * b for a, b in zip(vq, exact, strict=True))
+        kappa = float(np.sum(v * v / var) / quad)  # the rounding of v moves it that much
+        assert C.quad(v) == pytest.approx(float(quad), rel=1e-9 + 1e-14 * kappa)
+        err = C.solve(v) - _f(exact)
+        # the error in the metric C (the one the answer is used in): sqrt(e^T C e)
+        e = _q(err)
+        size = math.sqrt(float(sum(a * b for a, b in zip(e, _vec(Cq, e), strict=True))))
+        # and by the rounding of F, which the metric C weighs by the factor's scale s_1
+        s1 = float(np.linalg.norm(F / np.sqrt(var)[:, None], 2)) if r else 0.0
+        assert size <= (1e-8 + 1e-14 * (kappa + s1)) * math.sqrt(float(quad))
+        np.testing.assert_allclose(np.asarray(C), _f(Cq), rtol=1e-12, atol=0)
+
+
+def test_a_covariance_that_is_not_positive_definite_is_a_numerical_error():
+    H = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    with pytest.raises(NumericalError, match="not positive definite"):
+        _prediction(H, np.array([[1.0, 2.0], [2.0, 1.0]]), np.ones(3))
+    with pytest.raises(NumericalError, match=r"variance of reading 2 is 0: "):
+        DiagPlusLowRank(np.array([1.0, 0.0, 1.0]), H)
+    with pytest.raises(NumericalError, match="not finite"):
+        _prediction(1e200 * H, 1e200 * np.eye(2), np.array([1.0, 1e-200, 1.0]))
