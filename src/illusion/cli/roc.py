@@ -3,7 +3,8 @@
 ``N`` honest runs (producer ``none``) and ``N`` attacked runs (the scenario's producer), run
 ``i`` of each with the same seed, on the sweep's executors (``--workers``, ``--scheduler``),
 resumable: see :mod:`illusion.studies.roc`. Writes ``DIR/roc.json``, ``DIR/roc.png`` and
-``DIR/roc.svg`` beside the sweep's ``results.csv``, ``sweep.json`` and ``summary.json``.
+``DIR/roc.svg`` as one set (``roc.json`` last) beside the sweep's ``results.csv``,
+``sweep.json`` and ``summary.json``.
 Exit codes: 0 done; 2 bad input or usage (a scenario without ``[[detectors]]``, ``--runs``,
 ``--out``, ``--workers``, ``--scheduler``); 1 the machinery failed; 130 interrupted (rerun
 resumes).
@@ -84,16 +85,32 @@ def cmd_roc(args: argparse.Namespace) -> int:
 
 
 def _run(study: Any, args: argparse.Namespace) -> Any:
-    from illusion.studies.roc import run_roc
+    """The sweep's missing runs (resuming), then ``roc.json``, ``roc.png`` and ``roc.svg``
+    committed as one set (:class:`illusion.io.FileSet`, ``roc.json`` last): a failed or
+    interrupted write leaves the previous set, and a full disk's error names the file."""
+    from pathlib import Path
 
-    return run_roc(
+    from illusion.cli.outputs import ROC_FILES
+    from illusion.io import FileSet
+    from illusion.studies.roc import RocRun, read_statistics, roc_curve, write_roc
+    from illusion.sweeps.command import run_sweep
+
+    done = run_sweep(
         study,
         args.out,
         workers=args.workers,
         scheduler=args.scheduler,
         batch_size=args.batch_size,
         progress=not args.quiet,
+        plots=False,
     )
+    statistics = read_statistics(study, Path(args.out) / "results.csv")
+    curves = {
+        name: roc_curve(arms.honest, arms.attacked) for name, arms in statistics.detectors.items()
+    }
+    with FileSet(args.out, members=ROC_FILES, marker="roc.json") as files:
+        write_roc(curves, files.stage, title=study.name, runs=study.runs)
+    return RocRun(curves, statistics, done, files.written)
 
 
 def _stop_on_sigterm() -> Any:
