@@ -264,18 +264,20 @@ def test_calibration_runs_are_the_loops_honest_runs_bit_for_bit():
 
 
 def test_calibration_is_computed_once_and_cached_in_process_and_on_disk(monkeypatch, tmp_path):
-    calls = []
-    real = calibration.honest_run
+    calls, pilots = [], []
+    real = calibration._run
 
     def counted(*args, **kwargs):
-        calls.append(args[1])
+        # honest runs of the calibration, and the pilots that count their cost (a few stages)
+        (calls if args[2] == calibration.RUN_STAGES else pilots).append(args[1])
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(calibration, "honest_run", counted)
+    monkeypatch.setattr(calibration, "_run", counted)
     cusum = [{"kind": "cusum", "false_alarm": 0.1}]
     scenario = kalman(cusum)
     (first,) = build_detectors(scenario, build_receiver(scenario))
     assert len(calls) == 2  # 100 / 0.1 = 1000 stages: two runs of 999 tested stages
+    assert pilots == [calibration.calibration_seed(0)]  # once per process and scenario
     assert first.calibration == "simulation (2 runs, 1998 stages)"
     # another seed, producer and stop_on_alarm: the same honest runs, no new run
     other = kalman(cusum, seed=7, stop_on_alarm=True, honest=True)
@@ -307,8 +309,15 @@ def test_a_damaged_cache_file_is_recomputed(monkeypatch, tmp_path):
     (path,) = (tmp_path / "cache" / "detectors").glob("*.json")
     path.write_text("{not json")
     calibration.clear_cache()
-    (again,) = build_detectors(scenario, build_receiver(scenario))
+    with pytest.warns(calibration.CalibrationCacheWarning, match="not JSON") as seen:
+        (again,) = build_detectors(scenario, build_receiver(scenario))
+    assert len(seen) == 1  # one warning, and the entry replaced: none the next time
     assert again.threshold == first.threshold and again.drift == 2.0
+    calibration.clear_cache()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", calibration.CalibrationCacheWarning)
+        (third,) = build_detectors(scenario, build_receiver(scenario))
+    assert third.threshold == first.threshold
 
 
 def test_calibrated_residual_threshold_is_the_honest_quantile(monkeypatch):

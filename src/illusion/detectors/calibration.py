@@ -24,14 +24,33 @@ is built with its threshold pending; :func:`calibrate` (called by
 3. **Threshold.** The detector's :meth:`threshold_from` the pooled inputs: for the CUSUM the
    smallest ``h`` whose replayed recursion (with restarts, each run from ``g = 0``) alarms at
    a per-stage rate ``<= false_alarm`` (bisection); for the residual the empirical quantile.
-4. **Caches.** In process: the pooled inputs (keyed by what determines the honest runs: the
+4. **Cost** (:func:`calibration_cost`, refused by :func:`check_calibration` before any
+   calibration run, so ``illusion check`` refuses what ``illusion run`` would). The work is
+   counted in *evaluations* of the sensor model (one vectorised evaluation of the law at a
+   point, about :data:`EVALUATION_SECONDS`; a call over ``m`` values counts
+   ``1 + m / ELEMENTS_PER_EVALUATION``), plus :data:`STAGE_EVALUATIONS` per stage for the
+   loop itself. Most of it is data-dependent: a maximum-likelihood
+   fix (the residual's, the least-squares receiver's) takes a few descent iterations where
+   the readings agree and its iteration caps where they do not (heavy noise), a 200-fold
+   spread. So it is *counted* on the first :data:`PILOT_STAGES` stages of honest run 0
+   (deterministic: the same count on every machine) and projected onto the
+   ``ceil(S / (RUN_STAGES - 1))`` runs; above :data:`CALIBRATION_BUDGET` the scenario is
+   refused at the detector's field that asks for the simulation. The honest runs count their
+   work as they go and stop at :data:`OVERRUN` times the budget (the projection was that
+   far off): the cost is bounded whatever the data.
+5. **Caches.** In process: the pooled inputs (keyed by what determines the honest runs: the
    scenario's ``[towers]``, ``[receiver]`` and ``[world]``, the input, the run length and the
-   seed entropy, the versions of this package and NumPy; not the producer, ``[run]``, the name
-   or the other detectors) and the thresholds (that key plus the detector's settings and
-   ``S``). On disk: one small JSON file per threshold in ``$ILLUSION_CACHE/detectors``
-   (default ``~/.cache/illusion``), holding its full key (checked on reading); an unreadable
-   or unwritable cache is ignored. The key knows the package's version, not its source: after
-   changing a receiver's code in place, delete the directory.
+   seed entropy, the code, NumPy's version; not the producer, ``[run]``, the name or the
+   other detectors) and the thresholds (that key plus the detector's settings and ``S``). On
+   disk: one small JSON file per threshold in ``$ILLUSION_CACHE/detectors`` (default
+   ``~/.cache/illusion``). *The code* is :func:`code_digest`, a SHA-256 of the package's
+   source (so an editable install never reuses a threshold computed by older code), with the
+   source of any part from outside the package the honest runs use. An entry is trusted only
+   after every field it holds is checked (:func:`_entry_problem`: a regular file of this
+   user, at most its largest legitimate size, its full key, its format, a threshold that is
+   finite, within what the statistic can take and consistent with the runs it says it was
+   computed from, its checksum); a bad one is recomputed and replaced with one
+   :class:`CalibrationCacheWarning`. An unreadable or unwritable cache folder is ignored.
 
 The detector says where its threshold came from: ``calibration = "simulation (K runs, S
 stages)"``.
@@ -39,13 +58,18 @@ stages)"``.
 
 from __future__ import annotations
 
+import dataclasses
+import errno
 import hashlib
 import importlib.metadata
 import json
 import math
 import os
+import stat
+import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,39 +78,113 @@ from typing import Any
 import numpy as np
 
 from illusion.detectors.base import PENDING
-from illusion.errors import IllusionError, InputError
+from illusion.errors import IllusionError, InputError, ScenarioWarning
 from illusion.istate import IState, as_istate
+from illusion.world.laws import SignalLaw
+from illusion.world.sensing import CalibratedSensor
 
 __all__ = [
+    "CACHE_FORMAT",
     "CALIBRATION_ALARMS",
+    "CALIBRATION_BUDGET",
     "CALIBRATION_ENTROPY",
+    "ENTRY_FIELDS_BYTES",
     "MIN_FALSE_ALARM",
+    "PILOT_STAGES",
     "RUN_STAGES",
+    "CalibrationCacheWarning",
+    "CalibrationCost",
     "HonestStage",
     "cache_dir",
     "calibrate",
+    "calibration_cost",
     "calibration_seed",
+    "check_calibration",
     "clear_cache",
+    "code_digest",
     "honest_inputs",
     "honest_run",
     "needs_calibration",
+    "source_digest",
+    "stages_needed",
 ]
 
 #: Honest alarms expected in the pooled sample: ``S = ceil(CALIBRATION_ALARMS / alpha)``.
 CALIBRATION_ALARMS = 100
 #: Stages of one honest run.
 RUN_STAGES = 1000
-#: The smallest false-alarm rate calibrated by simulation (``S`` = 10^6 stages, minutes).
+#: The smallest false-alarm rate calibrated by simulation (``S`` = 10^6 stages, about a
+#: minute for a CUSUM on a three-tower Kalman filter).
 MIN_FALSE_ALARM = 1e-4
 #: The entropy of the calibration runs' seeds (with the run's index).
 CALIBRATION_ENTROPY = 0x111D_E7EC_7012
 #: Changes when the calibration's method changes (old cached thresholds then miss).
-CALIBRATION_VERSION = 1
+CALIBRATION_VERSION = 2
+
+#: The most work a calibration may take, in evaluations of the sensor model: about 100 s at
+#: :data:`EVALUATION_SECONDS`. It admits a CUSUM at :data:`MIN_FALSE_ALARM` on a
+#: three-tower Kalman filter (about 2.2e6, a minute) and a calibrated residual on it at
+#: ``false_alarm = 1e-3`` under 0.5 dB shadowing (about 3.2e6); it refuses that residual
+#: under 100 dB shadowing at ``false_alarm = 1e-2`` (about 4.3e7: 11 runs of 1000 stages
+#: whose fixes reach their iteration caps, some 15 minutes).
+CALIBRATION_BUDGET = 4e6
+#: One evaluation of the sensor model (the law, the noise model and their derivatives at one
+#: point for three towers, :func:`illusion.receivers.estimation.ml_fix`'s unit of work), in
+#: seconds on one core of the development machine: for the messages only, never a decision.
+EVALUATION_SECONDS = 25e-6
+#: Values a vectorised evaluation processes in about the time of its call (25-70 ns a value
+#: measured, over 3 to 5000 towers and grids of 1000 points): a call over ``m`` values
+#: counts ``1 + m / ELEMENTS_PER_EVALUATION`` evaluations.
+ELEMENTS_PER_EVALUATION = 500
+#: A stage's work beside its sensor model's evaluations (the world's readings, the ITF's
+#: algebra, the policy, the motion): a three-tower Kalman stage takes about two evaluations'
+#: time, one of which is its linearisation (counted).
+STAGE_EVALUATIONS = 1.0
+#: Honest stages of run 0 whose work is counted to project the calibration's cost: about 2 %
+#: of one run, enough to tell a fix that converges in a few iterations from one at its caps.
+PILOT_STAGES = 20
+#: The honest runs stop (the calibration is refused) when their counted work exceeds this
+#: many times :data:`CALIBRATION_BUDGET`: the pilot's projection was that far below the work.
+OVERRUN = 2.0
+
+#: The disk cache's entry format (its fields and their meaning; an entry of another misses).
+CACHE_FORMAT = 1
+#: The largest legitimate size of an entry beside its key (the key, which holds the scenario's
+#: towers, is known when reading): the other fields are a few numbers and a short string,
+#: about 300 bytes. A cache file larger than its key plus this is not read.
+ENTRY_FIELDS_BYTES = 4096
+#: The fields of an entry, each checked before the entry is used.
+ENTRY_FIELDS = frozenset(
+    {
+        "format",
+        "key",
+        "kind",
+        "threshold",
+        "largest",
+        "runs",
+        "stages",
+        "calibration",
+        "seconds",
+        "checksum",
+    }
+)
 
 #: The pooled inputs of honest runs so far, per honest key (one array per run).
 _INPUTS: dict[str, list[np.ndarray]] = {}
 #: Calibrated thresholds: key -> (threshold, description).
 _THRESHOLDS: dict[str, tuple[float, str]] = {}
+#: Pilots (:func:`calibration_cost`): honest key -> (stage 1's work, the later stages' mean,
+#: the pilot's stages).
+_PILOTS: dict[str, tuple[float, float, int]] = {}
+#: :func:`code_digest`, once per process; the digests of modules outside the package.
+_DIGEST: list[str] = []
+_MODULE_DIGESTS: dict[str, str | None] = {}
+
+
+class CalibrationCacheWarning(ScenarioWarning):
+    """A calibration cache entry that was not used (damaged, edited, another file type): the
+    threshold was computed again and the entry replaced. The CLI prints it as one line
+    ``warning: FILE: why``."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +197,134 @@ class HonestStage:
     istate: IState
     istate_prev: IState | None
     error_bound: float = math.inf
+
+
+@dataclass(frozen=True)
+class CalibrationCost:
+    """The projected work of a calibration by simulation (module docstring, item 4).
+
+    Attributes
+    ----------
+    field : str
+        The detector's field that asks for the simulation (``calibrate``, ``false_alarm``).
+    tested : int
+        ``S``, the tested stages needed.
+    runs : int
+        The honest runs of :data:`RUN_STAGES` stages that give them.
+    first_stage, per_stage : float
+        The evaluations of a run's first stage and of each later one, counted on the pilot.
+    pilot_stages : int
+        The stages the pilot counted.
+    threshold : float
+        The evaluations of the threshold's computation from the pooled inputs.
+    total : float
+        ``runs (first_stage + (RUN_STAGES - 1) per_stage) + threshold``.
+    """
+
+    field: str
+    tested: int
+    runs: int
+    first_stage: float
+    per_stage: float
+    pilot_stages: int
+    threshold: float
+    total: float
+
+    def describe(self) -> str:
+        """The numbers, for a message."""
+        return (
+            f"about {self.total:.3g} evaluations of the sensor model ({self.runs:,} honest "
+            f"runs of {RUN_STAGES} stages for the {self.tested:,} tested stages of "
+            f"{CALIBRATION_ALARMS} / false_alarm, at {self.per_stage:.3g} evaluations per "
+            f"stage counted on the first {self.pilot_stages}; about "
+            f"{self.total * EVALUATION_SECONDS:,.0f} s)"
+        )
+
+
+class _Meter:
+    """Counts the work of honest stages in evaluations of the sensor model (module docstring,
+    item 4); raises :class:`_Overrun` when the total passes ``limit``."""
+
+    def __init__(self, per_stage: float, limit: float = math.inf, record: bool = False) -> None:
+        self.per_stage = per_stage
+        self.limit = limit
+        self.total = 0.0
+        self.stages: list[float] | None = [] if record else None
+        self._mark = 0.0
+
+    def count(self, size: int) -> None:
+        self.total += 1.0 + size / ELEMENTS_PER_EVALUATION
+
+    def end_stage(self) -> None:
+        self.total += self.per_stage
+        if self.stages is not None:
+            self.stages.append(self.total - self._mark)
+            self._mark = self.total
+        if self.total > self.limit:
+            raise _Overrun(self.total)
+
+
+class _Overrun(Exception):
+    """The honest runs' counted work passed the meter's limit."""
+
+
+class _CountingLaw(SignalLaw):
+    """A signal law that counts its evaluations on a :class:`_Meter` and gives exactly the
+    values of the law it wraps (``intensity`` and ``squared_distance``: one per evaluation of
+    the sensor model at a set of points; the derivatives come with them)."""
+
+    def __init__(self, law: SignalLaw, meter: _Meter) -> None:
+        self._law = law
+        self._meter = meter
+        self.name = law.name
+        self.offset = law.offset
+
+    def __getattr__(self, name: str) -> Any:  # a law's own parameters (exponent, ...)
+        law = self.__dict__.get("_law")
+        if law is None:
+            raise AttributeError(name)
+        return getattr(law, name)
+
+    @property
+    def amplification(self) -> float:
+        return self._law.amplification
+
+    def conditioning(self) -> str | None:
+        return self._law.conditioning()
+
+    def unresolved(self) -> str | None:
+        return self._law.unresolved()
+
+    def intensity(self, source, d2):
+        self._meter.count(int(np.size(d2)))
+        return self._law.intensity(source, d2)
+
+    def squared_distance(self, source, r):
+        self._meter.count(int(np.size(r)))
+        return self._law.squared_distance(source, r)
+
+    def source_for(self, source, d2_true, d2_believed):
+        return self._law.source_for(source, d2_true, d2_believed)
+
+    def slope(self, source, d2):
+        return self._law.slope(source, d2)
+
+    def source_for_reading(self, r, d2):
+        return self._law.source_for_reading(r, d2)
+
+
+def _counted(part: Any, meter: _Meter) -> Any:
+    """``part`` (a receiver, a detector) whose sensor model's law counts on ``meter``; the part
+    itself when it holds no :class:`CalibratedSensor` as a dataclass field (its work is then
+    not counted)."""
+    sensor = getattr(part, "sensor", None)
+    if not (dataclasses.is_dataclass(part) and isinstance(sensor, CalibratedSensor)):
+        return part
+    names = {f.name for f in dataclasses.fields(part) if f.init}
+    if "sensor" not in names:
+        return part
+    law = _CountingLaw(sensor.law, meter)
+    return dataclasses.replace(part, sensor=dataclasses.replace(sensor, law=law))
 
 
 def needs_calibration(detector: Any) -> bool:
@@ -118,21 +344,113 @@ def stages_needed(false_alarm: float) -> int:
     return math.ceil(CALIBRATION_ALARMS / false_alarm)
 
 
-def _code_versions() -> dict[str, str]:
-    """The versions of the code the honest runs go through (this package, NumPy's streams)."""
+def _runs_needed(stages: int) -> int:
+    """The honest runs that give ``stages`` tested stages when each lasts (a run's stage 1 has
+    no innovation: ``RUN_STAGES - 1`` tested stages each)."""
+    return math.ceil(stages / max(RUN_STAGES - 1, 1))
+
+
+def _run_limit(stages: int) -> int:
+    """The most honest runs tried before the runs are said to end too early."""
+    return 2 * _runs_needed(stages) + 10
+
+
+# --- the code the thresholds come from ---------------------------------------------------------
+
+
+def _package_version() -> str:
     try:
-        package = importlib.metadata.version("illusion")
+        return importlib.metadata.version("illusion")
     except importlib.metadata.PackageNotFoundError:
-        package = "unknown"
-    return {"illusion": package, "numpy": np.__version__}
+        return "unknown"
 
 
-def _honest_key(scenario: Any, input_name: str) -> str:
+def source_digest(root: Path) -> str | None:
+    """``sha256:HEX`` of the ``.py`` files under ``root``, by relative path and content, in
+    path order; ``None`` when ``root`` is no folder of source (a zipped install) or a file
+    cannot be read."""
+    try:
+        files = sorted(root.rglob("*.py")) if root.is_dir() else []
+        if not files:
+            return None
+        h = hashlib.sha256()
+        for path in files:
+            data = path.read_bytes()
+            name = path.relative_to(root).as_posix().encode()
+            h.update(b"%d:%s:%d:" % (len(name), name, len(data)))
+            h.update(data)
+    except (OSError, ValueError):
+        return None
+    return "sha256:" + h.hexdigest()
+
+
+def code_digest() -> str:
+    """The digest of this package's source (:func:`source_digest` of the installed
+    ``illusion`` folder), once per process: about 2 ms for its ~75 files.
+
+    The whole package rather than a list of modules: the honest runs reach the scenario's
+    defaults (``config``), the registry, the receivers, the world's laws and noise, the
+    I-states and the detectors, and which modules a receiver reaches changes as code moves; a
+    list would go stale silently, while a change elsewhere (a figure) costs one recomputation.
+    Where the source cannot be read (a zipped install), ``version:V@LOCATION``: that install
+    reuses its own thresholds, no other does.
+    """
+    if not _DIGEST:
+        import illusion
+
+        location = str(getattr(illusion, "__file__", None) or "unknown")
+        digest = source_digest(Path(location).parent)
+        if digest is None:
+            digest = f"version:{_package_version()}@{os.path.abspath(location)}"
+        _DIGEST.append(digest)
+    return _DIGEST[0]
+
+
+def _module_digest(module_name: str) -> str | None:
+    """The SHA-256 of a module's source file (``None`` when it cannot be read)."""
+    if module_name not in _MODULE_DIGESTS:
+        module = sys.modules.get(module_name)
+        path = getattr(module, "__file__", None)
+        try:
+            digest = hashlib.sha256(Path(path).read_bytes()).hexdigest() if path else None
+        except OSError:
+            digest = None
+        _MODULE_DIGESTS[module_name] = digest
+    return _MODULE_DIGESTS[module_name]
+
+
+def _outside_parts(scenario: Any, detector: Any) -> dict[str, str | None] | None:
+    """The digests of the modules outside this package that define a part of the honest runs
+    (a receiver model, a law, the detector registered by a user), by module name; ``None``
+    when the registry cannot name them."""
+    from illusion.registry import component
+
+    try:
+        builders = [
+            component("receiver", scenario.receiver.model).build,
+            component("law", scenario.receiver_law_section().law).build,
+            component("law", scenario.world.law).build,
+        ]
+    except (AttributeError, IllusionError):
+        return None
+    modules = {getattr(b, "__module__", None) for b in builders} | {type(detector).__module__}
+    return {
+        m: _module_digest(m)
+        for m in sorted(x for x in modules if x)
+        if m != "illusion" and not m.startswith("illusion.")
+    }
+
+
+def _honest_key(scenario: Any, input_name: str, detector: Any = None) -> str:
     data = scenario.to_dict()
     return json.dumps(
         {
             "version": CALIBRATION_VERSION,
-            "code": _code_versions(),
+            "code": {
+                "illusion": code_digest(),
+                "parts": _outside_parts(scenario, detector) if detector is not None else {},
+                "numpy": np.__version__,
+            },
             "towers": data["towers"],
             "receiver": data["receiver"],
             "world": data["world"],
@@ -144,19 +462,36 @@ def _honest_key(scenario: Any, input_name: str) -> str:
     )
 
 
-def honest_run(
+# --- the honest runs ---------------------------------------------------------------------------
+
+
+def _stage_work(receiver: Any) -> float:
+    """A stage's work beside its counted evaluations (:data:`STAGE_EVALUATIONS`; the
+    receivers' algebra is linear in the towers, as their evaluations are)."""
+    return STAGE_EVALUATIONS
+
+
+def _run(
     scenario: Any,
     seed: int,
     stages: int,
-    detector_input: Callable[[HonestStage], float | None],
+    source: Any,
     build_receiver: Callable[[Any], Any],
     build_world: Callable[[Any, Any], Any],
+    meter: _Meter | None,
 ) -> tuple[np.ndarray, str | None]:
-    """One honest run of ``stages`` stages with ``[run] seed = seed``: the detector inputs of
-    its tested stages (``(m,) array``) and why it ended early (``None`` when it did not)."""
+    """:func:`honest_run` of a detector's input (``source``: the detector, or its
+    ``detector_input`` function), its work counted on ``meter`` when given."""
     seeded = scenario.with_changes({"run.seed": seed}, warn=False)
     receiver = build_receiver(seeded)
     world = build_world(seeded, receiver)
+    is_detector = hasattr(source, "detector_input")
+    detector_input = source.detector_input if is_detector else source
+    if meter is not None:
+        meter.per_stage = _stage_work(receiver)
+        receiver = _counted(receiver, meter)
+        if is_detector:
+            detector_input = _counted(source, meter).detector_input
     values: list[float] = []
     prev: IState | None = None
     action = None
@@ -167,6 +502,8 @@ def honest_run(
             value = detector_input(HonestStage(k, y, istate, prev))
         except (IllusionError, np.linalg.LinAlgError) as exc:
             return np.array(values), f"stage {k}: {exc}"
+        if meter is not None:
+            meter.end_stage()
         if value is not None:
             values.append(float(value))
         if istate.is_empty:
@@ -180,6 +517,29 @@ def honest_run(
     return np.array(values), None
 
 
+def honest_run(
+    scenario: Any,
+    seed: int,
+    stages: int,
+    detector_input: Callable[[HonestStage], float | None],
+    build_receiver: Callable[[Any], Any],
+    build_world: Callable[[Any, Any], Any],
+) -> tuple[np.ndarray, str | None]:
+    """One honest run of ``stages`` stages with ``[run] seed = seed``: the detector inputs of
+    its tested stages (``(m,) array``) and why it ended early (``None`` when it did not)."""
+    return _run(scenario, seed, stages, detector_input, build_receiver, build_world, None)
+
+
+def _overrun_error(detector: Any, work: float, runs: int) -> InputError:
+    return InputError(
+        detector.calibration_field,
+        f"calibrating the {detector.kind!r} threshold by simulation was stopped after "
+        f"{work:.3g} evaluations of the sensor model in {runs} honest run(s), more than "
+        f"{OVERRUN:g} x the budget of {CALIBRATION_BUDGET:.3g} (the first {PILOT_STAGES} "
+        "stages had promised less: the later ones are costlier); " + _remedy(detector),
+    )
+
+
 def honest_inputs(
     scenario: Any,
     detector: Any,
@@ -188,17 +548,19 @@ def honest_inputs(
     build_world: Callable[[Any, Any], Any],
 ) -> list[np.ndarray]:
     """The inputs of the fewest honest runs (in seed order) that give ``stages`` tested
-    stages, one array per run (cached in process, extended when more are needed).
+    stages, one array per run (cached in process, extended when more are needed). The new
+    runs' work is counted and stops at :data:`OVERRUN` times :data:`CALIBRATION_BUDGET`.
 
     Raises
     ------
     InputError
-        At ``kind`` when the honest runs end too early to give them.
+        At ``kind`` when the honest runs end too early to give them; at the detector's
+        :attr:`calibration_field` when their work passes the limit.
     """
-    key = _honest_key(scenario, detector.input_name)
+    key = _honest_key(scenario, detector.input_name, detector)
     runs = _INPUTS.setdefault(key, [])
-    per_run = RUN_STAGES - 1
-    limit = 2 * math.ceil(stages / per_run) + 10
+    limit = _run_limit(stages)
+    meter = _Meter(STAGE_EVALUATIONS, OVERRUN * CALIBRATION_BUDGET)
     reason = None
     while sum(len(r) for r in runs) < stages:
         if len(runs) >= limit:
@@ -209,9 +571,12 @@ def honest_inputs(
                 f"honest runs gave {got} of the {stages} tested stages needed ({reason})",
             )
         seed = calibration_seed(len(runs))
-        values, why = honest_run(
-            scenario, seed, RUN_STAGES, detector.detector_input, build_receiver, build_world
-        )
+        try:
+            values, why = _run(
+                scenario, seed, RUN_STAGES, detector, build_receiver, build_world, meter
+            )
+        except _Overrun as exc:
+            raise _overrun_error(detector, exc.args[0], len(runs) + 1) from None
         reason = why or reason
         runs.append(values)
     total, used = 0, 0
@@ -219,6 +584,101 @@ def honest_inputs(
         total += len(runs[used])
         used += 1
     return runs[:used]
+
+
+# --- the cost ----------------------------------------------------------------------------------
+
+
+def _remedy(detector: Any) -> str:
+    """What to change to calibrate less, for the messages."""
+    if detector.calibration_field == "calibrate":
+        return "raise false_alarm or use the first-order threshold (calibrate = false)"
+    return "raise false_alarm"
+
+
+def _pilot(
+    scenario: Any,
+    detector: Any,
+    build_receiver: Callable[[Any], Any],
+    build_world: Callable[[Any, Any], Any],
+) -> tuple[float, float, int]:
+    """The counted work of the first :data:`PILOT_STAGES` stages of honest run 0: (its first
+    stage's, the mean of the later ones', the stages counted); cached in process."""
+    key = _honest_key(scenario, detector.input_name, detector)
+    if key not in _PILOTS:
+        meter = _Meter(STAGE_EVALUATIONS, record=True)
+        stages = max(1, min(PILOT_STAGES, RUN_STAGES))
+        _run(scenario, calibration_seed(0), stages, detector, build_receiver, build_world, meter)
+        work = meter.stages or [meter.total + meter.per_stage]  # ended at once: one stage's
+        later = work[1:]
+        first = work[0]
+        _PILOTS[key] = (first, math.fsum(later) / len(later) if later else first, len(work))
+    return _PILOTS[key]
+
+
+def calibration_cost(
+    detector: Any,
+    scenario: Any,
+    *,
+    build_receiver: Callable[[Any], Any],
+    build_world: Callable[[Any, Any], Any],
+) -> CalibrationCost:
+    """The projected work of calibrating ``detector`` on ``scenario`` (module docstring, item
+    4): its honest runs' stages, each at the work counted on the first :data:`PILOT_STAGES`
+    stages of honest run 0 (which this runs once per process and scenario: at most
+    ``PILOT_STAGES`` stages), plus the threshold's computation. ``false_alarm`` must be at
+    least :data:`MIN_FALSE_ALARM` (:func:`check_calibration` checks it first)."""
+    tested = stages_needed(float(detector.false_alarm))
+    runs = _runs_needed(tested)
+    first, per_stage, counted = _pilot(scenario, detector, build_receiver, build_world)
+    threshold = tested * float(detector.threshold_evaluations)
+    total = runs * (first + (RUN_STAGES - 1) * per_stage) + threshold
+    return CalibrationCost(
+        detector.calibration_field, tested, runs, first, per_stage, counted, threshold, total
+    )
+
+
+def check_calibration(
+    detector: Any,
+    scenario: Any,
+    *,
+    build_receiver: Callable[[Any], Any],
+    build_world: Callable[[Any, Any], Any],
+) -> CalibrationCost:
+    """Refuse, before any calibration run, a calibration by simulation that cannot be
+    afforded; its projected cost (:func:`calibration_cost`) otherwise. :func:`calibrate`
+    calls it; ``illusion check`` calls it without calibrating, so both refuse alike.
+
+    Raises
+    ------
+    InputError
+        At ``false_alarm`` below :data:`MIN_FALSE_ALARM`; at the detector's
+        :attr:`calibration_field` (``calibrate``, ``false_alarm``) when the projected work
+        exceeds :data:`CALIBRATION_BUDGET`, with the numbers.
+    """
+    alpha = float(detector.false_alarm)
+    if not alpha >= MIN_FALSE_ALARM:
+        raise InputError(
+            "false_alarm",
+            f"a {detector.kind!r} threshold is calibrated by simulation on "
+            f"{CALIBRATION_ALARMS} / false_alarm honest stages: false_alarm must be at least "
+            f"{MIN_FALSE_ALARM:g} ({stages_needed(MIN_FALSE_ALARM):,} stages), got {alpha:g}",
+        )
+    cost = calibration_cost(
+        detector, scenario, build_receiver=build_receiver, build_world=build_world
+    )
+    if cost.total > CALIBRATION_BUDGET:
+        raise InputError(
+            cost.field,
+            f"calibrating the {detector.kind!r} threshold by simulation at false_alarm = "
+            f"{alpha:g} would take {cost.describe()}, more than the budget of "
+            f"{CALIBRATION_BUDGET:.3g} evaluations (about "
+            f"{CALIBRATION_BUDGET * EVALUATION_SECONDS:.0f} s); " + _remedy(detector),
+        )
+    return cost
+
+
+# --- the disk cache ----------------------------------------------------------------------------
 
 
 def cache_dir() -> Path | None:
@@ -240,39 +700,204 @@ def _cache_file(key: str) -> Path | None:
     return folder / f"{hashlib.sha256(key.encode()).hexdigest()[:32]}.json"
 
 
-def _read_disk(key: str) -> tuple[float, str] | None:
+def _checksum(entry: dict[str, Any]) -> str:
+    """The SHA-256 of an entry's fields but its checksum (canonical JSON)."""
+    body = {k: v for k, v in entry.items() if k != "checksum"}
+    text = json.dumps(body, sort_keys=True, allow_nan=False, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _max_entry_bytes(key: str) -> int:
+    """The largest legitimate size of the entry of ``key``: the key as JSON (escaped, up to 6
+    bytes per character) plus :data:`ENTRY_FIELDS_BYTES`."""
+    return 6 * len(key) + ENTRY_FIELDS_BYTES
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _entry_problem(entry: Any, key: str, detector: Any, stages: int) -> str | None:
+    """Why a disk entry cannot be trusted for ``key`` (``None``: it can). Every field is read
+    and checked: the format and the full key; the runs and tested stages are those the
+    calibration of ``stages`` stages makes (the fewest runs of at most :data:`RUN_STAGES`
+    tested stages each, within the runs it may try) and the description says them; the
+    threshold is a finite number in the statistic's range (``detector.statistic_range``)
+    and at most the largest honest value recorded beside it (the CUSUM's bisection and the
+    residual's quantile never exceed it); the seconds are a finite number >= 0; the checksum
+    is the entry's."""
+    if not isinstance(entry, dict):
+        return f"not a JSON object but {type(entry).__name__}"
+    if set(entry) != ENTRY_FIELDS:
+        missing, extra = sorted(ENTRY_FIELDS - set(entry)), sorted(set(entry) - ENTRY_FIELDS)
+        return f"its fields are not an entry's (missing {missing}, unknown {extra})"
+    if entry["format"] != CACHE_FORMAT or not _is_count(entry["format"]):
+        return f"format {entry['format']!r}, not {CACHE_FORMAT}"
+    if entry["key"] != key:
+        return "its key is not this calibration's (another scenario, code or version)"
+    if entry["kind"] != detector.kind:
+        return f"it is a {entry['kind']!r} threshold, not a {detector.kind!r} one"
+    runs, tested = entry["runs"], entry["stages"]
+    if not (_is_count(runs) and _is_count(tested)):
+        return f"runs {runs!r} and stages {tested!r} are not integers"
+    # The fewest runs giving `stages`: all but the last gave fewer, so the total is short of
+    # `stages` plus one run's; each run tests at most RUN_STAGES stages.
+    if not (stages <= tested < stages + RUN_STAGES and tested <= runs * RUN_STAGES):
+        return (
+            f"{runs} runs and {tested} tested stages are not the fewest runs of at most "
+            f"{RUN_STAGES} tested stages giving the {stages} needed"
+        )
+    if not 1 <= runs <= _run_limit(stages):
+        return f"{runs} runs is not within the 1 to {_run_limit(stages)} a calibration tries"
+    if entry["calibration"] != f"simulation ({runs} runs, {tested} stages)":
+        return f"its description {entry['calibration']!r} is not its runs' and stages'"
+    h, largest = entry["threshold"], entry["largest"]
+    if not (_is_number(h) and _is_number(largest)):
+        return f"threshold {h!r} and largest {largest!r} are not numbers"
+    lo, hi = detector.statistic_range
+    if not (math.isfinite(h) and math.isfinite(largest)):
+        return f"threshold {h!r} or largest value {largest!r} is not finite"
+    if h < lo:
+        return f"threshold {h!r} is below {lo:g}, the least value of the statistic"
+    if h > hi:
+        return f"threshold {h!r} is above {hi:g}, the largest value of the statistic"
+    if not h <= largest <= hi:
+        return f"threshold {h!r} exceeds the largest honest value {largest!r} recorded with it"
+    seconds = entry["seconds"]
+    if not (_is_number(seconds) and math.isfinite(seconds) and seconds >= 0):
+        return f"seconds {seconds!r} is not a finite number >= 0"
+    if entry["checksum"] != _checksum(entry):
+        return "its checksum does not match its fields (edited or damaged)"
+    return None
+
+
+def _read_entry(path: Path, key: str) -> tuple[Any, str | None]:
+    """The parsed JSON of the cache file ``path`` and ``None``, or ``None`` and why it cannot
+    be read as an entry; ``(None, None)`` when there is no such file.
+
+    Only a regular file owned by this user is read, and at most its largest legitimate size
+    (:func:`_max_entry_bytes`): opened without following a symbolic link and without waiting
+    on a FIFO (``O_NOFOLLOW | O_NONBLOCK``), then checked on the open descriptor (``fstat``),
+    so that what is checked is what is read."""
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    flags |= getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        return None, None
+    except NotADirectoryError:  # the cache folder is a file: no cache
+        return None, None
+    except OSError as exc:
+        if exc.errno == errno.ELOOP or path.is_symlink():
+            return None, "it is a symbolic link, not a file this cache wrote"
+        return None, f"it cannot be read ({exc.strerror or exc})"
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            return None, f"it is not a regular file (mode {stat.filemode(info.st_mode)})"
+        getuid = getattr(os, "getuid", None)
+        if getuid is not None and info.st_uid != getuid():
+            return None, f"it belongs to user {info.st_uid}, not to this one"
+        cap = _max_entry_bytes(key)
+        if info.st_size > cap:
+            return None, f"it holds {info.st_size:,} bytes, more than an entry's {cap:,}"
+        chunks, size = [], 0
+        while size <= cap:
+            chunk = os.read(fd, cap + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > cap:
+            return None, f"it holds more than an entry's {cap:,} bytes"
+    except OSError as exc:
+        return None, f"it cannot be read ({exc.strerror or exc})"
+    finally:
+        os.close(fd)
+    try:
+        return json.loads(b"".join(chunks).decode("utf-8")), None
+    except (ValueError, RecursionError) as exc:
+        return None, f"it is not JSON ({type(exc).__name__})"
+
+
+def _read_disk(key: str, detector: Any, stages: int) -> tuple[tuple[float, str] | None, bool]:
+    """The cached ``(threshold, description)`` of ``key`` and ``False``, or ``None`` and
+    whether a bad entry stands there (it was warned about: one
+    :class:`CalibrationCacheWarning`)."""
     path = _cache_file(key)
     if path is None:
-        return None
-    try:
-        entry = json.loads(path.read_text(encoding="utf-8"))
-        if entry["key"] != key:
-            return None
-        threshold, description = float(entry["threshold"]), str(entry["calibration"])
-    except (OSError, ValueError, TypeError, KeyError):
-        return None
-    return (threshold, description) if math.isfinite(threshold) else None
+        return None, False
+    entry, why = _read_entry(path, key)
+    if entry is None and why is None:
+        return None, False
+    if why is None:
+        why = _entry_problem(entry, key, detector, stages)
+    if why is not None:
+        warnings.warn(
+            CalibrationCacheWarning(
+                "",
+                f"calibration cache entry of the {detector.kind!r} detector "
+                f"{getattr(detector, 'name', '')!r} not used: {why}; recomputed and replaced",
+                str(path),
+            ),
+            stacklevel=4,
+        )
+        return None, True
+    return (float(entry["threshold"]), str(entry["calibration"])), False
 
 
-def _write_disk(key: str, threshold: float, description: str, seconds: float) -> None:
+def _write_disk(
+    key: str, detector: Any, threshold: float, largest: float, runs: int, tested: int, seconds
+) -> None:
+    """Write the entry of ``key`` atomically beside its file (a new file, then renamed over
+    the name: a symbolic link, FIFO or damaged file standing there is replaced, never written
+    through); an unwritable cache is no error."""
     path = _cache_file(key)
     if path is None:
         return
-    entry = {"key": key, "threshold": threshold, "calibration": description, "seconds": seconds}
+    entry: dict[str, Any] = {
+        "format": CACHE_FORMAT,
+        "key": key,
+        "kind": detector.kind,
+        "threshold": float(threshold),
+        "largest": float(largest),
+        "runs": int(runs),
+        "stages": int(tested),
+        "calibration": f"simulation ({runs} runs, {tested} stages)",
+        "seconds": float(seconds),
+    }
+    try:
+        entry["checksum"] = _checksum(entry)
+        text = json.dumps(entry, allow_nan=False)
+    except ValueError:  # a threshold that is not finite is not kept
+        return
+    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(entry, f)
+            f.write(text)
         os.replace(tmp, path)
+        tmp = None
     except OSError:
         return
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
 
 
 def clear_cache() -> None:
-    """Forget the in-process inputs and thresholds (the disk cache stays)."""
+    """Forget the in-process inputs, thresholds and pilots (the disk cache stays)."""
     _INPUTS.clear()
     _THRESHOLDS.clear()
+    _PILOTS.clear()
 
 
 def calibrate(
@@ -286,38 +911,38 @@ def calibrate(
     docstring), from the caches when they have it.
 
     ``build_receiver(scenario)`` and ``build_world(scenario, receiver)`` build the honest runs'
-    parts (:mod:`illusion.config.build`'s, passed in by it).
+    parts (:mod:`illusion.config.build`'s, passed in by it). The cost is checked first
+    (:func:`check_calibration`), cached or not: a scenario is refused or not whatever the
+    cache holds.
 
     Raises
     ------
     InputError
-        At ``false_alarm`` below :data:`MIN_FALSE_ALARM`; at ``kind`` when honest runs of the
+        At ``false_alarm`` below :data:`MIN_FALSE_ALARM`; at the detector's
+        :attr:`calibration_field` over the budget; at ``kind`` when honest runs of the
         scenario end too early.
     """
-    alpha = float(detector.false_alarm)
-    if alpha < MIN_FALSE_ALARM:
-        raise InputError(
-            "false_alarm",
-            f"a {detector.kind!r} threshold is calibrated by simulation on "
-            f"{CALIBRATION_ALARMS} / false_alarm honest stages: false_alarm must be at least "
-            f"{MIN_FALSE_ALARM:g} ({stages_needed(MIN_FALSE_ALARM):,} stages), got {alpha:g}",
-        )
-    stages = stages_needed(alpha)
+    check_calibration(detector, scenario, build_receiver=build_receiver, build_world=build_world)
+    stages = stages_needed(float(detector.false_alarm))
     key = json.dumps(
         {
-            "honest": _honest_key(scenario, detector.input_name),
+            "honest": _honest_key(scenario, detector.input_name, detector),
             "detector": detector.settings(),
             "stages": stages,
         },
         sort_keys=True,
     )
-    found = _THRESHOLDS.get(key) or _read_disk(key)
+    found = _THRESHOLDS.get(key)
+    if found is None:
+        found, _ = _read_disk(key, detector, stages)
     if found is None:
         start = time.perf_counter()
         inputs = honest_inputs(scenario, detector, stages, build_receiver, build_world)
         threshold = float(detector.threshold_from(inputs))
+        largest = float(detector.largest(inputs))
         tested = sum(len(x) for x in inputs)
         found = (threshold, f"simulation ({len(inputs)} runs, {tested} stages)")
-        _write_disk(key, *found, seconds=time.perf_counter() - start)
+        seconds = time.perf_counter() - start
+        _write_disk(key, detector, threshold, largest, len(inputs), tested, seconds)
     _THRESHOLDS[key] = found
     return detector.calibrated(*found)

@@ -211,6 +211,14 @@ class CusumDetector(_Staged):
     kind: ClassVar[str] = "cusum"
     #: What the calibration pools from honest runs (:meth:`detector_input`).
     input_name: ClassVar[str] = "nis"
+    #: The field that makes the calibration's cost (its ``S = 100 / false_alarm`` stages).
+    calibration_field: ClassVar[str] = "false_alarm"
+    #: The values ``g_k`` can take: a threshold outside is no CUSUM's.
+    statistic_range: ClassVar[tuple[float, float]] = (0.0, math.inf)
+    #: The bisection's work per tested stage, in evaluations of the sensor model
+    #: (:mod:`illusion.detectors.calibration`): about 32 replays of the recursion at 0.1 us
+    #: a stage, measured 0.12.
+    threshold_evaluations: ClassVar[float] = 0.15
     _g: float = field(default=0.0, init=False, repr=False)
     _stage: int = field(default=0, init=False, repr=False)
     _last: float | None = field(default=None, init=False, repr=False)
@@ -255,6 +263,12 @@ class CusumDetector(_Staged):
         increments = [np.asarray(x, dtype=float) - self.n_towers - self.drift for x in inputs]
         return cusum_threshold(increments, self.false_alarm)
 
+    def largest(self, inputs: Sequence[np.ndarray]) -> float:
+        """The largest ``g`` of the recursion without restarts on the honest NIS: the
+        calibrated ``h`` never exceeds it (the bisection's upper end)."""
+        shift = self.n_towers + self.drift
+        return _largest([(np.asarray(x, dtype=float) - shift).tolist() for x in inputs])
+
     def calibrated(self, threshold: float, calibration: str) -> CusumDetector:
         """A fresh detector with threshold ``h`` and the calibration's description."""
         return CusumDetector(
@@ -290,7 +304,9 @@ def _largest(increments: Sequence[Sequence[float]]) -> float:
 def cusum_threshold(increments: Sequence[np.ndarray], false_alarm: float) -> float:
     """The smallest ``h`` (to a relative ``1e-9``) with alarms per tested stage ``<=
     false_alarm`` when the CUSUM with restarts is replayed on honest increments
-    ``x_k = NIS_k - n - d`` (one array per run): bisection on :func:`cusum_alarms`."""
+    ``x_k = NIS_k - n - d`` (one array per run): bisection on :func:`cusum_alarms`, which
+    ends when the bracket is within ``1e-9`` relative or is two adjacent floats (an answer
+    among the subnormals, where a relative tolerance is never met)."""
     runs = [np.asarray(x, dtype=float).tolist() for x in increments]
     tested = sum(len(r) for r in runs)
     if tested == 0:
@@ -301,6 +317,8 @@ def cusum_threshold(increments: Sequence[np.ndarray], false_alarm: float) -> flo
         return lo
     while hi - lo > 1e-9 * hi:
         mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:  # adjacent floats: as close as float64 gets
+            break
         if cusum_alarms(runs, mid) <= allowed:
             hi = mid
         else:

@@ -64,6 +64,13 @@ class ResidualDetector:
     kind: ClassVar[str] = "residual"
     #: What the calibration pools from honest runs (:meth:`detector_input`).
     input_name: ClassVar[str] = "residual"
+    #: The field that asks for the calibration by simulation (its cost's field).
+    calibration_field: ClassVar[str] = "calibrate"
+    #: The values ``r_k`` can take (a sum of squares): a threshold outside is no residual's.
+    statistic_range: ClassVar[tuple[float, float]] = (0.0, math.inf)
+    #: The quantile's work per tested stage, in evaluations of the sensor model: one
+    #: vectorised pass (:mod:`illusion.detectors.calibration`), nothing beside the runs.
+    threshold_evaluations: ClassVar[float] = 0.0
 
     def __post_init__(self) -> None:
         n = int(self.sensor.n_towers)
@@ -104,6 +111,11 @@ class ResidualDetector:
     def threshold_from(self, inputs: Sequence[np.ndarray]) -> float:
         """The empirical quantile of the honest residuals: :func:`quantile_threshold`."""
         return quantile_threshold(inputs, self.false_alarm)
+
+    def largest(self, inputs: Sequence[np.ndarray]) -> float:
+        """The largest pooled honest residual (0 when none): the quantile never exceeds it."""
+        arrays = [np.asarray(x, dtype=float) for x in inputs if np.size(x)]
+        return max((float(a.max()) for a in arrays), default=0.0)
 
     def calibrated(self, threshold: float, calibration: str) -> ResidualDetector:
         return ResidualDetector(

@@ -1,0 +1,548 @@
+"""The calibration by simulation at its edges (issue 19): its disk cache is checked before it
+is trusted (every field of an entry, the file's type and size, the code it came from), and
+its cost is bounded from the scenario before any honest run.
+
+A bad entry is recomputed with one :class:`~illusion.detectors.calibration.
+CalibrationCacheWarning`; the thresholds compared against are computed afresh without a
+cache. The FIFO and ``/dev/zero`` cases run in a child process with a timeout and a memory
+limit, so that a regression fails instead of hanging or exhausting the machine.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import illusion
+from illusion.cli import main
+from illusion.config.build import build_detectors, build_receiver, build_world
+from illusion.config.scenario import load_scenario, scenario_from_dict
+from illusion.detectors import calibration
+from illusion.detectors.innovation import cusum_alarms, cusum_threshold
+from illusion.errors import InputError, ScenarioError
+from illusion.registry import component
+
+from .tomlwrite import dumps
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(tmp_path, monkeypatch):
+    """Each test its own disk cache and an empty in-process one."""
+    monkeypatch.setenv("ILLUSION_CACHE", str(tmp_path / "cache"))
+    calibration.clear_cache()
+    yield
+    calibration.clear_cache()
+
+
+def _scene(detectors, **world) -> dict:
+    """noise-naive's scene (a three-tower Kalman receiver, 0.5 dB shadowing) with these
+    detectors and ``[world]`` changes, as a plain dictionary."""
+    d = load_scenario("noise-naive").applied_dict()
+    d["detectors"] = detectors
+    d["world"].update(world)
+    d["world"] = {k: v for k, v in d["world"].items() if v is not None}  # TOML has no null
+    return d
+
+
+def _scenario(data: dict):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return scenario_from_dict(data)
+
+
+CUSUM = [{"kind": "cusum", "false_alarm": 0.1}]
+
+
+def _built(scenario):
+    (detector,) = build_detectors(scenario, build_receiver(scenario))
+    return detector
+
+
+def _entry_path(tmp_path: Path) -> Path:
+    (path,) = (tmp_path / "cache" / "detectors").glob("*.json")
+    return path
+
+
+def _cache_warnings(record) -> list[str]:
+    bad = calibration.CalibrationCacheWarning
+    return [str(w.message) for w in record if issubclass(w.category, bad)]
+
+
+def _same_entry(path: Path, entry: dict) -> bool:
+    """The file holds ``entry`` as computed again: the same fields but its timing (and so
+    its checksum), which is valid."""
+    new = json.loads(path.read_text())
+    rest = {"seconds", "checksum"}
+    same = {k: v for k, v in new.items() if k not in rest} == {
+        k: v for k, v in entry.items() if k not in rest
+    }
+    return same and new["checksum"] == calibration._checksum(new)
+
+
+def _build_warned(scenario) -> tuple[float, list[str]]:
+    """The detector's threshold and the calibration cache warnings building it gave."""
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        detector = _built(scenario)
+    return detector.threshold, _cache_warnings(record)
+
+
+# --- a poisoned cache ---------------------------------------------------------------------------
+
+
+def test_a_poisoned_cusum_threshold_is_recomputed_with_one_warning(tmp_path, capsys):
+    """Issue 19: ``"threshold": -1.0`` in the CUSUM's cache gave 60 alarms in 60 stages,
+    exit 0. Now the command line warns once (one line) and the run alarms as with a threshold
+    computed afresh."""
+    data = _scene([{"kind": "cusum", "false_alarm": 0.1}])
+    data["run"]["max_stages"] = 30
+    path = tmp_path / "cusum.toml"
+    path.write_text(dumps(data))
+    assert main(["run", str(path), "--out", str(tmp_path / "clean"), "--quiet"]) == 0
+    clean = json.loads((tmp_path / "clean" / "run.json").read_text())["detectors"]["cusum"]
+    entry_path = _entry_path(tmp_path)
+    entry = json.loads(entry_path.read_text())
+    assert entry["threshold"] == clean["threshold"] > 0
+    entry["threshold"] = -1.0
+    entry_path.write_text(json.dumps(entry))
+    calibration._THRESHOLDS.clear()  # a new process (its honest runs kept: quicker)
+    capsys.readouterr()
+    assert main(["run", str(path), "--out", str(tmp_path / "again"), "--quiet"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    bad = [line for line in err if "calibration cache entry" in line]
+    assert bad == [
+        f"warning: {entry_path}: calibration cache entry of the 'cusum' detector 'cusum' not "
+        "used: threshold -1.0 is below 0, the least value of the statistic; recomputed and "
+        "replaced"
+    ]
+    again = json.loads((tmp_path / "again" / "run.json").read_text())["detectors"]["cusum"]
+    assert again["threshold"] == clean["threshold"] and again["alarms"] == clean["alarms"]
+    assert again["alarms"] < 30  # -1 alarmed at every stage
+    # replaced: the next process reads it without a word
+    calibration._THRESHOLDS.clear()
+    assert main(["run", str(path), "--out", str(tmp_path / "third"), "--quiet"]) == 0
+    assert "calibration cache" not in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def _computed(tmp_path_factory):
+    """The cheap CUSUM computed once without a cache: its threshold, its entry, the honest
+    runs and the pilot (kept in process, so that each test's recomputation is quick)."""
+    with pytest.MonkeyPatch.context() as mp:
+        root = tmp_path_factory.mktemp("computed")
+        mp.setenv("ILLUSION_CACHE", str(root / "cache"))
+        calibration.clear_cache()
+        scenario = _scenario(_scene(CUSUM))
+        threshold = _built(scenario).threshold
+        path = _entry_path(root)
+        entry = json.loads(path.read_text())
+        kept = (dict(calibration._INPUTS), dict(calibration._PILOTS))
+        calibration.clear_cache()
+    return scenario, threshold, path.name, entry, kept
+
+
+@pytest.fixture
+def clean_entry(_computed):
+    """The cheap CUSUM's scenario, its threshold computed without a cache, the path of its
+    entry in this test's cache (written there) and the entry."""
+    scenario, threshold, name, entry, (inputs, pilots) = _computed
+    calibration._INPUTS.update({k: list(v) for k, v in inputs.items()})
+    calibration._PILOTS.update(pilots)
+    path = calibration.cache_dir() / name
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(entry))
+    return scenario, threshold, path, entry
+
+
+def _changed(entry: dict, **fields) -> dict:
+    return {**entry, **fields}
+
+
+# (what is wrong, the entry's new text from the clean entry, the reason the warning gives)
+BAD_ENTRIES = [
+    ("negative threshold", lambda e: _changed(e, threshold=-1.0), "below 0"),
+    ("NaN threshold", lambda e: _changed(e, threshold=math.nan), "not finite"),
+    ("infinite threshold", lambda e: _changed(e, threshold=math.inf), "not finite"),
+    ("threshold a string", lambda e: _changed(e, threshold="3.0"), "not numbers"),
+    ("threshold a bool", lambda e: _changed(e, threshold=True), "not numbers"),
+    ("NaN largest", lambda e: _changed(e, largest=math.nan), "not finite"),
+    (
+        "threshold above the largest honest g",
+        lambda e: _changed(e, threshold=2 * e["largest"] + 1),
+        "exceeds the largest honest value",
+    ),
+    (
+        "a plausible threshold edited in (only the checksum knows)",
+        lambda e: _changed(e, threshold=0.5 * e["threshold"]),
+        "checksum does not match",
+    ),
+    ("another key", lambda e: _changed(e, key=e["key"].replace("cusum", "cUsum")), "its key"),
+    ("another kind", lambda e: _changed(e, kind="residual"), "not a 'cusum' one"),
+    ("another format", lambda e: _changed(e, format=99), "format 99"),
+    ("format a bool", lambda e: _changed(e, format=True), "format True"),
+    ("runs a bool", lambda e: _changed(e, runs=True), "not integers"),
+    ("too few runs", lambda e: _changed(e, runs=1), "not the fewest runs"),
+    ("too few stages", lambda e: _changed(e, stages=999), "not the fewest runs"),
+    ("too many stages", lambda e: _changed(e, stages=5000, runs=5), "not the fewest runs"),
+    ("negative runs", lambda e: _changed(e, runs=-2, stages=1000), "not the fewest runs"),
+    (
+        "a description of other runs",
+        lambda e: _changed(e, calibration="simulation (9 runs, 9000 stages)"),
+        "description",
+    ),
+    ("negative seconds", lambda e: _changed(e, seconds=-1.0), "seconds -1.0"),
+    ("an unknown field", lambda e: _changed(e, extra=1), "unknown ['extra']"),
+    ("a missing field", lambda e: {k: v for k, v in e.items() if k != "largest"}, "missing"),
+    ("a list", lambda e: [e], "not a JSON object"),
+]
+
+
+@pytest.mark.parametrize(("case", "mutate", "reason"), BAD_ENTRIES, ids=[c[0] for c in BAD_ENTRIES])
+def test_every_field_of_an_entry_is_checked(clean_entry, case, mutate, reason):
+    scenario, threshold, path, entry = clean_entry
+    path.write_text(json.dumps(mutate(entry)))  # NaN and Infinity as Python's json writes them
+    calibration._THRESHOLDS.clear()  # a new process (its honest runs kept: a quick rebuild)
+    got, seen = _build_warned(scenario)
+    assert len(seen) == 1 and reason in seen[0], seen
+    assert got == threshold
+    assert _same_entry(path, entry)  # replaced by the clean entry
+    calibration._THRESHOLDS.clear()
+    assert _build_warned(scenario) == (threshold, [])
+
+
+@pytest.mark.parametrize(
+    ("case", "text", "reason"),
+    [
+        ("not JSON", "{not json", "not JSON (JSONDecodeError)"),
+        ("nested past the parser's depth", "[" * 5000, "not JSON (RecursionError)"),
+        ("not UTF-8", b"\xff\xfe{}", "not JSON (UnicodeDecodeError)"),
+        ("empty", "", "not JSON"),
+    ],
+)
+def test_a_file_that_is_no_entry_is_recomputed(clean_entry, case, text, reason):
+    scenario, threshold, path, entry = clean_entry
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    calibration._THRESHOLDS.clear()
+    got, seen = _build_warned(scenario)
+    assert len(seen) == 1 and reason in seen[0], seen
+    assert got == threshold and _same_entry(path, entry)
+
+
+def test_an_entry_larger_than_its_largest_legitimate_size_is_not_read(clean_entry):
+    scenario, threshold, path, entry = clean_entry
+    cap = 6 * len(entry["key"]) + calibration.ENTRY_FIELDS_BYTES
+    assert len(path.read_bytes()) < cap  # the clean entry fits
+    path.write_text(json.dumps(entry) + " " * cap)  # still valid JSON, but too large
+    calibration._THRESHOLDS.clear()
+    got, seen = _build_warned(scenario)
+    assert len(seen) == 1 and f"more than an entry's {cap:,}" in seen[0], seen
+    assert got == threshold and _same_entry(path, entry)
+
+
+def test_an_entry_of_another_user_is_not_trusted(clean_entry, monkeypatch):
+    scenario, threshold, path, _ = clean_entry
+    owner = path.stat().st_uid
+    monkeypatch.setattr(os, "getuid", lambda: owner + 1)
+    calibration._THRESHOLDS.clear()
+    got, seen = _build_warned(scenario)
+    assert len(seen) == 1 and f"belongs to user {owner}" in seen[0], seen
+    assert got == threshold
+
+
+def test_a_folder_or_a_symbolic_link_at_the_entry_is_not_read_and_not_written_through(
+    clean_entry, tmp_path
+):
+    scenario, threshold, path, entry = clean_entry
+    target = tmp_path / "elsewhere.json"
+    target.write_text("keep me")
+    path.unlink()
+    path.symlink_to(target)
+    calibration._THRESHOLDS.clear()
+    got, seen = _build_warned(scenario)
+    assert len(seen) == 1 and "symbolic link" in seen[0], seen
+    assert got == threshold and target.read_text() == "keep me"
+    assert not path.is_symlink() and _same_entry(path, entry)
+    # a folder there: not read, and the cache cannot replace it (no error, a warning a time)
+    path.unlink()
+    path.mkdir()
+    calibration._THRESHOLDS.clear()
+    got, seen = _build_warned(scenario)
+    assert len(seen) == 1 and "not a regular file (mode d" in seen[0], seen
+    assert got == threshold and path.is_dir()
+
+
+CHILD = """
+import json, os, sys, warnings
+from illusion.config.build import build_detectors, build_receiver
+from illusion.config.scenario import scenario_from_dict
+from illusion.detectors import calibration
+
+warnings.simplefilter("ignore")
+scenario = scenario_from_dict(json.loads(open(sys.argv[1]).read()))
+path = sys.argv[2]
+calibration._DIGEST[:] = [sys.argv[3]]  # the parent's code (the source may change meanwhile)
+out = {}
+for case in ("fifo", "zero"):
+    os.unlink(path)
+    if case == "fifo":
+        os.mkfifo(path)
+    else:
+        os.symlink("/dev/zero", path)
+    calibration._THRESHOLDS.clear()
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        (detector,) = build_detectors(scenario, build_receiver(scenario))
+    seen = [str(w.message) for w in record
+            if issubclass(w.category, calibration.CalibrationCacheWarning)]
+    out[case] = [detector.threshold, seen, os.path.islink(path), os.path.isfile(path)]
+print(json.dumps(out))
+"""
+
+
+def _limited() -> None:  # the child's address space: 3 GB (a read of /dev/zero fails fast)
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_AS, (3 * 2**30, 3 * 2**30))
+
+
+def test_a_fifo_or_a_link_to_dev_zero_is_no_hang_and_no_blow_up(clean_entry, tmp_path):
+    """Issue 19: the cache path a FIFO hung the run; a symbolic link to ``/dev/zero`` took
+    21 GB in 25 s. Each is a bad entry now: one warning, recomputed, replaced."""
+    scenario, threshold, path, entry = clean_entry
+    data = tmp_path / "scenario.json"
+    data.write_text(json.dumps(scenario.to_dict()))
+    env = {**os.environ, "ILLUSION_CACHE": str(tmp_path / "cache")}
+    child = subprocess.run(
+        [sys.executable, "-c", CHILD, str(data), str(path), calibration.code_digest()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        preexec_fn=_limited,
+        check=False,
+    )
+    assert child.returncode == 0, child.stderr[-2000:]
+    out = json.loads(child.stdout)
+    for case, why in (("fifo", "not a regular file (mode p"), ("zero", "symbolic link")):
+        got, seen, is_link, is_file = out[case]
+        assert got == threshold and len(seen) == 1 and why in seen[0], (case, seen)
+        assert is_file and not is_link  # replaced by a regular file, /dev/zero untouched
+    assert _same_entry(path, entry)
+
+
+# --- the code a threshold came from -------------------------------------------------------------
+
+
+def test_the_source_digest_follows_every_byte_and_name(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    for root in (a, b):
+        (root / "sub").mkdir(parents=True)
+        (root / "x.py").write_text("x = 1\n")
+        (root / "sub" / "y.py").write_text("y = 2\n")
+        (root / "notes.txt").write_text("not source")
+    digest = calibration.source_digest(a)
+    assert digest is not None and digest.startswith("sha256:") and len(digest) == 7 + 64
+    assert calibration.source_digest(b) == digest  # the same source, wherever installed
+    (b / "notes.txt").write_text("changed")  # not source: the same
+    assert calibration.source_digest(b) == digest
+    (b / "sub" / "y.py").write_text("y = 3\n")  # one byte of code
+    assert calibration.source_digest(b) != digest
+    (b / "sub" / "y.py").write_text("y = 2\n")
+    (b / "sub" / "y.py").rename(b / "sub" / "z.py")  # a module renamed
+    assert calibration.source_digest(b) != digest
+    # no source to read (a zipped install): no digest
+    assert calibration.source_digest(tmp_path / "missing") is None
+    zipped = tmp_path / "illusion.zip"
+    zipped.write_bytes(b"PK")
+    assert calibration.source_digest(zipped) is None
+
+
+def test_the_installed_package_is_digested_and_without_source_its_install_is_the_key(
+    monkeypatch,
+):
+    root = Path(illusion.__file__).parent
+    monkeypatch.setattr(calibration, "_DIGEST", [])  # computed now, then kept
+    assert calibration.code_digest() == calibration.source_digest(root)
+    assert calibration._DIGEST == [calibration.code_digest()]
+    monkeypatch.setattr(calibration, "_DIGEST", [])
+    monkeypatch.setattr(calibration, "source_digest", lambda root: None)
+    fallback = calibration.code_digest()
+    assert fallback == f"version:{illusion.__version__}@{os.path.abspath(illusion.__file__)}"
+
+
+def test_a_threshold_of_other_code_is_not_reused(tmp_path, monkeypatch):
+    """The key holds the code's digest: an editable install whose source changed computes its
+    thresholds again (no warning: the entry of the old code is another file, left alone)."""
+    runs = []
+    real = calibration._run
+
+    def counted(*args, **kwargs):
+        if args[2] == calibration.RUN_STAGES:
+            runs.append(args[1])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(calibration, "_run", counted)
+    scenario = _scenario(_scene(CUSUM))
+    first = _built(scenario).threshold
+    assert len(runs) == 2
+    calibration.clear_cache()
+    assert _build_warned(scenario) == (first, []) and len(runs) == 2  # read from the disk
+    monkeypatch.setattr(calibration, "_DIGEST", ["sha256:" + "0" * 64])  # the code changed
+    calibration.clear_cache()
+    assert _build_warned(scenario) == (first, []) and len(runs) == 4  # computed again
+    assert len(list((tmp_path / "cache" / "detectors").glob("*.json"))) == 2
+    assert all(
+        json.loads(p.read_text())["key"].count("sha256:") == 1
+        for p in (tmp_path / "cache" / "detectors").glob("*.json")
+    )
+
+
+# --- the cost -----------------------------------------------------------------------------------
+
+
+def _heavy_noise(detectors) -> dict:
+    """Issue 19's scene: a Kalman receiver, the log-distance law, 100 dB shadowing."""
+    data = _scene(detectors, law="log-distance", noise={"kind": "log-normal", "sigma_db": 100.0})
+    data["run"]["max_stages"] = 3
+    return data
+
+
+def test_a_calibration_beyond_the_budget_is_refused_before_its_runs(monkeypatch):
+    """Issue 19: Kalman, log-distance, sigma_db = 100, a residual with ``calibrate = true``,
+    3 stages: still running at 110 s (11 honest runs of 1000 stages whose every ML fix runs
+    to its iteration caps: some 15 minutes). Refused now, at the field, before any honest run:
+    only the pilot's 20 stages run."""
+    runs = []
+    real = calibration._run
+
+    def counted(*args, **kwargs):
+        runs.append(args[2])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(calibration, "_run", counted)
+    alpha = 0.01
+    data = _heavy_noise([{"kind": "residual", "false_alarm": alpha, "calibrate": True}])
+    scenario = _scenario(data)
+    with pytest.raises(ScenarioError) as err:
+        build_detectors(scenario, build_receiver(scenario))
+    assert err.value.path == "detectors.0.calibrate"
+    tested = math.ceil(100 / alpha)  # S = CALIBRATION_ALARMS / false_alarm
+    honest_runs = math.ceil(tested / 999)  # 999 tested stages a run of 1000
+    assert (tested, honest_runs) == (10_000, 11)
+    assert f"({honest_runs} honest runs of 1000 stages for the {tested:,} tested stages" in (
+        err.value.message
+    )
+    assert "more than the budget of 4e+06 evaluations" in err.value.message
+    assert "calibrate = false" in err.value.message
+    assert runs == [calibration.PILOT_STAGES]  # the pilot, no calibration run
+    # the same refusal without building anything else (what `illusion check` calls)
+    detector = component("detector", "residual").build(
+        scenario.detectors[0], build_receiver(scenario)
+    )
+    with pytest.raises(InputError) as direct:
+        calibration.check_calibration(
+            detector, scenario, build_receiver=build_receiver, build_world=build_world
+        )
+    assert direct.value.path == "calibrate" and direct.value.message == err.value.message
+    assert runs == [calibration.PILOT_STAGES]  # the pilot is kept in process
+    cost = calibration.calibration_cost(
+        detector, scenario, build_receiver=build_receiver, build_world=build_world
+    )
+    # each stage fits a fix from several starts at their iteration caps: thousands of
+    # evaluations, against about 2 for a stage of the filter alone
+    assert cost.per_stage > 1000 and cost.total > calibration.CALIBRATION_BUDGET
+    assert cost.total == pytest.approx(
+        honest_runs * (cost.first_stage + 999 * cost.per_stage), rel=1e-12
+    )
+
+
+def test_a_cusums_cost_is_refused_at_its_false_alarm(monkeypatch):
+    monkeypatch.setattr(calibration, "CALIBRATION_BUDGET", 1e4)
+    scenario = _scenario(_scene([{"kind": "cusum", "false_alarm": 0.01}]))
+    with pytest.raises(ScenarioError, match=r"raise false_alarm$") as err:
+        build_detectors(scenario, build_receiver(scenario))
+    assert err.value.path == "detectors.0.false_alarm"
+    assert "more than the budget of 1e+04 evaluations" in err.value.message
+
+
+def test_the_projected_cost_is_the_counted_work_of_the_calibration(monkeypatch):
+    """The pilot's projection against the work the honest runs count as they run (a residual
+    on the Kalman receiver under 0.5 dB: its fixes converge in a few iterations)."""
+    monkeypatch.setattr(calibration, "RUN_STAGES", 150)
+    monkeypatch.setattr(calibration, "CALIBRATION_ALARMS", 20)
+    meters = []
+    real_meter = calibration._Meter
+
+    def recorded(*args, **kwargs):
+        meters.append(real_meter(*args, **kwargs))
+        return meters[-1]
+
+    monkeypatch.setattr(calibration, "_Meter", recorded)
+    scenario = _scenario(_scene([{"kind": "residual", "false_alarm": 0.1, "calibrate": True}]))
+    detector = _built(scenario)
+    assert detector.calibration == "simulation (2 runs, 300 stages)"  # 200 tested needed
+    pilot, honest = meters  # the pilot's meter, then the calibration's
+    cost = calibration.calibration_cost(
+        detector, scenario, build_receiver=build_receiver, build_world=build_world
+    )
+    assert cost.runs == 2 and pilot.stages is not None and len(pilot.stages) == 20
+    assert cost.first_stage == pilot.stages[0]
+    assert cost.per_stage == pytest.approx(np.mean(pilot.stages[1:]), rel=1e-12)
+    assert 0.5 < cost.total / honest.total < 2.0, (cost.total, honest.total)
+
+
+def test_a_calibration_whose_work_passes_the_projection_is_stopped(monkeypatch):
+    monkeypatch.setattr(calibration, "OVERRUN", 1e-3)  # 4000 evaluations: about 2000 stages'
+    scenario = _scenario(_scene(CUSUM))
+    with pytest.raises(ScenarioError, match="was stopped after") as err:
+        build_detectors(scenario, build_receiver(scenario))
+    assert err.value.path == "detectors.0.false_alarm"
+
+
+def test_counting_the_work_changes_no_value():
+    """The honest runs with their law counting (receiver and detector) are the uncounted ones
+    bit for bit: a residual on the Kalman receiver, both fitting fixes."""
+    scenario = _scenario(_scene([{"kind": "residual", "false_alarm": 0.1, "calibrate": True}]))
+    detector = component("detector", "residual").build(
+        scenario.detectors[0], build_receiver(scenario)
+    )
+    seed = calibration.calibration_seed(3)
+    plain, why = calibration.honest_run(
+        scenario, seed, 40, detector.detector_input, build_receiver, build_world
+    )
+    meter = calibration._Meter(1.0, record=True)
+    counted, why2 = calibration._run(
+        scenario, seed, 40, detector, build_receiver, build_world, meter
+    )
+    assert why is None and why2 is None and plain.shape == (40,)
+    assert np.array_equal(plain, counted)
+    assert len(meter.stages) == 40 and min(meter.stages) > 1.0  # every stage did some work
+
+
+def test_the_cusum_bisection_ends_on_an_answer_among_the_subnormals():
+    """With the honest ``g`` at the smallest subnormal the bracket's relative width never
+    falls below 1e-9 (its midpoint rounds to 0): the bisection used to loop for ever."""
+
+    def timeout(signum, frame):
+        raise TimeoutError("cusum_threshold did not end")
+
+    old = signal.signal(signal.SIGALRM, timeout)
+    signal.alarm(10)
+    try:
+        tiny = 5e-324
+        h = cusum_threshold([np.array([tiny])], 0.5)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert h == tiny and cusum_alarms([[tiny]], h) == 0 and cusum_alarms([[tiny]], 0.0) == 1
