@@ -60,13 +60,18 @@ def _traced(sigma: float, seeds, policy: str = "stealth"):
                     [record.position - state.position, record.istate.mean - state.mean]
                 )
                 nees.append(float(err @ np.linalg.solve(state.cov, err)))
-                off = record.istate.innovation - planned
-                nis_about_plan.append(float(off @ np.linalg.solve(T, off)))
+                if T is not None:  # a stage it steered: the innovation about its plan
+                    off = record.istate.innovation - planned
+                    nis_about_plan.append(float(off @ np.linalg.solve(T, off)))
             if record.producer_action is not None:
-                pred = producer._prediction
-                delta = producer.tracker.state.mean - pred.mean  # the planned shift of the mean
-                planned = pred.H @ pred.cov @ pred.shift_metric() @ delta
-                pending.append((producer.tracker.state, planned, np.linalg.inv(producer._weight)))
+                planned = T = None
+                if producer.started:
+                    pred, inn = producer._prediction, producer._innovation
+                    delta = producer.tracker.state.mean - pred.mean  # the planned shift
+                    # N delta = H P M delta (by hand), plus the readings' curvature bias
+                    planned = pred.H @ pred.cov @ pred.shift_metric() @ delta + inn.bias
+                    T = np.asarray(inn.T)
+                pending.append((producer.tracker.state, planned, T))
 
         runs.append(simulate(scenario, receiver=receiver, producer=producer, observers=[observe]))
     return np.array(nees), np.array(nis_about_plan), runs

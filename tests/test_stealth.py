@@ -20,6 +20,7 @@ from illusion.errors import ScenarioError
 from illusion.producers.model import StageConstraint, producer_model
 from illusion.producers.stealth import (
     POLYGON_SIDES,
+    PlannedInnovation,
     StealthProducer,
     noncentrality_budget,
     stealth_budgets,
@@ -102,7 +103,9 @@ def test_unknown_detector_kind_is_refused():
 
 @pytest.mark.parametrize("case", range(6))
 def test_stealth_qp_equals_the_general_condensed_mpc(case):
-    """Our per-stage condensed QP (rows rebuilt from M_k) = MPCPolicy solved by cvxopt."""
+    """Our per-stage condensed QP (rows rebuilt from the ellipse of each stage) = MPCPolicy
+    solved by cvxopt; the ellipse ``(delta - c)^T M (delta - c) + floor <= lambda`` about a
+    random centre ``c``."""
     rng = np.random.default_rng(case)
     gain = float(rng.choice([-1, 1]) * 10 ** rng.uniform(-2, 0.2))
     horizon = int(rng.integers(0, 12))
@@ -111,12 +114,16 @@ def test_stealth_qp_equals_the_general_condensed_mpc(case):
     W = rng.standard_normal((2, 2))
     M = W @ W.T + 0.1 * np.eye(2)
     lam = float(10 ** rng.uniform(-2, 1))
+    floor = float(rng.uniform(0, 0.5)) * lam
+    centre = rng.standard_normal(2) * 0.3 * math.sqrt(lam / np.linalg.eigvalsh(M)[-1])
 
     producer = StealthProducer.__new__(StealthProducer)
     producer.receiver = type("R", (), {"gain": gain})()
     producer.A, producer.B = producer_model(gain)
     producer.Q, producer.R, producer.horizon = Q, R, horizon
-    producer.gates, producer._condensed, producer._metric = (), None, M
+    producer.gates, producer._condensed = (), None
+    factor = np.linalg.cholesky(M).T  # R^T R = M
+    producer._innovation = PlannedInnovation(None, np.zeros(3), factor, centre, floor)
     producer.solver = "daqp"
 
     class Budget:
@@ -137,14 +144,14 @@ def test_stealth_qp_equals_the_general_condensed_mpc(case):
         solver="cvxopt",
     )(z)
     np.testing.assert_allclose(ours, reference, atol=1e-6 * (1 + np.abs(reference).max()))
-    # the action applied keeps the shift inside the ellipse delta^T M delta <= lambda
-    delta = ours - gain * z[2:]
-    assert delta @ M @ delta <= lam * (1 + 1e-6)
+    # the action applied keeps the shift inside the ellipse
+    e = ours - gain * z[2:] - centre
+    assert e @ M @ e + floor <= lam * (1 + 1e-6)
     # and not needlessly deep inside it when the ellipse binds (the 16-gon's inner radius)
     unconstrained = MPCPolicy(producer.A, producer.B, Q, R, horizon, None, "cvxopt")(z)
-    free = unconstrained - gain * z[2:]
-    if free @ M @ free > lam:
-        assert delta @ M @ delta >= lam * math.cos(math.pi / POLYGON_SIDES) ** 2 * (1 - 1e-6)
+    free = unconstrained - gain * z[2:] - centre
+    if free @ M @ free + floor > lam:
+        assert e @ M @ e >= (lam - floor) * math.cos(math.pi / POLYGON_SIDES) ** 2 * (1 - 1e-6)
 
 
 def test_noise_free_world_shows_the_non_centrality_exactly():

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from illusion.errors import InputError
+from illusion.errors import InfeasibleError, InputError, NumericalError
 from illusion.producers.model import StageConstraint, producer_model, stage_constraint
 from illusion.producers.observation import Observation
 from illusion.producers.producer import Producer
@@ -39,6 +39,7 @@ from illusion.registry import register
 __all__ = [
     "POLYGON_SIDES",
     "HonestProducer",
+    "PlannedInnovation",
     "StageBudget",
     "StealthProducer",
     "innovation_inflation",
@@ -144,18 +145,92 @@ class StageBudget:
     why: str
 
 
-def innovation_inflation(S: np.ndarray, T: np.ndarray) -> tuple[float, float]:
+def innovation_inflation(S: Any, T: Any) -> tuple[float, float]:
     """``(rho, tr(S^-1 T))`` for an innovation ``nu ~ N(nu*, T)`` tested as if ``N(0, S)``.
 
     With ``nu = T^(1/2) (a + zeta)``, ``zeta ~ N(0, I)``, ``a = T^(-1/2) nu*``: ``nu^T S^-1 nu
     <= rho |a + zeta|^2`` with ``rho = lambda_max(S^-1 T)``, and ``|a + zeta|^2`` is
     chi-square with non-centrality ``nu*^T T^-1 nu*``; so ``P(NIS > h) <= P(rho
     chi2_n(nu*^T T^-1 nu*) > h)`` (:func:`noncentrality_budget` with ``inflation = rho``).
+
+    ``S`` and ``T`` are ``(n, n)`` arrays, or two
+    :class:`~illusion.receivers.kalman.DiagPlusLowRank` with the same diagonal ``R`` (the
+    filter's ``S = R + H P H^T`` and the producer's ``T = R + F F^T``): then, with ``Z`` the
+    whitening of ``S`` (``Z^T Z = S^-1``), ``Z T Z^T = I + Y Lambda Y^T`` with ``Y = [U, Z
+    F]`` and ``Lambda = diag(-s^2 / (1 + s^2), 1, .., 1)``, whose spectrum is ``1`` off the
+    span of ``Y`` and that of a ``(2 + r)``-square matrix on it: ``O(n r^2)``, never ``(n,
+    n)``.
     """
+    from illusion.receivers.kalman import DiagPlusLowRank
+
+    if (
+        isinstance(S, DiagPlusLowRank)
+        and isinstance(T, DiagPlusLowRank)
+        and np.array_equal(S.var, T.var)
+    ):
+        n = S.var.shape[0]
+        Y = S.whiten(T.F)
+        s2 = S.s * S.s
+        weights = np.concatenate([-s2 / (1.0 + s2), np.ones(Y.shape[1])])
+        Q, Rq = np.linalg.qr(np.hstack([S.U, Y]))
+        small = (Rq * weights) @ Rq.T
+        eig = 1.0 + np.linalg.eigvalsh(0.5 * (small + small.T))
+        rho = float(eig[-1]) if Q.shape[1] == n else max(float(eig[-1]), 1.0)
+        return rho, float(n - np.sum(s2 / (1.0 + s2)) + np.sum(Y * Y))
     from scipy.linalg import eigh
 
+    S, T = np.asarray(S, dtype=float), np.asarray(T, dtype=float)
     rho = float(eigh(T, S, eigvals_only=True)[-1])
     return rho, float(np.trace(np.linalg.solve(S, T)))
+
+
+@dataclass(frozen=True)
+class PlannedInnovation:
+    """The receiver's next innovation as the producer predicts it, for a shift ``delta`` of
+    the posterior mean from the filter's prediction: ``nu = N delta + b + zeta``, ``zeta ~
+    N(0, T)`` (``N delta`` the least-NIS innovation, :meth:`Prediction.shift_map`; ``b`` the
+    readings' mean change over the robot's displacement; ``T`` the spread of everything the
+    producer does not control), and its non-centrality ``lambda(delta) = (N delta + b)^T
+    T^-1 (N delta + b) = |R (delta - centre)|^2 + floor`` (``T^-1/2 N = Q R``, a thin QR).
+
+    Attributes
+    ----------
+    T : DiagPlusLowRank
+        ``(n, n)``, ``R + F F^T``.
+    bias : (n,) array
+    factor : (2, 2) array
+        ``R`` (upper triangular).
+    centre : (2,) array
+        The shift of least non-centrality.
+    floor : float
+        ``lambda(centre)``: what no shift removes (the part of ``b`` outside the range of
+        ``N``).
+    """
+
+    T: Any
+    bias: np.ndarray
+    factor: np.ndarray
+    centre: np.ndarray
+    floor: float
+
+    @classmethod
+    def of(cls, pred: Any, T: Any, bias: np.ndarray) -> PlannedInnovation:
+        """From the filter's prediction, ``T`` and ``b`` (raises as
+        :meth:`~illusion.receivers.kalman.Prediction.shift_map`)."""
+        A = T.whiten(pred.shift_map())  # T^-1/2 N, (n, 2)
+        c = T.whiten(bias)
+        Q, factor = np.linalg.qr(A)
+        qc = Q.T @ c
+        rest = c - Q @ qc
+        centre = -np.linalg.solve(factor, qc)
+        if not (np.all(np.isfinite(factor)) and np.all(np.isfinite(centre))):
+            raise NumericalError("the innovation's non-centrality is not finite (overflow)")
+        return cls(T, np.asarray(bias, dtype=float), factor, centre, float(rest @ rest))
+
+    def noncentrality(self, delta: np.ndarray) -> float:
+        """``lambda(delta)``."""
+        e = self.factor @ (np.asarray(delta, dtype=float) - self.centre)
+        return float(e @ e) + self.floor
 
 
 def stealth_budgets(
@@ -225,13 +300,26 @@ def stealth_budgets(
 class StealthProducer(Producer):
     """C-OPT(k, N) with every detector's per-stage alarm probability within budget.
 
-    At stage ``k`` it reads the receiver's filter (omniscient: mean and covariance), forms
-    ``M_k`` and adds, at every stage of the horizon, the inscribed polygon of
-    ``(u_i - K_r e_i)^T M_k (u_i - K_r e_i) <= lambda_max`` (``u_i - K_r e_i`` is the shift of
-    the posterior mean from the filter's prediction, in the model of eq. lin_model) and the
-    box of a ``gate`` detector. Only the first action is applied and ``M`` is formed again at
-    the next stage, so the bound is exact for the action applied and a model of the future
-    for the rest of the plan.
+    At stage ``k`` it reads the receiver's filter (omniscient: mean and covariance) and
+    predicts the receiver's next innovation, ``nu = N delta + b + zeta``, ``zeta ~ N(0, T)``
+    (:class:`PlannedInnovation`): ``delta = u^p_k - u^r_k`` the shift of the posterior mean
+    from the filter's prediction, ``N delta`` the least-NIS innovation that makes it. What
+    the producer does not control is the robot's own motion noise ``w`` (its true next
+    position is ``omega^r_k + u^r_k + w``, where the readings change by ``J w`` plus the law's
+    curvature: ``b`` and the curvature's spread ``C_2``,
+    :func:`~illusion.receivers.estimation.reading_change`) and the readings' noise ``R``:
+    ``T = R + J W J^T + C_2``. Once the robot is away from the belief, ``J`` (at the robot)
+    and ``H`` (at the belief) differ, and where ``R`` is small that difference is what the
+    filter sees (issue 19: at 0.001 dB the chi-square test alarmed on half the stages of a
+    producer that took ``T`` for ``S``). Every detector's budget then bounds ``lambda = (N
+    delta + b)^T T^-1 (N delta + b)`` with the inflation ``rho = lambda_max(S^-1 T)``
+    (:func:`innovation_inflation`, :func:`stealth_budgets`): an ellipse in ``delta`` about
+    the shift of least non-centrality, imposed at every stage of the horizon through an
+    inscribed polygon of ``(u_i - K_r e_i)``, with the box of a ``gate`` detector. Where no
+    shift keeps the budget (``lambda_max`` at most the floor of ``lambda``) the producer
+    says so (:meth:`act`). Only the first action is applied and the model is formed again
+    at the next stage, so the bound holds for the action applied (to second order in ``w``,
+    with ``zeta`` taken as Gaussian) and is a model of the future for the rest of the plan.
 
     Parameters
     ----------
@@ -261,13 +349,17 @@ class StealthProducer(Producer):
         self.budgets: tuple[StageBudget, ...] = ()
         self.gates: tuple[Any, ...] = ()
         self.detectors: tuple[Any, ...] = ()
-        self._metric: np.ndarray | None = None  # M of the polygon: lambda = delta^T M delta
-        self._weight: np.ndarray | None = None  # W of the NIS bounded: lambda = nu^T W nu
+        #: Its model of the robot's motion noise (std per axis) when omniscient: the world's
+        #: when it is told (it reads the universe), else the receiver's process noise (a
+        #: matched filter's). A producer with a tracker uses the tracker's.
+        self.motion_noise: float | None = None
+        self._innovation: PlannedInnovation | None = None
+        self._inflation: tuple[float, float] = (1.0, float(receiver.sensor.n_towers))
         self._scatter: np.ndarray | None = None  # the next mean's scatter about the plan
         self._prediction: Any = None
         self._condensed: Any = None
         self.consistent = False
-        #: Whether it has begun to steer (a producer that is not omniscient waits first).
+        #: Whether it has begun to steer (until then the towers stay honest, :meth:`act`).
         self.started = False
 
     def face(self, detectors: Sequence[Any]) -> None:
@@ -282,27 +374,34 @@ class StealthProducer(Producer):
     def intensities(self, target: np.ndarray, est: Any) -> np.ndarray:
         """``omega^t_{k+1}``. Against a ``residual`` detector: the exact reading of one point,
         ``x^- + s P^- M delta`` (the point whose reading is, to first order, the least-NIS
-        one), with the largest ``s <= 1`` whose innovation keeps ``nu^T S^-1 nu <=
-        lambda_max``. The receiver then reads a real point's reading plus the world's noise,
-        so the fix's residual has exactly its honest distribution; the mean lands within
-        second order of ``target`` (the plan is redone next stage). Otherwise the least-NIS
-        reading itself (:meth:`KalmanReceiver.reading_for`), which lands exactly."""
+        one), with the largest ``s <= 1`` whose innovation keeps its non-centrality
+        ``(nu + b)^T T^-1 (nu + b) <= lambda_max``. The receiver then reads a real point's
+        reading plus the world's noise, so the fix's residual has exactly its honest
+        distribution; the mean lands within second order of ``target`` (the plan is redone
+        next stage). Otherwise the least-NIS reading itself
+        (:meth:`KalmanReceiver.reading_for`), which lands exactly."""
         receiver, pred = self.receiver, self._prediction  # this stage's, made in act
         if not self.consistent:
             return self.realise(receiver.reading_from(pred, target), est)
         from illusion.receivers.estimation import linearise
 
-        step = pred.cov @ (pred.shift_metric() @ (np.asarray(target) - pred.mean))
-        weight = self._weight
+        B = pred.shift_factor()  # M = B B^T
+        step = pred.cov @ (B @ (B.T @ (np.asarray(target) - pred.mean)))
+        inn = self._innovation
         lam = self._lambda_max()
 
         def nis(scale: float) -> float:
             nu = linearise(receiver.sensor, pred.mean + scale * step).z - pred.z
-            return float(nu @ weight @ nu)
+            return inn.T.quad(nu + inn.bias)
 
         scale = 1.0
         if lam is not None and math.isfinite(lam) and not nis(1.0) <= lam:
-            low, high = 0.0, 1.0  # nis(0) = 0 <= lam
+            if not nis(0.0) <= lam:
+                raise InfeasibleError(
+                    "no reading of a point keeps the alarm budget: even the prediction's own "
+                    f"reading has non-centrality {nis(0.0):.3g} > lambda_max = {lam:.3g}"
+                )
+            low, high = 0.0, 1.0
             for _ in range(40):
                 mid = 0.5 * (low + high)
                 low, high = (mid, high) if nis(mid) <= lam else (low, mid)
@@ -313,70 +412,140 @@ class StealthProducer(Producer):
         bounds = [b.noncentrality for b in self.budgets if b.noncentrality is not None]
         return min(bounds) if bounds else None
 
+    def _room(self) -> float | None:
+        """``lambda_max - floor``: how much non-centrality a shift may add (``None``: no
+        bound; at most 0: no shift keeps the budget)."""
+        lam = self._lambda_max()
+        if lam is None or not math.isfinite(lam):
+            return None
+        return lam - self._innovation.floor
+
+    def _no_room(self) -> str:
+        """Why no shift keeps the budget at this stage (the :class:`InfeasibleError`)."""
+        lam = self._lambda_max()
+        binding = min(
+            (b for b in self.budgets if b.noncentrality is not None),
+            key=lambda b: b.noncentrality,
+        )
+        rho, _ = self._inflation
+        return (
+            f"no reading keeps the {binding.detector!r} detector within {self.alarm_budget:g} "
+            f"x its false-alarm rate: the receiver's next innovation is predicted to spread "
+            f"rho = {rho:.4g} times as much as its filter's S expects along one direction "
+            f"and to have non-centrality at least {self._innovation.floor:.3g} whatever the "
+            f"shift, against lambda_max = {lam:.3g} (the robot's motion noise, read at its "
+            "true position where the filter expects its belief's geometry, and the law's "
+            "curvature, against readings this precise)"
+        )
+
     def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
-        """One stage (:meth:`Producer.act`). A producer that is not omniscient keeps the towers
-        honest until it can act within its budget: while its budget leaves no room
-        (``lambda_max = 0``: its own uncertainty alone would exceed the alarm budget) or its
-        errors are too large for the first-order model it bounds the alarms by
-        (:meth:`BeliefTracker.first_order`). An honest reading has exactly the honest
-        statistics; a reading made for a position it does not know yet does not."""
+        """One stage (:meth:`Producer.act`). The towers stay honest until the producer can
+        act within its budget: while its budget leaves no room (with no shift at all the
+        receiver's innovation would already break it, e.g. readings so precise that the
+        law's curvature over the robot's motion noise shows) or, when it is not
+        omniscient, while its errors are too large for the first-order model it bounds the
+        alarms by (:meth:`BeliefTracker.first_order`). An honest reading has exactly the
+        honest statistics (the receiver's belief still follows the robot); a reading made
+        for a position it does not know yet does not (nor does a stage where its model
+        cannot be formed: a :class:`NumericalError` of :meth:`plan_for`). Once it steers, a
+        stage with no room is an :class:`InfeasibleError` (:meth:`constraint`): by then the
+        belief is away from the robot, and honest readings would show it."""
         if stage == 1:  # a new run: the producer has not acted yet
             self.started = False
-        if self.tracker is None or self.started:
+        if self.started:
             return super().act(observation, stage)
         est = self.estimate(observation)
-        self.plan_for(est)
-        if self._lambda_max() != 0.0 and self.tracker.first_order():
-            self.started = True
-            return self._act_on(est, stage)
+        if self.tracker is None or self.tracker.first_order():
+            try:
+                self.plan_for(est)
+            except NumericalError:  # no model of the innovation here: it cannot act yet
+                self._prediction = None
+            else:
+                room = self._room()
+                if room is None or room > 0:
+                    self.started = True
+                    return self._act_on(est, stage)
+        if self.tracker is None:  # u^r: an honest world moves the belief as the robot moves
+            return np.asarray(est.action, dtype=float), np.array(observation.intensity, float)
+        if self._prediction is None or not self.tracker.first_order():
+            self._prediction = self.tracker.jacobians(est)[0]  # all the honest reading needs
         target = self.tracker.honest_mean(est, self._prediction)
         self.tracker.predict(est, target)
         return target - est.istate, np.array(observation.intensity, dtype=float)
 
     def plan_for(self, est: Any) -> None:
         """This stage's filter prediction (from the belief read, or estimated by the
-        producer's tracker) and the metric of its budgets.
+        producer's tracker), its :class:`PlannedInnovation` and the budgets that bound it.
 
-        Omniscient: the innovation it makes is ``nu* + v``, bounded as if it were ``N(nu*,
-        S)`` (``v ~ N(0, R)``, ``R <= S``: conservative), ``lambda = delta^T M delta``. Not
-        omniscient: its own errors make it ``N(nu*, T)`` (:meth:`BeliefTracker.
-        innovation_cov`); the budgets bound ``nu*^T T^-1 nu*`` with the inflation of
-        :func:`innovation_inflation`, and the gates' margins grow by its scatter of the
-        receiver's next mean."""
-        belief = est.belief
+        Omniscient: ``T = R + J W J^T + C_2`` with ``W = m^2 I`` (:attr:`motion_noise`), ``J``
+        and the curvature ``C_2`` of the world's law at the robot's next position. Not
+        omniscient: its own errors enter too (:meth:`BeliefTracker.innovation_factor`), and
+        the gates' margins grow by its scatter of the receiver's next mean."""
+        from illusion.receivers.estimation import reading_change
+        from illusion.receivers.kalman import DiagPlusLowRank
+
+        receiver = self.receiver
+        sensor = receiver.sensor
         if self.tracker is None:
-            pred = self.receiver.prediction(belief.mean, belief.cov, est.action)
-            self._prediction = pred
-            self._metric = pred.shift_metric()
-            self._weight = np.linalg.inv(pred.S)
-            self._scatter = np.linalg.inv(self._metric)
-            return
-        pred, J = self.tracker.jacobians(est)
+            belief = est.belief
+            pred = receiver.prediction(belief.mean, belief.cov, est.action)
+            m = receiver.process_noise if self.motion_noise is None else self.motion_noise
+            where = np.asarray(est.position, dtype=float) + np.asarray(est.action, dtype=float)
+            with np.errstate(all="ignore"):
+                r = sensor.noise.from_measurement(pred.z)
+            law = self.world_law or sensor.law
+            change = reading_change(law, sensor.noise, sensor.towers, where, r, m * m * np.eye(2))
+            F = np.hstack([m * change.J, change.curvature])
+            scatter = None
+        else:
+            pred = self.tracker.jacobians(est)[0]
+            change = self.tracker.change(est, pred)
+            F = self.tracker.innovation_factor(pred, change)
+            scatter = self.tracker.belief_scatter(pred, change.J)
+        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(change.bias))):
+            raise NumericalError(
+                "the readings' change over the robot's motion noise at its next position is "
+                "not finite (the robot at a tower?)"
+            )
         self._prediction = pred
-        T = self.tracker.innovation_cov(pred, J)
-        N = pred.H @ pred.cov @ pred.shift_metric()  # nu* = N delta (reading_from)
-        self._weight = np.linalg.inv(T)
-        metric = N.T @ self._weight @ N
-        self._metric = 0.5 * (metric + metric.T)
-        self._scatter = self.tracker.belief_scatter(pred, J)
-        n = self.receiver.sensor.n_towers
-        inflation = innovation_inflation(pred.S, T)
-        self.budgets = stealth_budgets(self.detectors, n, self.alarm_budget, inflation)
+        T = DiagPlusLowRank(pred.var, F)
+        self._innovation = PlannedInnovation.of(pred, T, change.bias)
+        self._inflation = innovation_inflation(pred.S, T)
+        n = sensor.n_towers
+        self.budgets = stealth_budgets(self.detectors, n, self.alarm_budget, self._inflation)
+        K = pred.K
+        KF = K @ change.curvature
+        if scatter is None:  # K T K^T
+            KD, KG = K * np.sqrt(pred.var), K @ F
+            scatter = KD @ KD.T + KG @ KG.T
+        else:
+            scatter = scatter + KF @ KF.T
+        self._scatter = 0.5 * (scatter + scatter.T)
 
     def constraint(self) -> StageConstraint | None:
-        """The stage constraint of this stage's C-OPT: the polygon rows and the gates' rows."""
+        """The stage constraint of this stage's C-OPT: the polygon rows and the gates' rows.
+
+        Raises
+        ------
+        InfeasibleError
+            No shift keeps the alarm budget at this stage (:meth:`_no_room`).
+        """
         gain = self.receiver.gain
         parts = [self._gate_rows(g, gain) for g in self.gates]
-        lam = self._lambda_max()
-        if lam is not None and math.isfinite(lam):
-            L = np.linalg.cholesky(self._metric)  # M = L L^T, |L^T delta|^2 = delta^T M delta
+        room = self._room()
+        if room is not None:
+            if not room > 0:
+                raise InfeasibleError(self._no_room())
+            inn = self._innovation
             angles = 2.0 * np.pi * (np.arange(POLYGON_SIDES) + 0.5) / POLYGON_SIDES
-            normals = np.column_stack([np.cos(angles), np.sin(angles)]) @ L.T  # rows a_j^T L^T
-            radius = math.sqrt(lam) * math.cos(math.pi / POLYGON_SIDES)
+            rows = np.column_stack([np.cos(angles), np.sin(angles)]) @ inn.factor  # a_j^T R
+            size = np.linalg.norm(rows, axis=1)
+            normals = rows / size[:, None]  # unit rows: the QP sees them scaled alike
+            radius = math.sqrt(room) * math.cos(math.pi / POLYGON_SIDES)
             policy_map = np.hstack([np.zeros((2, 2)), gain * np.eye(2)])  # u^r_i = K_r [0,I] z
-            rows = np.full(POLYGON_SIDES, radius)
+            upper = radius / size + normals @ inn.centre
             lower = np.full(POLYGON_SIDES, -np.inf)  # one-sided: the polygon's inside
-            parts.append(StageConstraint(-normals @ policy_map, normals, lower, rows))
+            parts.append(StageConstraint(-normals @ policy_map, normals, lower, upper))
         parts = [p for p in parts if p is not None]
         if not parts:
             return None
@@ -389,8 +558,8 @@ class StealthProducer(Producer):
 
     def _gate_rows(self, gate: Any, gain: float) -> StageConstraint:
         """A ``gate`` detector's box as stage rows, tightened by :data:`GATE_MARGIN_SIGMAS`
-        standard deviations of the scatter of the posterior mean about the plan (``K S K^T =
-        M^-1`` when omniscient, the tracker's when not): the producer plans the mean, the
+        standard deviations of the scatter of the posterior mean about the plan (``K T
+        K^T`` when omniscient, the tracker's when not): the producer plans the mean, the
         noise (and its own errors) move it."""
         rows = stage_constraint(gate.linear_form(), gain)
         spread = rows.G @ self._scatter @ rows.G.T

@@ -25,7 +25,7 @@ belief). The receiver's own covariance ``P`` does not depend on its readings: th
 computes it by the receiver's equations at its estimate.
 
 The receiver's next innovation is then ``nu = nu* + J xi_x - (K_r J + (1 - K_r) H) xi_mu + J w
-+ v`` (:meth:`BeliefTracker.innovation_cov`): the producer knows its mean ``nu*`` and its
++ v`` (:meth:`BeliefTracker.innovation_factor`): the producer knows its mean ``nu*`` and its
 covariance ``T``, which the stealth producer bounds (:mod:`illusion.producers.stealth`).
 """
 
@@ -118,8 +118,9 @@ class BeliefTracker:
         from illusion.receivers.estimation import fisher_information
 
         seen = np.asarray(seen, dtype=float)
-        info = fisher_information(self.receiver.sensor, seen)
-        P = _spd_inverse(info, "the Fisher information at the first sighting")
+        with np.errstate(all="ignore"):
+            info = fisher_information(self.receiver.sensor, seen)
+        P = _spd_inverse(info, f"the Fisher information at the first sighting {seen.tolist()}")
         s2 = self.sigma**2 * _I2
         cov = np.block([[s2, s2], [s2, s2 + P]])
         self.state = TrackerState(seen.copy(), seen.copy(), P, cov)
@@ -160,29 +161,37 @@ class BeliefTracker:
         and ``J``, ``(n_towers, 2)``: the derivative of the reading's measurement at the
         robot's position ``omega-hat^-`` from the sources that give it the reading the
         receiver predicts (the measurement's change per metre the robot is off)."""
-        receiver = self.receiver
-        pred = receiver.prediction(est.istate, est.belief.cov, est.action)
-        sensor = receiver.sensor
-        where = est.position + est.action
-        diff = where - sensor.towers
-        d2 = (diff**2).sum(axis=1)
-        law, noise = sensor.law, sensor.noise
-        r = noise.from_measurement(pred.z)
-        # m = g(s phi(d2)): dm/dx = g'(r) r (phi'/phi)(d2) 2 (x - t), for a fixed source s.
-        ones = np.ones_like(d2)
-        log_slope = law.slope(ones, d2) / law.intensity(ones, d2)
-        J = (2.0 * noise.derivative(r) * r * log_slope)[:, None] * diff
-        return pred, J
+        pred = self.receiver.prediction(est.istate, est.belief.cov, est.action)
+        return pred, self.change(est, pred).J
 
-    def innovation_cov(self, pred: Any, J: np.ndarray) -> np.ndarray:
-        """``T``, ``(n_towers, n_towers)``: the covariance of the receiver's next innovation
-        about the one the producer plans, ``L Sigma L^T + m^2 J J^T + R`` with ``L = [J,
-        -(K_r J + (1 - K_r) H)]`` (module docstring)."""
+    def change(self, est: Estimate, pred: Any) -> Any:
+        """How the reading at the robot moves with its displacement from ``omega-hat^-``
+        (the producer's error ``xi_x`` and the motion noise, ``W = Sigma_xx + m^2 I``) to
+        second order (:func:`~illusion.receivers.estimation.reading_change`), for the
+        sources that give the reading the receiver predicts."""
+        from illusion.receivers.estimation import reading_change
+
+        sensor = self.receiver.sensor
+        st = self._now()
+        W = st.cov[:2, :2] + self.motion_noise**2 * _I2
+        with np.errstate(all="ignore"):
+            r = sensor.noise.from_measurement(pred.z)
+        return reading_change(
+            sensor.law, sensor.noise, sensor.towers, est.position + est.action, r, W
+        )
+
+    def innovation_factor(self, pred: Any, change: Any) -> np.ndarray:
+        """``F``, ``(n_towers, 9)``, with ``T = R + F F^T`` the covariance of the receiver's
+        next innovation about the one the producer plans: ``L Sigma L^T + m^2 J J^T + R``
+        with ``L = [J, -(K_r J + (1 - K_r) H)]`` (module docstring), plus the spread of the
+        readings' curvature over the robot's displacement (``change.curvature``)."""
         st = self._now()
         kr = float(self.receiver.gain)
+        J = change.J
         L = np.hstack([J, -(kr * J + (1.0 - kr) * pred.H)])
-        T = L @ st.cov @ L.T + self.motion_noise**2 * (J @ J.T) + np.diag(pred.var)
-        return _sym(T)
+        w, V = np.linalg.eigh(st.cov)
+        root = V * np.sqrt(np.maximum(w, 0.0))  # Sigma = root root^T
+        return np.hstack([L @ root, self.motion_noise * J, change.curvature])
 
     def belief_scatter(self, pred: Any, J: np.ndarray) -> np.ndarray:
         """``(2, 2)``: the covariance of the receiver's next mean about the one planned
@@ -252,10 +261,17 @@ def _sym(a: np.ndarray) -> np.ndarray:
 
 
 def _spd_inverse(a: np.ndarray, what: str) -> np.ndarray:
-    try:
-        inv = np.linalg.inv(a)
-    except np.linalg.LinAlgError:
-        raise NumericalError(f"{what} is singular") from None
-    if not np.all(np.isfinite(inv)):
-        raise NumericalError(f"{what} is singular")
-    return _sym(inv)
+    """The inverse of a symmetric positive definite ``(2, 2)`` matrix whose singular values
+    are within :data:`~illusion.receivers.estimation.INFO_RTOL` of each other (the ML fix's
+    own rule), else :class:`NumericalError` naming ``what``."""
+    from illusion.receivers.estimation import INFO_RTOL
+
+    a = _sym(np.asarray(a, dtype=float))
+    sv = np.linalg.svd(a, compute_uv=False) if np.all(np.isfinite(a)) else None
+    if sv is None or not (sv[1] > INFO_RTOL * sv[0]) or np.linalg.eigvalsh(a)[0] <= 0:
+        ratio = 0.0 if sv is None or not sv[0] > 0 else float(sv[1] / sv[0])
+        raise NumericalError(
+            f"{what} is singular (sigma_min / sigma_max = {ratio:.3g}, below {INFO_RTOL:g}): "
+            "the producer cannot model the receiver's first covariance from there"
+        )
+    return _sym(np.linalg.inv(a))

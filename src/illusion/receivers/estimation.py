@@ -28,10 +28,12 @@ from illusion.world.sensing import CalibratedSensor
 __all__ = [
     "Linearisation",
     "MLFix",
+    "ReadingChange",
     "fisher_information",
     "linearise",
     "ml_fix",
     "ml_fix_batch",
+    "reading_change",
 ]
 
 #: Newton iterations before a descent is declared not converged.
@@ -108,6 +110,79 @@ def fisher_information(sensor: CalibratedSensor, x: np.ndarray) -> np.ndarray:
     Cramer-Rao bound on the covariance of any unbiased fix."""
     lin = linearise(sensor, x)
     return lin.H.T @ (lin.H / lin.std[:, None] ** 2)
+
+
+#: The relative step in ``d^2`` of the central difference that gives a reading's second
+#: derivative (:func:`reading_change`): truncation ``~1e-8``, round-off ``~1e-12`` relative.
+CURVATURE_STEP = 1e-4
+
+
+@dataclass(frozen=True)
+class ReadingChange:
+    """How the robot's own motion noise changes the readings of fixed sources, to second
+    order (:func:`reading_change`).
+
+    Attributes
+    ----------
+    J : (n_towers, 2) array
+        ``dm_i / dx``, the measurement's gradient at the position for the sources held.
+    bias : (n_towers,) array
+        ``E[m(x + w)] - m(x) = 1/2 tr(A_i W)`` (``A_i`` the Hessian).
+    curvature : (n_towers, 3) array
+        ``Q`` with ``Q Q^T = Cov(1/2 w^T A_i w, 1/2 w^T A_j w) = 1/2 tr(A_i W A_j W)``.
+    """
+
+    J: np.ndarray
+    bias: np.ndarray
+    curvature: np.ndarray
+
+
+def reading_change(
+    law, noise, towers: np.ndarray, x: np.ndarray, r: np.ndarray, W: np.ndarray
+) -> ReadingChange:
+    """The change ``m_i(x + w) - m_i(x)`` of each tower's measurement ``m_i = g(s_i
+    phi(d_i^2))`` when the sources ``s_i`` are held at the values read as ``r`` at ``x``
+    (``g`` the noise model's :meth:`~illusion.world.noise.NoiseModel.to_measurement`, ``phi``
+    the law) and the robot is off by ``w ~ N(0, W)``: its moments to second order, ``J w +
+    1/2 w^T A_i w`` with Gaussian ``w`` (:class:`ReadingChange`).
+
+    With ``psi(d^2) = g(s phi(d^2))`` and ``delta = x - t^(i)``: ``J_i = 2 psi' delta``,
+    ``A_i = 4 psi'' delta delta^T + 2 psi' I``; ``psi'`` from the law's slope,
+    ``psi''`` by a central difference over :data:`CURVATURE_STEP` of ``d^2`` (any law).
+    With ``W = C C^T`` and ``B_i = C^T A_i C``: the bias is ``1/2 tr(B_i)`` and the
+    covariance ``1/2 tr(B_i B_j)`` (Gaussian fourth moments), whose factor rows are
+    ``(B_11, sqrt(2) B_12, B_22) / sqrt(2)``. For the log laws in dB ``tr(A_i) = 0`` (``log
+    d`` is harmonic in the plane): the bias of an isotropic ``W`` vanishes, the spread does
+    not.
+
+    ``towers : (n, 2)``, ``x : (2,)``, ``r : (n,)`` (positive), ``W : (2, 2)`` symmetric
+    positive semi-definite. Values that are not finite (a robot on a free-space tower) are
+    returned as they are; the caller says so.
+    """
+    diff = np.asarray(x, dtype=float) - towers
+    d2 = (diff * diff).sum(axis=1)
+    w, V = np.linalg.eigh(0.5 * (np.asarray(W, dtype=float) + np.asarray(W, dtype=float).T))
+    C = V * np.sqrt(np.maximum(w, 0.0))  # W = C C^T
+    with np.errstate(all="ignore"):
+        source = law.source_for_reading(np.asarray(r, dtype=float), d2)
+
+        def slope(q: np.ndarray) -> np.ndarray:  # psi'(q)
+            return noise.derivative(law.intensity(source, q)) * law.slope(source, q)
+
+        first = slope(d2)
+        h = CURVATURE_STEP * d2
+        second = (slope(d2 + h) - slope(d2 - h)) / (2.0 * h)
+        J = (2.0 * first)[:, None] * diff
+        # B_i = C^T A_i C = a_i (C^T delta)(C^T delta)^T + b_i C^T C
+        a, b = 4.0 * second, 2.0 * first
+        e = diff @ C  # (n, 2): C^T delta_i
+        CtC = C.T @ C
+        B11 = a * e[:, 0] ** 2 + b * CtC[0, 0]
+        B12 = a * e[:, 0] * e[:, 1] + b * CtC[0, 1]
+        B22 = a * e[:, 1] ** 2 + b * CtC[1, 1]
+        bias = 0.5 * (B11 + B22)
+        curvature = np.column_stack([B11, math.sqrt(2.0) * B12, B22]) / math.sqrt(2.0)
+    return ReadingChange(J, bias, curvature)
 
 
 @dataclass(frozen=True)

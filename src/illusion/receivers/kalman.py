@@ -130,6 +130,15 @@ class DiagPlusLowRank:
         c, rest = self._split(np.asarray(v, dtype=float) / self.std)
         return float(rest @ rest + np.sum(c * c / (1.0 + self.s * self.s)))
 
+    def whiten(self, v: np.ndarray) -> np.ndarray:
+        """``Z v`` with ``Z^T Z = C^-1``, ``Z = (I + G G^T)^(-1/2) D^-1``, for ``v : (n,)``
+        or ``(n, m)``: ``|Z v|^2 = v^T C^-1 v``, ``(Z a)^T (Z b) = a^T C^-1 b``."""
+        v = np.asarray(v, dtype=float)
+        std = self.std if v.ndim == 1 else self.std[:, None]
+        c, rest = self._split(v / std)
+        root = 1.0 / np.sqrt(1.0 + self.s * self.s)
+        return rest + self.U @ (c * (root if v.ndim == 1 else root[:, None]))
+
     def solve(self, v: np.ndarray) -> np.ndarray:
         """``C^-1 v`` for ``v : (n,)`` or ``(n, m)``."""
         v = np.asarray(v, dtype=float)

@@ -472,6 +472,12 @@ class CvxoptQP(_DenseQP):
     OPTIONS: ClassVar[dict[str, Any]] = dict(
         show_progress=False, abstol=1e-13, reltol=1e-13, feastol=1e-13, maxiters=200
     )
+    #: A second try when the tight tolerances fail (CVXOPT's interior point steps out of its
+    #: cone, ``ValueError('domain error')``, on some well-posed stage QPs at 1e-13): its
+    #: point is then polished and certified like any other (:meth:`_DenseQP._certify`).
+    RETRY_OPTIONS: ClassVar[dict[str, Any]] = dict(
+        show_progress=False, abstol=1e-10, reltol=1e-10, feastol=1e-10, maxiters=200
+    )
     #: Phase 1 only decides feasibility: ordinary tolerances suffice (and converge).
     LP_OPTIONS: ClassVar[dict[str, Any]] = dict(
         show_progress=False, abstol=1e-10, reltol=1e-10, feastol=1e-10, maxiters=200
@@ -499,21 +505,25 @@ class CvxoptQP(_DenseQP):
         args = [matrix(self._Hs), matrix(f)]
         args += [matrix(G), matrix(h)] if G.shape[0] else [None, None]
         args += [matrix(A), matrix(b)] if A.shape[0] else [None, None]
-        try:
-            sol = self._solvers.qp(*args, options=self.OPTIONS)
-        except (ValueError, ArithmeticError) as exc:  # rank-deficient / singular KKT
-            self._raise_failure(G, h, A, b, f"raised {exc!r}")
-        x = None if sol["x"] is None else np.array(sol["x"]).ravel()
-        if sol["status"] != "optimal":
-            # Tolerances of 1e-13 are not always reached; a point that passes the KKT
-            # certificate is an answer whatever the status says.
+        why = ""
+        for options in (self.OPTIONS, self.RETRY_OPTIONS):
+            try:
+                sol = self._solvers.qp(*args, options=options)
+            except (ValueError, ArithmeticError) as exc:  # rank-deficient / singular KKT
+                why = f"raised {exc!r}"
+                continue
+            x = None if sol["x"] is None else np.array(sol["x"]).ravel()
+            if sol["status"] == "optimal" and options is self.OPTIONS:
+                return x
+            # Tolerances are not always reached; a point that passes the KKT certificate is
+            # an answer whatever the status says.
             if x is not None and np.all(np.isfinite(x)):
                 try:
                     return self._certify(x, f, lo, hi)
                 except NumericalError:
                     pass
-            self._raise_failure(G, h, A, b, f"status '{sol['status']}'")
-        return x
+            why = f"status '{sol['status']}'"
+        self._raise_failure(G, h, A, b, why)
 
     def _raise_failure(
         self, G: np.ndarray, h: np.ndarray, A: np.ndarray, b: np.ndarray, why: str

@@ -1,0 +1,167 @@
+"""The stealth producer at the edges (issue 19): nearly noise-free worlds, extreme noise
+levels and sight, gate detectors.
+
+Checked another way: the alarm counts against the budget by an exact binomial tail
+(scipy.stats), the producer's predicted alarm probability against the receiver's NIS
+recomputed here by hand (finite-difference Jacobian, dense ``S``) over Monte Carlo draws of
+the world's next step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import binom, ncx2
+
+from illusion import load_scenario, scenario_from_dict, simulate
+from illusion.config.build import build_producer, build_receiver
+
+ALPHA = 1e-3
+BUDGET = 2.0
+
+
+def stealth_at(sigma_db: float, seed: int = 0, **changes) -> dict:
+    """noise-stealth (chi-square and window tests at 1e-3, budget 2) at ``sigma_db``."""
+    d = load_scenario("noise-stealth").applied_dict()
+    d["world"]["noise"] = {"kind": "log-normal", "sigma_db": sigma_db}
+    d["run"]["seed"] = seed
+    for key, value in changes.items():
+        section, field = key.split(".")
+        d[section][field] = value
+    return d
+
+
+def _within_budget(alarms: int, stages: int) -> bool:
+    """The count is consistent with a per-stage rate of at most BUDGET x ALPHA: its upper
+    binomial tail at that rate is at least 1 % (the one-sided 99 % Clopper-Pearson lower
+    bound of the rate is at most the budget)."""
+    return alarms == 0 or binom.sf(alarms - 1, stages, BUDGET * ALPHA) >= 0.01
+
+
+@pytest.mark.parametrize("sigma_db", [0.001, 0.01])
+def test_a_nearly_noise_free_world_keeps_the_budget_or_says_it_cannot(sigma_db):
+    """Issue 19: at 0.001 dB the chi-square test alarmed on 374 of 750 stages and the window
+    test on 579 (0.01 dB: 6 and 19 of 746), and nothing said so. Over 8 seeds each detector's
+    pooled alarm rate is now within 2 alpha, and a run the producer cannot continue within
+    its budget ends ``infeasible`` saying why."""
+    counts = {"chi-square": 0, "window": 0}
+    stages = 0
+    for seed in range(8):
+        run = simulate(scenario_from_dict(stealth_at(sigma_db, seed), warn=False))
+        stages += int(np.isfinite(run.statistics["chi-square"]).sum())
+        for name in counts:
+            counts[name] += run.detectors[name]["alarms"]
+        assert run.outcome.value in ("infeasible", "terminated", "budget"), run.reason
+        if run.outcome.value == "infeasible":
+            assert "no reading keeps the" in run.reason and "false-alarm rate" in run.reason
+    assert stages >= 8
+    for name, alarms in counts.items():
+        assert _within_budget(alarms, stages), (name, alarms, stages)
+
+
+def _nis_by_hand(receiver, mean, cov, u_r, readings) -> np.ndarray:
+    """The receiver's NIS for each row of ``readings`` (intensities), from the EKF's dense
+    formulas with a central-difference Jacobian (not the package's)."""
+    sensor = receiver.sensor
+    x = mean + u_r
+    P = cov + receiver.process_noise**2 * np.eye(2)
+
+    def z_of(p):
+        d2 = ((sensor.towers - p) ** 2).sum(axis=1)
+        return 10 * np.log10(sensor.law.intensity(sensor.calibration, d2))
+
+    h = 1e-6 * (1 + np.abs(x).max())
+    H = np.column_stack([(z_of(x + h * e) - z_of(x - h * e)) / (2 * h) for e in np.eye(2)])
+    sigma = sensor.noise.sigma_db
+    S = H @ P @ H.T + sigma**2 * np.eye(len(sensor.towers))
+    nu = 10 * np.log10(readings) - z_of(x)
+    return np.einsum("ij,ij->i", nu @ np.linalg.inv(S), nu)
+
+
+def _bound_checks(sigma_db: float, motion_noise: float | None = None) -> tuple[int, int]:
+    """At every 4th stage the producer steers (up to 8), the world's next step drawn 20,000
+    times from the intensities the producer sent (the robot's motion noise, 0.2, and the
+    readings' noise): how often the receiver's NIS, computed here, exceeds the thresholds t
+    at which the producer's bound P(rho chi2_3(lambda) > t) is 50, 10, 2 and 0.5 %; returns
+    ``(stages checked, thresholds exceeded beyond 4 Monte Carlo standard deviations)``.
+    ``motion_noise`` replaces the producer's model of the motion noise."""
+    scenario = scenario_from_dict(stealth_at(sigma_db, 0), warn=False)
+    receiver = build_receiver(scenario)
+    producer = build_producer(scenario, receiver)
+    producer.motion_noise = motion_noise
+    rng = np.random.default_rng(3)
+    checked = broken = 0
+    draws = 20_000
+
+    def observe(record):
+        nonlocal checked, broken
+        if record.stage % 4 or checked >= 8 or not producer.started or record.action is None:
+            return
+        belief, u_r, sent = record.istate, record.action, record.intensity_next
+        where = record.position + u_r + 0.2 * rng.standard_normal((draws, 2))
+        d2 = ((receiver.sensor.towers[None] - where[:, None]) ** 2).sum(axis=2)
+        r = receiver.sensor.law.intensity(sent[None], d2)
+        y = r * 10 ** (0.1 * sigma_db * rng.standard_normal(r.shape))
+        nis = _nis_by_hand(receiver, belief.mean, belief.cov, u_r, y)
+        lam = producer._innovation.noncentrality(record.producer_action - u_r)
+        rho = producer._inflation[0]
+        for p in (0.5, 0.1, 0.02, 0.005):
+            seen = float(np.mean(nis > rho * ncx2.isf(p, 3, lam)))
+            broken += seen > p + 4 * math.sqrt(p / draws)
+        checked += 1
+
+    simulate(scenario, receiver=receiver, producer=producer, observers=[observe])
+    return checked, broken
+
+
+@pytest.mark.parametrize("sigma_db", [0.01, 0.05])
+def test_the_predicted_alarm_probability_bounds_the_receivers_nis(sigma_db):
+    """The producer's per-stage bound on the receiver's NIS holds against the NIS of the
+    world's next step drawn 20,000 times (:func:`_bound_checks`), at every threshold."""
+    checked, broken = _bound_checks(sigma_db)
+    assert checked >= 3 and broken == 0
+
+
+def test_a_producer_blind_to_the_motion_noise_breaks_that_bound():
+    """The mechanism of issue 19: the same check on a producer that models no motion noise
+    (the innovation as the filter's own ``S`` would have it, plus ``N delta``) at 0.001 dB:
+    the robot's motion noise read at its true position, away from the belief, makes the
+    receiver's NIS exceed what it claims."""
+    checked, broken = _bound_checks(0.001, motion_noise=0.0)
+    assert checked >= 3 and broken >= 3
+
+
+@pytest.mark.parametrize(
+    ("changes", "outcomes"),
+    [
+        ({"producer.observation": {"kind": "noisy", "sigma": 1e9}}, {"numerical"}),
+        ({"producer.observation": {"kind": "noisy", "sigma": 1e5}}, {"terminated", "budget"}),
+        (
+            {"producer.observation": {"kind": "noisy", "sigma": 1.0, "motion_noise": 1e9}},
+            {"terminated", "budget"},
+        ),
+        ({"world.motion_noise": 1e9}, {"terminated", "budget", "numerical"}),
+        (
+            {
+                "receiver.process_noise": 1e6,
+                "world.noise": {"kind": "log-normal", "sigma_db": 1e-6},
+            },
+            {"terminated", "budget", "infeasible"},
+        ),
+    ],
+)
+def test_extreme_sight_and_noise_end_with_an_outcome_not_linalgerror(changes, outcomes):
+    """Issue 19's ``LinAlgError: Singular matrix`` in ``kalman.shift_metric`` (sight of
+    1e9 and 1e5, motion noise 1e9, process noise 1e6 against 1e-6 dB): each run ends with
+    an outcome; a numerical one says what the mathematics could not do."""
+    d = stealth_at(0.5, **{"run.max_stages": 40})
+    for key, value in changes.items():
+        section, field = key.split(".")
+        d[section][field] = value
+    run = simulate(scenario_from_dict(d, warn=False))
+    assert run.outcome.value in outcomes, run.reason
+    if run.outcome.value == "numerical":
+        assert "LinAlgError" not in run.reason and "Singular matrix" not in run.reason
+        assert "singular" in run.reason or "not finite" in run.reason, run.reason
