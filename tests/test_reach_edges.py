@@ -243,9 +243,11 @@ def _replay(rx, U, tolerance=1e-4):
     return simulate(scenario_from_dict(data, warn=False), receiver=rx, producer=producer)
 
 
-def _intersection(gain, goal):
-    a = _receiver(0.0, gain, goal, [[-1, 1], [-1, 1]])
-    m = _receiver(1.0, gain, goal, [[-1, 1], [-1, 1]])
+def _intersection(gain, e1, advanced=((-1, 1), (-1, 1)), motion=((-1, 1), (-1, 1))):
+    """Both gates at once, the goal ``START + e1``."""
+    goal = START + np.asarray(e1, float)
+    a = _receiver(0.0, gain, goal, advanced)
+    m = _receiver(1.0, gain, goal, motion)
     return Receiver(SENSOR, gain, np.asarray(goal, float), gate=IntersectionGate((a.gate, m.gate)))
 
 
@@ -266,7 +268,7 @@ REPLAYS = {
         10,
         False,
     ),
-    "intersection K=8 (LP)": (lambda: _intersection(0.3, [22.0, 31.0]), 8, False),
+    "intersection K=8 (LP)": (lambda: _intersection(0.3, [2.0, 1.0]), 8, False),
     "believed arrived K=25 (LP)": (lambda: _receiver(0.0, 0.3, GOAL, [[-1, 1], [-1, 1]]), 25, True),
 }
 
@@ -327,14 +329,26 @@ def _support_by_actions(rx, start, K, direction, arrived):
 
 
 POLYGONS = {
-    "intersection K=8": (lambda: _intersection(0.3, [22.0, 31.0]), 8, False),
-    "intersection -0.6 K=12": (lambda: _intersection(-0.6, [21.0, 30.5]), 12, False),
+    "intersection K=8": (lambda: _intersection(0.3, [2.0, 1.0]), 8, False),
+    "intersection -0.6 K=12": (lambda: _intersection(-0.6, [1.0, 0.5]), 12, False),
     "motion-aware 2.5 K=20, arrived": (
         lambda: _receiver(1.0, 2.5, [20.3, 30.2], [[-1, 1], [-1, 1]]),
         20,
         True,
     ),
     "advanced K=25, arrived": (lambda: _receiver(0.0, 0.3, GOAL, [[-1, 1], [-1, 1]]), 25, True),
+    # HiGHS's simplex ends its degenerate margin LP with model status "unknown" here: retried
+    # without presolve (before: "the reach LP failed ... HiGHS status 4", exit 1)
+    "motion-aware 1.28 K=40, arrived": (
+        lambda: _receiver(
+            1.0,
+            1.2787632090348067,
+            START + np.array([-0.24872, -0.07827753]),
+            [[-0.71293921, 1.98046985], [-0.62075441, 1.8001091]],
+        ),
+        40,
+        True,
+    ),
     "motion-aware -0.3 K=20": (
         lambda: _receiver(1.0, -0.3, GOAL, [[-0.2, 1.5], [-2.0, 0.4]]),
         20,
@@ -366,3 +380,28 @@ def test_an_lp_whose_data_span_many_orders_is_numerical():
     rx = Receiver(SENSOR, 0.3, GOAL, gate=IntersectionGate((a.gate, m.gate)))
     with pytest.raises(NumericalError, match=r"cannot resolve the gate: its data span \d"):
         reachable_set(rx, GOAL - np.array([0.5, 0.0]), 10)
+
+
+@pytest.mark.parametrize("arrived", [False, True])
+def test_an_lp_set_scales_and_translates_with_the_scene(arrived):
+    """The LP's sets (an intersection of gates; with e_(K+1) = 0) scale with the scene from
+    1e-6 to 1e3 and move with a translation of 1e5: every tolerance is relative to the set.
+    Before: the hull judged collinearity against the coordinates' size, so a set small
+    against its distance from the origin (found by the red team: 2.4e-3 x 6.7e-4 at 57 from
+    it) lost its vertices to a segment."""
+
+    def reach(scale, offset=0.0):
+        start = START * scale + offset
+        goal = start + np.array([2.0, 1.0]) * scale
+        theta = np.array([[-1.0, 1.0], [-0.5, 2.0]]) * scale
+        sensor = CalibratedSensor(TOWERS * scale + offset, np.ones(3))
+        a = AdvancedReceiver(sensor, 0.3, goal, disturbance=theta)
+        m = MotionAwareReceiver(sensor, 0.3, goal, disturbance=theta)
+        rx = Receiver(sensor, 0.3, goal, gate=IntersectionGate((a.gate, m.gate)))
+        return reachable_set(rx, start, 8, believed_arrived=arrived).vertices
+
+    unit = reach(1.0)
+    assert len(unit) >= 4
+    for scale in (1e-6, 1e-3, 1e3):
+        np.testing.assert_allclose(reach(scale) / scale, unit, rtol=0, atol=1e-7 * 30)
+    np.testing.assert_allclose(reach(1.0, 1e5) - 1e5, unit, rtol=0, atol=1e-7 * 30)

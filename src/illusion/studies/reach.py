@@ -603,18 +603,56 @@ def _infeasible(believed_arrived: bool) -> InfeasibleError:
     )
 
 
-def _solve(c, A_ub, b_ub, A_eq, b_eq, bounds, what: str) -> np.ndarray:
-    """HiGHS; any status but optimal is a :class:`NumericalError` naming it (feasibility was
-    decided before, by the margin)."""
+#: HiGHS's ways of solving an LP, tried in turn when one ends without an answer: its simplex
+#: can stop on the degenerate margin LP with model status "unknown" (anti-cycling, HiGHS issue
+#: 2108) or after a presolve that misjudges it (issue 2511); without presolve, or by the
+#: interior-point method, the same LP is solved.
+HIGHS_ATTEMPTS = (("highs", {}), ("highs", {"presolve": False}), ("highs-ipm", {}))
+
+
+def _linprog(c, A_ub, b_ub, A_eq, b_eq, bounds, what: str):
+    """``min c x`` by HiGHS: the first optimal answer of :data:`HIGHS_ATTEMPTS`; ``None`` when
+    every attempt says infeasible. Any other end of every attempt is a
+    :class:`NumericalError` naming the statuses."""
     from scipy.optimize import linprog
 
-    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
-    if res.status != 0 or res.x is None:
-        raise NumericalError(
-            f"the reach LP ({what}) failed: {res.message} (HiGHS status {res.status}); the "
-            "admissible set is too thin or too large for the LP's precision"
+    ends = []
+    for method, options in HIGHS_ATTEMPTS:
+        res = linprog(
+            c,
+            A_ub=A_ub,
+            b_ub=b_ub,
+            A_eq=A_eq,
+            b_eq=b_eq,
+            bounds=bounds,
+            method=method,
+            options=options,
         )
-    return np.asarray(res.x, dtype=float)
+        if res.status == 0 and res.x is not None:
+            return np.asarray(res.x, dtype=float)
+        ends.append((res.status, res.message))
+    if all(status == 2 for status, _ in ends):
+        return None
+    said = "; ".join(
+        f"{method}{' without presolve' if options else ''}: {message}"
+        for (method, options), (_, message) in zip(HIGHS_ATTEMPTS, ends, strict=True)
+    )
+    raise NumericalError(
+        f"the reach LP ({what}) has no answer from HiGHS in {len(ends)} attempts ({said}); "
+        "the admissible set is too thin or its data too wide for the LP's precision"
+    )
+
+
+def _solve(c, A_ub, b_ub, A_eq, b_eq, bounds, what: str) -> np.ndarray:
+    """A support LP: the set is not empty (decided by the margin), so "infeasible" here is a
+    :class:`NumericalError` too."""
+    x = _linprog(c, A_ub, b_ub, A_eq, b_eq, bounds, what)
+    if x is None:
+        raise NumericalError(
+            f"the reach LP ({what}) says infeasible although a sequence keeps the gate: the "
+            "admissible set is too thin for the LP's precision"
+        )
+    return x
 
 
 def _ub_rows(lp: _LP):
@@ -648,20 +686,13 @@ def _margin(lp: _LP, believed_arrived: bool) -> tuple[float, np.ndarray]:
     c = np.zeros(n + 1)
     c[-1] = -1.0
     bounds = [*zip(lp.x_lo, lp.x_hi, strict=True), (None, 1.0)]
-    from scipy.optimize import linprog
-
-    res = linprog(c, A_ub=A_t, b_ub=b_ub, A_eq=A_e, b_eq=b_eq, bounds=bounds, method="highs")
-    if res.status == 2:  # only the equalities (or the implied bounds) can make this empty
+    x = _linprog(c, A_t, b_ub, A_e, b_eq, bounds, "the gate's margin")
+    if x is None:  # only the equalities (or the implied bounds) can make this empty
         raise _infeasible(believed_arrived)
-    if res.status != 0 or res.x is None:
-        raise NumericalError(
-            f"the reach LP (the gate's margin) failed: {res.message} (HiGHS status "
-            f"{res.status}); it cannot decide whether the admissible set is empty"
-        )
-    t = float(res.x[-1])
+    t = float(x[-1])
     if t < -PHASE1_RTOL:
         raise _infeasible(believed_arrived)
-    return t, np.asarray(res.x[:-1], dtype=float)
+    return t, x[:-1]
 
 
 def _lp_set(model: _Model, boxes: _Boxes, believed_arrived: bool) -> Reach:
@@ -686,7 +717,7 @@ def _lp_set(model: _Model, boxes: _Boxes, believed_arrived: bool) -> Reach:
     found = [vertex(d) for d in ((1, 0), (0, 1), (-1, 0), (0, -1))]
     points, xs = _hull(found)
     lps = 4
-    scale = 1.0 + float(np.max(np.abs(np.array([p for p, _ in found]))))
+    scale = _size(np.array([p for p, _ in found])) or 1.0  # 1: a gate's half-width
     changed = True
     while changed and len(points) >= 2:
         changed = False
@@ -805,11 +836,23 @@ def reachable_set(
     return _lp_set(model, boxes, believed_arrived)
 
 
+def _size(points: np.ndarray) -> float:
+    """The extent of ``points`` ``(n, 2)``: the larger side of their bounding box."""
+    return float(np.max(np.ptp(points, axis=0))) if len(points) else 0.0
+
+
 def _hull(found: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Counter-clockwise convex hull of the points found (monotone chain), with their data."""
+    """Counter-clockwise convex hull of the points found (monotone chain), with their data.
+
+    Points closer than ``EDGE_RTOL`` of the points' own extent are one, and three whose cross
+    product is below ``EDGE_RTOL`` of the extent squared are collinear: relative to the set,
+    not to its coordinates, so a small set far from the origin keeps its shape.
+    """
     pts = np.array([p for p, _ in found])
     seqs = np.array([U for _, U in found])
-    scale = 1.0 + float(np.max(np.abs(pts)))
+    scale = _size(pts)
+    if scale == 0:
+        return pts[:1], seqs[:1]
     order = np.lexsort((pts[:, 1], pts[:, 0]))
     unique: list[int] = []
     for i in order:
