@@ -19,6 +19,15 @@ agent chooses the producer's action:
 * seeded by ``reset(seed=...)``: the run's seed (``[run] seed``), so the world's noise is
   the same for the same seed.
 
+Every argument is checked, and bad input is an :class:`~illusion.errors.InputError` naming
+the argument (``scenario``, ``penalty``, ``seed``, ``options``, ``action``), never a raw
+NumPy or Gymnasium error: the scenario is built as ``illusion check`` builds it when the
+environment is made; an action is 2 finite numbers of a dtype that casts safely to float64
+(Gymnasium's ``Box.contains`` rule, booleans excepted), so a NaN or infinite action is bad
+input on every scenario, not an episode that ends ``numerical`` on one and ``infeasible`` on
+another. A finite action of that shape is always a step (a far jump ends the episode as the
+run would: ``implausible``, ``infeasible``, ``numerical``).
+
 The spaces are in the scene's own units (positions and I-state shifts, bounded by the
 coordinate bound of :data:`~illusion.world.sensing.MAX_COORDINATE`), not normalised: a
 learning library that wants ``[-1, 1]`` can rescale with a wrapper.
@@ -28,16 +37,25 @@ learning library that wants ``[-1, 1]`` can rescale with a wrapper.
 
 from __future__ import annotations
 
+import math
+import os
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-from illusion.config.build import build_detectors, build_producer, build_receiver, build_world
+from illusion.config.build import (
+    build_detectors,
+    build_parts,
+    build_producer,
+    build_receiver,
+    build_world,
+)
 from illusion.config.scenario import Scenario, load_scenario
-from illusion.errors import IllusionError, InputError
-from illusion.loop import _Loop, prepare
+from illusion.errors import IllusionError, InputError, quote
+from illusion.loop import _Loop, prepare, revalidate
 from illusion.producers.model import weight_pair
 from illusion.producers.producer import Producer
 from illusion.run import Outcome, Run
@@ -47,6 +65,109 @@ __all__ = ["ENV_ID", "ProducerEnv"]
 
 #: The registered id.
 ENV_ID = "illusion/Producer-v0"
+
+#: ``reset(seed=...)`` is ``[run] seed``: an integer in ``[0, SEED_END)``.
+SEED_END = 2**63
+
+
+def _describe(value: Any) -> str:
+    """What ``value`` is, for a message (``a string "x"``, ``an array of shape (3,) ...``)."""
+    if value is None:
+        return "None"
+    if isinstance(value, (bool, np.bool_)):
+        return f"a boolean {bool(value)!r}"
+    if isinstance(value, str):
+        return f"a string {quote(value)}"
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        return f"the number {value!r}"
+    if isinstance(value, np.ndarray):
+        return f"an array of shape {value.shape} and dtype {value.dtype}"
+    if isinstance(value, (list, tuple)):
+        return f"a {type(value).__name__} of {len(value)} item(s)"
+    return f"a {type(value).__name__}"
+
+
+def _is_real(value: Any) -> bool:
+    """A real number, not a boolean (Python or NumPy)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def _action(action: Any) -> np.ndarray:
+    """``u^p`` from the agent's ``action``: a fresh ``(2,)`` float64 array.
+
+    Accepted: an array-like of shape ``(2,)`` whose dtype casts safely to float64 (what
+    ``spaces.Box.contains`` accepts: floats, integers), not booleans, both entries finite.
+
+    Raises
+    ------
+    InputError
+        At ``action``, saying what it was.
+    """
+    expected = "expected u^p, 2 finite numbers (an array of shape (2,))"
+    try:
+        u = np.asarray(action)
+    except (ValueError, TypeError):  # a ragged list
+        raise InputError("action", f"{expected}, got {_describe(action)}") from None
+    as_array = isinstance(action, (list, tuple, np.ndarray))  # described with its dtype
+    what = _describe(u if as_array else action)
+    if u.dtype == np.bool_ or not np.can_cast(u.dtype, np.float64, "safe"):
+        note = "not numbers" if as_array else f"dtype {u.dtype}: not numbers"
+        raise InputError("action", f"{expected}, got {what} ({note})")
+    if u.shape != (2,):
+        raise InputError("action", f"{expected}, got {what}")
+    u = u.astype(np.float64)  # a copy: the caller's array may change after the step
+    if not np.all(np.isfinite(u)):
+        raise InputError(
+            "action", f"{expected}, got {u.tolist()}: a non-finite action changes no I-state"
+        )
+    return u
+
+
+def _penalty(penalty: Any) -> float:
+    if not _is_real(penalty) or not (math.isfinite(float(penalty)) and float(penalty) >= 0):
+        raise InputError("penalty", f"must be a finite number >= 0, got {_describe(penalty)}")
+    return float(penalty)
+
+
+def _scenario(scenario: Any) -> Scenario:
+    """The scenario ``scenario`` names (a shipped name, a file, a mapping of its tables) or is
+    (validated again), its parts built as ``illusion check`` builds them (no calibration)."""
+    if isinstance(scenario, Scenario):
+        loaded = revalidate(scenario)
+    elif isinstance(scenario, (str, os.PathLike, Mapping)):
+        loaded = load_scenario(scenario)
+    else:
+        raise InputError(
+            "scenario",
+            "expected a shipped scenario's name, a scenario file (str or os.PathLike), a "
+            f"Scenario or a mapping of its tables, got {_describe(scenario)}",
+        )
+    build_parts(loaded, calibrate=False)
+    return loaded
+
+
+def _seed(seed: Any) -> int | None:
+    if seed is None:
+        return None
+    if not (_is_real(seed) and isinstance(seed, (int, np.integer)) and 0 <= seed < SEED_END):
+        raise InputError(
+            "seed",
+            f"must be None or an integer in [0, 2^63) (the run's [run] seed), got "
+            f"{_describe(seed)}",
+        )
+    return int(seed)
+
+
+def _options(options: Any) -> None:
+    if options is None:
+        return
+    if not isinstance(options, Mapping):
+        raise InputError("options", f"must be None or a dict, got {_describe(options)}")
+    if options:
+        keys = ", ".join(quote(str(k)) for k in options)
+        raise InputError("options", f"this environment takes no options, got {keys}")
 
 
 class _Agent(Producer):
@@ -81,20 +202,25 @@ class ProducerEnv(gymnasium.Env):
 
     Parameters
     ----------
-    scenario : str or Scenario
-        A shipped scenario's name, a file, or a loaded scenario.
+    scenario : str, os.PathLike, Scenario or mapping
+        A shipped scenario's name, a file, a loaded scenario or a mapping of its tables.
     penalty : float
         Subtracted from the reward of a step that ends the episode other than by the
-        paper's test or the budget (implausible, detected, infeasible, numerical).
+        paper's test or the budget (implausible, detected, infeasible, numerical); a finite
+        number >= 0.
+
+    Raises
+    ------
+    InputError
+        At ``scenario`` (or its field, a :class:`~illusion.errors.ScenarioError`) or
+        ``penalty``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, scenario: str | Scenario = "paper-mpc", penalty: float = 1000.0) -> None:
-        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-        if not (np.isfinite(penalty) and penalty >= 0):
-            raise InputError("penalty", f"must be a finite number >= 0, got {penalty!r}")
-        self.penalty = float(penalty)
+        self.penalty = _penalty(penalty)
+        self.scenario = _scenario(scenario)
         px = self.scenario.producer
         self.Q, self.R = weight_pair(px.Q, px.R)
         bound = np.float64(MAX_COORDINATE)
@@ -106,6 +232,16 @@ class ProducerEnv(gymnasium.Env):
     # -- the episode ---------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """A new episode; ``seed`` (``[run] seed``, an integer in ``[0, 2^63)``) or one
+        drawn from the environment's generator. No options are taken (``None`` or ``{}``).
+
+        Raises
+        ------
+        InputError
+            At ``seed`` or ``options``.
+        """
+        seed = _seed(seed)
+        _options(options)
         super().reset(seed=seed)
         run_seed = int(seed) if seed is not None else int(self.np_random.integers(2**63 - 1))
         sc = self.scenario.with_changes({"run.seed": run_seed}, warn=False)
@@ -130,11 +266,19 @@ class ProducerEnv(gymnasium.Env):
         return obs, info
 
     def step(self, action):
+        """Stage ``k``'s producer action ``u^p_k = action`` (checked: :func:`_action`), the
+        receiver's half of stage ``k + 1``: ``(z_(k+1), reward, terminated, truncated, info)``.
+
+        Raises
+        ------
+        InputError
+            At ``action``: not 2 finite numbers.
+        """
         if self._loop is None:
             raise RuntimeError("call reset() before step()")
         if self._ended is not None:
             raise RuntimeError("the episode has ended: call reset()")
-        u = np.asarray(action, dtype=np.float64).reshape(2)
+        u = _action(action)
         self._agent.pending = u
         k = self._k
         ended = self._loop.produce(k, self._record, self._istate, self._u_r)
