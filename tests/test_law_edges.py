@@ -41,6 +41,9 @@ from illusion.world.universe import Universe
 
 TOWERS = np.array([[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]])
 
+#: numpy's overflow and underflow warnings of the extreme laws (their results are tested).
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
+
 
 def _exp10(lo: float, hi: float):
     return st.floats(min_value=lo, max_value=hi).map(lambda e: 10.0**e)

@@ -55,12 +55,21 @@ from illusion.fastloop import (
 from illusion.solvers.fastmpc import _solve_certified
 from illusion.world.laws import SMALLEST_NORMAL
 from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
-from illusion.world.sensing import MAX_COORDINATE, CalibratedSensor
+from illusion.world.sensing import EPS, MAX_COORDINATE, CalibratedSensor
 
 __all__ = ["restore", "run_stages", "snapshot", "why_not"]
 
 #: The detector kinds replayed after the kernel (their statistic reads only the innovation).
 REPLAYED = frozenset({"chi-square", "window", "cusum"})
+
+#: The kernel makes the reference's numbers to round-off only while each reading's own
+#: rounding, ``eps |z|``, is far below its noise ``sigma``: the update moves the mean by
+#: about ``sqrt(P) |delta nu| / sigma``, so one unit in the last place of a reading that the
+#: two engines compute apart (numba's and numpy's powers and logarithms may differ by one)
+#: moves it by ``sqrt(P) eps |z| / sigma``. Beyond ``1e-9 sigma`` (the agreement the kernel
+#: keeps, README "The compiled loop") the run is handed back: a reading of 1e30 under
+#: Gaussian noise of 1e-9, or of 100 dB under 1e-6 dB; the shipped scenes are below 1e-12.
+RESOLVED_FRACTION = 1e-9
 
 
 def _noise_code(noise: Any) -> tuple[int, float] | None:
@@ -316,6 +325,9 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
                 return DEFER, j  # numba's solve refuses what numpy's makes NaN of
             S, K = _gain(H, P, var)
         nu = z - zp
+        for i in range(n):
+            if not EPS * max(abs(z[i]), abs(zp[i])) <= RESOLVED_FRACTION * math.sqrt(var[i]):
+                return DEFER, j  # the innovation is the readings' rounding, not their noise
         IKH = eye - K @ H
         c = IKH @ P @ IKH.T + (K * var) @ K.T
         mean = np.array([x0, x1]) + K @ nu
