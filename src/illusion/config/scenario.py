@@ -64,6 +64,7 @@ import illusion.receivers.setvalued
 import illusion.world.laws  # noqa: F401
 from illusion import registry
 from illusion.errors import InputError, ScenarioError, ScenarioWarning, quote
+from illusion.producers.limits import check_limits
 from illusion.producers.model import (
     MPC_SOLVERS,
     check_controllable,
@@ -518,8 +519,14 @@ class LimitsTable(_Section):
 
     @model_validator(mode="after")
     def _some(self) -> LimitsTable:
+        """At least one limit, and a range the producer can steer with (by the producer's
+        own rule, :func:`illusion.producers.limits.check_limits`)."""
         if self.min == 0 and self.max is None and self.rate is None:
             raise ValueError("give at least one of min > 0, max or rate")
+        try:
+            check_limits(self.min, self.max, self.rate)
+        except InputError as exc:
+            raise _FieldError(exc.path, exc.message) from None
         return self
 
 

@@ -20,6 +20,12 @@ actually send is then checked through the physics, and violated first-stage rows
 off until it is within the limits. No intensity outside the limits is ever returned: when none
 is found the stage raises :class:`~illusion.errors.InfeasibleError` naming the tower and the
 limit, and the run ends ``infeasible``.
+
+Limits that leave the towers no range (``max - min`` or ``rate`` below
+:data:`MIN_LIMIT_WIDTH`) are refused (:func:`check_limits`): such towers cannot be steered,
+they send their calibration. A row of a linearised QP whose two sides are closer than its
+back-end can tell apart is an equality (:func:`solve_rows`), never handed to the back-end as
+two inequalities.
 """
 
 from __future__ import annotations
@@ -35,11 +41,36 @@ from illusion.producers.observation import Observation
 from illusion.producers.producer import Estimate, Producer
 from illusion.receivers import Receiver
 
-__all__ = ["IntensityModel", "LimitedMPC", "TransmitterLimits", "check_receiver"]
+__all__ = [
+    "MIN_LIMIT_WIDTH",
+    "IntensityModel",
+    "LimitedMPC",
+    "TransmitterLimits",
+    "check_limits",
+    "check_receiver",
+    "solve_rows",
+]
 
 #: The producer aims this far (relative to ``s_c``) inside every limit, so that round-off in
 #: any reasonable re-check (``|s' - s| <= rate s_c`` against ``s' <= s + rate s_c``) agrees.
 MARGIN_RTOL = 1e-9
+
+#: The narrowest range a limit may leave, in units of ``s_c``: ``max - min`` and ``rate`` at
+#: least this. The producer aims :data:`MARGIN_RTOL` inside every limit and the QP back-ends
+#: certify a row to ``FEASIBILITY_RTOL = 1e-9`` of its terms (:mod:`illusion.solvers.qp`; the
+#: intensities are of order ``s_c``): a range of 1e-6 ``s_c`` is a thousand times both. A
+#: narrower one is no freedom the producer could use: with ``min = max`` (or a rate far
+#: below round-off, ``1e-300``) the towers send exactly their calibration, as the honest
+#: producer (``policy = "none"``) does.
+MIN_LIMIT_WIDTH = 1e-6
+
+#: A row ``lower <= c x <= upper`` of a linearised QP whose width ``upper - lower`` is at most
+#: this fraction of its terms (``|c| |x| + |bound|``, at the linearisation point) is an
+#: equality at its midpoint (:func:`solve_rows`): ten times the back-ends' certification
+#: tolerance ``FEASIBILITY_RTOL = 1e-9``, below which they cannot tell its two sides apart,
+#: and a set of such rows on fewer variables than rows (three towers' intensities at stage 1,
+#: fixed by the two coordinates of ``u_k``) is degenerate to them (DAQP: exit flag -6).
+NARROW_RTOL = 1e-8
 
 #: Linearise-and-solve rounds per stage (sequential convexification), and first-stage
 #: back-offs after them when the physics still finds a limit broken.
@@ -55,6 +86,66 @@ RESTORE_TRIES = 8
 #: between rounds, relative to the plan's largest action (the rounds converge linearly, by
 #: a factor of about 0.1 to 0.3 on the paper's scenes).
 CONVERGED_RTOL = 1e-7
+
+
+def check_limits(low: Any, high: Any, rate: Any) -> None:
+    """``0 <= min <= 1 <= max`` (the towers start at ``s_c``), ``rate > 0``, all finite, and
+    a range of at least :data:`MIN_LIMIT_WIDTH` (``max - min`` and ``rate``), in ``s_c``.
+
+    Raises
+    ------
+    InputError
+        At ``min``, ``max`` or ``rate``.
+    """
+    for key, value in (("min", low), ("max", high), ("rate", rate)):
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+            raise InputError(key, f"must be a number, got {value!r}")
+        if not np.isfinite(value):
+            raise InputError(key, f"must be finite, got {value!r}")
+    low = 0.0 if low is None else float(low)
+    if not 0.0 <= low <= 1.0:
+        raise InputError("min", f"must be in [0, 1] (the towers start at s_c), got {low:g}")
+    if high is not None and not float(high) >= 1.0:
+        raise InputError("max", f"must be at least 1 (the towers start at s_c), got {high:g}")
+    if rate is not None and not float(rate) > 0.0:
+        raise InputError("rate", f"must be positive, got {rate:g}")
+    if low == 0.0 and high is None and rate is None:
+        raise InputError("", "give at least one of min > 0, max or rate")
+    room = (
+        f"at least {MIN_LIMIT_WIDTH:g} x s_c: the producer keeps {MARGIN_RTOL:g} x s_c inside "
+        f"every limit, and its QP resolves a row to 1e-9 of its terms"
+    )
+    if high is not None and float(high) - low < MIN_LIMIT_WIDTH:
+        raise InputError(
+            "max",
+            f"max - min = {float(high) - low:g} leaves the towers no range to steer with "
+            f"({room}); towers that always send their calibration are policy = 'none'",
+        )
+    if rate is not None and float(rate) < MIN_LIMIT_WIDTH:
+        raise InputError(
+            "rate",
+            f"{float(rate):g} x s_c per stage leaves the towers no change to steer with "
+            f"({room}); towers that always send their calibration are policy = 'none'",
+        )
+
+
+def _limit_fields(table: Any) -> tuple[Any, Any, Any]:
+    """``(min, max, rate)`` of ``producer.limits`` (a mapping or the validated table),
+    checked (:func:`check_limits`; an error at ``limits.max``)."""
+    if isinstance(table, dict):
+        get = table.get
+    elif table is not None and all(hasattr(table, k) for k in ("min", "max", "rate")):
+        get = lambda key: getattr(table, key)  # noqa: E731
+    else:
+        raise InputError("limits", f"expected a table {{min, max, rate}}, got {table!r}")
+    low, high, rate = get("min"), get("max"), get("rate")
+    try:
+        check_limits(low, high, rate)
+    except InputError as exc:
+        raise exc.within("limits") from None
+    return low, high, rate
 
 
 @dataclass(frozen=True)
@@ -80,10 +171,14 @@ class TransmitterLimits:
 
     @classmethod
     def from_table(cls, table: Any, calibration: Any) -> TransmitterLimits:
-        """From ``producer.limits`` (a mapping or the validated table) and ``s_c``."""
-        get = table.get if isinstance(table, dict) else lambda key: getattr(table, key, None)
-        low = get("min")
-        high, rate = get("max"), get("rate")
+        """From ``producer.limits`` (a mapping or the validated table) and ``s_c``.
+
+        Raises
+        ------
+        InputError
+            At ``limits.min``, ``limits.max`` or ``limits.rate`` (:func:`check_limits`).
+        """
+        low, high, rate = _limit_fields(table)
         c = np.array(calibration, dtype=float)
         c.setflags(write=False)
         return cls(
@@ -246,6 +341,7 @@ class LimitedMPC(Producer):
         from illusion.solvers.condensed import CondensedRows, condense
 
         super().__init__(receiver, plain, goal)
+        _limit_fields(limits)  # refused now, not at stage 1
         self.table = limits
         self.limits: TransmitterLimits | None = None  # known once s_c is (stage 1)
         self.qp = CondensedRows(np.asarray(A), np.asarray(B), Q, R, horizon)
@@ -469,25 +565,51 @@ class LimitedMPC(Producer):
         return found
 
     def _solve_linearised(self, z, f, plan, s_now, backoff, horizon_rows: bool) -> np.ndarray:
-        """C-OPT(k, N) with the gate and the limits linearised about ``plan``: rows
-        ``lo <= s_j + L_j (U - plan) <= hi`` (``L_j = ds/dz Gamma_j``) for stage 1 (level and
-        rate against the current intensity ``s_now``) and, with ``horizon_rows``, for the
-        stages 2 .. N + 1 (levels, and rates between successive stages)."""
-        from illusion.solvers.qp import make_qp_solver
+        """C-OPT(k, N) with the gate and the limits linearised about ``plan``
+        (:meth:`linearised_rows`), solved by :func:`solve_rows` (rows too narrow for the
+        back-end are equalities): the plan ``(N + 1, 2)``."""
+        C, lower, upper = self.linearised_rows(z, plan, s_now, backoff, horizon_rows)
+        return solve_rows(self.solver, self.qp.H, f, C, lower, upper, plan.ravel()).reshape(-1, 2)
 
+    def linearised_rows(
+        self,
+        z: np.ndarray,
+        plan: np.ndarray,
+        s_now: np.ndarray,
+        backoff: np.ndarray | None = None,
+        horizon_rows: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows ``lower <= C U <= upper`` of C-OPT(k, N) at ``z`` with the gate and the
+        limits linearised about ``plan`` (``(N + 1, 2)``): ``lo <= s_j + L_j (U - plan) <= hi``
+        (``L_j = ds/dz Gamma_j``) for stage 1 (level and rate against the current intensity
+        ``s_now``, tightened by ``backoff`` ``(2, n_towers)``) and, with ``horizon_rows``, for
+        the stages 2 .. N + 1 (levels, and rates between successive stages). Each limit row
+        aims :data:`MARGIN_RTOL` inside its limit, or at its midpoint when it is narrower.
+        Rows that no action moves are dropped (InfeasibleError if one is broken).
+
+        Returns
+        -------
+        C : (m, 2 (N + 1)) array
+        lower, upper : (m,) arrays
+        """
+        if self.limits is None:
+            self.know_calibration(self.receiver.sensor.calibration)
         lim, c = self.limits, self.limits.calibration
         margin = MARGIN_RTOL * c
         S, J = self.model().gradient(self._states(z, plan)[1:])  # (N+1, n), (N+1, n, 4)
         L = np.einsum("jtn,jnc->jtc", J, self._Gamma[1:])  # (N+1, n, nU)
         const = S - L @ plan.ravel()  # s_j(U) ~ const_j + L_j U
+        if backoff is None:
+            backoff = np.zeros((2, c.shape[0]))
         lo1, hi1 = lim.bounds(s_now)
         half = 0.5 * (hi1 - lo1)
         rows = [L[0] / c[:, None]]
         lows = [(lo1 + np.minimum(margin, half) + backoff[0] - const[0]) / c]
         highs = [(hi1 - np.minimum(margin, half) - backoff[1] - const[0]) / c]
-        if horizon_rows:
-            level_lo = lim.min * c + margin
-            level_hi = np.full_like(c, np.inf) if lim.max is None else lim.max * c - margin
+        if horizon_rows:  # each aims inside by the margin, or at its midpoint if narrower
+            level_lo, level_hi = lim.bounds(None)
+            inset = np.minimum(margin, 0.5 * (level_hi - level_lo))
+            level_lo, level_hi = level_lo + inset, level_hi - inset
             for j in range(1, L.shape[0]):
                 rows.append(L[j] / c[:, None])
                 lows.append((level_lo - const[j]) / c)
@@ -495,8 +617,9 @@ class LimitedMPC(Producer):
                 if lim.rate is not None:
                     rows.append((L[j] - L[j - 1]) / c[:, None])
                     step = const[j] - const[j - 1]
-                    lows.append((-lim.rate * c + margin - step) / c)
-                    highs.append((lim.rate * c - margin - step) / c)
+                    reach = lim.rate * c - np.minimum(margin, lim.rate * c)
+                    lows.append((-reach - step) / c)
+                    highs.append((reach - step) / c)
         # The limit rows are in units of s_c (dimensionless); times the gate's own length
         # they weigh like the gate's rows in the back-end's tolerances (relative to the
         # largest bound), whatever the scene's scale.
@@ -511,8 +634,7 @@ class LimitedMPC(Producer):
         if np.any(~moves & keep & ((lower > 0) | (upper < 0))):
             raise InfeasibleError("a linearised limit that no action moves is broken")
         keep &= moves
-        qp = make_qp_solver(self.solver, self.qp.H, C[keep])
-        return qp.solve(f, lower[keep], upper[keep]).reshape(-1, 2)
+        return C[keep], lower[keep], upper[keep]
 
     def _why_infeasible(self, z, f, est, s_now) -> str:
         """Name the tower and the limit: the first tower whose stage-1 limit alone (linearised
@@ -561,6 +683,85 @@ class LimitedMPC(Producer):
             "transmitter limits: no action within the receiver's gate keeps every tower within "
             f"its limits together (each alone could be); the plain plan's first action: {verdict}"
         )
+
+
+def solve_rows(
+    solver: str,
+    H: np.ndarray,
+    f: np.ndarray,
+    C: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    x_ref: np.ndarray,
+) -> np.ndarray:
+    """Minimiser ``x (n,)`` of ``1/2 x'Hx + f'x`` s.t. ``lower <= C x <= upper`` (``C (m,
+    n)``), its (near-)equality rows recognised before the back-end ``solver`` sees them.
+
+    A row whose width ``upper - lower`` is at most :data:`NARROW_RTOL` of its terms
+    ``|C_i| |x_ref| + max(|lower_i|, |upper_i|)`` (``x_ref``: the linearisation point) is the
+    equality ``C_i x = (lower_i + upper_i) / 2``; a row crossed by more is infeasible. The
+    equalities ``C_E x = b_E`` are solved first (SVD; rank to ``1e3 eps`` of the largest
+    singular value): if they are inconsistent beyond :data:`NARROW_RTOL` of their terms (at
+    ``x_ref`` or at their least-squares point ``x_p``) the problem is infeasible; else
+    ``x = x_p + N w`` over their null space ``N`` and the QP in ``w`` (``N'HN``, the other
+    rows) goes to the back-end; with no null space left, ``x_p`` itself, if it keeps the
+    other rows (to :data:`NARROW_RTOL` of their terms).
+
+    Raises
+    ------
+    InfeasibleError
+        The rows have no common point (crossed, inconsistent equalities, or the back-end's
+        verdict on the rest).
+    NumericalError
+        From the back-end.
+    """
+    from illusion.solvers.qp import make_qp_solver
+
+    H, f, C = np.asarray(H, float), np.asarray(f, float), np.asarray(C, float)
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    n = H.shape[0]
+    bound = np.maximum(
+        np.where(np.isfinite(lower), np.abs(lower), 0.0),
+        np.where(np.isfinite(upper), np.abs(upper), 0.0),
+    )
+    terms = np.abs(C) @ np.abs(np.asarray(x_ref, float).reshape(n)) + bound
+    tol = NARROW_RTOL * terms
+    width = upper - lower
+    crossed = np.flatnonzero(width < -tol)
+    if crossed.size:
+        raise InfeasibleError(f"linearised rows {crossed.tolist()} cross (lower > upper)")
+    narrow = width <= tol
+    if not narrow.any():
+        return make_qp_solver(solver, H, C).solve(f, lower, upper)
+    CE, bE = C[narrow], 0.5 * (lower[narrow] + upper[narrow])
+    U, sv, Vt = np.linalg.svd(CE)
+    rank = int(np.sum(sv > 1e3 * np.finfo(float).eps * sv.max(initial=0.0)))
+    x_p = Vt[:rank].T @ ((U[:, :rank].T @ bE) / sv[:rank])
+    tol = np.maximum(tol, NARROW_RTOL * (np.abs(C) @ np.abs(x_p) + bound))  # terms there too
+    off = np.abs(CE @ x_p - bE) - tol[narrow]
+    if np.any(off > 0.0):
+        rows = np.flatnonzero(narrow)[off > 0.0].tolist()
+        raise InfeasibleError(
+            f"linearised rows {rows} leave no room (width <= {NARROW_RTOL:g} of their terms) "
+            "and contradict each other"
+        )
+    rest = ~narrow
+    CI, lo, hi = C[rest], lower[rest], upper[rest]
+    N = Vt[rank:].T  # (n, n - rank), orthonormal
+    if N.shape[1] == 0:
+        at = CI @ x_p
+        if np.any(at < lo - tol[rest]) or np.any(at > hi + tol[rest]):
+            raise InfeasibleError("the rows that leave no room fix x, and it breaks another")
+        return x_p
+    CIN, lo, hi = CI @ N, lo - CI @ x_p, hi - CI @ x_p
+    # A row the null space cannot move is kept or broken at x_p already.
+    norms = np.linalg.norm(CIN, axis=1)
+    still = norms <= 1e-12 * np.max(np.linalg.norm(CI, axis=1), initial=0.0)
+    if np.any(still & ((lo > tol[rest]) | (hi < -tol[rest]))):
+        raise InfeasibleError("the rows that leave no room fix a direction another row breaks")
+    qp = make_qp_solver(solver, N.T @ H @ N, CIN[~still])
+    w = qp.solve(N.T @ (H @ x_p + f), lo[~still], hi[~still])
+    return x_p + N @ w
 
 
 def check_receiver(receiver: Any) -> None:
