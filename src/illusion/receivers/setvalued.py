@@ -44,8 +44,11 @@ convex hull where its pockets are no deeper; read ``G_k`` on the right grown by 
 = 2.5e-4``: ``delta <= 5e-4 D_k``, an area excess of about ``perimeter x delta`` (0.2 % to
 0.6 % in the tests, against a Monte Carlo estimate of the exact set). The bound is relative to
 the I-state's own size, not the towers' distance: the same scene at any scale gives the same
-polygons in proportion. Past :data:`MAX_SEGMENTS` per full circle the cap bites and ``delta``
-is the larger value reached (recorded, not hidden). A set of more than :data:`MAX_VERTICES`
+polygons in proportion. Past :data:`MAX_SEGMENTS` segments per arc (fewer with many towers,
+:func:`segment_cap`: :data:`MAX_PASS_VERTICES` a pass) the cap bites and ``delta`` is the
+larger value reached (recorded, not hidden); a resolution that would need more at every stage
+(:func:`segments_needed`, from the noise bound) is refused at build (:func:`check_cost`), so a
+stage's cost is bounded by the inputs. A set of more than :data:`MAX_VERTICES`
 vertices is simplified conservatively (:func:`simplify_outer`, an outer approximation within
 ``3 tol`` of it, ``tol`` the last pass's: ``delta`` grows by that, and ``P_k`` may then exceed
 ``G_k`` by as much), so no true point is ever removed.
@@ -75,27 +78,49 @@ from illusion.world.noise import BoundedRelative
 from illusion.world.sensing import CalibratedSensor
 
 __all__ = [
+    "MAX_PASS_VERTICES",
+    "SPAN_PER_BOUND",
     "BoundedSet",
     "SetValuedReceiver",
     "annulus_polygon",
     "annulus_radii",
+    "check_cost",
     "minkowski_box",
+    "pass_vertices",
     "pocket_depth",
+    "segment_cap",
+    "segments_needed",
     "simplify_outer",
 ]
 
 #: The default relative accuracy of the polygons: ``delta <= 2 resolution D`` (module docstring).
 DEFAULT_RESOLUTION = 2.5e-4
+#: The coarsest resolution (``[receiver] resolution`` at most this).
+MAX_RESOLUTION = 0.1
 #: The first pass's relative accuracy (it only finds the window of the second).
 COARSE_RESOLUTION = 2e-2
 #: The most passes of (SV) (each over the bounding box of the last; two or three suffice).
 MAX_PASSES = 5
-#: The most segments of a full circle (the cap of ``Delta >= 2 pi / MAX_SEGMENTS``).
+#: The most segments of an annulus's arc, over the full circle or over a sector (the cap
+#: of ``Delta >= 2 pi / MAX_SEGMENTS``, and of a sector's steps): a polygon of an annulus has
+#: at most ``2 (MAX_SEGMENTS + 1)`` vertices, whatever the resolution.
 MAX_SEGMENTS = 8192
 #: The fewest segments of a full circle.
 MIN_SEGMENTS = 16
 #: A set with more vertices than this is simplified conservatively.
 MAX_VERTICES = 200
+#: How wide a set of (SV) is, seen from a tower, per unit of the noise bound ``b``: about
+#: ``SPAN_PER_BOUND b`` radians (its size ``D`` over the annulus's radius ``R``; 3.4 b
+#: measured on the paper's towers), and at most 2 (the set lies within that circle).
+SPAN_PER_BOUND = 4.0
+#: The most vertices the annulus polygons of one pass of (SV) may have together
+#: (:func:`pass_vertices`, from the towers, the resolution and the noise bound). A stage (two
+#: or three passes, then the set's simplification, centre and next gate) costs about 15-35 us
+#: per vertex cut (shapely/GEOS on one core): at this budget's edges (the paper's three towers
+#: at the finest resolutions allowed, 4.6e-10 under b = 0.01 and 2.3e-8 under b = 0.5 or 0.9;
+#: 1,666 towers at the default; 3,333 at 0.1 under b = 0.9) 0.4-0.7 s a stage and at most
+#: 270 MB (the runs of tests/test_setvalued_edges.py's scenes, measured with /usr/bin/time).
+MAX_PASS_VERTICES = 20_000
 #: The Chebyshev centre's tolerance as a fraction of the set's bounding-box diagonal (far
 #: below the set's own extent, the receiver's uncertainty).
 CENTRE_RTOL = 1e-2
@@ -193,6 +218,33 @@ def annulus_radii(sensor: CalibratedSensor, y: np.ndarray) -> tuple[np.ndarray, 
     return np.maximum(inner, 0.0), outer
 
 
+def segments_needed(resolution: float, bound: float) -> float:
+    """About how many segments an annulus's polygon needs per arc at ``resolution`` under the
+    noise bound ``bound``: ``sqrt(x / (8 resolution))``, ``x = min(2, SPAN_PER_BOUND bound)``.
+
+    The sector seen from the tower spans about ``x = D / R`` radians (:data:`SPAN_PER_BOUND`),
+    and the step of :func:`_step_for` at ``tol = resolution D`` is about ``2 sqrt(2 resolution
+    x)``: ``x / (2 sqrt(2 resolution x)) = sqrt(x / (8 resolution))``.
+    """
+    x = min(2.0, SPAN_PER_BOUND * bound)
+    return math.sqrt(x / (8.0 * resolution))
+
+
+def pass_vertices(n_towers: int, resolution: float, bound: float) -> int:
+    """About how many vertices the annulus polygons of one pass of (SV) have: ``n_towers``
+    polygons of two arcs of :func:`segments_needed` segments (at most :data:`MAX_SEGMENTS`)."""
+    m = min(MAX_SEGMENTS, math.ceil(segments_needed(resolution, bound)))
+    return n_towers * 2 * (m + 1)
+
+
+def segment_cap(n_towers: int) -> int:
+    """The most segments per arc of an annulus's polygon for ``n_towers`` towers: at most
+    :data:`MAX_SEGMENTS`, and :data:`MAX_PASS_VERTICES` vertices a pass together (at least 3:
+    a coarser polygon still contains its annulus, with a larger excess, recorded). So a
+    stage's cost is bounded by the inputs whatever the sets."""
+    return min(MAX_SEGMENTS, max(3, MAX_PASS_VERTICES // (2 * n_towers) - 1))
+
+
 def _step_for(radius: float, tol: float) -> float:
     """The largest angular step ``Delta`` with ``radius (sec(Delta / 2) - 1) <= tol``."""
     t = tol / radius
@@ -237,13 +289,15 @@ def annulus_polygon(
     outer: float,
     tol: float,
     window: tuple[float, float, float, float] | None = None,
+    max_segments: int = MAX_SEGMENTS,
 ) -> tuple[Any, float]:
     """A polygon containing ``{inner <= ||x - centre|| <= outer}`` (within the sector that
     covers ``window``, when given) and its excess ``delta`` (module docstring).
 
     The outer circle is circumscribed (vertices at ``outer / cos(Delta / 2)``: every edge is
     tangent to it or outside it), the inner one inscribed (vertices on it), with the angular
-    step ``Delta`` of :func:`_step_for` (``delta <= tol``) unless :data:`MAX_SEGMENTS` caps it.
+    step ``Delta`` of :func:`_step_for` (``delta <= tol``) unless ``max_segments`` (at most
+    :data:`MAX_SEGMENTS`) caps its arcs, over the full circle or over a sector.
 
     Returns
     -------
@@ -260,9 +314,9 @@ def annulus_polygon(
     if sector is not None:
         span = sector[1] - sector[0]
         m = max(1, math.ceil(span / step))
-        if m < full:
-            return _sector_polygon(centre, inner, outer, sector, m)
-    m = min(MAX_SEGMENTS, full)
+        if m < full:  # capped as a full circle is (the excess returned is what it reaches)
+            return _sector_polygon(centre, inner, outer, sector, min(m, max_segments))
+    m = max(3, min(max_segments, full))
     half = math.pi / m
     unit = _unit_circle(m)
     shell = centre + (outer / math.cos(half)) * unit
@@ -303,14 +357,16 @@ def _size(shape: Any) -> float:
     return float(np.hypot(bounds[:, 2] - bounds[:, 0], bounds[:, 3] - bounds[:, 1]).max())
 
 
-def _cut(start: Any, towers, inner, outer, tol: float) -> tuple[Any, float, int | None]:
+def _cut(
+    start: Any, towers, inner, outer, tol: float, segments: int = MAX_SEGMENTS
+) -> tuple[Any, float, int | None]:
     """``start cap A_1 cap .. cap A_n`` with the polygons of :func:`annulus_polygon` over the
     window ``start.bounds``: ``(set, delta, None)``, or ``(empty, delta, i)`` when ``A_i``
     (0-based) emptied it."""
     shape, delta = start, 0.0
     window = start.bounds
     for i in range(len(towers)):
-        polygon, d = annulus_polygon(towers[i], inner[i], outer[i], tol, window)
+        polygon, d = annulus_polygon(towers[i], inner[i], outer[i], tol, window, segments)
         delta = max(delta, d)
         shape = shape.intersection(polygon)
         if shape.is_empty:
@@ -412,14 +468,17 @@ def simplify_outer(shape: Any, tol: float) -> Any:
     return shapely.union_all([p.convex_hull for p in shapely.get_parts(shape)])
 
 
-def _meet(towers, inner_r, outer_r, gate, resolution: float) -> tuple[Any, float, float]:
+def _meet(
+    towers, inner_r, outer_r, gate, resolution: float, segments: int = MAX_SEGMENTS
+) -> tuple[Any, float, float]:
     """``(cap_i A_i) cap gate`` in passes, each over the bounding box of the last: the first
     at :data:`COARSE_RESOLUTION` of the window the annuli's bounding squares and the gate
     allow, the next at ``resolution`` of the last one's size, until its excess ``delta`` is
     within ``2 resolution`` of the set's size (two or three passes).
 
     Returns ``(shape, delta, tol)``: the polygon (empty when the set is), its excess and the
-    last pass's tolerance.
+    last pass's tolerance. Each polygon has at most ``segments`` segments per arc (where that
+    cap bites, the excess is what it reaches, recorded).
     """
     window, i = _squares_window(towers, outer_r)
     if i is None and gate is not None:
@@ -428,7 +487,7 @@ def _meet(towers, inner_r, outer_r, gate, resolution: float) -> tuple[Any, float
         return window, 0.0, 0.0
     shape, delta, tol = window, 0.0, COARSE_RESOLUTION * _diagonal(window.bounds)
     for _ in range(MAX_PASSES):
-        shape, delta, i = _cut(shape, towers, inner_r, outer_r, tol)
+        shape, delta, i = _cut(shape, towers, inner_r, outer_r, tol, segments)
         shape = _polygonal(shape)
         if i is not None or shape.is_empty:
             return shape, 0.0, tol
@@ -443,6 +502,58 @@ def _vertices(shape: Any) -> int:
     import shapely
 
     return int(shapely.get_num_coordinates(shape))
+
+
+def check_cost(n_towers: int, resolution: float, bound: float) -> None:
+    """Refuse, before any stage, a resolution whose polygons the receiver could not afford,
+    as :func:`segments_needed` estimates them under the noise bound ``bound``: more than
+    :data:`MAX_SEGMENTS` segments per arc, or more than :data:`MAX_PASS_VERTICES` vertices a
+    pass with ``n_towers`` towers (:func:`pass_vertices`).
+
+    Raises
+    ------
+    InputError
+        At ``resolution``, with the numbers and the finest resolution allowed (or the most
+        towers, when no resolution fits).
+    """
+    need = segments_needed(resolution, bound)
+    cut = pass_vertices(n_towers, resolution, bound)
+    if need <= MAX_SEGMENTS and cut <= MAX_PASS_VERTICES:
+        return
+    x = min(2.0, SPAN_PER_BOUND * bound)
+    widths = (
+        f"x = min(2, {SPAN_PER_BOUND:g} b) = {x:g}, the set's width seen from its towers under "
+        f"the noise bound b = {bound:g}"
+    )
+    cap = min(MAX_SEGMENTS, MAX_PASS_VERTICES // (2 * n_towers) - 1)
+    # segments_needed(finest, bound) <= cap: both bounds hold (two digits, rounded up)
+    finest = _round_up(x / (8.0 * cap**2)) if cap >= 1 else math.inf
+    if finest <= MAX_RESOLUTION:
+        instead = f"at least {finest:g} (the default is {DEFAULT_RESOLUTION:g})"
+    else:
+        coarsest = 2 * (math.ceil(segments_needed(MAX_RESOLUTION, bound)) + 1)
+        instead = (
+            f"at most {MAX_PASS_VERTICES // coarsest:,} towers (at the coarsest resolution, "
+            f"{MAX_RESOLUTION:g})"
+        )
+    if need > MAX_SEGMENTS:
+        what = f"beyond MAX_SEGMENTS = {MAX_SEGMENTS}"
+    else:
+        what = (
+            f"{cut:,} vertices a pass with {n_towers} towers, beyond MAX_PASS_VERTICES = "
+            f"{MAX_PASS_VERTICES:,} (about a second a stage)"
+        )
+    raise InputError(
+        "resolution",
+        f"{resolution:g} would need about sqrt(x / (8 resolution)) = {need:.3g} segments per "
+        f"arc of each annulus's polygon ({widths}): {what}; use {instead}",
+    )
+
+
+def _round_up(value: float) -> float:
+    """``value`` rounded up to two significant digits (a bound to print and to meet)."""
+    e = math.floor(math.log10(value)) - 1
+    return math.ceil(value / 10.0**e) * 10.0**e
 
 
 @dataclass(frozen=True)
@@ -482,8 +593,12 @@ class SetValuedReceiver(Receiver):
                 f"in [world] noise or [receiver] noise; got {noise.describe()}",
             )
         r = self.resolution
-        if isinstance(r, bool) or not (isinstance(r, (int, float)) and 0 < r <= 0.1):
-            raise InputError("resolution", f"must be a number in (0, 0.1], got {r!r}")
+        if isinstance(r, bool) or not (isinstance(r, (int, float)) and 0 < r <= MAX_RESOLUTION):
+            raise InputError(
+                "resolution", f"must be a number in (0, {MAX_RESOLUTION:g}], got {r!r}"
+            )
+        check_cost(self.sensor.n_towers, float(r), float(noise.bound))
+        object.__setattr__(self, "_segments", segment_cap(self.sensor.n_towers))
         if not isinstance(self.gate, NoGate):
             raise InputError(
                 "gate", "the 'set-valued' receiver's gate is made from its disturbance Theta"
@@ -525,7 +640,9 @@ class SetValuedReceiver(Receiver):
     def _intersect(self, radii, gate) -> tuple[Any, float, str | None]:
         """(SV) as a polygon: ``(shape, delta, None)``, or ``(empty, 0, why)``."""
         inner_r, outer_r = np.sqrt(radii[0]), np.sqrt(radii[1])
-        shape, delta, tol = _meet(self.sensor.towers, inner_r, outer_r, gate, self.resolution)
+        shape, delta, tol = _meet(
+            self.sensor.towers, inner_r, outer_r, gate, self.resolution, self._segments
+        )
         if shape.is_empty:
             return shape, 0.0, self._why_empty(inner_r, outer_r, gate)
         if _vertices(shape) > MAX_VERTICES:
@@ -535,13 +652,24 @@ class SetValuedReceiver(Receiver):
 
     def _why_empty(self, inner_r, outer_r, gate) -> str:
         """Which annulus emptied the set (the first, in tower order, that meets none of the
-        earlier ones' intersection), else the gate."""
+        earlier ones' intersection), else the gate. Found by bisection over the towers'
+        prefixes (the more annuli, the smaller their intersection): ``O(log n)`` meets of
+        (SV), not ``n``."""
         towers = self.sensor.towers
-        for i in range(1, len(towers)):
-            n = i + 1
-            shape, _, _ = _meet(towers[:n], inner_r[:n], outer_r[:n], None, self.resolution)
-            if shape.is_empty:
-                return self._why_annuli(i, inner_r, outer_r)
+
+        def empty(n: int) -> bool:  # do the first n annuli meet in no area?
+            shape, _, _ = _meet(
+                towers[:n], inner_r[:n], outer_r[:n], None, self.resolution, self._segments
+            )
+            return shape.is_empty
+
+        n_all = len(towers)
+        if empty(n_all):
+            lo, hi = 1, n_all  # the first annulus alone is never empty; all of them are
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                lo, hi = (lo, mid) if empty(mid) else (mid, hi)
+            return self._why_annuli(hi - 1, inner_r, outer_r)
         if gate is None:  # only at the polygons' resolution (a set of no area, or round-off)
             return "the annuli of the readings meet in no area: no position reads them"
         return self._why_gate(gate)
@@ -582,7 +710,7 @@ class SetValuedFields(BaseModel):
     resolution: float = Field(
         default=DEFAULT_RESOLUTION,
         gt=0,
-        le=0.1,
+        le=MAX_RESOLUTION,
         description="the polygons' accuracy, a fraction of the I-state's size",
     )
 
