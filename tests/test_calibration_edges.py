@@ -408,6 +408,18 @@ def test_a_threshold_of_other_code_is_not_reused(tmp_path, monkeypatch):
     )
 
 
+def test_a_part_whose_source_cannot_be_read_is_not_cached_on_disk(tmp_path, monkeypatch):
+    """A receiver or law registered from a module without readable source has no digest:
+    its thresholds are computed in each process, never read from or written to the disk."""
+    scenario = _scenario(_scene(CUSUM))
+    first = _built(scenario).threshold
+    assert len(list((tmp_path / "cache" / "detectors").glob("*.json"))) == 1
+    monkeypatch.setattr(calibration, "_outside_parts", lambda s, d: {"a_plugin": None})
+    calibration._THRESHOLDS.clear()
+    assert _built(scenario).threshold == first  # the honest runs again (kept in process)
+    assert len(list((tmp_path / "cache" / "detectors").glob("*.json"))) == 1
+
+
 # --- the cost -----------------------------------------------------------------------------------
 
 

@@ -355,6 +355,26 @@ def _run_limit(stages: int) -> int:
     return 2 * _runs_needed(stages) + 10
 
 
+def _field(detector: Any) -> str:
+    """The detector's field that asks for the simulation (``calibration_field``; a detector
+    of another package that declares none: ``false_alarm``, which sets its stages)."""
+    return str(getattr(detector, "calibration_field", "false_alarm"))
+
+
+def _statistic_range(detector: Any) -> tuple[float, float]:
+    """The values the detector's statistic can take (``statistic_range``; all reals when it
+    declares none)."""
+    lo, hi = getattr(detector, "statistic_range", (-math.inf, math.inf))
+    return float(lo), float(hi)
+
+
+def _largest(detector: Any, inputs: list[np.ndarray], threshold: float) -> float:
+    """The largest honest value of the statistic a threshold can be (``largest``); the
+    threshold itself for a detector that declares no such bound."""
+    largest = getattr(detector, "largest", None)
+    return float(largest(inputs)) if largest is not None else float(threshold)
+
+
 # --- the code the thresholds come from ---------------------------------------------------------
 
 
@@ -532,7 +552,7 @@ def honest_run(
 
 def _overrun_error(detector: Any, work: float, runs: int) -> InputError:
     return InputError(
-        detector.calibration_field,
+        _field(detector),
         f"calibrating the {detector.kind!r} threshold by simulation was stopped after "
         f"{work:.3g} evaluations of the sensor model in {runs} honest run(s), more than "
         f"{OVERRUN:g} x the budget of {CALIBRATION_BUDGET:.3g} (the first {PILOT_STAGES} "
@@ -591,7 +611,7 @@ def honest_inputs(
 
 def _remedy(detector: Any) -> str:
     """What to change to calibrate less, for the messages."""
-    if detector.calibration_field == "calibrate":
+    if _field(detector) == "calibrate":
         return "raise false_alarm or use the first-order threshold (calibrate = false)"
     return "raise false_alarm"
 
@@ -631,10 +651,10 @@ def calibration_cost(
     tested = stages_needed(float(detector.false_alarm))
     runs = _runs_needed(tested)
     first, per_stage, counted = _pilot(scenario, detector, build_receiver, build_world)
-    threshold = tested * float(detector.threshold_evaluations)
+    threshold = tested * float(getattr(detector, "threshold_evaluations", 0.0))
     total = runs * (first + (RUN_STAGES - 1) * per_stage) + threshold
     return CalibrationCost(
-        detector.calibration_field, tested, runs, first, per_stage, counted, threshold, total
+        _field(detector), tested, runs, first, per_stage, counted, threshold, total
     )
 
 
@@ -758,7 +778,7 @@ def _entry_problem(entry: Any, key: str, detector: Any, stages: int) -> str | No
     h, largest = entry["threshold"], entry["largest"]
     if not (_is_number(h) and _is_number(largest)):
         return f"threshold {h!r} and largest {largest!r} are not numbers"
-    lo, hi = detector.statistic_range
+    lo, hi = _statistic_range(detector)
     if not (math.isfinite(h) and math.isfinite(largest)):
         return f"threshold {h!r} or largest value {largest!r} is not finite"
     if h < lo:
@@ -932,17 +952,21 @@ def calibrate(
         },
         sort_keys=True,
     )
+    parts = _outside_parts(scenario, detector)
+    # A part from outside the package whose source cannot be read: no digest, no disk cache.
+    on_disk = parts is not None and None not in parts.values()
     found = _THRESHOLDS.get(key)
-    if found is None:
+    if found is None and on_disk:
         found, _ = _read_disk(key, detector, stages)
     if found is None:
         start = time.perf_counter()
         inputs = honest_inputs(scenario, detector, stages, build_receiver, build_world)
         threshold = float(detector.threshold_from(inputs))
-        largest = float(detector.largest(inputs))
+        largest = _largest(detector, inputs, threshold)
         tested = sum(len(x) for x in inputs)
         found = (threshold, f"simulation ({len(inputs)} runs, {tested} stages)")
         seconds = time.perf_counter() - start
-        _write_disk(key, detector, threshold, largest, len(inputs), tested, seconds)
+        if on_disk:
+            _write_disk(key, detector, threshold, largest, len(inputs), tested, seconds)
     _THRESHOLDS[key] = found
     return detector.calibrated(*found)
