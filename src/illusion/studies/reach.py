@@ -23,7 +23,8 @@ Two ways to compute it, neither of which lets a coefficient grow with the stages
 * **Otherwise** (an intersection of gates, ``believed_arrived``): support-function LPs (HiGHS)
   whose variables are the belief errors ``e_2 .. e_(K+1)`` themselves, so each gate row
   involves two consecutive stages with the gate's own coefficients (a banded, sparse LP),
-  solved in units of the gate's width around an outer bound of the admissible beliefs. The
+  solved in units of the gate's narrowest half-width around an outer bound of the admissible
+  beliefs. The
   polygon's vertices in a few directions, then an LP per edge in its outward normal until no
   edge moves. Feasibility is decided first by the largest margin any sequence keeps to the
   gate (an LP): "empty" only when that margin is negative by more than the LP's precision.
@@ -54,7 +55,7 @@ from illusion.errors import InfeasibleError, InputError, NumericalError
 from illusion.receivers.gates import GATE_RTOL
 from illusion.world.sensing import EPS, MAX_COORDINATE, ROUNDOFF_STEPS
 
-__all__ = ["MAX_COORDINATE", "MAX_STAGES", "Reach", "reachable_set"]
+__all__ = ["MAX_STAGES", "Reach", "reachable_set"]
 
 #: Relative tolerance of "an LP's support exceeds an edge's": below it the edge is final.
 EDGE_RTOL = 1e-9
@@ -379,10 +380,14 @@ def _outside(model: _Model, boxes: _Boxes, exact: bool) -> None:
     if exact:
         A, _ = _square(model, [0, 1])
         rho = float(np.max(np.abs(np.linalg.eigvals(A))))
+        growth = (
+            f"the belief error grows by a factor {rho:.4g} per stage under this gate"
+            if rho > 1.0
+            else f"the gate's bounds {_pairs(model)} let the beliefs move that far"
+        )
         why = (
-            f"admissible sequences put {what} at coordinates up to {largest}, {bound}: the "
-            f"belief error grows by a factor {rho:.4g} per stage under this gate (K_r = "
-            f"{model.gain:g}); at most {k - 1} stages can be answered"
+            f"admissible sequences put {what} at coordinates up to {largest}, {bound}: "
+            f"{growth} (K_r = {model.gain:g}); at most {k - 1} stages can be answered"
         )
     else:
         why = (
@@ -390,6 +395,12 @@ def _outside(model: _Model, boxes: _Boxes, exact: bool) -> None:
             f"from the gate's rows), {bound}"
         )
     raise NumericalError(f"the question is outside the model: after {k} actions {why}")
+
+
+def _pairs(model: _Model) -> str:
+    """The gate's rows' bounds as ``[[lower, upper], ...]`` (``Theta`` for a box gate)."""
+    rows = ", ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(model.lower, model.upper, strict=True))
+    return f"[{rows}]"
 
 
 def _boxes(model: _Model, believed_arrived: bool) -> tuple[_Boxes, bool]:
