@@ -176,6 +176,8 @@ BAD_ENTRIES = [
     ("infinite threshold", lambda e: _changed(e, threshold=math.inf), "not finite"),
     ("threshold a string", lambda e: _changed(e, threshold="3.0"), "not numbers"),
     ("threshold a bool", lambda e: _changed(e, threshold=True), "not numbers"),
+    ("threshold beyond float64", lambda e: _changed(e, threshold=10**400), "not numbers"),
+    ("seconds beyond float64", lambda e: _changed(e, seconds=-(10**400)), "seconds -1000"),
     ("NaN largest", lambda e: _changed(e, largest=math.nan), "not finite"),
     (
         "threshold above the largest honest g",

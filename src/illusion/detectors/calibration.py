@@ -78,7 +78,7 @@ from typing import Any
 import numpy as np
 
 from illusion.detectors.base import PENDING
-from illusion.errors import IllusionError, InputError, ScenarioWarning
+from illusion.errors import QUOTE_MAX_CHARS, IllusionError, InputError, ScenarioWarning
 from illusion.istate import IState, as_istate
 from illusion.world.laws import SignalLaw
 from illusion.world.sensing import CalibratedSensor
@@ -734,11 +734,27 @@ def _max_entry_bytes(key: str) -> int:
 
 
 def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+    """A JSON number that is a float64 (an integer of 400 digits is not one)."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        float(value)
+    except OverflowError:
+        return False
+    return True
 
 
 def _is_count(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)`` cut to :data:`~illusion.errors.QUOTE_MAX_CHARS` characters."""
+    try:
+        text = repr(value)
+    except ValueError:  # an integer beyond Python's digit limit
+        text = f"<a {type(value).__name__}>"
+    return text if len(text) <= QUOTE_MAX_CHARS else text[: QUOTE_MAX_CHARS - 3] + "..."
 
 
 def _entry_problem(entry: Any, key: str, detector: Any, stages: int) -> str | None:
@@ -754,16 +770,16 @@ def _entry_problem(entry: Any, key: str, detector: Any, stages: int) -> str | No
         return f"not a JSON object but {type(entry).__name__}"
     if set(entry) != ENTRY_FIELDS:
         missing, extra = sorted(ENTRY_FIELDS - set(entry)), sorted(set(entry) - ENTRY_FIELDS)
-        return f"its fields are not an entry's (missing {missing}, unknown {extra})"
+        return f"its fields are not an entry's (missing {missing}, unknown {_shown(extra)})"
     if entry["format"] != CACHE_FORMAT or not _is_count(entry["format"]):
-        return f"format {entry['format']!r}, not {CACHE_FORMAT}"
+        return f"format {_shown(entry['format'])}, not {CACHE_FORMAT}"
     if entry["key"] != key:
         return "its key is not this calibration's (another scenario, code or version)"
     if entry["kind"] != detector.kind:
-        return f"it is a {entry['kind']!r} threshold, not a {detector.kind!r} one"
+        return f"it is a {_shown(entry['kind'])} threshold, not a {detector.kind!r} one"
     runs, tested = entry["runs"], entry["stages"]
     if not (_is_count(runs) and _is_count(tested)):
-        return f"runs {runs!r} and stages {tested!r} are not integers"
+        return f"runs {_shown(runs)} and stages {_shown(tested)} are not integers"
     # The fewest runs giving `stages`: all but the last gave fewer, so the total is short of
     # `stages` plus one run's; each run tests at most RUN_STAGES stages.
     if not (stages <= tested < stages + RUN_STAGES and tested <= runs * RUN_STAGES):
@@ -774,22 +790,25 @@ def _entry_problem(entry: Any, key: str, detector: Any, stages: int) -> str | No
     if not 1 <= runs <= _run_limit(stages):
         return f"{runs} runs is not within the 1 to {_run_limit(stages)} a calibration tries"
     if entry["calibration"] != f"simulation ({runs} runs, {tested} stages)":
-        return f"its description {entry['calibration']!r} is not its runs' and stages'"
+        return f"its description {_shown(entry['calibration'])} is not its runs' and stages'"
     h, largest = entry["threshold"], entry["largest"]
     if not (_is_number(h) and _is_number(largest)):
-        return f"threshold {h!r} and largest {largest!r} are not numbers"
+        return f"threshold {_shown(h)} and largest {_shown(largest)} are not numbers"
     lo, hi = _statistic_range(detector)
     if not (math.isfinite(h) and math.isfinite(largest)):
-        return f"threshold {h!r} or largest value {largest!r} is not finite"
+        return f"threshold {_shown(h)} or largest value {_shown(largest)} is not finite"
     if h < lo:
-        return f"threshold {h!r} is below {lo:g}, the least value of the statistic"
+        return f"threshold {_shown(h)} is below {lo:g}, the least value of the statistic"
     if h > hi:
-        return f"threshold {h!r} is above {hi:g}, the largest value of the statistic"
+        return f"threshold {_shown(h)} is above {hi:g}, the largest value of the statistic"
     if not h <= largest <= hi:
-        return f"threshold {h!r} exceeds the largest honest value {largest!r} recorded with it"
+        return (
+            f"threshold {_shown(h)} exceeds the largest honest value {_shown(largest)} "
+            "recorded with it"
+        )
     seconds = entry["seconds"]
     if not (_is_number(seconds) and math.isfinite(seconds) and seconds >= 0):
-        return f"seconds {seconds!r} is not a finite number >= 0"
+        return f"seconds {_shown(seconds)} is not a finite number >= 0"
     if entry["checksum"] != _checksum(entry):
         return "its checksum does not match its fields (edited or damaged)"
     return None
