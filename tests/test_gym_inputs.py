@@ -104,6 +104,7 @@ def test_a_list_or_integers_are_actions_as_floats():
         ({"scenario": b"paper-mpc"}, "scenario", r"got a bytes$"),
         ({"scenario": ["paper-mpc"]}, "scenario", r"got a list of 1 item\(s\)$"),
         ({"scenario": object()}, "scenario", r"got a object$"),
+        ({"render_mode": "human"}, "render_mode", r"renders nothing \(no render modes\), got a"),
     ],
 )
 def test_a_bad_constructor_argument_is_an_input_error(kwargs, path, message):
@@ -168,6 +169,16 @@ def test_a_bad_reset_argument_is_an_input_error(kwargs, path, message):
     with pytest.raises(InputError, match=message) as err:
         env.reset(**kwargs)
     assert type(err.value) is InputError and err.value.path == path
+
+
+def test_gymnasium_make_passes_render_mode_none():
+    import gymnasium
+
+    env = gymnasium.make("illusion/Producer-v0", scenario="paper-mpc", render_mode=None)
+    assert env.unwrapped.render_mode is None
+    with pytest.raises(InputError) as err:
+        gymnasium.make("illusion/Producer-v0", scenario="paper-mpc", render_mode="rgb_array")
+    assert err.value.path == "render_mode"
 
 
 def test_good_reset_arguments():

@@ -20,7 +20,8 @@ agent chooses the producer's action:
   the same for the same seed.
 
 Every argument is checked, and bad input is an :class:`~illusion.errors.InputError` naming
-the argument (``scenario``, ``penalty``, ``seed``, ``options``, ``action``), never a raw
+the argument (``scenario``, ``penalty``, ``render_mode``, ``seed``, ``options``,
+``action``), never a raw
 NumPy or Gymnasium error: the scenario is built as ``illusion check`` builds it when the
 environment is made; an action is 2 finite numbers of a dtype that casts safely to float64
 (Gymnasium's ``Box.contains`` rule, booleans excepted), so a NaN or infinite action is bad
@@ -208,17 +209,31 @@ class ProducerEnv(gymnasium.Env):
         Subtracted from the reward of a step that ends the episode other than by the
         paper's test or the budget (implausible, detected, infeasible, numerical); a finite
         number >= 0.
+    render_mode : None
+        Gymnasium's argument (``gymnasium.make(..., render_mode=None)``): the environment
+        renders nothing (``metadata["render_modes"]`` is empty), so only ``None``.
 
     Raises
     ------
     InputError
-        At ``scenario`` (or its field, a :class:`~illusion.errors.ScenarioError`) or
-        ``penalty``.
+        At ``scenario`` (or its field, a :class:`~illusion.errors.ScenarioError`),
+        ``penalty`` or ``render_mode``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
-    def __init__(self, scenario: str | Scenario = "paper-mpc", penalty: float = 1000.0) -> None:
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper-mpc",
+        penalty: float = 1000.0,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode is not None:
+            raise InputError(
+                "render_mode",
+                f"this environment renders nothing (no render modes), got {_describe(render_mode)}",
+            )
+        self.render_mode = None
         self.penalty = _penalty(penalty)
         self.scenario = _scenario(scenario)
         px = self.scenario.producer
