@@ -36,8 +36,9 @@ START, GOAL = np.array([20.0, 30.0]), np.array([40.0, 40.0])
 
 #: A vertex equals the simulated end point of its certificate to this fraction of the set's
 #: size: the simulator's trilateration adds a round-off of about eps D^2 / spread per stage
-#: (README "Numerical safeguards"), amplified by at most |1 - K_r|^K over the run.
-REPLAY_RTOL = 1e-8
+#: (README "Numerical safeguards"), amplified by at most |1 - K_r|^K over the run (measured:
+#: at most 7.7e-14 of the set's size over the cases below).
+REPLAY_RTOL = 1e-10
 
 
 def _receiver(motion: float, gain: float, goal, theta):
