@@ -4,10 +4,11 @@
 ``run``'s load path is taken as the command line runs it, stopped where the loop would start:
 :func:`illusion.loop.prepare` (the last step before the first stage) is wrapped so that, once
 it has done its work, it raises :class:`_Loaded`. The detectors' calibration by simulation
-(minutes of honest runs) is replaced by a stand-in threshold: ``check`` never calibrates, and
-the refusals in front of the calibration (:func:`illusion.config.build.check_calibration`)
-stay real. The scenario is also handed to :func:`illusion.loop.simulate` directly (the
-Python API, which builds the parts itself), with the same stop.
+(minutes of honest runs) is replaced by a stand-in threshold: ``check`` never calibrates; the
+stand-in first checks the calibration's cost as the real one does
+(:func:`illusion.detectors.calibration.check_calibration`), so those refusals stay real. The
+scenario is also handed to :func:`illusion.loop.simulate` directly (the Python API, which
+builds the parts itself), with the same stop.
 """
 
 from __future__ import annotations
@@ -48,7 +49,10 @@ def stop_at_the_loop(monkeypatch):
         real(producer, detectors, world)
         raise _Loaded
 
+    check = calibration.check_calibration
+
     def stand_in(detector, scenario, **builders):
+        check(detector, scenario, **builders)  # what calibrate does before any honest run
         return detector.calibrated(1.0, "stand-in (this test)")
 
     monkeypatch.setattr(loop, "prepare", prepared)

@@ -4,8 +4,9 @@
 builds every part (:func:`illusion.config.build.build_parts`: the receiver, the producer
 facing it, the world, the detectors, and how they fit together), without running the loop
 and without calibrating a detector's threshold by simulation (whose cost it checks,
-:func:`illusion.config.build.check_calibration`). Building the parts loads SciPy and the
-QP back-ends; no figure library is loaded.
+:func:`illusion.detectors.calibration.check_calibration`, which runs at most a short pilot of
+honest stages). Building the parts loads SciPy and the QP back-ends; no figure library is
+loaded.
 """
 
 from __future__ import annotations

@@ -21,14 +21,9 @@ from typing import Any
 
 import numpy as np
 
-import illusion.detectors.calibration as _calibration  # calibrate() looked up when called
+import illusion.detectors.calibration as _calibration  # its functions looked up when called
 from illusion.config.scenario import Scenario
-from illusion.detectors.calibration import (
-    CALIBRATION_ALARMS,
-    MIN_FALSE_ALARM,
-    needs_calibration,
-    stages_needed,
-)
+from illusion.detectors.calibration import needs_calibration
 from illusion.errors import InputError, ScenarioError
 from illusion.registry import component
 from illusion.world.noise import noise_model
@@ -42,7 +37,6 @@ __all__ = [
     "build_producer",
     "build_receiver",
     "build_world",
-    "check_calibration",
     "seed_streams",
 ]
 
@@ -201,39 +195,18 @@ def build_world(scenario: Scenario, receiver: Any) -> Universe:
     )
 
 
-def check_calibration(detector: Any, scenario: Scenario) -> None:
-    """Refuse, before any honest run, a calibration by simulation that cannot be afforded.
-
-    The one check of a pending threshold that :func:`build_detectors` makes whether it then
-    calibrates (``run``) or not (``check``). Today: ``false_alarm`` at least
-    :data:`~illusion.detectors.calibration.MIN_FALSE_ALARM` (the calibration tests
-    ``CALIBRATION_ALARMS / false_alarm`` honest stages).
-
-    Raises
-    ------
-    InputError
-        At ``false_alarm``, with the bound and the stages it would take.
-    """
-    alpha = float(detector.false_alarm)
-    if not alpha >= MIN_FALSE_ALARM:
-        raise InputError(
-            "false_alarm",
-            f"a {detector.kind!r} threshold is calibrated by simulation on "
-            f"{CALIBRATION_ALARMS} / false_alarm honest stages: false_alarm must be at least "
-            f"{MIN_FALSE_ALARM:g} ({stages_needed(MIN_FALSE_ALARM):,} stages), got {alpha:g}",
-        )
-
-
 def build_detectors(
     scenario: Scenario, receiver: Any, *, calibrate: bool = True
 ) -> tuple[Any, ...]:
     """The scenario's ``[[detectors]]``, each built by its kind's part.
 
     A detector whose threshold has no closed form (its ``calibration`` pending: ``cusum``,
-    ``residual`` with ``calibrate = true``) is checked (:func:`check_calibration`) and, with
-    ``calibrate``, calibrated here on seeded honest runs of this scenario
-    (:func:`illusion.detectors.calibration.calibrate`, cached); without, its threshold stays
-    pending. An error of any step is reported at ``detectors.N.<field>``.
+    ``residual`` with ``calibrate = true``) is, with ``calibrate``, calibrated here on seeded
+    honest runs of this scenario (:func:`illusion.detectors.calibration.calibrate`, cached);
+    without, only the calibration's cost is checked
+    (:func:`illusion.detectors.calibration.check_calibration`, which ``calibrate`` calls
+    first: both refuse alike) and the threshold stays pending. An error of any step is
+    reported at ``detectors.N.<field>``.
     """
     out = []
     for i, section in enumerate(scenario.detectors):
@@ -241,14 +214,17 @@ def build_detectors(
         prefix = f"detectors.{i}"
         detector = _within(prefix, lambda p=part, s=section: p.build(s, receiver))
         if needs_calibration(detector):
-            _within(prefix, lambda d=detector: check_calibration(d, scenario))
+            # The calibration's cost is bounded before any honest run, by one function
+            # (check_calibration: false_alarm, the projected work); calibrate calls it first.
+            step = _calibration.calibrate if calibrate else _calibration.check_calibration
+            result = _within(
+                prefix,
+                lambda d=detector, f=step: f(
+                    d, scenario, build_receiver=build_receiver, build_world=build_world
+                ),
+            )
             if calibrate:
-                detector = _within(
-                    prefix,
-                    lambda d=detector: _calibration.calibrate(
-                        d, scenario, build_receiver=build_receiver, build_world=build_world
-                    ),
-                )
+                detector = result
         out.append(detector)
     return tuple(out)
 
