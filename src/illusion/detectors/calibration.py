@@ -45,12 +45,16 @@ is built with its threshold pending; :func:`calibrate` (called by
    disk: one small JSON file per threshold in ``$ILLUSION_CACHE/detectors`` (default
    ``~/.cache/illusion``). *The code* is :func:`code_digest`, a SHA-256 of the package's
    source (so an editable install never reuses a threshold computed by older code), with the
-   source of any part from outside the package the honest runs use. An entry is trusted only
-   after every field it holds is checked (:func:`_entry_problem`: a regular file of this
-   user, at most its largest legitimate size, its full key, its format, a threshold that is
-   finite, within what the statistic can take and consistent with the runs it says it was
-   computed from, its checksum); a bad one is recomputed and replaced with one
+   source of any part from outside the package the honest runs use (unreadable: no disk
+   cache). An entry is trusted only after its file and every field it holds are checked
+   (:func:`_read_entry`: a regular file of this user, at most its largest legitimate size;
+   :func:`_entry_problem`: its format, its full key, runs and stages that are a
+   calibration's, a threshold that is finite, within what the statistic can take and at most
+   the largest honest value recorded with it, its checksum); a bad one is recomputed and
+   replaced (atomically, never written through a link) with one
    :class:`CalibrationCacheWarning`. An unreadable or unwritable cache folder is ignored.
+   The checks catch damage, stale code and hand edits, not a forger who recomputes the
+   checksum: the cache is as trusted as the folder it is in.
 
 The detector says where its threshold came from: ``calibration = "simulation (K runs, S
 stages)"``.
