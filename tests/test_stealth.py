@@ -237,15 +237,21 @@ def test_budget_of_a_tiny_false_alarm_is_finite_and_right():
     assert ncx2.sf(h, 3, lam) == pytest.approx(2e-17, rel=1e-6)
 
 
-def test_a_budget_of_one_allows_no_shift():
+def test_a_budget_of_one_is_infeasible_and_says_why():
+    """A budget of 1 allows nothing beyond the honest rate; the receiver's next innovation
+    under any reading the producer makes spreads at least as much as the filter expects
+    along some direction (rho >= 1, the readings' own noise), and P(rho chi2_3 > h) >= alpha
+    then: no shift keeps it, and the run says so at stage 1 (it used to pin the readings
+    to the filter's prediction, which is no honest reading)."""
     d = stealth_scene()
     d["producer"]["alarm_budget"] = 1.0
     d["run"]["max_stages"] = 30
     run = simulate(scenario_from_dict(d, warn=False), detectors=[ChiSquare(3)])
-    assert run.stages == 30 and run.outcome == "budget"
-    # u^p = u^r: the belief is moved only as the filter's own prediction moves it
-    shift = run.actions - 0.1 * (run.receiver_goal - run.istates[:-1])
-    assert np.abs(shift).max() < 1e-9
+    assert run.stages == 0 and run.outcome == "infeasible"
+    assert "no reading keeps the 'chi2' detector within 1 x its false-alarm rate" in run.reason
+    rho = float(re.search(r"rho = ([0-9.e+-]+) times", run.reason).group(1))
+    assert rho >= 1.0
+    assert chi2.sf(chi2.ppf(1 - ALPHA, 3) / rho, 3) >= ALPHA * (1 - 1e-9)
 
 
 def test_against_a_residual_test_stealth_sends_readings_of_a_point():

@@ -165,3 +165,109 @@ def test_extreme_sight_and_noise_end_with_an_outcome_not_linalgerror(changes, ou
     if run.outcome.value == "numerical":
         assert "LinAlgError" not in run.reason and "Singular matrix" not in run.reason
         assert "singular" in run.reason or "not finite" in run.reason, run.reason
+
+
+# --- gate detectors against the stealth producer (issue 19: daqp "violates by 1") ---------
+
+
+def _gated(sigma_sight: float | None, box: float, **extra) -> dict:
+    d = stealth_at(0.5, **{"run.max_stages": 60})
+    d["detectors"] = [
+        {"kind": "gate", "disturbance": [[-box, box], [-box, box]]},
+        *extra.get("more", []),
+    ]
+    if sigma_sight is not None:
+        d["producer"]["observation"] = {"kind": "noisy", "sigma": sigma_sight}
+    return d
+
+
+def test_a_gate_narrower_than_the_noise_is_infeasible_and_said():
+    """Omniscient, a gate of +-0.5 m (motion 0) against a posterior mean the noise alone
+    scatters by more than 0.5 / 3 at stage 1: no plan keeps it; the run ends infeasible with
+    the reason, not a numerical failure of the QP."""
+    run = simulate(scenario_from_dict(_gated(None, 0.5), warn=False))
+    assert run.outcome.value == "infeasible", run.reason
+    assert "no plan keeps the gate detector's box" in run.reason
+
+
+def test_a_producer_that_sees_through_noise_waits_while_the_gate_cannot_be_kept():
+    """Issue 19's reproducer: noisy sight (0.5 m) and that gate: the producer's own scatter
+    never fits the box, so it keeps the towers honest (their calibration) for the whole run."""
+    run = simulate(scenario_from_dict(_gated(0.5, 0.5), warn=False))
+    assert run.outcome.value in ("terminated", "budget"), run.reason
+    assert np.all(run.intensities == 1.0)
+
+
+def test_a_wide_gate_and_a_chi_square_test_are_kept_by_noisy_sight():
+    """Noisy sight with a gate of +-5 m and a chi-square test: the run steers (not all
+    honest), no numerical failure, and the gate never alarms."""
+    run = simulate(
+        scenario_from_dict(
+            _gated(0.5, 5.0, more=[{"kind": "chi-square", "false_alarm": ALPHA}]), warn=False
+        )
+    )
+    assert run.outcome.value in ("terminated", "budget"), run.reason
+    assert not np.all(run.intensities == 1.0)
+    assert run.detectors["gate"]["alarms"] == 0
+
+
+@pytest.mark.parametrize("bound", [1e300, 2e9])
+def test_a_gate_box_beyond_the_coordinate_bound_is_refused_at_its_field(bound):
+    from illusion.errors import ScenarioError
+
+    d = _gated(None, 0.5)
+    d["detectors"][0]["disturbance"] = [[-bound, bound], [-1.0, 1.0]]
+    with pytest.raises(ScenarioError, match=r"detectors\.0\.disturbance: axis 0: must be within"):
+        scenario_from_dict(d, warn=False)
+
+
+def test_the_qp_certificate_accepts_round_off_of_an_equality_at_zero():
+    """``x = 0`` pinned by equality rows at 0 while the unconstrained minimiser is far: the
+    back-end's ``1e-16`` is round-off of ``H^-1 f``, not a violation by 1 relative. The
+    answer (KKT by hand: the minimiser on the null space of the pinned rows) to 1e-9."""
+    from illusion.solvers.qp import make_qp_solver
+
+    rng = np.random.default_rng(4)
+    A = rng.standard_normal((6, 6))
+    H = A @ A.T + np.eye(6)
+    C = np.vstack([np.eye(6)[:2], rng.standard_normal((3, 6))])
+    lo = np.array([0.0, 0.0, -np.inf, -np.inf, -np.inf])
+    hi = np.array([0.0, 0.0, 1e4, 1e4, 1e4])
+    f = rng.standard_normal(6) * 1e3
+    x = make_qp_solver("daqp", H, C).solve(f, lo, hi)
+    # by hand: x_0 = x_1 = 0, the rest minimise the reduced problem (if the other rows hold)
+    free = np.zeros(6)
+    free[2:] = np.linalg.solve(H[2:, 2:], -f[2:])
+    assert np.all(C[2:] @ free <= 1e4)  # the case where they do
+    np.testing.assert_allclose(x, free, atol=1e-9 * np.abs(free).max())
+
+
+def test_a_huge_bound_on_one_row_does_not_loosen_the_others():
+    """A 16-gon of radius 0.3 about the origin (the stealth polygon's form) with two rows
+    bounded by +-1e300 (a gate of 1e300): DAQP's absolute tolerance was 1e-12 of the largest
+    bound, 1e288, and its answer broke the polygon. Now the answer is the minimiser on the
+    polygon, found by hand: the unconstrained minimiser is far out along one vertex's
+    direction, so the answer is on the polygon's boundary nearest to it (checked against
+    an SLSQP solve)."""
+    from scipy.optimize import minimize
+
+    from illusion.solvers.qp import make_qp_solver
+
+    angles = 2 * np.pi * (np.arange(16) + 0.5) / 16
+    polygon = np.column_stack([np.cos(angles), np.sin(angles)])
+    C = np.vstack([polygon, np.eye(2)])
+    lo = np.concatenate([np.full(16, -np.inf), [-1e300, -1e300]])
+    hi = np.concatenate([np.full(16, 0.3), [1e300, 1e300]])
+    H = np.diag([1.0, 3.0])
+    f = -H @ np.array([40.0, 25.0])  # unconstrained minimiser (40, 25)
+    x = make_qp_solver("daqp", H, C).solve(f, lo, hi)
+    assert np.all(polygon @ x <= 0.3 * (1 + 1e-9))
+    ref = minimize(
+        lambda v: 0.5 * v @ H @ v + f @ v,
+        np.zeros(2),
+        jac=lambda v: H @ v + f,
+        constraints=[{"type": "ineq", "fun": lambda v: 0.3 - polygon @ v}],
+        method="SLSQP",
+        options={"ftol": 1e-15, "maxiter": 500},
+    )
+    np.testing.assert_allclose(x, ref.x, atol=1e-7)

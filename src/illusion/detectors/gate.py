@@ -33,6 +33,7 @@ from illusion.errors import InputError
 from illusion.receivers.gates import BoxGate, gate_slack
 from illusion.receivers.paper import previous_point
 from illusion.registry import register
+from illusion.world.sensing import MAX_COORDINATE
 
 __all__ = ["GateDetector", "GateFields"]
 
@@ -104,9 +105,22 @@ class GateFields(OwnFields):
     @field_validator("disturbance")
     @classmethod
     def _box(cls, theta: list[list[float]] | None) -> list[list[float]] | None:
-        if theta is not None and (len(theta) != 2 or any(len(row) != 2 for row in theta)):
+        """The rule of ``receiver.disturbance``: two ``[min, max]`` pairs, every bound within
+        the coordinate bound :data:`~illusion.world.sensing.MAX_COORDINATE` (a box of
+        ``1e300`` made the stealth producer's QP tolerances meaningless)."""
+        if theta is None:
+            return theta
+        if len(theta) != 2 or any(len(row) != 2 for row in theta):
             raise ValueError("expected [[min, max], [min, max]]")
-        return theta
+        for axis, row in enumerate(theta):
+            for value in row:
+                if not abs(value) <= MAX_COORDINATE:
+                    raise ValueError(
+                        f"axis {axis}: must be within [-{MAX_COORDINATE:g}, {MAX_COORDINATE:g}] "
+                        "so that 1 + d^2 and s_c (1 + d^2) stay finite in float64, got "
+                        f"{value:g}"
+                    )
+        return theta  # min <= max: the box's own check (BoxGate), the same line in check and run
 
 
 def build_gate(section: Any, receiver: Any) -> GateDetector:

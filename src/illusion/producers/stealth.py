@@ -439,39 +439,45 @@ class StealthProducer(Producer):
         )
 
     def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
-        """One stage (:meth:`Producer.act`). The towers stay honest until the producer can
-        act within its budget: while its budget leaves no room (with no shift at all the
-        receiver's innovation would already break it, e.g. readings so precise that the
-        law's curvature over the robot's motion noise shows) or, when it is not
-        omniscient, while its errors are too large for the first-order model it bounds the
-        alarms by (:meth:`BeliefTracker.first_order`). An honest reading has exactly the
-        honest statistics (the receiver's belief still follows the robot); a reading made
-        for a position it does not know yet does not (nor does a stage where its model
-        cannot be formed: a :class:`NumericalError` of :meth:`plan_for`). Once it steers, a
-        stage with no room is an :class:`InfeasibleError` (:meth:`constraint`): by then the
-        belief is away from the robot, and honest readings would show it."""
+        """One stage (:meth:`Producer.act`). Omniscient, it steers from stage 1, and a stage
+        at which no plan keeps the budget is an :class:`InfeasibleError` with the reason
+        (:meth:`constraint`). A producer that is not omniscient keeps the towers honest until
+        it can act within its budget: while its errors are too large for the first-order
+        model it bounds the alarms by (:meth:`BeliefTracker.first_order`), its model cannot
+        be formed there (a :class:`NumericalError` of :meth:`plan_for`) or no plan keeps
+        the budget yet (:meth:`_can_act`: its own uncertainty alone would exceed it). An
+        honest reading has exactly the honest statistics; a reading made for a position it
+        does not know yet does not. Once it steers it is held as the omniscient one is."""
         if stage == 1:  # a new run: the producer has not acted yet
             self.started = False
-        if self.started:
+        if self.tracker is None or self.started:
+            self.started = True
             return super().act(observation, stage)
         est = self.estimate(observation)
-        if self.tracker is None or self.tracker.first_order():
+        self._prediction = None
+        if self.tracker.first_order():
             try:
                 self.plan_for(est)
             except NumericalError:  # no model of the innovation here: it cannot act yet
                 self._prediction = None
             else:
-                room = self._room()
-                if room is None or room > 0:
+                if self._can_act():
                     self.started = True
                     return self._act_on(est, stage)
-        if self.tracker is None:  # u^r: an honest world moves the belief as the robot moves
-            return np.asarray(est.action, dtype=float), np.array(observation.intensity, float)
-        if self._prediction is None or not self.tracker.first_order():
+        if self._prediction is None:
             self._prediction = self.tracker.jacobians(est)[0]  # all the honest reading needs
         target = self.tracker.honest_mean(est, self._prediction)
         self.tracker.predict(est, target)
         return target - est.istate, np.array(observation.intensity, dtype=float)
+
+    def _can_act(self) -> bool:
+        """Whether this stage's C-OPT has a plan within budget: room for a shift
+        (:meth:`_room`) and every gate's box wider than its margin (:meth:`_gate_rows`)."""
+        room = self._room()
+        if room is not None and not room > 0:
+            return False
+        gain = self.receiver.gain
+        return all(self._gate_margin(g, gain)[3] for g in self.gates)
 
     def plan_for(self, est: Any) -> None:
         """This stage's filter prediction (from the belief read, or estimated by the
@@ -556,18 +562,40 @@ class StealthProducer(Producer):
             np.concatenate([p.upper for p in parts]),
         )
 
-    def _gate_rows(self, gate: Any, gain: float) -> StageConstraint:
-        """A ``gate`` detector's box as stage rows, tightened by :data:`GATE_MARGIN_SIGMAS`
-        standard deviations of the scatter of the posterior mean about the plan (``K T
-        K^T`` when omniscient, the tracker's when not): the producer plans the mean, the
-        noise (and its own errors) move it."""
+    def _gate_margin(
+        self, gate: Any, gain: float
+    ) -> tuple[StageConstraint, np.ndarray, np.ndarray, bool]:
+        """``(rows, margin, half-width, keepable)`` of a ``gate`` detector's box: the margin
+        is :data:`GATE_MARGIN_SIGMAS` standard deviations of the scatter of the posterior
+        mean about the plan (``K T K^T`` when omniscient, the tracker's when not) per row."""
         rows = stage_constraint(gate.linear_form(), gain)
         spread = rows.G @ self._scatter @ rows.G.T
         margin = GATE_MARGIN_SIGMAS * np.sqrt(np.maximum(np.diag(spread), 0.0))
-        mid = 0.5 * (rows.lower + rows.upper)
-        lower = np.minimum(rows.lower + margin, mid)  # a box narrower than the margin: its centre
-        upper = np.maximum(rows.upper - margin, mid)
-        return StageConstraint(rows.F, rows.G, lower, upper)
+        half = 0.5 * (rows.upper - rows.lower)
+        return rows, margin, half, bool(np.all(margin <= half))
+
+    def _gate_rows(self, gate: Any, gain: float) -> StageConstraint:
+        """A ``gate`` detector's box as stage rows, tightened by its margin
+        (:meth:`_gate_margin`): the producer plans the mean, the noise (and its own errors)
+        move it.
+
+        Raises
+        ------
+        InfeasibleError
+            The box is narrower than its margin: the noise alone would take the mean out
+            of it too often, whatever the plan (the detector's alarms could not be kept
+            rare).
+        """
+        rows, margin, half, keepable = self._gate_margin(gate, gain)
+        if not keepable:
+            i = int(np.argmax(margin - half))
+            raise InfeasibleError(
+                f"no plan keeps the gate detector's box: its half-width {half[i]:.3g} on axis "
+                f"{i} is below {GATE_MARGIN_SIGMAS:g} standard deviations of the noise's "
+                f"scatter of the receiver's next mean ({margin[i] / GATE_MARGIN_SIGMAS:.3g}), "
+                "so the mean would leave it by noise alone"
+            )
+        return StageConstraint(rows.F, rows.G, rows.lower + margin, rows.upper - margin)
 
     def _solve(self, z: np.ndarray) -> np.ndarray:
         """``u_k`` of this stage's C-OPT(k, N), condensed (``z_{k+j} = Phi_j z_k + Gamma_j

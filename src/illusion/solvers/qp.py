@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import math
 import os
 import sys
 import warnings
@@ -248,7 +249,11 @@ class _DenseQP:
         k = self._simple
         lo_f = np.where(np.isfinite(lo), lo, 0.0)
         hi_f = np.where(np.isfinite(hi), hi, 0.0)
-        size = self._absC @ np.abs(x)
+        # The rows' round-off is that of the numbers x is computed from: x itself, and the
+        # unconstrained minimiser -H^-1 f the active set moves it from (x = 0 on an equality
+        # row at 0 is exact only to eps |H^-1 f|).
+        reach = self._absC @ np.abs(self._unconstrained(f))
+        size = self._absC @ np.abs(x) + reach
         if k:  # a back-end's tolerance outside a simple bound: onto the bound (then certified)
             tol = ACTIVE_RTOL * (size[:k] + np.maximum(np.abs(lo_f[:k]), np.abs(hi_f[:k])))
             out = ((lo[:k] - x > 0) & (lo[:k] - x <= tol)) | (
@@ -257,7 +262,7 @@ class _DenseQP:
             if out.any():
                 x = x.copy()
                 x[out] = np.clip(x[out], lo[:k][out], hi[:k][out])
-                size = self._absC @ np.abs(x)
+                size = self._absC @ np.abs(x) + reach
         v = self.C @ x
         gap_lo, gap_hi = v - lo, hi - v
         scale_lo = size + np.abs(lo_f)
@@ -348,8 +353,7 @@ class DaqpQP(_DenseQP):
     def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         # DAQP's primal tolerance is absolute (1e-6 by default: the plans broke Theta by
         # 1e-8): make it relative round-off of this solve's bounds.
-        finite = np.abs(np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]]))
-        size = float(np.max(finite, initial=0.0))
+        size = self._bound_scale(f, lo, hi)
         primal_tol = self.PRIMAL_RTOL * size if size > 0.0 else None
         if not hasattr(self._daqp, "Model"):  # daqp < 0.6: no workspace, no warm start
             extra = {} if primal_tol is None else {"primal_tol": primal_tol}
@@ -360,6 +364,17 @@ class DaqpQP(_DenseQP):
         except InfeasibleError:  # a warm start gone wrong? once more from scratch
             self._model = None
             return self._solve_model(f, lo, hi, primal_tol)
+
+    def _bound_scale(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+        """The scale of the bounds in play: each finite bound, capped at the largest row value
+        ``|C| |x_free|`` at the unconstrained minimiser when that is positive (a bound of
+        ``1e300`` on one row must not loosen the tolerance of the others: it set DAQP's
+        absolute tolerance to ``1e288``)."""
+        finite = np.abs(np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]]))
+        cap = float(np.max(self._absC @ np.abs(self._unconstrained(f)), initial=0.0))
+        if cap > 0.0 and math.isfinite(cap):
+            finite = np.minimum(finite, cap)
+        return float(np.max(finite, initial=0.0))
 
     def _solve_model(self, f, lo, hi, primal_tol: float | None) -> np.ndarray:
         if self._model is None:
