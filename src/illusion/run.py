@@ -1,4 +1,4 @@
-"""The record of one closed-loop run, as in INTERFACE.md's ``run.json``."""
+"""The record of one closed-loop run, as ``run.json`` holds it (README "What a run reports")."""
 
 from __future__ import annotations
 
@@ -68,7 +68,7 @@ def budget_reason(max_stages: int, tolerance: float) -> str:
 #: The outcomes' names, in :class:`Outcome`'s order.
 OUTCOMES = tuple(o.value for o in Outcome)
 
-#: ``run.goal_radius`` when the scenario does not say (INTERFACE.md's default).
+#: ``run.goal_radius`` when the scenario does not say (README "What a run reports").
 DEFAULT_GOAL_RADIUS = 0.01
 
 
@@ -245,7 +245,7 @@ class Run:
 
     @property
     def stages(self) -> int:
-        """Producer actions applied (PAPER-NOTES item 8: the paper's "31 stages")."""
+        """Producer actions applied (docs/paper-notes.md item 8: the paper's "31 stages")."""
         return int(self.actions.shape[0])
 
     def _istates_judged(self) -> list[Any]:
@@ -294,7 +294,7 @@ class Run:
 
     @property
     def producer_goal_error(self) -> float:
-        """``||omega^r - x_G^p||`` at the end (PAPER-NOTES item 10: reported beside belief)."""
+        """``||omega^r - x_G^p||`` at the end (docs/paper-notes.md item 10: beside the belief)."""
         return float(np.linalg.norm(self.final_position - self.producer_goal))
 
     @property

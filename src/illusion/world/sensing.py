@@ -578,8 +578,8 @@ class CalibratedSensor:
         """Eq. (Istate_to_intensity): source intensities that make ``position`` read as ``istate``.
 
         ``s^(i) = s_c^(i) (1 + ||t^(i) - omega^r||^2) / (1 + ||t^(i) - iota^r||^2)``
-        (the paper prints ``(s^(1), s^(1), s^(1))``; it is ``(s^(1), .., s^(n))``, PAPER-NOTES
-        item 5).
+        (the paper prints ``(s^(1), s^(1), s^(1))``; it is ``(s^(1), .., s^(n))``,
+        docs/paper-notes.md item 5).
 
         Parameters
         ----------
