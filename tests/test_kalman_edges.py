@@ -261,3 +261,70 @@ def test_a_covariance_that_is_not_positive_definite_is_a_numerical_error():
         DiagPlusLowRank(np.array([1.0, 0.0, 1.0]), H)
     with pytest.raises(NumericalError, match="not finite"):
         _prediction(1e200 * H, 1e200 * np.eye(2), np.array([1.0, 1e-200, 1.0]))
+
+
+# --- cost in towers (issue 19: 5,000 towers past 24 GB, 2,000 at 4.7 GB) -----------------
+
+
+def _many_towers(n: int, seed: int = 0):
+    from illusion.world.noise import LogNormal
+    from illusion.world.sensing import CalibratedSensor
+
+    rng = np.random.default_rng(seed)
+    towers = rng.uniform(-10.0, 70.0, (n, 2))  # a box around the scene, general position
+    return CalibratedSensor(towers, np.ones(n), noise=LogNormal(0.5))
+
+
+def _peak_bytes(n: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """Peak traced memory of the stage-1 fix and three EKF stages with ``n`` towers."""
+    import tracemalloc
+
+    from illusion.receivers.kalman import KalmanReceiver
+
+    sensor = _many_towers(n)
+    rx = KalmanReceiver(sensor, 0.1, np.array([30.0, 30.0]), process_noise=0.2)
+    rng = np.random.default_rng(1)
+    truth = np.array([20.0, 30.0])
+    y = sensor.noise.sample(sensor.h(truth), rng)
+    tracemalloc.start()
+    try:
+        belief = rx.itf(None, None, y)
+        for _ in range(3):
+            belief = rx.itf(belief, np.zeros(2), sensor.noise.sample(sensor.h(truth), rng))
+            assert math.isfinite(belief.nis)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    return peak, belief.mean, y
+
+
+def test_memory_of_a_kalman_receiver_is_linear_in_the_towers():
+    """The stage-1 maximum-likelihood fix searched every tower's perceived circle against
+    every tower (``O(n^2)``, 4.7 GB at 2,000 towers) and the filter formed ``S`` densely:
+    from 300 to 1,200 towers the peak memory of the fix and three EKF stages now grows about
+    4 times (quadratic: 16), and stays below 24 MB."""
+    small, _, _ = _peak_bytes(300)
+    large, mean, _ = _peak_bytes(1200)
+    assert large < 6 * small, (small, large)
+    assert large < 24e6
+    assert np.linalg.norm(mean - [20.0, 30.0]) < 0.5
+
+
+def test_the_fix_among_many_towers_is_the_least_squares_minimum():
+    """With 1,200 towers (only the 8 read nearest give circle starts) the fix is the
+    minimiser scipy's least_squares finds from the truth."""
+    from scipy.optimize import least_squares
+
+    from illusion.receivers.estimation import ml_fix
+
+    sensor = _many_towers(1200, seed=5)
+    truth = np.array([20.0, 30.0])
+    y = sensor.noise.sample(sensor.h(truth), np.random.default_rng(2))
+    fix = ml_fix(sensor, y)
+
+    def residuals(x):
+        d2 = ((sensor.towers - x) ** 2).sum(axis=1)
+        return (10 * np.log10(y) - 10 * np.log10(1.0 / (1.0 + d2))) / 0.5
+
+    ref = least_squares(residuals, truth, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    np.testing.assert_allclose(fix.x, ref.x, atol=1e-7)

@@ -48,6 +48,17 @@ GRID_RADII = 30
 GRID_ANGLES = 36
 GRID_STARTS = 3
 
+#: The perceived circles searched for a start (:func:`_grid_starts`): those of the towers
+#: read nearest, where a dominating reading puts the minimum. Every circle costs
+#: ``GRID_ANGLES`` evaluations of all ``n`` towers, so all of them made the fix ``O(n^2)``
+#: (4.6 GB and 18 s at 2,000 towers); this many keep it ``O(n)``, and scenes of up to this
+#: many towers search every circle as before.
+GRID_CIRCLES = 8
+
+#: The most values one step of the grid's cost holds at once (points x towers, 2 MB of
+#: float64 per temporary): the grid's memory is bounded whatever the number of towers.
+GRID_CHUNK_VALUES = 1 << 18
+
 #: Gauss-Newton iterations before the cost's full Hessian is used (:func:`_descend`).
 GAUSS_NEWTON_FIRST = 10
 
@@ -258,9 +269,10 @@ def _grid_starts(sensor: CalibratedSensor, z: np.ndarray, y: np.ndarray, around:
     ``c`` (:data:`GRID_RADII` radii from ``1e-3`` of the towers' extent ``E`` to ``3 max(E,
     ||around - c||)``, :data:`GRID_ANGLES` angles; ``around`` is the linear start), the
     :data:`GRID_STARTS` of least cost, then the best point on the towers' perceived circles
-    (:data:`GRID_ANGLES` points on each circle ``||x - t^(i)|| = d_i`` of the readings,
-    where the minimum lies when one tower's reading dominates, or a law is flat within
-    ``d0``). ``(k, 2)`` array."""
+    (:data:`GRID_ANGLES` points on each circle ``||x - t^(i)|| = d_i`` of the
+    :data:`GRID_CIRCLES` towers read nearest, where the minimum lies when one tower's
+    reading dominates, or a law is flat within ``d0``). ``(k, 2)`` array; ``O(n)`` in the
+    towers."""
     centroid = sensor.towers.mean(axis=0)
     extent = float(sensor._extent)
     far = 3.0 * max(extent, float(np.linalg.norm(around - centroid)))
@@ -278,8 +290,10 @@ def _grid_starts(sensor: CalibratedSensor, z: np.ndarray, y: np.ndarray, around:
     best = points.reshape(-1, 2)[flat[np.argsort(cost.flat[flat])[:GRID_STARTS]]]
     with np.errstate(all="ignore"):
         d = np.sqrt(np.maximum(sensor.law.squared_distance(sensor.calibration, y), 0.0))
-    d = np.where(np.isfinite(d), d, 0.0)
-    circles = sensor.towers[:, None, :] + d[:, None, None] * unit[None, :, :]  # (n, A, 2)
+    d = np.where(np.isfinite(d), d, np.inf)
+    near = np.argsort(d, kind="stable")[:GRID_CIRCLES]  # the towers read nearest
+    near = near[np.isfinite(d[near])]
+    circles = sensor.towers[near, None, :] + d[near, None, None] * unit[None, :, :]  # (c, A, 2)
     on_circles = _grid_cost(sensor, z, circles)
     if np.isfinite(on_circles).any():
         best = np.vstack([best, circles.reshape(-1, 2)[int(np.argmin(on_circles))]])
@@ -287,12 +301,19 @@ def _grid_starts(sensor: CalibratedSensor, z: np.ndarray, y: np.ndarray, around:
 
 
 def _grid_cost(sensor: CalibratedSensor, z: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """The cost at every point of a ``(..., 2)`` array (``inf`` where not finite)."""
+    """The cost at every point of a ``(..., 2)`` array (``inf`` where not finite), in blocks
+    of at most :data:`GRID_CHUNK_VALUES` point-tower pairs."""
+    flat = points.reshape(-1, 2)
+    cost = np.empty(flat.shape[0])
+    step = max(1, GRID_CHUNK_VALUES // sensor.n_towers)
     with np.errstate(all="ignore"):
-        d2 = ((points[..., None, :] - sensor.towers) ** 2).sum(axis=-1)  # (..., n)
-        r = sensor.law.intensity(sensor.calibration, d2)
-        e = (z - sensor.noise.to_measurement(r)) / sensor.noise.std(r)
-        cost = (e * e).sum(axis=-1)
+        for start in range(0, flat.shape[0], step):
+            block = flat[start : start + step]
+            d2 = ((block[:, None, :] - sensor.towers) ** 2).sum(axis=-1)  # (m, n)
+            r = sensor.law.intensity(sensor.calibration, d2)
+            e = (z - sensor.noise.to_measurement(r)) / sensor.noise.std(r)
+            cost[start : start + step] = (e * e).sum(axis=-1)
+    cost = cost.reshape(points.shape[:-1])
     return np.where(np.isfinite(cost), cost, np.inf)
 
 
