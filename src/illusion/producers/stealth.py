@@ -8,16 +8,22 @@ detectors' false-alarm rates are measured and calibrated against (``illusion roc
 a Kalman receiver (:mod:`illusion.receivers.kalman`) with detectors: it steers the robot to
 the producer's goal while every detector's per-stage probability of an alarm stays at most
 ``alarm_budget`` times its false-alarm rate. Bounding the expected statistic would bound
-nothing; the constraint is on the distribution. A matched filter's honest innovation is
-``N(0, S_k)``; the producer adds ``nu_a`` (the least-NIS reading that moves the posterior mean
-by ``delta = u^p_k - u^r_k`` from the filter's prediction, :meth:`KalmanReceiver.intensity_for`),
-so the chi-square statistic is non-central chi-square with ``n`` degrees of freedom and
-non-centrality ``lambda = delta^T M_k delta`` (``M_k`` of
-:meth:`~illusion.receivers.kalman.Prediction.shift_metric`). Its alarm probability
-``P(chi2_n(lambda) > h)`` grows with ``lambda``, so "at most ``b alpha``" is
-``lambda <= lambda_max`` (:func:`noncentrality_budget`): an ellipse in ``delta``, convex. It is
-imposed through an inscribed polygon (:data:`POLYGON_SIDES` sides), so the QP's answer is inside
-the ellipse; see :func:`stealth_budgets` for each detector kind.
+nothing; the constraint is on the distribution. The producer sends the least-NIS reading that
+moves the posterior mean by ``delta = u^p_k - u^r_k`` from the filter's prediction
+(:meth:`KalmanReceiver.reading_from`), realised at the robot's next position; the robot then
+moves by its own motion noise ``w`` first, so the receiver's innovation is ``nu = N delta + b
++ zeta`` with ``zeta ~ N(0, T)``, ``T = R + J W J^T + C_2`` (:class:`PlannedInnovation`:
+the readings' noise, the motion noise read through the law at the robot's TRUE position, the
+law's curvature over it), not ``N(N delta, S)``: the filter expects its belief's geometry
+``H``, and where the readings are precise the difference ``J - H`` of a robot away from its
+belief is what it sees. ``nu^T S^-1 nu <= rho |T^-1/2 nu|^2`` with ``rho = lambda_max(S^-1
+T)`` (:func:`innovation_inflation`), so ``P(NIS > h) <= P(rho chi2_n(lambda) > h)`` with
+``lambda = (N delta + b)^T T^-1 (N delta + b)``; it grows with ``lambda``, so "at most ``b
+alpha``" is ``lambda <= lambda_max`` (:func:`noncentrality_budget`): an ellipse in ``delta``,
+convex. It is imposed through an inscribed polygon (:data:`POLYGON_SIDES` sides), so the QP's
+answer is inside the ellipse; see :func:`stealth_budgets` for each detector kind. Where no
+shift fits (``lambda_max`` below what no shift removes, or a gate's box narrower than the
+noise's scatter) the stage is :class:`~illusion.errors.InfeasibleError` with the numbers.
 """
 
 from __future__ import annotations
@@ -257,10 +263,12 @@ def stealth_budgets(
       alarm rate only approximately (stated; the calibrated threshold already assumes the
       honest drift ``-d``).
 
-    With ``inflation = (rho, trace)`` (:func:`innovation_inflation`: a producer that is not
-    omniscient, whose innovation is ``N(nu*, T)``), the budgets bound ``nu*^T T^-1 nu*``
-    instead: the chi-square tails are those of ``rho chi2``, and the CUSUM's mean NIS
-    ``trace + nu*^T S^-1 nu* <= trace + rho lambda`` is kept at most ``n + d / 2``.
+    With ``inflation = (rho, trace)`` (:func:`innovation_inflation`: the innovation is
+    ``N(nu*, T)``, which is what the producer plans every stage, :class:`PlannedInnovation`),
+    the budgets bound ``nu*^T T^-1 nu*`` instead: the chi-square tails are those of ``rho
+    chi2``, and the CUSUM's mean NIS ``trace + nu*^T S^-1 nu* <= trace + rho lambda`` is kept
+    at most ``n + d / 2``. Without it (before the first stage) they are those of a matched
+    filter, ``T = S``.
 
     Raises
     ------
