@@ -345,3 +345,18 @@ def _toml_of(name: str, world: dict) -> str:
             out += [f"{k} = {v!r}" if not isinstance(v, str) else f'{k} = "{v}"'
                     for k, v in world.items()]  # fmt: skip
     return "\n".join(out) + "\n"
+
+
+def test_an_honest_start_within_d0_names_the_flat_disc():
+    """The paper's receivers read a log-distance reading of ``s`` itself as the circle of
+    radius ``d0`` (the law is flat within it): a robot starting on a tower is not located,
+    and the reason says why (an empty preimage of the law as documented, not round-off)."""
+    scenario = load_scenario("paper-lqr").with_changes(
+        {"world.law": "log-distance", "receiver.start": [-5.0, -5.0]}, warn=False
+    )
+    ref, _ = _both(scenario)
+    assert ref.outcome.value == "implausible"
+    assert "r^(1) = s_c^(1) says only that the receiver is within d0 of tower 1" in ref.reason
+    law = LogDistanceLaw(2.0, 1.0)
+    assert law.flat(np.ones(3), np.array([1.0, 1.0 - 1e-13, 0.5])).tolist() == [True, True, False]
+    assert not CALIBRATED.flat(np.ones(2), np.ones(2)).any()

@@ -66,6 +66,11 @@ class SignalLaw:
         say), or ``None``."""
         return None
 
+    def flat(self, source: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Which readings ``r`` of ``source`` say no distance, only a region (a law flat
+        there), ``(n_towers,) bool array``; none for a strictly decreasing law."""
+        return np.zeros(np.shape(r), dtype=bool)
+
     def intensity(self, source: np.ndarray, d2: np.ndarray) -> np.ndarray:
         """``r^(i)`` from the source intensities ``s^(i)`` and squared distances ``d_i^2``.
 
@@ -220,6 +225,11 @@ class LogDistanceLaw(SignalLaw):
         ratio = source / r
         d2 = self.reference_distance**2 * np.maximum(ratio, 1.0) ** (2.0 / self.exponent)
         return np.where(ratio >= 1.0 - ABOVE_SOURCE_RTOL, d2, ratio - 1.0)
+
+    def flat(self, source, r):
+        """A reading of ``s`` itself (to :data:`ABOVE_SOURCE_RTOL`): within ``d0``."""
+        ratio = np.asarray(source, dtype=float) / np.asarray(r, dtype=float)
+        return np.abs(ratio - 1.0) <= ABOVE_SOURCE_RTOL
 
     def source_for(self, source, d2_true, d2_believed):
         """``s_c (max(d_true, d0) / max(d_believed, d0))^n``."""

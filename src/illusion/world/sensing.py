@@ -532,13 +532,20 @@ class CalibratedSensor:
         allowed = (self.rtol * scale + error_bound) + delta_d
         if not (misfit <= allowed).all():  # NaN fails too
             i = int(np.argmax(misfit - allowed))
+            flat = np.flatnonzero(self.law.flat(self.calibration, y))
+            where = (
+                ""
+                if flat.size == 0
+                else f"; r^({flat[0] + 1}) = s_c^({flat[0] + 1}) says only that the receiver is "
+                f"within d0 of tower {flat[0] + 1}, read as the circle of radius d0"
+            )
             return Fix(
                 None,
                 error_bound,
                 scale,
                 "the circles of the trilateration do not meet at one point "
                 f"(the least-squares point is {misfit[i]:.6g} off circle {i + 1}, allowed "
-                f"{allowed[i]:.3g}): no preimage",
+                f"{allowed[i]:.3g}{where}): no preimage",
             )
         return Fix(x, error_bound, scale)
 
