@@ -150,6 +150,16 @@ def test_a_producer_blind_to_the_motion_noise_breaks_that_bound():
             },
             {"terminated", "budget", "infeasible"},
         ),
+        (  # found by the red-team pass: the tracker's sighting update, LinAlgError
+            {
+                "receiver.process_noise": 10467.87,
+                "world.noise": {"kind": "gaussian", "sigma": 0.0249},
+                "world.motion_noise": 9.5e-6,
+                "producer.observation": {"kind": "noisy", "sigma": 8.5e8},
+                "run.seed": 813,
+            },
+            {"terminated", "budget", "numerical"},
+        ),
     ],
 )
 def test_extreme_sight_and_noise_end_with_an_outcome_not_linalgerror(changes, outcomes):
@@ -164,7 +174,8 @@ def test_extreme_sight_and_noise_end_with_an_outcome_not_linalgerror(changes, ou
     assert run.outcome.value in outcomes, run.reason
     if run.outcome.value == "numerical":
         assert "LinAlgError" not in run.reason and "Singular matrix" not in run.reason
-        assert "singular" in run.reason or "not finite" in run.reason, run.reason
+        words = ("singular", "not finite", "not positive definite")
+        assert any(w in run.reason for w in words), run.reason
 
 
 # --- gate detectors against the stealth producer (issue 19: daqp "violates by 1") ---------

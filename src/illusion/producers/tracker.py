@@ -131,13 +131,16 @@ class BeliefTracker:
         form), the receiver's covariance unchanged."""
         st = self._now()
         S = st.cov[:2, :2] + self.sigma**2 * _I2
-        gain = np.linalg.solve(S, st.cov[:2, :]).T  # (4, 2): Sigma [I 0]^T S^-1
+        from scipy.linalg import cho_solve
+
+        factor = _cho_2x2(S, "the producer's sighting covariance Sigma_xx + sigma^2 I")
+        gain = cho_solve(factor, st.cov[:2, :]).T  # (4, 2): Sigma [I 0]^T S^-1
         nu = np.asarray(seen, dtype=float) - st.position
         X = np.concatenate([st.position, st.mean]) + gain @ nu
         IKH = _I4.copy()
         IKH[:, :2] -= gain
         cov = IKH @ st.cov @ IKH.T + self.sigma**2 * (gain @ gain.T)
-        self.state = TrackerState(X[:2], X[2:], st.receiver_cov, _sym(cov))
+        self.state = TrackerState(X[:2], X[2:], st.receiver_cov, _finite(_sym(cov), "Sigma"))
         return self.state
 
     def estimate(self, observation: Observation) -> Estimate:
@@ -248,7 +251,7 @@ class BeliefTracker:
         KRK = (K * pred.var) @ K.T
         cov = F @ st.cov @ F.T + self.motion_noise**2 * (G @ G.T)
         cov[2:, 2:] += KRK
-        return _sym(cov)
+        return _finite(_sym(cov), "Sigma")
 
     def _now(self) -> TrackerState:
         if self.state is None:
@@ -258,6 +261,30 @@ class BeliefTracker:
 
 def _sym(a: np.ndarray) -> np.ndarray:
     return 0.5 * (a + a.T)
+
+
+def _finite(a: np.ndarray, what: str) -> np.ndarray:
+    """``a``, or :class:`NumericalError` when it overflowed (a motion noise of ``1e9`` grows
+    the producer's covariance by ``1e18`` a stage)."""
+    if not np.all(np.isfinite(a)):
+        raise NumericalError(
+            f"the producer's tracker covariance {what} is no longer finite (overflow: its "
+            "sight or motion-noise model is too coarse for float64 over this run)"
+        )
+    return a
+
+
+def _cho_2x2(S: np.ndarray, what: str):
+    """The Cholesky factor of a symmetric positive definite ``(2, 2)`` matrix for
+    ``scipy.linalg.cho_solve``, or :class:`NumericalError` naming ``what``."""
+    from scipy.linalg import LinAlgError, cho_factor
+
+    if not np.all(np.isfinite(S)):
+        raise NumericalError(f"{what} is not finite (overflow)")
+    try:
+        return cho_factor(_sym(S), lower=True)
+    except LinAlgError:
+        raise NumericalError(f"{what} is not positive definite: {S.tolist()}") from None
 
 
 def _spd_inverse(a: np.ndarray, what: str) -> np.ndarray:
