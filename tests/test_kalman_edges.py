@@ -328,3 +328,63 @@ def test_the_fix_among_many_towers_is_the_least_squares_minimum():
 
     ref = least_squares(residuals, truth, xtol=1e-14, ftol=1e-14, gtol=1e-14)
     np.testing.assert_allclose(fix.x, ref.x, atol=1e-7)
+
+
+# --- the stealth producer's covariance pieces -------------------------------------------------
+
+
+def _psd_exact(A: list) -> bool:
+    """Whether an exact symmetric matrix is positive semi-definite (LDL^T on fractions,
+    with a zero pivot's column required to be zero)."""
+    n = len(A)
+    M = [list(row) for row in A]
+    for k in range(n):
+        p = M[k][k]
+        if p < 0:
+            return False
+        if p == 0:
+            if any(M[i][k] != 0 for i in range(k + 1, n)):
+                return False
+            continue
+        for i in range(k + 1, n):
+            f = M[i][k] / p
+            for j in range(k + 1, n):
+                M[i][j] -= f * M[k][j]
+    return True
+
+
+def test_the_inflation_and_the_noncentrality_equal_their_exact_values():
+    """``rho = lambda_max(S^-1 T)`` and ``tr(S^-1 T)`` from the factors (never forming
+    ``S`` or ``T``) and the producer's non-centrality ``(N delta + b)^T T^-1 (N delta + b)``
+    from its QR factor, against exact rational arithmetic: ``rho (1 + 1e-7) S - T`` is
+    positive semi-definite and ``rho (1 - 1e-7) S - T`` is not, over 60 random filters
+    whose scales span 1e-9..1e9."""
+    from illusion.producers.stealth import PlannedInnovation, innovation_inflation
+
+    rng = np.random.default_rng(31)
+    for _ in range(60):
+        H, P, var, nu, delta = _case(rng)
+        n = len(var)
+        pred = _prediction(H, P, var)
+        if _conditioning(H, P, var)[0] > 1e10:
+            continue  # the shift map refuses those (tested above)
+        F = rng.standard_normal((n, int(rng.integers(1, 5)))) * np.sqrt(var)[:, None]
+        F *= 10 ** rng.uniform(-3, 3)
+        T = DiagPlusLowRank(var, F)
+        rho, trace = innovation_inflation(pred.S, T)
+        ex = exact_update(H, P, var, nu, delta)
+        Tq = _mul(_q(F), _T(_q(F)))
+        for i, v in enumerate(_q(var)):
+            Tq[i][i] += v
+        for factor, psd in ((1 + 1e-7, True), (1 - 1e-7, False)):
+            r = Fraction(rho * factor)
+            D = [[r * ex["S"][i][j] - Tq[i][j] for j in range(n)] for i in range(n)]
+            assert _psd_exact(D) is psd, (rho, factor)
+        exact_trace = sum(_mul(_inv(ex["S"]), Tq)[i][i] for i in range(n))
+        assert trace == pytest.approx(float(exact_trace), rel=1e-8)
+        b = rng.standard_normal(n) * np.sqrt(var) * 0.3
+        planned = PlannedInnovation.of(pred, T, b)
+        Nd = _vec(_mul(_mul(_q(H), _q(P)), ex["M"]), _q(delta))
+        m = [x + y for x, y in zip(Nd, _q(b), strict=True)]
+        exact = float(sum(x * y for x, y in zip(m, _vec(_inv(Tq), m), strict=True)))
+        assert planned.noncentrality(delta) == pytest.approx(exact, rel=1e-6, abs=1e-12)

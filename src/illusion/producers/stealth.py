@@ -162,9 +162,11 @@ def innovation_inflation(S: Any, T: Any) -> tuple[float, float]:
     ``S`` and ``T`` are ``(n, n)`` arrays, or two
     :class:`~illusion.receivers.kalman.DiagPlusLowRank` with the same diagonal ``R`` (the
     filter's ``S = R + H P H^T`` and the producer's ``T = R + F F^T``): then, with ``Z`` the
-    whitening of ``S`` (``Z^T Z = S^-1``), ``Z T Z^T = I + Y Lambda Y^T`` with ``Y = [U, Z
-    F]`` and ``Lambda = diag(-s^2 / (1 + s^2), 1, .., 1)``, whose spectrum is ``1`` off the
-    span of ``Y`` and that of a ``(2 + r)``-square matrix on it: ``O(n r^2)``, never ``(n,
+    whitening of ``S`` (``Z^T Z = S^-1``, ``S = R^1/2 (I + U s^2 U^T) R^1/2``), ``Z T Z^T =
+    U diag(1 / (1 + s^2)) U^T + (I - U U^T) + G G^T`` with ``G = Z F``. On the orthonormal
+    basis ``[U, V]`` (``V`` spanning ``G``'s part off ``U``) that is ``diag(1 / (1 + s^2),
+    1, .., 1) + C C^T`` with ``C = [U, V]^T G``, a sum of positive terms (no ``1 - s^2 /
+    (1 + s^2)`` left to cancel); off that span it is the identity: ``O(n r^2)``, never ``(n,
     n)``.
     """
     from illusion.receivers.kalman import DiagPlusLowRank
@@ -175,14 +177,20 @@ def innovation_inflation(S: Any, T: Any) -> tuple[float, float]:
         and np.array_equal(S.var, T.var)
     ):
         n = S.var.shape[0]
-        Y = S.whiten(T.F)
-        s2 = S.s * S.s
-        weights = np.concatenate([-s2 / (1.0 + s2), np.ones(Y.shape[1])])
-        Q, Rq = np.linalg.qr(np.hstack([S.U, Y]))
-        small = (Rq * weights) @ Rq.T
-        eig = 1.0 + np.linalg.eigvalsh(0.5 * (small + small.T))
-        rho = float(eig[-1]) if Q.shape[1] == n else max(float(eig[-1]), 1.0)
-        return rho, float(n - np.sum(s2 / (1.0 + s2)) + np.sum(Y * Y))
+        G = S.whiten(T.F)
+        A = S.U.T @ G
+        off = G - S.U @ A
+        off -= S.U @ (S.U.T @ off)  # projected out twice: off U to round-off of itself
+        V, sv, _ = np.linalg.svd(off, full_matrices=False)
+        keep = sv > 64 * np.finfo(float).eps * max(float(np.linalg.norm(G, 2)), 1e-300)
+        V = V[:, keep]
+        C = np.vstack([A, V.T @ off])
+        damp = 1.0 / (1.0 + S.s * S.s)
+        X = np.diag(np.concatenate([damp, np.ones(V.shape[1])])) + C @ C.T
+        rho = float(np.linalg.eigvalsh(0.5 * (X + X.T))[-1])
+        if n > len(damp) + V.shape[1]:
+            rho = max(rho, 1.0)  # the identity off span(U, V)
+        return rho, float(np.sum(damp) + (n - len(damp)) + np.sum(G * G))
     from scipy.linalg import eigh
 
     S, T = np.asarray(S, dtype=float), np.asarray(T, dtype=float)

@@ -73,6 +73,20 @@ DECREMENT_ATOL = 1e-12
 #: The line search's sufficient decrease (Armijo's constant).
 ARMIJO = 1e-4
 
+#: The line search gives up below this step (a minimum to round-off): 2^-67.
+LINE_SEARCH_FLOOR = 1e-20
+
+#: The most evaluations of the readings' model (each ``O(n)`` in the towers) one
+#: :func:`ml_fix` makes, per tower: the grid and the circles' points, then at most
+#: ``GRID_STARTS + 2`` descents of ``MAX_ITERATIONS`` iterations, each one cost and Jacobian,
+#: four for the Hessian and at most 67 halvings of the line search. So a fix costs ``O(n)``:
+#: about 0.2 s at 5,000 towers in practice, ``3.7e4 n`` evaluations at worst (``n <=
+#: MAX_TOWERS``, :mod:`illusion.config.scenario`), and its memory is bounded by
+#: :data:`GRID_CHUNK_VALUES`.
+ML_FIX_EVALUATIONS_PER_TOWER = (GRID_RADII + GRID_CIRCLES) * GRID_ANGLES + (
+    GRID_STARTS + 2
+) * MAX_ITERATIONS * (1 + 4 + 67)
+
 #: The information ``J^T W J`` at the fix is singular when ``sigma_min / sigma_max`` is below
 #: this (the covariance would be round-off).
 INFO_RTOL = 1e-14
@@ -421,7 +435,7 @@ def _descend(sensor: CalibratedSensor, z: np.ndarray, x0: np.ndarray) -> _Descen
             if new_cost <= cost - ARMIJO * 2.0 * t * decrement:
                 break
             t *= 0.5
-            if t < 1e-20:  # no step lowers the cost: a minimum to round-off
+            if t < LINE_SEARCH_FLOOR:  # no step lowers the cost: a minimum to round-off
                 return _Descent(x, cost, J, iteration, True)
         moved = t * math.hypot(float(step[0]), float(step[1]))
         x, cost, e, J = trial, new_cost, new_e, new_J
@@ -607,7 +621,7 @@ def ml_fix_batch(
             trial_cost = np.where(ok, c, trial_cost)
             pending &= ~ok
             t = np.where(pending, 0.5 * t, t)
-            stuck = pending & (t < 1e-20)
+            stuck = pending & (t < LINE_SEARCH_FLOOR)
             converged |= stuck
             active &= ~stuck
             pending &= ~stuck
