@@ -273,31 +273,28 @@ class _Overrun(Exception):
 
 
 class _CountingLaw(SignalLaw):
-    """A signal law that counts its evaluations on a :class:`_Meter` and gives exactly the
-    values of the law it wraps (``intensity`` and ``squared_distance``: one per evaluation of
-    the sensor model at a set of points; the derivatives come with them)."""
+    """A signal law that counts its evaluations on a :class:`_Meter` and is otherwise the law
+    it wraps.
+
+    ``intensity`` and ``squared_distance`` count (one per evaluation of the sensor model at a
+    set of points; the derivatives come with them) and give exactly the wrapped law's values.
+    Every other attribute (``flat``, ``amplification``, ``source_for``, a law's parameters, a
+    method a new law adds) is the wrapped law's by delegation in ``__getattribute__``, so none
+    falls back to :class:`SignalLaw`'s default (a flat region or an amplification the honest
+    runs would then not see). It stays a :class:`SignalLaw` for ``isinstance``.
+    """
+
+    #: The wrapper's own names; every other one is the wrapped law's.
+    _OWN = frozenset({"_law", "_meter", "intensity", "squared_distance"})
 
     def __init__(self, law: SignalLaw, meter: _Meter) -> None:
-        self._law = law
-        self._meter = meter
-        self.name = law.name
-        self.offset = law.offset
+        object.__setattr__(self, "_law", law)
+        object.__setattr__(self, "_meter", meter)
 
-    def __getattr__(self, name: str) -> Any:  # a law's own parameters (exponent, ...)
-        law = self.__dict__.get("_law")
-        if law is None:
-            raise AttributeError(name)
-        return getattr(law, name)
-
-    @property
-    def amplification(self) -> float:
-        return self._law.amplification
-
-    def conditioning(self) -> str | None:
-        return self._law.conditioning()
-
-    def unresolved(self) -> str | None:
-        return self._law.unresolved()
+    def __getattribute__(self, name: str) -> Any:
+        if name in _CountingLaw._OWN or name.startswith("__"):
+            return object.__getattribute__(self, name)
+        return getattr(object.__getattribute__(self, "_law"), name)
 
     def intensity(self, source, d2):
         self._meter.count(int(np.size(d2)))
@@ -306,15 +303,6 @@ class _CountingLaw(SignalLaw):
     def squared_distance(self, source, r):
         self._meter.count(int(np.size(r)))
         return self._law.squared_distance(source, r)
-
-    def source_for(self, source, d2_true, d2_believed):
-        return self._law.source_for(source, d2_true, d2_believed)
-
-    def slope(self, source, d2):
-        return self._law.slope(source, d2)
-
-    def source_for_reading(self, r, d2):
-        return self._law.source_for_reading(r, d2)
 
 
 def _counted(part: Any, meter: _Meter) -> Any:
