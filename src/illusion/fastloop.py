@@ -401,7 +401,8 @@ def _stage_start(position, intensity, positions, istates, intensities, k):
         positions[k - 1, j] = position[j]
     for i in range(intensity.shape[0]):
         intensities[k - 1, i] = intensity[i]
-    ok = math.isfinite(position[0]) and math.isfinite(position[1])
+    # Finite and within the coordinate bound (loop._position_fault); NaN fails both.
+    ok = max(abs(position[0]), abs(position[1])) <= MAX_COORDINATE
     for i in range(intensity.shape[0]):
         ok = ok and math.isfinite(intensity[i])
     return ok

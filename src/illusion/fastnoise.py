@@ -290,7 +290,8 @@ def _run_kalman(kind, K_p, head, U, tail, problem, cert, goal_p, towers, calib, 
         j = k - 1
         positions[j] = position
         intensities[j] = intensity
-        if not (math.isfinite(position[0]) and math.isfinite(position[1])):
+        # loop._position_fault: the reference ends the run where the robot left the scene.
+        if not max(abs(position[0]), abs(position[1])) <= MAX_COORDINATE:
             return DEFER, j
         # The world's noisy reading (eq. extr_sensor_map; Universe.sensor_map, which refuses
         # an intensity or an exact reading that underflowed before it draws).

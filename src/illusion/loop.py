@@ -202,6 +202,21 @@ def _action_fault(what: str, u: np.ndarray, symbol: str, istate: np.ndarray) -> 
     return None
 
 
+def _position_fault(position: np.ndarray, k: int) -> str | None:
+    """``None`` while the robot's true position ``omega^r_k`` is within the scene's coordinate
+    bound (:data:`illusion.world.sensing.MAX_COORDINATE`); the robot can leave it by its own
+    motion noise (eq. UTF with ``w``) however its receiver acts, and beyond it squared
+    distances leave float64, so no reading is computed there."""
+    far = max(abs(v) for v in np.asarray(position, dtype=float).tolist())
+    if far <= MAX_COORDINATE:
+        return None
+    return (
+        f"the receiver's true position omega^r at stage {k} is {np.asarray(position).tolist()}, "
+        f"beyond the coordinate bound {MAX_COORDINATE:g} (where squared distances leave "
+        "float64): its motion noise or the producer took it out of the scene"
+    )
+
+
 #: What :func:`simulate` uses of a replacement receiver or producer (duck typing allowed).
 _RECEIVER_NEEDS = ("sensor", "gain", "goal", "policy", "itf", "gate")
 _PRODUCER_NEEDS = ("act", "goal", "policy", "observation")
@@ -335,6 +350,10 @@ def prepare(producer: Any, detectors: Sequence[Detector], world: Universe) -> No
         producer.face(detectors)
     if isinstance(producer, Producer) and producer.observation.omniscient:
         producer.world_law = world.law
+        # It reads the universe, so it knows the robot's true motion noise (eq. UTF's w),
+        # not only the receiver's model of it (the stealth producer's innovation spread).
+        if hasattr(producer, "motion_noise"):
+            producer.motion_noise = float(world.motion_noise)
 
 
 class _Loop:
@@ -394,6 +413,7 @@ class _Loop:
         bad = _not_finite(
             f"the receiver's true position omega^r at stage {k}", world.position, "omega^r"
         ) or _not_finite(f"the tower intensities omega^t at stage {k}", world.intensity, "s")
+        bad = bad or _position_fault(world.position, k)
         if bad is not None:
             return self.unsensed(k, istate_prev, None, bad), None, None, None
         try:

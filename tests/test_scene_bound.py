@@ -1,0 +1,60 @@
+"""Issue 19 follow-ups in the loop: a robot that its own motion noise takes beyond the
+coordinate bound ends the run ``numerical`` in both engines, and an omniscient producer plans
+with the world's motion noise, not the receiver's model of it."""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+import warnings
+
+import numpy as np
+
+from illusion import scenario_from_dict, simulate
+from illusion.config.scenario import MAX_COORDINATE
+
+from .conftest import SCENARIOS
+
+
+def _stealth(**world) -> dict:
+    with open(SCENARIOS / "noise-stealth.toml", "rb") as f:
+        doc = tomllib.load(f)
+    doc = copy.deepcopy(doc)
+    doc["world"].update(world)
+    return doc
+
+
+def _scenario(doc: dict):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return scenario_from_dict(doc)
+
+
+def test_a_robot_its_motion_noise_takes_out_of_the_scene_ends_numerical_in_both_engines():
+    doc = _stealth(motion_noise=3e8)
+    doc["producer"] = {"policy": "none", "goal": doc["producer"]["goal"]}
+    scenario = _scenario(doc)
+    runs = {engine: simulate(scenario, engine=engine) for engine in ("compiled", "reference")}
+    for run in runs.values():
+        assert run.outcome == "numerical"
+        assert "beyond the coordinate bound" in run.reason
+        far = np.abs(run.positions).max(axis=1)
+        # Every position before the last is inside the bound; the last one (where the run
+        # stopped, unsensed) is the first beyond it.
+        assert far[-1] > MAX_COORDINATE
+        assert (far[:-1] <= MAX_COORDINATE).all()
+    compiled, reference = runs["compiled"], runs["reference"]
+    assert compiled.engine == "handed-back"
+    assert compiled.stages == reference.stages
+    np.testing.assert_array_equal(compiled.positions, reference.positions)
+
+
+def test_the_omniscient_stealth_producer_plans_with_the_worlds_motion_noise():
+    # The receiver models w with process_noise 0.2; the world moves the robot by 1e9 per
+    # axis. A producer that read only the receiver's model would steer and be caught on
+    # every stage; one that reads the universe knows no reading keeps the budget.
+    run = simulate(_scenario(_stealth(motion_noise=1e9)))
+    assert run.outcome == "infeasible"
+    assert run.stages == 0
+    assert "rho" in run.reason
+    assert all(d["alarms"] == 0 for d in run.summary()["detectors"].values())
