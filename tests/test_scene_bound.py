@@ -1,6 +1,7 @@
 """Issue 19 follow-ups in the loop: a robot that its own motion noise takes beyond the
-coordinate bound ends the run ``numerical`` in both engines, and an omniscient producer plans
-with the world's motion noise, not the receiver's model of it."""
+coordinate bound ends the run ``numerical`` in both engines, an omniscient producer plans
+with the world's motion noise, not the receiver's model of it, and the Kalman kernel leaves to
+the reference a run whose dense innovation covariances would not fit its bound."""
 
 from __future__ import annotations
 
@@ -58,3 +59,25 @@ def test_the_omniscient_stealth_producer_plans_with_the_worlds_motion_noise():
     assert run.stages == 0
     assert "rho" in run.reason
     assert all(d["alarms"] == 0 for d in run.summary()["detectors"].values())
+
+
+def _many_towers(n: int, stages: int) -> dict:
+    rng = np.random.default_rng(7)
+    doc = _stealth()
+    doc["towers"] = {"positions": rng.uniform(-50.0, 80.0, size=(n, 2)).tolist()}
+    doc["producer"] = {"policy": "none", "goal": doc["producer"]["goal"]}
+    doc["run"]["max_stages"] = stages
+    doc["detectors"] = doc["detectors"][:1]
+    return doc
+
+
+def test_the_kalman_kernel_hands_many_towers_to_the_reference_by_its_memory_bound():
+    from illusion import fastnoise
+
+    # (stages + 1) n^2 numbers of innovation covariance: 31 x 500^2 = 7.75e6 fit in 1e7,
+    # 31 x 600^2 = 1.116e7 do not.
+    assert 31 * 500**2 <= fastnoise.MAX_COVARIANCE_VALUES < 31 * 600**2
+    inside = simulate(_scenario(_many_towers(500, 30)), engine="auto")
+    outside = simulate(_scenario(_many_towers(600, 30)), engine="auto")
+    assert inside.engine in ("compiled", "handed-back")
+    assert outside.engine == "reference"

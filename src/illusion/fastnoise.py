@@ -71,6 +71,13 @@ REPLAYED = frozenset({"chi-square", "window", "cusum"})
 #: Gaussian noise of 1e-9, or of 100 dB under 1e-6 dB; the shipped scenes are below 1e-12.
 RESOLVED_FRACTION = 1e-9
 
+#: The kernel keeps every stage's innovation covariance densely, ``(max_stages + 1) n^2``
+#: numbers for ``n`` towers (the reference keeps its factors, ``O(n)`` a stage): beyond this
+#: many (the trajectory's own bound, :data:`illusion.config.scenario.MAX_TRAJECTORY_VALUES`,
+#: 80 MB) the run is the reference's. Three towers allow every ``max_stages``; 100 towers
+#: about 1,000 stages.
+MAX_COVARIANCE_VALUES = 10_000_000
+
 
 def _noise_code(noise: Any) -> tuple[int, float] | None:
     """``(kind, level)``: 0 log-normal (``sigma_db``), 1 additive Gaussian (``sigma``)."""
@@ -121,6 +128,12 @@ def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: 
         return "the world's towers differ from the receiver's"
     if scenario.run.stop_on_alarm and detectors:
         return "a run that stops at an alarm"
+    n = world.towers.shape[0]
+    if (scenario.run.max_stages + 1) * n * n > MAX_COVARIANCE_VALUES:
+        return (
+            f"{n} towers over {scenario.run.max_stages} stages: the kernel's dense innovation "
+            f"covariances would hold more than {MAX_COVARIANCE_VALUES:g} numbers"
+        )
     kinds = {d.kind for d in detectors}
     if not kinds <= REPLAYED:
         return f"a detector of kind {sorted(kinds - REPLAYED)[0]!r}"
