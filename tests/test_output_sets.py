@@ -219,3 +219,33 @@ def test_an_exception_after_the_first_rename_of_roc_leaves_no_marker(
     assert _roc(gated, out) == 0
     assert _files(out) == {**left, **new}
     assert capsys.readouterr().out.splitlines()[-1] == (f"wrote {out}/: roc.png, roc.svg, roc.json")
+
+
+def test_the_python_apis_run_roc_writes_the_same_set(gated, tmp_path, monkeypatch):
+    """Was: ``illusion.studies.roc.run_roc`` (the Python API) wrote roc.json, roc.png and
+    roc.svg one by one, only the command line through a FileSet: a full disk at roc.svg left
+    the new roc.json and roc.png beside the older roc.svg. Now the command line calls it, and
+    both commit one set, roc.json last."""
+    from illusion import load_scenario
+    from illusion.cli.outputs import ROC_FILES as OWNED
+    from illusion.studies.roc import ROC_FILES, ROC_MARKER, roc_study, run_roc
+
+    assert ROC_FILES == OWNED and ROC_MARKER == "roc.json"
+    study = roc_study(load_scenario(gated), 1)
+    out = tmp_path / "roc"
+    done = run_roc(study, out, workers=1)
+    assert done.written == [out / "roc.png", out / "roc.svg", out / "roc.json"]
+    new = _files(out)
+    cli = tmp_path / "cli"
+    assert _roc(gated, cli) == 0
+    assert {n: _files(cli)[n] for n in ROC_FILES} == {n: new[n] for n in ROC_FILES}
+    old = _older_set(out)
+    _full_disk_for(monkeypatch, "roc.svg")
+    with pytest.raises(OSError) as err:
+        run_roc(study, out, workers=1)
+    monkeypatch.undo()
+    assert Path(err.value.filename).name == "roc.svg" and "No space left" in err.value.strerror
+    assert _files(out) == old
+    assert not any(p.name.startswith(STAGING_PREFIX) for p in out.iterdir())
+    run_roc(study, out, workers=1)
+    assert _files(out) == new

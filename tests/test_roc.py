@@ -20,6 +20,7 @@ import io
 import itertools
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -436,3 +437,80 @@ def test_a_sweep_varies_every_noise_field(toy):
     assert d["run"]["seed"] == case_seed(None, 3)  # each case its own seed
     scenario = scenario_from_dict(d, warn=False)  # a valid scenario
     assert scenario.to_dict()["receiver"]["noise"]["sigma_db"] == 2.0
+
+
+# --- the calibration cache's warning passes through the study's checks -------------------
+
+
+def _cusum_study_scene(**run) -> dict:
+    """noisy_lqr with a CUSUM detector (calibrated by simulation, cached on disk) and an
+    LQR producer carrying a ``horizon`` it ignores (a field warning at every validation)."""
+    data = noisy_lqr([{"kind": "cusum", "false_alarm": 0.1}], max_stages=10, **run)
+    data["producer"]["horizon"] = 5
+    return data
+
+
+def _poison_the_cache(tmp_path: Path) -> Path:
+    """Build the study once (its CUSUM threshold computed and written to the disk cache),
+    then set the entry's threshold to -1 and forget the process's copy (a new process)."""
+    from illusion.detectors import calibration
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        roc_study(_cusum_study_scene(), 1)
+    (path,) = (tmp_path / "cache" / "detectors").glob("*.json")
+    entry = json.loads(path.read_text())
+    entry["threshold"] = -1.0
+    path.write_text(json.dumps(entry))
+    calibration._THRESHOLDS.clear()
+    return path
+
+
+@pytest.fixture
+def own_cache(tmp_path, monkeypatch):
+    from illusion.detectors import calibration
+
+    monkeypatch.setenv("ILLUSION_CACHE", str(tmp_path / "cache"))
+    calibration.clear_cache()
+    yield
+    calibration.clear_cache()
+
+
+def test_the_study_passes_the_calibration_caches_warning_on_once(own_cache, tmp_path):
+    """Was: ``_check_arms`` ignored every ScenarioWarning while building the arms' parts, so
+    a damaged cache entry was replaced without the one warning the cache promises (its
+    CalibrationCacheWarning is a ScenarioWarning). Now that one is passed on, once for both
+    arms; the field warnings of validating the arms again are still not repeated."""
+    from illusion.detectors.calibration import CalibrationCacheWarning
+    from illusion.errors import ScenarioWarning
+
+    path = _poison_the_cache(tmp_path)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        study = roc_study(_cusum_study_scene(), 1)
+    cache = [str(w.message) for w in record if issubclass(w.category, CalibrationCacheWarning)]
+    assert cache == [
+        f"{path}: calibration cache entry of the 'cusum' detector 'cusum' not used: threshold "
+        "-1.0 is below 0, the least value of the statistic; recomputed and replaced"
+    ]
+    fields = [
+        str(w.message)
+        for w in record
+        if issubclass(w.category, ScenarioWarning)
+        and not issubclass(w.category, CalibrationCacheWarning)
+    ]
+    assert len(fields) == 1 and "producer.horizon" in fields[0]  # the load's, not the arms'
+    assert json.loads(path.read_text())["threshold"] > 0  # replaced
+    assert study.runs == 1
+
+
+def test_illusion_roc_prints_the_calibration_caches_warning_once(own_cache, tmp_path, capsys):
+    path = _poison_the_cache(tmp_path)
+    file = write_scenario(tmp_path, _cusum_study_scene())
+    argv = ["roc", str(file), "--runs", "1", "--out", str(tmp_path / "roc"), "--workers", "1"]
+    assert main([*argv, "--quiet"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert [line for line in err if "calibration cache entry" in line] == [
+        f"warning: {path}: calibration cache entry of the 'cusum' detector 'cusum' not used: "
+        "threshold -1.0 is below 0, the least value of the statistic; recomputed and replaced"
+    ]

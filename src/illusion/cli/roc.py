@@ -86,31 +86,19 @@ def cmd_roc(args: argparse.Namespace) -> int:
 
 def _run(study: Any, args: argparse.Namespace) -> Any:
     """The sweep's missing runs (resuming), then ``roc.json``, ``roc.png`` and ``roc.svg``
-    committed as one set (:class:`illusion.io.FileSet`, ``roc.json`` last): a failed or
-    interrupted write leaves the previous set, and a full disk's error names the file."""
-    from pathlib import Path
+    committed as one set (:func:`illusion.studies.roc.run_roc`, the Python API's own:
+    :class:`illusion.io.FileSet`, ``roc.json`` last): a failed or interrupted write leaves the
+    previous set, and a full disk's error names the file."""
+    from illusion.studies.roc import run_roc
 
-    from illusion.cli.outputs import ROC_FILES
-    from illusion.io import FileSet
-    from illusion.studies.roc import RocRun, read_statistics, roc_curve, write_roc
-    from illusion.sweeps.command import run_sweep
-
-    done = run_sweep(
+    return run_roc(
         study,
         args.out,
         workers=args.workers,
         scheduler=args.scheduler,
         batch_size=args.batch_size,
         progress=not args.quiet,
-        plots=False,
     )
-    statistics = read_statistics(study, Path(args.out) / "results.csv")
-    curves = {
-        name: roc_curve(arms.honest, arms.attacked) for name, arms in statistics.detectors.items()
-    }
-    with FileSet(args.out, members=ROC_FILES, marker="roc.json") as files:
-        write_roc(curves, files.stage, title=study.name, runs=study.runs)
-    return RocRun(curves, statistics, done, files.written)
 
 
 def _stop_on_sigterm() -> Any:

@@ -90,8 +90,10 @@ STATISTICS = "statistics"
 MAX_RUNS = MAX_CASES // 2
 #: The honest producer: the towers transmit their true calibration.
 HONEST_POLICY = "none"
-#: The files the study writes beside the sweep's.
+#: The files the study writes beside the sweep's, one set (:func:`run_roc`).
 ROC_FILES = ("roc.json", "roc.png", "roc.svg")
+#: The member of :data:`ROC_FILES` that says the set is complete (renamed into place last).
+ROC_MARKER = "roc.json"
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,19 +212,43 @@ def _check_scenario(base: dict[str, Any], file: str | None) -> None:
 
 def _check_arms(study: RocStudy, file: str | None) -> None:
     """Each arm's run 0 must validate and its parts build (the other runs differ in the seed
-    alone), so that a scenario ``illusion run`` refuses is refused here too, before any run."""
+    alone), so that a scenario ``illusion run`` refuses is refused here too, before any run.
+
+    Building the parts validates each arm's scenario again: its field warnings
+    (:class:`~illusion.errors.ScenarioWarning`) were given when the scenario was loaded, or
+    are of the honest arm's own producer table, and are not repeated. Every other warning is
+    passed on, among them the calibration cache's (a
+    :class:`~illusion.detectors.calibration.CalibrationCacheWarning`, a ScenarioWarning: the
+    damaged entry is replaced here, so this is the only time it is seen), once however many
+    arms met it.
+    """
     import warnings
 
+    from illusion.detectors.calibration import CalibrationCacheWarning
     from illusion.errors import InputError, ScenarioWarning
 
+    passed: set[tuple[type, str]] = set()
     for case in (study.runs, 0):  # the scenario itself first, then its honest arm
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ScenarioWarning)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
             try:
                 _build_parts(study.scenario_dict(case))
             except InputError as exc:
                 where = f"the honest arm ({HONEST_POLICY!r} producer): " if case == 0 else ""
                 raise ScenarioError(exc.path, where + exc.message, file) from None
+            finally:
+                kept = list(caught)
+        for w in kept:
+            category = w.category
+            if issubclass(category, ScenarioWarning) and not issubclass(
+                category, CalibrationCacheWarning
+            ):
+                continue
+            seen = (category, str(w.message))
+            if seen in passed:
+                continue
+            passed.add(seen)
+            warnings.warn_explicit(w.message, category, w.filename, w.lineno, source=w.source)
 
 
 def _build_parts(data: dict[str, Any]) -> None:
@@ -433,9 +459,13 @@ def run_roc(
 ) -> RocRun:
     """Run the study's missing runs into ``out`` (resuming), then write roc.json and figures.
 
-    ``workers``, ``scheduler``, ``batch_size``, ``progress`` as for
-    :func:`illusion.sweeps.command.run_sweep`, whose errors this raises.
+    ``roc.json``, ``roc.png`` and ``roc.svg`` are committed as one set
+    (:class:`illusion.io.FileSet`, :data:`ROC_MARKER` last), as ``illusion roc`` writes
+    them: a failed or interrupted write leaves the previous set, never a mix of two, and a
+    full disk's error names the file. ``workers``, ``scheduler``, ``batch_size``,
+    ``progress`` as for :func:`illusion.sweeps.command.run_sweep`, whose errors this raises.
     """
+    from illusion.io import FileSet
     from illusion.sweeps.command import run_sweep
 
     done = run_sweep(
@@ -451,12 +481,16 @@ def run_roc(
     curves = {
         name: roc_curve(arms.honest, arms.attacked) for name, arms in statistics.detectors.items()
     }
-    written = write_roc(curves, out, title=study.name, runs=study.runs)
-    return RocRun(curves, statistics, done, written)
+    with FileSet(out, members=ROC_FILES, marker=ROC_MARKER) as files:
+        write_roc(curves, files.stage, title=study.name, runs=study.runs)
+    return RocRun(curves, statistics, done, files.written)
 
 
 def write_roc(curves: dict[str, RocCurve], out: str | Path, *, title: str, runs: int) -> list[Path]:
-    """Write ``roc.json``, ``roc.png`` and ``roc.svg`` into ``out``; return the files."""
+    """Write ``roc.json``, ``roc.png`` and ``roc.svg`` into ``out``; return the files.
+
+    Each file is written atomically but the three are not one set: :func:`run_roc` writes
+    them into a :class:`~illusion.io.FileSet`'s staging folder."""
     from illusion.viz.plots import save_figure
 
     out = Path(out)
