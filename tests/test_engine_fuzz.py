@@ -240,11 +240,12 @@ def test_the_kalman_family_is_the_reference_or_handed_back(data):
     _agree(data)
 
 
-def test_a_kalman_run_whose_innovations_are_rounding_is_handed_back():
+def test_a_kalman_run_whose_innovations_are_rounding_is_numerical_in_both_engines():
     """Found by this fuzz: readings of 1e30 under Gaussian noise of 1e-9 are innovations of
     one unit in the last place (1.4e14), which numpy's and numba's powers round apart; the
-    filter then moves by centimetres between the engines. The kernel hands such a run back
-    (``fastnoise.RESOLVED_FRACTION``): the reference's run, every number."""
+    filter then moved by centimetres between the engines, and the reference reported the
+    run as fine. Readings whose rounding exceeds 1e-3 of their noise now end the run
+    ``numerical`` at the fix (``estimation.unresolved_reading``), in both engines alike."""
     data = {
         "name": "fuzz",
         "towers": {"positions": TOWERS, "calibration": [1e30, 1e30, 1e-100]},
@@ -267,6 +268,13 @@ def test_a_kalman_run_whose_innovations_are_rounding_is_handed_back():
     scenario = scenario_from_dict(data, warn=False)
     ours = simulate(scenario, engine="compiled")
     ref = simulate(scenario, engine="reference")
-    assert ours.engine == "handed-back"
-    assert np.array_equal(ours.istates, ref.istates) and ours.outcome == ref.outcome
+    assert ref.outcome == ours.outcome == "numerical"
+    assert "precision lost" in ref.reason and ref.reason == ours.reason
+    # 1e30 is known to 16 eps 1e30 = 3.6e15; the noise std 1e-9 is far below it.
+    assert f"{16 * np.finfo(float).eps * 1e30:.3g}" in ref.reason
+    assert np.array_equal(ours.positions, ref.positions)
     _agree(data, note=lambda _: None)
+    # The same readings under noise 1e4 times their rounding are resolved: the run goes on.
+    data["world"]["noise"]["sigma"] = 1e4 * 16 * np.finfo(float).eps * 1e30 / 1e-3 / 1e3
+    resolved = simulate(scenario_from_dict(data, warn=False), engine="reference")
+    assert resolved.outcome != "numerical"

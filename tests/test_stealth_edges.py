@@ -10,12 +10,13 @@ the world's next step.
 from __future__ import annotations
 
 import math
+from unittest import mock
 
 import numpy as np
 import pytest
 from scipy.stats import binom, ncx2
 
-from illusion import load_scenario, scenario_from_dict, simulate
+from illusion import load_scenario, loop, scenario_from_dict, simulate
 from illusion.config.build import build_producer, build_receiver
 
 ALPHA = 1e-3
@@ -90,7 +91,6 @@ def _bound_checks(sigma_db: float, motion_noise: float | None = None) -> tuple[i
     scenario = scenario_from_dict(stealth_at(sigma_db, 0), warn=False)
     receiver = build_receiver(scenario)
     producer = build_producer(scenario, receiver)
-    producer.motion_noise = motion_noise
     rng = np.random.default_rng(3)
     checked = broken = 0
     draws = 20_000
@@ -112,7 +112,14 @@ def _bound_checks(sigma_db: float, motion_noise: float | None = None) -> tuple[i
             broken += seen > p + 4 * math.sqrt(p / draws)
         checked += 1
 
-    simulate(scenario, receiver=receiver, producer=producer, observers=[observe])
+    prepare = loop.prepare
+
+    def blind(producer, detectors, world):  # after the loop told it the world's motion noise
+        prepare(producer, detectors, world)
+        producer.motion_noise = motion_noise
+
+    with mock.patch.object(loop, "prepare", prepare if motion_noise is None else blind):
+        simulate(scenario, receiver=receiver, producer=producer, observers=[observe])
     return checked, broken
 
 
@@ -142,7 +149,9 @@ def test_a_producer_blind_to_the_motion_noise_breaks_that_bound():
             {"producer.observation": {"kind": "noisy", "sigma": 1.0, "motion_noise": 1e9}},
             {"terminated", "budget"},
         ),
-        ({"world.motion_noise": 1e9}, {"terminated", "budget", "numerical"}),
+        # The omniscient producer reads the world's motion noise (loop.prepare): no reading
+        # keeps the budget against a robot that moves by 1e9 per stage.
+        ({"world.motion_noise": 1e9}, {"infeasible"}),
         (
             {
                 "receiver.process_noise": 1e6,

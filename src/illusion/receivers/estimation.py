@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from illusion.world.sensing import CalibratedSensor
+from illusion.world.sensing import EPS, PRECISION_FRACTION, ROUNDOFF_STEPS, CalibratedSensor
 
 __all__ = [
     "Linearisation",
@@ -237,6 +237,32 @@ class MLFix:
     numerical: bool = False
 
 
+def unresolved_reading(z: np.ndarray, std: np.ndarray, expected: np.ndarray | None = None):
+    """Why readings ``z`` (``(n_towers,)``, in the noise model's measurement space, of noise
+    ``std``) carry more round-off than noise, or ``None``.
+
+    A reading is known only to its rounding, about ``ROUNDOFF_STEPS eps |z|`` (and so is the
+    prediction ``expected`` it is compared with); beyond :data:`PRECISION_FRACTION` of its
+    noise the residuals and innovations are rounding rather than noise, and a fix or filter
+    update built on them has no stated precision. The rule is the trilateration's
+    (README "Numerical safeguards"), in units of the noise instead of the tolerance: a
+    reading of 100 dB under 1e-9 dB of shadowing, or of 1e30 under Gaussian noise of 1e-9.
+    """
+    size = np.abs(z) if expected is None else np.maximum(np.abs(z), np.abs(expected))
+    rounding = ROUNDOFF_STEPS * EPS * size
+    with np.errstate(invalid="ignore"):
+        lost = np.flatnonzero(~(rounding <= PRECISION_FRACTION * std))
+    if lost.size == 0:
+        return None
+    i = int(lost[0])
+    return (
+        f"precision lost: the reading of tower {i + 1} ({float(z[i]):.6g} in the measurement "
+        f"space) is known to its rounding {float(rounding[i]):.3g}, more than "
+        f"{PRECISION_FRACTION:g} of its noise std {float(std[i]):.3g}: its residuals would be "
+        "rounding, not noise"
+    )
+
+
 def _measurement_of(
     sensor: CalibratedSensor, y: np.ndarray
 ) -> tuple[np.ndarray | None, str | None]:
@@ -249,14 +275,14 @@ def _measurement_of(
     bad = np.flatnonzero(~np.isfinite(y))
     if bad.size:
         i = int(bad[0])
-        return None, f"the measured intensity r^({i + 1}) = {y[i]} is not finite: no fix"
+        return None, f"the measured intensity r^({i + 1}) = {float(y[i])} is not finite: no fix"
     with np.errstate(all="ignore"):
         z = sensor.noise.to_measurement(y)
     bad = np.flatnonzero(~np.isfinite(z))
     if bad.size:
         i = int(bad[0])
         return None, (
-            f"the measured intensity r^({i + 1}) = {y[i]!r} is not positive: its "
+            f"the measured intensity r^({i + 1}) = {float(y[i])!r} is not positive: its "
             f"{sensor.noise.kind} reading (in dB) is undefined, no fix"
         )
     return z, None
@@ -481,6 +507,9 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
             why = f"the start must be a finite (2,) point, got {start.tolist()}"
     if why is not None:
         return MLFix(None, None, math.inf, 0, why)
+    lost = unresolved_reading(z, sensor.noise.std(y))
+    if lost is not None:
+        return MLFix(None, None, math.inf, 0, lost, numerical=True)
     best: _Descent | None = None
     iterations = 0
     starts = 0

@@ -30,7 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from illusion.errors import InfeasibleError, InputError, NumericalError
 from illusion.istate import Empty, Gaussian, IState
-from illusion.receivers.estimation import linearise, ml_fix
+from illusion.receivers.estimation import linearise, ml_fix, unresolved_reading
 from illusion.receivers.paper import Receiver
 from illusion.registry import register
 from illusion.world.sensing import CalibratedSensor
@@ -418,11 +418,14 @@ class KalmanReceiver(Receiver):
         if not np.isfinite(z.sum()):
             bad = int(np.flatnonzero(~np.isfinite(z))[0])
             return Empty(
-                f"the measured intensity r^({bad + 1}) = {y[bad]!r} is not "
+                f"the measured intensity r^({bad + 1}) = {float(y[bad])!r} is not "
                 + ("finite" if not np.isfinite(y[bad]) else "positive")
                 + f" (a {self.sensor.noise.kind} reading): the filter cannot use it"
             )
         pred = self.prediction(istate_prev.mean, istate_prev.cov, action_prev)
+        lost = unresolved_reading(z, np.sqrt(pred.var), pred.z)
+        if lost is not None:  # the innovation would be rounding: no update has a precision
+            raise NumericalError(lost)
         nu = z - pred.z
         cov = pred.posterior_cov()
         return KalmanBelief(pred.mean + pred.K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, pred.S)
