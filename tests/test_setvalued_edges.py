@@ -48,37 +48,72 @@ def _no_none(data):
     return data
 
 
-def _needed(resolution: float, bound: float) -> float:
-    """sqrt(x / (8 resolution)), x = min(2, 4 b): the segments per arc, by hand."""
-    return math.sqrt(min(2.0, 4.0 * bound) / (8.0 * resolution))
+def _width(towers: np.ndarray, b: float, exponent: float | None = None) -> float:
+    """The widest annulus's relative width (d_hi - d_lo) / d, by hand: the paper's law reads
+    r = 1 / (1 + d^2), so d_hi^2 = (1 + b)(1 + d^2) - 1 and d_lo^2 = (1 - b)(1 + d^2) - 1; a
+    log-distance law (d0 = 1, beyond it) d_hi = d (1 + b)^(1/n), d_lo = d (1 - b)^(1/n). At
+    0.1, 1 and 10 times the towers' extent from a tower."""
+    extent = np.max(np.hypot(*(towers - towers.mean(axis=0)).T))
+    d = extent * np.array([0.1, 1.0, 10.0])
+    if exponent is None:
+        hi = np.sqrt((1 + b) * (1 + d**2) - 1)
+        lo = np.sqrt(np.maximum((1 - b) * (1 + d**2) - 1, 0.0))
+    else:
+        hi, lo = d * (1 + b) ** (1 / exponent), d * (1 - b) ** (1 / exponent)
+    return float(min(2.0, np.max((hi - lo) / d)))
 
 
-@pytest.mark.parametrize(
-    ("resolution", "need"),
-    [(1e-300, "7.07e+148"), (1e-12, "7.07e+04"), (1e-10, None)],
-)
+def _needed(resolution: float, width: float) -> float:
+    """sqrt(x / (8 resolution)), x = min(2, 4 w): the segments per arc, by hand."""
+    return math.sqrt(min(2.0, 4.0 * width) / (8.0 * resolution))
+
+
+W = _width(TOWERS, 0.01)  # 0.0107: the paper's scene under b = 0.01
+X = min(2.0, 4.0 * W)
+
+
+@pytest.mark.parametrize("resolution", [1e-300, 1e-12, 1e-10])
 def test_a_resolution_the_polygons_cannot_afford_is_refused_by_check_and_run(
-    resolution, need, tmp_path, capsys
+    resolution, tmp_path, capsys
 ):
     path = tmp_path / "sv.toml"
     path.write_text(dumps(_scene(resolution)))
-    if need is None:  # 1e-10 needs 7,071.07 segments per arc: 3 x 2 x 7,073 = 42,438 a pass
-        assert 3 * 2 * (math.ceil(_needed(1e-10, 0.01)) + 1) == 42_438
-        need = f"{_needed(1e-10, 0.01):.3g}"
+    need = _needed(resolution, W)
+    if resolution == 1e-10:  # 7,307.3 segments per arc: 3 x 2 x 7,309 = 43,854 a pass
+        assert 3 * 2 * (math.ceil(need) + 1) == 43_854 and need <= 8192
     for argv in (["check", str(path)], ["run", str(path), "--out", str(tmp_path / "o")]):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert err.startswith(
             f"error: {path}: receiver.resolution: {resolution:g} would need about "
-            f"sqrt(x / (8 resolution)) = {need} segments per arc of each annulus's polygon "
-            "(x = min(2, 4 b) = 0.04, the set's width seen from its towers under the noise "
-            "bound b = 0.01): "
+            f"sqrt(x / (8 resolution)) = {need:.3g} segments per arc of each annulus's polygon "
+            f"(x = min(2, 4 w) = {X:.3g}, the set's width seen from its towers, w = {W:.3g} its "
+            "annuli's relative width under the noise bound b = 0.01): "
         ), err
         # the finest allowed with three towers: 20,000 // 6 - 1 = 3,332 segments per arc
         assert err.rstrip().endswith(
-            f"use at least {_round_up(0.04 / (8 * 3332**2)):g} (the default is 0.00025)"
+            f"use at least {_round_up(X / (8 * 3332**2)):g} (the default is 0.00025)"
         )
     assert not (tmp_path / "o").exists()
+
+
+def test_a_law_that_widens_the_annuli_asks_for_a_coarser_resolution():
+    # Log-distance with n = 0.2: annuli ten times as wide as the paper's law's (2 b / n).
+    from illusion.world.laws import LogDistanceLaw
+
+    sensor = CalibratedSensor(
+        TOWERS, np.ones(3), law=LogDistanceLaw(0.2), noise=BoundedRelative(bound=0.01)
+    )
+    finest = _round_up(X / (8 * 3332**2))
+    SetValuedReceiver(_sensor(3, 0.01), 0.3, np.zeros(2), resolution=finest)  # the paper's
+    with pytest.raises(InputError) as info:
+        SetValuedReceiver(sensor, 0.3, np.zeros(2), resolution=finest)
+    w = _width(TOWERS, 0.01, exponent=0.2)
+    assert w == pytest.approx(0.1, rel=1e-3)
+    assert f"w = {w:.3g} its annuli's relative width" in info.value.message
+    assert info.value.message.endswith(
+        f"use at least {_round_up(min(2, 4 * w) / (8 * 3332**2)):g} (the default is 0.00025)"
+    )
 
 
 def _round_up(v: float) -> float:
@@ -107,6 +142,7 @@ def test_the_python_api_refuses_it_at_resolution_and_the_suggestion_is_accepted(
 ):
     towers = TOWERS if n == 3 else _ring(n, np.random.default_rng(1))
     sensor = _sensor(n, bound, towers)
+    w = _width(towers, bound)
     with pytest.raises(InputError) as info:
         SetValuedReceiver(sensor, 0.3, np.zeros(2), resolution=resolution)
     assert info.value.path == "resolution"
@@ -114,13 +150,13 @@ def test_the_python_api_refuses_it_at_resolution_and_the_suggestion_is_accepted(
     if found is not None:  # a resolution that fits: accepted, and within the budget
         finest = float(found.group(1))
         SetValuedReceiver(sensor, 0.3, np.zeros(2), resolution=finest)
-        assert n * 2 * (math.ceil(_needed(finest, bound)) + 1) <= 20_000
-        assert n * 2 * (math.ceil(_needed(finest * 0.9, bound)) + 1) > 20_000 or (
-            _needed(finest * 0.9, bound) > 8192
+        assert n * 2 * (math.ceil(_needed(finest, w)) + 1) <= 20_000
+        assert n * 2 * (math.ceil(_needed(finest * 0.9, w)) + 1) > 20_000 or (
+            _needed(finest * 0.9, w) > 8192
         )  # and it is the finest, to its two digits
     else:  # no resolution fits: fewer towers at the coarsest one
         most = int(re.search(r"at most ([0-9,]+) towers", info.value.message)[1].replace(",", ""))
-        assert most == 20_000 // (2 * (math.ceil(_needed(0.1, bound)) + 1))
+        assert most == 20_000 // (2 * (math.ceil(_needed(0.1, w)) + 1))
         SetValuedReceiver(_sensor(most, bound, towers[:most]), 0.3, np.zeros(2), resolution=0.1)
 
 
@@ -136,7 +172,8 @@ def test_what_is_accepted_cuts_at_most_the_budget_a_pass(monkeypatch):
         return polygon, delta
 
     monkeypatch.setattr(sv, "annulus_polygon", spy)
-    run = simulate(scenario_from_dict(_scene(4.6e-10), warn=False), engine="reference")
+    finest = _round_up(X / (8 * 3332**2))
+    run = simulate(scenario_from_dict(_scene(finest), warn=False), engine="reference")
     assert run.outcome == "budget" and run.stages == 2
     per_polygon = 2 * (3332 + 1) + 2  # two arcs of 3,332 segments, each ring closed
     assert max(made) <= per_polygon

@@ -47,11 +47,11 @@ the I-state's own size, not the towers' distance: the same scene at any scale gi
 polygons in proportion. Past :data:`MAX_SEGMENTS` segments per arc (fewer with many towers,
 :func:`segment_cap`: :data:`MAX_PASS_VERTICES` a pass) the cap bites and ``delta`` is the
 larger value reached (recorded, not hidden); a resolution that would need more at every stage
-(:func:`segments_needed`, from the noise bound) is refused at build (:func:`check_cost`), so a
-stage's cost is bounded by the inputs. A set of more than :data:`MAX_VERTICES`
-vertices is simplified conservatively (:func:`simplify_outer`, an outer approximation within
-``3 tol`` of it, ``tol`` the last pass's: ``delta`` grows by that, and ``P_k`` may then exceed
-``G_k`` by as much), so no true point is ever removed.
+(:func:`segments_needed`, from the annuli's width under the noise bound) is refused at build
+(:func:`check_cost`), so a stage's cost is bounded by the inputs. A set of more than
+:data:`MAX_VERTICES` vertices is simplified conservatively (:func:`simplify_outer`, an outer
+approximation within ``3 tol`` of it, ``tol`` the last pass's: ``delta`` grows by that, and
+``P_k`` may then exceed ``G_k`` by as much), so no true point is ever removed.
 
 The receiver's ``gate`` object (what an omniscient producer plans against, what the figures
 draw) is the motion-aware box around its estimate, ``iota^_{k-1} + u^r_{k-1} + Theta``: a
@@ -79,11 +79,12 @@ from illusion.world.sensing import CalibratedSensor
 
 __all__ = [
     "MAX_PASS_VERTICES",
-    "SPAN_PER_BOUND",
+    "SPAN_PER_WIDTH",
     "BoundedSet",
     "SetValuedReceiver",
     "annulus_polygon",
     "annulus_radii",
+    "annulus_width",
     "check_cost",
     "minkowski_box",
     "pass_vertices",
@@ -109,17 +110,21 @@ MAX_SEGMENTS = 8192
 MIN_SEGMENTS = 16
 #: A set with more vertices than this is simplified conservatively.
 MAX_VERTICES = 200
-#: How wide a set of (SV) is, seen from a tower, per unit of the noise bound ``b``: about
-#: ``SPAN_PER_BOUND b`` radians (its size ``D`` over the annulus's radius ``R``; 3.4 b
-#: measured on the paper's towers), and at most 2 (the set lies within that circle).
-SPAN_PER_BOUND = 4.0
+#: How wide a set of (SV) is, seen from a tower, per unit of its annuli's relative width
+#: ``w = (d_hi - d_lo) / d`` (:func:`annulus_width`): about ``SPAN_PER_WIDTH w`` radians (its
+#: size ``D`` over the annulus's radius ``R``; 3.4 w measured on the paper's towers), and at
+#: most 2 (the set lies within that circle).
+SPAN_PER_WIDTH = 4.0
+#: The distances from a tower, in units of the towers' extent, at which :func:`annulus_width`
+#: reads the law (the widest annulus counts: near a tower the paper's law widens them).
+WIDTH_PROBES = (0.1, 1.0, 10.0)
 #: The most vertices the annulus polygons of one pass of (SV) may have together
-#: (:func:`pass_vertices`, from the towers, the resolution and the noise bound). A stage (two
-#: or three passes, then the set's simplification, centre and next gate) costs about 15-35 us
+#: (:func:`pass_vertices`, from the towers, the resolution and the annuli's width). A stage (two
+#: or three passes, then the set's simplification, centre and next gate) costs about 12-30 us
 #: per vertex cut (shapely/GEOS on one core): at this budget's edges (the paper's three towers
-#: at the finest resolutions allowed, 4.6e-10 under b = 0.01 and 2.3e-8 under b = 0.5 or 0.9;
-#: 1,666 towers at the default; 3,333 at 0.1 under b = 0.9) 0.4-0.7 s a stage and at most
-#: 270 MB (the runs of tests/test_setvalued_edges.py's scenes, measured with /usr/bin/time).
+#: at the finest resolutions allowed, 4.9e-10 under b = 0.01 and 2.3e-8 under b = 0.5 or 0.9;
+#: 1,600 towers at the default; 3,000 at 0.1 under b = 0.9) 0.3-0.6 s a stage and at most
+#: 265 MB (three-stage runs of the motion-aware MPC scene, measured with /usr/bin/time -v).
 MAX_PASS_VERTICES = 20_000
 #: The Chebyshev centre's tolerance as a fraction of the set's bounding-box diagonal (far
 #: below the set's own extent, the receiver's uncertainty).
@@ -218,22 +223,47 @@ def annulus_radii(sensor: CalibratedSensor, y: np.ndarray) -> tuple[np.ndarray, 
     return np.maximum(inner, 0.0), outer
 
 
-def segments_needed(resolution: float, bound: float) -> float:
-    """About how many segments an annulus's polygon needs per arc at ``resolution`` under the
-    noise bound ``bound``: ``sqrt(x / (8 resolution))``, ``x = min(2, SPAN_PER_BOUND bound)``.
+def annulus_width(sensor: CalibratedSensor) -> float:
+    """The relative width ``w = (d_hi - d_lo) / d`` of the widest annulus of (SV) the receiver's
+    law gives under its noise bound ``b``, read at :data:`WIDTH_PROBES` times the towers'
+    extent (their largest distance from their centroid) from a tower: ``d_hi^2 =
+    squared_distance(1, r / (1 + b))``, ``d_lo^2 = squared_distance(1, r / (1 - b))`` with ``r
+    = intensity(1, d^2)`` (0 where the tower itself reads less); about ``b`` for the paper's
+    law far from the towers, ``2 b / n`` for a log-distance exponent ``n``. At most 2."""
+    b = float(sensor.noise.bound)
+    towers = sensor.towers
+    extent = float(np.max(np.hypot(*(towers - towers.mean(axis=0)).T)))
+    d = extent * np.array(WIDTH_PROBES)
+    ones = np.ones_like(d)
+    law = sensor.law
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        r = law.intensity(ones, d * d)
+        peak = law.intensity(ones, np.zeros_like(d))
+        outer = np.sqrt(law.squared_distance(ones, r / (1.0 + b)))
+        high = r / (1.0 - b)
+        inner = np.where(high >= peak, 0.0, np.sqrt(law.squared_distance(ones, high)))
+        w = (outer - inner) / d
+    w = w[np.isfinite(w)]
+    return float(min(2.0, w.max())) if w.size else 2.0
 
-    The sector seen from the tower spans about ``x = D / R`` radians (:data:`SPAN_PER_BOUND`),
+
+def segments_needed(resolution: float, width: float) -> float:
+    """About how many segments an annulus's polygon needs per arc at ``resolution`` when the
+    annuli's relative width is ``width`` (:func:`annulus_width`): ``sqrt(x / (8
+    resolution))``, ``x = min(2, SPAN_PER_WIDTH width)``.
+
+    The sector seen from the tower spans about ``x = D / R`` radians (:data:`SPAN_PER_WIDTH`),
     and the step of :func:`_step_for` at ``tol = resolution D`` is about ``2 sqrt(2 resolution
     x)``: ``x / (2 sqrt(2 resolution x)) = sqrt(x / (8 resolution))``.
     """
-    x = min(2.0, SPAN_PER_BOUND * bound)
+    x = min(2.0, SPAN_PER_WIDTH * width)
     return math.sqrt(x / (8.0 * resolution))
 
 
-def pass_vertices(n_towers: int, resolution: float, bound: float) -> int:
+def pass_vertices(n_towers: int, resolution: float, width: float) -> int:
     """About how many vertices the annulus polygons of one pass of (SV) have: ``n_towers``
     polygons of two arcs of :func:`segments_needed` segments (at most :data:`MAX_SEGMENTS`)."""
-    m = min(MAX_SEGMENTS, math.ceil(segments_needed(resolution, bound)))
+    m = min(MAX_SEGMENTS, math.ceil(segments_needed(resolution, width)))
     return n_towers * 2 * (m + 1)
 
 
@@ -504,11 +534,12 @@ def _vertices(shape: Any) -> int:
     return int(shapely.get_num_coordinates(shape))
 
 
-def check_cost(n_towers: int, resolution: float, bound: float) -> None:
+def check_cost(n_towers: int, resolution: float, width: float, bound: float) -> None:
     """Refuse, before any stage, a resolution whose polygons the receiver could not afford,
-    as :func:`segments_needed` estimates them under the noise bound ``bound``: more than
-    :data:`MAX_SEGMENTS` segments per arc, or more than :data:`MAX_PASS_VERTICES` vertices a
-    pass with ``n_towers`` towers (:func:`pass_vertices`).
+    as :func:`segments_needed` estimates them from the annuli's relative width ``width``
+    (:func:`annulus_width`, under the noise bound ``bound``): more than :data:`MAX_SEGMENTS`
+    segments per arc, or more than :data:`MAX_PASS_VERTICES` vertices a pass with
+    ``n_towers`` towers (:func:`pass_vertices`).
 
     Raises
     ------
@@ -516,22 +547,22 @@ def check_cost(n_towers: int, resolution: float, bound: float) -> None:
         At ``resolution``, with the numbers and the finest resolution allowed (or the most
         towers, when no resolution fits).
     """
-    need = segments_needed(resolution, bound)
-    cut = pass_vertices(n_towers, resolution, bound)
+    need = segments_needed(resolution, width)
+    cut = pass_vertices(n_towers, resolution, width)
     if need <= MAX_SEGMENTS and cut <= MAX_PASS_VERTICES:
         return
-    x = min(2.0, SPAN_PER_BOUND * bound)
+    x = min(2.0, SPAN_PER_WIDTH * width)
     widths = (
-        f"x = min(2, {SPAN_PER_BOUND:g} b) = {x:g}, the set's width seen from its towers under "
-        f"the noise bound b = {bound:g}"
+        f"x = min(2, {SPAN_PER_WIDTH:g} w) = {x:.3g}, the set's width seen from its towers, "
+        f"w = {width:.3g} its annuli's relative width under the noise bound b = {bound:g}"
     )
     cap = min(MAX_SEGMENTS, MAX_PASS_VERTICES // (2 * n_towers) - 1)
-    # segments_needed(finest, bound) <= cap: both bounds hold (two digits, rounded up)
+    # segments_needed(finest, width) <= cap: both bounds hold (two digits, rounded up)
     finest = _round_up(x / (8.0 * cap**2)) if cap >= 1 else math.inf
     if finest <= MAX_RESOLUTION:
         instead = f"at least {finest:g} (the default is {DEFAULT_RESOLUTION:g})"
     else:
-        coarsest = 2 * (math.ceil(segments_needed(MAX_RESOLUTION, bound)) + 1)
+        coarsest = 2 * (math.ceil(segments_needed(MAX_RESOLUTION, width)) + 1)
         instead = (
             f"at most {MAX_PASS_VERTICES // coarsest:,} towers (at the coarsest resolution, "
             f"{MAX_RESOLUTION:g})"
@@ -597,7 +628,7 @@ class SetValuedReceiver(Receiver):
             raise InputError(
                 "resolution", f"must be a number in (0, {MAX_RESOLUTION:g}], got {r!r}"
             )
-        check_cost(self.sensor.n_towers, float(r), float(noise.bound))
+        check_cost(self.sensor.n_towers, float(r), annulus_width(self.sensor), noise.bound)
         object.__setattr__(self, "_segments", segment_cap(self.sensor.n_towers))
         if not isinstance(self.gate, NoGate):
             raise InputError(
