@@ -79,22 +79,19 @@ def test_limits_without_freedom_are_refused_by_check_and_run(
 
 
 @pytest.mark.parametrize(
-    ("limits", "path"),
+    ("limits", "path", "steer"),
     [
-        ({"min": 0.5, "max": 0.5}, "limits.max"),  # below the start s_c
-        ({"min": 1.0, "max": 1.0}, "limits.max"),  # no range
-        ({"min": 2.0, "max": 2.0}, "limits.min"),  # above the start s_c
-        ({"rate": 0.0}, "limits.rate"),
-        ({"rate": 1e-300}, "limits.rate"),
-        ({"rate": float("nan")}, "limits.rate"),
-        ({"max": True}, "limits.max"),
-        ({}, "limits"),
+        ({"min": 0.5, "max": 0.5}, "limits.max", False),  # below the start s_c
+        ({"min": 2.0, "max": 2.0}, "limits.min", False),  # above the start s_c
+        ({"rate": 0.0}, "limits.rate", False),
+        ({"rate": float("nan")}, "limits.rate", False),
+        ({"max": True}, "limits.max", False),
+        ({}, "limits", False),
+        ({"min": 1.0, "max": 1.0}, "limits.max", True),  # checkable, but no range to steer
+        ({"rate": 1e-300}, "limits.rate", True),
     ],
 )
-def test_the_python_api_refuses_them_too(limits, path):
-    with pytest.raises(InputError) as info:
-        TransmitterLimits.from_table(limits, [1.0, 1.0, 1.0])
-    assert info.value.path == path
+def test_the_python_api_refuses_them_too(limits, path, steer):
     scenario = scenario_from_dict(_paper_mpc({"max": 2.0}), warn=False)
     parts = build_parts(scenario, calibrate=False)
     with pytest.raises(InputError) as info:  # at construction, not at the first stage
@@ -112,6 +109,38 @@ def test_the_python_api_refuses_them_too(limits, path):
             "daqp",
         )
     assert info.value.path == path
+    if steer:  # the exact check itself takes any limits (a run.json of honest towers)
+        s_c = np.ones(3)
+        check = TransmitterLimits.from_table(limits, s_c)
+        assert check.respected(np.vstack([s_c, s_c]))
+        assert not check.respected(np.vstack([s_c, s_c * (1 + 1e-12)]))
+    else:
+        with pytest.raises(InputError) as info:
+            TransmitterLimits.from_table(limits, [1.0, 1.0, 1.0])
+        assert info.value.path == path
+
+
+def test_honest_towers_keep_limits_without_freedom_and_decimals_are_forgiven(tmp_path, capsys):
+    # The 'none' producer plans nothing: limits without room are kept trivially.
+    data = _paper_mpc({"min": 1.0, "max": 1.0})
+    data["producer"] = {"policy": "none", "goal": [0.0, 0.0], "limits": {"min": 1.0, "max": 1.0}}
+    data["run"]["max_stages"] = 5
+    path = tmp_path / "none.toml"
+    path.write_text(dumps(data))
+    assert main(["check", str(path)]) == 0
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    capsys.readouterr()
+    import json
+
+    from illusion.run import Run
+
+    doc = json.loads((tmp_path / "o" / "run.json").read_text())
+    assert doc["limits_respected"] is True
+    assert Run.from_json(doc).limits_respected is True
+    # 1.000001 - 1 is 9.9999999992e-07 in binary: the 1e-6 written is 1e-6 wide.
+    assert 1.000001 - 1.0 < 1e-6
+    path.write_text(dumps(_paper_mpc({"min": 1.0, "max": 1.000001})))
+    assert main(["check", str(path)]) == 0, capsys.readouterr().err
 
 
 def test_the_narrowest_range_allowed_runs_and_keeps_it():

@@ -64,7 +64,7 @@ import illusion.receivers.setvalued
 import illusion.world.laws  # noqa: F401
 from illusion import registry
 from illusion.errors import InputError, ScenarioError, ScenarioWarning, quote
-from illusion.producers.limits import check_limits
+from illusion.producers.limits import check_freedom
 from illusion.producers.model import (
     MPC_SOLVERS,
     check_controllable,
@@ -519,14 +519,8 @@ class LimitsTable(_Section):
 
     @model_validator(mode="after")
     def _some(self) -> LimitsTable:
-        """At least one limit, and a range the producer can steer with (by the producer's
-        own rule, :func:`illusion.producers.limits.check_limits`)."""
         if self.min == 0 and self.max is None and self.rate is None:
             raise ValueError("give at least one of min > 0, max or rate")
-        try:
-            check_limits(self.min, self.max, self.rate)
-        except InputError as exc:
-            raise _FieldError(exc.path, exc.message) from None
         return self
 
 
@@ -654,13 +648,20 @@ class ProducerSection(_PartSection):
     def _limits_apply(self) -> ProducerSection:
         """Limits need a producer that plans its intensities (``mpc``; ``none`` transmits the
         calibration, within any limits); the LQR law and the stealth producer cannot honour
-        them, so they are refused rather than ignored."""
+        them, so they are refused rather than ignored. The ``mpc`` producer needs room to
+        steer within them (:func:`illusion.producers.limits.check_freedom`)."""
         if self.limits is not None and self.policy not in LIMITED_POLICIES:
             why = {
                 "lqr": "the LQR law -K_p z has no constraints: it cannot honour transmitter "
                 "limits (use policy 'mpc')",
             }.get(self.policy, f"the {self.policy!r} policy does not honour transmitter limits")
             raise _FieldError("limits", f"{why}; limits are kept by {', '.join(LIMITED_POLICIES)}")
+        if self.limits is not None and self.policy == "mpc":  # it plans: it needs room
+            lim = self.limits
+            try:
+                check_freedom(lim.min, lim.max, lim.rate)
+            except InputError as exc:
+                raise _FieldError(f"limits.{exc.path}", exc.message) from None
         if self.limits is not None and self.policy == "mpc" and self.solver == "riccati":
             raise _FieldError(
                 "solver",

@@ -22,14 +22,15 @@ is found the stage raises :class:`~illusion.errors.InfeasibleError` naming the t
 limit, and the run ends ``infeasible``.
 
 Limits that leave the towers no range (``max - min`` or ``rate`` below
-:data:`MIN_LIMIT_WIDTH`) are refused (:func:`check_limits`): such towers cannot be steered,
-they send their calibration. A row of a linearised QP whose two sides are closer than its
-back-end can tell apart is an equality (:func:`solve_rows`), never handed to the back-end as
-two inequalities.
+:data:`MIN_LIMIT_WIDTH`) are refused to the producer that plans within them
+(:func:`check_freedom`): such towers cannot be steered, they send their calibration. A row of
+a linearised QP whose two sides are closer than its back-end can tell apart is an equality
+(:func:`solve_rows`), never handed to the back-end as two inequalities.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -46,6 +47,7 @@ __all__ = [
     "IntensityModel",
     "LimitedMPC",
     "TransmitterLimits",
+    "check_freedom",
     "check_limits",
     "check_receiver",
     "solve_rows",
@@ -89,8 +91,9 @@ CONVERGED_RTOL = 1e-7
 
 
 def check_limits(low: Any, high: Any, rate: Any) -> None:
-    """``0 <= min <= 1 <= max`` (the towers start at ``s_c``), ``rate > 0``, all finite, and
-    a range of at least :data:`MIN_LIMIT_WIDTH` (``max - min`` and ``rate``), in ``s_c``.
+    """``0 <= min <= 1 <= max`` (the towers start at ``s_c``), ``rate > 0``, all finite, and at
+    least one limit given. Any such limits can be checked (:meth:`TransmitterLimits.violation`);
+    a producer that plans within them needs room too (:func:`check_freedom`).
 
     Raises
     ------
@@ -113,17 +116,32 @@ def check_limits(low: Any, high: Any, rate: Any) -> None:
         raise InputError("rate", f"must be positive, got {rate:g}")
     if low == 0.0 and high is None and rate is None:
         raise InputError("", "give at least one of min > 0, max or rate")
+
+
+def check_freedom(low: Any, high: Any, rate: Any) -> None:
+    """Limits a producer can steer within: ``max - min`` and ``rate`` at least
+    :data:`MIN_LIMIT_WIDTH` (in ``s_c``; the rounding of the numbers as written, a few ulps of
+    ``max``, is forgiven: ``max = 1.000001`` over ``min = 1`` is 1e-6 wide).
+
+    Raises
+    ------
+    InputError
+        At ``max`` or ``rate``, with the bound and why.
+    """
     room = (
         f"at least {MIN_LIMIT_WIDTH:g} x s_c: the producer keeps {MARGIN_RTOL:g} x s_c inside "
         f"every limit, and its QP resolves a row to 1e-9 of its terms"
     )
-    if high is not None and float(high) - low < MIN_LIMIT_WIDTH:
-        raise InputError(
-            "max",
-            f"max - min = {float(high) - low:g} leaves the towers no range to steer with "
-            f"({room}); towers that always send their calibration are policy = 'none'",
-        )
-    if rate is not None and float(rate) < MIN_LIMIT_WIDTH:
+    low = 0.0 if low is None else float(low)
+    if high is not None:
+        width = float(high) - low
+        if width < MIN_LIMIT_WIDTH - 4.0 * math.ulp(max(1.0, float(high))):
+            raise InputError(
+                "max",
+                f"max - min = {width:g} leaves the towers no range to steer with ({room}); "
+                "towers that always send their calibration are policy = 'none'",
+            )
+    if rate is not None and float(rate) < MIN_LIMIT_WIDTH * (1.0 - 4.0 * np.finfo(float).eps):
         raise InputError(
             "rate",
             f"{float(rate):g} x s_c per stage leaves the towers no change to steer with "
@@ -131,9 +149,10 @@ def check_limits(low: Any, high: Any, rate: Any) -> None:
         )
 
 
-def _limit_fields(table: Any) -> tuple[Any, Any, Any]:
+def _limit_fields(table: Any, steer: bool = False) -> tuple[Any, Any, Any]:
     """``(min, max, rate)`` of ``producer.limits`` (a mapping or the validated table),
-    checked (:func:`check_limits`; an error at ``limits.max``)."""
+    checked (:func:`check_limits`; with ``steer``, :func:`check_freedom` too; an error at
+    ``limits.max``)."""
     if isinstance(table, dict):
         get = table.get
     elif table is not None and all(hasattr(table, k) for k in ("min", "max", "rate")):
@@ -143,6 +162,8 @@ def _limit_fields(table: Any) -> tuple[Any, Any, Any]:
     low, high, rate = get("min"), get("max"), get("rate")
     try:
         check_limits(low, high, rate)
+        if steer:
+            check_freedom(low, high, rate)
     except InputError as exc:
         raise exc.within("limits") from None
     return low, high, rate
@@ -341,7 +362,7 @@ class LimitedMPC(Producer):
         from illusion.solvers.condensed import CondensedRows, condense
 
         super().__init__(receiver, plain, goal)
-        _limit_fields(limits)  # refused now, not at stage 1
+        _limit_fields(limits, steer=True)  # refused now, not at stage 1
         self.table = limits
         self.limits: TransmitterLimits | None = None  # known once s_c is (stage 1)
         self.qp = CondensedRows(np.asarray(A), np.asarray(B), Q, R, horizon)
