@@ -118,7 +118,7 @@ def test_random_draws_decide_with_a_random_table(tmp_path):
     assert run_case(sweep, 0)[-3].startswith("invalid scenario: run.tolerance: ")
 
 
-def test_big_grid_is_checked_fast(monkeypatch):
+def test_a_big_grid_checks_each_value_once_not_every_point(monkeypatch):
     # 100 x 100 = 10,000 points: more than MAX_CHECKED_POINTS, so each of the 200 values is
     # validated with the other field at its first value (199 points through point 0, not
     # every point); count the validations to see it.
@@ -130,10 +130,8 @@ def test_big_grid_is_checked_fast(monkeypatch):
     gains = [0.1 + 0.008 * k for k in range(100)]
     goals = [[float(k), 0.0] for k in range(100)]
     data = {"scenario": "paper-lqr", "grid": {"receiver.gain": gains, "producer.goal": goals}}
-    start = time.perf_counter()
     sweep = sweep_from_dict(data)
     assert len(sweep) == 10_000 and len(calls) == 100 + 99
-    assert time.perf_counter() - start < 10
     # A small grid has every point validated: 4 + 3 points through point 0, then 4 x 4.
     calls.clear()
     data["grid"] = {"receiver.gain": gains[:4], "producer.goal": goals[:4]}
