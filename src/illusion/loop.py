@@ -31,7 +31,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from illusion.config.build import build_detectors, build_producer, build_receiver, build_world
+from illusion.config.build import (
+    build_parts,
+    build_producer,
+    build_receiver,
+)
 from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
 from illusion.errors import InfeasibleError, InputError, NumericalError, ScenarioError, one_line
 from illusion.istate import EMPTY, Empty, IState, as_istate
@@ -292,13 +296,17 @@ def simulate(
     scenario = revalidate(scenario)
     _check_part(receiver, "receiver", Receiver, _RECEIVER_NEEDS)
     _check_part(producer, "producer", Producer, _PRODUCER_NEEDS)
-    receiver = receiver if receiver is not None else build_receiver(scenario)
-    producer = producer if producer is not None else build_producer(scenario, receiver)
-    world = world if world is not None else build_world(scenario, receiver)
-    detectors = tuple(build_detectors(scenario, receiver) if detectors is None else detectors)
-    names = [d.name for d in detectors]
-    if len(set(names)) != len(names):
-        raise InputError("detectors", f"detectors need distinct names, got {names}")
+    # The parts as `illusion check` and `illusion run` build and check them (one function,
+    # so the API refuses what the command line refuses); a part given replaces its own.
+    parts = build_parts(
+        scenario, receiver=receiver, producer=producer, world=world, detectors=detectors
+    )
+    receiver, producer, world, detectors = (
+        parts.receiver,
+        parts.producer,
+        parts.world,
+        parts.detectors,
+    )
     prepare(producer, detectors, world)
     if engine not in ENGINES:
         raise InputError("engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import argparse
 
-from illusion.cli.check import SCENARIO_HELP, load
+from illusion.cli.check import SCENARIO_HELP, load, load_parts
 from illusion.cli.console import one_line, wrote
 
 
@@ -44,7 +44,6 @@ def cmd_reach(args: argparse.Namespace) -> int:
     import numpy as np
 
     from illusion.cli.outputs import REACH_FILES
-    from illusion.config.build import build_receiver
     from illusion.errors import (
         InfeasibleError,
         InputError,
@@ -60,7 +59,9 @@ def cmd_reach(args: argparse.Namespace) -> int:
     if not 1 <= args.stages <= MAX_STAGES:
         raise UsageError(f"must be within 1 .. {MAX_STAGES}, got {args.stages}", "--stages")
     scenario = load(args.scenario)
-    receiver = build_receiver(scenario)
+    # Refused as `illusion check` and `run` refuse it (every part built, nothing calibrated);
+    # the set itself depends on the receiver alone.
+    receiver = load_parts(scenario, args.scenario, calibrate=False).receiver
     start = np.array(scenario.receiver.start, dtype=float)
     try:
         reach = reachable_set(receiver, start, args.stages, believed_arrived=args.believed_arrived)

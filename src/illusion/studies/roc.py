@@ -252,20 +252,12 @@ def _check_arms(study: RocStudy, file: str | None) -> None:
 
 
 def _build_parts(data: dict[str, Any]) -> None:
-    """Validate ``data`` and build its receiver, producer, world and detectors, as a run does."""
-    from illusion.config.build import (
-        build_detectors,
-        build_producer,
-        build_receiver,
-        build_world,
-    )
+    """Validate ``data`` and build and check its parts as a run does
+    (:func:`illusion.config.build.build_parts`)."""
+    from illusion.config.build import build_parts
     from illusion.config.scenario import scenario_from_dict
 
-    scenario = scenario_from_dict(data)
-    receiver = build_receiver(scenario)
-    build_producer(scenario, receiver)
-    build_world(scenario, receiver)
-    build_detectors(scenario, receiver)
+    build_parts(scenario_from_dict(data))
 
 
 # -- the curve --------------------------------------------------------------------------------
