@@ -4,8 +4,9 @@ Random scenes of each compiled family (``illusion.fastloop``: the paper's receiv
 each law, LQR and riccati MPC; ``illusion.fastnoise``: a Kalman receiver under log-normal or
 Gaussian noise, honest or attacked by LQR or riccati MPC, with innovation detectors), with
 robots starting on a tower, next to one (1e-12..1e-3 away) or anywhere, law parameters from
-their ends (exponents 1e-300..10, reference distances 1e-300..1e3) and calibrations at the
-ends of their range (1e-100, 1e100). Either both engines raise the same error, or both make
+their ends (exponents 7.2e-12..10 and reference distances 1.5e-154..1e3, the smallest
+float64 keeps a digit with, and now and then one the scenario refuses) and calibrations at
+the ends of their range (1e-100, 1e100). Either both engines raise the same error, or both make
 a run with the same stages, outcome and reason and the same numbers to 1e-9 of their size
 (``tests/test_fastloop.py``'s tolerance); the compiled run says whether the kernel made it
 or handed it back (``Run.engine``). Never a different error, never a crash.
@@ -23,9 +24,11 @@ from illusion import ScenarioError, scenario_from_dict, simulate
 
 TOWERS = [[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0]]
 
-#: The ends of the laws' parameters and of the calibration range, and values between.
-EXPONENTS = [1e-300, 1e-12, 1e-9, 1e-3, 0.5, 2.0, 3.5, 10.0]
-REFERENCE_DISTANCES = [1e-300, 1e-160, 1e-150, 1e-12, 1e-3, 1.0, 30.0, 1e3]
+#: The ends of the laws' parameters (the smallest accepted, ``config.scenario._law_parameter``:
+#: an exponent of 7.1e-12 and a ``d0`` of 1.49e-154, and one below each, refused at load) and
+#: of the calibration range, and values between.
+EXPONENTS = [1e-300, 7.2e-12, 1e-11, 1e-9, 1e-3, 0.5, 2.0, 3.5, 10.0]
+REFERENCE_DISTANCES = [1e-300, 1.5e-154, 1e-150, 1e-12, 1e-3, 1.0, 30.0, 1e3]
 CALIBRATIONS = [1e-100, 1e-30, 1.0, 1e30, 1e100]
 
 
@@ -58,11 +61,11 @@ def _world(draw) -> dict:
     world: dict = {"law": law}
     if law == "log-distance":
         world["exponent"] = draw(
-            st.one_of(st.sampled_from(EXPONENTS), st.floats(-300, 1).map(lambda e: 10.0**e))
+            st.one_of(st.sampled_from(EXPONENTS), st.floats(-11.1, 1).map(lambda e: 10.0**e))
         )
         world["reference_distance"] = draw(
             st.one_of(
-                st.sampled_from(REFERENCE_DISTANCES), st.floats(-300, 3).map(lambda e: 10.0**e)
+                st.sampled_from(REFERENCE_DISTANCES), st.floats(-153.8, 3).map(lambda e: 10.0**e)
             )
         )
     return world
@@ -251,7 +254,7 @@ def test_a_kalman_run_whose_innovations_are_rounding_is_numerical_in_both_engine
         "towers": {"positions": TOWERS, "calibration": [1e30, 1e30, 1e-100]},
         "world": {
             "law": "log-distance",
-            "exponent": 1e-12,
+            "exponent": 1e-11,
             "reference_distance": 1e-150,
             "noise": {"kind": "gaussian", "sigma": 1e-9},
         },
