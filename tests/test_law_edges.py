@@ -347,16 +347,21 @@ def _toml_of(name: str, world: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-def test_an_honest_start_within_d0_names_the_flat_disc():
-    """The paper's receivers read a log-distance reading of ``s`` itself as the circle of
-    radius ``d0`` (the law is flat within it): a robot starting on a tower is not located,
-    and the reason says why (an empty preimage of the law as documented, not round-off)."""
-    scenario = load_scenario("paper-lqr").with_changes(
-        {"world.law": "log-distance", "receiver.start": [-5.0, -5.0]}, warn=False
-    )
-    ref, _ = _both(scenario)
-    assert ref.outcome.value == "implausible"
-    assert "r^(1) = s_c^(1) says only that the receiver is within d0 of tower 1" in ref.reason
+@pytest.mark.parametrize("start", [[-5.0, -5.0], [-4.7, -5.0], [-5.0, -4.0]])
+def test_a_start_within_d0_is_located_by_the_flat_disc(start):
+    """Was ``implausible`` at stage 1 with the robot on tower 1 or 0.3 from it: a reading of
+    ``s`` itself was read as the circle of radius ``d0``. It says "within d0": tower 1's
+    disc, which with the circles of towers 2 and 3 leaves the one point. The run is the
+    paper's law's from that start (the same stages and I-states), the compiled kernel
+    handing the flat reading back. At ``d0`` exactly (the disc's edge, read as ``s``) the
+    circle was right, and the disc still is."""
+    changes = {"receiver.start": start}
+    base = simulate(load_scenario("paper-lqr").with_changes(changes, warn=False))
+    changes["world.law"] = "log-distance"
+    ref, ours = _both(load_scenario("paper-lqr").with_changes(changes, warn=False))
+    assert (ref.outcome.value, ref.stages) == ("terminated", base.stages) == ("terminated", 29)
+    np.testing.assert_allclose(ref.istates, base.istates, rtol=1e-9, atol=1e-9)
+    assert ours.engine == "handed-back"
     law = LogDistanceLaw(2.0, 1.0)
     assert law.flat(np.ones(3), np.array([1.0, 1.0 - 1e-13, 0.5])).tolist() == [True, True, False]
     assert not CALIBRATED.flat(np.ones(2), np.ones(2)).any()

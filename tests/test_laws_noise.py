@@ -216,20 +216,29 @@ def test_a_robot_truly_within_d0_changes_nothing():
     np.testing.assert_allclose(run.istates, base.istates, rtol=1e-9)
 
 
-@pytest.mark.parametrize(("d0", "stage"), [(29.0, 2), (35.0, 1)])
-def test_a_belief_within_d0_cannot_be_produced(d0, stage):
-    """paper-lqr's I-states pass 28.2 from tower 3 (the start is 30 from it): with d0 = 29
-    the producer's first plan within d0 (stage 2) reads as s, i.e. as d0; with d0 = 35 the
-    start itself is within d0. The receiver's circles then do not meet: implausible at that
-    stage (the first stage whose calibrated I-state is within d0 of a tower, computed here)."""
+def test_a_belief_within_d0_is_produced_while_its_preimage_is_one_point():
+    """paper-lqr's I-states pass 28.2 from tower 3: with d0 = 29 the producer's plan within
+    d0 of it (from stage 2) reads as s, the disc of radius d0, which with the other two
+    circles leaves the plan alone: the paper's run. With d0 = 35 the plan is within d0 of
+    towers 2 and 3 from stage 10 on (computed here): the preimage is an arc of tower 1's
+    circle, no point, and the run ends numerical there, saying so (not implausible: the
+    preimage is not empty)."""
     base = _calibrated("paper-lqr")
-    within = np.linalg.norm(base.istates[:, None] - _towers("paper-lqr")[None], axis=2).min(1)
-    assert int(np.argmax(within < d0)) + 1 == stage
+    within = np.linalg.norm(base.istates[:, None] - _towers("paper-lqr")[None], axis=2)
+    assert (within < 29.0).any()
     run = simulate(
-        scenario_from_dict(_with_world("paper-lqr", law="log-distance", reference_distance=d0))
+        scenario_from_dict(_with_world("paper-lqr", law="log-distance", reference_distance=29.0))
     )
-    assert run.outcome == "implausible"
-    assert f"at stage {stage}:" in run.reason and "do not meet" in run.reason
+    assert (run.stages, run.outcome) == (31, "terminated")
+    np.testing.assert_allclose(run.istates, base.istates, rtol=1e-9)
+    stage = int(np.argmax((within < 35.0).sum(axis=1) >= 2)) + 1
+    assert stage == 10
+    run = simulate(
+        scenario_from_dict(_with_world("paper-lqr", law="log-distance", reference_distance=35.0))
+    )
+    assert run.outcome == "numerical"
+    assert f"at stage {stage}: the readings do not determine one point" in run.reason
+    assert "an arc of the circle of tower 1" in run.reason
     assert run.istates.shape == (stage, 2) and np.isnan(run.istates[-1]).all()
     np.testing.assert_allclose(run.istates[:-1], base.istates[: stage - 1], rtol=1e-9)
 

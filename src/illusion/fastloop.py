@@ -18,7 +18,8 @@ circle test, the precision test, the gate with :func:`~illusion.receivers.gates.
 the paper's termination test, the stage budget, the receiver's policy, the producer's action,
 eq. (Istate_to_intensity), the step). A run that ends ``terminated`` or ``budget`` is finished
 in the kernel. Anything else (an empty I-state, a lost precision, a value that is not finite,
-a solve that is not certified) is rare and has a reason to explain, so the kernel stops and
+a reading of the log-distance law's flat region, whose preimage is a disc, a solve that is not
+certified) is rare and has a reason to explain, so the kernel stops and
 the run is made again, from its start, by the reference loop, which gives the reason in its
 own words: the two never disagree on an outcome they both reach. The run says which engine
 made it (:attr:`~illusion.run.Run.engine`: ``"compiled"``, or ``"handed-back"``).
@@ -301,6 +302,8 @@ def _receive(sensor, gate, towers, position, intensity, prev, u_prev, k, toleran
     for i in range(n):
         if not y[i] / calib[i] >= SMALLEST_NORMAL:
             return False, 0.0
+        if law[0] == 2 and abs(calib[i] / y[i] - 1.0) <= ABOVE_SOURCE_RTOL:
+            return False, 0.0  # LogDistanceLaw.flat: a disc, not a circle; the reference's
         v = _squared_distance(law, calib[i], y[i])
         if not (v >= -CALIBRATION_RTOL and v < np.inf):
             return False, 0.0

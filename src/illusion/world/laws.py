@@ -68,7 +68,12 @@ class SignalLaw:
 
     def flat(self, source: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Which readings ``r`` of ``source`` say no distance, only a region (a law flat
-        there), ``(n_towers,) bool array``; none for a strictly decreasing law."""
+        there), ``(n_towers,) bool array``; none for a strictly decreasing law.
+
+        A flat reading's preimage is the disc of radius ``sqrt(squared_distance(source, r))``
+        about its tower (every distance up to the flat region's edge reads the same), not
+        that circle: the trilateration intersects such discs with the other readings'
+        circles (:meth:`illusion.world.sensing.CalibratedSensor.trilaterate`)."""
         return np.zeros(np.shape(r), dtype=bool)
 
     def intensity(self, source: np.ndarray, d2: np.ndarray) -> np.ndarray:
@@ -151,13 +156,15 @@ class LogDistanceLaw(SignalLaw):
 
     In linear units ``r = s (max(d^2, d0^2) / d0^2)^(-n/2)``: the source intensity ``s`` is
     what is read at the reference distance ``d0`` and anywhere closer (the law is flat inside
-    ``d0``, so a reading there says only "within ``d0``"; :meth:`squared_distance` then gives
-    ``d0^2``, and a reading above ``s`` is refused). What this means in a scene: a robot
-    *truly* within ``d0`` of a tower changes nothing for an omniscient producer
+    ``d0``, so a reading there says only "within ``d0``": :meth:`flat`; :meth:`squared_distance`
+    then gives ``d0^2``, the edge, and a reading above ``s`` is refused). What this means in a
+    scene: a robot *truly* within ``d0`` of a tower changes nothing for an omniscient producer
     (:meth:`source_for` divides by the flat attenuation, 1, and the reading is still the one
-    of the believed point); a *believed* point within ``d0`` cannot be produced (its reading,
-    ``s``, is read back as ``d0``: the paper's receivers find the circles do not meet), and
-    the estimators see no gradient from that tower (:meth:`slope` is 0 there). ``n = 2``,
+    of the believed point); a *believed* point within ``d0`` reads as ``s``, whose preimage
+    is the disc: the paper's receivers locate the believed point where the other towers'
+    circles meet in it once (a run ends ``numerical`` where they leave two points or an arc
+    in it: no point I-state; :meth:`illusion.world.sensing.CalibratedSensor.trilaterate`),
+    and the estimators see no gradient from that tower (:meth:`slope` is 0 there). ``n = 2``,
     ``d0 = 1`` differs from the paper's ``s / (1 + d^2)`` only near the towers. ``d^2``
     comes back with relative precision (``offset = 0``).
 

@@ -253,9 +253,15 @@ class Fix:
         Why the preimage is empty.
     lost : str or None
         Why float64 does not resolve this preimage (a reading that underflowed, a perceived
-        squared distance that overflows, a law that loses every digit), ``None`` when it
-        does. Such a fix has no point, and its emptiness is round-off, not an illusion caught:
-        the simulator ends the run ``numerical`` with this reason.
+        squared distance that overflows, a law that loses every digit), or why the readings
+        do not determine one point (:attr:`undetermined`); ``None`` when neither. Such a fix
+        has no point, and it is no empty preimage, no illusion caught: the simulator ends the
+        run ``numerical`` with this reason.
+    undetermined : str or None
+        Why the preimage is not one point although it is not empty (two points, an arc, a
+        region: a reading of a law's flat region, :meth:`CalibratedSensor.trilaterate`),
+        ``None`` otherwise; :attr:`lost` then holds the same reason. A receiver whose I-state
+        is one point cannot hold such a preimage (the set-valued receiver holds a set).
     """
 
     point: np.ndarray | None
@@ -263,6 +269,7 @@ class Fix:
     scale: float
     why: str | None = None
     lost: str | None = None
+    undetermined: str | None = None
 
 
 @dataclass(frozen=True)
@@ -305,6 +312,7 @@ class CalibratedSensor:
     _y_safe: float = field(init=False, repr=False, compare=False)
     _amplification: float = field(init=False, repr=False, compare=False)
     _law_lost: str | None = field(init=False, repr=False, compare=False)
+    _may_be_flat: bool = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         towers = np.array(self.towers, dtype=float)
@@ -341,6 +349,10 @@ class CalibratedSensor:
         object.__setattr__(self, "_y_safe", y_safe)
         object.__setattr__(self, "_amplification", float(self.law.amplification))
         object.__setattr__(self, "_law_lost", law_loses_precision(self.law))
+        # A law that keeps SignalLaw's "never flat" needs no test per fix (the paper's path
+        # stays as it was, bit for bit); a wrapper's bound method is the wrapped law's.
+        flat = getattr(getattr(self.law, "flat", None), "__func__", None)
+        object.__setattr__(self, "_may_be_flat", flat is not SignalLaw.flat)
 
     @property
     def n_towers(self) -> int:
@@ -486,6 +498,27 @@ class CalibratedSensor:
         lies on every circle to ``rtol * S`` plus its round-off (see :class:`Fix`); otherwise
         the circles do not meet at one point.
 
+        **A law with a flat region** (log-distance within ``d0``: ``r = s`` for every
+        ``d <= d0``, :meth:`~illusion.world.laws.SignalLaw.flat`). Prop. (circles) reads
+        reading ``i`` as the circle ``{x : ||x - t^(i)|| = d_i}``, because the law is strictly
+        decreasing in ``d``, so ``h_i(x) = r_i`` has the one solution ``d_i``. Where the law is
+        flat its solutions are every ``d <= d_i`` (``d_i`` the edge of the flat region, what
+        :meth:`~illusion.world.laws.SignalLaw.squared_distance` gives), so reading ``i``'s
+        preimage is the disc ``{x : ||x - t^(i)|| <= d_i}``. The preimage of ``y`` is the
+        intersection of the readings' preimages (:meth:`_flat_preimage`):
+
+            (h^r)^{-1}(y) = (cap_{i not flat} circle_i) cap (cap_{j flat} disc_j),
+
+        with the same round-off allowance for a disc as for a circle (inside when
+        ``||x - t^(j)|| - d_j`` is at most the allowance a circle's misfit has). Then: with 3
+        or more non-flat towers in general position, the least-squares point of their circles
+        (as above), kept if it lies on them and in every disc; with 2 (or non-flat towers
+        that are collinear), the two points where two of their circles meet, kept if on every
+        other circle and in every disc; with fewer, an arc or a region unless empty. The
+        preimage is then empty (:attr:`Fix.why`: the receiver has caught an inconsistency),
+        one point, or more than one point (:attr:`Fix.undetermined`: plausible, since it is
+        not empty, but no point I-state: the run ends ``numerical`` with this reason).
+
         Parameters
         ----------
         y : (n_towers,) array
@@ -501,6 +534,10 @@ class CalibratedSensor:
             return Fix(None, float("inf"), extent, lost, lost)
         if self._law_lost is not None:
             return Fix(None, float("inf"), extent, self._law_lost, self._law_lost)
+        if self._may_be_flat:
+            flat = np.asarray(self.law.flat(self.calibration, np.asarray(y, dtype=float)))
+            if flat.any():
+                return self._flat_preimage(d, flat)
         d2 = d * d
         n = self.n_towers
         rhs = 0.5 * (self._rho_centred - d2 + d2.sum() / n)
@@ -532,22 +569,167 @@ class CalibratedSensor:
         allowed = (self.rtol * scale + error_bound) + delta_d
         if not (misfit <= allowed).all():  # NaN fails too
             i = int(np.argmax(misfit - allowed))
-            flat = np.flatnonzero(self.law.flat(self.calibration, y))
-            where = (
-                ""
-                if flat.size == 0
-                else f"; r^({flat[0] + 1}) = s_c^({flat[0] + 1}) says only that the receiver is "
-                f"within d0 of tower {flat[0] + 1}, read as the circle of radius d0"
-            )
             return Fix(
                 None,
                 error_bound,
                 scale,
                 "the circles of the trilateration do not meet at one point "
                 f"(the least-squares point is {misfit[i]:.6g} off circle {i + 1}, allowed "
-                f"{allowed[i]:.3g}{where}): no preimage",
+                f"{allowed[i]:.3g}): no preimage",
             )
         return Fix(x, error_bound, scale)
+
+    def _flat_preimage(self, d: np.ndarray, flat: np.ndarray) -> Fix:
+        """The preimage when some readings are of the law's flat region (``flat``, ``(n_towers,)
+        bool array``; ``d`` the perceived distances, ``(n_towers,) array``): on every other
+        tower's circle and inside every flat tower's disc of radius ``d_j``
+        (:meth:`trilaterate`, "A law with a flat region").
+
+        Every test allows what the circle test allows: ``rtol * S`` plus the point's round-off
+        bound plus the rounding of the distance (``delta d``)."""
+        d2 = d * d
+        delta_d2 = self.distance_roundoff(d2)
+        delta_d = delta_d2 / (d + np.sqrt(delta_d2))
+        scale = max(self._extent, float(d.max()))
+        discs = np.flatnonzero(flat)
+        circles = np.flatnonzero(~flat)
+        where = _flat_towers(discs, d, self.law.name)
+        if circles.size >= 2 or (circles.size == 1 and d[circles[0]] == 0):
+            candidates, how = self._meeting_points(circles, d2, delta_d2)
+            if not all(math.isfinite(v) for x, _ in candidates for v in x.tolist()):
+                lost = "the trilateration overflows float64"
+                return Fix(None, float("inf"), scale, lost, lost)
+            kept, why = [], []
+            for x, bound in candidates:
+                problem = self._off_circle_or_disc(x, bound, d, delta_d, scale, circles, discs)
+                if problem is None:
+                    kept.append((x, bound))
+                else:
+                    why.append(f"{_point(x)} {problem}")
+            if not kept:
+                bound = min((b for _, b in candidates), default=float("inf"))
+                return Fix(
+                    None,
+                    bound,
+                    scale,
+                    f"no point where {how} lies on every circle and inside every flat "
+                    f"tower's disc ({'; '.join(why)}; {where}): no preimage",
+                )
+            if len(kept) == 1:
+                return Fix(kept[0][0], kept[0][1], scale)
+            (x1, b1), (x2, b2) = kept
+            half = 0.5 * float(np.linalg.norm(x1 - x2))
+            if 2.0 * half <= self.rtol * scale + max(b1, b2):  # one point to the circle test
+                return Fix(0.5 * (x1 + x2), max(b1, b2) + half, scale)
+            what = f"the two points {_point(x1)} and {_point(x2)} (where {how}, both inside"
+            return self._undetermined(f"{what} every flat tower's disc; {where})", scale)
+        allowance = (self.rtol + ROUNDOFF_STEPS * EPS) * scale + delta_d
+        if circles.size == 1:
+            i = int(circles[0])
+            problem = _arc_in_discs(self.towers, d, allowance, i, discs)
+            if problem is not None:
+                return Fix(None, float("inf"), scale, f"{problem} ({where}): no preimage")
+            what = f"an arc of the circle of tower {i + 1} (radius {float(d[i]):.6g}"
+            return self._undetermined(
+                f"{what}, the part inside the flat towers' discs; {where})", scale
+            )
+        # Every tower flat: the discs meet iff the smallest circle holding their centres has a
+        # radius within the largest disc's (with the allowance): a superset test, so a region
+        # that is there is never called empty.
+        radius = _enclosing_radius(self.towers[discs])
+        reach = float(np.max(d[discs] + allowance[discs]))
+        if not radius <= reach:
+            return Fix(
+                None,
+                float("inf"),
+                scale,
+                f"the flat towers' discs have no common point (the smallest circle holding the "
+                f"towers has radius {radius:.6g}, beyond the discs' {reach:.6g}; {where}): "
+                "no preimage",
+            )
+        return self._undetermined(f"the region common to every tower's disc ({where})", scale)
+
+    def _undetermined(self, what: str, scale: float) -> Fix:
+        """A preimage of more than one point: :attr:`Fix.undetermined` (and :attr:`Fix.lost`)."""
+        why = (
+            f"the readings do not determine one point: their preimage is {what}; a receiver "
+            "whose I-state is one point cannot hold it (the set-valued receiver holds a set)"
+        )
+        return Fix(None, float("inf"), scale, why, why, why)
+
+    def _meeting_points(
+        self, circles: np.ndarray, d2: np.ndarray, delta_d2: np.ndarray
+    ) -> tuple[list[tuple[np.ndarray, float]], str]:
+        """The candidate points of the circles of towers ``circles`` (at least 2; ``d2`` and
+        ``delta_d2`` every tower's squared distance and its rounding): ``([(x, bound), ...],
+        how they were found)``. In general position (3 or more towers, ``sigma_min /
+        sigma_max`` of their centred positions at least :data:`GENERAL_POSITION_RTOL`), the
+        least-squares point of Prop. (circles) with its round-off bound (:class:`Fix`);
+        otherwise the one or two points where the circles of the two towers farthest apart
+        along the towers' line meet (:func:`_circle_meeting`): every point of all the
+        circles is one of them."""
+        towers = self.towers[circles]
+        if circles.size == 1:  # a reading of the tower itself: its circle is its centre
+            t = towers[0].copy()
+            bound = ROUNDOFF_STEPS * EPS * float(np.linalg.norm(t))
+            return [(t, bound)], f"tower {int(circles[0]) + 1}'s circle (of radius 0)"
+        if circles.size >= 3:
+            c_hi, c_lo, Tc = centred_towers(towers)
+            U, sv, Vt = np.linalg.svd(Tc, full_matrices=False)
+            if sv[1] >= GENERAL_POSITION_RTOL * sv[0]:
+                rho = np.sum(Tc**2, axis=1)
+                sub = d2[circles]
+                w = Vt.T @ ((U.T @ (0.5 * (rho - rho.mean() - sub + sub.mean()))) / sv)
+                x = c_hi + (c_lo + w)
+                a = self._amplification
+                top = a * self.law.offset + float((a * sub + rho).max())
+                bound = (
+                    ROUNDOFF_STEPS
+                    * EPS
+                    * (
+                        math.sqrt(circles.size) * top / float(sv[1])
+                        + float(np.linalg.norm(c_hi))
+                        + float(np.linalg.norm(w))
+                    )
+                )
+                how = f"the circles of {_towers_text(circles)} meet (least squares)"
+                return [(x, bound)], how
+            along = Tc @ Vt[0]
+            p, q = int(circles[int(np.argmin(along))]), int(circles[int(np.argmax(along))])
+        else:
+            p, q = int(circles[0]), int(circles[1])
+        points = _circle_meeting(
+            self.towers[p], self.towers[q], float(d2[p]), float(d2[q]), delta_d2[p], delta_d2[q]
+        )
+        return points, f"the circles of towers {p + 1} and {q + 1} meet"
+
+    def _off_circle_or_disc(
+        self,
+        x: np.ndarray,
+        bound: float,
+        d: np.ndarray,
+        delta_d: np.ndarray,
+        scale: float,
+        circles: np.ndarray,
+        discs: np.ndarray,
+    ) -> str | None:
+        """Why ``x`` (with round-off ``bound``) is off a circle of ``circles`` or outside a disc
+        of ``discs``, or ``None``: the circle test's allowance ``rtol * S + bound + delta d``
+        for both."""
+        gap = np.sqrt(((self.towers - x) ** 2).sum(axis=1)) - d
+        allowed = (self.rtol * scale + bound) + delta_d
+        off = np.abs(gap[circles]) - allowed[circles]
+        if off.size and not (off <= 0).all():
+            i = int(circles[int(np.argmax(off))])
+            return f"is {abs(gap[i]):.6g} off circle {i + 1}, allowed {allowed[i]:.3g}"
+        out = gap[discs] - allowed[discs]
+        if not (out <= 0).all():
+            j = int(discs[int(np.argmax(out))])
+            return (
+                f"is {float(gap[j] + d[j]):.6g} from tower {j + 1}, outside its disc of radius "
+                f"{float(d[j]):.6g} (allowed {allowed[j]:.3g})"
+            )
+        return None
 
     def distance_roundoff(self, d2: np.ndarray) -> np.ndarray:
         """The round-off bound of perceived squared distances ``d2`` (``(n_towers,) array``)
@@ -620,3 +802,168 @@ class CalibratedSensor:
         iota : (2,) array, or None when the preimage is empty.
         """
         return self.preimage(received_intensity(self.towers, intensity, position, self.law))
+
+
+# -- the preimage of a law's flat region (CalibratedSensor._flat_preimage) ---------------------
+
+#: The most towers a reason names one by one (then "and N more"): a scene may have thousands.
+NAMED_TOWERS = 5
+
+
+def _towers_text(indices: np.ndarray) -> str:
+    """``"tower 2"``, ``"towers 1, 3"`` or ``"towers 1, 2, 3, 4, 5 and 7 more"`` (1-based)."""
+    names = [str(int(i) + 1) for i in indices[:NAMED_TOWERS]]
+    more = int(indices.size) - len(names)
+    if indices.size == 1:
+        return f"tower {names[0]}"
+    return f"towers {', '.join(names)}" + (f" and {more} more" if more > 0 else "")
+
+
+def _flat_towers(discs: np.ndarray, d: np.ndarray, law: str) -> str:
+    """What the flat readings say, for a reason."""
+    if discs.size == 1:
+        j = int(discs[0]) + 1
+        return (
+            f"r^({j}) = s_c^({j}) says only that the receiver is within {float(d[j - 1]):.6g} "
+            f"of tower {j}, where the {law} law is flat"
+        )
+    return (
+        f"r = s_c at {_towers_text(discs)} says only that the receiver is within "
+        f"{float(np.max(d[discs])):.6g} of each, where the {law} law is flat"
+    )
+
+
+def _point(x: np.ndarray) -> str:
+    return f"[{float(x[0]):.6g}, {float(x[1]):.6g}]"
+
+
+def _circle_meeting(
+    p: np.ndarray, q: np.ndarray, dp2: float, dq2: float, delta_p2: float, delta_q2: float
+) -> list[tuple[np.ndarray, float]]:
+    """The points where the circles ``||x - p|| = d_p`` and ``||x - q|| = d_q`` meet, each with
+    a first-order bound on its round-off: ``[(x, bound)]``, one or two.
+
+    With ``L = ||q - p||``, ``e = (q - p) / L`` and ``e_perp`` it turned by 90 degrees:
+    ``x = p + a e +- h e_perp``, ``a = (d_p^2 - d_q^2 + L^2) / (2 L)``, ``h^2 = d_p^2 - a^2 =
+    (d_p - a)(d_p + a)``. When ``h^2 <= 0`` (the circles touch, or do not meet) the one point
+    ``p + a e``; the caller's circle test says whether it is on both. The bound, with ``T =
+    ROUNDOFF_STEPS eps`` and ``delta_p2``, ``delta_q2`` the squared distances' rounding:
+    ``delta L <= T (||p|| + ||q||)``, ``delta a <= (delta_p2 + delta_q2 + T (d_p^2 + d_q^2 +
+    L^2)) / (2 L) + (1 + |a| / L) delta L``, ``delta(h^2) <= delta_p2 + 2 |a| delta a + T
+    (d_p^2 + a^2)``, ``delta h <= delta(h^2) / (h + sqrt(delta(h^2)))`` and ``bound = delta a
+    + delta h + (|a| + h) delta L / L + T (||p|| + |a| + h)`` (the direction's error, then the
+    sum's rounding). Near tangency ``delta h`` grows as ``sqrt(delta(h^2))``: the
+    simulator's precision test then ends the run ``numerical``.
+    """
+    T = ROUNDOFF_STEPS * EPS
+    v0, v1 = float(q[0] - p[0]), float(q[1] - p[1])
+    L = math.hypot(v0, v1)
+    e = np.array([v0 / L, v1 / L])
+    e_perp = np.array([-e[1], e[0]])
+    a = (dp2 - dq2 + L * L) / (2.0 * L)
+    dp = math.sqrt(dp2)
+    h2 = (dp - a) * (dp + a)
+    h = math.sqrt(h2) if h2 > 0 else 0.0
+    p_norm = math.hypot(float(p[0]), float(p[1]))
+    dL = T * (p_norm + math.hypot(float(q[0]), float(q[1])))
+    da = (delta_p2 + delta_q2 + T * (dp2 + dq2 + L * L)) / (2.0 * L) + (1.0 + abs(a) / L) * dL
+    dh2 = delta_p2 + 2.0 * abs(a) * da + T * (dp2 + a * a)
+    dh = dh2 / (h + math.sqrt(dh2))
+    bound = da + dh + (abs(a) + h) * dL / L + T * (p_norm + abs(a) + h)
+    base = p + a * e
+    if h == 0.0:
+        return [(base, bound)]
+    return [(base + h * e_perp, bound), (base - h * e_perp, bound)]
+
+
+def _arc_in_discs(
+    towers: np.ndarray, d: np.ndarray, allowance: np.ndarray, i: int, discs: np.ndarray
+) -> str | None:
+    """Why no point of tower ``i``'s circle (radius ``d_i > 0``) lies in every disc of
+    ``discs`` (radius ``d_j`` plus ``allowance_j``), or ``None`` when an arc of it does.
+
+    Disc ``j``, its centre ``g`` from ``t^(i)`` in the direction ``psi``, holds the arc of
+    angles ``psi +- phi`` with ``cos phi = (d_i^2 + g^2 - rho^2) / (2 d_i g)`` (the law of
+    cosines, ``rho`` its radius): the whole circle when ``g + d_i <= rho``, none when ``|g -
+    d_i| > rho``. The arcs' intersection is kept as angle intervals; each arc is shorter than
+    a turn, so an interval meets at most two of its copies ``+- 2 pi``. ``O(k)`` in the
+    discs for the few pieces an intersection of arcs has."""
+    R = float(d[i])
+    t = towers[i]
+    pieces: list[tuple[float, float]] | None = None
+    turn = 2.0 * math.pi
+    for j in discs.tolist():
+        rho = float(d[j] + allowance[j])
+        g0, g1 = float(towers[j, 0] - t[0]), float(towers[j, 1] - t[1])
+        g = math.hypot(g0, g1)
+        if g + R <= rho:
+            continue
+        if abs(g - R) > rho:
+            return (
+                f"the circle of tower {i + 1} (radius {R:.6g}) does not reach the disc of "
+                f"tower {j + 1} (radius {float(d[j]):.6g}, its centre {g:.6g} away)"
+            )
+        phi = math.acos(min(1.0, max(-1.0, (R * R + g * g - rho * rho) / (2.0 * R * g))))
+        psi = math.atan2(g1, g0)
+        lo_j, hi_j = psi - phi, psi + phi
+        if pieces is None:
+            pieces = [(lo_j, hi_j)]
+            continue
+        pieces = [
+            (max(lo, lo_j + k), min(hi, hi_j + k))
+            for lo, hi in pieces
+            for k in (-turn, 0.0, turn)
+            if max(lo, lo_j + k) <= min(hi, hi_j + k)
+        ]
+        if not pieces:
+            return (
+                f"no point of the circle of tower {i + 1} (radius {R:.6g}) lies inside every "
+                "flat tower's disc"
+            )
+    return None
+
+
+def _enclosing_radius(points: np.ndarray) -> float:
+    """The radius of the smallest circle holding ``points`` (``(k, 2)`` array, ``k >= 1``):
+    Welzl's algorithm, iterative, over a fixed shuffle (expected ``O(k)``; the shuffle's
+    generator is seeded, so the answer does not depend on any global state). Equal discs of
+    radius ``rho`` about the points meet iff this radius is at most ``rho``."""
+    order = np.random.default_rng(0).permutation(points.shape[0])
+    P = [(float(x), float(y)) for x, y in points[order].tolist()]
+
+    def outside(k: int, c: tuple[float, float], r: float) -> bool:
+        return math.hypot(P[k][0] - c[0], P[k][1] - c[1]) > r
+
+    c, r = P[0], 0.0
+    for i in range(1, len(P)):
+        if not outside(i, c, r):
+            continue
+        c, r = P[i], 0.0
+        for j in range(i):
+            if not outside(j, c, r):
+                continue
+            c = (0.5 * (P[i][0] + P[j][0]), 0.5 * (P[i][1] + P[j][1]))
+            r = 0.5 * math.hypot(P[i][0] - P[j][0], P[i][1] - P[j][1])
+            for k in range(j):
+                if outside(k, c, r):
+                    c, r = _circumcircle(P[i], P[j], P[k])
+    return r
+
+
+def _circumcircle(
+    a: tuple[float, float], b: tuple[float, float], c: tuple[float, float]
+) -> tuple[tuple[float, float], float]:
+    """The circle through three points; for (nearly) collinear ones, whose circumcircle is
+    not finite, the circle on the farthest pair as diameter (the smallest holding them)."""
+    bx, by = b[0] - a[0], b[1] - a[1]
+    cx, cy = c[0] - a[0], c[1] - a[1]
+    det = 2.0 * (bx * cy - by * cx)
+    b2, c2 = bx * bx + by * by, cx * cx + cy * cy
+    if det != 0.0:
+        ux, uy = (cy * b2 - by * c2) / det, (bx * c2 - cx * b2) / det
+        r = math.hypot(ux, uy)
+        if math.isfinite(r) and r <= 2.0 * math.sqrt(max(b2, c2, (bx - cx) ** 2 + (by - cy) ** 2)):
+            return (a[0] + ux, a[1] + uy), r
+    pairs = [(a, b), (a, c), (b, c)]
+    p, q = max(pairs, key=lambda s: math.hypot(s[0][0] - s[1][0], s[0][1] - s[1][1]))
+    return ((p[0] + q[0]) / 2, (p[1] + q[1]) / 2), 0.5 * math.hypot(p[0] - q[0], p[1] - q[1])
