@@ -373,3 +373,21 @@ def test_a_law_that_is_never_flat_keeps_the_papers_path():
         assert CalibratedSensor(towers, np.ones(3), law=law)._may_be_flat is flat
         counting = calibration._CountingLaw(law, calibration._Meter(1.0))
         assert CalibratedSensor(towers, np.ones(3), law=counting)._may_be_flat is flat
+
+
+@pytest.mark.parametrize(
+    ("fourth", "expected"),
+    [([5.0, 0.5], "two points"), ([5.0, 1.0], "one point"), ([5.0, -0.5], "two points")],
+)
+def test_collinear_towers_that_give_distances_meet_at_two_mirror_points(fourth, expected):
+    """Four towers in general position, three of them on a line: a robot within d0 of the
+    fourth reads distances from the three collinear ones, whose circles meet at the robot
+    and its mirror in the line (their least squares has no unique point); the fourth's disc
+    keeps one or both, as the brute force says."""
+    towers = [[0.0, 0.0], [4.0, 0.0], [10.0, 0.0], fourth]
+    sensor = CalibratedSensor(towers, np.ones(4), law=LogDistanceLaw(3.0, 1.0))
+    x = np.array([5.0, 0.2 if fourth[1] > 0 else -0.2])
+    answer, scale = _expected(sensor, x, np.zeros(4, dtype=bool), 1.0)
+    fix = sensor.trilaterate(sensor.h(x))
+    assert sensor.law.flat(sensor.calibration, sensor.h(x)).tolist() == [False] * 3 + [True]
+    assert _check(fix, *answer, scale, x) == expected
