@@ -293,7 +293,7 @@ def test_an_honest_start_whose_mirror_shares_the_disc_is_numerical_saying_why(tm
     run = simulate(scenario_from_dict(MIRRORED))
     assert (run.outcome, run.stages) == ("numerical", 0)
     assert run.reason.startswith(
-        "precision lost at stage 1: the readings do not determine one point: their preimage "
+        "no point I-state at stage 1: the readings do not determine one point: their preimage "
         "is the two points [5, 0.2] and [5, -0.2] (where the circles of towers 1 and 2 meet, "
         "both inside every flat tower's disc; r^(3) = s_c^(3) says only that the receiver is "
         "within 1 of tower 3, where the log-distance law is flat)"

@@ -14,6 +14,7 @@ the lost precision; the reproducers of issue 19.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from decimal import Decimal, localcontext
 
@@ -22,8 +23,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from illusion import CalibratedSensor, load_scenario, received_intensity, simulate
+from illusion import CalibratedSensor, ScenarioError, load_scenario, received_intensity, simulate
 from illusion.cli import main
+from illusion.config.build import build_receiver, build_world
 from illusion.world.laws import (
     CALIBRATED,
     FREE_SPACE,
@@ -279,28 +281,58 @@ def test_free_space_with_the_robot_on_a_tower_is_numerical_in_both_engines(name)
     assert ours.engine == "handed-back" and ref.engine == "reference"
 
 
-def test_a_reference_distance_whose_square_underflows_is_numerical():
+def _with_law(name: str, law):
+    """The shipped scenario under log-distance, its receiver and its world given ``law``
+    through the Python API (which constructs laws the scenario file refuses)."""
+    scenario = load_scenario(name).with_changes({"world.law": "log-distance"}, warn=False)
+    rx = build_receiver(scenario)
+    rx = dataclasses.replace(rx, sensor=dataclasses.replace(rx.sensor, law=law))
+    return scenario, rx, dataclasses.replace(build_world(scenario, rx), law=law)
+
+
+def _refused(name: str, field: str, value: float) -> str:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(name).with_changes(
+            {"world.law": "log-distance", f"world.{field}": value}, warn=False
+        )
+    assert info.value.path == f"world.{field}"
+    return info.value.message
+
+
+def test_a_reference_distance_whose_square_underflows_is_refused_and_numerical_in_the_api():
     """Was ``ZeroDivisionError`` (compiled) and ``implausible`` (reference): ``d0 = 1e-300``
-    squares to 0, every reading underflows to 0."""
-    scenario = load_scenario("paper-mpc").with_changes(
-        {"world.law": "log-distance", "world.reference_distance": 1e-300}, warn=False
-    )
-    ref, ours = _both(scenario)
+    squares to 0, every reading underflows to 0. A scenario file is refused at load; a law
+    built through the API ends the run ``numerical`` in both engines."""
+    assert "d0^2 = 0 is not a normal float64" in _refused("paper-mpc", "reference_distance", 1e-300)
+    scenario, rx, world = _with_law("paper-lqr", LogDistanceLaw(reference_distance=1e-300))
+    ref = simulate(scenario, receiver=rx, world=world, engine="reference")
+    auto = simulate(scenario, receiver=rx, world=world)
+    assert (auto.outcome, auto.stages, auto.reason) == (ref.outcome, ref.stages, ref.reason)
     assert ref.outcome.value == "numerical"
     assert ref.reason.startswith("precision lost at stage 1: the world's reading of tower 1")
     assert "r^(1) = 0.0, below 2.23e-308" in ref.reason and "d0 = 1e-300" in ref.reason
-    assert ours.engine == "handed-back"
+    assert auto.engine == "handed-back"
 
 
-def test_an_exponent_that_flattens_the_law_is_numerical_not_caught():
+def test_an_exponent_that_flattens_the_law_is_refused_and_numerical_not_caught_in_the_api():
     """Was ``implausible`` at stage 1 with the towers honest (the circles "do not meet"):
-    ``n = 1e-300`` makes every reading ``s`` to the last digit."""
-    scenario = load_scenario("paper-mpc").with_changes(
-        {"world.law": "log-distance", "world.exponent": 1e-300}, warn=False
+    ``n = 1e-300`` makes every reading ``s`` to the last digit. Refused at load below the
+    smallest exponent float64 keeps a digit with, ``2 x 16 eps / 1e-3 = 7.1e-12``."""
+    smallest = 2 * 16 * np.finfo(float).eps / 1e-3
+    assert "2/n = 2e+300-fold" in _refused("paper-mpc", "exponent", 1e-300)
+    _refused("paper-mpc", "exponent", smallest * 0.99)
+    load_scenario("paper-mpc").with_changes(
+        {"world.law": "log-distance", "world.exponent": smallest * 1.01}, warn=False
     )
-    ref, _ = _both(scenario)
-    assert ref.outcome.value == "numerical" and ref.stages == 0
-    assert "exponent n = 1e-300 amplifies the readings' round-off 2/n = 2e+300-fold" in ref.reason
+    for name in ("paper-lqr", "noise-naive"):  # the trilateration and the ML fix
+        scenario, rx, world = _with_law(name, LogDistanceLaw(exponent=1e-300))
+        ref = simulate(scenario, receiver=rx, world=world, engine="reference")
+        auto = simulate(scenario, receiver=rx, world=world)
+        assert (auto.outcome, auto.reason) == (ref.outcome, ref.reason)
+        assert ref.outcome.value == "numerical" and ref.stages == 0
+        assert "exponent n = 1e-300 amplifies the readings' round-off 2/n = 2e+300-fold" in (
+            ref.reason
+        )
 
 
 def test_a_small_exponent_names_the_law_when_the_bound_exceeds_the_tolerance():
@@ -315,20 +347,21 @@ def test_a_small_exponent_names_the_law_when_the_bound_exceeds_the_tolerance():
     assert "exponent n = 1e-09 amplifies the readings' round-off 2/n = 2e+09-fold" in ref.reason
 
 
-def test_a_kalman_scene_whose_readings_underflow_is_numerical(tmp_path, capsys):
-    """Was ``implausible`` (exit 0) with ``r^(1) = np.float64(0.0)`` in its message."""
-    scenario = load_scenario("noise-naive").with_changes(
-        {"world.law": "log-distance", "world.reference_distance": 1e-300}, warn=False
-    )
-    ref, _ = _both(scenario)
+def test_a_kalman_scene_whose_readings_underflow_is_refused_in_one_line(tmp_path, capsys):
+    """Was ``implausible`` (exit 0) with ``r^(1) = np.float64(0.0)`` in its message: refused
+    at load now, ``check`` as ``run``, one line; through the API ``numerical``."""
+    scenario, rx, world = _with_law("noise-naive", LogDistanceLaw(reference_distance=1e-300))
+    ref = simulate(scenario, receiver=rx, world=world, engine="reference")
     assert ref.outcome.value == "numerical" and "np.float64" not in ref.reason
     assert "the world's reading of tower 1 underflows float64: r^(1) = 0.0" in ref.reason
     toml = tmp_path / "naive.toml"
     toml.write_text(_toml_of("noise-naive", {"law": "log-distance", "reference_distance": 1e-300}))
-    assert main(["run", str(toml), "--out", str(tmp_path / "out"), "--quiet"]) == 1
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: naive: precision lost at stage 1")
-    assert "np.float64" not in err[0]
+    for command in (["check", str(toml)], ["run", str(toml), "--out", str(tmp_path / "out")]):
+        assert main(command) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"error: {toml}: world.reference_distance: ")
+        assert "np.float64" not in err[0]
+    assert not (tmp_path / "out").exists()
 
 
 def _toml_of(name: str, world: dict) -> str:

@@ -743,7 +743,10 @@ def _precision_lost(
 ) -> str | None:
     """Why the receiver's fix is too imprecise for the run's tests, or ``None``.
 
-    A fix float64 does not resolve (:attr:`~illusion.world.sensing.Fix.lost`: a reading
+    Readings whose preimage is more than one point (:attr:`~illusion.world.sensing.Fix.
+    undetermined`: a log-distance reading within ``d0`` whose disc leaves two points or an
+    arc) give the point receiver no I-state to act on. A fix float64 does not resolve
+    (:attr:`~illusion.world.sensing.Fix.lost`: a reading
     that underflowed, a distance that overflows, a law that loses every digit) has lost it.
     Otherwise the round-off bound of the trilateration is compared with
     :data:`PRECISION_FRACTION` of the termination tolerance and of the gate's largest width
@@ -753,6 +756,9 @@ def _precision_lost(
     scene placed far from its towers, or a closed loop that carried them away
     (:func:`_why_far`).
     """
+    undetermined = getattr(fix, "undetermined", None)
+    if undetermined is not None:  # plausible, but no point for the receiver's policy
+        return f"no point I-state at stage {k}: {undetermined}"
     lost = getattr(fix, "lost", None)
     if lost is not None:
         return f"precision lost at stage {k}: {lost}"

@@ -77,6 +77,7 @@ from illusion.world.sensing import (
     PRECISION_FRACTION,
     CalibratedSensor,
     check_general_position,
+    law_loses_precision,
 )
 
 # --- Bounds (machine: 2 cores, 24 GiB; arithmetic: float64) -------------------------------
@@ -502,6 +503,11 @@ class ReceiverSection(_PartSection):
     def _law(cls, law: str | None) -> str | None:
         return law if law is None else _registered_law(law)
 
+    @field_validator("exponent", "reference_distance")
+    @classmethod
+    def _resolvable(cls, value: float | None, info) -> float | None:
+        return _law_parameter(info.field_name, value)
+
 
 class LimitsTable(_Section):
     """``[producer] limits``: what the transmitters can do, in units of the towers' TRUE
@@ -754,6 +760,21 @@ def _law_fields_apply(section: Any, law: str | None) -> None:
             )
 
 
+def _law_parameter(key: str, value: float | None) -> float | None:
+    """A log-distance ``exponent`` or ``reference_distance`` with which float64 keeps a digit
+    of every distance (:func:`illusion.world.sensing.law_loses_precision`, the run's own
+    rule): an exponent below about 7.1e-12 amplifies a reading's round-off ``2 / n``-fold
+    past 1e-3 of each distance, a ``d0`` below 1.49e-154 has no normal ``d0^2``."""
+    if value is None:
+        return value
+    from illusion.world.laws import LogDistanceLaw
+
+    why = law_loses_precision(LogDistanceLaw(**{key: value}))
+    if why is not None:
+        raise ValueError(why)
+    return value
+
+
 def _registered_law(law: str) -> str:
     if law not in registry.names("law"):
         raise ValueError(
@@ -793,6 +814,11 @@ class WorldSection(_Section):
     @classmethod
     def _law(cls, law: str) -> str:
         return _registered_law(law)
+
+    @field_validator("exponent", "reference_distance")
+    @classmethod
+    def _resolvable(cls, value: float | None, info) -> float | None:
+        return _law_parameter(info.field_name, value)
 
     @model_validator(mode="after")
     def _law_fields(self) -> WorldSection:

@@ -507,7 +507,9 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
             why = f"the start must be a finite (2,) point, got {start.tolist()}"
     if why is not None:
         return MLFix(None, None, math.inf, 0, why)
-    lost = unresolved_reading(z, sensor.noise.std(y))
+    # Readings float64 does not resolve (a law that keeps no digit, an underflow), then
+    # readings whose rounding exceeds their noise: no fix has a stated precision.
+    lost = sensor.lost_precision(y) or unresolved_reading(z, sensor.noise.std(y))
     if lost is not None:
         return MLFix(None, None, math.inf, 0, lost, numerical=True)
     best: _Descent | None = None
