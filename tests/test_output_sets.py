@@ -249,3 +249,40 @@ def test_the_python_apis_run_roc_writes_the_same_set(gated, tmp_path, monkeypatc
     assert not any(p.name.startswith(STAGING_PREFIX) for p in out.iterdir())
     run_roc(study, out, workers=1)
     assert _files(out) == new
+
+
+# ---------------------------------------------------------------------------------------------
+# sweep
+
+
+def test_a_sweeps_summary_and_figures_are_one_set(tmp_path, monkeypatch):
+    """``summary.json`` and the figures are recomputed from ``results.csv`` and committed
+    together: a full disk at the last figure leaves the older summary and figures (here
+    marked by hand), then a summary that succeeds replaces every one of them."""
+    from illusion.sweeps.command import SUMMARY_FILES, load_sweep, run_sweep, summarise_folder
+
+    from .test_sweep import write_sweep
+
+    spec = {"grid": {"receiver.gain": [0.3, 0.5]}}
+    sweep = load_sweep(write_sweep(tmp_path / "spec", spec))
+    out = tmp_path / "out"
+    run_sweep(sweep, out, workers=1)
+    figures = sorted(p.name for p in out.iterdir() if p.name in SUMMARY_FILES)
+    assert "summary.json" in figures and "distributions.svg" in figures
+    # Every file the summary writes is a member of its set (none escapes the commit).
+    assert {p.name for p in out.iterdir()} - set(SUMMARY_FILES) <= {
+        "results.csv",
+        "sweep.json",
+        ".lock",
+    }
+    for name in figures:
+        (out / name).write_text(f"older {name}")
+    with monkeypatch.context() as m:
+        _full_disk_for(m, "distributions.svg")
+        with pytest.raises(OSError):
+            summarise_folder(sweep, out)
+    assert {n: (out / n).read_text() for n in figures} == {n: f"older {n}" for n in figures}
+    assert not [p for p in out.iterdir() if p.name.startswith(STAGING_PREFIX)]
+    summary = summarise_folder(sweep, out)
+    assert json.loads((out / "summary.json").read_text()) == summary
+    assert all(not (out / n).read_bytes().startswith(b"older") for n in figures)

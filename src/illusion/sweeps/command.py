@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from illusion.errors import DamagedOutputError, InputError, ScenarioError, UsageError
-from illusion.io import refuse_empty, write_json
+from illusion.io import FileSet, refuse_empty, write_json
 from illusion.sweeps.cases import run_batch, run_case
 from illusion.sweeps.executors import (
     SweepError,
@@ -101,18 +101,35 @@ def _progress(total: int, initial: int, name: str, enabled: bool):
     )
 
 
+#: The files a sweep's summary writes beside its ``results.csv`` (the figures of
+#: :func:`illusion.sweeps.plots.write_plots`, each in both formats), one set whose marker is
+#: ``summary.json``: a newer summary replaces an older one with its figures as a whole, and
+#: a figure a newer summary does not draw (a map of another sweep's fields) is removed.
+SUMMARY_FILES = (
+    "summary.json",
+    *(
+        f"{stem}.{ext}"
+        for stem in ("map", "fields", "distributions", "rates")
+        for ext in ("png", "svg")
+    ),
+)
+
+
 def summarise_folder(sweep: Sweep, out: str | Path, *, plots: bool = True) -> dict[str, Any]:
-    """Recompute ``summary.json`` (and the figures) of ``out`` from its ``results.csv``."""
+    """Recompute ``summary.json`` (and the figures) of ``out`` from its ``results.csv``, and
+    commit them as one set (:class:`illusion.io.FileSet`, :data:`SUMMARY_FILES`): a full disk
+    or a kill part-way leaves the older summary and figures, never a mix."""
     from illusion.sweeps.plots import numeric_columns
 
     out = Path(out)
     results = load_results(out / "results.csv", numeric_columns(sweep))
     summary = summarise(results, sweep)
-    write_json(out / "summary.json", summary)
-    if plots:
-        from illusion.sweeps.plots import write_plots
+    with FileSet(out, members=SUMMARY_FILES, marker="summary.json") as files:
+        write_json(files.stage / "summary.json", summary)
+        if plots:
+            from illusion.sweeps.plots import write_plots
 
-        write_plots(results, sweep, out)
+            write_plots(results, sweep, files.stage)
     return summary
 
 
