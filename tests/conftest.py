@@ -22,6 +22,18 @@ PAPER_LQR = {
 
 
 @pytest.fixture
+def own_calibration_cache(tmp_path, monkeypatch):
+    """A disk cache of calibrated thresholds of the test's own (``$ILLUSION_CACHE``) and an
+    empty in-process one, before and after."""
+    from illusion.detectors import calibration
+
+    monkeypatch.setenv("ILLUSION_CACHE", str(tmp_path / "cache"))
+    calibration.clear_cache()
+    yield
+    calibration.clear_cache()
+
+
+@pytest.fixture
 def paper_lqr() -> dict:
     return copy.deepcopy(PAPER_LQR)
 

@@ -36,13 +36,8 @@ from .tomlwrite import dumps
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def _own_cache(tmp_path, monkeypatch):
-    """Each test its own disk cache and an empty in-process one."""
-    monkeypatch.setenv("ILLUSION_CACHE", str(tmp_path / "cache"))
-    calibration.clear_cache()
-    yield
-    calibration.clear_cache()
+#: Each test its own disk cache and an empty in-process one (conftest.own_calibration_cache).
+pytestmark = pytest.mark.usefixtures("own_calibration_cache")
 
 
 def _scene(detectors, **world) -> dict:

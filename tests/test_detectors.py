@@ -35,13 +35,8 @@ from illusion.loop import simulate
 Q = 0.05
 
 
-@pytest.fixture(autouse=True)
-def _own_cache(tmp_path, monkeypatch):
-    """Each test its own disk cache and an empty in-process one."""
-    monkeypatch.setenv("ILLUSION_CACHE", str(tmp_path / "cache"))
-    calibration.clear_cache()
-    yield
-    calibration.clear_cache()
+#: Each test its own disk cache and an empty in-process one (conftest.own_calibration_cache).
+pytestmark = pytest.mark.usefixtures("own_calibration_cache")
 
 
 def kalman(detectors, *, honest=False, seed=0, stages=1000, tolerance=0.5, **run):
