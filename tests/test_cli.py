@@ -1,4 +1,4 @@
-"""The commands and files of INTERFACE.md."""
+"""The commands and files the README's "Command line" documents."""
 
 from __future__ import annotations
 

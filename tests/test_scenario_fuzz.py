@@ -2,7 +2,8 @@
 valid :class:`Scenario` or one :class:`ScenarioError` whose line is one line naming a real
 field path -- never another exception.
 
-The field paths are the INTERFACE's, written out here (not read from the schema).
+The field paths are the README's ("Scenario files"), written out here (not read from the
+schema).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from illusion.errors import ScenarioError
 
 from .conftest import PAPER_LQR
 
-#: Every field of a scenario (INTERFACE.md), by section.
+#: Every field of a scenario (README "Scenario files"), by section.
 FIELDS = {
     "": ("name", "towers", "receiver", "producer", "run"),
     "towers": ("positions", "calibration"),

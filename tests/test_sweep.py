@@ -100,7 +100,7 @@ def _seeds(sweep) -> list[int]:
 
 
 def test_each_case_gets_its_own_seed(tmp_path, monkeypatch):
-    """INTERFACE.md: each case's seed is derived from the sweep's seed and the case index."""
+    """README "Sweeps": each case's seed is derived from the sweep's seed and the case index."""
     sweep = load_sweep(write_sweep(tmp_path / "a", BOTH))
     seeds = _seeds(sweep)
     assert len(set(seeds)) == len(sweep) == 30  # every case its own, grid points included

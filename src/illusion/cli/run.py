@@ -29,7 +29,7 @@ def _stage_progress(name: str, quiet: bool) -> Iterator[Callable[[int], None] | 
 
 
 def write_run(run: Run, out: Path, *, animate: bool = False) -> list[Path]:
-    """``run.json``, ``trajectory.csv`` and ``trajectory.png`` of INTERFACE.md, as one set.
+    """``run.json``, ``trajectory.csv`` and ``trajectory.png`` (README "Command line"), as one set.
 
     With ``animate``, ``trajectory.gif`` (and ``.mp4`` with ffmpeg) too. The files are
     committed together (:class:`illusion.io.FileSet`, ``run.json`` last); files of an older

@@ -1,11 +1,12 @@
 """Scenario files (TOML): the schema, validation and loading.
 
-The schema is the project's INTERFACE (``[towers]``, ``[receiver]``, ``[producer]``,
-``[run]``). Validation is pydantic's, with strict types (a number is a TOML integer or float,
-never a string or a boolean) and the checks the mathematics needs on top (towers in general
-position, ``K_r != 0``, symmetric positive definite ``Q`` and ``R``, ``Theta`` with
-``min <= max``). Every failure becomes one :class:`~illusion.errors.ScenarioError` naming the
-file and the dotted field path; what the user wrote is quoted (:func:`~illusion.errors.quote`).
+The schema is the one the README's "Scenario files" documents (``[towers]``, ``[receiver]``,
+``[producer]``, ``[run]``). Validation is pydantic's, with strict types (a number is a TOML
+integer or float, never a string or a boolean) and the checks the mathematics needs on top
+(towers in general position, ``K_r != 0``, symmetric positive definite ``Q`` and ``R``,
+``Theta`` with ``min <= max``). Every failure becomes one
+:class:`~illusion.errors.ScenarioError` naming the file and the dotted field path; what the
+user wrote is quoted (:func:`~illusion.errors.quote`).
 
 Sizes and magnitudes are bounded by what the machine (2 cores, 24 GiB) and float64 can do;
 each bound is a module constant, named in the message that refuses a value:
