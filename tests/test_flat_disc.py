@@ -24,8 +24,9 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq, minimize
 
-from illusion import scenario_from_dict, simulate
+from illusion import NumericalError, load_scenario, scenario_from_dict, simulate
 from illusion.cli import main
+from illusion.config.build import build_receiver
 from illusion.detectors import calibration
 from illusion.errors import InputError
 from illusion.world import sensing
@@ -391,3 +392,21 @@ def test_collinear_towers_that_give_distances_meet_at_two_mirror_points(fourth, 
     fix = sensor.trilaterate(sensor.h(x))
     assert sensor.law.flat(sensor.calibration, sensor.h(x)).tolist() == [False] * 3 + [True]
     assert _check(fix, *answer, scale, x) == expected
+
+
+def test_outside_the_loop_a_preimage_that_is_not_one_point_is_no_empty_set():
+    """The receiver's ITF and the sensor's preimage, called directly (the Python API), say
+    what the loop says: readings whose preimage is an arc are a NumericalError, never the
+    empty I-state (which reads as an illusion caught). At the midpoint (35, 35) of towers 2
+    and 3 (each 29.2 away) both are flat under d0 = 35, and tower 1's circle (radius 56.6)
+    crosses their discs in an arc."""
+    scenario = load_scenario("paper-lqr").with_changes(
+        {"world.law": "log-distance", "world.reference_distance": 35.0}, warn=False
+    )
+    rx = build_receiver(scenario)
+    mid = (np.array([50.0, 10.0]) + np.array([20.0, 60.0])) / 2
+    assert np.linalg.norm(mid - [50.0, 10.0]) < 35.0 and np.linalg.norm(mid - [20.0, 60.0]) < 35.0
+    y = rx.sensor.h(mid)
+    for call in (lambda: rx.itf(None, None, y), lambda: rx.sensor.preimage(y)):
+        with pytest.raises(NumericalError, match="do not determine one point"):
+            call()

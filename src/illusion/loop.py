@@ -437,7 +437,10 @@ class _Loop:
         fix = receiver.sensor.trilaterate(y) if self.exact else NO_FIX
         prev_point = previous_point(istate_prev)
         if self.reuse_fix:
-            istate = receiver.itf_fix(istate_prev, u_r_prev, fix)
+            # A fix float64 does not resolve has no I-state (itf_fix refuses it); the stage's
+            # precision test below ends the run numerical, saying why.
+            lost = fix.lost is not None
+            istate = Empty(fix.lost) if lost else receiver.itf_fix(istate_prev, u_r_prev, fix)
         else:
             istate, bad = _istate_of(receiver, istate_prev, u_r_prev, y, k)
             if bad is not None:

@@ -18,7 +18,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from illusion.errors import InputError
+from illusion.errors import InputError, NumericalError
 from illusion.istate import Empty, IState, Point
 from illusion.receivers.gates import GATE_RTOL, BoxGate, Gate, NoGate, gate_slack
 from illusion.registry import register
@@ -163,7 +163,16 @@ class Receiver:
 
         The gate test allows :func:`~illusion.receivers.gates.gate_slack`: a point outside the
         box by more than that is outside it for real, not by round-off.
+
+        Raises
+        ------
+        NumericalError
+            The fix says float64 does not resolve the readings, or they do not determine one
+            point (:attr:`~illusion.world.sensing.Fix.lost`): that is no empty preimage, so
+            it is no illusion caught.
         """
+        if fix.lost is not None:
+            raise NumericalError(fix.lost)
         if fix.point is None:
             return Empty(fix.why)
         istate = Point(fix.point, fix.error_bound)

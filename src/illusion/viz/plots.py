@@ -49,6 +49,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Ellipse, Patch, Polygon, Rectangle
 from matplotlib.ticker import LogFormatter, MaxNLocator
 
+from illusion.errors import NumericalError
 from illusion.io import write_with
 from illusion.istate import Gaussian, Region
 from illusion.reproduce import plural
@@ -853,7 +854,10 @@ def rejected_preimage(run: Run, stage: int) -> np.ndarray | None:
     if not (np.all(np.isfinite(position)) and np.all(np.isfinite(source))):
         return None
     sensor = sensor_of(run)
-    point = sensor.preimage(received_intensity(sensor.towers, source, position))
+    try:
+        point = sensor.preimage(received_intensity(sensor.towers, source, position))
+    except NumericalError:  # not resolved, or not one point: nothing to draw
+        return None
     return None if point is None or not np.all(np.isfinite(point)) else np.asarray(point)
 
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from illusion.errors import InputError
+from illusion.errors import InputError, NumericalError
 from illusion.world.laws import CALIBRATED, SMALLEST_NORMAL, SignalLaw
 from illusion.world.noise import NO_NOISE, NoiseModel
 
@@ -760,8 +760,17 @@ class CalibratedSensor:
         Returns
         -------
         x : (2,) array, or None for the empty set.
+
+        Raises
+        ------
+        NumericalError
+            float64 does not resolve the readings, or they do not determine one point
+            (:attr:`Fix.lost`): the preimage is then not known to be empty.
         """
-        return self.trilaterate(y).point
+        fix = self.trilaterate(y)
+        if fix.lost is not None:
+            raise NumericalError(fix.lost)
+        return fix.point
 
     def intensity_for_istate(self, istate: np.ndarray, position: np.ndarray) -> np.ndarray:
         """Eq. (Istate_to_intensity): source intensities that make ``position`` read as ``istate``.
