@@ -289,3 +289,39 @@ def test_three_equalities_on_two_unknowns_meet_only_where_they_agree():
     # One equality: the minimiser of the cost on the line x + y = 2 is (2.5, -0.5).
     x = solve_rows("daqp", H, f, C[:1], np.array([2.0]), np.array([2.0 + 1e-300]), np.zeros(2))
     assert np.allclose(x, [2.5, -0.5], rtol=0, atol=1e-12)
+
+
+def test_a_planned_intensity_that_is_not_finite_is_numerical_never_an_empty_reason(monkeypatch):
+    """Found in review: a NaN intensity broke no limit by a number, so the infeasible reason
+    was empty ("... at stage 1: "). The limits name it, and the producer's plan of one is a
+    numerical failure (a NaN is no infeasible problem)."""
+    limits = TransmitterLimits.from_table({"max": 2.0}, np.ones(3))
+    assert limits.why(None, np.array([1.0, np.nan, 1.0])) == (
+        "tower 2 would transmit nan (not a finite intensity)"
+    )
+    scenario = load_scenario("limits-mpc").with_changes({"run.max_stages": 3}, warn=False)
+    parts = build_parts(scenario)
+    assert isinstance(parts.producer, LimitedMPC)
+    real = LimitedMPC.__mro__[1].act
+
+    def nan_plan(self, observation, stage):
+        u_p, s_next = real(self, observation, stage)
+        return u_p, np.full_like(np.asarray(s_next, dtype=float), np.nan)
+
+    monkeypatch.setattr(LimitedMPC.__mro__[1], "act", nan_plan)
+    run = simulate(scenario, producer=parts.producer, engine="reference")
+    assert run.outcome == "numerical" and run.stages == 0
+    assert run.reason == (
+        "the producer's problem failed numerically at stage 1: the planned intensities are "
+        "not finite: [nan, nan, nan]"
+    )
+
+
+def test_limits_given_as_numpy_numbers_are_numbers():
+    """``check_limits`` takes NumPy integers and floats as the schema does, and says a
+    non-finite value with a plain number."""
+    from illusion.producers.limits import check_limits
+
+    check_limits(np.float64(0.5), np.int64(2), np.float32(0.1))
+    with pytest.raises(InputError, match=r"^rate: must be finite, got inf$"):
+        check_limits(None, None, np.float64(np.inf))

@@ -206,6 +206,11 @@ def _action_fault(what: str, u: np.ndarray, symbol: str, istate: np.ndarray) -> 
     return None
 
 
+def _said(exc: BaseException) -> str:
+    """What an error says, or its kind when it says nothing (a reason is never empty)."""
+    return str(exc) or type(exc).__name__
+
+
 def _position_fault(position: np.ndarray, k: int) -> str | None:
     """``None`` while the robot's true position ``omega^r_k`` is within the scene's coordinate
     bound (:data:`illusion.world.sensing.MAX_COORDINATE`); the robot can leave it by its own
@@ -566,10 +571,10 @@ class _Loop:
         try:
             u_p, intensity_next = producer.act(observation, k)
         except InfeasibleError as exc:
-            reason = f"the producer's problem is infeasible at stage {k}: {exc}"
+            reason = f"the producer's problem is infeasible at stage {k}: {_said(exc)}"
             return self.end(record, Outcome.INFEASIBLE, reason, istate, u_r)
         except NumericalError as exc:
-            reason = f"the producer's problem failed numerically at stage {k}: {exc}"
+            reason = f"the producer's problem failed numerically at stage {k}: {_said(exc)}"
             return self.end(record, Outcome.NUMERICAL, reason, istate, u_r)
         bad = _producer_fault(u_p, intensity_next, world.intensity.shape, k)
         if bad is not None:

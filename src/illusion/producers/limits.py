@@ -103,10 +103,12 @@ def check_limits(low: Any, high: Any, rate: Any) -> None:
     for key, value in (("min", low), ("max", high), ("rate", rate)):
         if value is None:
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(
+            value, (int, float, np.integer, np.floating)
+        ):
             raise InputError(key, f"must be a number, got {value!r}")
         if not np.isfinite(value):
-            raise InputError(key, f"must be finite, got {value!r}")
+            raise InputError(key, f"must be finite, got {float(value)}")
     low = 0.0 if low is None else float(low)
     if not 0.0 <= low <= 1.0:
         raise InputError("min", f"must be in [0, 1] (the towers start at s_c), got {low:g}")
@@ -244,7 +246,13 @@ class TransmitterLimits:
         return True
 
     def why(self, s_prev: np.ndarray | None, s_next: np.ndarray) -> str:
-        """The worst broken limit, naming the tower (1-based) and the limit, in ``s_c``."""
+        """The worst broken limit, naming the tower (1-based) and the limit, in ``s_c``; a
+        value that is not finite is named as such (it breaks no limit by a number)."""
+        s_next = np.asarray(s_next, dtype=float)
+        bad = np.flatnonzero(~np.isfinite(s_next))
+        if bad.size:
+            i = int(bad[0])
+            return f"tower {i + 1} would transmit {float(s_next[i])} (not a finite intensity)"
         c = self.calibration
         s = np.asarray(s_next, dtype=float) / c
         worst = ("", -np.inf)
@@ -425,6 +433,10 @@ class LimitedMPC(Producer):
             s_now = self.limits.calibration
         self._now = (self.estimate(observation), s_now)
         u_p, s_next = super().act(observation, stage)
+        if not np.all(np.isfinite(s_next)):  # no limit is kept or broken by such a number
+            raise NumericalError(
+                f"the planned intensities are not finite: {np.asarray(s_next).tolist()}"
+            )
         if not self.limits.violation(s_now, s_next) == 0.0:  # never sent: a bug if reached
             raise InfeasibleError(self.limits.why(s_now, s_next))
         self._last_sent = np.asarray(s_next, dtype=float)
