@@ -35,7 +35,7 @@ BAD_ACTIONS = [
     (np.zeros((1, 2)), SHAPE + r"an array of shape \(1, 2\) and dtype float64$"),
     (np.zeros(0), SHAPE + r"an array of shape \(0,\) and dtype float64$"),
     (1.0, SHAPE + r"the number 1.0$"),
-    (np.float64(2.0), SHAPE + r"the number np.float64\(2.0\)$"),
+    (np.float64(2.0), SHAPE + r"the number 2.0$"),
     (None, SHAPE + r"None \(dtype object: not numbers\)$"),
     ("ab", SHAPE + r'a string "ab" \(dtype <U2: not numbers\)$'),
     ({"a": 1}, SHAPE + r"a dict \(dtype object: not numbers\)$"),

@@ -227,10 +227,9 @@ def test_the_python_apis_run_roc_writes_the_same_set(gated, tmp_path, monkeypatc
     the new roc.json and roc.png beside the older roc.svg. Now the command line calls it, and
     both commit one set, roc.json last."""
     from illusion import load_scenario
-    from illusion.cli.outputs import ROC_FILES as OWNED
     from illusion.studies.roc import ROC_FILES, ROC_MARKER, roc_study, run_roc
 
-    assert ROC_FILES == OWNED and ROC_MARKER == "roc.json"
+    assert ROC_FILES == ("roc.json", "roc.png", "roc.svg") and ROC_MARKER == "roc.json"
     study = roc_study(load_scenario(gated), 1)
     out = tmp_path / "roc"
     done = run_roc(study, out, workers=1)

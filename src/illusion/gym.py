@@ -79,8 +79,10 @@ def _describe(value: Any) -> str:
         return f"a boolean {bool(value)!r}"
     if isinstance(value, str):
         return f"a string {quote(value)}"
-    if isinstance(value, (int, float, np.integer, np.floating)):
-        return f"the number {value!r}"
+    if isinstance(value, (int, np.integer)):
+        return f"the number {int(value)}"
+    if isinstance(value, (float, np.floating)):
+        return f"the number {float(value)!r}"
     if isinstance(value, np.ndarray):
         return f"an array of shape {value.shape} and dtype {value.dtype}"
     if isinstance(value, (list, tuple)):

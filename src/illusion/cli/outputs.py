@@ -29,8 +29,6 @@ FIGURE_FORMATS = ("png", "svg", "pdf")
 RUN_FILES = ("run.json", "trajectory.csv", "trajectory.png", "trajectory.gif", "trajectory.mp4")
 #: The files of ``illusion reach``; ``reach.json`` marks a complete set.
 REACH_FILES = ("reach.json", "reach.png", "reach.svg")
-#: The files of ``illusion roc`` (besides the sweep's); ``roc.json`` marks a complete set.
-ROC_FILES = ("roc.json", "roc.png", "roc.svg")
 #: The figures of ``illusion plot``, by file stem.
 PLOT_STEMS = ("trajectory", "scene", "signals", "sensor-model")
 ANIMATION_FILES = ("trajectory.gif", "trajectory.mp4")

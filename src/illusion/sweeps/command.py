@@ -58,7 +58,7 @@ from illusion.sweeps.executors import (
 )
 from illusion.sweeps.spec import ROW_BYTES, Field, Sweep, load_sweep, sweep_from_dict
 from illusion.sweeps.store import ResultsFile
-from illusion.sweeps.summary import load_results, summarise
+from illusion.sweeps.summary import FIGURE_STEMS, load_results, summarise
 
 __all__ = [
     "DamagedOutputError",
@@ -107,11 +107,7 @@ def _progress(total: int, initial: int, name: str, enabled: bool):
 #: a figure a newer summary does not draw (a map of another sweep's fields) is removed.
 SUMMARY_FILES = (
     "summary.json",
-    *(
-        f"{stem}.{ext}"
-        for stem in ("map", "fields", "distributions", "rates")
-        for ext in ("png", "svg")
-    ),
+    *(f"{stem}.{ext}" for stem in FIGURE_STEMS for ext in ("png", "svg")),
 )
 
 

@@ -37,7 +37,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from illusion.sweeps.spec import Field, Sweep
-from illusion.sweeps.summary import Results
+from illusion.sweeps.summary import FIGURE_STEMS, Results
 from illusion.viz.plots import COLOURS, literal, plain_text, save_all
 
 START = ("receiver.start.0", "receiver.start.1")
@@ -535,16 +535,17 @@ def write_plots(results: Results, sweep: Sweep, out: str | Path) -> list[Path]:
     written: list[Path] = []
     if len(results) == 0:
         return written
+    map_, fields_, distributions_, rates_ = FIGURE_STEMS
     figures = []
     if map_columns(sweep):
-        figures.append(("map", figure_map(results, sweep)))
+        figures.append((map_, figure_map(results, sweep)))
     fields = figure_fields(results, sweep)
     if fields is not None:
-        figures.append(("fields", fields))
-    figures.append(("distributions", figure_distributions(results, sweep)))
+        figures.append((fields_, fields))
+    figures.append((distributions_, figure_distributions(results, sweep)))
     rates = figure_rates(results, sweep)
     if rates is not None:
-        figures.append(("rates", rates))
+        figures.append((rates_, rates))
     for stem, fig in figures:  # laid out once for both formats
         written.extend(save_all(fig, out / stem, ("png", "svg")))
     return written

@@ -36,6 +36,12 @@ from illusion.sweeps.spec import (
     split_detector_column,
 )
 
+#: The stems of a sweep's figures (:func:`illusion.sweeps.plots.write_plots`, each in PNG and
+#: SVG): the map of the cases, the varied fields, the outcome distributions, the rates
+#: against a grid field. Named here, below the figures, so the summary's file set
+#: (``sweeps.command.SUMMARY_FILES``) knows them without loading matplotlib.
+FIGURE_STEMS = ("map", "fields", "distributions", "rates")
+
 #: Percentiles reported in each distribution.
 PERCENTILES = (5, 25, 50, 75, 95)
 #: At most this many reason patterns are listed; the rest are counted as "other".
