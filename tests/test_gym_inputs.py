@@ -158,7 +158,7 @@ def test_the_scenario_is_a_name_a_path_a_scenario_or_a_mapping_and_is_built_at_o
         ({"seed": 2.0}, "seed", r"got the number 2.0$"),
         ({"seed": "3"}, "seed", r'got a string "3"$'),
         ({"seed": True}, "seed", r"got a boolean True$"),
-        ({"seed": np.int64(-4)}, "seed", r"got the number np.int64\(-4\)$"),
+        ({"seed": np.int64(-4)}, "seed", r"got the number -4$"),
         ({"options": 5}, "options", r"must be None or a dict, got the number 5$"),
         ({"options": []}, "options", r"got a list of 0 item\(s\)$"),
         ({"options": {"x": 1}}, "options", r'takes no options, got "x"$'),
