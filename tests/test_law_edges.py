@@ -398,3 +398,23 @@ def test_a_start_within_d0_is_located_by_the_flat_disc(start):
     law = LogDistanceLaw(2.0, 1.0)
     assert law.flat(np.ones(3), np.array([1.0, 1.0 - 1e-13, 0.5])).tolist() == [True, True, False]
     assert not CALIBRATED.flat(np.ones(2), np.ones(2)).any()
+
+
+def test_a_law_parameter_of_another_law_is_refused_for_that_not_for_its_value():
+    """Found in review: ``exponent = 1e-300`` under the paper's law was refused for its
+    precision, ``exponent = 3`` for belonging to log-distance only: one reason, the first."""
+    for value in (1e-300, 3.0):
+        message = _refused_under("calibrated", value)
+        assert (
+            message
+            == "only the 'log-distance' law has 'exponent' (this section's law is 'calibrated')"
+        )
+
+
+def _refused_under(law: str, exponent: float) -> str:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("paper-lqr").with_changes(
+            {"world.law": law, "world.exponent": exponent}, warn=False
+        )
+    assert info.value.path == "world.exponent"
+    return info.value.message

@@ -507,6 +507,8 @@ class ReceiverSection(_PartSection):
     @field_validator("exponent", "reference_distance")
     @classmethod
     def _resolvable(cls, value: float | None, info) -> float | None:
+        if info.data.get("law") not in (None, "log-distance"):
+            return value  # not this law's field: said by the section's own check
         return _law_parameter(info.field_name, value)
 
 
@@ -819,6 +821,8 @@ class WorldSection(_Section):
     @field_validator("exponent", "reference_distance")
     @classmethod
     def _resolvable(cls, value: float | None, info) -> float | None:
+        if info.data.get("law") not in (None, "log-distance"):
+            return value  # not this law's field: said by the section's own check
         return _law_parameter(info.field_name, value)
 
     @model_validator(mode="after")
