@@ -36,13 +36,20 @@ from illusion.config.build import (
     build_producer,
     build_receiver,
 )
-from illusion.config.scenario import MAX_COORDINATE, Scenario, scenario_from_dict
+from illusion.config.scenario import Scenario, scenario_from_dict
 from illusion.errors import InfeasibleError, InputError, NumericalError, ScenarioError, one_line
-from illusion.istate import EMPTY, Empty, IState, as_istate
+from illusion.faults import NO_FIX
+from illusion.faults import action_fault as _action_fault
+from illusion.faults import istate_of as _istate_of
+from illusion.faults import measurement_fault as _measurement_fault
+from illusion.faults import not_finite as _not_finite
+from illusion.faults import position_fault as _position_fault
+from illusion.faults import precision_lost as _precision_lost
+from illusion.istate import Empty, IState
 from illusion.producers.producer import Producer
-from illusion.receivers import BoxGate, Receiver, previous_point
+from illusion.receivers import Receiver, previous_point
 from illusion.run import Outcome, Run, budget_reason
-from illusion.world.sensing import PRECISION_FRACTION, Fix
+from illusion.world.sensing import PRECISION_FRACTION
 from illusion.world.universe import Universe
 
 __all__ = [
@@ -174,56 +181,9 @@ _VALID: OrderedDict[str, Scenario] = OrderedDict()
 _VALID_LOCK = threading.Lock()
 
 
-def _not_finite(what: str, values: np.ndarray, symbol: str) -> str | None:
-    """``None`` if every value is finite, else a phrase naming the first bad component."""
-    values = np.asarray(values, dtype=float)
-    # A sum is finite only if every term is (an overflow of finite terms falls through).
-    if math.isfinite(values.sum()):
-        return None
-    bad = np.flatnonzero(~np.isfinite(values))
-    if bad.size == 0:
-        return None
-    i = int(bad[0])
-    return f"{what}: not finite, {symbol}[{i}] = {float(values.flat[i])} (of {values.tolist()})"
-
-
-def _action_fault(what: str, u: np.ndarray, symbol: str, istate: np.ndarray) -> str | None:
-    """``None`` for a finite ``(2,)`` action that keeps ``istate + u`` within the scene's
-    coordinate bound (:data:`illusion.world.sensing.MAX_COORDINATE`), else what is wrong
-    with it."""
-    if u.shape != (2,):
-        return f"{what} has shape {u.shape}, expected (2,)"
-    bad = _not_finite(what, u, symbol)
-    if bad is not None:
-        return bad
-    target = max(abs(v) for v in (istate + u).tolist())
-    if target > MAX_COORDINATE:
-        return (
-            f"{what} is too large for the scene: {symbol} = {u.tolist()} moves by "
-            f"{max(abs(v) for v in u.tolist()):.3g}, to coordinates up to {target:.3g}, beyond "
-            f"{MAX_COORDINATE:g} (where squared distances leave float64)"
-        )
-    return None
-
-
 def _said(exc: BaseException) -> str:
     """What an error says, or its kind when it says nothing (a reason is never empty)."""
     return str(exc) or type(exc).__name__
-
-
-def _position_fault(position: np.ndarray, k: int) -> str | None:
-    """``None`` while the robot's true position ``omega^r_k`` is within the scene's coordinate
-    bound (:data:`illusion.world.sensing.MAX_COORDINATE`); the robot can leave it by its own
-    motion noise (eq. UTF with ``w``) however its receiver acts, and beyond it squared
-    distances leave float64, so no reading is computed there."""
-    far = max(abs(v) for v in np.asarray(position, dtype=float).tolist())
-    if far <= MAX_COORDINATE:
-        return None
-    return (
-        f"the receiver's true position omega^r at stage {k} is {np.asarray(position).tolist()}, "
-        f"beyond the coordinate bound {MAX_COORDINATE:g} (where squared distances leave "
-        "float64): its motion noise or the producer took it out of the scene"
-    )
 
 
 #: What :func:`simulate` uses of a replacement receiver or producer (duck typing allowed).
@@ -693,142 +653,9 @@ def _compiled_noisy(scenario, receiver, producer, world, detectors) -> Run | Non
     return loop.record(Outcome.BUDGET, budget_reason(loop.max_stages, loop.tolerance))
 
 
-#: The placeholder fix of a receiver that models noise (no exact trilateration is made).
-NO_FIX = Fix(None, float("inf"), 0.0, "not trilaterated: the receiver models noise")
-
-
-def _measurement_fault(y: Any, shape: tuple[int, ...], k: int) -> str | None:
-    """What is wrong with the world's measurement ``y_k`` (a law that gave NaN, say)."""
-    y = np.asarray(y, dtype=float)
-    if y.shape != shape:
-        return f"the measurement y at stage {k} has shape {y.shape}, expected {shape}"
-    return _not_finite(f"the measurement y at stage {k}", y, "y")
-
-
-def _istate_of(receiver: Any, istate_prev, u_r_prev, y, k: int) -> tuple[IState, str | None]:
-    """A custom ITF's answer as an :class:`IState`, or what is wrong with it.
-
-    ``None`` is the empty I-state (its reason from the receiver's ``why_empty`` when it has
-    one); a ``(2,)`` point must be finite (otherwise the run ends ``numerical``, not
-    ``implausible``: a NaN is not an illusion caught).
-    """
-    try:
-        value = receiver.itf(istate_prev, u_r_prev, y)
-    except (NumericalError, np.linalg.LinAlgError) as exc:
-        return EMPTY, f"the receiver's estimate failed numerically at stage {k}: {exc}"
-    if isinstance(value, IState):
-        return value, None
-    if value is None:
-        why = ""
-        if hasattr(receiver, "why_empty"):
-            prev = None if istate_prev is None else istate_prev.estimate
-            why = receiver.why_empty(prev, u_r_prev, y)
-        return Empty(why), None
-    x = np.asarray(value, dtype=float)
-    if x.shape != (2,):
-        return (
-            EMPTY,
-            f"the receiver's I-state iota^r at stage {k} has shape {x.shape}, expected (2,)",
-        )
-    bad = _not_finite(f"the receiver's I-state iota^r at stage {k}", x, "iota^r")
-    return (EMPTY, bad) if bad is not None else (as_istate(x), None)
-
-
 def _with(record: StageRecord, **changes: Any) -> StageRecord:
     """The record with some fields replaced (records are frozen)."""
     return replace(record, **changes)
-
-
-def _precision_lost(
-    receiver: Receiver,
-    istate_prev: np.ndarray | None,
-    u_r_prev: np.ndarray | None,
-    fix: Fix,
-    tolerance: float,
-    k: int,
-    start: np.ndarray,
-    position: np.ndarray,
-) -> str | None:
-    """Why the receiver's fix is too imprecise for the run's tests, or ``None``.
-
-    Readings whose preimage is more than one point (:attr:`~illusion.world.sensing.Fix.
-    undetermined`: a log-distance reading within ``d0`` whose disc leaves two points or an
-    arc) give the point receiver no I-state to act on. A fix float64 does not resolve
-    (:attr:`~illusion.world.sensing.Fix.lost`: a reading
-    that underflowed, a distance that overflows, a law that loses every digit) has lost it.
-    Otherwise the round-off bound of the trilateration is compared with
-    :data:`PRECISION_FRACTION` of the termination tolerance and of the gate's largest width
-    (when the receiver has a gate). The reason names the law when it amplifies round-off
-    (:meth:`~illusion.world.laws.SignalLaw.conditioning`) and says where the I-state and the
-    robot (``omega^r``, ``position``) are now against where the run started (``start``): a
-    scene placed far from its towers, or a closed loop that carried them away
-    (:func:`_why_far`).
-    """
-    undetermined = getattr(fix, "undetermined", None)
-    if undetermined is not None:  # plausible, but no point for the receiver's policy
-        return f"no point I-state at stage {k}: {undetermined}"
-    lost = getattr(fix, "lost", None)
-    if lost is not None:
-        return f"precision lost at stage {k}: {lost}"
-    if fix.point is None:
-        return None
-    lengths = [("the termination tolerance", float(tolerance))]
-    if istate_prev is not None:
-        box = receiver.gate.box(istate_prev, u_r_prev)
-        if box is not None:
-            width = max(h - lo for lo, h in zip(box[0].tolist(), box[1].tolist(), strict=True))
-            if width > 0:
-                lengths.append(("the gate's width", width))
-    for what, length in lengths:
-        if not fix.error_bound <= PRECISION_FRACTION * length:  # NaN: lost too
-            sensor = receiver.sensor
-            law = sensor.law.conditioning()
-            return (
-                f"precision lost at stage {k}: the trilateration's round-off bound "
-                f"{fix.error_bound:.3g} exceeds {PRECISION_FRACTION:g} x {what} {length:g} "
-                f"(the towers' layout amplifies round-off {sensor.conditioning:.3g}-fold"
-                + (f"; {law}" if law else "")
-                + "); "
-                + _why_far(receiver, fix.point, start, position)
-            )
-    return None
-
-
-#: A fix this many times farther from the towers than the start was is a run that carried
-#: the scene away (a diverging closed loop), not a scene placed far.
-DIVERGENCE_FACTOR = 10.0
-
-
-def _why_far(receiver: Receiver, point: np.ndarray, start: np.ndarray, position: np.ndarray) -> str:
-    """Why the fix is far from the towers: the scene was placed far, or the run diverged.
-
-    Distances are to the farthest tower. When the I-state is more than
-    :data:`DIVERGENCE_FACTOR` times farther than the start, the run diverged; for a receiver
-    whose gate is centred on its own motion (``iota_{k-1} + u^r_{k-1}``) with
-    ``|1 - K_r| > 1``, the gate forces ``e_{k+1} = (1 - K_r) e_k + theta``: the receiver's
-    own closed loop is unstable and no producer can hold the illusion.
-    """
-    towers = receiver.sensor.towers
-    now = float(np.max(np.linalg.norm(towers - point, axis=1)))
-    robot = float(np.max(np.linalg.norm(towers - position, axis=1)))
-    first = float(np.max(np.linalg.norm(towers - start, axis=1)))
-    where = (
-        f"the I-state is {now:.6g} and the robot {robot:.6g} from the farthest tower, "
-        f"{first:.6g} at the start"
-    )
-    if max(now, robot) <= DIVERGENCE_FACTOR * first:
-        return f"{where}; bring the scene closer to its towers"
-    loop = abs(1.0 - float(receiver.gain))
-    gate = getattr(receiver, "gate", None)
-    if isinstance(gate, BoxGate) and gate.motion and loop > 1.0:
-        return (
-            f"{where}: the run diverged. The receiver's own closed loop is unstable: its gate "
-            f"is centred on its own motion, which forces e_(k+1) = (1 - K_r) e_k + theta, "
-            f"|1 - K_r| = {loop:.3g} > 1 with gain K_r = {float(receiver.gain):g}, so e grows "
-            f"{loop:.3g}-fold per stage and the producer cannot hold the illusion; use a gain "
-            "in (0, 2)"
-        )
-    return f"{where}: the run diverged (the closed loop carried the scene away from its towers)"
 
 
 def _producer_fault(u_p: Any, intensity_next: Any, shape: tuple[int, ...], k: int) -> str | None:
