@@ -95,10 +95,13 @@ class Universe:
         """
         r = received_intensity(self.towers, self.intensity, self.position, self.law)
         s = np.asarray(self.intensity, dtype=float)
+        # min r >= tiny max s bounds every attenuation r_i / s_i below by tiny: one test for
+        # the common case, the exact one (naming the tower) only when it fails.
+        r_min = r.min()
         if not (
             s.min() >= SMALLEST_NORMAL
-            and r.min() >= SMALLEST_NORMAL
-            and (r / s).min() >= SMALLEST_NORMAL
+            and r_min >= SMALLEST_NORMAL
+            and r_min >= SMALLEST_NORMAL * s.max()
         ):
             why = self._underflow(s, r)  # NaN and negative values are the caller's to refuse
             if why is not None:
