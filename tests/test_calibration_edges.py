@@ -10,6 +10,7 @@ limit, so that a regression fails instead of hanging or exhausting the machine.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -24,11 +25,12 @@ import pytest
 
 import illusion
 from illusion.cli import main
-from illusion.config.build import build_detectors, build_receiver, build_world
+from illusion.config.build import build_detectors, build_parts, build_receiver, build_world
 from illusion.config.scenario import load_scenario, scenario_from_dict
 from illusion.detectors import calibration
 from illusion.detectors.innovation import cusum_alarms, cusum_threshold
-from illusion.errors import InputError, ScenarioError
+from illusion.errors import InputError, NumericalError, ScenarioError
+from illusion.loop import simulate
 from illusion.registry import component
 
 from .tomlwrite import dumps
@@ -420,6 +422,40 @@ def test_a_part_whose_source_cannot_be_read_is_not_cached_on_disk(tmp_path, monk
 # --- the cost -----------------------------------------------------------------------------------
 
 
+class _LawCalls:
+    """Counts, on its own (not the calibration's meter), the work of honest stages in the
+    unit the budget is stated in: ``1 + m / ELEMENTS_PER_EVALUATION`` per evaluation of a law
+    over ``m`` values (module docstring of :mod:`illusion.detectors.calibration`, item 4), plus
+    ``STAGE_EVALUATIONS`` per stage, each stage seen as one reading of the world. Installed on
+    the law's class and on :class:`~illusion.world.universe.Universe` (every instance: the
+    world's law is counted too, about one evaluation a stage that the meter leaves out)."""
+
+    def __init__(self, monkeypatch, law_type: type) -> None:
+        from illusion.world.universe import Universe
+
+        self.evaluations = 0.0
+        self.stages = 0
+        for name in ("intensity", "squared_distance"):
+            real = getattr(law_type, name)
+
+            def counted(law, source, values, _real=real):
+                self.evaluations += 1.0 + np.size(values) / 500.0
+                return _real(law, source, values)
+
+            monkeypatch.setattr(law_type, name, counted)
+        reading = Universe.sensor_map
+
+        def sensed(world):
+            self.stages += 1
+            return reading(world)
+
+        monkeypatch.setattr(Universe, "sensor_map", sensed)
+
+    @property
+    def total(self) -> float:
+        return self.evaluations + self.stages * calibration.STAGE_EVALUATIONS
+
+
 def _heavy_noise(detectors) -> dict:
     """Issue 19's scene: a Kalman receiver, the log-distance law, 100 dB shadowing."""
     data = _scene(detectors, law="log-distance", noise={"kind": "log-normal", "sigma_db": 100.0})
@@ -468,12 +504,23 @@ def test_a_calibration_beyond_the_budget_is_refused_before_its_runs(monkeypatch)
     cost = calibration.calibration_cost(
         detector, scenario, build_receiver=build_receiver, build_world=build_world
     )
-    # each stage fits a fix from several starts at their iteration caps: thousands of
-    # evaluations, against about 2 for a stage of the filter alone
-    assert cost.per_stage > 1000 and cost.total > calibration.CALIBRATION_BUDGET
-    assert cost.total == pytest.approx(
-        honest_runs * (cost.first_stage + 999 * cost.per_stage), rel=1e-12
+    # Counted on its own over 10 stages of another honest run (seed 1, not the pilot's): each
+    # stage fits a fix from several starts at their iteration caps, thousands of
+    # evaluations (against about 2 for a stage of the filter alone); the pilot's rate is
+    # within a factor 2 of it, so the 11 runs' projection is beyond the budget by far.
+    law = _LawCalls(monkeypatch, type(build_receiver(scenario).sensor.law))
+    calibration.honest_run(
+        scenario,
+        calibration.calibration_seed(1),
+        10,
+        detector.detector_input,
+        build_receiver,
+        build_world,
     )
+    assert law.stages == 10
+    per_stage = law.total / law.stages
+    assert per_stage > 1000 and 0.5 < cost.per_stage / per_stage < 2.0, (per_stage, cost)
+    assert honest_runs * 1000 * per_stage / 2 > calibration.CALIBRATION_BUDGET
 
 
 def test_a_cusums_cost_is_refused_at_its_false_alarm(monkeypatch):
@@ -485,38 +532,131 @@ def test_a_cusums_cost_is_refused_at_its_false_alarm(monkeypatch):
     assert "more than the budget of 1e+04 evaluations" in err.value.message
 
 
-def test_the_projected_cost_is_the_counted_work_of_the_calibration(monkeypatch):
-    """The pilot's projection against the work the honest runs count as they run (a residual
-    on the Kalman receiver under 0.5 dB: its fixes converge in a few iterations)."""
+def test_the_projected_cost_is_within_a_factor_2_of_the_calibrations_work(monkeypatch):
+    """The pilot's projection against the work of the real calibration that follows,
+    counted on its own (:class:`_LawCalls`: the law's evaluations and the stages, not the
+    calibration's meter), for a residual on the Kalman receiver under 0.5 dB (its fixes
+    converge in a few iterations) and for a CUSUM on the filter alone."""
     monkeypatch.setattr(calibration, "RUN_STAGES", 150)
     monkeypatch.setattr(calibration, "CALIBRATION_ALARMS", 20)
-    meters = []
-    real_meter = calibration._Meter
+    for detectors, described in [
+        ([{"kind": "residual", "false_alarm": 0.1, "calibrate": True}], "2 runs, 300 stages"),
+        ([{"kind": "cusum", "false_alarm": 0.1}], "2 runs, 298 stages"),
+    ]:
+        scenario = _scenario(_scene(detectors))
+        detector = component("detector", detectors[0]["kind"]).build(
+            scenario.detectors[0], build_receiver(scenario)
+        )
+        cost = calibration.check_calibration(  # the pilot runs here, before the counting
+            detector, scenario, build_receiver=build_receiver, build_world=build_world
+        )
+        with pytest.MonkeyPatch.context() as mp:
+            law = _LawCalls(mp, type(build_receiver(scenario).sensor.law))
+            calibrated = calibration.calibrate(
+                detector, scenario, build_receiver=build_receiver, build_world=build_world
+            )
+        assert calibrated.calibration == f"simulation ({described})"  # 200 tested needed
+        assert law.stages == 2 * 150 and cost.runs == 2
+        assert 0.5 < cost.total / law.total < 2.0, (cost, law.total)
 
-    def recorded(*args, **kwargs):
-        meters.append(real_meter(*args, **kwargs))
-        return meters[-1]
 
-    monkeypatch.setattr(calibration, "_Meter", recorded)
-    scenario = _scenario(_scene([{"kind": "residual", "false_alarm": 0.1, "calibrate": True}]))
-    detector = _built(scenario)
-    assert detector.calibration == "simulation (2 runs, 300 stages)"  # 200 tested needed
-    pilot, honest = meters  # the pilot's meter, then the calibration's
-    cost = calibration.calibration_cost(
-        detector, scenario, build_receiver=build_receiver, build_world=build_world
-    )
-    assert cost.runs == 2 and pilot.stages is not None and len(pilot.stages) == 20
-    assert cost.first_stage == pilot.stages[0]
-    assert cost.per_stage == pytest.approx(np.mean(pilot.stages[1:]), rel=1e-12)
-    assert 0.5 < cost.total / honest.total < 2.0, (cost.total, honest.total)
-
-
-def test_a_calibration_whose_work_passes_the_projection_is_stopped(monkeypatch):
+def test_a_calibration_whose_work_passes_the_projection_is_stopped(monkeypatch, capsys, tmp_path):
+    """Found only by running (the pilot promised less): a failure of the run, not bad input.
+    ``illusion check`` passes; ``illusion run`` exits 1 with the one line."""
     monkeypatch.setattr(calibration, "OVERRUN", 1e-3)  # 4000 evaluations: about 2000 stages'
-    scenario = _scenario(_scene(CUSUM))
-    with pytest.raises(ScenarioError, match="was stopped after") as err:
+    data = _scene(CUSUM)
+    scenario = _scenario(data)
+    with pytest.raises(NumericalError, match="were stopped after") as err:
         build_detectors(scenario, build_receiver(scenario))
-    assert err.value.path == "detectors.0.false_alarm"
+    assert str(err.value).startswith(
+        "the calibration could not be carried out: the 'cusum' detector 'cusum': its honest "
+        "runs were stopped after "
+    )
+    path = tmp_path / "s.toml"
+    path.write_text(dumps(data))
+    assert main(["check", str(path)]) == 0
+    calibration.clear_cache()
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 1
+    err_text = capsys.readouterr().err
+    assert err_text == f"error: {err.value}\n" and not (tmp_path / "out" / "run.json").exists()
+
+
+# --- honest runs that end: what the pilot shows, what only the runs show -----------------------
+
+
+def _honest_divergent(gain: float) -> dict:
+    """The review's reproducer: noise-lqr-vs-kalman with ``receiver.gain = gain``, honest
+    towers and a CUSUM at false_alarm = 0.01 (S = 10,000 tested stages)."""
+    data = load_scenario("noise-lqr-vs-kalman").applied_dict()
+    data["receiver"]["gain"] = gain
+    data["producer"] = {"policy": "none", "goal": [0.0, 0.0]}
+    data["detectors"] = [{"kind": "cusum", "false_alarm": 0.01}]
+    return _without_none(data)
+
+
+def _without_none(value):
+    """``value`` with every ``None`` of its tables left out (TOML has no null)."""
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_without_none(v) for v in value]
+    return value
+
+
+def _loop_honest_run(data: dict, seed: int):
+    """What :func:`illusion.loop.simulate` makes of honest run ``seed`` (1000 stages, no
+    termination, its NIS recorded by a chi-square test)."""
+    d = copy.deepcopy(data)
+    d["run"].update(seed=seed, max_stages=999, tolerance=1e-9)
+    d["detectors"] = [{"kind": "chi-square", "false_alarm": 0.01}]
+    return simulate(_scenario(d), engine="reference")
+
+
+def test_honest_runs_that_end_within_the_pilot_are_refused_before_any_run(tmp_path, capsys):
+    """Review of issue 19: gain 10 (|1 - K_r| = 9): ``check`` said ok (exit 0), ``run`` exit 2
+    ``cannot calibrate ... 32 honest runs gave 5089 of the 10000 tested stages`` after pooling
+    stages up to 1e154 from the towers. Honest run 0 ends at the coordinate bound within the
+    pilot's 20 stages (the loop says where and why): refused by both, before any run."""
+    data = _honest_divergent(10.0)
+    run0 = _loop_honest_run(data, calibration.calibration_seed(0))
+    assert run0.outcome.value == "numerical" and run0.stages < calibration.PILOT_STAGES
+    scenario = _scenario(data)
+    with pytest.raises(ScenarioError) as checked:
+        build_parts(scenario, calibrate=False)  # what `illusion check` builds
+    assert checked.value.path == "detectors.0.kind"
+    assert checked.value.message.endswith(
+        f"within the first 20 counted before calibrating: {run0.reason}"
+    )
+    with pytest.raises(ScenarioError) as ran:
+        build_parts(scenario)  # what `illusion run` builds: the same refusal
+    assert ran.value.line() == checked.value.line()
+    path = tmp_path / "s.toml"
+    path.write_text(dumps(data))
+    assert main(["check", str(path)]) == 2
+    check_err = capsys.readouterr().err
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert capsys.readouterr().err == check_err == f"error: {path}: {checked.value.line()}\n"
+
+
+def test_honest_runs_that_end_after_the_pilot_are_a_failure_of_the_run():
+    """Gain 2.5 (|1 - K_r| = 1.5): the loop ends each honest run ``numerical`` at the
+    coordinate bound after some 44 stages; the pilot's 20 are made, so ``check`` passes, and
+    the calibration's 32 runs give too few stages: a NumericalError (``illusion run`` exit 1),
+    whose count is the loop's, run by run (not stages beyond the bound)."""
+    data = _honest_divergent(2.5)
+    scenario = _scenario(data)
+    build_parts(scenario, calibrate=False)  # `illusion check`: ok
+    tries = 2 * math.ceil(10_000 / 999) + 10  # twice the runs needed, and ten more
+    loop_runs = [_loop_honest_run(data, calibration.calibration_seed(i)) for i in range(tries)]
+    assert all(r.outcome.value == "numerical" and 20 < r.stages < 999 for r in loop_runs)
+    got = sum(int(np.isfinite(r.statistics["chi-square"]).sum()) for r in loop_runs)
+    with pytest.raises(NumericalError) as err:
+        build_parts(scenario)
+    assert str(err.value).startswith(
+        "the calibration could not be carried out: the 'cusum' detector 'cusum': "
+        f"{tries} honest runs of 1000 stages gave {got} of the 10000 tested stages needed"
+    ), str(err.value)
+    assert str(err.value).endswith(f"(the last that ended early: {loop_runs[-1].reason})")
 
 
 def test_counting_the_work_changes_no_value():

@@ -237,7 +237,65 @@ def test_calibrated_cusum_has_its_rate_on_fresh_honest_runs(honest_runs):
     np.testing.assert_allclose(g[1:], expected, rtol=0, atol=1e-9)
 
 
-def test_calibration_runs_are_the_loops_honest_runs_bit_for_bit():
+def _honest_scene(model="kalman", *, stages, seed, sigma_db=1.0, **receiver):
+    """The paper's LQR scene with honest towers, a ``model`` receiver under log-normal
+    shadowing (a matched Kalman filter, or a fix-based receiver and its residual test), no
+    termination (tolerance 1e-9) and ``stages`` stages, ``[receiver]`` changed by
+    ``receiver``."""
+    d = load_scenario("paper-lqr").applied_dict()
+    d["world"]["noise"] = {"kind": "log-normal", "sigma_db": sigma_db}
+    d["world"]["motion_noise"] = Q
+    d["receiver"]["model"] = model
+    if model == "kalman":
+        d["receiver"]["process_noise"] = Q
+    d["receiver"].update(receiver)
+    d["producer"] = {"policy": "none", "goal": [0.0, 0.0]}
+    d["run"].update(tolerance=1e-9, max_stages=stages - 1, seed=seed)
+    kind = "chi-square" if model == "kalman" else "residual"
+    d["detectors"] = [{"kind": kind, "false_alarm": 0.01}]  # closed form: input = statistic
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return scenario_from_dict(d)
+
+
+@pytest.mark.parametrize(
+    ("model", "receiver", "sigma_db", "end"),
+    [
+        ("kalman", {}, 1.0, None),  # stable: every stage
+        ("kalman", {"gain": 2.5}, 1.0, "action u^r at stage 43 is too large"),  # |1 - K| = 1.5
+        ("kalman", {"gain": 10.0}, 1.0, "action u^r at stage 8 is too large"),
+        ("kalman", {"start": [1e6, -1e6]}, 1.0, "action u^r at stage 2 is too large"),
+        ("kalman", {"start": [4e8, -3e8]}, 1.0, "estimate failed numerically at stage 1"),
+        ("kalman", {"start": [3e4, 2e4], "gain": 1.9}, 1.0, None),  # far, oscillating back
+        ("least-squares", {"gain": 2.5}, 1.0, "estimate failed numerically at stage 16"),
+        ("simple", {}, 0.5, "I-state became empty (implausible) at stage 1"),  # exact fix
+    ],
+)
+def test_calibration_runs_are_the_loops_honest_runs_bit_for_bit(model, receiver, sigma_db, end):
+    """Issue 19 (review): the honest runs of the calibration went on past the coordinate bound
+    (a divergent gain pooled NIS up to stage 865, at 9.1e153). Each honest run is
+    :func:`simulate`'s (``policy = "none"``, the reference engine, no termination) bit for
+    bit: the same inputs at the same stages, and it ends where the loop ends, saying the
+    loop's own reason; on stable, divergent and far scenes, for a filter and for fixes."""
+    seed = calibration.calibration_seed(0)
+    stages = 300
+    scenario = _honest_scene(model, stages=stages, seed=seed, sigma_db=sigma_db, **receiver)
+    (detector,) = build_detectors(scenario, build_receiver(scenario))
+    mine, why = calibration.honest_run(
+        scenario, seed, stages, detector.statistic, build_receiver, build_world
+    )
+    loop = simulate(scenario, engine="reference")  # the specification
+    tested = loop.statistics[detector.name]
+    assert np.array_equal(tested[np.isfinite(tested)], mine)
+    if end is None:
+        assert why is None and loop.outcome.value == "budget" and loop.stages == stages - 1
+    else:
+        assert loop.outcome.value in ("numerical", "implausible") and why == loop.reason
+        assert end in why, why
+    assert seed not in range(1000) and calibration.calibration_seed(1) != seed
+
+
+def test_the_compiled_honest_run_is_the_calibrations_up_to_summation_order():
     scenario = kalman([], honest=True)
     detector = CusumDetector("c", 3, 0.01, 1.0)
     seed = calibration.calibration_seed(0)
@@ -247,12 +305,10 @@ def test_calibration_runs_are_the_loops_honest_runs_bit_for_bit():
     honest = kalman(
         [{"kind": "chi-square", "false_alarm": 0.01}], honest=True, seed=seed, stages=299
     )
-    loop = simulate(honest, engine="reference")  # the specification, bit for bit
     assert why is None and mine.shape == (299,)
-    assert np.array_equal(loop.statistics["chi-square"][1:], mine)
     compiled = simulate(honest)  # the compiled loop: the same up to its summation order
+    assert compiled.engine == "compiled"
     np.testing.assert_allclose(compiled.statistics["chi-square"][1:], mine, rtol=1e-9)
-    assert seed not in range(1000) and calibration.calibration_seed(1) != seed
 
 
 # --- the cache --------------------------------------------------------------------------------

@@ -12,10 +12,16 @@ is built with its threshold pending; :func:`calibrate` (called by
    has the seed :func:`calibration_seed` ``(i)``, drawn from
    ``SeedSequence([CALIBRATION_ENTROPY, i])``: never a run's own seed stream, and not the
    scenario's ``[run] seed`` either, so that every run of a study (the seeds of a sweep, of
-   ``illusion roc``) is tested against one threshold, computed once. The stages are the same
-   as those of :func:`illusion.loop.simulate` with ``policy = "none"`` and that seed (a test
-   checks it bit for bit); this module runs them itself because the loop builds the detectors
-   (the loop is above this layer).
+   ``illusion roc``) is tested against one threshold, computed once. The stages are those of
+   :func:`illusion.loop.simulate` with ``policy = "none"``, that seed and no termination
+   test, bit for bit (a test checks it on stable, divergent and far scenes), and a run ends
+   where that loop would end it, for the same reason: the loop's own tests
+   (:mod:`illusion.faults`: a position or an action beyond the coordinate bound, a reading
+   that underflows, an ITF that fails, an empty I-state, ...), so that no threshold is
+   computed from stages no run of the scenario makes (an honest receiver whose own closed
+   loop diverges ends ``numerical`` at its coordinate bound, and so do its honest runs).
+   This module runs them itself because the loop builds the detectors (the loop is above
+   this layer).
 2. **Pooling.** The detector's per-stage input (:meth:`detector_input`: the NIS, the fix's
    residual) of the first ``K`` runs, ``K`` the fewest that give
    ``S = ceil(CALIBRATION_ALARMS / false_alarm)`` tested stages (about
@@ -35,12 +41,23 @@ is built with its threshold pending; :func:`calibrate` (called by
    spread. So it is *counted* on the first :data:`PILOT_STAGES` stages of honest run 0
    (deterministic: the same count on every machine) and projected onto the
    ``ceil(S / (RUN_STAGES - 1))`` runs; above :data:`CALIBRATION_BUDGET` the scenario is
-   refused at the detector's field that asks for the simulation. The honest runs count their
-   work as they go and stop at :data:`OVERRUN` times the budget (the projection was that
-   far off): the cost is bounded whatever the data.
+   refused at the detector's field that asks for the simulation. A pilot whose run ends
+   within its stages (the receiver's honest loop leaves the scene at once) is refused too:
+   no calibration run can last. The honest runs count their work as they go and stop at
+   :data:`OVERRUN` times the budget (the projection was that far off): the cost is bounded
+   whatever the data.
+
+   What the pilot shows is bad input (:class:`~illusion.errors.InputError`, exit 2), found
+   by :func:`check_calibration` before any calibration run, which ``illusion check`` and
+   ``illusion run`` both call: they refuse alike. What only the honest runs show (they end
+   too early after the pilot's stages, within :func:`_run_limit` runs; their work passes
+   :data:`OVERRUN` times the budget) is a failure of the run, a
+   :class:`~illusion.errors.NumericalError` (``the calibration could not be carried out:
+   ...``; ``illusion run`` exits 1, a sweep's case is a failed row).
 5. **Caches.** In process: the pooled inputs (keyed by what determines the honest runs: the
    scenario's ``[towers]``, ``[receiver]`` and ``[world]``, the input, the run length and the
-   seed entropy, the code, NumPy's version; not the producer, ``[run]``, the name or the
+   seed entropy, the code, NumPy's version, and ``[run] tolerance`` for a receiver held to
+   its exact fix's round-off; not the producer, the rest of ``[run]``, the name or the
    other detectors) and the thresholds (that key plus the detector's settings and ``S``). On
    disk: one small JSON file per threshold in ``$ILLUSION_CACHE/detectors`` (default
    ``~/.cache/illusion``). *The code* is :func:`code_digest`, a SHA-256 of the package's
@@ -82,8 +99,25 @@ from typing import Any
 import numpy as np
 
 from illusion.detectors.base import PENDING
-from illusion.errors import QUOTE_MAX_CHARS, IllusionError, InputError, ScenarioWarning
-from illusion.istate import IState, as_istate
+from illusion.errors import (
+    QUOTE_MAX_CHARS,
+    IllusionError,
+    InputError,
+    NumericalError,
+    ScenarioWarning,
+    one_line,
+)
+from illusion.faults import (
+    NO_FIX,
+    action_fault,
+    istate_of,
+    measurement_fault,
+    not_finite,
+    position_fault,
+    precision_lost,
+)
+from illusion.istate import IState
+from illusion.receivers import Receiver, previous_point
 from illusion.world.laws import SignalLaw
 from illusion.world.sensing import CalibratedSensor
 
@@ -109,6 +143,7 @@ __all__ = [
     "honest_inputs",
     "honest_run",
     "needs_calibration",
+    "pilot_evaluations",
     "source_digest",
     "stages_needed",
 ]
@@ -123,7 +158,7 @@ MIN_FALSE_ALARM = 1e-4
 #: The entropy of the calibration runs' seeds (with the run's index).
 CALIBRATION_ENTROPY = 0x111D_E7EC_7012
 #: Changes when the calibration's method changes (old cached thresholds then miss).
-CALIBRATION_VERSION = 2
+CALIBRATION_VERSION = 3
 
 #: The most work a calibration may take, in evaluations of the sensor model: about 100 s at
 #: :data:`EVALUATION_SECONDS`. It admits a CUSUM at :data:`MIN_FALSE_ALARM` on a
@@ -178,8 +213,8 @@ _INPUTS: dict[str, list[np.ndarray]] = {}
 #: Calibrated thresholds: key -> (threshold, description).
 _THRESHOLDS: dict[str, tuple[float, str]] = {}
 #: Pilots (:func:`calibration_cost`): honest key -> (stage 1's work, the later stages' mean,
-#: the pilot's stages).
-_PILOTS: dict[str, tuple[float, float, int]] = {}
+#: the pilot's stages, why its run ended before them or ``None``).
+_PILOTS: dict[str, tuple[float, float, int, str | None]] = {}
 #: :func:`code_digest`, once per process; the digests of modules outside the package.
 _DIGEST: list[str] = []
 _MODULE_DIGESTS: dict[str, str | None] = {}
@@ -223,6 +258,9 @@ class CalibrationCost:
         The evaluations of the threshold's computation from the pooled inputs.
     total : float
         ``runs (first_stage + (RUN_STAGES - 1) per_stage) + threshold``.
+    ended : str or None
+        Why honest run 0 ended within the pilot's stages (the loop's reason), ``None`` when
+        it did not: then no calibration run can be made (:func:`check_calibration`).
     """
 
     field: str
@@ -233,6 +271,7 @@ class CalibrationCost:
     pilot_stages: int
     threshold: float
     total: float
+    ended: str | None = None
 
     def describe(self) -> str:
         """The numbers, for a message."""
@@ -453,8 +492,18 @@ def _outside_parts(scenario: Any, detector: Any) -> dict[str, str | None] | None
     }
 
 
-def _honest_key(scenario: Any, input_name: str, detector: Any = None) -> str:
+def _honest_key(
+    scenario: Any,
+    input_name: str,
+    detector: Any = None,
+    build_receiver: Callable[[Any], Any] | None = None,
+) -> str:
+    """What determines the honest runs of a detector's input (module docstring, item 5). A
+    receiver held to its exact fix's round-off (:func:`_exactness`, built by
+    ``build_receiver``) is tested against ``[run] tolerance`` (:func:`illusion.faults.
+    precision_lost`), which is then part of the key too."""
     data = scenario.to_dict()
+    exact = build_receiver is not None and _exactness(build_receiver(scenario))[1]
     return json.dumps(
         {
             "version": CALIBRATION_VERSION,
@@ -469,18 +518,22 @@ def _honest_key(scenario: Any, input_name: str, detector: Any = None) -> str:
             "input": input_name,
             "run_stages": RUN_STAGES,
             "entropy": CALIBRATION_ENTROPY,
+            "tolerance": data["run"]["tolerance"] if exact else None,
         },
         sort_keys=True,
     )
 
 
+def _exactness(receiver: Any) -> tuple[bool, bool]:
+    """``(reuse_fix, exact)`` as the loop decides them (:class:`illusion.loop._Loop`): the
+    paper's ITF reuses the exact fix the loop makes; a receiver that models noise is not
+    trilaterated exactly, nor held to the fix's round-off."""
+    reuse_fix = hasattr(receiver, "itf_fix") and type(receiver).itf is Receiver.itf
+    noise = getattr(getattr(receiver, "sensor", None), "noise", None)
+    return reuse_fix, reuse_fix or noise is None or noise.is_none
+
+
 # --- the honest runs ---------------------------------------------------------------------------
-
-
-def _stage_work(receiver: Any) -> float:
-    """A stage's work beside its counted evaluations (:data:`STAGE_EVALUATIONS`; the
-    receivers' algebra is linear in the towers, as their evaluations are)."""
-    return STAGE_EVALUATIONS
 
 
 def _run(
@@ -492,39 +545,97 @@ def _run(
     build_world: Callable[[Any, Any], Any],
     meter: _Meter | None,
 ) -> tuple[np.ndarray, str | None]:
-    """:func:`honest_run` of a detector's input (``source``: the detector, or its
-    ``detector_input`` function), its work counted on ``meter`` when given."""
+    """One honest run of at most ``stages`` stages with ``[run] seed = seed``: the per-stage
+    input of a detector (``source``: the detector, or its ``detector_input`` function) at
+    its tested stages (``(m,) array``), and why the run ended before ``stages`` (``None``:
+    it did not); its work counted on ``meter`` when given.
+
+    The stages are :func:`illusion.loop.simulate`'s with ``producer.policy = "none"``, that
+    seed and ``max_stages = stages - 1``, without the termination test (module docstring,
+    item 1), and the run ends where that loop ends it, with its reason: the same tests
+    (:mod:`illusion.faults`) in the loop's order, a true position or intensities not finite
+    or beyond the coordinate bound, a reading that underflows or is not finite, an ITF that
+    fails, an exact fix whose precision is lost, an empty I-state (implausible), an I-state
+    or an action that is not finite or leaves the scene. An input is pooled at every stage
+    the loop tests (the one that ends the run too, as the loop records its statistic); one
+    that is not a finite number ends the run there (the loop's statistic fault). An error
+    the loop lets through (a bug in a part) is let through here too.
+    """
     seeded = scenario.with_changes({"run.seed": seed}, warn=False)
     receiver = build_receiver(seeded)
     world = build_world(seeded, receiver)
     is_detector = hasattr(source, "detector_input")
     detector_input = source.detector_input if is_detector else source
     if meter is not None:
-        meter.per_stage = _stage_work(receiver)
         receiver = _counted(receiver, meter)
         if is_detector:
             detector_input = _counted(source, meter).detector_input
+    reuse_fix, exact = _exactness(receiver)
+    tolerance = float(scenario.run.tolerance)
+    start = np.array(world.position, dtype=float)
     values: list[float] = []
     prev: IState | None = None
-    action = None
+    action: np.ndarray | None = None
     for k in range(1, stages + 1):
+        end = (
+            not_finite(
+                f"the receiver's true position omega^r at stage {k}", world.position, "omega^r"
+            )
+            or not_finite(f"the tower intensities omega^t at stage {k}", world.intensity, "s")
+            or position_fault(world.position, k)
+        )
+        if end is not None:
+            return np.array(values), end
         try:
             y = world.sensor_map()
-            istate = as_istate(receiver.itf(prev, action, y))
-            value = detector_input(HonestStage(k, y, istate, prev))
-        except (IllusionError, np.linalg.LinAlgError) as exc:
-            return np.array(values), f"stage {k}: {exc}"
+        except NumericalError as exc:  # the world's reading underflowed: no digit is left
+            return np.array(values), f"precision lost at stage {k}: {exc}"
+        end = measurement_fault(y, world.intensity.shape, k)
+        if end is not None:
+            return np.array(values), end
+        fix = receiver.sensor.trilaterate(y) if exact else NO_FIX
+        if reuse_fix:
+            istate = receiver.itf_fix(prev, action, fix)
+        else:
+            istate, end = istate_of(receiver, prev, action, y, k)
+            if end is not None:
+                return np.array(values), end
+        raw = detector_input(HonestStage(k, y, istate, prev, fix.error_bound))
         if meter is not None:
             meter.end_stage()
-        if value is not None:
-            values.append(float(value))
-        if istate.is_empty:
-            return np.array(values), f"stage {k}: the I-state is empty ({istate.why})"
-        estimate = np.asarray(istate.estimate, dtype=float)
-        if not np.all(np.isfinite(estimate)):
-            return np.array(values), f"stage {k}: the I-state is not finite"
-        action = np.asarray(receiver.policy(estimate), dtype=float)
-        world.transition(action, world.intensity)
+        end = precision_lost(
+            receiver, previous_point(prev), action, fix, tolerance, k, start, world.position
+        )
+        if end is None and istate.is_empty:
+            why = getattr(istate, "why", "") or "the I-state is empty"
+            end = f"the receiver's I-state became empty (implausible) at stage {k}: {why}"
+        if end is None:
+            end = not_finite(
+                f"the receiver's I-state iota^r at stage {k}", istate.estimate, "iota^r"
+            )
+        if raw is not None:
+            try:
+                value = float(raw)
+            except (TypeError, ValueError):
+                value = math.nan
+            if math.isfinite(value):
+                values.append(value)
+            else:
+                end = end or (
+                    f"the detector's input at stage {k} is not a finite number: "
+                    f"{one_line(repr(raw))[:80]}"
+                )
+        if end is not None:
+            return np.array(values), end
+        if k == stages:  # the loop's budget: the last stage makes no action
+            break
+        action = np.asarray(receiver.policy(istate.estimate), dtype=float)
+        end = action_fault(
+            f"the receiver's action u^r at stage {k}", action, "u^r", istate.estimate
+        )
+        if end is not None:
+            return np.array(values), end
+        world.transition(action, world.intensity)  # the honest towers: omega^t unchanged
         prev = istate
     return np.array(values), None
 
@@ -542,13 +653,21 @@ def honest_run(
     return _run(scenario, seed, stages, detector_input, build_receiver, build_world, None)
 
 
-def _overrun_error(detector: Any, work: float, runs: int) -> InputError:
-    return InputError(
-        _field(detector),
-        f"calibrating the {detector.kind!r} threshold by simulation was stopped after "
-        f"{work:.3g} evaluations of the sensor model in {runs} honest run(s), more than "
-        f"{OVERRUN:g} x the budget of {CALIBRATION_BUDGET:.3g} (the first {PILOT_STAGES} "
-        "stages had promised less: the later ones are costlier); " + _remedy(detector),
+def _not_carried_out(detector: Any, what: str) -> NumericalError:
+    """The run-time failure of a calibration (module docstring, item 4): what only its honest
+    runs could show. ``illusion run`` exits 1 with this one line."""
+    name = getattr(detector, "name", None)
+    which = f"the {detector.kind!r} detector" + (f" {name!r}" if name else "")
+    return NumericalError(f"the calibration could not be carried out: {which}: {what}")
+
+
+def _overrun_error(detector: Any, work: float, runs: int) -> NumericalError:
+    return _not_carried_out(
+        detector,
+        f"its honest runs were stopped after {work:.3g} evaluations of the sensor model in "
+        f"{runs} run(s), more than {OVERRUN:g} x the budget of {CALIBRATION_BUDGET:.3g} (the "
+        f"first {PILOT_STAGES} stages had promised less: the later ones are costlier); "
+        + _remedy(detector),
     )
 
 
@@ -565,11 +684,14 @@ def honest_inputs(
 
     Raises
     ------
-    InputError
-        At ``kind`` when the honest runs end too early to give them; at the detector's
-        :attr:`calibration_field` when their work passes the limit.
+    NumericalError
+        ``the calibration could not be carried out: ...``: when the honest runs end too early
+        to give them within :func:`_run_limit` runs (the receiver's honest loop leaves the
+        scene after the pilot's stages, say), or when their work passes the limit. Neither
+        is known before the runs (what the pilot shows is refused by
+        :func:`check_calibration`, as bad input).
     """
-    key = _honest_key(scenario, detector.input_name, detector)
+    key = _honest_key(scenario, detector.input_name, detector, build_receiver)
     runs = _INPUTS.setdefault(key, [])
     limit = _run_limit(stages)
     meter = _Meter(STAGE_EVALUATIONS, OVERRUN * CALIBRATION_BUDGET)
@@ -577,10 +699,11 @@ def honest_inputs(
     while sum(len(r) for r in runs) < stages:
         if len(runs) >= limit:
             got = sum(len(r) for r in runs)
-            raise InputError(
-                "kind",
-                f"cannot calibrate the {detector.kind!r} detector by simulation: {len(runs)} "
-                f"honest runs gave {got} of the {stages} tested stages needed ({reason})",
+            raise _not_carried_out(
+                detector,
+                f"{len(runs)} honest runs of {RUN_STAGES} stages gave {got} of the {stages} "
+                f"tested stages needed, and a calibration tries at most {limit} (the last "
+                f"that ended early: {reason})",
             )
         seed = calibration_seed(len(runs))
         try:
@@ -608,24 +731,45 @@ def _remedy(detector: Any) -> str:
     return "raise false_alarm"
 
 
+def _pilot_stages() -> int:
+    """The stages of the pilot: :data:`PILOT_STAGES`, at most a run's."""
+    return max(1, min(PILOT_STAGES, RUN_STAGES))
+
+
 def _pilot(
     scenario: Any,
     detector: Any,
     build_receiver: Callable[[Any], Any],
     build_world: Callable[[Any, Any], Any],
-) -> tuple[float, float, int]:
+) -> tuple[float, float, int, str | None]:
     """The counted work of the first :data:`PILOT_STAGES` stages of honest run 0: (its first
-    stage's, the mean of the later ones', the stages counted); cached in process."""
-    key = _honest_key(scenario, detector.input_name, detector)
+    stage's, the mean of the later ones', the stages counted, why the run ended before them
+    or ``None``); cached in process."""
+    key = _honest_key(scenario, detector.input_name, detector, build_receiver)
     if key not in _PILOTS:
         meter = _Meter(STAGE_EVALUATIONS, record=True)
-        stages = max(1, min(PILOT_STAGES, RUN_STAGES))
-        _run(scenario, calibration_seed(0), stages, detector, build_receiver, build_world, meter)
+        _, why = _run(
+            scenario,
+            calibration_seed(0),
+            _pilot_stages(),
+            detector,
+            build_receiver,
+            build_world,
+            meter,
+        )
         work = meter.stages or [meter.total + meter.per_stage]  # ended at once: one stage's
         later = work[1:]
         first = work[0]
-        _PILOTS[key] = (first, math.fsum(later) / len(later) if later else first, len(work))
+        mean = math.fsum(later) / len(later) if later else first
+        _PILOTS[key] = (first, mean, len(work), why)
     return _PILOTS[key]
+
+
+def pilot_evaluations() -> float:
+    """The counted work, in evaluations of the sensor model, of every pilot this process has
+    run (:func:`calibration_cost`; a pilot found in the cache is not counted again): how a
+    sweep bounds the work of its checks before any case runs."""
+    return math.fsum(first + (n - 1) * mean for first, mean, n, _ in _PILOTS.values())
 
 
 def calibration_cost(
@@ -642,11 +786,11 @@ def calibration_cost(
     least :data:`MIN_FALSE_ALARM` (:func:`check_calibration` checks it first)."""
     tested = stages_needed(float(detector.false_alarm))
     runs = _runs_needed(tested)
-    first, per_stage, counted = _pilot(scenario, detector, build_receiver, build_world)
+    first, per_stage, counted, ended = _pilot(scenario, detector, build_receiver, build_world)
     threshold = tested * float(getattr(detector, "threshold_evaluations", 0.0))
     total = runs * (first + (RUN_STAGES - 1) * per_stage) + threshold
     return CalibrationCost(
-        _field(detector), tested, runs, first, per_stage, counted, threshold, total
+        _field(detector), tested, runs, first, per_stage, counted, threshold, total, ended
     )
 
 
@@ -657,16 +801,20 @@ def check_calibration(
     build_receiver: Callable[[Any], Any],
     build_world: Callable[[Any, Any], Any],
 ) -> CalibrationCost:
-    """Refuse, before any calibration run, a calibration by simulation that cannot be
-    afforded; its projected cost (:func:`calibration_cost`) otherwise. :func:`calibrate`
-    calls it; ``illusion check`` calls it without calibrating, so both refuse alike.
+    """Refuse, before any calibration run, a calibration by simulation that cannot be carried
+    out or afforded; its projected cost (:func:`calibration_cost`) otherwise.
+    :func:`calibrate` calls it; ``illusion check`` calls it without calibrating, so both
+    refuse alike.
 
     Raises
     ------
     InputError
-        At ``false_alarm`` below :data:`MIN_FALSE_ALARM`; at the detector's
-        :attr:`calibration_field` (``calibrate``, ``false_alarm``) when the projected work
-        exceeds :data:`CALIBRATION_BUDGET`, with the numbers.
+        At ``false_alarm`` below :data:`MIN_FALSE_ALARM`; at ``kind`` (``calibrate`` for a
+        detector that asks for the simulation there) when honest run 0 ends within the
+        pilot's stages (the receiver's own closed loop leaves the scene, say: no calibration
+        run can be made); at the detector's :attr:`calibration_field` (``calibrate``,
+        ``false_alarm``) when the projected work exceeds :data:`CALIBRATION_BUDGET`, with
+        the numbers.
     """
     alpha = float(detector.false_alarm)
     if not alpha >= MIN_FALSE_ALARM:
@@ -679,6 +827,18 @@ def check_calibration(
     cost = calibration_cost(
         detector, scenario, build_receiver=build_receiver, build_world=build_world
     )
+    if cost.ended is not None:
+        # The simulation itself cannot be made (any false_alarm): at the field that asks
+        # for it, `calibrate`, else at the kind whose threshold needs it.
+        field = "calibrate" if cost.field == "calibrate" else "kind"
+        other = "; use the first-order threshold (calibrate = false)" if field != "kind" else ""
+        raise InputError(
+            field,
+            f"cannot calibrate the {detector.kind!r} threshold by simulation: its honest runs "
+            f"(the towers transmitting their calibration) must last {RUN_STAGES} stages, and "
+            f"run 0 ends within the first {_pilot_stages()} counted before calibrating: "
+            f"{cost.ended}{other}",
+        )
     if cost.total > CALIBRATION_BUDGET:
         raise InputError(
             cost.field,
@@ -949,15 +1109,16 @@ def calibrate(
     Raises
     ------
     InputError
-        At ``false_alarm`` below :data:`MIN_FALSE_ALARM`; at the detector's
-        :attr:`calibration_field` over the budget; at ``kind`` when honest runs of the
-        scenario end too early.
+        What :func:`check_calibration` refuses (before any calibration run).
+    NumericalError
+        What only the honest runs show (:func:`honest_inputs`): they end too early, or their
+        work passes :data:`OVERRUN` times the budget.
     """
     check_calibration(detector, scenario, build_receiver=build_receiver, build_world=build_world)
     stages = stages_needed(float(detector.false_alarm))
     key = json.dumps(
         {
-            "honest": _honest_key(scenario, detector.input_name, detector),
+            "honest": _honest_key(scenario, detector.input_name, detector, build_receiver),
             "detector": detector.settings(),
             "stages": stages,
         },
