@@ -58,6 +58,12 @@ __all__ = [
 #: ``cos(pi / 16) = 0.981`` of the radius, so the producer forgoes under 4 % of its budget.
 POLYGON_SIDES = 16
 
+#: The shift a plan applies may exceed the budget ``lambda_max`` by this fraction of the room
+#: ``lambda_max - floor`` (:meth:`StealthProducer._check_shift`): the polygon's vertices lie
+#: on the ellipse, so a plan at a vertex is there to round-off either side; 1e-6 of the room
+#: moves the alarm probability by about as little, relative.
+SHIFT_RTOL = 1e-6
+
 #: A ``gate`` detector's box is tightened by this many standard deviations of the honest
 #: scatter of the posterior mean (per row: about 0.27 % of stages cross one edge by noise).
 GATE_MARGIN_SIGMAS = 3.0
@@ -373,6 +379,9 @@ class StealthProducer(Producer):
         self._inflation: tuple[float, float] = (1.0, float(receiver.sensor.n_towers))
         self._scatter: np.ndarray | None = None  # the next mean's scatter about the plan
         self._prediction: Any = None
+        #: This stage's planned shift ``delta_0 = u^p_k - u^r_k`` (:meth:`_solve`), ``None``
+        #: until planned.
+        self._shift: np.ndarray | None = None
         self._condensed: Any = None
         self.consistent = False
         #: Whether it has begun to steer (until then the towers stay honest, :meth:`act`).
@@ -397,12 +406,19 @@ class StealthProducer(Producer):
         next stage). Otherwise the least-NIS reading itself
         (:meth:`KalmanReceiver.reading_for`), which lands exactly."""
         receiver, pred = self.receiver, self._prediction  # this stage's, made in act
+        # The planned shift itself (:meth:`_solve`), not ``target - x^-``: that difference of
+        # two positions keeps only their precision (an ulp of 3.6e7 is 7e-9, a budget's
+        # ellipse can be 1e-12 across), the shift keeps its own.
+        if self._shift is None:
+            delta = np.asarray(target, dtype=float) - pred.mean
+        else:
+            delta = self._shift
         if not self.consistent:
-            return self.realise(receiver.reading_from(pred, target), est)
+            return self.realise(_reading_of_shift(receiver, pred, delta), est)
         from illusion.receivers.estimation import linearise
 
         B = pred.shift_factor()  # M = B B^T
-        step = pred.cov @ (B @ (B.T @ (np.asarray(target) - pred.mean)))
+        step = pred.cov @ (B @ (B.T @ delta))
         inn = self._innovation
         lam = self._lambda_max()
 
@@ -545,12 +561,20 @@ class StealthProducer(Producer):
         self._scatter = 0.5 * (scatter + scatter.T)
 
     def constraint(self) -> StageConstraint | None:
-        """The stage constraint of this stage's C-OPT: the polygon rows and the gates' rows.
+        """The stage constraint of this stage's C-OPT: the gates' rows and the polygon rows.
 
         Raises
         ------
         InfeasibleError
             No shift keeps the alarm budget at this stage (:meth:`_no_room`).
+        """
+        return self._stage_rows()[0]
+
+    def _stage_rows(self) -> tuple[StageConstraint | None, np.ndarray]:
+        """:meth:`constraint` and which of its rows are the polygon's (rows on the shift
+        ``delta_i = u_i - K_r e_i`` alone, zero on the honest plan), ``(m,)`` bool.
+
+        Raises as :meth:`constraint`.
         """
         gain = self.receiver.gain
         parts = [self._gate_rows(g, gain) for g in self.gates]
@@ -570,13 +594,17 @@ class StealthProducer(Producer):
             parts.append(StageConstraint(-normals @ policy_map, normals, lower, upper))
         parts = [p for p in parts if p is not None]
         if not parts:
-            return None
-        return StageConstraint(
+            return None, np.zeros(0, dtype=bool)
+        on_shift = np.zeros(sum(p.F.shape[0] for p in parts), dtype=bool)
+        if room is not None:
+            on_shift[-POLYGON_SIDES:] = True
+        constraint = StageConstraint(
             np.vstack([p.F for p in parts]),
             np.vstack([p.G for p in parts]),
             np.concatenate([p.lower for p in parts]),
             np.concatenate([p.upper for p in parts]),
         )
+        return constraint, on_shift
 
     def _gate_margin(
         self, gate: Any, gain: float
@@ -613,26 +641,119 @@ class StealthProducer(Producer):
             )
         return StageConstraint(rows.F, rows.G, rows.lower + margin, rows.upper - margin)
 
+    def _honest_plan(self, z: np.ndarray) -> np.ndarray:
+        """``U^h``, ``((N + 1) * 2,)``: the plan of no shift, ``u^h_j = K_r [0, I] z^h_j`` along
+        ``z^h_(j+1) = A z^h_j + B u^h_j`` from ``z^h_0 = z`` (eq. lin_model_AB): every
+        ``delta_j = u_j - K_r e_j`` is zero on it."""
+        gain, steps = self.receiver.gain, self.horizon + 1
+        U = np.empty((steps, 2))
+        zj = np.asarray(z, dtype=float)
+        for j in range(steps):
+            U[j] = gain * zj[2:]
+            zj = self.A @ zj + self.B @ U[j]
+        return U.ravel()
+
     def _solve(self, z: np.ndarray) -> np.ndarray:
         """``u_k`` of this stage's C-OPT(k, N), condensed (``z_{k+j} = Phi_j z_k + Gamma_j
-        U``) and handed to DAQP; the prediction and the Hessian are built once, the
-        constraint rows (which move with ``M_k``) every stage."""
+        U``) and handed to the QP back-end; the prediction and the Hessian are built once, the
+        constraint rows (which move with ``M_k``) every stage.
+
+        The QP's unknown is ``V = U - U^h``, the plan's departure from the honest plan
+        (:meth:`_honest_plan`), on which the polygon's rows bound the shifts ``delta_j`` with
+        no offset: written in ``U`` their bounds are ``upper - E z_k``, a difference of the
+        plan's values that loses the polygon when it is narrower than their round-off (a
+        budget of 1e-12 m against actions of 3.6e7 m: ``E z_k`` kept no digit of it). The
+        shift applied, ``delta_0 = V_0``, is realised as such (:meth:`intensities`) and its
+        non-centrality checked against the budget (:meth:`_check_shift`).
+        """
         from illusion.solvers.condensed import CondensedRows
         from illusion.solvers.qp import make_qp_solver
 
         if self._condensed is None:
             self._condensed = CondensedRows(self.A, self.B, self.Q, self.R, self.horizon)
         qp = self._condensed
-        constraint = self.constraint()
+        self._shift = None
+        constraint, on_shift = self._stage_rows()
         f = qp.f_of_z @ z
         if constraint is None:
             U = make_qp_solver(self.solver, qp.H, np.zeros((0, qp.H.shape[0]))).solve(f, [], [])
-        else:
-            C, E = qp.rows(constraint.F, constraint.G)
-            lower = np.tile(constraint.lower, qp.steps) - E @ z
-            upper = np.tile(constraint.upper, qp.steps) - E @ z
-            U = make_qp_solver(self.solver, qp.H, C).solve(f, lower, upper)
-        return U[: self.B.shape[1]]
+            return U[: self.B.shape[1]]
+        U_h = self._honest_plan(z)
+        C, E = qp.rows(constraint.F, constraint.G)
+        # The rows' values on the honest plan; the polygon's are zero by definition (exactly,
+        # not as the round-off of a difference).
+        honest = np.where(np.tile(on_shift, qp.steps), 0.0, C @ U_h + E @ z)
+        lower = np.tile(constraint.lower, qp.steps) - honest
+        upper = np.tile(constraint.upper, qp.steps) - honest
+        solver = make_qp_solver(self.solver, qp.H, C)
+        gradient = qp.H @ U_h + f  # of the cost at the honest plan: V's linear term
+        V = solver.solve(gradient, lower, upper)
+        m = self.B.shape[1]
+        if not self._keeps_budget(V[:m]):
+            # The back-end's answer is certified to 1e-9 of its rows' terms, |C||H^-1 f|
+            # among them, which can dwarf a thin ellipse; the primal method's vertex keeps the
+            # rows' own precision (from V = 0 when the honest plan is feasible).
+            honest = bool(np.all(lower <= 0.0) and np.all(upper >= 0.0))
+            V = solver.solve_from(gradient, lower, upper, np.zeros_like(V) if honest else None)
+        self._shift = V[:m]
+        self._check_shift(self._shift)
+        return U_h[:m] + V[:m]
+
+    def _keeps_budget(self, delta: np.ndarray) -> bool:
+        """Whether the shift ``delta (2,)`` keeps the alarm budget: ``lambda(delta) -
+        lambda_max`` at most :data:`SHIFT_RTOL` of the room ``lambda_max - floor`` (the
+        polygon's vertices lie on the ellipse); always, with no bound."""
+        room = self._room()
+        if room is None:
+            return True
+        lam = self._innovation.noncentrality(delta)
+        return bool(lam - self._lambda_max() <= SHIFT_RTOL * room)
+
+    def _check_shift(self, delta: np.ndarray) -> None:
+        """:meth:`_keeps_budget`, or NumericalError: the QP's certificate holds each row to
+        ``1e-9`` of its terms (:mod:`illusion.solvers.qp`), enough unless they dwarf the
+        ellipse.
+
+        Raises
+        ------
+        NumericalError
+            The shift breaks the budget: its ellipse is below the precision of the QP.
+        """
+        if self._keeps_budget(delta):
+            return
+        lam, lam_max = self._innovation.noncentrality(delta), self._lambda_max()
+        raise NumericalError(
+            f"the plan's shift {delta.tolist()} has non-centrality {lam:.6g} > lambda_max = "
+            f"{lam_max:.6g} (by more than {SHIFT_RTOL:g} of the room {self._room():.3g}): the "
+            f"alarm budget's ellipse, half-axes {self._half_axes()}, is below the precision "
+            "of the stage's QP"
+        )
+
+    def _half_axes(self) -> str:
+        """The ellipse ``lambda(delta) <= lambda_max``'s half-axes in ``delta`` (for messages)."""
+        sv = np.linalg.svd(self._innovation.factor, compute_uv=False)
+        half = math.sqrt(max(self._room() or 0.0, 0.0)) / sv
+        return f"{half[-1]:.3g} and {half[0]:.3g}"
+
+
+def _reading_of_shift(receiver: Any, pred: Any, delta: np.ndarray) -> np.ndarray:
+    """The least-NIS reading ``h(x^-) + N delta`` that moves the filter's mean by ``delta``
+    from its prediction ``x^-`` (:meth:`~illusion.receivers.kalman.KalmanReceiver.reading_from`,
+    given the shift ``delta (2,)`` itself rather than the target ``x^- + delta``), ``(n,)``.
+
+    Raises
+    ------
+    InfeasibleError
+        That reading is not a positive intensity.
+    """
+    nu = pred.shift_map() @ delta
+    with np.errstate(over="ignore"):
+        reading = receiver.sensor.noise.from_measurement(pred.z + nu)
+    if not (np.all(np.isfinite(reading)) and reading.min() > 0):
+        raise InfeasibleError(
+            f"no positive intensity gives the reading that moves the filter by {delta.tolist()}"
+        )
+    return reading
 
 
 class StealthFields(BaseModel):

@@ -59,6 +59,20 @@ ACTIVE_RTOL = 1e-6
 STATIONARITY_RTOL = 1e-7
 #: Kept for the phase-1 test of CVXOPT: violations this large (relative) are infeasibility.
 FEASIBILITY_TOL = 1e-6
+#: The primal active-set method (:meth:`_DenseQP._active_set`) that answers when a back-end
+#: claims a feasible QP infeasible keeps a working row whose multiplier is negative by less
+#: than this fraction of the stationarity terms ``|H||x| + |f|`` (over the row's norm): 1000x
+#: below :data:`STATIONARITY_RTOL`, so the certificate is unaffected, and above the round-off
+#: of multipliers from working rows of condition 1e6 (``1e6 eps``), which would otherwise
+#: drop and re-add a row for ever.
+ACTIVE_SET_DROP_RTOL = 1e-10
+#: Its working rows are linearly dependent when one lies within this fraction of its norm of
+#: the others' span (``64 eps``: round-off of the QR that tests it).
+ACTIVE_SET_DEPENDENT_RTOL = 64 * np.finfo(float).eps
+#: Its iterations: at most this many per variable and equality row. Each adds a row or drops
+#: one; the optimum has at most ``n`` active rows, and the stealth QPs that DAQP calls
+#: infeasible took at most 6 per variable (the fuzz of ``tests/test_stealth_qp.py``).
+ACTIVE_SET_ITERATIONS_PER_ROW = 25
 
 #: How to install each back-end's package: DAQP is a dependency, the others are extras.
 _INSTALL = {
@@ -178,24 +192,67 @@ class _DenseQP:
         NumericalError
             The solver failed for another reason or returned an unusable point.
         """
+        f, lo, hi = self._checked(f, lo, hi)
+        if self.m == 0:
+            return self._unconstrained(f / self._scale)
+        fs = f / self._scale
+        try:
+            x = np.asarray(self._solve(fs, lo, hi), dtype=float).reshape(self.n)
+            return self._certify(x, fs, lo, hi)
+        except (InfeasibleError, NumericalError) as exc:  # InfeasibleError is a NumericalError
+            failure = exc
+        # The back-end claims infeasibility, or gave no certified answer: an LP decides
+        # feasibility and a primal method answers from its point (:meth:`_answer_despite`).
+        return self._answer_despite(failure, fs, lo, hi, self._feasible_point(lo, hi, failure))
+
+    def solve_from(
+        self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, x0: np.ndarray | None = None
+    ) -> np.ndarray:
+        """:meth:`solve` by the primal active-set method (:meth:`_active_set`) instead of the
+        back-end, from the feasible ``x0 (n,)`` (``None``: an LP's point), certified.
+
+        For a caller who needs the rows to their own precision: a back-end's answer is
+        certified to ``1e-9`` of the rows' terms, which include ``|C||H^-1 f|`` (DAQP computes
+        ``x`` from the unconstrained minimiser, whose round-off that is); the primal method's
+        vertex is computed from its rows' bounds alone.
+
+        Raises
+        ------
+        InfeasibleError, NumericalError
+            As :meth:`solve`.
+        """
+        f, lo, hi = self._checked(f, lo, hi)
+        fs = f / self._scale
+        if self.m == 0:
+            return self._unconstrained(fs)
+        if x0 is None:
+            x0 = self._feasible_point(lo, hi, None)
+        return self._answer_despite(None, fs, lo, hi, np.asarray(x0, dtype=float))
+
+    def _checked(
+        self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(f (n,), lo (m,), hi (m,))`` as float arrays, checked before any solver sees them.
+
+        Raises
+        ------
+        InfeasibleError
+            Bounds cross (DAQP's update with ``lo > hi`` returned a wrong "optimal" point in
+            testing).
+        NumericalError
+            Non-finite ``f``, or NaN bounds.
+        """
         f = np.asarray(f, dtype=float).reshape(self.n)
         lo = np.asarray(lo, dtype=float).reshape(self.m)
         hi = np.asarray(hi, dtype=float).reshape(self.m)
         if self.m == 0:
-            return self._unconstrained(f / self._scale)
-        # Crossed bounds are infeasible before any solver sees them (DAQP's update with
-        # lo > hi returned a wrong "optimal" point in testing).
+            return f, lo, hi
         crossed = np.flatnonzero(lo > hi)
         if crossed.size:
             raise InfeasibleError(f"{self.name}: bounds cross on rows {crossed.tolist()}")
         if not (np.all(np.isfinite(f)) and not np.any(np.isnan(lo)) and not np.any(np.isnan(hi))):
             raise NumericalError(f"{self.name}: non-finite problem data")
-        fs = f / self._scale
-        try:
-            x = np.asarray(self._solve(fs, lo, hi), dtype=float).reshape(self.n)
-        except InfeasibleError as exc:
-            self._certify_infeasible(lo, hi, exc)
-        return self._certify(x, fs, lo, hi)
+        return f, lo, hi
 
     def _unconstrained(self, f: np.ndarray) -> np.ndarray:
         """The unconstrained minimiser ``-H^{-1} f`` (``f`` already scaled by ``1 / s``)."""
@@ -305,26 +362,209 @@ class _DenseQP:
             )
         return x
 
-    def _certify_infeasible(self, lo: np.ndarray, hi: np.ndarray, exc: InfeasibleError) -> None:
-        """Re-raise ``exc`` only if an independent LP (HiGHS) finds ``lo <= C x <= hi`` empty.
+    def _feasible_point(
+        self, lo: np.ndarray, hi: np.ndarray, exc: NumericalError | None
+    ) -> np.ndarray:
+        """A point of ``lo <= C x <= hi``, ``(n,)``, found by an independent LP (HiGHS) when
+        the back-end failed with ``exc`` (a claim of infeasibility, or no certified answer;
+        ``None``: the back-end was not asked, :meth:`solve_from`).
 
-        Otherwise the back-end's claim was wrong: :class:`NumericalError`.
+        HiGHS's tolerances are absolute (``1e-7``): the LP is posed in ``x / t``, ``t`` a
+        power of two near the largest finite bound, so that the bounds it sees are about 1
+        (with bounds of 2.5e-8 its presolve called a set holding ``x = 0`` empty), and a
+        verdict of "infeasible" is taken only when it stands without presolve too.
+
+        Raises
+        ------
+        InfeasibleError
+            HiGHS finds the set empty: ``exc`` itself when it was a claim of infeasibility.
+        NumericalError
+            HiGHS decides neither way.
         """
         up, down = np.isfinite(hi), np.isfinite(lo)
         import scipy.optimize
 
-        lp = scipy.optimize.linprog(
-            np.zeros(self.n),
-            A_ub=np.vstack([self.C[up], -self.C[down]]),
-            b_ub=np.concatenate([hi[up], -lo[down]]),
-            bounds=(None, None),
-            method="highs",
-        )
+        b = np.concatenate([hi[up], -lo[down]])
+        big = float(np.max(np.abs(b), initial=0.0))
+        t = float(np.ldexp(1.0, int(np.frexp(big)[1]))) if big > 0.0 else 1.0
+        for presolve in (True, False):
+            lp = scipy.optimize.linprog(
+                np.zeros(self.n),
+                A_ub=np.vstack([self.C[up], -self.C[down]]),
+                b_ub=b / t,
+                bounds=(None, None),
+                method="highs",
+                options={"presolve": presolve},
+            )
+            if lp.status != 2:
+                break
         if lp.status == 2:
-            raise exc
+            if isinstance(exc, InfeasibleError):
+                raise exc
+            raise InfeasibleError(
+                f"{_failed(self.name, exc)}, and an LP (HiGHS) finds the constraints empty"
+            ) from None
+        if lp.status != 0 or lp.x is None or not np.all(np.isfinite(lp.x)):
+            raise NumericalError(
+                f"{_failed(self.name, exc)}, and an LP (HiGHS) decides neither way ({lp.message})"
+            ) from None
+        return t * np.asarray(lp.x, dtype=float)
+
+    def _answer_despite(
+        self,
+        exc: NumericalError | None,
+        f: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        x0: np.ndarray,
+    ) -> np.ndarray:
+        """The certified minimiser of a QP the back-end gave no answer to (``exc``: a claim of
+        infeasibility, a failure, an answer the certificate refused; ``None``: not asked) and
+        an LP found the point ``x0`` of: the primal active-set method from ``x0``
+        (:meth:`_active_set`), then :meth:`_certify`.
+
+        A dual method such as DAQP works with ``C_A H^-1 C_A'``, whose condition number is
+        that of the active rows squared (times ``H``'s): the polygon of a needle-thin ellipse
+        (its vertices' two rows nearly parallel), or a horizon over which the receiver's error
+        grows, makes it singular to the solver, and an added row looks dependent:
+        "infeasible". The primal method solves with the rows themselves (a QR of ``C_W'``).
+
+        Raises
+        ------
+        NumericalError
+            Neither answers; the message names the condition number of the rows at a bound.
+        """
+        try:
+            return self._certify(self._active_set(x0, f, lo, hi), f, lo, hi)
+        except NumericalError as why:
+            v = self.C @ x0
+            bound = np.maximum(
+                np.abs(np.nan_to_num(lo, posinf=0.0, neginf=0.0)),
+                np.abs(np.nan_to_num(hi, posinf=0.0, neginf=0.0)),
+            )
+            size = self._absC @ np.abs(x0) + bound
+            near = np.minimum(v - lo, hi - v) <= ACTIVE_RTOL * size
+            before = "from a feasible point"
+            if exc is not None:
+                before = f"{_failed(self.name, exc)}, but an LP finds a feasible point; from it"
+            raise NumericalError(
+                f"{before} the primal active-set method gave no certified answer ({why}): the "
+                f"QP is too ill-conditioned for float64 here (the {int(near.sum())} rows at a "
+                f"bound there have condition number {_condition(self.C[near]):.3g})"
+            ) from None
+
+    def _active_set(
+        self, x0: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> np.ndarray:
+        """The minimiser of ``1/2 x'(H/s)x + f'x`` s.t. ``lo <= C x <= hi`` by the primal
+        active-set method (Nocedal and Wright, *Numerical Optimization*, Algorithm 16.3) from
+        the feasible ``x0 (n,)``; ``f`` already scaled.
+
+        Each iteration solves the equality-constrained QP on the working rows ``W`` (the
+        equalities and the one-sided rows held at their bound) by the null space of a QR of
+        ``C_W'`` (:func:`_on_rows`), steps towards its minimiser until a row blocks (added),
+        and at that minimiser drops the row of the most negative multiplier; it ends when
+        none is negative (to :data:`ACTIVE_SET_DROP_RTOL`). The minimiser is recomputed on
+        ``W`` each time, so ``x`` does not drift off its rows.
+
+        Raises
+        ------
+        NumericalError
+            The working rows became linearly dependent (to
+            :data:`ACTIVE_SET_DEPENDENT_RTOL`), or no answer within
+            :data:`ACTIVE_SET_ITERATIONS_PER_ROW` iterations per variable and equality row.
+        """
+        eq = lo == hi
+        up = np.isfinite(hi) & ~eq
+        down = np.isfinite(lo) & ~eq
+        # one-sided rows a'x <= b: upper bounds as they are, lower ones negated
+        A = np.vstack([self.C[up], -self.C[down]])
+        b = np.concatenate([hi[up], -lo[down]])
+        norms = np.linalg.norm(A, axis=1)
+        C_eq, b_eq = self.C[eq], lo[eq]
+        working = np.zeros(b.shape[0], dtype=bool)
+        x = np.array(x0, dtype=float)
+        limit = ACTIVE_SET_ITERATIONS_PER_ROW * (self.n + C_eq.shape[0])
+        for _ in range(limit):
+            held = np.flatnonzero(working)
+            x_W, nu = _on_rows(
+                self._Hs, f, np.vstack([C_eq, A[held]]), np.concatenate([b_eq, b[held]])
+            )
+            p = x_W - x
+            free = np.flatnonzero(~working)
+            rate = A[free] @ p
+            blocking = rate > 0.0
+            if blocking.any():
+                slack = np.maximum(b[free][blocking] - A[free][blocking] @ x, 0.0)
+                ratio = slack / rate[blocking]
+                j = int(np.argmin(ratio))
+                if ratio[j] < 1.0:
+                    x = x + ratio[j] * p
+                    working[free[blocking][j]] = True
+                    continue
+            x = x_W
+            nu = nu[C_eq.shape[0] :] * norms[held]
+            terms = float(np.max(self._absHs @ np.abs(x) + np.abs(f)))
+            if nu.size == 0 or not nu.min() < -ACTIVE_SET_DROP_RTOL * terms:
+                return x
+            working[held[int(np.argmin(nu))]] = False
         raise NumericalError(
-            f"{self.name} reported the QP infeasible, but an LP finds a feasible point ({exc})"
-        ) from None
+            f"the primal active-set method found no minimiser in {limit} iterations "
+            f"({ACTIVE_SET_ITERATIONS_PER_ROW} per variable and equality row)"
+        )
+
+
+def _on_rows(
+    H: np.ndarray, f: np.ndarray, A: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, nu)``: the minimiser of ``1/2 x'Hx + f'x`` s.t. ``A x = b`` (``A (k, n)`` of
+    rank ``k``) and its multipliers, ``H x + f + A' nu = 0``, by the null-space method: with
+    ``A' = [Y Z] [R; 0]`` (QR), ``x = Y R^-T b + Z y`` and ``(Z'HZ) y = -Z'(H Y R^-T b + f)``;
+    ``R nu = -Y'(H x + f)``. Its accuracy follows ``cond(A)``, not ``cond(A)^2``.
+
+    Raises
+    ------
+    NumericalError
+        The rows are linearly dependent (:data:`ACTIVE_SET_DEPENDENT_RTOL`).
+    """
+    n, k = H.shape[0], A.shape[0]
+    if k == 0:
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -f), np.zeros(0)
+    Q, R = np.linalg.qr(A.T, mode="complete")
+    R = R[:k]
+    if not np.all(np.abs(np.diag(R)) > ACTIVE_SET_DEPENDENT_RTOL * np.linalg.norm(A, axis=1)):
+        raise NumericalError("the primal active-set method's working rows became dependent")
+    Y, Z = Q[:, :k], Q[:, k:]
+    x = Y @ scipy.linalg.solve_triangular(R, b, trans="T")
+    if k < n:
+        try:
+            reduced = scipy.linalg.cho_factor(Z.T @ H @ Z)
+        except np.linalg.LinAlgError:
+            raise NumericalError("the reduced Hessian Z'HZ is not positive definite") from None
+        y = scipy.linalg.cho_solve(reduced, -(Z.T @ (H @ x + f)))
+        x = x + Z @ y
+    nu = scipy.linalg.solve_triangular(R, -(Y.T @ (H @ x + f)))
+    return x, nu
+
+
+def _condition(rows: np.ndarray) -> float:
+    """The condition number of ``rows (k, n)`` scaled to unit norm, as rows that fix a point:
+    ``sigma_1 / sigma_min(k, n)`` (``inf`` when they do not span ``min(k, n)`` directions,
+    ``1`` when there are none)."""
+    if rows.shape[0] == 0:
+        return 1.0
+    unit = rows / np.linalg.norm(rows, axis=1)[:, None]
+    sv = np.linalg.svd(unit, compute_uv=False)
+    return float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+
+
+def _failed(name: str, exc: NumericalError | None) -> str:
+    """How the back-end ``name`` failed, for messages (``None``: it was not asked)."""
+    if exc is None:
+        return f"the primal active-set method was asked instead of {name}"
+    if isinstance(exc, InfeasibleError):
+        return f"{name} reported the QP infeasible ({exc})"
+    return f"{name} gave no certified answer ({exc})"
 
 
 class DaqpQP(_DenseQP):
