@@ -8,7 +8,8 @@ it has done its work, it raises :class:`_Loaded`. The detectors' calibration by 
 stand-in first checks the calibration's cost as the real one does
 (:func:`illusion.detectors.calibration.check_calibration`), so those refusals stay real. The
 scenario is also handed to :func:`illusion.loop.simulate` directly (the Python API, which
-builds the parts itself), with the same stop.
+builds the parts itself), with the same stop. One test keeps the real calibration (on fewer
+honest stages), so that what only its honest runs show is seen too.
 """
 
 from __future__ import annotations
@@ -262,6 +263,72 @@ def test_check_accepts_every_shipped_scenario(capsys):
 
     for name in shipped_scenarios():
         assert main(["check", name]) == 0, capsys.readouterr().err
+
+
+# --- a calibration that really runs ----------------------------------------------------------
+
+
+def _honest_cusum(gain: float) -> dict:
+    """noise-lqr-vs-kalman with ``receiver.gain = gain``, honest towers and a CUSUM at
+    false_alarm = 0.01 (calibrated by simulation; the review's reproducer of issue 19)."""
+    from illusion.config.scenario import load_scenario
+
+    data = load_scenario("noise-lqr-vs-kalman").applied_dict()
+    data["receiver"] = {k: v for k, v in data["receiver"].items() if v is not None}
+    data["receiver"]["gain"] = gain
+    data["producer"] = {"policy": "none", "goal": [0.0, 0.0]}
+    data["world"] = {k: v for k, v in data["world"].items() if v is not None}
+    data["run"] = {k: v for k, v in data["run"].items() if v is not None}
+    data["detectors"] = [{"kind": "cusum", "false_alarm": 0.01}]
+    return data
+
+
+@pytest.mark.usefixtures("own_calibration_cache")
+@pytest.mark.parametrize(
+    ("gain", "checked", "ran"),
+    [
+        (0.3, 0, "loaded"),  # stable: calibrated, and the loop starts
+        (2.5, 0, 1),  # |1 - K_r| = 1.5: the pilot's 20 stages are made, the runs end early
+        (10.0, 2, 2),  # |1 - K_r| = 9: run 0 leaves the scene within the pilot's stages
+    ],
+)
+def test_a_calibration_that_really_runs_agrees_with_check(
+    gain, checked, ran, tmp_path, capsys, monkeypatch
+):
+    """Issue 19 (review): ``check`` passed what ``run`` refused with exit 2 when its honest
+    runs ended too early. Not stubbed here: the calibration runs for real, on fewer honest
+    stages (``CALIBRATION_ALARMS = 20``: 2,000 tested stages at false_alarm = 0.01, three
+    runs of 1000), and the run stops where the loop would start. ``check`` exits 2 exactly
+    when ``run`` does, with the same line; what only the honest runs show is ``run``'s exit 1,
+    one line, a NumericalError's."""
+    monkeypatch.setattr(calibration, "CALIBRATION_ALARMS", 20)
+    calibrated = []
+    real = loop.prepare
+
+    def prepared(producer, detectors, world):
+        real(producer, detectors, world)
+        calibrated.extend(d.calibration for d in detectors)
+        raise _Loaded
+
+    monkeypatch.setattr(loop, "prepare", prepared)
+    path = tmp_path / "s.toml"
+    path.write_text(dumps(_honest_cusum(gain)))
+    assert _check(path) == checked
+    check_err = capsys.readouterr().err
+    assert _run_at_load(path, tmp_path / "out") == ran
+    run_err = capsys.readouterr().err
+    assert not (tmp_path / "out" / "run.json").exists()
+    if ran == "loaded":
+        assert check_err == run_err == "" and calibrated == ["simulation (3 runs, 2997 stages)"]
+    elif ran == 2:
+        assert run_err == check_err and run_err.startswith(f"error: {path}: detectors.0.kind: ")
+        assert "run 0 ends within the first 20 counted before calibrating" in run_err
+    else:
+        assert check_err == "" and run_err.count("\n") == 1, run_err
+        assert run_err.startswith(
+            "error: the calibration could not be carried out: the 'cusum' detector 'cusum': "
+            "16 honest runs of 1000 stages gave "
+        ), run_err
 
 
 # --- random scenarios of every part ----------------------------------------------------------
