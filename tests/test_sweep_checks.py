@@ -4,6 +4,7 @@ and Ctrl-C at any moment of a pool sweep: exit 130, no worker traceback."""
 from __future__ import annotations
 
 import copy
+import math
 import os
 import signal
 import subprocess
@@ -13,10 +14,17 @@ import time
 import pytest
 
 from illusion.cli import main
-from illusion.errors import ScenarioError, UsageError
+from illusion.errors import (
+    IllusionError,
+    InfeasibleError,
+    NumericalError,
+    ScenarioError,
+    UsageError,
+)
 from illusion.sweeps import spec
 from illusion.sweeps.command import load_sweep, run_case, sweep_from_dict
 
+from .conftest import PAPER_LQR
 from .test_sweep import write_sweep
 from .tomlwrite import dumps
 
@@ -132,11 +140,152 @@ def test_a_big_grid_checks_each_value_once_not_every_point(monkeypatch):
     data = {"scenario": "paper-lqr", "grid": {"receiver.gain": gains, "producer.goal": goals}}
     sweep = sweep_from_dict(data)
     assert len(sweep) == 10_000 and len(calls) == 100 + 99
-    # A small grid has every point validated: 4 + 3 points through point 0, then 4 x 4.
+    # A small grid has every point validated, once: 4 + 3 points through point 0, then the
+    # other 3 x 3.
     calls.clear()
     data["grid"] = {"receiver.gain": gains[:4], "producer.goal": goals[:4]}
     sweep_from_dict(data)
-    assert len(calls) == 4 + 3 + 16
+    assert len(calls) == 4 + 3 + 3 * 3
+
+
+# --- the work of the checks, and what they let through (review of issue 19) -------------------
+
+
+def _noise_naive_with(detectors) -> dict:
+    """noise-naive (a three-tower Kalman receiver, 0.5 dB shadowing) with ``detectors``."""
+    from illusion.config.scenario import load_scenario
+
+    data = load_scenario("noise-naive").applied_dict()
+    data = {
+        k: ({kk: vv for kk, vv in v.items() if vv is not None} if isinstance(v, dict) else v)
+        for k, v in data.items()
+    }
+    data["detectors"] = detectors
+    return data
+
+
+def test_the_parts_built_before_a_sweep_are_bounded_by_their_counted_work(tmp_path, monkeypatch):
+    """Review of issue 19: every grid point built its parts, and with them the calibration's
+    20-stage pilot of each new honest key (a CUSUM: 2-17 ms a point; a calibrated residual:
+    50 ms), so 5,000 points over ``receiver.process_noise`` took minutes before any case ran.
+    Now every point's schema is validated, and parts are built while their counted work
+    (BUILD_EVALUATIONS each, plus the pilot's evaluations) is within MAX_CHECK_EVALUATIONS;
+    the values through grid point 0 first, the k-th of every field before the (k+1)-th."""
+    from illusion.detectors import calibration
+
+    monkeypatch.setenv("ILLUSION_CACHE", str(tmp_path / "cache"))
+    calibration.clear_cache()
+    budget = 2000.0
+    monkeypatch.setattr(spec, "MAX_CHECK_EVALUATIONS", budget)
+    before = calibration.pilot_evaluations()  # what this process's pilots did so far
+    validated, built, pilots = [], [], []
+    real_schema = spec.scenario_from_dict
+    monkeypatch.setattr(
+        spec, "scenario_from_dict", lambda *a, **k: validated.append(1) or real_schema(*a, **k)
+    )
+    import illusion.config.build as build
+
+    real_build = build.build_parts
+
+    def counted_build(scenario, **kwargs):
+        built.append((scenario.receiver.options["process_noise"], scenario.world.motion_noise))
+        return real_build(scenario, **kwargs)
+
+    monkeypatch.setattr(build, "build_parts", counted_build)
+    real_run = calibration._run
+
+    def counted_run(*args, **kwargs):
+        pilots.append(args[2])
+        return real_run(*args, **kwargs)
+
+    monkeypatch.setattr(calibration, "_run", counted_run)
+    q = [0.05 + 0.001 * i for i in range(30)]
+    m = [0.05 + 0.001 * i for i in range(20)]
+    base = _noise_naive_with([{"kind": "cusum", "false_alarm": 0.01}])
+    file = write_sweep(
+        tmp_path, {"grid": {"receiver.process_noise": q, "world.motion_noise": m}}, base
+    )
+    assert len(load_sweep(file)) == 600
+    assert len(validated) == 600  # every point's schema, once
+    # Each build is a new honest key, so a new pilot of 20 stages, each at least one stage's
+    # work and one evaluation of the law: over 40 evaluations, over 80 with the build's 40.
+    assert set(pilots) == {calibration.PILOT_STAGES} and len(pilots) == len(built)
+    assert 5 < len(built) <= budget // (spec.BUILD_EVALUATIONS + 40) + 1, len(built)
+    # Through grid point 0, the first values of both fields before the later ones.
+    assert built[:5] == [(q[0], m[0]), (q[1], m[0]), (q[0], m[1]), (q[2], m[0]), (q[0], m[2])]
+    # The budget ran out at the last point built: before it, less than the budget was spent.
+    work = len(built) * spec.BUILD_EVALUATIONS + calibration.pilot_evaluations() - before
+    last = spec.BUILD_EVALUATIONS + 20 * 10  # a pilot: far below 10 evaluations a stage
+    assert work >= budget > work - last, (work, len(built))
+    # Without the bound (a smaller grid) every point is built, each with its own pilot.
+    calibration.clear_cache()
+    built.clear()
+    pilots.clear()
+    monkeypatch.setattr(spec, "MAX_CHECK_EVALUATIONS", math.inf)
+    load_sweep(
+        write_sweep(
+            tmp_path / "all",
+            {"grid": {"receiver.process_noise": q[:6], "world.motion_noise": m[:5]}},
+            base,
+        )
+    )
+    assert len(built) == len(pilots) == 30
+
+
+def test_a_bad_value_past_the_budget_is_still_refused_by_the_schema(tmp_path, monkeypatch):
+    monkeypatch.setattr(spec, "MAX_CHECK_EVALUATIONS", 0.0)  # one point's parts, no more
+    q = [0.05 + 0.001 * i for i in range(10)] + ["x"]
+    base = _noise_naive_with([{"kind": "chi-square", "false_alarm": 0.01}])
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(write_sweep(tmp_path, {"grid": {"receiver.process_noise": q}}, base))
+    assert info.value.path == 'grid."receiver.process_noise".10'
+
+
+@pytest.mark.parametrize(
+    ("failure", "ran", "refused"),
+    [
+        (UsageError("a flag this set-up cannot take"), 2, True),
+        (NumericalError("no stabilising solution"), 1, False),
+        (InfeasibleError("no room to steer"), 1, False),
+        (IllusionError("something else"), 1, None),  # neither: raised, not a verdict
+    ],
+    ids=["usage", "numerical", "infeasible", "other"],
+)
+def test_a_sweep_refuses_what_run_refuses_when_building_fails(
+    failure, ran, refused, tmp_path, capsys, monkeypatch
+):
+    """Review of issue 19: the checks caught every IllusionError of building as a numerical
+    set-up and let the point run, also a UsageError (``run``: exit 2). Now a grid value is
+    refused exactly when ``illusion run`` exits 2 on it: a NumericalError (an
+    InfeasibleError is one) is a case that runs and fails (``run``: exit 1); any other error
+    is not swallowed. The failure is made to happen in building the parts of gain 0.4."""
+    import illusion.config.build as build
+
+    real = build.build_parts
+
+    def failing(scenario, **kwargs):
+        if scenario.receiver.gain == 0.4:
+            raise failure
+        return real(scenario, **kwargs)
+
+    monkeypatch.setattr(build, "build_parts", failing)
+    file = write_sweep(tmp_path, {"grid": {"receiver.gain": [0.3, 0.4]}})
+    if refused is None:
+        with pytest.raises(IllusionError, match="something else"):
+            load_sweep(file)
+    elif refused:
+        with pytest.raises(ScenarioError) as info:
+            load_sweep(file)
+        assert info.value.path == 'grid."receiver.gain".1'
+        assert info.value.message == failure.line()
+    else:
+        assert len(load_sweep(file)) == 2
+    base = copy.deepcopy(PAPER_LQR)
+    base["receiver"]["gain"] = 0.4
+    one = tmp_path / "one.toml"
+    one.write_text(dumps(base))
+    assert main(["run", str(one), "--out", str(tmp_path / "o"), "--quiet"]) == ran
+    assert capsys.readouterr().err.endswith(f"{failure}\n")
 
 
 def test_base_scenario_by_shipped_name(tmp_path):

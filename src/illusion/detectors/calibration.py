@@ -215,6 +215,8 @@ _THRESHOLDS: dict[str, tuple[float, str]] = {}
 #: Pilots (:func:`calibration_cost`): honest key -> (stage 1's work, the later stages' mean,
 #: the pilot's stages, why its run ended before them or ``None``).
 _PILOTS: dict[str, tuple[float, float, int, str | None]] = {}
+#: The counted work of every pilot run in this process (:func:`pilot_evaluations`).
+_PILOT_WORK = [0.0]
 #: :func:`code_digest`, once per process; the digests of modules outside the package.
 _DIGEST: list[str] = []
 _MODULE_DIGESTS: dict[str, str | None] = {}
@@ -762,14 +764,15 @@ def _pilot(
         first = work[0]
         mean = math.fsum(later) / len(later) if later else first
         _PILOTS[key] = (first, mean, len(work), why)
+        _PILOT_WORK[0] += meter.total
     return _PILOTS[key]
 
 
 def pilot_evaluations() -> float:
     """The counted work, in evaluations of the sensor model, of every pilot this process has
-    run (:func:`calibration_cost`; a pilot found in the cache is not counted again): how a
-    sweep bounds the work of its checks before any case runs."""
-    return math.fsum(first + (n - 1) * mean for first, mean, n, _ in _PILOTS.values())
+    run (:func:`calibration_cost`; a pilot found in the cache costs nothing): how a sweep
+    bounds the work of its checks before any case runs. It only grows."""
+    return _PILOT_WORK[0]
 
 
 def calibration_cost(

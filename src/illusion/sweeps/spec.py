@@ -64,7 +64,7 @@ from illusion.config.scenario import (
     shipped_name,
     shipped_scenarios,
 )
-from illusion.errors import IllusionError, InputError, ScenarioError, quote
+from illusion.errors import InputError, NumericalError, ScenarioError, UsageError, quote
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
 #: ``/3``: each case's ``run.seed`` from :func:`case_seed`.
@@ -596,13 +596,50 @@ def _check_named(path: str, where: str) -> None:
         )
 
 
-#: Most grid points whose combinations are validated before a sweep starts (a validation, the
-#: schema and the parts built as ``illusion check`` builds them, takes about 1-3 ms: 5,000
-#: points are some 5-15 s). Every value of every grid field is always validated (with the
-#: other fields at their first value); beyond this many points, a combination of values that
-#: are each valid but invalid together (a horizon too long for a max_stages) stays a failed
-#: row.
+#: Most grid points whose combinations are validated before a sweep starts: each point's
+#: scenario passes the schema (about 0.4-0.5 ms measured on the development machine, so
+#: 5,000 points are some 2-3 s, up to three times that with [random]'s three corners; their
+#: parts are built within :data:`MAX_CHECK_EVALUATIONS`). Every value of every grid field is
+#: always validated (with the other fields at their first value); beyond this many points, a
+#: combination of values that are each valid but invalid together (a horizon too long for a
+#: max_stages) stays a failed row.
 MAX_CHECKED_POINTS = 5_000
+
+#: The most work the parts built before a sweep starts may take, in evaluations of the
+#: sensor model (:mod:`illusion.detectors.calibration`'s unit, about 25 us each): 2e5, some
+#: 5 s. A point's parts cost :data:`BUILD_EVALUATIONS`, plus the counted work of the
+#: calibration's pilot (its first 20 honest stages) when the point's honest runs are new
+#: (another ``[receiver]``, ``[world]`` or ``[towers]``): about 70 evaluations for a CUSUM
+#: on a three-tower Kalman filter (3-7 ms with the build), 680 for a calibrated residual
+#: under 0.5 dB shadowing (17-32 ms), 8e4 under 100 dB (1.4 s). The budget is spent on the
+#: points through grid point 0 first (the ``k``-th value of every field before the
+#: ``k + 1``-th of any), then on the other points; beyond it a point's schema is still
+#: validated, and what only building its parts refuses stays a failed row. It is counted,
+#: not timed: the same points are built on every machine. Measured on noise-naive with a
+#: 70 x 70 grid over ``receiver.process_noise`` and ``world.motion_noise`` (4,900 points, 2
+#: shared cores): with a CUSUM, 1,813 points built, 8.5 s of checks in all (every point
+#: built, as before the bound: 18.5 s); with a calibrated residual, 278 built, 6.8 s (before:
+#: about 80 s, from 15.3 s for 900 points).
+MAX_CHECK_EVALUATIONS = 2e5
+
+#: What one point's parts cost beside a pilot, in evaluations: the schema and the parts of the
+#: shipped scenarios take 0.6-1.7 ms measured (the schema 0.4-0.5 ms, the parts 0.14-1.2
+#: ms, the stealth producer's the most), about 1 ms: 40 evaluations of 25 us.
+BUILD_EVALUATIONS = 40.0
+
+
+@dataclass
+class _CheckWork:
+    """The work of the parts built so far by a sweep's checks, in evaluations of the sensor
+    model (:data:`MAX_CHECK_EVALUATIONS`); ``builds`` counts them."""
+
+    spent: float = 0.0
+    builds: int = 0
+
+    def allows(self) -> bool:
+        """Whether another point's parts may be built (the last may pass the budget by one
+        point's work: at most three corners' builds and pilots)."""
+        return self.spent < MAX_CHECK_EVALUATIONS
 
 
 def _check_grid_points(
@@ -612,30 +649,34 @@ def _check_grid_points(
 
     A point is valid when ``illusion run`` would start it: its scenario passes the schema and
     its parts build and fit together (:func:`illusion.config.build.build_parts`, without
-    calibrating, as ``illusion check``). First the points through grid point 0: each value
-    ``k`` of each field with the other fields at their first value (``sum len(values)`` real
-    grid points; an error of the field itself names it and the value's index,
-    ``grid."receiver.gain".1``), then every grid point up to :data:`MAX_CHECKED_POINTS` points
-    (an error names the point). With ``[random]``, a grid point is refused only if it is
-    invalid with the random fields at the centre of their box, at its low corner and at its
-    high corner alike, for a field that is not drawn: a random draw that happens to be
+    calibrating, as ``illusion check``), the parts within the budget of
+    :data:`MAX_CHECK_EVALUATIONS` (:class:`_CheckWork`). First the points through grid point
+    0: each value ``k`` of each field with the other fields at their first value (``sum
+    len(values)`` real grid points, taken the ``k``-th value of every field before the
+    ``k + 1``-th of any; an error of the field itself names it and the value's index,
+    ``grid."receiver.gain".1``), then every other grid point up to :data:`MAX_CHECKED_POINTS`
+    points (an error names the point). With ``[random]``, a grid point is refused only if it
+    is invalid with the random fields at the centre of their box, at its low corner and at
+    its high corner alike, for a field that is not drawn: a random draw that happens to be
     invalid (``K_r = 0`` inside ``[-1, 1]``, a tolerance drawn <= 0) is a failed row of the
     results, not an error of the file. Without [grid] the base scenario itself is the one
     point (an error names its field, in ``scenario_file``).
     """
     data = copy.deepcopy(base)  # each point's overrides are set in place, replacing the last
     corners = _random_corners(random)
+    work = _CheckWork()
     if not grid:
-        error = _point_error(data, {}, corners)
+        error = _point_error(data, {}, corners, work)
         if error is not None:
             raise ScenarioError(error.path, error.message, error.file or scenario_file)
         return
     first = {f.path: f.values[0] for f in grid}
-    for f in grid:
-        for k, value in enumerate(f.values):
-            if k == 0 and f is not grid[0]:
-                continue  # point 0, already checked
-            error = _point_error(data, {**first, f.path: value}, corners)
+    depth = max(len(f.values) for f in grid)
+    for k in range(depth):  # value k of every field, then value k + 1
+        for f in grid:
+            if k >= len(f.values) or (k == 0 and f is not grid[0]):
+                continue  # point 0 is checked once
+            error = _point_error(data, {**first, f.path: f.values[k]}, corners, work)
             if error is not None:
                 alone = _within(error.path, (f.path,))
                 point = [(f, k)] if alone else [(g, k if g is f else 0) for g in grid]
@@ -643,8 +684,10 @@ def _check_grid_points(
     if len(grid) == 1 or math.prod(len(f.values) for f in grid) > MAX_CHECKED_POINTS:
         return
     for index in itertools.product(*(range(len(f.values)) for f in grid)):
+        if sum(1 for k in index if k) <= 1:
+            continue  # through point 0: checked above
         overrides = {f.path: f.values[k] for f, k in zip(grid, index, strict=True)}
-        error = _point_error(data, overrides, corners)
+        error = _point_error(data, overrides, corners, work)
         if error is not None:
             raise _grid_error(list(zip(grid, index, strict=True)), error)
 
@@ -658,19 +701,23 @@ def _random_corners(random: tuple[Field, ...]) -> list[dict[str, Any]]:
 
 
 def _point_error(
-    data: dict, overrides: dict[str, Any], corners: list[dict[str, Any]]
+    data: dict, overrides: dict[str, Any], corners: list[dict[str, Any]], work: _CheckWork
 ) -> ScenarioError | None:
     """Why the point ``overrides`` is invalid whatever the random draws, or ``None``.
 
-    Invalid: refused by the schema or by building its parts (:func:`_refusal`). ``None`` when
-    the point is valid at some corner, or when every corner's error is in a random field (the
-    draws decide: invalid draws are failed rows).
+    Invalid: refused by the schema (:func:`_schema_refusal`) or, while ``work`` allows, by
+    building its parts (:func:`_refusal`). ``None`` when the point is valid at some corner,
+    or when every corner's error is in a random field (the draws decide: invalid draws are
+    failed rows).
     """
     errors = []
+    build = work.allows()  # one decision for the point's corners
     for corner in corners:
         for path, value in {**overrides, **corner}.items():
             _set(data, path, value)
-        error = _refusal(data)
+        scenario, error = _schema_refusal(data)
+        if error is None and build:
+            error = _refusal(scenario, work)
         if error is not None:
             errors.append(error)
             continue
@@ -679,22 +726,44 @@ def _point_error(
     return next((e for e in errors if not _within(e.path, drawn)), None)
 
 
-def _refusal(data: dict) -> ScenarioError | None:
-    """What ``illusion run`` (and ``illusion check``) would refuse of the scenario ``data``
-    before its first stage, or ``None``: the schema, then every part built without
-    calibrating (:func:`illusion.config.build.build_parts`). A part whose set-up fails
-    numerically (a Riccati equation with no stabilising solution) is not bad input: its
-    case is run, and its row says so."""
-    from illusion.config.build import build_parts  # loads SciPy: only for a sweep's checks
-
+def _schema_refusal(data: dict) -> tuple[Any, ScenarioError | None]:
+    """The scenario ``data`` validated by the schema, or ``None`` and why it is refused."""
     try:
-        build_parts(scenario_from_dict(data, warn=False), calibrate=False)
+        return scenario_from_dict(data, warn=False), None
+    except ScenarioError as exc:
+        return None, exc
+    except InputError as exc:
+        return None, ScenarioError(exc.path, exc.message)
+
+
+def _refusal(scenario: Any, work: _CheckWork) -> ScenarioError | None:
+    """What ``illusion run`` (and ``illusion check``) would refuse of ``scenario`` (valid by
+    the schema) before its first stage, or ``None``: every part built without calibrating
+    (:func:`illusion.config.build.build_parts`; the calibration's pilot is run, and its work
+    counted on ``work``). Refused, as ``run`` refuses them with exit 2: bad input
+    (:class:`~illusion.errors.InputError`) and a usage error
+    (:class:`~illusion.errors.UsageError`). A part whose set-up fails numerically (a
+    :class:`~illusion.errors.NumericalError`: a Riccati equation with no stabilising
+    solution; an :class:`~illusion.errors.InfeasibleError` is one) is not bad input, and
+    ``run`` exits 1 for it: its case is run, and its row says so. Any other error is raised.
+    """
+    from illusion.config.build import build_parts  # loads SciPy: only for a sweep's checks
+    from illusion.detectors.calibration import pilot_evaluations
+
+    before = pilot_evaluations()
+    try:
+        build_parts(scenario, calibrate=False)
     except ScenarioError as exc:
         return exc
     except InputError as exc:
         return ScenarioError(exc.path, exc.message)
-    except IllusionError:
+    except UsageError as exc:
+        return ScenarioError("", exc.line())
+    except NumericalError:
         return None
+    finally:
+        work.builds += 1
+        work.spent += BUILD_EVALUATIONS + (pilot_evaluations() - before)
     return None
 
 
