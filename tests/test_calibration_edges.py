@@ -144,7 +144,7 @@ def _computed(tmp_path_factory):
         threshold = _built(scenario).threshold
         path = _entry_path(root)
         entry = json.loads(path.read_text())
-        kept = (dict(calibration._INPUTS), dict(calibration._PILOTS))
+        kept = (dict(calibration._INPUTS), dict(calibration._ENDS), dict(calibration._PILOTS))
         calibration.clear_cache()
     return scenario, threshold, path.name, entry, kept
 
@@ -153,8 +153,9 @@ def _computed(tmp_path_factory):
 def clean_entry(_computed):
     """The cheap CUSUM's scenario, its threshold computed without a cache, the path of its
     entry in this test's cache (written there) and the entry."""
-    scenario, threshold, name, entry, (inputs, pilots) = _computed
+    scenario, threshold, name, entry, (inputs, ends, pilots) = _computed
     calibration._INPUTS.update({k: list(v) for k, v in inputs.items()})
+    calibration._ENDS.update({k: list(v) for k, v in ends.items()})
     calibration._PILOTS.update(pilots)
     path = calibration.cache_dir() / name
     path.parent.mkdir(parents=True)
@@ -657,6 +658,9 @@ def test_honest_runs_that_end_after_the_pilot_are_a_failure_of_the_run():
         f"{tries} honest runs of 1000 stages gave {got} of the 10000 tested stages needed"
     ), str(err.value)
     assert str(err.value).endswith(f"(the last that ended early: {loop_runs[-1].reason})")
+    with pytest.raises(NumericalError) as again:  # the runs kept in process: the same answer
+        build_parts(scenario)
+    assert str(again.value) == str(err.value)
 
 
 def test_counting_the_work_changes_no_value():

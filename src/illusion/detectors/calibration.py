@@ -210,6 +210,8 @@ ENTRY_FIELDS = frozenset(
 
 #: The pooled inputs of honest runs so far, per honest key (one array per run).
 _INPUTS: dict[str, list[np.ndarray]] = {}
+#: Why each of those runs ended before :data:`RUN_STAGES` stages (``None``: it did not).
+_ENDS: dict[str, list[str | None]] = {}
 #: Calibrated thresholds: key -> (threshold, description).
 _THRESHOLDS: dict[str, tuple[float, str]] = {}
 #: Pilots (:func:`calibration_cost`): honest key -> (stage 1's work, the later stages' mean,
@@ -695,17 +697,18 @@ def honest_inputs(
     """
     key = _honest_key(scenario, detector.input_name, detector, build_receiver)
     runs = _INPUTS.setdefault(key, [])
+    ends = _ENDS.setdefault(key, [])
     limit = _run_limit(stages)
     meter = _Meter(STAGE_EVALUATIONS, OVERRUN * CALIBRATION_BUDGET)
-    reason = None
     while sum(len(r) for r in runs) < stages:
         if len(runs) >= limit:
             got = sum(len(r) for r in runs)
+            last = next((why for why in reversed(ends) if why is not None), None)
             raise _not_carried_out(
                 detector,
                 f"{len(runs)} honest runs of {RUN_STAGES} stages gave {got} of the {stages} "
                 f"tested stages needed, and a calibration tries at most {limit} (the last "
-                f"that ended early: {reason})",
+                f"that ended early: {last})",
             )
         seed = calibration_seed(len(runs))
         try:
@@ -714,8 +717,8 @@ def honest_inputs(
             )
         except _Overrun as exc:
             raise _overrun_error(detector, exc.args[0], len(runs) + 1) from None
-        reason = why or reason
         runs.append(values)
+        ends.append(why)
     total, used = 0, 0
     while total < stages:
         total += len(runs[used])
@@ -1090,6 +1093,7 @@ def _write_disk(
 def clear_cache() -> None:
     """Forget the in-process inputs, thresholds and pilots (the disk cache stays)."""
     _INPUTS.clear()
+    _ENDS.clear()
     _THRESHOLDS.clear()
     _PILOTS.clear()
 
