@@ -652,8 +652,9 @@ def honest_run(
     build_receiver: Callable[[Any], Any],
     build_world: Callable[[Any, Any], Any],
 ) -> tuple[np.ndarray, str | None]:
-    """One honest run of ``stages`` stages with ``[run] seed = seed``: the detector inputs of
-    its tested stages (``(m,) array``) and why it ended early (``None`` when it did not)."""
+    """One honest run of at most ``stages`` stages with ``[run] seed = seed``: the detector
+    inputs of its tested stages (``(m,) array``) and why it ended early, in the words of
+    :func:`illusion.loop.simulate`'s reason (``None`` when it did not); see :func:`_run`."""
     return _run(scenario, seed, stages, detector_input, build_receiver, build_world, None)
 
 
