@@ -609,3 +609,84 @@ def test_ml_fix_says_why_it_cannot_fix():
             np.zeros(2),
             process_noise=0.1,
         )
+
+
+# --- the readings' change over the robot's motion noise (estimation.reading_change) --------
+
+
+def _psi_derivatives_by_hand(law, noise, s, d2):
+    """``psi'(q)`` and ``psi''(q)`` of ``psi(q) = g(s phi(q))`` in closed form, for the
+    calibrated law (``phi = 1 / (1 + q)``) and the log-distance law beyond ``d0`` (``phi =
+    (q / d0^2)^(-n/2)``), in dB (log-normal) or linear (Gaussian)."""
+    if law.name == "calibrated":
+        if noise.kind == "log-normal":  # psi = 10 log10 s - 10 log10(1 + q)
+            return -10.0 / LN10 / (1.0 + d2), 10.0 / LN10 / (1.0 + d2) ** 2
+        return -s / (1.0 + d2) ** 2, 2.0 * s / (1.0 + d2) ** 3
+    n = law.exponent  # log-normal only: psi = 10 log10 s - 5 n log10(q / d0^2)
+    return -5.0 * n / LN10 / d2, 5.0 * n / LN10 / d2**2
+
+
+def _change_by_hand(law, noise, towers, x, W):
+    """``(J, bias, Cov)`` of ``m(x + w) - m(x)`` to second order, from the closed-form
+    derivatives: ``J_i = 2 psi' delta``, ``A_i = 4 psi'' delta delta^T + 2 psi' I``,
+    ``bias_i = tr(A_i W) / 2``, ``Cov_ij = tr(A_i W A_j W) / 2``."""
+    diff = x - towers
+    d2 = (diff**2).sum(axis=1)
+    s = np.ones(len(towers))
+    p1, p2 = _psi_derivatives_by_hand(law, noise, s, d2)
+    A = [4 * p2[i] * np.outer(diff[i], diff[i]) + 2 * p1[i] * np.eye(2) for i in range(len(d2))]
+    bias = np.array([0.5 * np.trace(a @ W) for a in A])
+    cov = np.array([[0.5 * np.trace(a @ W @ b @ W) for b in A] for a in A])
+    return (2 * p1)[:, None] * diff, bias, cov
+
+
+@pytest.mark.parametrize("noise", [LogNormal(0.5), AdditiveGaussian(1e-3)])
+@pytest.mark.parametrize("away", [0.0, 1e-9, 1e-5, 3e-3, 1.0])
+def test_the_reading_change_on_and_next_to_a_tower_is_the_closed_form(noise, away):
+    """Issue 19 review: with the robot on a tower the central difference's step ``1e-4 d^2``
+    was 0 (NaN, and the stealth producer's "robot at a tower?"), though the paper's law is
+    smooth there. Its second derivative now comes from a step relative to the law's own
+    scale ``1 + d^2`` (one-sided below ``d^2 = h``): the moments equal the closed form to
+    1e-6 on the tower, next to it (1e-9 to 3e-3 m: one-sided) and a metre away (central)."""
+    from illusion.receivers.estimation import reading_change
+
+    x = PAPER_TOWERS[1] + away * np.array([0.6, 0.8])
+    W = np.array([[0.04, 0.01], [0.01, 0.09]])
+    d2 = ((PAPER_TOWERS - x) ** 2).sum(axis=1)
+    r = 1.0 / (1.0 + d2)
+    change = reading_change(CALIBRATED, noise, PAPER_TOWERS, x, r, W)
+    J, bias, cov = _change_by_hand(CALIBRATED, noise, PAPER_TOWERS, x, W)
+    np.testing.assert_allclose(change.J, J, rtol=1e-9, atol=1e-12 * abs(J).max())
+    np.testing.assert_allclose(change.bias, bias, rtol=1e-6)
+    Q = change.curvature
+    np.testing.assert_allclose(Q @ Q.T, cov, rtol=1e-6, atol=1e-9 * abs(cov).max())
+
+
+def test_the_reading_change_on_a_tower_of_the_other_laws():
+    """On a tower of the log-distance law (flat within ``d0``) the reading does not change
+    to second order (all moments 0, finite); on a free-space tower the reading itself is
+    infinite and the moments are not finite (the caller says so); a metre away from a
+    log-distance tower (beyond ``d0 = 0.5``) they are the closed form."""
+    from illusion.receivers.estimation import reading_change
+
+    W = 0.01 * np.eye(2)
+    noise = LogNormal(1.0)
+    law = LogDistanceLaw(2.5, 0.5)
+    x = PAPER_TOWERS[0].copy()
+    d2 = ((PAPER_TOWERS - x) ** 2).sum(axis=1)
+    change = reading_change(law, noise, PAPER_TOWERS, x, law.intensity(np.ones(3), d2), W)
+    assert change.J[0].tolist() == [0.0, 0.0]
+    assert change.bias[0] == 0.0 and np.all(change.curvature[0] == 0.0)
+    assert np.all(np.isfinite(change.curvature)) and np.all(np.isfinite(change.bias))
+    far = reading_change(FREE_SPACE, noise, PAPER_TOWERS, x, np.ones(3), W)
+    assert not np.all(np.isfinite(far.curvature[0]))
+    x = PAPER_TOWERS[0] + np.array([0.6, 0.8])
+    d2 = ((PAPER_TOWERS - x) ** 2).sum(axis=1)
+    change = reading_change(law, noise, PAPER_TOWERS, x, law.intensity(np.ones(3), d2), W)
+    J, bias, cov = _change_by_hand(law, noise, PAPER_TOWERS, x, W)
+    np.testing.assert_allclose(change.J, J, rtol=1e-9)
+    # tr(A_i) = 0 for a log law (harmonic): an isotropic W's bias is 0 up to the terms' size
+    terms = np.abs(_psi_derivatives_by_hand(law, noise, 1.0, d2)[0]) * np.trace(W)
+    assert np.all(np.abs(change.bias - bias) <= 1e-6 * terms)
+    Q = change.curvature
+    np.testing.assert_allclose(Q @ Q.T, cov, rtol=1e-6, atol=1e-9 * abs(cov).max())

@@ -388,3 +388,145 @@ def test_the_inflation_and_the_noncentrality_equal_their_exact_values():
         m = [x + y for x, y in zip(Nd, _q(b), strict=True)]
         exact = float(sum(x * y for x, y in zip(m, _vec(_inv(Tq), m), strict=True)))
         assert planned.noncentrality(delta) == pytest.approx(exact, rel=1e-6, abs=1e-12)
+
+
+# --- what a run keeps of each stage's S (issue 19 review: 878 MB for 1,000 towers) ----------
+
+
+def _many_tower_run(n: int, stages: int, engine: str = "reference"):
+    from illusion import scenario_from_dict, simulate
+
+    rng = np.random.default_rng(3)
+    doc = {
+        "name": "many-towers",
+        "towers": {"positions": rng.uniform(-10.0, 70.0, (n, 2)).tolist()},
+        "world": {"noise": {"kind": "log-normal", "sigma_db": 0.5}, "motion_noise": 0.05},
+        "receiver": {
+            "model": "kalman",
+            "gain": 0.3,
+            "goal": [40.0, 40.0],
+            "start": [20.0, 30.0],
+            "process_noise": 0.05,
+        },
+        "producer": {"policy": "none"},
+        "detectors": [{"kind": "chi-square", "false_alarm": 0.01}],
+        "run": {"tolerance": 1e-9, "seed": 0, "max_stages": stages},
+    }
+    scenario = scenario_from_dict(doc, warn=False)
+    return scenario, lambda: simulate(scenario, engine=engine)
+
+
+def test_a_kalman_run_keeps_of_each_stage_its_innovation_not_the_factors_of_s():
+    """Each belief kept the factors of its ``S`` (var, std, F, U: 7 numbers per tower, 9 a
+    stage and tower with the intensities and the innovation; 878 MB for 1,000 towers over
+    9,900 stages): a run now holds under 4 numbers per stage and tower (the intensities, the
+    innovation and a few numbers a stage), counted by tracemalloc over 60 stages of 300
+    towers."""
+    import tracemalloc
+
+    n, stages = 300, 60
+    _, run_it = _many_tower_run(n, stages)
+    run_it()  # the memos (scenario, receiver) are made once, outside the count
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        run = run_it()
+        kept = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    assert run.stages == stages and run.engine == "reference"
+    assert kept / (stages * n * 8) < 4.0, kept / (stages * n * 8)
+
+
+def test_the_s_a_belief_keeps_is_the_stages_own_and_its_nis_is_that_of_s():
+    """The filter's belief keeps ``S`` as the point it was formed at: formed again it is the
+    stage's ``S`` to the last bit (``np.asarray`` against the prediction's dense formula, and
+    the factors against the prediction's), and the NIS the belief carries (made once by the
+    update, read by every detector) is ``nu^T S^-1 nu`` of that ``S`` to 1e-12 (a solve of
+    the dense matrix) and bit for bit its ``quad``."""
+    from illusion.errors import InputError
+    from illusion.receivers.kalman import KalmanReceiver
+    from illusion.world.noise import LogNormal
+    from illusion.world.sensing import CalibratedSensor
+
+    towers = np.array([[-5.0, -5.0], [50.0, 10.0], [20.0, 60.0], [60.0, 55.0]])
+    sensor = CalibratedSensor(towers, np.ones(4), noise=LogNormal(0.5))
+    rx = KalmanReceiver(sensor, 0.1, np.array([30.0, 30.0]), process_noise=0.2)
+    rng = np.random.default_rng(4)
+    truth = np.array([20.0, 30.0])
+    belief = rx.itf(None, None, sensor.noise.sample(sensor.h(truth), rng))
+    for _ in range(5):
+        action = rx.policy(belief.mean)
+        pred = rx.prediction(belief.mean, belief.cov, action)
+        truth = truth + action
+        post = rx.itf(belief, action, sensor.noise.sample(sensor.h(truth), rng))
+        S = post.innovation_cov
+        assert isinstance(S, DiagPlusLowRank) and S.shape == (4, 4)
+        dense = pred.H @ pred.cov @ pred.H.T
+        dense = 0.5 * (dense + dense.T) + np.diag(pred.var)
+        np.testing.assert_allclose(np.asarray(S), dense, rtol=1e-13)
+        for name in ("var", "std", "F", "U", "s", "Vt"):
+            assert np.array_equal(getattr(S, name), getattr(pred.S, name)), name
+        nu = post.innovation
+        assert post.nis == S.quad(nu) == post.nis  # read twice: the same number
+        assert post.nis == pytest.approx(float(nu @ np.linalg.solve(S, nu)), rel=1e-12)
+        with pytest.raises(InputError, match="copy"):
+            np.asarray(S, copy=False)
+        belief = post
+
+
+def test_diag_plus_low_rank_refuses_bad_shapes_as_input_errors():
+    from illusion.errors import InputError
+
+    with pytest.raises(InputError, match=r"^F: must be a \(3, r\) array, got shape \(2, 2\)"):
+        DiagPlusLowRank(np.ones(3), np.ones((2, 2)))
+    with pytest.raises(InputError, match=r"^var: must be a \(n,\) array"):
+        DiagPlusLowRank(np.ones((3, 1)), np.ones((3, 2)))
+    with pytest.raises(NumericalError, match="not finite"):
+        DiagPlusLowRank(np.ones(3), np.array([[1.0, np.inf], [0.0, 1.0], [1.0, 1.0]]))
+    with pytest.raises(NumericalError, match=r"variance of reading 3 is inf"):
+        DiagPlusLowRank(np.array([1.0, 1.0, np.inf]), np.ones((3, 2)))
+
+
+# --- the one 2x2 Cholesky factor (the filter's, the producer's tracker's) --------------------
+
+
+def test_cholesky_2x2_against_exact_arithmetic_and_its_three_refusals():
+    """``L L^T = P`` to 1e-15 relative (exactly evaluated) over scales 1e-150..1e150 and
+    condition numbers to 1e12; an entry that is not finite, a matrix that is not positive
+    definite, and (with ``rtol``) eigenvalues closer than ``rtol`` are refused with the
+    matrix named; the producer's tracker gets the same words (its sighting update and its
+    first covariance go through the same factor)."""
+    from illusion.producers.tracker import _spd_inverse
+    from illusion.receivers.kalman import cholesky_2x2
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        scale = 10 ** rng.uniform(-150, 150)
+        c = 10 ** rng.uniform(-12, 0)
+        th = rng.uniform(0, math.pi)
+        R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+        P = scale * R @ np.diag([1.0, c]) @ R.T
+        P = 0.5 * (P + P.T)
+        L = cholesky_2x2(P, "P")
+        assert L[0, 1] == 0.0 and L[0, 0] > 0 and L[1, 1] > 0
+        exact = _mul(_q(L), _T(_q(L)))
+        for i in range(2):
+            for j in range(2):
+                err = abs(float(exact[i][j] - Fraction(float(P[i][j]))))
+                assert err <= 4e-16 * math.sqrt(P[i][i] * P[j][j])
+    bad = {
+        "not finite": np.array([[1.0, np.nan], [np.nan, 1.0]]),
+        "not positive definite": np.array([[1.0, 2.0], [2.0, 1.0]]),
+    }
+    for words, P in bad.items():
+        with pytest.raises(NumericalError, match=f"^the thing is {words}"):
+            cholesky_2x2(P, "the thing")
+        with pytest.raises(NumericalError, match=f"^the Fisher information is {words}"):
+            _spd_inverse(P, "the Fisher information")
+    near = np.array([[1.0, 0.0], [0.0, 1e-15]])
+    cholesky_2x2(near, "P")  # positive definite
+    with pytest.raises(NumericalError, match=r"^P is singular \(lambda_min / lambda_max = 1e-15"):
+        cholesky_2x2(near, "P", rtol=1e-14)
+    with pytest.raises(NumericalError, match=r"singular.*first covariance"):
+        _spd_inverse(near, "the Fisher information")

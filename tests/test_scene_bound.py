@@ -1,7 +1,8 @@
 """Issue 19 follow-ups in the loop: a robot that its own motion noise takes beyond the
 coordinate bound ends the run ``numerical`` in both engines, an omniscient producer plans
 with the world's motion noise, not the receiver's model of it, and the Kalman kernel leaves to
-the reference a run whose dense innovation covariances would not fit its bound."""
+the reference a run of more towers than its dense filter suits, or whose dense innovation
+covariances would not fit its bound."""
 
 from __future__ import annotations
 
@@ -71,13 +72,29 @@ def _many_towers(n: int, stages: int) -> dict:
     return doc
 
 
-def test_the_kalman_kernel_hands_many_towers_to_the_reference_by_its_memory_bound():
+def test_the_kalman_kernel_hands_more_towers_than_its_dense_filter_suits_to_the_reference():
+    """Issue 19 review: the kernel's filter is the dense one (``S`` formed, a dense solve:
+    ``O(n^3)`` a stage), so 1,000 towers over 9 stages took 0.42 s compiled against the
+    reference's 0.04 s (``O(n)``). Up to ``MAX_DENSE_TOWERS`` the kernel runs; beyond, the
+    reference."""
     from illusion import fastnoise
 
-    # (stages + 1) n^2 numbers of innovation covariance: 31 x 500^2 = 7.75e6 fit in 1e7,
-    # 31 x 600^2 = 1.116e7 do not.
-    assert 31 * 500**2 <= fastnoise.MAX_COVARIANCE_VALUES < 31 * 600**2
-    inside = simulate(_scenario(_many_towers(500, 30)), engine="auto")
-    outside = simulate(_scenario(_many_towers(600, 30)), engine="auto")
+    n = fastnoise.MAX_DENSE_TOWERS
+    at = simulate(_scenario(_many_towers(n, 30)), engine="auto")
+    beyond = simulate(_scenario(_many_towers(n + 1, 30)), engine="auto")
+    assert at.engine in ("compiled", "handed-back")
+    assert beyond.engine == "reference"
+    assert simulate(_scenario(_many_towers(1000, 9)), engine="auto").engine == "reference"
+
+
+def test_the_kalman_kernel_hands_long_runs_to_the_reference_by_its_memory_bound():
+    from illusion import fastnoise
+
+    # (stages + 1) n^2 numbers of innovation covariance, at most MAX_COVARIANCE_VALUES.
+    n = 40
+    stages = fastnoise.MAX_COVARIANCE_VALUES // n**2 - 1
+    assert (stages + 1) * n**2 <= fastnoise.MAX_COVARIANCE_VALUES < (stages + 2) * n**2
+    inside = simulate(_scenario(_many_towers(n, stages)), engine="auto")
+    outside = simulate(_scenario(_many_towers(n, stages + 1)), engine="auto")
     assert inside.engine in ("compiled", "handed-back")
     assert outside.engine == "reference"

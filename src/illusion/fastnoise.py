@@ -71,11 +71,22 @@ REPLAYED = frozenset({"chi-square", "window", "cusum"})
 #: Gaussian noise of 1e-9, or of 100 dB under 1e-6 dB; the shipped scenes are below 1e-12.
 RESOLVED_FRACTION = 1e-9
 
+#: The most towers the kernel runs. Its filter is the textbook dense one (``S`` formed, ``K``
+#: by a dense solve): ``O(n^3)`` a stage, where the reference's square-root form
+#: (:class:`~illusion.receivers.kalman.Prediction`) is ``O(n)`` with a constant of about
+#: 75 us a stage (Python's overhead, flat up to a few hundred towers). Measured on this
+#: machine (2 cores, shared; honest Kalman runs of 200 stages, per stage): 40 towers 26-46 us
+#: compiled against 73 us, 60 towers 46 us against 75, 80 towers 75-150 us against 75-140,
+#: 100 towers 130-250 us against 77, 1,000 towers 85 ms against 0.19 ms (attacked by LQR
+#: the reference takes 300 us and the crossover is about 90 towers). Beyond this the run is
+#: the reference's.
+MAX_DENSE_TOWERS = 64
+
 #: The kernel keeps every stage's innovation covariance densely, ``(max_stages + 1) n^2``
 #: numbers for ``n`` towers (the reference keeps its factors, ``O(n)`` a stage): beyond this
 #: many (the trajectory's own bound, :data:`illusion.config.scenario.MAX_TRAJECTORY_VALUES`,
-#: 80 MB) the run is the reference's. Three towers allow every ``max_stages``; 100 towers
-#: about 1,000 stages.
+#: 80 MB) the run is the reference's. Three towers allow every ``max_stages``;
+#: :data:`MAX_DENSE_TOWERS` towers about 2,400 stages.
 MAX_COVARIANCE_VALUES = 10_000_000
 
 
@@ -129,6 +140,11 @@ def why_not(scenario: Any, receiver: Any, producer: Any, world: Any, detectors: 
     if scenario.run.stop_on_alarm and detectors:
         return "a run that stops at an alarm"
     n = world.towers.shape[0]
+    if n > MAX_DENSE_TOWERS:
+        return (
+            f"{n} towers: the kernel's dense filter is O(n^3) a stage, slower than the "
+            f"reference's O(n) beyond {MAX_DENSE_TOWERS} towers"
+        )
     if (scenario.run.max_stages + 1) * n * n > MAX_COVARIANCE_VALUES:
         return (
             f"{n} towers over {scenario.run.max_stages} stages: the kernel's dense innovation "

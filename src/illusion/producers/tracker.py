@@ -36,10 +36,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.linalg import cho_solve
 
 from illusion.errors import InputError, NumericalError
 from illusion.producers.observation import Observation
 from illusion.producers.producer import Estimate
+from illusion.receivers.kalman import KalmanBelief, cholesky_2x2
 
 __all__ = ["BeliefTracker", "TrackerState"]
 
@@ -107,6 +109,9 @@ class BeliefTracker:
         self.sigma = float(sigma)
         self.motion_noise = float(motion_noise)
         self.state: TrackerState | None = None
+        # This stage's prediction and reading change, made once: (estimate, state, pred,
+        # change); a new estimate or state (each stage has both) makes them again.
+        self._stage: tuple[Any, Any, Any, Any] | None = None
 
     # -- the filter ------------------------------------------------------------------------
 
@@ -131,10 +136,8 @@ class BeliefTracker:
         form), the receiver's covariance unchanged."""
         st = self._now()
         S = st.cov[:2, :2] + self.sigma**2 * _I2
-        from scipy.linalg import cho_solve
-
-        factor = _cho_2x2(S, "the producer's sighting covariance Sigma_xx + sigma^2 I")
-        gain = cho_solve(factor, st.cov[:2, :]).T  # (4, 2): Sigma [I 0]^T S^-1
+        L = cholesky_2x2(S, "the producer's sighting covariance Sigma_xx + sigma^2 I")
+        gain = cho_solve((L, True), st.cov[:2, :], check_finite=False).T  # Sigma [I 0]^T S^-1
         nu = np.asarray(seen, dtype=float) - st.position
         X = np.concatenate([st.position, st.mean]) + gain @ nu
         IKH = _I4.copy()
@@ -147,8 +150,6 @@ class BeliefTracker:
         """The producer's :class:`~illusion.producers.producer.Estimate` at this stage from
         its sighting: the position, the receiver's mean and covariance, and its action
         ``u-hat^r = K_r (x_G^r - mu-hat)`` by the receiver's policy."""
-        from illusion.receivers.kalman import KalmanBelief
-
         if observation.position is None:
             raise NumericalError("the producer's sighting has no position")
         if self.state is None or observation.stage == 1:  # a new run starts afresh
@@ -159,29 +160,48 @@ class BeliefTracker:
         belief = KalmanBelief(st.mean, st.receiver_cov, self.receiver.alpha)
         return Estimate(st.position, st.mean, action, belief)
 
-    def jacobians(self, est: Estimate) -> tuple[Any, np.ndarray]:
-        """The receiver's prediction from the estimate (:meth:`KalmanReceiver.prediction`)
-        and ``J``, ``(n_towers, 2)``: the derivative of the reading's measurement at the
-        robot's position ``omega-hat^-`` from the sources that give it the reading the
-        receiver predicts (the measurement's change per metre the robot is off)."""
+    def prediction(self, est: Estimate) -> Any:
+        """The receiver's prediction from the estimate (:meth:`KalmanReceiver.prediction`),
+        made once a stage (its estimate and the tracker's state the same)."""
+        cached = self._stage
+        if cached is not None and cached[0] is est and cached[1] is self.state:
+            return cached[2]
         pred = self.receiver.prediction(est.istate, est.belief.cov, est.action)
+        self._stage = (est, self.state, pred, None)
+        return pred
+
+    def jacobians(self, est: Estimate) -> tuple[Any, np.ndarray]:
+        """:meth:`prediction` and ``J``, ``(n_towers, 2)``: the derivative of the reading's
+        measurement at the robot's position ``omega-hat^-`` from the sources that give it the
+        reading the receiver predicts (the measurement's change per metre the robot is off;
+        :meth:`change`'s, made once a stage)."""
+        pred = self.prediction(est)
         return pred, self.change(est, pred).J
 
     def change(self, est: Estimate, pred: Any) -> Any:
         """How the reading at the robot moves with its displacement from ``omega-hat^-``
         (the producer's error ``xi_x`` and the motion noise, ``W = Sigma_xx + m^2 I``) to
         second order (:func:`~illusion.receivers.estimation.reading_change`), for the
-        sources that give the reading the receiver predicts."""
+        sources that give the reading the receiver predicts. Made once a stage: the stealth
+        producer's plan (:meth:`innovation_factor`, :meth:`belief_scatter`) and the
+        tracker's own :meth:`predict` read the same."""
         from illusion.receivers.estimation import reading_change
 
+        cached = self._stage
+        fresh = cached is not None and cached[0] is est and cached[1] is self.state
+        if fresh and cached[2] is pred and cached[3] is not None:
+            return cached[3]
         sensor = self.receiver.sensor
         st = self._now()
         W = st.cov[:2, :2] + self.motion_noise**2 * _I2
         with np.errstate(all="ignore"):
             r = sensor.noise.from_measurement(pred.z)
-        return reading_change(
+        change = reading_change(
             sensor.law, sensor.noise, sensor.towers, est.position + est.action, r, W
         )
+        if fresh and cached[2] is pred:
+            self._stage = (est, self.state, pred, change)
+        return change
 
     def innovation_factor(self, pred: Any, change: Any) -> np.ndarray:
         """``F``, ``(n_towers, 9)``, with ``T = R + F F^T`` the covariance of the receiver's
@@ -225,14 +245,13 @@ class BeliefTracker:
     def predict(self, est: Estimate, target: np.ndarray) -> TrackerState:
         """After the producer transmitted for the mean ``target``: the means move to
         ``(omega-hat + u-hat^r, target)``, ``Sigma`` by the linearised coupling, and the
-        receiver's covariance by its own update (Joseph form at the predicted mean)."""
+        receiver's covariance by its own update at the predicted mean (the Joseph form's
+        value in square-root form,
+        :meth:`~illusion.receivers.kalman.Prediction.posterior_cov`)."""
         pred, J = self.jacobians(est)
-        K = pred.K
-        IKH = _I2 - K @ pred.H
-        P = IKH @ pred.cov @ IKH.T + (K * pred.var) @ K.T
         cov = self._propagated(pred, J)
         self.state = TrackerState(
-            est.position + est.action, np.asarray(target, dtype=float), _sym(P), cov
+            est.position + est.action, np.asarray(target, dtype=float), pred.posterior_cov(), cov
         )
         return self.state
 
@@ -274,31 +293,17 @@ def _finite(a: np.ndarray, what: str) -> np.ndarray:
     return a
 
 
-def _cho_2x2(S: np.ndarray, what: str):
-    """The Cholesky factor of a symmetric positive definite ``(2, 2)`` matrix for
-    ``scipy.linalg.cho_solve``, or :class:`NumericalError` naming ``what``."""
-    from scipy.linalg import LinAlgError, cho_factor
-
-    if not np.all(np.isfinite(S)):
-        raise NumericalError(f"{what} is not finite (overflow)")
-    try:
-        return cho_factor(_sym(S), lower=True)
-    except LinAlgError:
-        raise NumericalError(f"{what} is not positive definite: {S.tolist()}") from None
-
-
 def _spd_inverse(a: np.ndarray, what: str) -> np.ndarray:
-    """The inverse of a symmetric positive definite ``(2, 2)`` matrix whose singular values
-    are within :data:`~illusion.receivers.estimation.INFO_RTOL` of each other (the ML fix's
-    own rule), else :class:`NumericalError` naming ``what``."""
+    """The inverse of a symmetric positive definite ``(2, 2)`` matrix whose eigenvalues are
+    within :data:`~illusion.receivers.estimation.INFO_RTOL` of each other (the ML fix's own
+    rule), by its Cholesky factor (:func:`~illusion.receivers.kalman.cholesky_2x2`), else
+    :class:`NumericalError` naming ``what``."""
     from illusion.receivers.estimation import INFO_RTOL
 
-    a = _sym(np.asarray(a, dtype=float))
-    sv = np.linalg.svd(a, compute_uv=False) if np.all(np.isfinite(a)) else None
-    if sv is None or not (sv[1] > INFO_RTOL * sv[0]) or np.linalg.eigvalsh(a)[0] <= 0:
-        ratio = 0.0 if sv is None or not sv[0] > 0 else float(sv[1] / sv[0])
+    try:
+        L = cholesky_2x2(a, what, rtol=INFO_RTOL)
+    except NumericalError as exc:
         raise NumericalError(
-            f"{what} is singular (sigma_min / sigma_max = {ratio:.3g}, below {INFO_RTOL:g}): "
-            "the producer cannot model the receiver's first covariance from there"
-        )
-    return _sym(np.linalg.inv(a))
+            f"{exc}: the producer cannot model the receiver's first covariance from there"
+        ) from None
+    return _sym(cho_solve((L, True), _I2, check_finite=False))

@@ -137,8 +137,10 @@ def fisher_information(sensor: CalibratedSensor, x: np.ndarray) -> np.ndarray:
     return lin.H.T @ (lin.H / lin.std[:, None] ** 2)
 
 
-#: The relative step in ``d^2`` of the central difference that gives a reading's second
-#: derivative (:func:`reading_change`): truncation ``~1e-8``, round-off ``~1e-12`` relative.
+#: The relative step in ``d^2`` of the difference that gives a reading's second derivative
+#: (:func:`reading_change`), relative to the law's own scale there, ``offset + d^2`` (the
+#: calibrated law varies on ``1 + d^2``, the others on ``d^2``): truncation ``~1e-8``,
+#: round-off ``~1e-12`` relative.
 CURVATURE_STEP = 1e-4
 
 
@@ -172,8 +174,14 @@ def reading_change(
     1/2 w^T A_i w`` with Gaussian ``w`` (:class:`ReadingChange`).
 
     With ``psi(d^2) = g(s phi(d^2))`` and ``delta = x - t^(i)``: ``J_i = 2 psi' delta``,
-    ``A_i = 4 psi'' delta delta^T + 2 psi' I``; ``psi'`` from the law's slope,
-    ``psi''`` by a central difference over :data:`CURVATURE_STEP` of ``d^2`` (any law).
+    ``A_i = 4 psi'' delta delta^T + 2 psi' I``; ``psi'`` from the law's slope, ``psi''`` by a
+    difference of ``psi'`` (any law) over ``h = CURVATURE_STEP (offset + d^2)``
+    (:data:`CURVATURE_STEP`; ``offset`` the law's, 1 for the paper's ``s / (1 + d^2)``):
+    central where ``d^2 >= h``, else the one-sided ``(-3 psi'(d^2) + 4 psi'(d^2 + h) -
+    psi'(d^2 + 2 h)) / (2 h)`` (as accurate, and never at a negative ``d^2``). On a tower of
+    a law with no offset (``d^2 = 0``) the step is that fraction of the towers' extent
+    squared: ``psi''`` is multiplied by ``delta delta^T = 0`` there, so any finite value
+    serves, and the paper's law is smooth there.
     With ``W = C C^T`` and ``B_i = C^T A_i C``: the bias is ``1/2 tr(B_i)`` and the
     covariance ``1/2 tr(B_i B_j)`` (Gaussian fourth moments), whose factor rows are
     ``(B_11, sqrt(2) B_12, B_22) / sqrt(2)``. For the log laws in dB ``tr(A_i) = 0`` (``log
@@ -181,8 +189,8 @@ def reading_change(
     not.
 
     ``towers : (n, 2)``, ``x : (2,)``, ``r : (n,)`` (positive), ``W : (2, 2)`` symmetric
-    positive semi-definite. Values that are not finite (a robot on a free-space tower) are
-    returned as they are; the caller says so.
+    positive semi-definite. Values that are not finite (a robot on a free-space tower, whose
+    reading is infinite) are returned as they are; the caller says so.
     """
     diff = np.asarray(x, dtype=float) - towers
     d2 = (diff * diff).sum(axis=1)
@@ -195,8 +203,16 @@ def reading_change(
             return noise.derivative(law.intensity(source, q)) * law.slope(source, q)
 
         first = slope(d2)
-        h = CURVATURE_STEP * d2
-        second = (slope(d2 + h) - slope(d2 - h)) / (2.0 * h)
+        h = CURVATURE_STEP * (float(getattr(law, "offset", 0.0)) + d2)
+        if not np.all(h > 0):  # on a tower of a law with no offset: the towers' scale
+            extent = float(np.max(np.ptp(towers, axis=0)))
+            h = np.where(h > 0, h, CURVATURE_STEP * extent * extent)
+        up = slope(d2 + h)
+        near = d2 < h  # a central difference would read psi' at a negative d^2
+        second = (up - slope(np.where(near, d2, d2 - h))) / (2.0 * h)
+        if near.any():
+            onesided = (-3.0 * first + 4.0 * up - slope(d2 + 2.0 * h)) / (2.0 * h)
+            second = np.where(near, onesided, second)
         J = (2.0 * first)[:, None] * diff
         # B_i = C^T A_i C = a_i (C^T delta)(C^T delta)^T + b_i C^T C
         a, b = 4.0 * second, 2.0 * first
@@ -250,10 +266,10 @@ def unresolved_reading(z: np.ndarray, std: np.ndarray, expected: np.ndarray | No
     """
     size = np.abs(z) if expected is None else np.maximum(np.abs(z), np.abs(expected))
     rounding = ROUNDOFF_STEPS * EPS * size
-    with np.errstate(invalid="ignore"):
-        lost = np.flatnonzero(~(rounding <= PRECISION_FRACTION * std))
-    if lost.size == 0:
+    resolved = rounding <= PRECISION_FRACTION * std  # NaN: not resolved (and no warning)
+    if resolved.all():  # the filter's every stage: one reduction
         return None
+    lost = np.flatnonzero(~resolved)
     i = int(lost[0])
     return (
         f"precision lost: the reading of tower {i + 1} ({float(z[i]):.6g} in the measurement "

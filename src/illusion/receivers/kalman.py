@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any, ClassVar
 
 import numpy as np
@@ -41,6 +42,7 @@ __all__ = [
     "KalmanReceiver",
     "LeastSquaresReceiver",
     "Prediction",
+    "cholesky_2x2",
 ]
 
 #: The credible level of the Gaussian I-states unless a scenario says otherwise.
@@ -66,7 +68,8 @@ class DiagPlusLowRank:
     (``w = D^-1 v``), each term a sum of squares, so it keeps its relative precision however
     far apart ``var`` and ``F F^T`` are (``1e-12`` dB^2 readings against a ``1e12`` m^2
     prior). ``O(n r)`` memory and time for ``r`` columns; ``np.asarray(C)`` forms the dense
-    matrix on demand (small ``n``, tests).
+    matrix on demand (small ``n``, tests). It has no ``@``: use :meth:`solve`, :meth:`quad`,
+    :meth:`whiten`, or ``np.asarray(C)``.
 
     Parameters
     ----------
@@ -75,8 +78,18 @@ class DiagPlusLowRank:
     F : (n, r) array
         Finite.
 
+    Attributes
+    ----------
+    var, std : (n,) arrays
+        ``var`` and ``sqrt(var)``.
+    F : (n, r) array
+    U, s, Vt : (n, r), (r,), (r, r) arrays
+        The thin SVD of ``G = D^-1 F`` (``s`` descending).
+
     Raises
     ------
+    InputError
+        ``var`` not one-dimensional (at ``var``), or ``F`` not ``(n, r)`` (at ``F``).
     NumericalError
         A variance that is not positive and finite, or a factor that is not finite.
     """
@@ -84,51 +97,71 @@ class DiagPlusLowRank:
     def __init__(self, var: np.ndarray, F: np.ndarray) -> None:
         var = np.asarray(var, dtype=float)
         F = np.asarray(F, dtype=float)
+        if var.ndim != 1:
+            raise InputError("var", f"must be a (n,) array of variances, got shape {var.shape}")
         if F.ndim != 2 or F.shape[0] != var.shape[0]:
-            raise ValueError(f"F must be ({var.shape[0]}, r), got shape {F.shape}")
-        if not (np.all(np.isfinite(var)) and np.all(var > 0)):
+            raise InputError("F", f"must be a ({var.shape[0]}, r) array, got shape {F.shape}")
+        with np.errstate(all="ignore"):  # what is not finite or positive is said below
+            # Two reductions on the hot path: a NaN fails ``> 0``, an inf makes the sum inf.
+            positive = var.min(initial=math.inf) > 0 and math.isfinite(var.sum())
+            std = np.sqrt(var)
+            G = F / std[:, None]
+        if not positive:
             bad = int(np.flatnonzero(~(np.isfinite(var) & (var > 0)))[0])
             raise NumericalError(
                 f"the variance of reading {bad + 1} is {float(var[bad]):g}: a covariance needs "
                 "finite positive variances"
             )
-        self.var = var
-        self.std = np.sqrt(var)
-        self.F = F
-        with np.errstate(over="ignore", invalid="ignore"):
-            G = F / self.std[:, None]
-        if not np.all(np.isfinite(G)):
-            raise NumericalError("a covariance factor is not finite (overflow)")
+        self.var, self.std, self.F = var, std, F
         if G.shape[1] == 0:
             self.U, self.s, self.Vt = np.zeros((len(var), 0)), np.zeros(0), np.zeros((0, 0))
             return
         try:
             self.U, self.s, self.Vt = np.linalg.svd(G, full_matrices=False)
-        except np.linalg.LinAlgError:
-            raise NumericalError("the SVD of a covariance factor did not converge") from None
+        except np.linalg.LinAlgError:  # NaN in G
+            self.s = np.full(1, np.nan)
+        # G is finite iff its singular values are (inf gives NaN, NaN the LinAlgError):
+        # r numbers to check, not n r.
+        if not math.isfinite(sum(self.s.tolist())):
+            if not np.all(np.isfinite(G)):
+                raise NumericalError("a covariance factor is not finite (overflow)")
+            raise NumericalError("the SVD of a covariance factor did not converge")
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (self.var.shape[0], self.var.shape[0])
+        """``(n, n)``, the shape of the dense matrix ``np.asarray(C)`` would form."""
+        n = self.var.shape[0]
+        return (n, n)
 
-    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+    def __array__(self, dtype: Any = None, copy: bool | None = None) -> np.ndarray:
+        """The dense ``(n, n)`` matrix ``diag(var) + F F^T`` (symmetrised), a new array each
+        time (so ``copy=True`` is met); ``copy=False`` is refused with an
+        :class:`~illusion.errors.InputError` (a ``ValueError``, as NumPy's protocol asks),
+        since the matrix is never stored to be viewed."""
+        if copy is False:
+            raise InputError(
+                "copy", "a DiagPlusLowRank covariance is formed on demand: it has no array to view"
+            )
         C = self.F @ self.F.T
         C = 0.5 * (C + C.T) + np.diag(self.var)
-        return C if dtype is None else C.astype(dtype)
+        return C if dtype is None else C.astype(dtype, copy=False)
 
     def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(U^T w, w - U U^T w)``, the residual projected out twice (so its part along
         ``U``, which ``(I + G G^T)^(1/2)`` would amplify by ``s``, is round-off of itself,
         not of ``w``)."""
-        c = self.U.T @ w
-        rest = w - self.U @ c
-        again = self.U.T @ rest
-        return c + again, rest - self.U @ again
+        U = self.U
+        Ut = U.T
+        c = Ut.dot(w)  # .dot: a third of @'s overhead on the filter's small arrays
+        rest = w - U.dot(c)
+        again = Ut.dot(rest)
+        return c + again, rest - U.dot(again)
 
     def quad(self, v: np.ndarray) -> float:
         """``v^T C^-1 v`` for ``v : (n,)`` (class formula; ``nan`` where ``v`` is not finite)."""
         c, rest = self._split(np.asarray(v, dtype=float) / self.std)
-        return float(rest @ rest + np.sum(c * c / (1.0 + self.s * self.s)))
+        s = self.s
+        return float(rest.dot(rest) + (c * c).dot(1.0 / (1.0 + s * s)))
 
     def whiten(self, v: np.ndarray) -> np.ndarray:
         """``Z v`` with ``Z^T Z = C^-1``, ``Z = (I + G G^T)^(-1/2) D^-1``, for ``v : (n,)``
@@ -148,17 +181,136 @@ class DiagPlusLowRank:
         return (rest + self.U @ (c * (damp if v.ndim == 1 else damp[:, None]))) / std
 
 
-def _cholesky_2x2(P: np.ndarray, what: str) -> np.ndarray:
-    """The lower Cholesky factor of a symmetric positive definite ``(2, 2)`` matrix."""
-    a, b, c = float(P[0, 0]), 0.5 * float(P[0, 1] + P[1, 0]), float(P[1, 1])
-    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c) and a > 0):
-        raise NumericalError(f"{what} is not positive definite (or not finite): {P.tolist()}")
-    l11 = math.sqrt(a)
-    l21 = b / l11
-    rest = c - l21 * l21
+class _StageCovariance(DiagPlusLowRank):
+    """A Kalman stage's innovation covariance ``S_k``, a :class:`DiagPlusLowRank` kept as the
+    point it was formed at (the sensor model, ``x^-`` and ``L``, ``P^- = L L^T``) and formed
+    again on each use by the stage's own code (:func:`_innovation_cov`), so to the same
+    numbers.
+
+    A run keeps every stage's belief (``Run.istate_values``); the factors of ``S`` (``var``,
+    ``std``, ``F``, ``U``: about ``7 n`` numbers for ``n`` towers) kept with each made a run
+    of 1,000 towers and 9,900 stages hold about 900 MB, ten times the trajectory it is
+    bounded by (``illusion.config.scenario.MAX_TRAJECTORY_VALUES``), for what nothing reads
+    after the stage (the detectors read the stage's NIS, which the belief keeps). This keeps
+    six numbers a stage; reading ``S`` later costs one linearisation and one thin SVD,
+    ``O(n)``.
+    """
+
+    def __init__(self, sensor: CalibratedSensor, x: np.ndarray, L: np.ndarray) -> None:
+        # No DiagPlusLowRank.__init__: the factors are formed on use (formed()).
+        self._at = (sensor, x, L)
+
+    def formed(self) -> DiagPlusLowRank:
+        """``S`` with its factors, as the stage formed it."""
+        sensor, x, L = self._at
+        return _innovation_cov(_linearised(sensor, x), L, x)
+
+    var = property(lambda self: self.formed().var, doc="``(n,)``: the readings' variances.")
+    std = property(lambda self: self.formed().std, doc="``(n,)``: ``sqrt(var)``.")
+    F = property(lambda self: self.formed().F, doc="``(n, 2)``: ``H L``.")
+    U = property(lambda self: self.formed().U, doc="``(n, 2)``: ``G``'s left singular vectors.")
+    s = property(lambda self: self.formed().s, doc="``(2,)``: ``G``'s singular values.")
+    Vt = property(lambda self: self.formed().Vt, doc="``(2, 2)``: ``G``'s ``V^T``.")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(n, n)``."""
+        n = self._at[0].towers.shape[0]
+        return (n, n)
+
+    def __array__(self, dtype: Any = None, copy: bool | None = None) -> np.ndarray:
+        """:meth:`DiagPlusLowRank.__array__` of :meth:`formed`."""
+        return self.formed().__array__(dtype, copy)
+
+    def quad(self, v: np.ndarray) -> float:
+        """:meth:`DiagPlusLowRank.quad` of :meth:`formed`."""
+        return self.formed().quad(v)
+
+    def whiten(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`DiagPlusLowRank.whiten` of :meth:`formed`."""
+        return self.formed().whiten(v)
+
+    def solve(self, v: np.ndarray) -> np.ndarray:
+        """:meth:`DiagPlusLowRank.solve` of :meth:`formed`."""
+        return self.formed().solve(v)
+
+
+def _all_finite(*arrays: np.ndarray) -> bool:
+    """Whether every entry of the arrays is finite: one sum per array (a sum is finite only
+    if every term is), the entries themselves only when finite terms overflowed the sum."""
+    total = 0.0
+    for a in arrays:
+        total += float(a.sum())  # Python floats: an overflow is inf, silently
+    return math.isfinite(total) or all(bool(np.isfinite(a).all()) for a in arrays)
+
+
+def _linearised(sensor: CalibratedSensor, x: np.ndarray) -> Any:
+    """:func:`~illusion.receivers.estimation.linearise` at the filter's prediction ``x^-``,
+    or :class:`NumericalError` when its reading is not finite (overflow; a Jacobian that is
+    not is said by :func:`_innovation_cov`)."""
+    with np.errstate(all="ignore"):  # a reading that overflows: the check says so
+        lin = linearise(sensor, x)
+        if not _all_finite(lin.z):
+            raise NumericalError(_not_finite_at(x))
+    return lin
+
+
+def _not_finite_at(x: np.ndarray) -> str:
+    return f"the filter's predicted reading at x^- = {x.tolist()} is not finite"
+
+
+def _innovation_cov(lin: Any, L: np.ndarray, x: np.ndarray) -> DiagPlusLowRank:
+    """``S = H P^- H^T + R = diag(std^2) + (H L)(H L)^T`` from the linearisation at ``x^-``
+    and ``L`` (``P^- = L L^T``), factored.
+
+    Raises
+    ------
+    NumericalError
+        As :class:`DiagPlusLowRank`; a Jacobian ``H`` that is not finite as a reading that
+        is not (found there: ``H L`` is finite iff its singular values are).
+    """
+    with np.errstate(all="ignore"):
+        F = lin.H.dot(L)
+    try:
+        return DiagPlusLowRank(lin.std * lin.std, F)
+    except NumericalError:
+        if not np.all(np.isfinite(lin.H)):
+            raise NumericalError(_not_finite_at(x)) from None
+        raise
+
+
+def cholesky_2x2(P: np.ndarray, what: str, rtol: float = 0.0) -> np.ndarray:
+    """The lower Cholesky factor ``L`` (``P = L L^T``, ``(2, 2)``) of a symmetric positive
+    definite ``(2, 2)`` matrix ``P`` (its two off-diagonal entries averaged) whose
+    eigenvalues are within ``rtol`` of each other: ``lambda_min / lambda_max > rtol`` (the
+    ML fix's rule is :data:`~illusion.receivers.estimation.INFO_RTOL`; 0 asks only for
+    positive definiteness).
+
+    Raises
+    ------
+    NumericalError
+        Naming ``what``: an entry that is not finite (overflow), ``P`` not positive
+        definite, or the eigenvalues' ratio at most ``rtol`` (singular in float64).
+    """
+    a, b, c = float(P[0, 0]), 0.5 * (float(P[0, 1]) + float(P[1, 0])), float(P[1, 1])
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        raise NumericalError(f"{what} is not finite (overflow): {np.asarray(P).tolist()}")
+    l11 = math.sqrt(a) if a > 0 else 0.0
+    l21 = b / l11 if a > 0 else 0.0
+    rest = c - l21 * l21 if a > 0 else -1.0
     if not rest > 0:
-        raise NumericalError(f"{what} is not positive definite: {P.tolist()}")
-    return np.array([[l11, 0.0], [l21, math.sqrt(rest)]])
+        raise NumericalError(f"{what} is not positive definite: {np.asarray(P).tolist()}")
+    l22 = math.sqrt(rest)
+    if rtol > 0:
+        # lambda_min / lambda_max = det / lambda_max^2 with det = (l11 l22)^2 (no
+        # cancellation of tr^2 - 4 det) and lambda_max a sum of positive terms.
+        top = 0.5 * a + 0.5 * c + math.hypot(0.5 * (a - c), b)
+        ratio = (l11 / top * l22) ** 2
+        if not ratio > rtol:
+            raise NumericalError(
+                f"{what} is singular (lambda_min / lambda_max = {ratio:.3g}, below {rtol:g})"
+            )
+    return np.array([[l11, 0.0], [l21, l22]])
 
 
 @dataclass(frozen=True)
@@ -170,7 +322,12 @@ class KalmanBelief(Gaussian):
     innovation : (n_towers,) array or None
         ``nu_k = z_k - h(x_k^-)``; ``None`` at stage 1 (no prior).
     innovation_cov : DiagPlusLowRank or (n_towers, n_towers) array or None
-        ``S_k = H P^- H^T + R`` (factored by this module's filter; ``np.asarray`` forms it).
+        ``S_k = H P^- H^T + R``. The filter's (:meth:`KalmanReceiver.itf`) is a
+        :class:`DiagPlusLowRank`, kept as the point the stage formed it at and formed again
+        on use (a belief holds ``O(1)`` numbers for it, not ``O(n)``): it has no ``@``; use
+        ``S.solve(v)``, ``S.quad(v)``, or ``np.asarray(S)`` for the dense ``(n, n)`` matrix
+        (which ``np.linalg.solve(S, v)`` also forms). The compiled loop's is the dense
+        array. ``None`` at stage 1.
     residual : float
         For the ML fix (stage 1 and the least-squares receiver): its weighted residual
         ``sum ((z - h(x)) / std)^2``, else the posterior's (``nan`` when not computed).
@@ -179,6 +336,9 @@ class KalmanBelief(Gaussian):
     innovation: np.ndarray | None = None
     innovation_cov: np.ndarray | DiagPlusLowRank | None = None
     residual: float = float("nan")
+    #: ``nis``, computed once (the filter passes the one its update made; the chi-square,
+    #: window and CUSUM tests of a stage all read it).
+    _nis: float | None = field(default=None, repr=False, compare=False, kw_only=True)
 
     @property
     def nis(self) -> float | None:
@@ -186,6 +346,11 @@ class KalmanBelief(Gaussian):
         when ``S`` is singular in float64, which the loop ends ``numerical``)."""
         if self.innovation is None:
             return None
+        if self._nis is None:
+            object.__setattr__(self, "_nis", self._quad())
+        return self._nis
+
+    def _quad(self) -> float:
         S = self.innovation_cov
         if isinstance(S, DiagPlusLowRank):
             return S.quad(self.innovation)
@@ -225,10 +390,11 @@ class Prediction:
         The readings' variances ``std^2`` at ``x^-`` (``R = diag(var)``).
     S : DiagPlusLowRank
         ``H P^- H^T + R`` (``np.asarray(S)`` forms it).
-    K : (2, n_towers) array
-        ``P^- H^T S^-1``.
     chol : (2, 2) array
         ``L``, ``P^- = L L^T``.
+    K : (2, n_towers) array
+        ``P^- H^T S^-1`` (formed on first use: the filter's own update needs only ``K nu``,
+        :meth:`update`).
     """
 
     mean: np.ndarray
@@ -237,7 +403,6 @@ class Prediction:
     H: np.ndarray
     var: np.ndarray
     S: DiagPlusLowRank
-    K: np.ndarray
     chol: np.ndarray
 
     @classmethod
@@ -251,13 +416,49 @@ class Prediction:
             ``P^-`` not positive definite, a reading's variance not positive, or a
             factor that overflows.
         """
-        L = _cholesky_2x2(cov, "the filter's predicted covariance P^-")
-        var = lin.std * lin.std
-        S = DiagPlusLowRank(var, lin.H @ L)
-        K = (L @ (S.Vt.T * (S.s / (1.0 + S.s * S.s)))) @ (S.U.T / S.std)
-        if not np.all(np.isfinite(K)):
+        L = cholesky_2x2(cov, "the filter's predicted covariance P^-")
+        S = _innovation_cov(lin, L, mean)
+        return cls(mean, cov, lin.z, lin.H, S.var, S, L)
+
+    @cached_property
+    def K(self) -> np.ndarray:
+        """``K = P^- H^T S^-1 = L V diag(sigma / (1 + sigma^2)) U^T R^-1/2``, ``(2, n)``.
+
+        Raises
+        ------
+        NumericalError
+            ``K`` not finite (overflow).
+        """
+        S, s = self.S, self.S.s
+        K = (self.chol @ (S.Vt.T * (s / (1.0 + s * s)))) @ (S.U.T / S.std)
+        if not _all_finite(K):
             raise NumericalError("the Kalman gain is not finite (overflow)")
-        return cls(mean, cov, lin.z, lin.H, var, S, K, L)
+        return K
+
+    @cached_property
+    def _damp(self) -> np.ndarray:
+        """``1 / (1 + sigma^2)``, ``(2,)``."""
+        s = self.S.s
+        return 1.0 / (1.0 + s * s)
+
+    def update(self, nu: np.ndarray) -> tuple[np.ndarray, float]:
+        """``(K nu, nu^T S^-1 nu)`` for an innovation ``nu : (n,)``, from one projection of the
+        whitened ``w = R^-1/2 nu`` on ``U`` (``c = U^T w``, :meth:`DiagPlusLowRank.quad`):
+        ``K nu = L V diag(sigma / (1 + sigma^2)) c`` and the NIS ``|w - U c|^2 + sum_k
+        c_k^2 / (1 + sigma_k^2)``.
+
+        Raises
+        ------
+        NumericalError
+            ``K nu`` not finite (overflow; the gain's message).
+        """
+        S = self.S
+        c, rest = S._split(nu / S.std)
+        damp = self._damp
+        shift = self.chol.dot(S.Vt.T.dot(S.s * damp * c))
+        if not _all_finite(shift):
+            raise NumericalError("the Kalman gain is not finite (overflow)")
+        return shift, float(rest.dot(rest) + (c * c).dot(damp))
 
     @property
     def R(self) -> np.ndarray:
@@ -265,18 +466,20 @@ class Prediction:
         return np.diag(self.var)
 
     def _along(self, weights: np.ndarray) -> np.ndarray:
-        """``L V diag(weights) V^T L^T``, symmetric ``(2, 2)``."""
-        B = self.chol @ self.S.Vt.T * np.sqrt(weights)
-        return B @ B.T
+        """``L V diag(weights) V^T L^T = B B^T``, ``(2, 2)``, exactly symmetric (its two
+        off-diagonal entries are one product)."""
+        (b00, b01), (b10, b11) = (self.chol.dot(self.S.Vt.T) * np.sqrt(weights)).tolist()
+        off = b00 * b10 + b01 * b11
+        return np.array([[b00 * b00 + b01 * b01, off], [off, b10 * b10 + b11 * b11]])
 
     def posterior_cov(self) -> np.ndarray:
         """``P^+ = (I - K H) P^- (I - K H)^T + K R K^T`` for the optimal ``K``, as
         ``L V diag(1 / (1 + sigma^2)) V^T L^T`` (class docstring), ``(2, 2)``."""
-        return self._along(1.0 / (1.0 + self.S.s**2))
+        return self._along(self._damp)
 
     def update_cov(self) -> np.ndarray:
         """``K S K^T``, ``(2, 2)``: the covariance of the honest update ``K nu`` of the mean."""
-        s2 = self.S.s**2
+        s2 = self.S.s * self.S.s
         return self._along(s2 / (1.0 + s2))
 
     def _sigma_checked(self) -> np.ndarray:
@@ -390,14 +593,13 @@ class KalmanReceiver(Receiver):
         measurement model at ``x^-`` (:func:`~illusion.receivers.estimation.linearise`):
         ``S = H P^- H^T + R``, ``K = P^- H^T S^-1``."""
         x = np.asarray(mean, dtype=float) + np.asarray(action, dtype=float)
-        P = np.asarray(cov, dtype=float) + self.process_noise**2 * _EYE2
-        with np.errstate(all="ignore"):  # a reading that overflows: the prediction says so
-            lin = linearise(self.sensor, x)
-        if not (np.all(np.isfinite(lin.z)) and np.all(np.isfinite(lin.H))):
-            raise NumericalError(
-                f"the filter's predicted reading at x^- = {x.tolist()} is not finite"
-            )
-        return Prediction.of(x, P, lin)
+        P = np.asarray(cov, dtype=float) + self._q2I
+        return Prediction.of(x, P, _linearised(self.sensor, x))
+
+    @cached_property
+    def _q2I(self) -> np.ndarray:
+        """``q^2 I``, ``(2, 2)``."""
+        return self.process_noise**2 * _EYE2
 
     def itf(self, istate_prev: IState | None, action_prev: Any, y: np.ndarray) -> IState:
         """``iota_k``: the EKF update of ``iota_{k-1}`` by ``u^r_{k-1}`` and ``y_k`` (the Joseph
@@ -415,7 +617,8 @@ class KalmanReceiver(Receiver):
             raise InputError("istate_prev", "the Kalman receiver's I-state is a Gaussian belief")
         with np.errstate(all="ignore"):
             z = self.sensor.noise.to_measurement(y)
-        if not np.isfinite(z.sum()):
+            usable = math.isfinite(z.sum())
+        if not usable:
             bad = int(np.flatnonzero(~np.isfinite(z))[0])
             return Empty(
                 f"the measured intensity r^({bad + 1}) = {float(y[bad])!r} is not "
@@ -423,12 +626,20 @@ class KalmanReceiver(Receiver):
                 + f" (a {self.sensor.noise.kind} reading): the filter cannot use it"
             )
         pred = self.prediction(istate_prev.mean, istate_prev.cov, action_prev)
-        lost = unresolved_reading(z, np.sqrt(pred.var), pred.z)
+        S = pred.S
+        lost = unresolved_reading(z, S.std, pred.z)
         if lost is not None:  # the innovation would be rounding: no update has a precision
             raise NumericalError(lost)
         nu = z - pred.z
-        cov = pred.posterior_cov()
-        return KalmanBelief(pred.mean + pred.K @ nu, 0.5 * (cov + cov.T), self.alpha, nu, pred.S)
+        shift, nis = pred.update(nu)
+        return KalmanBelief(
+            pred.mean + shift,
+            pred.posterior_cov(),
+            self.alpha,
+            nu,
+            _StageCovariance(self.sensor, pred.mean, pred.chol),  # S, six numbers kept
+            _nis=nis,
+        )
 
     def reading_for(self, target: np.ndarray, istate: IState, action: np.ndarray) -> np.ndarray:
         """The reading (``(n_towers,)`` intensities) that moves the filter's next mean exactly
