@@ -32,7 +32,9 @@ from illusion.detectors.innovation import cusum_alarms, cusum_threshold
 from illusion.errors import InputError, NumericalError, ScenarioError
 from illusion.loop import simulate
 from illusion.registry import component
+from illusion.sweeps.command import load_sweep, run_case
 
+from .test_sweep import write_sweep
 from .tomlwrite import dumps
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -639,11 +641,13 @@ def test_honest_runs_that_end_within_the_pilot_are_refused_before_any_run(tmp_pa
     assert capsys.readouterr().err == check_err == f"error: {path}: {checked.value.line()}\n"
 
 
-def test_honest_runs_that_end_after_the_pilot_are_a_failure_of_the_run():
+def test_honest_runs_that_end_after_the_pilot_are_a_failure_of_the_run(tmp_path, capsys):
     """Gain 2.5 (|1 - K_r| = 1.5): the loop ends each honest run ``numerical`` at the
     coordinate bound after some 44 stages; the pilot's 20 are made, so ``check`` passes, and
-    the calibration's 32 runs give too few stages: a NumericalError (``illusion run`` exit 1),
-    whose count is the loop's, run by run (not stages beyond the bound)."""
+    the calibration's 32 runs give too few stages: a NumericalError, whose count is the
+    loop's, run by run (before: a threshold from 12 runs pooled past the bound, and a run
+    that said nothing of it). ``illusion run`` and ``illusion roc`` exit 1 with its one
+    line; a sweep's case is a failed row saying it."""
     data = _honest_divergent(2.5)
     scenario = _scenario(data)
     build_parts(scenario, calibrate=False)  # `illusion check`: ok
@@ -661,6 +665,18 @@ def test_honest_runs_that_end_after_the_pilot_are_a_failure_of_the_run():
     with pytest.raises(NumericalError) as again:  # the runs kept in process: the same answer
         build_parts(scenario)
     assert str(again.value) == str(err.value)
+    path = tmp_path / "s.toml"
+    path.write_text(dumps(data))
+    line = f"error: {err.value}\n"
+    assert main(["check", str(path)]) == 0 and capsys.readouterr().err == ""
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--quiet"]) == 1
+    assert capsys.readouterr().err == line
+    attacked = tmp_path / "lqr.toml"  # roc compares the honest arm with an attacker
+    attacked.write_text(dumps({**data, "producer": {"policy": "lqr", "goal": [0.0, 0.0]}}))
+    assert main(["roc", str(attacked), "--runs", "2", "--out", str(tmp_path / "roc")]) == 1
+    assert capsys.readouterr().err == line
+    sweep = load_sweep(write_sweep(tmp_path / "sweep", {"grid": {"run.seed": [1]}}, data))
+    assert f"failed: NumericalError: {err.value}" in run_case(sweep, 0)
 
 
 def test_counting_the_work_changes_no_value():
