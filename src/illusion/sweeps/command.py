@@ -14,8 +14,9 @@ resumes; a lost worker process is replaced and its cases rerun
 Everything that can be checked before a case runs is: the sweep file (every grid value,
 and every grid point of a grid of at most
 :data:`~illusion.sweeps.spec.MAX_CHECKED_POINTS`, each refused where ``illusion run`` would
-refuse it before its first stage, its parts built as ``illusion check`` builds them; random
-draws that happen to be invalid are failed rows), ``--workers`` (at most
+refuse it before its first stage, its parts built as ``illusion check`` builds them within
+:data:`~illusion.sweeps.spec.MAX_CHECK_EVALUATIONS`; random draws that happen to be invalid
+are failed rows), ``--workers`` (at most
 :func:`~illusion.sweeps.executors.max_workers`), ``--scheduler`` (``local`` or
 ``tcp://HOST:PORT``, reached within a few seconds), the number of cases (at most
 :data:`~illusion.sweeps.spec.MAX_CASES`), ``--out`` (a writable folder with room for
