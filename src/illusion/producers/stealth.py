@@ -717,16 +717,20 @@ class StealthProducer(Producer):
         Raises
         ------
         NumericalError
-            The shift breaks the budget: its ellipse is below the precision of the QP.
+            The shift breaks the budget: the QP cannot place it in float64 (a needle-thin
+            ellipse, a horizon over which the receiver's error grows).
         """
         if self._keeps_budget(delta):
             return
         lam, lam_max = self._innovation.noncentrality(delta), self._lambda_max()
+        sv = np.linalg.svd(self._innovation.factor, compute_uv=False)
+        growth = abs(1.0 - self.receiver.gain) ** self.horizon
         raise NumericalError(
             f"the plan's shift {delta.tolist()} has non-centrality {lam:.6g} > lambda_max = "
             f"{lam_max:.6g} (by more than {SHIFT_RTOL:g} of the room {self._room():.3g}): the "
-            f"alarm budget's ellipse, half-axes {self._half_axes()}, is below the precision "
-            "of the stage's QP"
+            f"stage's QP cannot place it in float64 (the budget's ellipse has half-axes "
+            f"{self._half_axes()}, aspect ratio {sv[0] / sv[-1]:.3g}; the receiver's error "
+            f"grows by |1 - K_r|^N = {growth:.3g} over the horizon N = {self.horizon})"
         )
 
     def _half_axes(self) -> str:

@@ -464,8 +464,9 @@ class _DenseQP:
         equalities and the one-sided rows held at their bound) by the null space of a QR of
         ``C_W'`` (:func:`_on_rows`), steps towards its minimiser until a row blocks (added),
         and at that minimiser drops the row of the most negative multiplier; it ends when
-        none is negative (to :data:`ACTIVE_SET_DROP_RTOL`). The minimiser is recomputed on
-        ``W`` each time, so ``x`` does not drift off its rows.
+        none is negative (to :data:`ACTIVE_SET_DROP_RTOL`) or when the certificate
+        (:meth:`_certify`) accepts it. The minimiser is recomputed on ``W`` each time, so ``x``
+        does not drift off its rows.
 
         Raises
         ------
@@ -487,26 +488,36 @@ class _DenseQP:
         limit = ACTIVE_SET_ITERATIONS_PER_ROW * (self.n + C_eq.shape[0])
         for _ in range(limit):
             held = np.flatnonzero(working)
-            x_W, nu = _on_rows(
+            x_W, nu, Y = _on_rows(
                 self._Hs, f, np.vstack([C_eq, A[held]]), np.concatenate([b_eq, b[held]])
             )
             p = x_W - x
-            free = np.flatnonzero(~working)
-            rate = A[free] @ p
-            blocking = rate > 0.0
-            if blocking.any():
-                slack = np.maximum(b[free][blocking] - A[free][blocking] @ x, 0.0)
+            rate = np.where(working, 0.0, A @ p)
+            rising = np.flatnonzero(rate > 0.0)
+            # A row in the span of the working rows cannot block (its rate is round-off: x is
+            # on the working rows); adding it would make them dependent.
+            A_r = A[rising]
+            outside = np.linalg.norm(A_r - (A_r @ Y) @ Y.T, axis=1)
+            blocking = rising[outside > ACTIVE_SET_DEPENDENT_RTOL * norms[rising]]
+            if blocking.size:
+                slack = np.maximum(b[blocking] - A[blocking] @ x, 0.0)
                 ratio = slack / rate[blocking]
                 j = int(np.argmin(ratio))
                 if ratio[j] < 1.0:
                     x = x + ratio[j] * p
-                    working[free[blocking][j]] = True
+                    working[blocking[j]] = True
                     continue
             x = x_W
             nu = nu[C_eq.shape[0] :] * norms[held]
             terms = float(np.max(self._absHs @ np.abs(x) + np.abs(f)))
             if nu.size == 0 or not nu.min() < -ACTIVE_SET_DROP_RTOL * terms:
                 return x
+            # Multipliers of nearly dependent working rows (a needle polygon's) are round-off
+            # amplified by their condition number: a point the certificate accepts (with its
+            # own multipliers, non-negative by construction) is the answer, not a row to drop
+            # (which cycled: the same row dropped and added again for ever).
+            with contextlib.suppress(NumericalError):
+                return self._certify(x, f, lo, hi)
             working[held[int(np.argmin(nu))]] = False
         raise NumericalError(
             f"the primal active-set method found no minimiser in {limit} iterations "
@@ -516,20 +527,25 @@ class _DenseQP:
 
 def _on_rows(
     H: np.ndarray, f: np.ndarray, A: np.ndarray, b: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(x, nu)``: the minimiser of ``1/2 x'Hx + f'x`` s.t. ``A x = b`` (``A (k, n)`` of
-    rank ``k``) and its multipliers, ``H x + f + A' nu = 0``, by the null-space method: with
-    ``A' = [Y Z] [R; 0]`` (QR), ``x = Y R^-T b + Z y`` and ``(Z'HZ) y = -Z'(H Y R^-T b + f)``;
-    ``R nu = -Y'(H x + f)``. Its accuracy follows ``cond(A)``, not ``cond(A)^2``.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, nu, Y)``: the minimiser of ``1/2 x'Hx + f'x`` s.t. ``A x = b`` (``A (k, n)`` of
+    rank ``k``), its multipliers (``H x + f + A' nu = 0``) and an orthonormal basis ``Y (n,
+    k)`` of the rows' span, by the null-space method: with ``A' = [Y Z] [R; 0]`` (QR), ``x = Y
+    R^-T b + Z y`` and ``(Z'HZ) y = -Z'(H Y R^-T b + f)``; ``R nu = -Y'(H x + f)``. Its
+    accuracy follows ``cond(A)``, not ``cond(A)^2``.
 
     Raises
     ------
     NumericalError
-        The rows are linearly dependent (:data:`ACTIVE_SET_DEPENDENT_RTOL`).
+        The rows are linearly dependent (:data:`ACTIVE_SET_DEPENDENT_RTOL`), or ``Z'HZ`` is
+        not positive definite to round-off.
     """
     n, k = H.shape[0], A.shape[0]
     if k == 0:
-        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -f), np.zeros(0)
+        x = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), -f)
+        return x, np.zeros(0), np.zeros((n, 0))
+    if k > n:
+        raise NumericalError("the primal active-set method's working rows became dependent")
     Q, R = np.linalg.qr(A.T, mode="complete")
     R = R[:k]
     if not np.all(np.abs(np.diag(R)) > ACTIVE_SET_DEPENDENT_RTOL * np.linalg.norm(A, axis=1)):
@@ -544,7 +560,7 @@ def _on_rows(
         y = scipy.linalg.cho_solve(reduced, -(Z.T @ (H @ x + f)))
         x = x + Z @ y
     nu = scipy.linalg.solve_triangular(R, -(Y.T @ (H @ x + f)))
-    return x, nu
+    return x, nu, Y
 
 
 def _condition(rows: np.ndarray) -> float:
