@@ -530,3 +530,35 @@ def test_cholesky_2x2_against_exact_arithmetic_and_its_three_refusals():
         cholesky_2x2(near, "P", rtol=1e-14)
     with pytest.raises(NumericalError, match=r"singular.*first covariance"):
         _spd_inverse(near, "the Fisher information")
+
+
+# --- the producer's tracker: one reading change a stage (issue 19 review) -------------------
+
+
+def test_the_tracker_makes_its_reading_change_once_a_stage(monkeypatch):
+    """A producer that sees through noise (``noise-sight``) made the readings' change over
+    the robot's displacement three times a stage (for ``J``, again for the plan, again in its
+    own prediction, where the honest wait made it only to discard it): once now, on each of
+    the stages it acts (counted over the whole run), and twice the receiver's prediction
+    (its own and the receiver's filter)."""
+    from illusion import load_scenario, simulate
+    from illusion.receivers import estimation
+    from illusion.receivers.kalman import KalmanReceiver
+
+    calls = {"change": 0, "prediction": 0}
+    change, prediction = estimation.reading_change, KalmanReceiver.prediction
+
+    def counted_change(*args, **kwargs):
+        calls["change"] += 1
+        return change(*args, **kwargs)
+
+    def counted_prediction(self, *args, **kwargs):
+        calls["prediction"] += 1
+        return prediction(self, *args, **kwargs)
+
+    monkeypatch.setattr(estimation, "reading_change", counted_change)
+    monkeypatch.setattr(KalmanReceiver, "prediction", counted_prediction)
+    run = simulate(load_scenario("noise-sight"))
+    assert run.stages > 10 and run.outcome.value in ("terminated", "budget")
+    assert calls["change"] <= run.stages, calls
+    assert calls["prediction"] <= 2 * run.stages, calls

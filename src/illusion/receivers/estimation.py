@@ -120,7 +120,7 @@ def linearise(sensor: CalibratedSensor, x: np.ndarray) -> Linearisation:
     ``x : (2,) array``.
     """
     diff = np.asarray(x, dtype=float) - sensor.towers  # (n, 2): x - t^(i)
-    d2 = (diff**2).sum(axis=1)
+    d2 = diff[:, 0] ** 2 + diff[:, 1] ** 2  # (diff**2).sum(axis=1), without a reduction
     r = sensor.law.intensity(sensor.calibration, d2)
     noise = sensor.noise
     dz_dd2 = noise.derivative(r) * sensor.law.slope(sensor.calibration, d2)

@@ -456,7 +456,7 @@ class Prediction:
         c, rest = S._split(nu / S.std)
         damp = self._damp
         shift = self.chol.dot(S.Vt.T.dot(S.s * damp * c))
-        if not _all_finite(shift):
+        if not math.isfinite(sum(shift.tolist())):  # two numbers: no reduction needed
             raise NumericalError("the Kalman gain is not finite (overflow)")
         return shift, float(rest.dot(rest) + (c * c).dot(damp))
 
