@@ -74,12 +74,13 @@ RESOLVED_FRACTION = 1e-9
 #: The most towers the kernel runs. Its filter is the textbook dense one (``S`` formed, ``K``
 #: by a dense solve): ``O(n^3)`` a stage, where the reference's square-root form
 #: (:class:`~illusion.receivers.kalman.Prediction`) is ``O(n)`` with a constant of about
-#: 75 us a stage (Python's overhead, flat up to a few hundred towers). Measured on this
-#: machine (2 cores, shared; honest Kalman runs of 200 stages, per stage): 40 towers 26-46 us
-#: compiled against 73 us, 60 towers 46 us against 75, 80 towers 75-150 us against 75-140,
-#: 100 towers 130-250 us against 77, 1,000 towers 85 ms against 0.19 ms (attacked by LQR
-#: the reference takes 300 us and the crossover is about 90 towers). Beyond this the run is
-#: the reference's.
+#: 75 us a stage (Python's overhead, flat up to hundreds of towers). Measured on this machine
+#: (2 cores, shared; Kalman runs of 200 stages, per stage, compiled against reference):
+#: honest, 48 towers 33 us against 72, 64 towers 51 against 73, 80 towers 71 against 74, 96
+#: towers 99 against 75, 112 towers 125 against 76; attacked by LQR (the reference 125-133
+#: us), 64 towers 54 us, 96 towers 112, 112 towers 231; 1,000 towers over 9 stages 1.4 s
+#: against 0.04 s. The crossover is about 80 towers honest and 100 attacked; at 64 the
+#: kernel takes at most 0.7 of the reference's time. Beyond this the run is the reference's.
 MAX_DENSE_TOWERS = 64
 
 #: The kernel keeps every stage's innovation covariance densely, ``(max_stages + 1) n^2``
