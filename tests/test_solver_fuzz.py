@@ -311,3 +311,108 @@ def test_the_issue_instance(backend):
         Z = A @ Z + B @ u
         total += Z @ Z + u @ u
     assert total == pytest.approx(119.33, abs=0.01)
+
+
+# --- when a back-end fails: the LP's point and the primal active-set method ----------------
+
+
+def _claim(message):
+    """A DAQP ``_solve`` that fails as ``message`` says, whatever the QP."""
+    from illusion.errors import InfeasibleError
+
+    def fail(self, f, lo, hi):
+        if message == "infeasible":
+            raise InfeasibleError("daqp: the QP is infeasible (exit flag -1)")
+        raise NumericalError("daqp: solver failed with exit flag -4")
+
+    return fail
+
+
+@pytest.mark.parametrize("failure", ["infeasible", "iteration limit"])
+def test_a_failing_back_end_is_answered_by_the_primal_method(failure, monkeypatch):
+    """DAQP made to fail on every QP (a false claim of infeasibility, an exit flag): each
+    C-OPT of 60 random problems is still answered, from an LP's point by the primal
+    active-set method, KKT-certified by the dense check here and of the reference's cost
+    (BVLS on the box gate, CVXOPT otherwise)."""
+    from illusion.solvers.qp import DaqpQP
+
+    monkeypatch.setattr(DaqpQP, "_solve", _claim(failure))
+    rng = np.random.default_rng(20260120)
+    compared = 0
+    for _ in range(60):
+        gain = float(rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-2.0, 0.3))
+        motion = bool(rng.random() < 0.5)
+        N = int(rng.integers(1, 16))
+        if motion and abs(1.0 - gain) > 1.0:
+            N = min(N, int(np.log(1e4) / np.log(abs(1.0 - gain))))
+        A, B = producer_model(gain)
+        Q, R = random_spd(rng, 4, rng.random() < 0.5), random_spd(rng, 2, rng.random() < 0.5)
+        constraint = gate(gain, motion, -rng.uniform(0.2, 2.0, 2), rng.uniform(0.2, 2.0, 2))
+        z = rng.normal(size=4) * 10.0 ** rng.uniform(-1.0, 1.3)
+        reference = build_reference(A, B, Q, R, N, constraint, z, box=not motion)
+        U = make_mpc_policy(A, B, Q, R, N, constraint, "daqp").solve(z).ravel()
+        H, f, J, c, lo, hi = reference["qp"]
+        assert kkt_residual(H, f, J, c, lo, hi, U) <= 1.0
+        U_ref = reference["U"]
+        if U_ref is not None and kkt_residual(H, f, J, c, lo, hi, U_ref) <= 1.0:
+            assert abs(cost(H, f, U) - cost(H, f, U_ref)) <= 1e-7 * cost_size(H, f, U_ref)
+            compared += 1
+    assert compared >= 50
+
+
+def test_an_empty_set_stays_infeasible_when_the_back_end_fails(monkeypatch):
+    """Both gates at once with ``K_r e`` outside the box (empty at stage k): DAQP made to fail
+    numerically, HiGHS finds the set empty too: InfeasibleError, saying so."""
+    from illusion.errors import InfeasibleError
+    from illusion.solvers.qp import DaqpQP
+
+    monkeypatch.setattr(DaqpQP, "_solve", _claim("iteration limit"))
+    gain = 0.5
+    A, B = producer_model(gain)
+    both = StageConstraint(
+        F=np.vstack([np.zeros((2, 4)), np.hstack([np.zeros((2, 2)), -gain * np.eye(2)])]),
+        G=np.vstack([np.eye(2), np.eye(2)]),
+        lower=-np.ones(4),
+        upper=np.ones(4),
+    )
+    z = np.array([0.0, 0.0, 12.0, 6.0])  # K_r e = (6, 3): u <= 1 and u >= 5
+    with pytest.raises(InfeasibleError, match="an LP \\(HiGHS\\) finds the constraints empty"):
+        make_mpc_policy(A, B, np.eye(4), np.eye(2), 5, both, "daqp").solve(z)
+
+
+def test_tiny_bounds_do_not_make_the_confirming_lp_call_a_set_empty(monkeypatch):
+    """Chains of thin 16-gons (the stealth QP's shape: unit normals, rows coupled from step to
+    step) with every bound 1e-9 to 1e-7, so ``x = 0`` is inside: HiGHS, at its absolute
+    tolerances, called some of these empty (its presolve); posed with the bounds scaled to
+    about 1, the LP finds a point, and the primal method answers a forced claim of
+    infeasibility with CVXOPT's cost."""
+    import scipy.optimize
+
+    from illusion.solvers.qp import DaqpQP, make_qp_solver
+
+    monkeypatch.setattr(DaqpQP, "_solve", _claim("infeasible"))
+    angles = 2 * np.pi * (np.arange(16) + 0.5) / 16
+    normals = np.column_stack([np.cos(angles), np.sin(angles)])
+    unscaled_empty = 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        steps = 10
+        T = np.eye(2 * steps) + np.kron(
+            np.tril(np.ones((steps, steps)), -1), rng.uniform(-0.5, 0.5) * np.eye(2)
+        )
+        C = np.kron(np.eye(steps), normals) @ T
+        hi = np.full(16 * steps, 10.0 ** rng.uniform(-9.0, -7.0))
+        lp = scipy.optimize.linprog(
+            np.zeros(2 * steps), A_ub=C, b_ub=hi, bounds=(None, None), method="highs"
+        )
+        if lp.status != 2:
+            continue
+        unscaled_empty += 1
+        H = random_spd(rng, 2 * steps, True)
+        f = rng.normal(size=2 * steps)
+        x = make_qp_solver("daqp", H, C).solve(f, np.full(hi.shape, -np.inf), hi)
+        lo, zero = np.full(hi.shape, -np.inf), np.zeros(hi.shape)
+        assert kkt_residual(H, f, C, zero, lo, hi, x) <= 1.0
+        x_ref = reference_solve(H, f, C, zero, lo, hi, box=False)
+        assert abs(cost(H, f, x) - cost(H, f, x_ref)) <= 1e-6 * cost_size(H, f, x_ref)
+    assert unscaled_empty >= 2  # HiGHS unscaled said "infeasible" on these (3 of 40)
