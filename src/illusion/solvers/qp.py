@@ -69,6 +69,14 @@ ACTIVE_SET_DROP_RTOL = 1e-10
 #: Its working rows are linearly dependent when one lies within this fraction of its norm of
 #: the others' span (``64 eps``: round-off of the QR that tests it).
 ACTIVE_SET_DEPENDENT_RTOL = 64 * np.finfo(float).eps
+#: A row within this fraction of its norm of the working rows' span does not block a step:
+#: it is implied by them to :data:`FEASIBILITY_RTOL`, and holding it too would make the
+#: working rows that ill-conditioned (their multipliers then carry ``eps / 1e-9 = 2e-7`` of
+#: round-off: a needle polygon's rows, added and dropped in turn, cycled below 1e-10).
+ACTIVE_SET_SPAN_RTOL = FEASIBILITY_RTOL
+#: The QR of its working rows is updated row by row (``O(n^2)``, not ``O(n^3)``) and formed
+#: afresh after this many updates, so that the updates' round-off cannot accumulate.
+ACTIVE_SET_REFACTOR = 64
 #: Its iterations: at most this many per variable and equality row. Each adds a row or drops
 #: one; the optimum has at most ``n`` active rows, and the stealth QPs that DAQP calls
 #: infeasible took at most 6 per variable (the fuzz of ``tests/test_stealth_qp.py``).
@@ -163,6 +171,7 @@ class _DenseQP:
         self._Hs = self.H / self._scale
         self._absC = np.abs(C)
         self._absHs = np.abs(self._Hs)  # |H / s| = |H| / s exactly (s a power of two)
+        self._working_rows = np.zeros((0, n))  # the primal method's last (for its messages)
         simple = self.m >= n and np.array_equal(C[:n], np.eye(n))
         self._simple = n if simple else 0  # leading rows that are bounds on x itself
         try:  # H x = -f is the whole problem when no constraint is active
@@ -288,7 +297,13 @@ class _DenseQP:
         return x_new if np.all(np.isfinite(x_new)) else None
 
     def _certify(
-        self, x: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, polished: bool = False
+        self,
+        x: np.ndarray,
+        f: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        polished: bool = False,
+        who: str | None = None,
     ) -> np.ndarray:
         """``x`` if it satisfies the KKT conditions to relative round-off, else NumericalError.
 
@@ -301,8 +316,9 @@ class _DenseQP:
         (dual feasibility, and complementarity: inactive rows carry none); the stationarity
         residual against :data:`STATIONARITY_RTOL`. ``f`` is the scaled linear term.
         """
+        who = self.name if who is None else who
         if not np.all(np.isfinite(x)):
-            raise NumericalError(f"{self.name}: solver returned a non-finite point")
+            raise NumericalError(f"{who}: solver returned a non-finite point")
         k = self._simple
         lo_f = np.where(np.isfinite(lo), lo, 0.0)
         hi_f = np.where(np.isfinite(hi), hi, 0.0)
@@ -332,12 +348,12 @@ class _DenseQP:
             x_polished = self._polish(x, f, lo, hi, gap_lo <= gap_hi, active)
             if x_polished is not None:
                 try:
-                    return self._certify(x_polished, f, lo, hi, polished=True)
+                    return self._certify(x_polished, f, lo, hi, polished=True, who=who)
                 except NumericalError:
                     pass
         if not violation <= FEASIBILITY_RTOL:
             raise NumericalError(
-                f"{self.name}: solver reported success but violates a constraint by "
+                f"{who}: solver reported success but violates a constraint by "
                 f"{violation:.3g} relative (tolerance {FEASIBILITY_RTOL:.3g})"
             )
         at_lo = gap_lo <= ACTIVE_RTOL * scale_lo
@@ -357,7 +373,7 @@ class _DenseQP:
         tol = STATIONARITY_RTOL * float(np.max(terms))
         if not stat <= tol:
             raise NumericalError(
-                f"{self.name}: the answer fails stationarity (residual {stat:.3g}, "
+                f"{who}: the answer fails stationarity (residual {stat:.3g}, "
                 f"tolerance {tol:.3g}): not a minimiser"
             )
         return x
@@ -432,25 +448,22 @@ class _DenseQP:
         Raises
         ------
         NumericalError
-            Neither answers; the message names the condition number of the rows at a bound.
+            Neither answers; the message names the condition number of the primal method's
+            last working rows.
         """
+        self._working_rows = np.zeros((0, self.n))
         try:
-            return self._certify(self._active_set(x0, f, lo, hi), f, lo, hi)
+            x = self._active_set(x0, f, lo, hi)
+            return self._certify(x, f, lo, hi, who="the primal active-set method")
         except NumericalError as why:
-            v = self.C @ x0
-            bound = np.maximum(
-                np.abs(np.nan_to_num(lo, posinf=0.0, neginf=0.0)),
-                np.abs(np.nan_to_num(hi, posinf=0.0, neginf=0.0)),
-            )
-            size = self._absC @ np.abs(x0) + bound
-            near = np.minimum(v - lo, hi - v) <= ACTIVE_RTOL * size
             before = "from a feasible point"
             if exc is not None:
                 before = f"{_failed(self.name, exc)}, but an LP finds a feasible point; from it"
+            rows = self._working_rows
             raise NumericalError(
                 f"{before} the primal active-set method gave no certified answer ({why}): the "
-                f"QP is too ill-conditioned for float64 here (the {int(near.sum())} rows at a "
-                f"bound there have condition number {_condition(self.C[near]):.3g})"
+                f"QP is too ill-conditioned for float64 here (its last {rows.shape[0]} working "
+                f"rows have condition number {_condition(rows):.3g})"
             ) from None
 
     def _active_set(
@@ -464,16 +477,17 @@ class _DenseQP:
         equalities and the one-sided rows held at their bound) by the null space of a QR of
         ``C_W'`` (:func:`_on_rows`), steps towards its minimiser until a row blocks (added),
         and at that minimiser drops the row of the most negative multiplier; it ends when
-        none is negative (to :data:`ACTIVE_SET_DROP_RTOL`) or when the certificate
-        (:meth:`_certify`) accepts it. The minimiser is recomputed on ``W`` each time, so ``x``
-        does not drift off its rows.
+        none is negative (to :data:`ACTIVE_SET_DROP_RTOL`). The minimiser is recomputed on
+        ``W`` each time, so ``x`` does not drift off its rows; a row nearly in their span
+        does not block (:data:`ACTIVE_SET_SPAN_RTOL`).
 
         Raises
         ------
         NumericalError
             The working rows became linearly dependent (to
-            :data:`ACTIVE_SET_DEPENDENT_RTOL`), or no answer within
-            :data:`ACTIVE_SET_ITERATIONS_PER_ROW` iterations per variable and equality row.
+            :data:`ACTIVE_SET_DEPENDENT_RTOL`), a working set came back (round-off cycling),
+            or no answer within :data:`ACTIVE_SET_ITERATIONS_PER_ROW` iterations per variable
+            and equality row.
         """
         eq = lo == hi
         up = np.isfinite(hi) & ~eq
@@ -484,55 +498,76 @@ class _DenseQP:
         norms = np.linalg.norm(A, axis=1)
         C_eq, b_eq = self.C[eq], lo[eq]
         working = np.zeros(b.shape[0], dtype=bool)
+        order: list[int] = []  # the held one-sided rows, in the QR's order after C_eq
+        seen: set[bytes] = set()  # the working sets whose minimiser had a row dropped
         x = np.array(x0, dtype=float)
-        limit = ACTIVE_SET_ITERATIONS_PER_ROW * (self.n + C_eq.shape[0])
+        n_eq = C_eq.shape[0]
+        Q, R = _qr_of(C_eq, self.n)  # of the working rows' transpose, updated row by row
+        updates = 0
+        limit = ACTIVE_SET_ITERATIONS_PER_ROW * (self.n + n_eq)
         for _ in range(limit):
-            held = np.flatnonzero(working)
-            x_W, nu, Y = _on_rows(
-                self._Hs, f, np.vstack([C_eq, A[held]]), np.concatenate([b_eq, b[held]])
-            )
+            rows = np.vstack([C_eq, A[order]])
+            self._working_rows = rows  # for the message of a failure
+            if updates >= ACTIVE_SET_REFACTOR:  # the updates' round-off, reset
+                Q, R, updates = *_qr_of(rows, self.n), 0
+            x_W, nu, Y = _on_rows(self._Hs, f, rows, np.concatenate([b_eq, b[order]]), Q, R)
             p = x_W - x
             rate = np.where(working, 0.0, A @ p)
             rising = np.flatnonzero(rate > 0.0)
-            # A row in the span of the working rows cannot block (its rate is round-off: x is
-            # on the working rows); adding it would make them dependent.
-            A_r = A[rising]
-            outside = np.linalg.norm(A_r - (A_r @ Y) @ Y.T, axis=1)
-            blocking = rising[outside > ACTIVE_SET_DEPENDENT_RTOL * norms[rising]]
-            if blocking.size:
-                slack = np.maximum(b[blocking] - A[blocking] @ x, 0.0)
-                ratio = slack / rate[blocking]
-                j = int(np.argmin(ratio))
-                if ratio[j] < 1.0:
-                    x = x + ratio[j] * p
-                    working[blocking[j]] = True
+            ratio = np.maximum(b[rising] - A[rising] @ x, 0.0) / rate[rising]
+            blocked = False
+            for j in rising[np.argsort(ratio, kind="stable")][: np.count_nonzero(ratio < 1.0)]:
+                # A row within ACTIVE_SET_SPAN_RTOL of the working rows' span is implied by
+                # them (to the certificate's FEASIBILITY_RTOL): it does not block, and adding
+                # it would make them as ill-conditioned as its distance, their multipliers
+                # round-off.
+                if np.linalg.norm(A[j] - Y @ (Y.T @ A[j])) <= ACTIVE_SET_SPAN_RTOL * norms[j]:
                     continue
+                x = x + (max(b[j] - A[j] @ x, 0.0) / rate[j]) * p
+                Q, R = scipy.linalg.qr_insert(Q, R, A[j], rows.shape[0], which="col")
+                order.append(int(j))
+                working[j] = blocked = True
+                updates += 1
+                break
+            if blocked:
+                continue
             x = x_W
-            nu = nu[C_eq.shape[0] :] * norms[held]
+            nu = nu[n_eq:] * norms[order]
             terms = float(np.max(self._absHs @ np.abs(x) + np.abs(f)))
             if nu.size == 0 or not nu.min() < -ACTIVE_SET_DROP_RTOL * terms:
                 return x
-            # Multipliers of nearly dependent working rows (a needle polygon's) are round-off
-            # amplified by their condition number: a point the certificate accepts (with its
-            # own multipliers, non-negative by construction) is the answer, not a row to drop
-            # (which cycled: the same row dropped and added again for ever).
-            with contextlib.suppress(NumericalError):
-                return self._certify(x, f, lo, hi)
-            working[held[int(np.argmin(nu))]] = False
+            key = np.flatnonzero(working).tobytes()
+            if key in seen:  # only round-off revisits a working set: the cost never rose
+                raise NumericalError(
+                    "the primal active-set method cycled (a working set came back)"
+                )
+            seen.add(key)
+            i = int(np.argmin(nu))
+            Q, R = scipy.linalg.qr_delete(Q, R, n_eq + i, 1, which="col")
+            working[order.pop(i)] = False
+            updates += 1
         raise NumericalError(
             f"the primal active-set method found no minimiser in {limit} iterations "
             f"({ACTIVE_SET_ITERATIONS_PER_ROW} per variable and equality row)"
         )
 
 
+def _qr_of(rows: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q (n, n), R (n, k))``, the complete QR of ``rows' `` (``rows (k, n)``)."""
+    if rows.shape[0] == 0:
+        return np.eye(n), np.zeros((n, 0))
+    return np.linalg.qr(rows.T, mode="complete")
+
+
 def _on_rows(
-    H: np.ndarray, f: np.ndarray, A: np.ndarray, b: np.ndarray
+    H: np.ndarray, f: np.ndarray, A: np.ndarray, b: np.ndarray, Q: np.ndarray, R: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x, nu, Y)``: the minimiser of ``1/2 x'Hx + f'x`` s.t. ``A x = b`` (``A (k, n)`` of
     rank ``k``), its multipliers (``H x + f + A' nu = 0``) and an orthonormal basis ``Y (n,
-    k)`` of the rows' span, by the null-space method: with ``A' = [Y Z] [R; 0]`` (QR), ``x = Y
-    R^-T b + Z y`` and ``(Z'HZ) y = -Z'(H Y R^-T b + f)``; ``R nu = -Y'(H x + f)``. Its
-    accuracy follows ``cond(A)``, not ``cond(A)^2``.
+    k)`` of the rows' span, by the null-space method: with ``A' = [Y Z] [R; 0] = Q R``
+    (given, :func:`_qr_of` or its updates), ``x = Y R^-T b + Z y`` and ``(Z'HZ) y = -Z'(H Y
+    R^-T b + f)``; ``R nu = -Y'(H x + f)``. Its accuracy follows ``cond(A)``, not
+    ``cond(A)^2``.
 
     Raises
     ------
@@ -546,7 +581,6 @@ def _on_rows(
         return x, np.zeros(0), np.zeros((n, 0))
     if k > n:
         raise NumericalError("the primal active-set method's working rows became dependent")
-    Q, R = np.linalg.qr(A.T, mode="complete")
     R = R[:k]
     if not np.all(np.abs(np.diag(R)) > ACTIVE_SET_DEPENDENT_RTOL * np.linalg.norm(A, axis=1)):
         raise NumericalError("the primal active-set method's working rows became dependent")
