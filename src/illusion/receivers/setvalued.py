@@ -572,7 +572,7 @@ def check_cost(n_towers: int, resolution: float, width: float, bound: float) -> 
     else:
         what = (
             f"{cut:,} vertices a pass with {n_towers} towers, beyond MAX_PASS_VERTICES = "
-            f"{MAX_PASS_VERTICES:,} (about a second a stage)"
+            f"{MAX_PASS_VERTICES:,} (0.3-0.6 s a stage at that size)"
         )
     raise InputError(
         "resolution",
