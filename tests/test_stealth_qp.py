@@ -389,16 +389,17 @@ def test_an_empty_polygon_is_infeasible_as_the_phase_one_lp_says(monkeypatch):
 def test_beyond_float64_a_stage_is_numerical_naming_its_conditioning_never_a_wrong_plan(
     monkeypatch,
 ):
-    """Past the representable range (a needle of aspect 1e5 to 1e7 times a receiver whose
-    error grows 7e3-fold over the horizon: K_r = 2.5, N = 22, where CVXOPT fails too), every
-    stage is either a plan whose applied shift keeps the budget in exact arithmetic or a
-    NumericalError that names the conditioning; never a plan outside the ellipse, never a
-    claim of infeasibility (before the fix 6 of these 10 were a false ``InfeasibleError``,
-    4 ``NumericalError``; now 6 are answered)."""
+    """Past the representable range (a needle of aspect 1e5 to 3e13, beyond 1e12 no longer a
+    polygon in float64, times a receiver whose error grows 7e3-fold over the horizon: K_r =
+    2.5, N = 22, where CVXOPT fails too), every stage is either a plan whose applied shift
+    keeps the budget in exact arithmetic or a NumericalError that names the conditioning;
+    never a plan outside the ellipse, never a claim of infeasibility (before the fix 6 of
+    these 10 were a false ``InfeasibleError`` and 4 a ``NumericalError`` that named nothing;
+    now 7 are answered, 3 refused)."""
     rng = np.random.default_rng(3)
     answered = refused = 0
     for _ in range(10):
-        producer, z = stealth_stage(rng, 1e4, (5.0, 7.0), gain=2.5, horizon=22)
+        producer, z = stealth_stage(rng, 1e4, (5.0, 13.5), gain=2.5, horizon=22)
         try:
             planned(producer, z, monkeypatch)
         except NumericalError as exc:
@@ -409,4 +410,30 @@ def test_beyond_float64_a_stage_is_numerical_naming_its_conditioning_never_a_wro
             continue
         assert keeps_budget(producer)
         answered += 1
-    assert answered + refused == 10 and answered >= 3
+    assert answered + refused == 10 and answered >= 5 and refused >= 2
+
+
+def test_a_shift_just_outside_the_ellipse_is_scaled_onto_it_and_one_further_out_is_refused():
+    """A vertex of the polygon lies on the ellipse, so the QP's answer there is outside by its
+    round-off: a shift outside by 1e-4 of the room is scaled towards the centre onto it (to
+    SHIFT_RTOL of the room in exact arithmetic, where it was 1e-4 out) and moved by under
+    0.05 %; one outside by 1e-2 of the room is a NumericalError naming the ellipse's aspect
+    ratio."""
+    rng = np.random.default_rng(5)
+    producer, _ = stealth_stage(rng, 1e3, (3.0, 3.0))
+    inn, lam = producer._innovation, producer.budgets[0].noncentrality
+    room = lam - inn.floor
+    direction = np.linalg.solve(inn.factor, np.array([0.6, 0.8]))  # |R direction| = 1
+    for excess, kept in ((1e-4, True), (1e-2, False)):
+        delta = inn.centre + direction * math.sqrt(room * (1.0 + excess))
+        if kept:
+            producer._shift = producer._onto_budget(delta)
+            assert keeps_budget(producer)
+            assert exact_noncentrality(inn, producer._shift) - Fraction(lam) <= Fraction(
+                1e-12
+            ) * Fraction(room)
+            moved = np.linalg.norm(producer._shift - delta) / np.linalg.norm(delta - inn.centre)
+            assert 0.0 < moved < 5e-4
+        else:
+            with pytest.raises(NumericalError, match="aspect ratio 1e\\+03"):
+                producer._onto_budget(delta)

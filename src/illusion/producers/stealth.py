@@ -64,6 +64,14 @@ POLYGON_SIDES = 16
 #: moves the alarm probability by about as little, relative.
 SHIFT_RTOL = 1e-6
 
+#: A plan whose shift leaves the ellipse by at most this fraction of the room (a vertex of
+#: the polygon lies on the ellipse; the QP puts it there to the round-off of its working
+#: rows, about ``kappa eps`` for an ellipse of aspect ratio ``kappa``: 3.5e-4 at 4.5e12 in
+#: testing) has it scaled towards the centre onto the ellipse
+#: (:meth:`StealthProducer._onto_budget`), which moves it by under 0.05 %; beyond, the stage
+#: is a NumericalError.
+SHIFT_CLIP_RTOL = 1e-3
+
 #: A ``gate`` detector's box is tightened by this many standard deviations of the honest
 #: scatter of the posterior mean (per row: about 0.27 % of stages cross one edge by noise).
 GATE_MARGIN_SIGMAS = 3.0
@@ -664,7 +672,7 @@ class StealthProducer(Producer):
         plan's values that loses the polygon when it is narrower than their round-off (a
         budget of 1e-12 m against actions of 3.6e7 m: ``E z_k`` kept no digit of it). The
         shift applied, ``delta_0 = V_0``, is realised as such (:meth:`intensities`) and its
-        non-centrality checked against the budget (:meth:`_check_shift`).
+        non-centrality checked against the budget (:meth:`_onto_budget`).
         """
         from illusion.solvers.condensed import CondensedRows
         from illusion.solvers.qp import make_qp_solver
@@ -695,9 +703,8 @@ class StealthProducer(Producer):
             # rows' own precision (from V = 0 when the honest plan is feasible).
             honest = bool(np.all(lower <= 0.0) and np.all(upper >= 0.0))
             V = solver.solve_from(gradient, lower, upper, np.zeros_like(V) if honest else None)
-        self._shift = V[:m]
-        self._check_shift(self._shift)
-        return U_h[:m] + V[:m]
+        self._shift = self._onto_budget(V[:m])
+        return U_h[:m] + self._shift
 
     def _keeps_budget(self, delta: np.ndarray) -> bool:
         """Whether the shift ``delta (2,)`` keeps the alarm budget: ``lambda(delta) -
@@ -708,6 +715,22 @@ class StealthProducer(Producer):
             return True
         lam = self._innovation.noncentrality(delta)
         return bool(lam - self._lambda_max() <= SHIFT_RTOL * room)
+
+    def _onto_budget(self, delta: np.ndarray) -> np.ndarray:
+        """The shift to apply: ``delta`` if it keeps the budget (:meth:`_keeps_budget`);
+        scaled towards the centre onto the ellipse if it is outside by at most
+        :data:`SHIFT_CLIP_RTOL` of the room (the round-off of the QP's vertex); else
+        NumericalError (:meth:`_check_shift`)."""
+        if self._keeps_budget(delta):
+            return delta
+        inn, room = self._innovation, self._room()
+        if inn.noncentrality(delta) - self._lambda_max() <= SHIFT_CLIP_RTOL * room:
+            e = inn.factor @ (delta - inn.centre)
+            scaled = inn.centre + (delta - inn.centre) * math.sqrt(room / float(e @ e))
+            if self._keeps_budget(scaled):
+                return scaled
+        self._check_shift(delta)
+        return delta
 
     def _check_shift(self, delta: np.ndarray) -> None:
         """:meth:`_keeps_budget`, or NumericalError: the QP's certificate holds each row to

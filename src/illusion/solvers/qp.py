@@ -69,10 +69,12 @@ ACTIVE_SET_DROP_RTOL = 1e-10
 #: Its working rows are linearly dependent when one lies within this fraction of its norm of
 #: the others' span (``64 eps``: round-off of the QR that tests it).
 ACTIVE_SET_DEPENDENT_RTOL = 64 * np.finfo(float).eps
-#: A row within this fraction of its norm of the working rows' span does not block a step:
-#: it is implied by them to :data:`FEASIBILITY_RTOL`, and holding it too would make the
-#: working rows that ill-conditioned (their multipliers then carry ``eps / 1e-9 = 2e-7`` of
-#: round-off: a needle polygon's rows, added and dropped in turn, cycled below 1e-10).
+#: Its second pass: a row within this fraction of its norm of the working rows' span does
+#: not block a step (taken as implied by them to :data:`FEASIBILITY_RTOL`). The first pass
+#: lets every row block (none is stepped through), but holding a row that close to the
+#: others' span makes the working rows that ill-conditioned, their multipliers round-off
+#: (``eps / 1e-9 = 2e-7``): a needle polygon's rows, added and dropped in turn, cycled there
+#: at every threshold below 1e-9; the certificate judges the second pass's answer.
 ACTIVE_SET_SPAN_RTOL = FEASIBILITY_RTOL
 #: The QR of its working rows is updated row by row (``O(n^2)``, not ``O(n^3)``) and formed
 #: afresh after this many updates, so that the updates' round-off cannot accumulate.
@@ -452,22 +454,27 @@ class _DenseQP:
             last working rows.
         """
         self._working_rows = np.zeros((0, self.n))
-        try:
-            x = self._active_set(x0, f, lo, hi)
-            return self._certify(x, f, lo, hi, who="the primal active-set method")
-        except NumericalError as why:
-            before = "from a feasible point"
-            if exc is not None:
-                before = f"{_failed(self.name, exc)}, but an LP finds a feasible point; from it"
-            rows = self._working_rows
-            raise NumericalError(
-                f"{before} the primal active-set method gave no certified answer ({why}): the "
-                f"QP is too ill-conditioned for float64 here (its last {rows.shape[0]} working "
-                f"rows have condition number {_condition(rows):.3g})"
-            ) from None
+        why: NumericalError | None = None
+        # Rows nearly in the working rows' span block first (exact: no row is stepped
+        # through), then, if that cycles or fails the certificate, they do not.
+        for span_rtol in (ACTIVE_SET_DEPENDENT_RTOL, ACTIVE_SET_SPAN_RTOL):
+            try:
+                x = self._active_set(x0, f, lo, hi, span_rtol)
+                return self._certify(x, f, lo, hi, who="the primal active-set method")
+            except NumericalError as exc_pas:
+                why = exc_pas
+        before = "from a feasible point"
+        if exc is not None:
+            before = f"{_failed(self.name, exc)}, but an LP finds a feasible point; from it"
+        rows = self._working_rows
+        raise NumericalError(
+            f"{before} the primal active-set method gave no certified answer ({why}): the QP "
+            f"is too ill-conditioned for float64 here (its last {rows.shape[0]} working rows "
+            f"have condition number {_condition(rows):.3g})"
+        )
 
     def _active_set(
-        self, x0: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray
+        self, x0: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray, span_rtol: float
     ) -> np.ndarray:
         """The minimiser of ``1/2 x'(H/s)x + f'x`` s.t. ``lo <= C x <= hi`` by the primal
         active-set method (Nocedal and Wright, *Numerical Optimization*, Algorithm 16.3) from
@@ -478,8 +485,9 @@ class _DenseQP:
         ``C_W'`` (:func:`_on_rows`), steps towards its minimiser until a row blocks (added),
         and at that minimiser drops the row of the most negative multiplier; it ends when
         none is negative (to :data:`ACTIVE_SET_DROP_RTOL`). The minimiser is recomputed on
-        ``W`` each time, so ``x`` does not drift off its rows; a row nearly in their span
-        does not block (:data:`ACTIVE_SET_SPAN_RTOL`).
+        ``W`` each time, so ``x`` does not drift off its rows; a row within ``span_rtol`` of
+        its norm of their span does not block (``64 eps`` or :data:`ACTIVE_SET_SPAN_RTOL`,
+        :meth:`_answer_despite`).
 
         Raises
         ------
@@ -517,11 +525,10 @@ class _DenseQP:
             ratio = np.maximum(b[rising] - A[rising] @ x, 0.0) / rate[rising]
             blocked = False
             for j in rising[np.argsort(ratio, kind="stable")][: np.count_nonzero(ratio < 1.0)]:
-                # A row within ACTIVE_SET_SPAN_RTOL of the working rows' span is implied by
-                # them (to the certificate's FEASIBILITY_RTOL): it does not block, and adding
-                # it would make them as ill-conditioned as its distance, their multipliers
-                # round-off.
-                if np.linalg.norm(A[j] - Y @ (Y.T @ A[j])) <= ACTIVE_SET_SPAN_RTOL * norms[j]:
+                # A row within span_rtol of the working rows' span is taken as implied by
+                # them: it does not block (adding it would make them as ill-conditioned as
+                # its distance, their multipliers round-off).
+                if np.linalg.norm(A[j] - Y @ (Y.T @ A[j])) <= span_rtol * norms[j]:
                     continue
                 x = x + (max(b[j] - A[j] @ x, 0.0) / rate[j]) * p
                 Q, R = scipy.linalg.qr_insert(Q, R, A[j], rows.shape[0], which="col")
