@@ -12,7 +12,11 @@ in receding-horizon control only the current state moves, and it moves only thes
 The protocol is :class:`QPSolver`: ``solver.solve(f, lo, hi) -> x``. It raises
 :class:`~illusion.errors.InfeasibleError` when the feasible set is empty (a back-end's claim
 is confirmed by an independent LP, HiGHS, first) and :class:`~illusion.errors.NumericalError`
-on any other failure. Every ``x`` is certified here whatever the back-end says: primal
+on any other failure. A claim the LP refutes, or a back-end that fails or gives an answer the
+certificate refuses, is answered by a primal active-set method from the LP's point
+(:meth:`_DenseQP._answer_despite`): DAQP, a dual method, squares the active rows'
+conditioning and calls some feasible QPs infeasible (the stealth producer's needle polygons
+over a horizon where the receiver's error grows). Every ``x`` is certified here whatever the back-end says: primal
 feasibility, stationarity with multipliers fitted by non-negative least squares (dual
 feasibility, complementarity), all relative to the problem's data. The cost's scale is
 divided out before a back-end sees it (their tolerances are absolute).
@@ -80,8 +84,9 @@ ACTIVE_SET_SPAN_RTOL = FEASIBILITY_RTOL
 #: afresh after this many updates, so that the updates' round-off cannot accumulate.
 ACTIVE_SET_REFACTOR = 64
 #: Its iterations: at most this many per variable and equality row. Each adds a row or drops
-#: one; the optimum has at most ``n`` active rows, and the stealth QPs that DAQP calls
-#: infeasible took at most 6 per variable (the fuzz of ``tests/test_stealth_qp.py``).
+#: one; the optimum has at most ``n`` active rows, and stealth stage QPs took under 5 per
+#: variable (horizons 20 to 200, the fallback forced on the stage QPs of
+#: ``tests/test_stealth_qp.py``'s generator): about 2 s for ``n = 402`` on one core.
 ACTIVE_SET_ITERATIONS_PER_ROW = 25
 
 #: How to install each back-end's package: DAQP is a dependency, the others are extras.
