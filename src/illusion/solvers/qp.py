@@ -16,9 +16,9 @@ on any other failure. A claim the LP refutes, or a back-end that fails or gives 
 certificate refuses, is answered by a primal active-set method from the LP's point
 (:meth:`_DenseQP._answer_despite`): DAQP, a dual method, squares the active rows'
 conditioning and calls some feasible QPs infeasible (the stealth producer's needle polygons
-over a horizon where the receiver's error grows). Every ``x`` is certified here whatever the back-end says: primal
-feasibility, stationarity with multipliers fitted by non-negative least squares (dual
-feasibility, complementarity), all relative to the problem's data. The cost's scale is
+over a horizon where the receiver's error grows). Every ``x`` is certified here whatever the
+back-end says: primal feasibility, stationarity with multipliers fitted by non-negative least
+squares (dual feasibility, complementarity), all relative to the problem's data. The cost's scale is
 divided out before a back-end sees it (their tolerances are absolute).
 
 Back-ends (``make_qp_solver(name, H, C)``):
