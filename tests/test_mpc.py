@@ -249,20 +249,21 @@ def test_daqp_plan_is_inside_theta_to_round_off():
             Z, Za = Am @ Z + Bm @ u, np.abs(Am) @ Za + np.abs(Bm) @ np.abs(u)
 
 
-def test_a_false_infeasible_claim_is_not_reported_as_infeasible(monkeypatch):
+def test_a_false_infeasible_claim_is_answered(monkeypatch):
     """A back-end claiming infeasibility for a gate that is always feasible (G = I: any
-    v in the box is reached by u = v - F z) is checked by an LP: NumericalError, not
-    InfeasibleError."""
+    v in the box is reached by u = v - F z) is checked by an LP, which finds a point; the
+    primal active-set method answers from it (README, Numerical safeguards): the plan
+    CVXOPT gives the unpatched problem, not an InfeasibleError or a NumericalError."""
     from illusion.solvers.qp import DaqpQP
+
+    reference = MPCPolicy(A, B, Q, R, 10, MOTION_AWARE, solver="cvxopt")(Z1)
 
     def claim(self, f, lo, hi):
         raise InfeasibleError("daqp: the QP is infeasible (exit flag -1)")
 
     monkeypatch.setattr(DaqpQP, "_solve", claim)
-    policy = MPCPolicy(A, B, Q, R, 10, MOTION_AWARE, solver="daqp")
-    with pytest.raises(NumericalError, match="an LP finds a feasible point") as info:
-        policy(Z1)
-    assert not isinstance(info.value, InfeasibleError)
+    u = MPCPolicy(A, B, Q, R, 10, MOTION_AWARE, solver="daqp")(Z1)
+    np.testing.assert_allclose(u, reference, atol=1e-6 * (1 + np.abs(reference).max()))
 
 
 # --- infeasibility ------------------------------------------------------------------------
