@@ -416,3 +416,72 @@ def test_tiny_bounds_do_not_make_the_confirming_lp_call_a_set_empty(monkeypatch)
         x_ref = reference_solve(H, f, C, zero, lo, hi, box=False)
         assert abs(cost(H, f, x) - cost(H, f, x_ref)) <= 1e-6 * cost_size(H, f, x_ref)
     assert unscaled_empty >= 2  # HiGHS unscaled said "infeasible" on these (3 of 40)
+
+
+def _polygon_qp(radius: float, far: float):
+    """``1/2 x'Hx + f'x`` over a 16-gon of inradius ``radius`` about 0 whose unconstrained
+    minimiser is ``far`` away (the stealth polygon against a distant goal): ``(H, f, C, hi,
+    vertices)``."""
+    angles = 2 * np.pi * (np.arange(16) + 0.5) / 16
+    C = np.column_stack([np.cos(angles), np.sin(angles)])
+    H = np.diag([1.0, 3.0])
+    f = -H @ (far * np.array([0.8, 0.6]))
+    hi = np.full(16, radius)
+    vertices = np.array([np.linalg.solve(C[[j, (j + 1) % 16]], hi[:2]) for j in range(16)])
+    return H, f, C, hi, vertices
+
+
+def _polygon_optimum(H, f, C, hi, vertices) -> np.ndarray:
+    """The minimiser on the polygon's boundary by hand (its unconstrained one is outside): the
+    cost's minimiser along each edge, clipped to the edge's ends."""
+    best, best_cost = None, np.inf
+    for j in range(16):
+        a, b = vertices[j - 1], vertices[j]  # edge j runs between these two vertices
+        d = b - a
+        t = np.clip(-(d @ (H @ a + f)) / (d @ H @ d), 0.0, 1.0)
+        x = a + t * d
+        if cost(H, f, x) < best_cost:
+            best, best_cost = x, cost(H, f, x)
+    return best
+
+
+def test_the_certificate_refuses_a_vertex_that_is_not_the_minimiser():
+    """The certificate's hole (the QP engineer's pickled instance, where ``|C||H^-1 f|`` was
+    2.7e9 times the rows): every row counts as active to the scale ``|C||H^-1 f|`` and
+    multipliers on rows away from their bounds fit stationarity anywhere on the polygon; it
+    accepted the vertex of largest cost, +2.0e6 against the optimum's -2.0e6. Now every vertex
+    more than 1e-6 of the cost's terms above the optimum (found by hand, edge by edge) is
+    refused by the duality gap, the optimum is accepted, and ``solve`` returns it."""
+    from illusion.solvers.qp import make_qp_solver
+
+    H, f, C, hi, vertices = _polygon_qp(1e-3, 1e9)
+    lo = np.full(16, -np.inf)
+    best = _polygon_optimum(H, f, C, hi, vertices)
+    solver = make_qp_solver("daqp", H, C)
+    fs = f / solver._scale
+    solver._certify(best, fs, lo, hi)  # accepted
+    refused = 0
+    for v in vertices:
+        if cost(H, f, v) - cost(H, f, best) > 1e-6 * cost_size(H, f, best):
+            with pytest.raises(NumericalError, match="not certified optimal"):
+                solver._certify(v, fs, lo, hi)
+            refused += 1
+    assert refused >= 14
+    x = solver.solve(f, lo, hi)
+    assert cost(H, f, x) - cost(H, f, best) <= 1e-9 * cost_size(H, f, best)
+
+
+@pytest.mark.parametrize("far", [1.0, 1e4, 1e9])
+def test_the_certificate_accepts_the_minimiser_of_every_polygon(far):
+    """The duality gap does not refuse right answers: the minimiser by hand on polygons whose
+    unconstrained minimiser is 1 to 1e9 away (radius 1e-3), and a back-end's answer there."""
+    from illusion.solvers.qp import make_qp_solver
+
+    H, f, C, hi, vertices = _polygon_qp(1e-3, far)
+    lo = np.full(16, -np.inf)
+    best = _polygon_optimum(H, f, C, hi, vertices)
+    for backend in ("daqp", "cvxopt"):
+        solver = make_qp_solver(backend, H, C)
+        solver._certify(best, f / solver._scale, lo, hi)
+        x = solver.solve(f, lo, hi)
+        assert cost(H, f, x) - cost(H, f, best) <= 1e-9 * cost_size(H, f, best)

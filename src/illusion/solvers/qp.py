@@ -18,8 +18,10 @@ certificate refuses, is answered by a primal active-set method from the LP's poi
 conditioning and calls some feasible QPs infeasible (the stealth producer's needle polygons
 over a horizon where the receiver's error grows). Every ``x`` is certified here whatever the
 back-end says: primal feasibility, stationarity with multipliers fitted by non-negative least
-squares (dual feasibility, complementarity), all relative to the problem's data. The cost's scale is
-divided out before a back-end sees it (their tolerances are absolute).
+squares (dual feasibility, complementarity), and the duality gap those multipliers leave (so
+a certified ``x`` is optimal to :data:`GAP_RTOL` of its cost's terms), all relative to the
+problem's data. The cost's scale is divided out before a back-end sees it (their tolerances
+are absolute).
 
 Back-ends (``make_qp_solver(name, H, C)``):
 
@@ -61,6 +63,18 @@ from illusion.errors import InfeasibleError, InputError, NumericalError
 FEASIBILITY_RTOL = 1e-9
 ACTIVE_RTOL = 1e-6
 STATIONARITY_RTOL = 1e-7
+#: The certificate's duality gap (:meth:`_DenseQP._gap_test`): for any multipliers ``nu >= 0``
+#: of rows ``a_i'x <= b_i``, weak duality gives exactly ``J(x) - J* <= nu'(b - A x) + 1/2
+#: r'H^-1 r`` with ``r = H x + f + A' nu``; a certified ``x`` has that bound within
+#: ``GAP_RTOL (1/2 |x|'|H||x| + |f|'|x|)`` (the cost's terms at ``x``) plus what float64
+#: resolves of ``r``'s term (``1/2 e'H^-1 e``, ``e = n eps (|H||x| + |f| + |A'| nu)``, the
+#: rounding of its length-``n`` dot products). It closes what the rows' tolerances leave
+#: open: where ``|C||H^-1 f|`` dwarfs the rows (2.7e9 times in testing) every row counts as
+#: active, and multipliers on rows away from their bounds fitted stationarity at a point
+#: whose cost was 3.5x CVXOPT's optimum (its gap was 2.7 times the cost's terms). The gaps of
+#: the shipped scenarios' and the test suite's accepted answers were below 3e-10 of that
+#: scale: 1e-6 leaves them 3000x room.
+GAP_RTOL = 1e-6
 #: Kept for the phase-1 test of CVXOPT: violations this large (relative) are infeasibility.
 FEASIBILITY_TOL = 1e-6
 #: The primal active-set method (:meth:`_DenseQP._active_set`) that answers when a back-end
@@ -179,6 +193,7 @@ class _DenseQP:
         self._absC = np.abs(C)
         self._absHs = np.abs(self._Hs)  # |H / s| = |H| / s exactly (s a power of two)
         self._working_rows = np.zeros((0, n))  # the primal method's last (for its messages)
+        self._free_of: tuple[np.ndarray, np.ndarray] | None = None  # (f, -H^-1 f), _free
         simple = self.m >= n and np.array_equal(C[:n], np.eye(n))
         self._simple = n if simple else 0  # leading rows that are bounds on x itself
         try:  # H x = -f is the whole problem when no constraint is active
@@ -274,6 +289,17 @@ class _DenseQP:
         """The unconstrained minimiser ``-H^{-1} f`` (``f`` already scaled by ``1 / s``)."""
         return scipy.linalg.cho_solve(self._chol, -f)
 
+    def _free(self, f: np.ndarray) -> np.ndarray:
+        """:meth:`_unconstrained` of the scaled ``f``, solved once per solve: DAQP's bound
+        scale (:meth:`DaqpQP._bound_scale`) and every certificate of that solve
+        (:meth:`_certify`) read it; ``f`` is the one array a solve passes down."""
+        cached = self._free_of
+        if cached is not None and cached[0] is f:
+            return cached[1]
+        x = self._unconstrained(f)
+        self._free_of = (f, x)
+        return x
+
     def _solve(self, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """The back-end's minimiser of ``1/2 x'(H/s)x + f'x`` s.t. ``lo <= C x <= hi``."""
         raise NotImplementedError
@@ -321,7 +347,10 @@ class _DenseQP:
         the violation is within :data:`ACTIVE_RTOL`); the multipliers of
         the rows within :data:`ACTIVE_RTOL` of a bound fitted by non-negative least squares
         (dual feasibility, and complementarity: inactive rows carry none); the stationarity
-        residual against :data:`STATIONARITY_RTOL`. ``f`` is the scaled linear term.
+        residual against :data:`STATIONARITY_RTOL`; the duality gap those multipliers leave
+        (:meth:`_gap_test`, else that of the rows at their bounds to their own scale) against
+        :data:`GAP_RTOL`, so the cost is optimal to that tolerance. ``f`` is the scaled linear
+        term.
         """
         who = self.name if who is None else who
         if not np.all(np.isfinite(x)):
@@ -332,7 +361,7 @@ class _DenseQP:
         # The rows' round-off is that of the numbers x is computed from: x itself, and the
         # unconstrained minimiser -H^-1 f the active set moves it from (x = 0 on an equality
         # row at 0 is exact only to eps |H^-1 f|).
-        reach = self._absC @ np.abs(self._unconstrained(f))
+        reach = self._absC @ np.abs(self._free(f))
         size = self._absC @ np.abs(x) + reach
         if k:  # a back-end's tolerance outside a simple bound: onto the bound (then certified)
             tol = ACTIVE_RTOL * (size[:k] + np.maximum(np.abs(lo_f[:k]), np.abs(hi_f[:k])))
@@ -383,7 +412,66 @@ class _DenseQP:
                 f"{who}: the answer fails stationarity (residual {stat:.3g}, "
                 f"tolerance {tol:.3g}): not a minimiser"
             )
+        slack = np.concatenate([gap_hi[at_hi], gap_lo[at_lo]])
+        comp, rterm, allowed = self._gap_test(x, f, rows, slack, nu if rows.shape[0] else None)
+        if not comp + rterm <= allowed:
+            # The multipliers above may sit on rows that are active only to the scale
+            # |C||H^-1 f|; those of the rows at their bounds to their own scale bound it anew.
+            own = self._absC @ np.abs(x)
+            tight_lo = gap_lo <= FEASIBILITY_RTOL * (own + np.abs(lo_f))
+            tight_hi = gap_hi <= FEASIBILITY_RTOL * (own + np.abs(hi_f))
+            rows = np.vstack([self.C[tight_hi], -self.C[tight_lo]])
+            slack = np.concatenate([gap_hi[tight_hi], gap_lo[tight_lo]])
+            tight = self._gap_test(x, f, rows, slack, None)
+            if tight[0] + tight[1] <= tight[2]:
+                return x
+            comp, rterm, allowed = min((comp, rterm, allowed), tight, key=lambda t: t[0] + t[1])
+            raise NumericalError(
+                f"{who}: the answer is not certified optimal: weak duality bounds its cost "
+                f"above the optimum by {comp + rterm:.3g} (multipliers on rows off their bounds "
+                f"{comp:.3g}, the stationarity residual through H^-1 {rterm:.3g}), beyond "
+                f"{GAP_RTOL:g} of its cost's terms and float64's resolution ({allowed:.3g})"
+            )
         return x
+
+    def _gap_test(
+        self,
+        x: np.ndarray,
+        f: np.ndarray,
+        rows: np.ndarray,
+        slack: np.ndarray,
+        nu: np.ndarray | None,
+    ) -> tuple[float, float, float]:
+        """``(comp, rterm, allowed)``: weak duality's bound ``comp + rterm = nu'(b - A x) +
+        1/2 r'H^-1 r >= J(x) - J*`` (``r = H x + f + A' nu``, ``J* = min J``) for the
+        one-sided ``rows A (k, n)`` with ``slack = b - A x (k,)`` and their multipliers ``nu
+        (k,) >= 0`` (``None``: fitted here by non-negative least squares), and what it may be:
+        :data:`GAP_RTOL` of the cost's terms ``1/2 |x|'|H||x| + |f|'|x|`` plus float64's
+        resolution of the ``r`` term, ``1/2 e'H^-1 e`` with ``e = n eps (|H||x| + |f| + |A'|
+        nu)``. All in the scaled problem (``H / s`` and ``f`` scaled).
+
+        The identity: ``min_y L(y, nu) = J(x) - nu'(b - A x) - 1/2 r'H^-1 r`` for the
+        Lagrangian ``L(y, nu) = J(y) + nu'(A y - b)``, a lower bound on ``J*`` for every ``nu
+        >= 0``; written so, its terms are each computed directly (no difference of the
+        cost's large values).
+        """
+        grad = self._Hs @ x + f
+        if rows.shape[0] == 0:
+            nu, residual, size_nu = np.zeros(0), grad, 0.0
+        else:
+            if nu is None:
+                from scipy.optimize import nnls
+
+                nu, _ = nnls(rows.T, -grad)
+            residual = grad + rows.T @ nu
+            size_nu = np.abs(rows.T) @ nu
+        e = (self.n * np.finfo(float).eps) * (self._absHs @ np.abs(x) + np.abs(f) + size_nu)
+        comp = float(nu @ slack)
+        rterm = 0.5 * float(residual @ scipy.linalg.cho_solve(self._chol, residual))
+        floor = 0.5 * float(e @ scipy.linalg.cho_solve(self._chol, e))
+        absx = np.abs(x)
+        cost_terms = 0.5 * float(absx @ (self._absHs @ absx)) + float(np.abs(f) @ absx)
+        return comp, rterm, GAP_RTOL * cost_terms + floor
 
     def _feasible_point(
         self, lo: np.ndarray, hi: np.ndarray, exc: NumericalError | None
@@ -673,7 +761,7 @@ class DaqpQP(_DenseQP):
         ``1e300`` on one row must not loosen the tolerance of the others: it set DAQP's
         absolute tolerance to ``1e288``)."""
         finite = np.abs(np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)]]))
-        cap = float(np.max(self._absC @ np.abs(self._unconstrained(f)), initial=0.0))
+        cap = float(np.max(self._absC @ np.abs(self._free(f)), initial=0.0))
         if cap > 0.0 and math.isfinite(cap):
             finite = np.minimum(finite, cap)
         return float(np.max(finite, initial=0.0))
