@@ -6,6 +6,7 @@ another run, and the next command removes what a killed one left."""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -285,3 +286,40 @@ def test_a_sweeps_summary_and_figures_are_one_set(tmp_path, monkeypatch):
     summary = summarise_folder(sweep, out)
     assert json.loads((out / "summary.json").read_text()) == summary
     assert all(not (out / n).read_bytes().startswith(b"older") for n in figures)
+
+
+# ---------------------------------------------------------------------------------------------
+# every full disk names its file
+
+
+def _no_space(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")  # as a flush or close raises it
+
+
+def test_a_full_disk_under_a_sweeps_rows_names_results_csv(tmp_path, monkeypatch, capsys):
+    """Found by the red team: ``roc`` on a full disk said ``error: No space left on device``:
+    the rows' file is held open, and its fsync (or its close) named no file."""
+    real_fsync = os.fsync
+
+    def fsync(fd):  # the disk fills under the rows' file only; its fsync names no file
+        if os.readlink(f"/proc/self/fd/{fd}").endswith("/results.csv"):
+            _no_space()
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    out = tmp_path / "roc"
+    assert main(["roc", "noise-naive", "--runs", "2", "--quiet", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {out}/results.csv: No space left on device"]
+
+
+def test_a_full_disk_under_an_animation_names_it(tmp_path, monkeypatch, capsys):
+    """PIL's close on a full disk names no file either: the GIF is named."""
+    import illusion.viz.animate as animate
+
+    monkeypatch.setattr(animate, "_write_gif", _no_space)
+    out = tmp_path / "run"
+    assert main(["run", "paper-lqr", "--quiet", "--animate", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {out}/trajectory.gif: No space left on device"]
+    assert not out.exists() or not (out / "run.json").exists()

@@ -91,6 +91,19 @@ def clean_stale(folder: str | Path, name: str | None = None) -> list[Path]:
 
 
 @contextmanager
+def naming(path: str | Path):
+    """An ``OSError`` that names no file (a flush or a close on a full disk: ``No space left
+    on device``) is raised again naming ``path``, so the command's one line says which file
+    could not be written."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is not None:
+            raise
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+
+
+@contextmanager
 def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any):
     """Open a temporary file in ``path``'s folder; on success rename it to ``path``.
 
@@ -105,16 +118,11 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any):
     # mkstemp makes the file owner-only; outputs get the usual mode (0666 less the umask).
     os.chmod(tmp, 0o666 & ~_UMASK)
     try:
-        with os.fdopen(fd, mode, **kwargs) as handle:
+        with naming(path), os.fdopen(fd, mode, **kwargs) as handle:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
-    except OSError as exc:  # a full disk: say which file could not be written
-        Path(tmp).unlink(missing_ok=True)
-        if exc.filename is None:
-            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
-        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -40,7 +40,7 @@ except ImportError:  # Windows
 
 from illusion import __version__
 from illusion.errors import DamagedOutputError, UsageError
-from illusion.io import write_json
+from illusion.io import naming, write_json
 from illusion.sweeps.cases import FAILED, INVALID, cell
 from illusion.sweeps.spec import Sweep, allow_long_cells, split_detector_column
 
@@ -101,7 +101,7 @@ class ResultsFile:
             if self.path.exists():
                 self._read_existing()
             else:
-                with open(self.path, "wb") as handle:
+                with naming(self.path), open(self.path, "wb") as handle:
                     handle.write(_csv_line(self.columns).encode("utf-8"))
                     handle.flush()
                     os.fsync(handle.fileno())
@@ -114,17 +114,19 @@ class ResultsFile:
     def append(self, rows: list[list[str]]) -> None:
         """Append finished rows in one write; flush and fsync before returning."""
         text = "".join(_csv_line(row) for row in rows)
-        self._handle.write(text.encode("utf-8"))
-        self._handle.flush()
-        os.fsync(self._handle.fileno())
+        with naming(self.path):
+            self._handle.write(text.encode("utf-8"))
+            self._handle.flush()
+            os.fsync(self._handle.fileno())
         for row in rows:
             self.done[int(row[0])] = 1
         self.n_done += len(rows)
 
     def close(self) -> None:
         if self._handle is not None:
-            self._handle.close()
-            self._handle = None
+            handle, self._handle = self._handle, None
+            with naming(self.path):
+                handle.close()  # may flush what a failed append left buffered
         if self._lock_handle is not None:
             self._lock_handle.close()  # releases the lock
             self._lock_handle = None

@@ -38,6 +38,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Ellipse, PathPatch, Rectangle
 from matplotlib.path import Path as Outline
 
+from illusion.io import naming
 from illusion.run import Run
 from illusion.viz.plots import (
     COLOURS,
@@ -304,7 +305,8 @@ def _atomic_path(path: Path, write: Callable[[str], None]) -> None:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
-        write(tmp)
+        with naming(path):  # a full disk says which file (PIL's close names none)
+            write(tmp)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; a figure is not
