@@ -241,17 +241,102 @@ def test_a_budget_of_one_is_infeasible_and_says_why():
     """A budget of 1 allows nothing beyond the honest rate; the receiver's next innovation
     under any reading the producer makes spreads at least as much as the filter expects
     along some direction (rho >= 1, the readings' own noise), and P(rho chi2_3 > h) >= alpha
-    then: no shift keeps it, and the run says so at stage 1 (it used to pin the readings
-    to the filter's prediction, which is no honest reading)."""
+    then: no shift the producer can bound keeps it, and the run says so at stage 1 (it used
+    to pin the readings to the filter's prediction, which is no honest reading). The honest
+    reading is judged by the same model and is not within it either: the omniscient
+    producer sees the belief's offset from the robot (the first fix's), which its
+    innovation carries, so its non-centrality is above lambda_max = 0."""
     d = stealth_scene()
     d["producer"]["alarm_budget"] = 1.0
     d["run"]["max_stages"] = 30
     run = simulate(scenario_from_dict(d, warn=False), detectors=[ChiSquare(3)])
     assert run.stages == 0 and run.outcome == "infeasible"
-    assert "no reading keeps the 'chi2' detector within 1 x its false-alarm rate" in run.reason
+    assert (
+        "no shift the producer can bound keeps the 'chi2' detector within 1 x its false-alarm "
+        "rate" in run.reason
+    )
     rho = float(re.search(r"rho = ([0-9.e+-]+) times", run.reason).group(1))
     assert rho >= 1.0
     assert chi2.sf(chi2.ppf(1 - ALPHA, 3) / rho, 3) >= ALPHA * (1 - 1e-9)
+    honest = re.search(
+        r"honest reading would have non-centrality ([0-9.e+-]+) against "
+        r"lambda_max ([0-9.e+-]+)",
+        run.reason,
+    )
+    assert float(honest.group(2)) == 0.0 < float(honest.group(1))
+
+
+def test_the_budget_memo_is_conservative_against_the_unrounded_threshold():
+    """noncentrality_budget rounds the threshold h / rho down to its grid and memoises the
+    budget there: against the exact budget at the unrounded threshold (Brent on
+    scipy.stats.ncx2.sf, written here, at 1e-15), over random degrees of freedom, false-alarm
+    rates, budgets and inflations, it is never above it, its tail at the unrounded
+    threshold keeps the target, and it loses at most 1e-6 of it; a second call within one
+    grid step is the memo's same value."""
+    from scipy.optimize import brentq
+    from scipy.stats import ncx2
+
+    from illusion.producers.stealth import BUDGET_GRID_RTOL
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(60):
+        dof = int(rng.choice([1, 2, 3, 5, 15, 40, 300]))
+        alpha, budget = 10 ** rng.uniform(-8, -1), 10 ** rng.uniform(0.2, 1.5)
+        rho = 10 ** rng.uniform(0, 0.1)
+        if alpha * budget >= 1:
+            continue
+        t, target = chi2.isf(alpha, dof) / rho, alpha * budget
+        lam = noncentrality_budget(dof, alpha, budget, rho)
+        if chi2.sf(t, dof) >= target:  # no room at the unrounded threshold either
+            assert lam == 0.0
+            continue
+        hi = 1.0
+        while ncx2.sf(t, dof, hi) < target:
+            hi *= 2.0
+        exact = brentq(
+            lambda v, t=t, dof=dof, target=target: ncx2.sf(t, dof, v) - target,
+            0.0,
+            hi,
+            xtol=1e-300,
+            rtol=1e-15,
+        )
+        assert lam <= exact * (1 + 1e-14)
+        assert ncx2.sf(t, dof, lam) <= target
+        assert lam >= exact * (1 - 1e-6)
+        again = noncentrality_budget(dof, alpha, budget, rho * (1 + 0.1 * BUDGET_GRID_RTOL))
+        assert again <= lam
+        checked += 1
+    assert checked >= 30
+
+
+def test_a_run_shows_the_producer_its_tests_once():
+    """The producer's budgets are computed when it faces the receiver's detectors: once a
+    run (build_parts; loop.prepare keeps them), also for a producer given to simulate."""
+    from unittest import mock
+
+    from illusion.config.build import build_producer, build_receiver
+
+    d = stealth_scene()
+    d["run"]["max_stages"] = 3
+    scenario = scenario_from_dict(d, warn=False)
+    face = StealthProducer.face
+    calls = []
+
+    def counted(self, detectors):
+        calls.append(tuple(detectors))
+        face(self, detectors)
+
+    with mock.patch.object(StealthProducer, "face", counted):
+        simulate(scenario, detectors=[ChiSquare(3)])
+        assert len(calls) == 1
+        receiver = build_receiver(scenario)
+        producer = build_producer(scenario, receiver)
+        calls.clear()
+        test = ChiSquare(3)
+        simulate(scenario, receiver=receiver, producer=producer, detectors=[test])
+        assert len(calls) == 1 and calls[0] == (test,)
+        assert producer.detectors == (test,) and producer.budgets[0].detector == "chi2"
 
 
 def test_against_a_residual_test_stealth_sends_readings_of_a_point():

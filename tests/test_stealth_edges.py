@@ -10,11 +10,13 @@ the world's next step.
 from __future__ import annotations
 
 import math
+import re
 from unittest import mock
 
 import numpy as np
 import pytest
-from scipy.stats import binom, ncx2
+from scipy.optimize import minimize_scalar
+from scipy.stats import binom, chi2, ncx2
 
 from illusion import load_scenario, loop, scenario_from_dict, simulate
 from illusion.config.build import build_producer, build_receiver
@@ -41,23 +43,59 @@ def _within_budget(alarms: int, stages: int) -> bool:
     return alarms == 0 or binom.sf(alarms - 1, stages, BUDGET * ALPHA) >= 0.01
 
 
-@pytest.mark.parametrize("sigma_db", [0.001, 0.01])
-def test_a_nearly_noise_free_world_keeps_the_budget_or_says_it_cannot(sigma_db):
+def _reason_numbers(reason: str) -> tuple[float, float, float]:
+    """``(rho, lambda_max, honest non-centrality)`` from an ``infeasible`` budget reason."""
+    rho = float(re.search(r"spreads rho = ([0-9.e+-]+) times", reason).group(1))
+    honest = re.search(
+        r"the honest reading would have non-centrality ([0-9.e+-]+) against "
+        r"lambda_max ([0-9.e+-]+)",
+        reason,
+    )
+    return rho, float(honest.group(2)), float(honest.group(1))
+
+
+@pytest.mark.parametrize(("sigma_db", "stages"), [(0.001, range(1, 2)), (0.01, range(9, 14))])
+def test_a_nearly_noise_free_world_ends_infeasible_saying_what_was_shown(sigma_db, stages):
     """Issue 19: at 0.001 dB the chi-square test alarmed on 374 of 750 stages and the window
-    test on 579 (0.01 dB: 6 and 19 of 746), and nothing said so. Over 8 seeds each detector's
-    pooled alarm rate is now within 2 alpha, and a run the producer cannot continue within
-    its budget ends ``infeasible`` saying why."""
-    counts = {"chi-square": 0, "window": 0}
-    stages = 0
+    test on 579 (0.01 dB: 6 and 19 of 746), and nothing said so. Now every one of 8 seeds
+    steers at least one stage (0.001 dB: exactly one; 0.01 dB: 9 to 13) and then ends
+    ``infeasible`` at the window test (15 degrees of freedom over 5 stages), without an
+    alarm. The reason's claims are checked here by scipy: ``lambda_max = 0`` because the
+    bound at non-centrality 0, ``P(chi2_15 > h / rho)``, already exceeds 2 alpha at the rho
+    it states, and the honest reading's non-centrality, which it states, is above it (the
+    honest towers would not keep the budget either: the belief has left the robot)."""
+    h = chi2.isf(ALPHA, 15)
     for seed in range(8):
         run = simulate(scenario_from_dict(stealth_at(sigma_db, seed), warn=False))
+        assert run.outcome.value == "infeasible", run.reason
+        assert run.stages in stages, (seed, run.stages)
+        assert all(run.detectors[name]["alarms"] == 0 for name in ("chi-square", "window"))
+        assert (
+            "no shift the producer can bound keeps the 'window' detector within 2 x its "
+            "false-alarm rate" in run.reason
+        )
+        rho, lam_max, honest = _reason_numbers(run.reason)
+        assert lam_max == 0.0 and chi2.sf(h / rho, 15) >= BUDGET * ALPHA
+        assert honest > lam_max
+
+
+def test_where_the_producer_steers_for_hundreds_of_stages_the_pooled_alarms_keep_the_budget():
+    """0.05 dB over 16 seeds: the producer steers every stage of runs of 45 to 106 stages
+    (1,023 in all; most end ``infeasible`` as the receiver's belief leaves the robot), and
+    each detector's pooled alarm count is consistent with a per-stage rate of at most 2 alpha
+    (the binomial tail, scipy.stats: it fails from 7 alarms, which a rate of 4x the budget
+    reaches with probability 0.71, 5x with 0.88). An end-to-end check of the budget; the
+    sharp one is the per-stage bound against Monte Carlo (below)."""
+    counts = {"chi-square": 0, "window": 0}
+    stages = steered = 0
+    for seed in range(16):
+        run = simulate(scenario_from_dict(stealth_at(0.05, seed), warn=False))
+        assert run.outcome.value in ("infeasible", "terminated"), run.reason
         stages += int(np.isfinite(run.statistics["chi-square"]).sum())
+        steered += int(np.sum(np.any(run.intensities[1:] != 1.0, axis=1)))
         for name in counts:
             counts[name] += run.detectors[name]["alarms"]
-        assert run.outcome.value in ("infeasible", "terminated", "budget"), run.reason
-        if run.outcome.value == "infeasible":
-            assert "no reading keeps the" in run.reason and "false-alarm rate" in run.reason
-    assert stages >= 8
+    assert stages >= 900 and steered >= 0.95 * stages
     for name, alarms in counts.items():
         assert _within_budget(alarms, stages), (name, alarms, stages)
 
@@ -291,3 +329,133 @@ def test_a_huge_bound_on_one_row_does_not_loosen_the_others():
         options={"ftol": 1e-15, "maxiter": 500},
     )
     np.testing.assert_allclose(x, ref.x, atol=1e-7)
+
+
+# --- a stage without room, the honest reading and the residual detector's readings ----------
+
+
+def _producer_at(d: dict, stage: int):
+    """Run the scene ``d`` for ``stage`` stages: ``(producer, observation, estimate)`` of its
+    last act (the producer's plan is that stage's)."""
+    from illusion.producers.stealth import StealthProducer
+
+    d = {**d, "run": {**d["run"], "max_stages": stage}}
+    scenario = scenario_from_dict(d, warn=False)
+    receiver = build_receiver(scenario)
+    producer = build_producer(scenario, receiver)
+    seen = {}
+    estimate = StealthProducer.estimate
+
+    def spy(self, observation):
+        est = estimate(self, observation)
+        seen.update(observation=observation, est=est)
+        return est
+
+    with mock.patch.object(StealthProducer, "estimate", spy):
+        run = simulate(scenario, receiver=receiver, producer=producer)
+    assert run.stages == stage and seen["observation"].stage == stage, run.reason
+    return producer, seen["observation"], seen["est"]
+
+
+def _z_of(sensor, p):
+    """The noise-free reading of the point ``p`` in dB, by the paper's law written here."""
+    d2 = ((sensor.towers - p) ** 2).sum(axis=1)
+    return 10 * np.log10(sensor.calibration / (1.0 + d2))
+
+
+def _dense_noncentrality(T, v) -> float:
+    T = np.asarray(T)
+    return float(v @ np.linalg.solve(T, v))
+
+
+def test_with_no_room_for_a_shift_the_honest_reading_is_sent_if_the_model_bounds_it():
+    """noise-stealth at stage 3, its model changed so that no shift has room (lambda_max
+    half the floor) while the honest reading's non-centrality is 0 (the bias its innovation
+    carries cancelled): the producer sends the honest towers (their calibration) and plans
+    the mean the EKF's dense formulas give for that reading (by hand, a finite-difference
+    Jacobian); with lambda_max = 0 and its own model it ends infeasible instead, stating the
+    honest reading's non-centrality (computed here with the dense T)."""
+    from illusion.errors import InfeasibleError
+    from illusion.producers.stealth import PlannedInnovation, StageBudget, StealthProducer
+
+    producer, observation, est = _producer_at(stealth_at(0.5), 3)
+    receiver = producer.receiver
+    sensor, pred, inn = receiver.sensor, producer._prediction, producer._innovation
+    where = est.position + est.action
+    nu_h = _z_of(sensor, where) - pred.z
+    cancelled = PlannedInnovation.of(pred, inn.T, -nu_h)
+    assert cancelled.floor > 0.0
+    plan_for = StealthProducer.plan_for
+
+    def without_room(self, e, innovation, lam):
+        plan_for(self, e)
+        self._innovation = innovation
+        self.budgets = (StageBudget("chi-square", lam, "a test's"),)
+
+    with mock.patch.object(
+        StealthProducer, "plan_for", lambda s, e: without_room(s, e, cancelled, cancelled.floor / 2)
+    ):
+        u_p, intensity = producer.act(observation, 3)
+    np.testing.assert_array_equal(intensity, [1.0, 1.0, 1.0])
+    x = est.istate + est.action  # the filter's prediction, by hand
+    P = est.belief.cov + receiver.process_noise**2 * np.eye(2)
+    h = 1e-6 * (1 + np.abs(x).max())
+    H = np.column_stack(
+        [(_z_of(sensor, x + h * e) - _z_of(sensor, x - h * e)) / (2 * h) for e in np.eye(2)]
+    )
+    S = H @ P @ H.T + sensor.noise.sigma_db**2 * np.eye(3)
+    K = P @ H.T @ np.linalg.inv(S)
+    np.testing.assert_allclose(u_p, est.action + K @ nu_h, rtol=1e-6)
+
+    with (
+        mock.patch.object(StealthProducer, "plan_for", lambda s, e: without_room(s, e, inn, 0.0)),
+        pytest.raises(InfeasibleError) as caught,
+    ):
+        producer.act(observation, 3)
+    stated = re.search(r"honest reading would have non-centrality ([0-9.e+-]+)", str(caught.value))
+    honest = _dense_noncentrality(inn.T, nu_h + inn.bias)
+    assert float(stated.group(1)) == pytest.approx(honest, rel=5e-3)
+
+
+def test_against_a_residual_test_the_reading_is_a_point_between_the_centre_and_the_plan():
+    """The readings of a point against a ``residual`` detector, where the budget's ellipse is
+    centred away from 0 (its innovation's bias moved by 4 of its radii): the prediction's
+    own reading is outside it, which was refused ("even the prediction's own reading has
+    non-centrality ..."), although the centre's point is inside. For a shift 1.5 radii out of
+    it the reading is now a real point's (found here on the segment from the centre's point
+    to the shift's, by the paper's law written here) with its non-centrality (dense T)
+    within lambda_max."""
+    d = stealth_at(0.5)
+    d["detectors"] = [
+        {"kind": "residual", "false_alarm": ALPHA},
+        {"kind": "chi-square", "false_alarm": ALPHA},
+    ]
+    producer, _, est = _producer_at(d, 3)
+    from illusion.producers.stealth import PlannedInnovation
+
+    sensor, pred, inn = producer.receiver.sensor, producer._prediction, producer._innovation
+    lam = producer._lambda_max()
+    room = lam - inn.floor
+    R_inv = np.linalg.inv(inn.factor)
+    offset = 4.0 * math.sqrt(room) * (R_inv @ np.array([0.6, 0.8]))
+    moved = PlannedInnovation.of(pred, inn.T, inn.bias - pred.shift_map() @ offset)
+    np.testing.assert_allclose(moved.centre, inn.centre + offset, rtol=1e-9, atol=1e-12)
+    producer._innovation = moved
+    assert _dense_noncentrality(inn.T, moved.bias) > lam  # the prediction's own reading
+    delta = moved.centre + 1.5 * math.sqrt(room) * (R_inv @ np.array([0.0, 1.0]))
+    producer._shift = delta
+    intensity = producer.intensities(pred.mean + delta, est)
+    where = est.position + est.action
+    d2 = ((sensor.towers - where) ** 2).sum(axis=1)
+    reading = 10 * np.log10(intensity / (1.0 + d2))
+    assert _dense_noncentrality(inn.T, reading - pred.z + moved.bias) <= lam * (1 + 1e-9)
+    M = pred.shift_metric()
+    a, b = (pred.mean + pred.cov @ M @ v for v in (moved.centre, delta))
+    fit = minimize_scalar(
+        lambda t: float(np.sum((_z_of(sensor, a + t * (b - a)) - reading) ** 2)),
+        bounds=(0.0, 1.0),
+        method="bounded",
+        options={"xatol": 1e-13},
+    )
+    miss = np.abs(_z_of(sensor, a + fit.x * (b - a)) - reading).max()
+    assert miss < 1e-9 * np.abs(reading).max() and 0.0 < fit.x < 1.0

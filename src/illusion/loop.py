@@ -317,9 +317,14 @@ def _compiled(
 
 def prepare(producer: Any, detectors: Sequence[Detector], world: Universe) -> None:
     """What an omniscient producer knows before stage 1: the receiver's tests (a producer
-    with ``face``, the stealth one) and the law the towers really follow (it reads the
-    universe)."""
-    if hasattr(producer, "face"):
+    with ``face``, the stealth one: shown them unless it already faces these very ones, as
+    :func:`~illusion.config.build.build_parts` leaves it) and the law the towers really follow
+    (it reads the universe)."""
+    faced = tuple(getattr(producer, "detectors", None) or ())
+    same = len(faced) == len(detectors) and all(
+        a is b for a, b in zip(faced, detectors, strict=False)
+    )
+    if hasattr(producer, "face") and not (same and hasattr(producer, "detectors")):
         producer.face(detectors)
     if isinstance(producer, Producer) and producer.observation.omniscient:
         producer.world_law = world.law

@@ -284,7 +284,7 @@ def build_parts(
     names = [d.name for d in detectors]
     if len(set(names)) != len(names):
         raise InputError("detectors", f"detectors need distinct names, got {names}")
-    if hasattr(producer, "face"):  # it learns the tests now; a run shows them again (same)
+    if hasattr(producer, "face"):  # it learns the tests here, once (loop.prepare keeps them)
         try:
             producer.face(detectors)
         except InputError as exc:  # at a detector's field it cannot bound, or at detectors

@@ -28,6 +28,7 @@ noise's scatter) the stage is :class:`~illusion.errors.InfeasibleError` with the
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,6 +44,7 @@ from illusion.producers.producer import Producer
 from illusion.registry import register
 
 __all__ = [
+    "BUDGET_GRID_RTOL",
     "POLYGON_SIDES",
     "HonestProducer",
     "PlannedInnovation",
@@ -119,31 +121,81 @@ def noncentrality_budget(
 
     About 0.327 for 3 degrees of freedom at ``false_alarm = 1e-3``, ``alarm_budget = 2``.
     ``inflation`` bounds a statistic that is not chi-square (:func:`innovation_inflation`).
+    It enters only through the threshold ``h / inflation``, which is rounded down to a grid
+    :data:`BUDGET_GRID_RTOL` apart before the budget is computed (:func:`_budget_at`, memoised
+    on the grid point): a smaller threshold has a larger tail, so the budget returned is the
+    exact one of a slightly stricter test (at most 1e-6 lower in ``h``), never above the
+    exact one.
     """
-    from scipy.optimize import brentq
-    from scipy.stats import ncx2
-
-    from illusion.detectors.base import chi2_threshold
-
     target = alarm_budget * false_alarm
     if target >= 1.0:
         return math.inf
-    h = chi2_threshold(false_alarm, dof)  # the detector's own threshold
+    h = _threshold(false_alarm, dof)  # the detector's own threshold
     if not math.isfinite(h):
         raise InputError("false_alarm", f"{false_alarm!r} is too small for a chi-square tail")
-    h = h / float(inflation)
+    t = h / float(inflation)
+    step = math.log1p(BUDGET_GRID_RTOL)
+    k = math.floor(math.log(t) / step)
+    if math.exp(k * step) > t:  # the logarithm's rounding: one grid point lower
+        k -= 1
+    return _budget_at(int(dof), float(target), k)
+
+
+#: The grid the threshold ``h / inflation`` of :func:`noncentrality_budget` is rounded down to
+#: (relative spacing): the stealth producer's ``rho`` moves every stage, so its budgets are
+#: computed at grid points, each once (:func:`_budget_at`); 1e-6 of ``h`` moves the budget by
+#: about 1e-6 relative, far below what the model's other approximations move it.
+BUDGET_GRID_RTOL = 1e-9
+
+
+@functools.lru_cache(maxsize=256)
+def _threshold(false_alarm: float, dof: int) -> float:
+    """:func:`~illusion.detectors.base.chi2_threshold`, memoised (its detectors' few values)."""
+    from illusion.detectors.base import chi2_threshold
+
+    return chi2_threshold(false_alarm, dof)
+
+
+@functools.lru_cache(maxsize=4096)
+def _budget_at(dof: int, target: float, k: int) -> float:
+    """The largest ``lambda`` with ``P(chi2_dof(lambda) > t) <= target`` at the grid point
+    ``t = (1 + BUDGET_GRID_RTOL)^k`` (:func:`noncentrality_budget`); ``0`` when ``lambda = 0``
+    does not keep it.
+
+    One inversion of the non-central chi-square's distribution function in ``lambda``
+    (``scipy.special.chndtrinc``, 3 us; a bisection on ``ncx2.sf`` took 10 to 20 of its 36 us
+    calls), checked against the survival function (``ncx2.sf``, computed apart from ``1 -
+    cdf``) and, where the inversion is off by more than 1e-9 of the target (``1 - target``
+    keeps only ``eps / target`` of it), found by bisection (Brent) on that survival function
+    instead; either way stepped down until the survival function keeps the target.
+    """
+    from scipy.special import chdtrc, chndtrinc
+    from scipy.stats import ncx2
+
+    t = math.exp(k * math.log1p(BUDGET_GRID_RTOL))
+    if float(chdtrc(dof, t)) >= target * (1.0 - 1e-15):  # no room beyond lambda = 0
+        return 0.0
 
     def excess(lam: float) -> float:
-        return float(ncx2.sf(h, dof, lam)) - target
+        return float(ncx2.sf(t, dof, lam)) - target
 
-    if excess(0.0) >= -1e-15 * target:  # a budget of 1: no room beyond the honest rate
-        return 0.0
-    hi = 1.0
-    while excess(hi) < 0:  # the tail tends to 1 as lambda grows: this ends
-        hi *= 2.0
-        if hi > 1e12:
-            raise InputError("false_alarm", "no non-centrality reaches the alarm budget")
-    return float(brentq(excess, 0.0, hi, xtol=1e-12, rtol=1e-10))
+    # Inverted at a target 1e-10 lower, so that its last digits fall on the kept side.
+    lam = float(chndtrinc(t, dof, 1.0 - target * (1.0 - 1e-10)))
+    over = excess(lam) if math.isfinite(lam) and lam > 0.0 else math.inf
+    if not abs(over) <= 1e-9 * target:
+        from scipy.optimize import brentq
+
+        hi = 1.0
+        while excess(hi) < 0:  # the tail tends to 1 as lambda grows: this ends
+            hi *= 2.0
+            if hi > 1e12:
+                raise InputError("false_alarm", "no non-centrality reaches the alarm budget")
+        lam = float(brentq(excess, 0.0, hi, xtol=1e-14, rtol=1e-12))
+        over = excess(lam)
+    while over > 0.0 and lam > 0.0:  # the root's last digits: onto the kept side
+        lam = max(lam * (1.0 - 1e-9) - 1e-300, 0.0)
+        over = excess(lam)
+    return lam
 
 
 @dataclass(frozen=True)
@@ -387,6 +439,9 @@ class StealthProducer(Producer):
         self._inflation: tuple[float, float] = (1.0, float(receiver.sensor.n_towers))
         self._scatter: np.ndarray | None = None  # the next mean's scatter about the plan
         self._prediction: Any = None
+        self._estimate: Any = None  # the estimate this stage's plan was formed for
+        #: What the towers transmit honestly (their true calibration, as sent at stage 1).
+        self._calibration: np.ndarray | None = None
         #: This stage's planned shift ``delta_0 = u^p_k - u^r_k`` (:meth:`_solve`), ``None``
         #: until planned.
         self._shift: np.ndarray | None = None
@@ -406,13 +461,23 @@ class StealthProducer(Producer):
 
     def intensities(self, target: np.ndarray, est: Any) -> np.ndarray:
         """``omega^t_{k+1}``. Against a ``residual`` detector: the exact reading of one point,
-        ``x^- + s P^- M delta`` (the point whose reading is, to first order, the least-NIS
-        one), with the largest ``s <= 1`` whose innovation keeps its non-centrality
-        ``(nu + b)^T T^-1 (nu + b) <= lambda_max``. The receiver then reads a real point's
-        reading plus the world's noise, so the fix's residual has exactly its honest
-        distribution; the mean lands within second order of ``target`` (the plan is redone
-        next stage). Otherwise the least-NIS reading itself
-        (:meth:`KalmanReceiver.reading_for`), which lands exactly."""
+        ``p(s) = x^- + P^- M (c + s (delta - c))`` (``P^- M d`` is the point whose reading is,
+        to first order, the least-NIS one for the shift ``d``; ``c`` the shift of least
+        non-centrality, :attr:`PlannedInnovation.centre`), with the largest ``s <= 1`` whose
+        innovation keeps its non-centrality ``(nu + b)^T T^-1 (nu + b) <= lambda_max``: the
+        segment from the centre of the budget's ellipse to the planned shift, which the QP
+        put inside it. The receiver then reads a real point's reading plus the world's
+        noise, so the fix's residual has exactly its honest distribution; the mean lands
+        within second order of ``target`` (the plan is redone next stage). Otherwise the
+        least-NIS reading itself (:meth:`KalmanReceiver.reading_from_shift`), which lands
+        exactly.
+
+        Raises
+        ------
+        InfeasibleError
+            Against a ``residual`` detector: not even the centre's point has a reading
+            within ``lambda_max`` (the law's second order, where the ellipse is that small).
+        """
         receiver, pred = self.receiver, self._prediction  # this stage's, made in act
         # The planned shift itself (:meth:`_solve`), not ``target - x^-``: that difference of
         # two positions keeps only their precision (an ulp of 3.6e7 is 7e-9, a budget's
@@ -422,31 +487,36 @@ class StealthProducer(Producer):
         else:
             delta = self._shift
         if not self.consistent:
-            return self.realise(_reading_of_shift(receiver, pred, delta), est)
+            return self.realise(receiver.reading_from_shift(pred, delta), est)
         from illusion.receivers.estimation import linearise
 
         B = pred.shift_factor()  # M = B B^T
-        step = pred.cov @ (B @ (B.T @ delta))
         inn = self._innovation
         lam = self._lambda_max()
+        centre = inn.centre if lam is not None and math.isfinite(lam) else np.zeros(2)
+
+        def point(scale: float) -> np.ndarray:
+            d = centre + scale * (delta - centre)
+            return pred.mean + pred.cov @ (B @ (B.T @ d))
 
         def nis(scale: float) -> float:
-            nu = linearise(receiver.sensor, pred.mean + scale * step).z - pred.z
+            nu = linearise(receiver.sensor, point(scale)).z - pred.z
             return inn.T.quad(nu + inn.bias)
 
         scale = 1.0
         if lam is not None and math.isfinite(lam) and not nis(1.0) <= lam:
             if not nis(0.0) <= lam:
                 raise InfeasibleError(
-                    "no reading of a point keeps the alarm budget: even the prediction's own "
-                    f"reading has non-centrality {nis(0.0):.3g} > lambda_max = {lam:.3g}"
+                    "no reading of a point keeps the alarm budget: even the reading of the point "
+                    "of least non-centrality (the centre of the budget's ellipse) has "
+                    f"non-centrality {nis(0.0):.3g} > lambda_max = {lam:.3g}"
                 )
             low, high = 0.0, 1.0
             for _ in range(40):
                 mid = 0.5 * (low + high)
                 low, high = (mid, high) if nis(mid) <= lam else (low, mid)
             scale = low
-        return self.realise(receiver.sensor.h(pred.mean + scale * step), est)
+        return self.realise(receiver.sensor.h(point(scale)), est)
 
     def _lambda_max(self) -> float | None:
         bounds = [b.noncentrality for b in self.budgets if b.noncentrality is not None]
@@ -461,40 +531,119 @@ class StealthProducer(Producer):
         return lam - self._innovation.floor
 
     def _no_room(self) -> str:
-        """Why no shift keeps the budget at this stage (the :class:`InfeasibleError`)."""
+        """Why no shift keeps the budget at this stage (the :class:`InfeasibleError`): what was
+        shown is that no shift the producer's model can bound keeps it (the model is
+        conservative: ``rho`` inflates every direction by the worst one), and what the honest
+        reading would do under the same model (:meth:`_honest_reading`)."""
         lam = self._lambda_max()
         binding = min(
             (b for b in self.budgets if b.noncentrality is not None),
             key=lambda b: b.noncentrality,
         )
         rho, _ = self._inflation
-        return (
-            f"no reading keeps the {binding.detector!r} detector within {self.alarm_budget:g} "
-            f"x its false-alarm rate: the receiver's next innovation is predicted to spread "
-            f"rho = {rho:.4g} times as much as its filter's S expects along one direction "
-            f"and to have non-centrality at least {self._innovation.floor:.3g} whatever the "
-            f"shift, against lambda_max = {lam:.3g} (the robot's motion noise, read at its "
-            "true position where the filter expects its belief's geometry, and the law's "
-            "curvature, against readings this precise)"
+        text = (
+            f"no shift the producer can bound keeps the {binding.detector!r} detector within "
+            f"{self.alarm_budget:g} x its false-alarm rate: its model of the receiver's next "
+            f"innovation spreads rho = {rho:.4g} times as much as the filter's S expects "
+            "along one direction (and is bounded as if along all) and has non-centrality at "
+            f"least {self._innovation.floor:.3g} whatever the shift, against lambda_max = "
+            f"{lam:.3g}{' (its bound breaks the budget at non-centrality 0)' if lam == 0 else ''}"
+            " (the robot's motion noise, read at its true position where the filter expects "
+            "its belief's geometry, and the law's curvature, against readings this precise)"
         )
+        est = self._estimate
+        if est is not None:
+            honest, _ = self._honest_reading(est)
+            offset = float(np.linalg.norm(np.asarray(est.position) - np.asarray(est.istate)))
+            text += (
+                f"; the honest reading would have non-centrality {honest:.3g} against "
+                f"lambda_max {lam:.3g} (its innovation carries the belief's offset of "
+                f"{offset:.3g} m from the robot)"
+            )
+        return text
+
+    def _honest_reading(self, est: Any) -> tuple[float, np.ndarray]:
+        """``(lambda, mean)`` of the honest reading (the towers' true calibration, as they sent
+        it at stage 1) at the robot's next position ``omega^r_k + u^r_k``, by the law the
+        producer knows: its non-centrality ``(nu + b)^T T^-1 (nu + b)`` in this stage's model
+        (:class:`PlannedInnovation`; ``inf`` where it is not finite) and the filter's next
+        mean ``x^- + K nu`` it plans, ``nu = m(reading) - h(x^-)``."""
+        sensor, pred, inn = self.receiver.sensor, self._prediction, self._innovation
+        where = np.asarray(est.position, dtype=float) + np.asarray(est.action, dtype=float)
+        law = self.world_law or sensor.law
+        d2 = ((sensor.towers - where) ** 2).sum(axis=1)
+        with np.errstate(all="ignore"):
+            nu = sensor.noise.to_measurement(law.intensity(self._calibration, d2)) - pred.z
+            lam = inn.T.quad(nu + inn.bias)
+        if not (np.all(np.isfinite(nu)) and math.isfinite(lam)):
+            return math.inf, pred.mean
+        return lam, pred.mean + pred.K @ nu
+
+    def _honest_within_budget(self, est: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``(u^p_k, omega^t_{k+1})`` of the honest towers at a stage where no shift has room
+        (:meth:`_can_act`), if this stage's model bounds the honest reading within the budget
+        (:meth:`_honest_reading`: ``lambda <= lambda_max``) and it keeps every gate's box;
+        the plan is formed again next stage.
+
+        Raises
+        ------
+        InfeasibleError
+            A gate's box narrower than its margin (:meth:`_gate_rows`), or the honest reading
+            outside the budget too (:meth:`_no_room`).
+        """
+        gain = self.receiver.gain
+        boxes = [self._gate_rows(g, gain) for g in self.gates]  # raises if one cannot be kept
+        lam, mean = self._honest_reading(est)
+        lam_max = self._lambda_max()
+        u_h = mean - np.asarray(est.istate, dtype=float)
+        z = self.state(est.position, est.istate)
+        kept = lam_max is None or lam <= lam_max
+        for box in boxes:
+            v = box.F @ z + box.G @ u_h
+            kept = kept and bool(np.all(box.lower <= v) and np.all(v <= box.upper))
+        if not kept:
+            raise InfeasibleError(self._no_room())
+        if self.tracker is not None:
+            self.tracker.predict(est, mean)
+        return u_h, self._calibration.copy()
 
     def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
-        """One stage (:meth:`Producer.act`). Omniscient, it steers from stage 1, and a stage
-        at which no plan keeps the budget is an :class:`InfeasibleError` with the reason
-        (:meth:`constraint`). A producer that is not omniscient keeps the towers honest until
-        it can act within its budget: while its errors are too large for the first-order
-        model it bounds the alarms by (:meth:`BeliefTracker.first_order`), its model cannot
-        be formed there (a :class:`NumericalError` of :meth:`plan_for`) or no plan keeps
-        the budget yet (:meth:`_can_act`: its own uncertainty alone would exceed it). An
-        honest reading has exactly the honest statistics; a reading made for a position it
-        does not know yet does not. Once it steers it is held as the omniscient one is."""
+        """One stage (:meth:`Producer.act`).
+
+        Omniscient, it steers from stage 1: it reads the belief and the robot, so the
+        alarm probability it bounds is conditional on the belief's offset from the robot,
+        and the honest reading is a reading like any other (its innovation carries that
+        offset: noise-stealth at 0.01 dB, where the producer finds no room after 9 to 13
+        stages, the honest reading's chi-square alarm probability was 17 % to 44 %). At a
+        stage where no shift has room (:meth:`_can_act`) it sends the honest reading if its
+        model bounds that within the budget, and plans again next stage
+        (:meth:`_honest_within_budget`); else the stage is an :class:`InfeasibleError` that
+        says what was shown (:meth:`_no_room`).
+
+        A producer that sees through noise keeps the towers honest until it can act within
+        its budget: while its errors are too large for the first-order model it bounds the
+        alarms by (:meth:`BeliefTracker.first_order`), its model cannot be formed there (a
+        :class:`NumericalError` of :meth:`plan_for`) or no plan keeps the budget yet
+        (:meth:`_can_act`: its own uncertainty alone would exceed it). Until it steers, its
+        readings are the honest world's and the receiver's belief the honest filter's: the
+        detectors see the honest run, at their false-alarm rates by definition, and the
+        belief's offset from the robot, which would make an honest reading more or less
+        alarming, is within the tracker's own error (it cannot condition on it). Waiting
+        is how its model gains room (its estimate converges). Once it steers it is held as
+        the omniscient one is."""
         if stage == 1:  # a new run: the producer has not acted yet
             self.started = False
-        if self.tracker is None or self.started:
-            self.started = True
-            return super().act(observation, stage)
+            self._calibration = np.array(observation.intensity, dtype=float)
+        elif self._calibration is None:
+            self._calibration = np.array(observation.intensity, dtype=float)
         est = self.estimate(observation)
         self._prediction = None
+        if self.tracker is None or self.started:
+            self.started = True
+            self.plan_for(est)
+            if not self._can_act():
+                return self._honest_within_budget(est)
+            return self._act_on(est, stage)
         if self.tracker.first_order():
             try:
                 self.plan_for(est)
@@ -505,7 +654,7 @@ class StealthProducer(Producer):
                     self.started = True
                     return self._act_on(est, stage)
         if self._prediction is None:
-            self._prediction = self.tracker.jacobians(est)[0]  # all the honest reading needs
+            self._prediction = self.tracker.prediction(est)  # all the honest reading needs
         target = self.tracker.honest_mean(est, self._prediction)
         self.tracker.predict(est, target)
         return target - est.istate, np.array(observation.intensity, dtype=float)
@@ -544,7 +693,7 @@ class StealthProducer(Producer):
             F = np.hstack([m * change.J, change.curvature])
             scatter = None
         else:
-            pred = self.tracker.jacobians(est)[0]
+            pred = self.tracker.prediction(est)
             change = self.tracker.change(est, pred)
             F = self.tracker.innovation_factor(pred, change)
             scatter = self.tracker.belief_scatter(pred, change.J)
@@ -553,7 +702,7 @@ class StealthProducer(Producer):
                 "the readings' change over the robot's motion noise at its next position is "
                 "not finite (the robot at a tower?)"
             )
-        self._prediction = pred
+        self._prediction, self._estimate = pred, est
         T = DiagPlusLowRank(pred.var, F)
         self._innovation = PlannedInnovation.of(pred, T, change.bias)
         self._inflation = innovation_inflation(pred.S, T)
@@ -761,26 +910,6 @@ class StealthProducer(Producer):
         sv = np.linalg.svd(self._innovation.factor, compute_uv=False)
         half = math.sqrt(max(self._room() or 0.0, 0.0)) / sv
         return f"{half[-1]:.3g} and {half[0]:.3g}"
-
-
-def _reading_of_shift(receiver: Any, pred: Any, delta: np.ndarray) -> np.ndarray:
-    """The least-NIS reading ``h(x^-) + N delta`` that moves the filter's mean by ``delta``
-    from its prediction ``x^-`` (:meth:`~illusion.receivers.kalman.KalmanReceiver.reading_from`,
-    given the shift ``delta (2,)`` itself rather than the target ``x^- + delta``), ``(n,)``.
-
-    Raises
-    ------
-    InfeasibleError
-        That reading is not a positive intensity.
-    """
-    nu = pred.shift_map() @ delta
-    with np.errstate(over="ignore"):
-        reading = receiver.sensor.noise.from_measurement(pred.z + nu)
-    if not (np.all(np.isfinite(reading)) and reading.min() > 0):
-        raise InfeasibleError(
-            f"no positive intensity gives the reading that moves the filter by {delta.tolist()}"
-        )
-    return reading
 
 
 class StealthFields(BaseModel):

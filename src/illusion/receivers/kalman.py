@@ -660,7 +660,20 @@ class KalmanReceiver(Receiver):
 
     def reading_from(self, pred: Prediction, target: np.ndarray) -> np.ndarray:
         """:meth:`reading_for` from the filter's :meth:`prediction` already made."""
-        delta = np.asarray(target, dtype=float) - pred.mean
+        return self.reading_from_shift(pred, np.asarray(target, dtype=float) - pred.mean)
+
+    def reading_from_shift(self, pred: Prediction, delta: np.ndarray) -> np.ndarray:
+        """The least-NIS reading ``h(x^-) + N delta`` (``N``: :meth:`Prediction.shift_map`)
+        that moves the filter's mean by ``delta (2,)`` from its prediction ``x^-``, ``(n,)``
+        intensities: :meth:`reading_from` given the shift itself (a shift keeps its own
+        precision; ``target - x^-`` keeps only that of the two positions).
+
+        Raises
+        ------
+        InfeasibleError
+            That reading is not a positive intensity (additive noise, a large shift).
+        """
+        delta = np.asarray(delta, dtype=float)
         nu = pred.shift_map() @ delta
         with np.errstate(over="ignore"):
             reading = self.sensor.noise.from_measurement(pred.z + nu)
