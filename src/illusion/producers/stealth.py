@@ -23,7 +23,12 @@ alpha``" is ``lambda <= lambda_max`` (:func:`noncentrality_budget`): an ellipse 
 convex. It is imposed through an inscribed polygon (:data:`POLYGON_SIDES` sides), so the QP's
 answer is inside the ellipse; see :func:`stealth_budgets` for each detector kind. Where no
 shift fits (``lambda_max`` below what no shift removes, or a gate's box narrower than the
-noise's scatter) the stage is :class:`~illusion.errors.InfeasibleError` with the numbers.
+noise's scatter) the honest reading is judged by the same model: sent if it keeps the budget
+(the plan is formed again next stage), else the stage is
+:class:`~illusion.errors.InfeasibleError` with the numbers, the honest reading's among them
+(:meth:`StealthProducer.act`). The model is a bound (``rho`` inflates every direction by the
+worst one), so "infeasible" says that no shift the producer can bound keeps the budget, not
+that none would.
 """
 
 from __future__ import annotations
@@ -124,7 +129,7 @@ def noncentrality_budget(
     It enters only through the threshold ``h / inflation``, which is rounded down to a grid
     :data:`BUDGET_GRID_RTOL` apart before the budget is computed (:func:`_budget_at`, memoised
     on the grid point): a smaller threshold has a larger tail, so the budget returned is the
-    exact one of a slightly stricter test (at most 1e-6 lower in ``h``), never above the
+    exact one of a slightly stricter test (at most 1e-9 lower in ``h``), never above the
     exact one.
     """
     target = alarm_budget * false_alarm
@@ -142,9 +147,12 @@ def noncentrality_budget(
 
 
 #: The grid the threshold ``h / inflation`` of :func:`noncentrality_budget` is rounded down to
-#: (relative spacing): the stealth producer's ``rho`` moves every stage, so its budgets are
-#: computed at grid points, each once (:func:`_budget_at`); 1e-6 of ``h`` moves the budget by
-#: about 1e-6 relative, far below what the model's other approximations move it.
+#: (relative spacing), so that each budget is computed once (:func:`_budget_at`). The
+#: stealth producer's ``rho`` moves by more than 1e-6 between stages (74 distinct grid
+#: points of 1e-6 in an 81-stage run), so a coarser grid saves no computation, while it
+#: loses more budget: 1e-6 of ``h`` cost 1.1e-5 (3 degrees of freedom) to 5.4e-5 (300) of
+#: ``lambda``; at 1e-9 the loss, with the inversion's own margin, was at most 1.2e-7 over
+#: 300 random cases (1 to 300 degrees of freedom, false-alarm rates 1e-9 to 0.1).
 BUDGET_GRID_RTOL = 1e-9
 
 
@@ -399,7 +407,8 @@ class StealthProducer(Producer):
     the shift of least non-centrality, imposed at every stage of the horizon through an
     inscribed polygon of ``(u_i - K_r e_i)``, with the box of a ``gate`` detector. Where no
     shift keeps the budget (``lambda_max`` at most the floor of ``lambda``) the producer
-    says so (:meth:`act`). Only the first action is applied and the model is formed again
+    sends the honest reading if its model bounds that within the budget, else it says
+    what was shown (:meth:`act`). Only the first action is applied and the model is formed again
     at the next stage, so the bound holds for the action applied (to second order in ``w``,
     with ``zeta`` taken as Gaussian) and is a model of the future for the rest of the plan.
 
