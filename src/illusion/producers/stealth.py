@@ -156,6 +156,13 @@ def noncentrality_budget(
 BUDGET_GRID_RTOL = 1e-9
 
 
+#: From this target on :func:`_budget_at` reads the tail as ``1 - cdf``: its absolute
+#: round-off (a few ``eps``) is then at most 1e-11 of the target, below the 1e-10 margin the
+#: inversion keeps (``1 - cdf`` and ``ncx2.sf`` agreed to 6e-14 at 2e-3); below it, the
+#: survival function itself.
+TAIL_BY_CDF = 1e-5
+
+
 @functools.lru_cache(maxsize=256)
 def _threshold(false_alarm: float, dof: int) -> float:
     """:func:`~illusion.detectors.base.chi2_threshold`, memoised (its detectors' few values)."""
@@ -172,12 +179,13 @@ def _budget_at(dof: int, target: float, k: int) -> float:
 
     One inversion of the non-central chi-square's distribution function in ``lambda``
     (``scipy.special.chndtrinc``, 3 us; a bisection on ``ncx2.sf`` took 10 to 20 of its 36 us
-    calls), checked against the survival function (``ncx2.sf``, computed apart from ``1 -
-    cdf``) and, where the inversion is off by more than 1e-9 of the target (``1 - target``
-    keeps only ``eps / target`` of it), found by bisection (Brent) on that survival function
-    instead; either way stepped down until the survival function keeps the target.
+    calls), checked against the tail (``1 - cdf`` from :data:`TAIL_BY_CDF` on, else
+    ``ncx2.sf``, computed apart from ``1 - cdf``) and, where the inversion is off by more
+    than 1e-9 of the target (``1 - target`` keeps only ``eps / target`` of it), found by
+    bisection (Brent) on that tail instead; either way stepped down until the tail keeps the
+    target.
     """
-    from scipy.special import chdtrc, chndtrinc
+    from scipy.special import chdtrc, chndtr, chndtrinc
     from scipy.stats import ncx2
 
     t = math.exp(k * math.log1p(BUDGET_GRID_RTOL))
@@ -185,6 +193,8 @@ def _budget_at(dof: int, target: float, k: int) -> float:
         return 0.0
 
     def excess(lam: float) -> float:
+        if target >= TAIL_BY_CDF:  # 1 - cdf: 1 us, against ncx2.sf's 36
+            return (1.0 - float(chndtr(t, dof, lam))) - target
         return float(ncx2.sf(t, dof, lam)) - target
 
     # Inverted at a target 1e-10 lower, so that its last digits fall on the kept side.
