@@ -291,8 +291,9 @@ class _DenseQP:
 
     def _free(self, f: np.ndarray) -> np.ndarray:
         """:meth:`_unconstrained` of the scaled ``f``, solved once per solve: DAQP's bound
-        scale (:meth:`DaqpQP._bound_scale`) and every certificate of that solve
-        (:meth:`_certify`) read it; ``f`` is the one array a solve passes down."""
+        scale (:meth:`DaqpQP._bound_scale`), OSQP's unpolished answer and every certificate
+        of that solve (:meth:`_certify`) read it; ``f`` is the one array a solve passes
+        down."""
         cached = self._free_of
         if cached is not None and cached[0] is f:
             return cached[1]
@@ -854,7 +855,7 @@ class OsqpQP(_DenseQP):
         if status != osqp.SolverStatus.OSQP_SOLVED:
             raise NumericalError(f"osqp: solver failed ({result.info.status})")
         if result.info.status_polish != 1:
-            x = self._unconstrained(f)
+            x = self._free(f)
             v = self.C @ x
             if np.all(v >= lo) and np.all(v <= hi):
                 return x
