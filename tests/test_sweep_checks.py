@@ -363,6 +363,28 @@ def test_ctrl_c_while_a_pool_sweep_starts(tmp_path, delay):
     assert "interrupted; rerun the same command to resume" in err.split("\n")[-2]
 
 
+def test_ctrl_c_after_the_work_is_done_does_not_kill_the_process():
+    """A Ctrl-C that comes once the command's work is done (here: while Python shuts down,
+    where a sweep's pool threads are joined) leaves the command's own exit code and no line;
+    after a sweep had written everything it once killed the process by SIGINT (-2)."""
+    code = (
+        "import atexit, os, signal, time\n"
+        "import illusion.cli.app as app\n"
+        "def late():\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    time.sleep(0.2)\n"
+        "atexit.register(late)\n"
+        "app.main = lambda argv=None: 3\n"
+        "app.entry()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 3 and done.stderr == "", done
+    # Without it (a plain ``raise SystemExit(main())``) the same Ctrl-C is a traceback.
+    plain = code.replace("app.entry()", "raise SystemExit(app.main())")
+    before = subprocess.run([sys.executable, "-c", plain], capture_output=True, text=True)
+    assert "KeyboardInterrupt" in before.stderr
+
+
 def test_ctrl_c_turned_into_a_library_error_is_still_a_stop(tmp_path, capsys, monkeypatch):
     """A Ctrl-C that a library converts into an error of its own (matplotlib drawing the
     figures once said "ValueError: Invalid bounding box") ends as the stop it was: exit 130

@@ -1,4 +1,4 @@
-"""The `illusion` command line (entry point ``illusion.cli:main``, or ``python -m illusion.cli``).
+"""The `illusion` command line (entry point ``illusion.cli:entry``, or ``python -m illusion.cli``).
 
 * :mod:`illusion.cli.app` -- the parser, the error boundary (exit codes), :func:`main`;
 * :mod:`illusion.cli.console` -- what it prints: one line per message, help without markup;
@@ -11,7 +11,16 @@ Importing this package loads the standard library and :mod:`illusion.errors` onl
 command imports what it needs (the core, matplotlib, tqdm) when it runs.
 """
 
-from illusion.cli.app import main, parser, private_mplconfigdir
+from illusion.cli.app import entry, main, parser, private_mplconfigdir
 from illusion.cli.console import one_line, plain, status, wrote
 
-__all__ = ["main", "one_line", "parser", "plain", "private_mplconfigdir", "status", "wrote"]
+__all__ = [
+    "entry",
+    "main",
+    "one_line",
+    "parser",
+    "plain",
+    "private_mplconfigdir",
+    "status",
+    "wrote",
+]

@@ -1,5 +1,5 @@
 """``python -m illusion.cli``: the command line."""
 
-from illusion.cli import main
+from illusion.cli.app import entry
 
-raise SystemExit(main())
+entry()

@@ -19,10 +19,12 @@ import argparse
 import importlib
 import os
 import re
+import signal
 import sys
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from illusion import __version__
 from illusion.cli.console import Parser, error, one_line
@@ -229,5 +231,23 @@ def main(argv: list[str] | None = None) -> int:
             return 1
 
 
+def entry() -> NoReturn:
+    """The process's entry point (the ``illusion`` script and ``python -m illusion.cli``).
+
+    :func:`main` and then the exit. Once :func:`main` has returned, its work is done (the
+    exit code and the line saying so are out): a Ctrl-C from then on, while Python shuts down
+    (a pool's threads joined, files closed), is ignored rather than killing the process by
+    SIGINT, so that every Ctrl-C ends in exit 130 with at most one line, or in the code of the
+    work it came too late for.
+    """
+    code = 130
+    try:
+        code = main()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except KeyboardInterrupt:  # in the instants between main's own boundary and the line above
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise SystemExit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
