@@ -53,6 +53,7 @@ COMMANDS = (
     "illusion.cli.report",
     "illusion.cli.roc",
     "illusion.cli.reach",
+    "illusion.cli.scenarios",
 )
 #: Commands of other parts of the package, by name: module with ``register(subparsers)``.
 PLUGIN_COMMANDS = {"sweep": "illusion.sweeps.command"}
