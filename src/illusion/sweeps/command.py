@@ -1,15 +1,16 @@
 """``illusion sweep``: many closed loops of one scenario, resumable, on one machine or a cluster.
 
     illusion sweep SWEEP --out DIR [--workers N] [--scheduler ADDRESS] [--batch-size B]
-                   [--quiet] [--no-plots]
+                   [--bins B] [--quiet] [--no-plots]
 
 writes ``DIR/results.csv`` (one row per case, appended as batches finish), ``DIR/summary.json``,
-``DIR/sweep.json`` (the definition, to refuse resuming a changed sweep) and the figures of
-:mod:`illusion.sweeps.plots`. A base scenario with ``[[detectors]]`` adds each detector's
-``detectors.NAME.alarms``, ``.first_alarm`` and ``.alarm_rate`` to every row, and its counts to
-the summary (:mod:`illusion.sweeps.summary`). Running the same command again on the same DIR
-resumes; a lost worker process is replaced and its cases rerun
-(:mod:`illusion.sweeps.executors`).
+``DIR/by.csv`` (the per-condition table, :mod:`illusion.sweeps.conditions`, also printed at the
+end and in ``summary.json["by"]``), ``DIR/sweep.json`` (the definition, to refuse resuming a
+changed sweep) and the figures of :mod:`illusion.sweeps.plots`. A base scenario with
+``[[detectors]]`` adds each detector's ``detectors.NAME.alarms``, ``.first_alarm`` and
+``.alarm_rate`` to every row, and its counts to the summary (:mod:`illusion.sweeps.summary`).
+Running the same command again on the same DIR resumes; a lost worker process is replaced
+and its cases rerun (:mod:`illusion.sweeps.executors`).
 
 Everything that can be checked before a case runs is: the sweep file (every grid value,
 and every grid point of a grid of at most
@@ -49,6 +50,7 @@ from typing import Any
 from illusion.errors import DamagedOutputError, InputError, ScenarioError, UsageError
 from illusion.io import FileSet, refuse_empty, write_json
 from illusion.sweeps.cases import run_batch, run_case
+from illusion.sweeps.conditions import BY_CSV, DEFAULT_BINS, check_bins, format_table
 from illusion.sweeps.executors import (
     SweepError,
     auto_batch_size,
@@ -102,31 +104,45 @@ def _progress(total: int, initial: int, name: str, enabled: bool):
     )
 
 
-#: The files a sweep's summary writes beside its ``results.csv`` (the figures of
-#: :func:`illusion.sweeps.plots.write_plots`, each in both formats), one set whose marker is
-#: ``summary.json``: a newer summary replaces an older one with its figures as a whole, and
-#: a figure a newer summary does not draw (a map of another sweep's fields) is removed.
+#: The files a sweep's summary writes beside its ``results.csv`` (the per-condition table and
+#: the figures of :func:`illusion.sweeps.plots.write_figures`, each in both formats), one set
+#: whose marker is ``summary.json``: a newer summary replaces an older one with its table and
+#: figures as a whole, and a figure a newer summary does not draw (a map of another sweep's
+#: fields) is removed.
 SUMMARY_FILES = (
     "summary.json",
+    BY_CSV,
     *(f"{stem}.{ext}" for stem in FIGURE_STEMS for ext in ("png", "svg")),
 )
 
 
-def summarise_folder(sweep: Sweep, out: str | Path, *, plots: bool = True) -> dict[str, Any]:
-    """Recompute ``summary.json`` (and the figures) of ``out`` from its ``results.csv``, and
-    commit them as one set (:class:`illusion.io.FileSet`, :data:`SUMMARY_FILES`): a full disk
-    or a kill part-way leaves the older summary and figures, never a mix."""
+def summarise_folder(
+    sweep: Sweep, out: str | Path, *, plots: bool = True, bins: int = DEFAULT_BINS
+) -> dict[str, Any]:
+    """Recompute ``summary.json``, ``by.csv`` (``bins`` quantile bins per random field) and
+    the figures of ``out`` from its ``results.csv``, and commit them as one set
+    (:class:`illusion.io.FileSet`, :data:`SUMMARY_FILES`): a full disk or a kill part-way
+    leaves the older summary, table and figures, never a mix.
+
+    With ``plots``, ``summary.json`` has ``"figures"``: per figure stem not drawn, why (one
+    line; :func:`illusion.sweeps.plots.write_figures`).
+    """
+    from illusion.sweeps.conditions import detector_names, table, write_by
     from illusion.sweeps.plots import numeric_columns
 
+    check_bins(bins)
     out = Path(out)
     results = load_results(out / "results.csv", numeric_columns(sweep))
-    summary = summarise(results, sweep)
+    rows = table(results, sweep, bins)
+    summary = summarise(results, sweep, by=rows)
     with FileSet(out, members=SUMMARY_FILES, marker="summary.json") as files:
-        write_json(files.stage / "summary.json", summary)
+        write_by(rows, detector_names(rows), files.stage / BY_CSV)
         if plots:
-            from illusion.sweeps.plots import write_plots
+            from illusion.sweeps.plots import write_figures
 
-            write_plots(results, sweep, files.stage)
+            drawn = write_figures(results, sweep, files.stage)
+            summary["not_drawn"] = {f"{stem}.png": why for stem, why in drawn.notes.items()}
+        write_json(files.stage / "summary.json", summary)
     return summary
 
 
@@ -166,6 +182,7 @@ def run_sweep(
     batch_size: int | None = None,
     progress: bool = False,
     plots: bool = True,
+    bins: int = DEFAULT_BINS,
 ) -> SweepRun:
     """Run the cases of ``sweep`` not yet in ``out/results.csv``; write the summary and figures.
 
@@ -186,6 +203,8 @@ def run_sweep(
         Show a progress bar on stderr (cases done, rate, time left).
     plots : bool
         Write the figures.
+    bins : int
+        Quantile bins of each ``[random]`` field in the per-condition table (``by.csv``).
 
     Returns
     -------
@@ -204,6 +223,7 @@ def run_sweep(
         so far stay, and running again resumes.
     """
     _check_options(out, workers, scheduler, batch_size)
+    check_bins(bins)
     store = ResultsFile(out, sweep).open()
     try:
         ran, seconds, where = _run_missing(
@@ -211,7 +231,7 @@ def run_sweep(
         )
     finally:
         store.close()
-    return SweepRun(summarise_folder(sweep, out, plots=plots), ran, seconds, where)
+    return SweepRun(summarise_folder(sweep, out, plots=plots, bins=bins), ran, seconds, where)
 
 
 def _check_options(
@@ -324,6 +344,13 @@ def register(subparsers) -> None:
         default=None,
         help="cases per task (default: pending / (8 workers), within 1..100)",
     )
+    p.add_argument(
+        "--bins",
+        type=int,
+        default=DEFAULT_BINS,
+        help=f"quantile bins of each [random] field in the per-condition table by.csv "
+        f"(default {DEFAULT_BINS})",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="do not write the figures")
     p.set_defaults(func=_sweep_command)
@@ -380,6 +407,7 @@ def _sweep_command(args: argparse.Namespace) -> int:
             batch_size=args.batch_size,
             progress=not args.quiet,
             plots=not args.no_plots,
+            bins=args.bins,
         )
     except KeyboardInterrupt:
         return _interrupted(args.out)
@@ -415,12 +443,26 @@ def _print_done(sweep: Sweep, done: SweepRun, args: argparse.Namespace) -> None:
         f"{summary['producer_goal_reached']} reached the producer goal "
         f"(< {summary['goal_radius']:g}), {summary['success']} successes"
     )
+    every = (summary.get("by") or [{}])[0]
     for name, counts in summary.get("detectors", {}).items():
-        rate = counts["alarm_rate"]["mean"]
-        mean = "" if rate is None else f", mean alarm rate {rate:.4g} per stage tested"
+        rate = every.get(f"detectors.{name}.alarm_rate")
+        pooled = "" if rate is None else f", pooled alarm rate {rate:.4g} per stage tested"
         print(
             f"{' '.join(name.split())}: {counts['alarms']} alarms, in "
-            f"{counts['cases_alarmed']} of {summary['ran']} cases run{mean}"
+            f"{counts['cases_alarmed']} of {summary['ran']} cases run{pooled}"
         )
+    print()
+    for line in format_table(_table_rows(summary)):
+        print(line)
+    print()
+    for name, why in summary.get("not_drawn", {}).items():
+        print(f"{name} not drawn: {why}")
     extra = "" if args.no_plots else " and the figures"
-    print(f"wrote {Path(args.out) / 'results.csv'}, summary.json{extra}")
+    print(f"wrote {Path(args.out) / 'results.csv'}, summary.json, {BY_CSV}{extra}")
+
+
+def _table_rows(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    """``summary["by"]`` with ``None`` read back as NaN (the table's rows)."""
+    import math
+
+    return [{k: (math.nan if v is None else v) for k, v in row.items()} for row in summary["by"]]

@@ -8,15 +8,22 @@
   differ in a grid field are never drawn over one another; the facet's own goals and towers
   are drawn when they are grid fields, and each case's goal (a small cross) when they are
   random fields.
-* ``fields.png`` / ``.svg`` (when a field other than the start varies): one panel per varied
-  field (each component of a random vector), the field's value against the producer goal
-  error, coloured by outcome; a grid field's values are spread apart (a fixed jitter per case).
+* ``fields.png`` / ``.svg`` (when a field other than the start and ``run.seed`` varies): one
+  panel per varied field (each component of a random vector), the field's value against the
+  producer goal error, coloured by outcome; a grid field's values are spread apart (a fixed
+  jitter per case). ``run.seed`` is a replicate, not a studied field: it has no panel.
 * ``distributions.png`` / ``.svg``: histograms of stages, producer goal error and belief error.
 * ``rates.png`` / ``.svg`` (when the base scenario has detectors and a ``[grid]`` field other
   than ``run.seed`` varies): per value of each such field, over the cases that share it (the
-  seeds, say), the fraction that reached the producer's goal (Wilson 95 % interval) and each
-  detector's mean alarm rate per stage tested (+- 1.96 standard errors), with its
+  seeds, say), the fraction that reached the producer's goal and each detector's pooled alarm
+  rate (its alarms over the stages it tested, summed over those cases), each with its 95 %
+  Clopper-Pearson interval (:func:`illusion.sweeps.conditions.clopper_pearson`; error bars
+  never negative, :func:`~illusion.sweeps.conditions.error_bars`), with the detector's
   ``false_alarm`` and, for a stealth producer, ``alarm_budget`` x it drawn.
+
+A figure that does not apply to the sweep is not drawn, and :func:`write_figures` says why in
+one line (:func:`not_drawn`); a figure that fails to draw is said so too, never losing the
+others.
 
 Counts (stages, cases) have integer ticks. The scatter layers are rasterised in the SVGs, so
 those stay small for big sweeps, and :func:`illusion.viz.plots.save_figure` saves every figure, so
@@ -36,7 +43,14 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from illusion.sweeps.spec import Field, Sweep
+from illusion.sweeps.conditions import (
+    alarms_of,
+    clopper_pearson,
+    error_bars,
+    is_start,
+    stages_tested,
+)
+from illusion.sweeps.spec import SEED_PATH, Field, Sweep
 from illusion.sweeps.summary import FIGURE_STEMS, Results
 from illusion.viz.plots import COLOURS, literal, plain_text, save_all
 
@@ -76,8 +90,7 @@ def numeric_columns(sweep: Sweep) -> tuple[str, ...]:
     return tuple(c for f in sweep.fields for c in f.columns)
 
 
-def _is_start(f: Field) -> bool:
-    return f.path == "receiver.start" or f.path.startswith("receiver.start.")
+_is_start = is_start
 
 
 def facet_fields(sweep: Sweep) -> tuple[Field, ...]:
@@ -322,7 +335,7 @@ def field_panels(sweep: Sweep) -> list[tuple[str, Field, str | None]]:
     panels = []
     mapped = map_columns(sweep)
     for f in sweep.fields:
-        if mapped and _is_start(f):
+        if (mapped and _is_start(f)) or f.path == SEED_PATH:  # the seed: a replicate
             continue
         if f.table == "grid":
             panels.append((f.path, f, None))
@@ -398,6 +411,11 @@ def _log_bins(values: np.ndarray, n: int = 40):
     return np.geomspace(positive.min(), positive.max(), n), True
 
 
+def _empty(ax, text: str) -> None:
+    """Say in the panel that it has nothing to draw."""
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="#555555")
+
+
 def figure_distributions(results: Results, sweep: Sweep) -> Figure:
     """Histograms of stages, producer goal error and belief error over the cases that ran."""
     with plain_text():
@@ -409,10 +427,13 @@ def _figure_distributions(results: Results, sweep: Sweep) -> Figure:
     fig = Figure(figsize=(15, 4.2), layout="constrained")
     axes = fig.subplots(1, 3)
     stages = results.stages[ran]
+    stages = stages[np.isfinite(stages)]
     if stages.size:
         lo, hi = int(stages.min()), int(stages.max())
         step = max(1, (hi - lo + 1) // 60)
         axes[0].hist(stages, bins=np.arange(lo, hi + step + 1, step) - 0.5, color="#1f77b4")
+    else:
+        _empty(axes[0], "no case ran")
     axes[0].set_xlabel("stages")
     axes[0].xaxis.set_major_locator(MaxNLocator(integer=True))
     for ax, values, label in (
@@ -425,6 +446,8 @@ def _figure_distributions(results: Results, sweep: Sweep) -> Figure:
             ax.hist(finite[finite > 0] if log else finite, bins=bins, color="#7f7f7f")
             if log:
                 ax.set_xscale("log")
+        else:
+            _empty(ax, "no case ran" if not values.size else "no finite value")
         ax.set_xlabel(label)
     axes[1].axvline(
         sweep.goal_radius,
@@ -453,13 +476,21 @@ def rate_fields(sweep: Sweep) -> tuple[Field, ...]:
 
 
 def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float, float]:
-    """``(k / n, low, high)``: the Wilson score interval of a binomial proportion."""
+    """``(k / n, low, high)``: the Wilson score interval of a binomial proportion, clipped so
+    that ``low <= k / n <= high`` (at ``k = n`` its upper end rounds to below 1; the figures
+    draw :func:`~illusion.sweeps.conditions.clopper_pearson` intervals)."""
     if n == 0:
         return math.nan, math.nan, math.nan
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    return p, min(max(0.0, centre - half), p), max(min(1.0, centre + half), p)
+
+
+def _proportions(pairs) -> np.ndarray:
+    """``(p, lo, hi)`` rows, shape ``(m, 3)``, of the ``(k, n)`` pairs (Clopper-Pearson)."""
+    out = [clopper_pearson(int(k), int(n)) for k, n in pairs]
+    return np.array([(c.p, c.lo, c.hi) for c in out], dtype=float).reshape(-1, 3)
 
 
 def figure_rates(results: Results, sweep: Sweep) -> Figure | None:
@@ -485,36 +516,41 @@ def _figure_rates(results: Results, sweep: Sweep, fields: tuple[Field, ...]) -> 
         k = [g.path for g in sweep.grid].index(f.path)
         x = np.arange(len(f.values))
         ax_s, ax_a = axes[row]
-        frac = np.array([_wilson(int((reached & ran & (index[k] == v)).sum()),
-                                 int((ran & (index[k] == v)).sum())) for v in x])  # fmt: skip
+        frac = _proportions(
+            ((reached & ran & (index[k] == v)).sum(), (ran & (index[k] == v)).sum()) for v in x
+        )
         ax_s.errorbar(
-            x, frac[:, 0], yerr=[frac[:, 0] - frac[:, 1], frac[:, 2] - frac[:, 0]],
+            x, frac[:, 0], yerr=error_bars(frac[:, 0], frac[:, 1], frac[:, 2]),
             fmt="o-", color=OUTCOMES[-1][1], capsize=3,
         )  # fmt: skip
         ax_s.set_ylim(-0.03, 1.03)
-        ax_s.set_ylabel(f"reached the producer's goal\n(within {sweep.goal_radius:g})")
+        ax_s.set_ylabel(
+            f"reached the producer's goal\n(within {sweep.goal_radius:g}; 95 % Clopper-Pearson)"
+        )
+        drawn = 0
         for j, name in enumerate(sweep.detector_names):
-            rate = results.detectors.get(name, {}).get("alarm_rate")
-            if rate is None:
+            if name not in results.detectors:
                 continue
-            stats = []
-            for v in x:
-                r = rate[ran & (index[k] == v) & np.isfinite(rate)]
-                se = r.std(ddof=1) / math.sqrt(r.size) if r.size > 1 else 0.0
-                stats.append((r.mean() if r.size else np.nan, 1.96 * se))
-            stats = np.array(stats)
+            alarms, tested = alarms_of(results, name), stages_tested(results, name)
+            stats = _proportions(
+                (alarms[ran & (index[k] == v)].sum(), tested[ran & (index[k] == v)].sum())
+                for v in x
+            )
             ax_a.errorbar(
-                x + 0.08 * (j - 0.5 * (len(detectors) - 1)), stats[:, 0], yerr=stats[:, 1],
+                x + 0.08 * (j - 0.5 * (len(detectors) - 1)), stats[:, 0],
+                yerr=error_bars(stats[:, 0], stats[:, 1], stats[:, 2]),
                 fmt=markers[j % len(markers)] + "-", capsize=3, label=literal(name),
             )  # fmt: skip
+            drawn += 1
             alpha = detectors.get(name, {}).get("false_alarm")
             if alpha is not None:
                 ax_a.axhline(alpha, color="#7f7f7f", ls="--", lw=1)
                 if budget is not None:
                     ax_a.axhline(budget * alpha, color="#d62728", ls=":", lw=1)
         ax_a.set_ylim(bottom=0)
-        ax_a.set_ylabel("mean alarm rate per stage tested")
-        ax_a.legend(fontsize=7, framealpha=0.9)
+        ax_a.set_ylabel("pooled alarm rate: alarms / stages tested\n(95 % Clopper-Pearson)")
+        if drawn:
+            ax_a.legend(fontsize=7, framealpha=0.9)
         for ax in (ax_s, ax_a):
             ax.set_xticks(x)
             ax.set_xticklabels([literal(_text(v)) for v in f.values], fontsize=8)
@@ -529,23 +565,73 @@ def _figure_rates(results: Results, sweep: Sweep, fields: tuple[Field, ...]) -> 
     return fig
 
 
-def write_plots(results: Results, sweep: Sweep, out: str | Path) -> list[Path]:
-    """Write the sweep's figures into ``out``; return the files written."""
-    out = Path(out)
-    written: list[Path] = []
+def not_drawn(results: Results, sweep: Sweep) -> dict[str, str]:
+    """Per figure stem (:data:`~illusion.sweeps.summary.FIGURE_STEMS`) this sweep does not
+    call for, why, in one line."""
+    map_, fields_, _, rates_ = FIGURE_STEMS
     if len(results) == 0:
-        return written
+        return dict.fromkeys(FIGURE_STEMS, "no case has finished yet")
+    out = {}
+    if not map_columns(sweep):
+        out[map_] = "receiver.start does not vary (the map is over both its coordinates)"
+    if not field_panels(sweep):
+        seeded = any(f.path == SEED_PATH for f in sweep.fields)
+        out[fields_] = (
+            "no field varies"
+            + (" but run.seed (a replicate, pooled)" if seeded else "")
+            + (" besides the start (on the map)" if map_columns(sweep) else "")
+        )
+    if not sweep.detector_names:
+        out[rates_] = "the base scenario has no [[detectors]]"
+    elif not rate_fields(sweep):
+        out[rates_] = "no [grid] field other than run.seed and the start"
+    return out
+
+
+@dataclass(frozen=True)
+class Figures:
+    """What :func:`write_figures` did: the files written, and per figure stem not drawn why
+    (one line: :func:`not_drawn`, or the error that stopped that figure alone)."""
+
+    written: list[Path]
+    notes: dict[str, str]
+
+
+def write_figures(results: Results, sweep: Sweep, out: str | Path) -> Figures:
+    """Write the sweep's figures into ``out``, each in PNG and SVG.
+
+    A figure that raises while drawn or laid out is left out with a note naming the error;
+    the others are written. A file that cannot be written (``OSError``: a full disk) is
+    raised, naming it.
+    """
+    out = Path(out)
+    notes = not_drawn(results, sweep)
+    written: list[Path] = []
     map_, fields_, distributions_, rates_ = FIGURE_STEMS
-    figures = []
-    if map_columns(sweep):
-        figures.append((map_, figure_map(results, sweep)))
-    fields = figure_fields(results, sweep)
-    if fields is not None:
-        figures.append((fields_, fields))
-    figures.append((distributions_, figure_distributions(results, sweep)))
-    rates = figure_rates(results, sweep)
-    if rates is not None:
-        figures.append((rates_, rates))
-    for stem, fig in figures:  # laid out once for both formats
-        written.extend(save_all(fig, out / stem, ("png", "svg")))
-    return written
+    builders = {
+        map_: figure_map,
+        fields_: figure_fields,
+        distributions_: figure_distributions,
+        rates_: figure_rates,
+    }
+    for stem, build in builders.items():
+        if stem in notes:
+            continue
+        try:
+            fig = build(results, sweep)
+            if fig is None:
+                continue
+            written.extend(save_all(fig, out / stem, ("png", "svg")))  # laid out once for both
+        except OSError:
+            raise
+        except Exception as exc:  # this figure alone; the others are still drawn
+            for ext in ("png", "svg"):
+                (out / f"{stem}.{ext}").unlink(missing_ok=True)
+            message = " ".join(str(exc).split())[:200]
+            notes[stem] = f"could not be drawn ({type(exc).__name__}: {message}); please report it"
+    return Figures(written, notes)
+
+
+def write_plots(results: Results, sweep: Sweep, out: str | Path) -> list[Path]:
+    """Write the sweep's figures into ``out`` (:func:`write_figures`); return the files."""
+    return write_figures(results, sweep, out).written

@@ -113,7 +113,7 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
     allow_long_cells()
     try:
         with open(path, newline="", encoding="utf-8") as handle:
-            reader = csv.DictReader(handle)
+            reader = csv.DictReader(_complete_lines(handle))
             has_reached = "producer_goal_reached" in (reader.fieldnames or ())
             detector_cols = _detector_columns(reader.fieldnames or ())
             detector_values: dict[str, list[float]] = {c: [] for c in detector_cols}
@@ -158,6 +158,18 @@ def load_results(path: str | Path, fields: tuple[str, ...] = ()) -> Results:
         outcomes=outcomes if "outcome" in (reader.fieldnames or ()) else None,
         detectors=_by_detector(detector_values, order),
     )
+
+
+def _complete_lines(handle):
+    """The lines of ``handle`` that end with a newline: the torn last line of a sweep that is
+    still appending, or was killed mid-write, is left out (a sweep run cuts it off itself)."""
+    held = None
+    for line in handle:
+        if held is not None:
+            yield held
+        held = line
+    if held is not None and held.endswith("\n"):
+        yield held
 
 
 def _detector_columns(names) -> list[str]:
@@ -207,8 +219,11 @@ def distribution(values: np.ndarray) -> dict[str, Any]:
     return out
 
 
-def summarise(results: Results, sweep: Sweep) -> dict[str, Any]:
-    """The ``summary.json`` document of ``results`` (the rows present) of ``sweep``."""
+def summarise(
+    results: Results, sweep: Sweep, by: list[dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """The ``summary.json`` document of ``results`` (the rows present) of ``sweep``; with
+    ``by``, the per-condition table (:func:`illusion.sweeps.conditions.table`) as ``"by"``."""
     radius = sweep.goal_radius
     ran = ~results.failed
     reasons = sorted(results.reasons.items(), key=lambda kv: (-kv[1], kv[0]))
@@ -243,6 +258,15 @@ def summarise(results: Results, sweep: Sweep) -> dict[str, Any]:
             "distributions": "over the cases that ran",
             **(
                 {
+                    "by": "per condition (by.csv): run.seed pooled; shares of the cases that "
+                    "ran with 95 % Clopper-Pearson intervals; a detector's alarm_rate pooled "
+                    "(alarms / stages tested), runs_alarmed the share of runs with an alarm"
+                }
+                if by is not None
+                else {}
+            ),
+            **(
+                {
                     "detectors": "per detector: alarms summed, cases with an alarm, the first "
                     "alarm's stage (cases alarmed), alarms / stages with a statistic (per case)"
                 }
@@ -256,4 +280,11 @@ def summarise(results: Results, sweep: Sweep) -> dict[str, Any]:
         "producer_goal_error": distribution(results.producer_goal_error[ran]),
         "belief_error": distribution(results.belief_error[ran]),
         **({"detectors": detector_summary(results)} if results.detectors else {}),
+        **({"by": _by_json(by)} if by is not None else {}),
     }
+
+
+def _by_json(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    from illusion.sweeps.conditions import to_json
+
+    return to_json(rows)
