@@ -54,6 +54,7 @@ COMMANDS = (
     "illusion.cli.roc",
     "illusion.cli.reach",
     "illusion.cli.scenarios",
+    "illusion.cli.summary",
 )
 #: Commands of other parts of the package, by name: module with ``register(subparsers)``.
 PLUGIN_COMMANDS = {"sweep": "illusion.sweeps.command"}
