@@ -164,9 +164,18 @@ def find_shipped(name: str) -> ShippedFile:
 
 def closest_names(name: str, items: tuple[ShippedFile, ...] | None = None) -> list[str]:
     """The (at most 3) shipped names closest to ``name`` (:func:`difflib.get_close_matches`,
-    ratio at least 0.6), closest first; empty when none is that close."""
-    names = [item.name for item in (shipped_files() if items is None else items)]
-    return difflib.get_close_matches(name.removesuffix(".toml"), names, n=3, cutoff=0.6)
+    ratio at least 0.6, ``sweeps/`` and ``.toml`` left out), closest first; empty when none
+    is that close."""
+    names = {}
+    for item in shipped_files() if items is None else items:
+        names.setdefault(_bare(item.name), item.name)
+    close = difflib.get_close_matches(_bare(name), list(names), n=3, cutoff=0.6)
+    return [names[c] for c in close]
+
+
+def _bare(name: str) -> str:
+    """``name`` without ``sweeps/`` and ``.toml``: what :func:`closest_names` compares."""
+    return name.removeprefix(f"{SWEEPS}/").removesuffix(".toml")
 
 
 # ---------------------------------------------------------------------------------------------
