@@ -41,6 +41,7 @@ from typing import Any
 import numba
 import numpy as np
 
+from illusion.notices import compiling, numba_cache_fallback
 from illusion.producers.producer import Producer
 from illusion.receivers.gates import GATE_RTOL, BoxGate, NoGate
 from illusion.receivers.paper import AdvancedReceiver, MotionAwareReceiver, Receiver
@@ -63,6 +64,10 @@ from illusion.world.sensing import (
 )
 
 __all__ = ["Family", "family", "run_family", "simulate_family", "why_not"]
+
+# Before the kernels below are decorated: a cache folder numba cannot write falls back with
+# one warning (illusion.notices), never an import that fails.
+numba_cache_fallback(__file__)
 
 #: The kernel's ends: the paper's test met, the stage budget spent, or "ask the reference".
 TERMINATED, BUDGET, DEFER = 0, 1, 2
@@ -209,7 +214,7 @@ def run_family(
     lqr = fam.policy == "lqr"
     solver = placeholder_solver() if lqr else producer.policy
     K_p = np.ascontiguousarray(producer.policy.gain, dtype=float) if lqr else np.zeros((2, 4))
-    end, stages = _run(
+    arguments = (
         *common,
         lqr,
         K_p,
@@ -219,6 +224,8 @@ def run_family(
         solver._problem,
         solver._cert_work,
     )
+    with compiling(_run, arguments, "the closed loop (the paper's receivers)"):
+        end, stages = _run(*arguments)
     return (
         int(end),
         positions[:stages],

@@ -52,12 +52,17 @@ from illusion.fastloop import (
     _law_code,
     placeholder_solver,
 )
+from illusion.notices import compiling, numba_cache_fallback
 from illusion.solvers.fastmpc import _solve_certified
 from illusion.world.laws import SMALLEST_NORMAL
 from illusion.world.noise import DB_PER_NEPER, AdditiveGaussian, LogNormal
 from illusion.world.sensing import EPS, MAX_COORDINATE, CalibratedSensor
 
 __all__ = ["restore", "run_stages", "snapshot", "why_not"]
+
+# Before the kernels below are decorated: a cache folder numba cannot write falls back with
+# one warning (illusion.notices), never an import that fails.
+numba_cache_fallback(__file__)
 
 #: The detector kinds replayed after the kernel (their statistic reads only the innovation).
 REPLAYED = frozenset({"chi-square", "window", "cusum"})
@@ -212,7 +217,8 @@ def run_stages(
         *rows,
     )
     try:
-        end, stages = _run_kalman(*arguments)
+        with compiling(_run_kalman, arguments, "the noisy closed loop (a Kalman receiver)"):
+            end, stages = _run_kalman(*arguments)
     except np.linalg.LinAlgError:  # a singular matrix: the reference says what it makes of it
         return DEFER, 0, rows
     return int(end), int(stages), rows

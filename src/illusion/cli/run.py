@@ -61,12 +61,19 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     Exit 0, also for a run that ends early (a result); 1 when it ended ``numerical``.
     """
-    from illusion.errors import InputError
     from illusion.io import check_output_folder
-    from illusion.loop import simulate
+    from illusion.notices import console
 
     scenario = load(args.scenario, args.solver)
     out = check_output_folder(args.out)  # before the simulation: a usage error, exit 2
+    with console(args.quiet):  # a calibration or a compilation says so before it starts
+        return _simulate_and_write(scenario, args, out)
+
+
+def _simulate_and_write(scenario, args: argparse.Namespace, out: Path) -> int:
+    from illusion.errors import InputError
+    from illusion.loop import simulate
+
     # The parts as `check` builds them (and checks how they fit), calibrated: exit 2 here.
     parts = load_parts(scenario, args.scenario, calibrate=True)
     with _stage_progress(scenario.name, args.quiet) as on_stage:

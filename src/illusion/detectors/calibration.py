@@ -69,9 +69,15 @@ is built with its threshold pending; :func:`calibrate` (called by
    calibration's, a threshold that is finite, within what the statistic can take and at most
    the largest honest value recorded with it, its checksum); a bad one is recomputed and
    replaced (atomically, never written through a link) with one
-   :class:`CalibrationCacheWarning`. An unreadable or unwritable cache folder is ignored.
-   The checks catch damage, stale code and hand edits, not a forger who recomputes the
-   checksum: the cache is as trusted as the folder it is in.
+   :class:`CalibrationCacheWarning`. An unreadable cache folder is a miss; one that cannot
+   be written is said once per folder and process (:class:`illusion.notices.CacheWarning`),
+   the threshold then kept in process only. The checks catch damage, stale code and hand
+   edits, not a forger who recomputes the checksum: the cache is as trusted as the folder it
+   is in.
+6. **Notice.** Before the first honest run, :func:`illusion.notices.task` announces the wait
+   (``calibrating the 'cusum' threshold of detector 'cusum': N honest runs of 1000 stages
+   ...``) and each run is a step of its progress; the command line shows it as a line and a
+   progress bar.
 
 The detector says where its threshold came from: ``calibration = "simulation (K runs, S
 stages)"``.
@@ -682,10 +688,12 @@ def honest_inputs(
     stages: int,
     build_receiver: Callable[[Any], Any],
     build_world: Callable[[Any, Any], Any],
+    advance: Callable[[int], None] | None = None,
 ) -> list[np.ndarray]:
     """The inputs of the fewest honest runs (in seed order) that give ``stages`` tested
     stages, one array per run (cached in process, extended when more are needed). The new
-    runs' work is counted and stops at :data:`OVERRUN` times :data:`CALIBRATION_BUDGET`.
+    runs' work is counted and stops at :data:`OVERRUN` times :data:`CALIBRATION_BUDGET`;
+    ``advance(1)`` is called after each new run (a progress bar's step).
 
     Raises
     ------
@@ -720,6 +728,8 @@ def honest_inputs(
             raise _overrun_error(detector, exc.args[0], len(runs) + 1) from None
         runs.append(values)
         ends.append(why)
+        if advance is not None:
+            advance(1)
     total, used = 0, 0
     while total < stages:
         total += len(runs[used])
@@ -1081,7 +1091,8 @@ def _write_disk(
             f.write(text)
         os.replace(tmp, path)
         tmp = None
-    except OSError:
+    except OSError as exc:
+        _unwritable(path, exc)
         return
     finally:
         if tmp is not None:
@@ -1091,12 +1102,60 @@ def _write_disk(
                 pass
 
 
+def _unwritable(path: Path, exc: OSError) -> None:
+    """One :class:`~illusion.notices.CacheWarning` per folder and process: the threshold is
+    kept in this process only."""
+    from illusion.notices import cache_unwritable
+
+    folder = path.parent
+    cache_unwritable(
+        folder,
+        f"the calibration cache folder {folder} cannot be written "
+        f"({exc.strerror or type(exc).__name__}): thresholds calibrated by simulation are "
+        "kept in this process only and computed again in the next; set ILLUSION_CACHE to a "
+        "writable folder",
+    )
+
+
 def clear_cache() -> None:
     """Forget the in-process inputs, thresholds and pilots (the disk cache stays)."""
     _INPUTS.clear()
     _ENDS.clear()
     _THRESHOLDS.clear()
     _PILOTS.clear()
+
+
+def _announced(
+    detector: Any,
+    scenario: Any,
+    cost: CalibrationCost,
+    on_disk: bool,
+    build_receiver: Callable[[Any], Any],
+):
+    """The notice of a calibration's honest runs (:func:`illusion.notices.task`), before the
+    first: ``calibrating the 'cusum' threshold of detector 'cusum': N honest runs of 1000
+    stages (once per scenario and machine; cached in FOLDER)``, one step per run. No notice when the
+    runs are already in this process (the pooled inputs of another detector of the same
+    input): there is no wait."""
+    from contextlib import nullcontext
+
+    from illusion.notices import task
+
+    key = _honest_key(scenario, detector.input_name, detector, build_receiver)
+    have = _INPUTS.get(key, [])
+    runs = _runs_needed(cost.tested)
+    if sum(len(r) for r in have) >= cost.tested:
+        return nullcontext(None)
+    pending = max(runs - len(have), 1)
+    folder = cache_dir() if on_disk else None
+    where = f"cached in {folder}" if folder is not None else "not cached on disk"
+    name = getattr(detector, "name", None)
+    which = f"the {detector.kind!r} threshold" + (f" of detector {name!r}" if name else "")
+    message = (
+        f"calibrating {which}: {pending:,} honest run{'s' if pending != 1 else ''} of "
+        f"{RUN_STAGES} stages (once per scenario and machine; {where})"
+    )
+    return task("calibrate", message, total=pending, unit="runs")
 
 
 def calibrate(
@@ -1122,7 +1181,9 @@ def calibrate(
         What only the honest runs show (:func:`honest_inputs`): they end too early, or their
         work passes :data:`OVERRUN` times the budget.
     """
-    check_calibration(detector, scenario, build_receiver=build_receiver, build_world=build_world)
+    cost = check_calibration(
+        detector, scenario, build_receiver=build_receiver, build_world=build_world
+    )
     stages = stages_needed(float(detector.false_alarm))
     key = json.dumps(
         {
@@ -1140,7 +1201,8 @@ def calibrate(
         found, _ = _read_disk(key, detector, stages)
     if found is None:
         start = time.perf_counter()
-        inputs = honest_inputs(scenario, detector, stages, build_receiver, build_world)
+        with _announced(detector, scenario, cost, on_disk, build_receiver) as advance:
+            inputs = honest_inputs(scenario, detector, stages, build_receiver, build_world, advance)
         threshold = float(detector.threshold_from(inputs))
         largest = _largest(detector, inputs, threshold)
         tested = sum(len(x) for x in inputs)
