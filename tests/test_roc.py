@@ -193,7 +193,10 @@ def test_roc_command_pools_the_runs_of_both_arms(toy, tmp_path, capsys):
         "false_alarm",
         "detection",
         "auc",
+        "per_run",
     }
+    per_run = doc["jump"].pop("per_run")  # tests/test_roc_per_run.py recounts it
+    assert per_run["stages"] == 3
     neg, pos = _direct_statistics(data, 3)
     u = mannwhitneyu(pos, neg).statistic
     assert doc["jump"]["auc"] == pytest.approx(u / (neg.size * pos.size), rel=1e-12)
@@ -202,7 +205,7 @@ def test_roc_command_pools_the_runs_of_both_arms(toy, tmp_path, capsys):
     assert set(doc["jump"]["threshold"]) <= set(full.threshold)  # the curve's corners
     _check_corners(full, roc_curve(neg, pos))
     assert doc["jump"] == roc_curve(neg, pos).to_dict()
-    assert f"jump: AUC {doc['jump']['auc']:.4f}" in printed
+    assert f"\n  per stage: AUC {doc['jump']['auc']:.4f}; at its own threshold" in printed
     assert (out / "roc.png").stat().st_size > 0 and (out / "roc.svg").stat().st_size > 0
     # run i of each arm has the same seed; the honest arm's producer is off
     with open(out / "results.csv", newline="") as handle:
@@ -403,8 +406,13 @@ def test_the_sweep_command_reads_noise_tables_and_prints_the_alarms(toy, tmp_pat
     assert [json.loads(r["world.noise"]) for r in rows] == [noises[0]] * 2 + [noises[1]] * 2
     alarms = sum(int(r["detectors.jump.alarms"]) for r in rows)
     alarmed = sum(int(r["detectors.jump.alarms"]) > 0 for r in rows)
-    rate = np.mean([float(r["detectors.jump.alarm_rate"]) for r in rows])
-    line = f"jump: {alarms} alarms, in {alarmed} of 4 cases run, mean alarm rate {rate:.4g} per"
+    # pooled: alarms / stages tested, each row's stages tested = its alarms / its rate
+    assert alarmed == 4
+    tested = sum(
+        int(r["detectors.jump.alarms"]) / float(r["detectors.jump.alarm_rate"]) for r in rows
+    )
+    rate = alarms / tested
+    line = f"jump: {alarms} alarms, in {alarmed} of 4 cases run, pooled alarm rate {rate:.4g} per"
     assert line in capsys.readouterr().out
     assert main(argv) == 0  # resumed: every row read back and checked
     text = (out / "results.csv").read_text().splitlines(keepends=True)

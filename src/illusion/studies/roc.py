@@ -1,6 +1,7 @@
-"""Per-stage ROC curves of a scenario's detectors: honest runs against attacked runs.
+"""ROC studies of a scenario's detectors: honest runs against attacked runs, per stage and
+per run.
 
-    illusion roc SCENARIO --runs N --out DIR [--workers N] [--scheduler ADDRESS]
+    illusion roc SCENARIO --runs N --out DIR [--within T] [--workers N] [--scheduler ADDRESS]
 
 The study is ``2 N`` closed loops of the scenario: ``N`` *honest* runs, with the producer off
 (``policy = "none"``: the towers transmit their true calibration, the receiver sees only the
@@ -11,9 +12,10 @@ and motion noise streams, and a study of another scenario seed draws other noise
 goes on after an alarm (``stop_on_alarm = false`` in both arms: every stage is tested, whatever
 the threshold).
 
-For each detector ``NAME``, every stage's statistic of the honest runs, pooled, is a negative
-and every stage's statistic of the attacked runs a positive (a stage where the detector had no
-statistic, NaN, is dropped). An alarm at threshold ``t`` is ``statistic >= t``; sweeping ``t``
+*Per stage*: for each detector ``NAME``, every stage's statistic of the honest runs, pooled, is
+a negative and every stage's statistic of the attacked runs a positive (a stage where the
+detector had no statistic, NaN, is dropped; so is a non-finite one, which the loop does not
+test either). An alarm at threshold ``t`` is ``statistic >= t``; sweeping ``t``
 over the pooled values, from just above the largest (no alarm: ``(0, 0)``) down to the
 smallest (every stage: ``(1, 1)``), gives the curve::
 
@@ -23,6 +25,15 @@ smallest (every stage: ``(1, 1)``), gives the curve::
 and its area by the trapezoid rule, which equals the Mann-Whitney probability
 ``P(positive > negative) + P(positive = negative) / 2`` (ties are one step of the curve).
 
+*Per run*, over each run's first ``T`` stages (``within``, default
+:data:`~illusion.studies.perrun.DEFAULT_WITHIN` = 3), :mod:`illusion.studies.perrun`: the
+share of attacked runs the detector caught (at its own threshold) within ``T`` stages and of
+honest runs it alarmed in, each with its Clopper-Pearson interval; the attacked runs' time to
+first alarm (Kaplan-Meier, censored at a run's end), its median and quartiles; and the per-run
+ROC of each run's largest statistic over its first ``T`` stages, whose point at the detector's
+own threshold is those two shares. ``T`` is not part of the study: another ``--within`` on the
+same ``DIR`` reads the same runs again.
+
 The study is a :class:`~illusion.sweeps.spec.Sweep` over two grid fields, ``arm`` (honest,
 attacked) and ``run.seed``: case ``c`` is run ``c % N`` of arm ``c // N``. It runs on the
 sweep's executors (in this process, a local pool, Dask), into the sweep's resumable
@@ -30,11 +41,22 @@ sweep's executors (in this process, a local pool, Dask), into the sweep's resuma
 in ``detectors.NAME.statistics``) pinned by ``DIR/sweep.json``; rerunning the same command
 resumes, and every executor gives the same rows, hence the same ``DIR/roc.json``::
 
-    {NAME: {"threshold": [...], "false_alarm": [...], "detection": [...], "auc": float}}
+    {NAME: {"threshold": [...], "false_alarm": [...], "detection": [...], "auc": float,
+            "per_run": {"stages": T,
+                        "detection": {"runs": int, "alarmed": int, "p": float,
+                                      "interval": [lo, hi]},
+                        "false_alarm": {... the honest runs},
+                        "first_alarm": {"median": float | null, "q1": ..., "q3": ...,
+                                        "censored": int},
+                        "threshold": [...], "false_alarm_curve": [...],
+                        "detection_curve": [...], "auc": float}}}
 
-(``auc`` is null, and the lists empty, when an arm has no statistic of that detector), beside
-``DIR/roc.png`` and ``DIR/roc.svg`` (:func:`figure_roc`) and the sweep's ``summary.json``
-(over both arms).
+(the per-stage ``threshold``, ``false_alarm``, ``detection``, ``auc``: ``auc`` is null, and the
+lists empty, when an arm has no statistic of that detector; per run, ``p`` and ``interval``
+are null when no run of the arm had a statistic within ``T`` stages, and the per-run
+``auc`` is null when an arm has none), beside ``DIR/roc.png`` and ``DIR/roc.svg``
+(:func:`figure_roc`: the per-stage and the per-run ROC side by side) and the sweep's
+``summary.json`` (over both arms).
 
 The runs are built from the scenario in the worker processes, whose parts come from the
 registry's entry points: a part registered at run time in Python (:func:`illusion.register`)
@@ -57,6 +79,7 @@ import numpy as np
 
 from illusion.errors import DamagedOutputError, ScenarioError, UsageError
 from illusion.io import write_json
+from illusion.studies.perrun import DEFAULT_WITHIN, PerRun, RunTrace, check_within, per_run
 from illusion.sweeps.spec import (
     MAX_CASES,
     SEED_PATH,
@@ -69,6 +92,7 @@ from illusion.sweeps.spec import (
 
 __all__ = [
     "ARMS",
+    "DEFAULT_WITHIN",
     "RocCurve",
     "RocRun",
     "RocStudy",
@@ -301,8 +325,10 @@ def roc_curve(
     """The ROC of ``positives`` (attacked) against ``negatives`` (honest), alarm ``s >= t``.
 
     Thresholds: just above the largest pooled value (``np.nextafter``: no alarm), then every
-    distinct pooled value, decreasing. NaN values are dropped. The AUC is the trapezoid rule
-    over the points, which is ``(#{p > n} + #{p = n} / 2) / (#p #n)`` over all pairs.
+    distinct pooled value, decreasing. NaN values (no statistic) are dropped, and so are
+    ``inf`` and ``-inf`` (the loop tests no non-finite statistic: it ends the run). The AUC is
+    the trapezoid rule over the points, which is ``(#{p > n} + #{p = n} / 2) / (#p #n)`` over
+    all pairs.
 
     Unless ``every_threshold``, only the curve's corners are kept (:func:`_corners`): a
     threshold inside a run of steps that move along the false-alarm axis alone (or the
@@ -337,8 +363,9 @@ def _corners(false_alarm: np.ndarray, detection: np.ndarray) -> np.ndarray:
 
 
 def _finite(values: np.ndarray) -> np.ndarray:
+    """The finite entries of ``values``, flattened."""
     values = np.asarray(values, dtype=float).ravel()
-    return values[~np.isnan(values)]
+    return values[np.isfinite(values)]
 
 
 def _fraction_at_least(ordered: np.ndarray, threshold: np.ndarray) -> np.ndarray:
@@ -353,13 +380,16 @@ def _fraction_at_least(ordered: np.ndarray, threshold: np.ndarray) -> np.ndarray
 class ArmStatistics:
     """One detector's statistics in the two arms, and its own alarms.
 
-    ``honest``, ``attacked``: every stage's statistic pooled (NaN dropped); ``alarms``: the
-    alarms the detector raised at its own threshold, per arm.
+    ``honest``, ``attacked``: every stage's statistic pooled (NaN and non-finite dropped);
+    ``alarms``: the alarms the detector raised at its own threshold, per arm; ``runs``: per
+    arm, each run's :class:`~illusion.studies.perrun.RunTrace` (its statistics stage by stage
+    and its first alarm), in case order, failed runs left out.
     """
 
     honest: np.ndarray
     attacked: np.ndarray
     alarms: dict[str, int]
+    runs: dict[str, tuple[RunTrace, ...]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -379,11 +409,12 @@ def read_statistics(study: RocStudy, results: str | Path) -> StudyStatistics:
     Raises
     ------
     DamagedOutputError
-        A row's statistics are not a JSON list of numbers and nulls.
+        A row's statistics are not a JSON list of numbers and nulls, or its first alarm is
+        neither empty nor a stage of the run.
     """
     names = study.detector_names
     rows = _rows_by_case(results)
-    pooled: dict[str, dict[str, list[np.ndarray]]] = {n: {a: [] for a in ARMS} for n in names}
+    traces: dict[str, dict[str, list[RunTrace]]] = {n: {a: [] for a in ARMS} for n in names}
     alarms = {n: dict.fromkeys(ARMS, 0) for n in names}
     failed = dict.fromkeys(ARMS, 0)
     for case, (lineno, row) in sorted(rows.items()):
@@ -392,10 +423,16 @@ def read_statistics(study: RocStudy, results: str | Path) -> StudyStatistics:
             failed[arm] += 1
             continue
         for name in names:
-            pooled[name][arm].append(_statistics(row, name, lineno, results))
+            statistics = _statistics(row, name, lineno, results)
+            first = _first_alarm(row, name, statistics.size, lineno, results)
+            traces[name][arm].append(RunTrace(statistics, first))
             alarms[name][arm] += int(row[detector_column(name, "alarms")])
     detectors = {
-        name: ArmStatistics(*(_concatenate(pooled[name][a]) for a in ARMS), alarms[name])
+        name: ArmStatistics(
+            *(_pooled(traces[name][a]) for a in ARMS),
+            alarms[name],
+            {a: tuple(traces[name][a]) for a in ARMS},
+        )
         for name in names
     }
     return StudyStatistics(detectors, failed)
@@ -412,7 +449,7 @@ def _rows_by_case(results: str | Path) -> dict[int, tuple[int, dict[str, str]]]:
 
 
 def _statistics(row: Mapping[str, str], name: str, lineno: int, file: str | Path) -> np.ndarray:
-    """A row's per-stage statistics of detector ``name`` (NaN for a null)."""
+    """A row's per-stage statistics of detector ``name``, ``(stages + 1,)``: NaN for a null."""
     text = row[detector_column(name, STATISTICS)]
     try:
         values = json.loads(text)
@@ -420,10 +457,30 @@ def _statistics(row: Mapping[str, str], name: str, lineno: int, file: str | Path
     except (ValueError, TypeError):
         message = f"{detector_column(name, STATISTICS)} is not a list of numbers; delete the line"
         raise DamagedOutputError(f"line {lineno}", message, str(file)) from None
-    return array[~np.isnan(array)]
+    return array
 
 
-def _concatenate(parts: list[np.ndarray]) -> np.ndarray:
+def _first_alarm(
+    row: Mapping[str, str], name: str, stages: int, lineno: int, file: str | Path
+) -> int | None:
+    """A row's first alarm of detector ``name``: ``None`` (empty) or a stage ``1 .. stages``."""
+    column = detector_column(name, "first_alarm")
+    text = row[column]
+    if text == "":
+        return None
+    try:
+        stage = int(text)
+    except ValueError:
+        stage = 0
+    if not 1 <= stage <= stages:
+        message = f"{column} is {text!r}, not a stage of the run's {stages}; delete the line"
+        raise DamagedOutputError(f"line {lineno}", message, str(file))
+    return stage
+
+
+def _pooled(traces: list[RunTrace]) -> np.ndarray:
+    """Every finite statistic of ``traces``, in order."""
+    parts = [t.statistics[np.isfinite(t.statistics)] for t in traces]
     return np.concatenate(parts) if parts else np.empty(0)
 
 
@@ -432,18 +489,31 @@ def _concatenate(parts: list[np.ndarray]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class RocRun:
-    """What :func:`run_roc` did: the curves, the statistics they came from, the sweep's run."""
+    """What :func:`run_roc` did: the per-stage curves, the per-run numbers (over the first
+    ``within`` stages), the statistics they came from, the sweep's run, the files written."""
 
     curves: dict[str, RocCurve]
     statistics: StudyStatistics
     sweep: Any
     written: list[Path]
+    per_run: dict[str, PerRun] = field(default_factory=dict)
+    within: int = DEFAULT_WITHIN
+
+
+def per_run_of(statistics: StudyStatistics, within: int = DEFAULT_WITHIN) -> dict[str, PerRun]:
+    """Each detector's :func:`~illusion.studies.perrun.per_run` numbers over the first
+    ``within`` stages of the runs :func:`read_statistics` read."""
+    return {
+        name: per_run(arms.runs.get("honest", ()), arms.runs.get("attacked", ()), within)
+        for name, arms in statistics.detectors.items()
+    }
 
 
 def run_roc(
     study: RocStudy,
     out: str | Path,
     *,
+    within: int = DEFAULT_WITHIN,
     workers: int | None = None,
     scheduler: str | None = None,
     batch_size: int | None = None,
@@ -451,15 +521,23 @@ def run_roc(
 ) -> RocRun:
     """Run the study's missing runs into ``out`` (resuming), then write roc.json and figures.
 
-    ``roc.json``, ``roc.png`` and ``roc.svg`` are committed as one set
-    (:class:`illusion.io.FileSet`, :data:`ROC_MARKER` last), as ``illusion roc`` writes
-    them: a failed or interrupted write leaves the previous set, never a mix of two, and a
-    full disk's error names the file. ``workers``, ``scheduler``, ``batch_size``,
-    ``progress`` as for :func:`illusion.sweeps.command.run_sweep`, whose errors this raises.
+    ``within`` is ``T``, the stages of the per-run numbers (:mod:`illusion.studies.perrun`);
+    it is not part of the study (another ``within`` reads the same runs). ``roc.json``,
+    ``roc.png`` and ``roc.svg`` are committed as one set (:class:`illusion.io.FileSet`,
+    :data:`ROC_MARKER` last), as ``illusion roc`` writes them: a failed or interrupted write
+    leaves the previous set, never a mix of two, and a full disk's error names the file.
+    ``workers``, ``scheduler``, ``batch_size``, ``progress`` as for
+    :func:`illusion.sweeps.command.run_sweep`, whose errors this raises.
+
+    Raises
+    ------
+    UsageError
+        ``within`` is not a whole number of at least 1 (before any run).
     """
     from illusion.io import FileSet
     from illusion.sweeps.command import run_sweep
 
+    within = check_within(within)
     done = run_sweep(
         study,
         out,
@@ -473,64 +551,119 @@ def run_roc(
     curves = {
         name: roc_curve(arms.honest, arms.attacked) for name, arms in statistics.detectors.items()
     }
+    runs = per_run_of(statistics, within)
     with FileSet(out, members=ROC_FILES, marker=ROC_MARKER) as files:
-        write_roc(curves, files.stage, title=study.name, runs=study.runs)
-    return RocRun(curves, statistics, done, files.written)
+        write_roc(curves, files.stage, title=study.name, runs=study.runs, per_run=runs)
+    return RocRun(curves, statistics, done, files.written, runs, within)
 
 
-def write_roc(curves: dict[str, RocCurve], out: str | Path, *, title: str, runs: int) -> list[Path]:
+def write_roc(
+    curves: dict[str, RocCurve],
+    out: str | Path,
+    *,
+    title: str,
+    runs: int,
+    per_run: dict[str, PerRun] | None = None,
+) -> list[Path]:
     """Write ``roc.json``, ``roc.png`` and ``roc.svg`` into ``out``; return the files.
 
-    Each file is written atomically but the three are not one set: :func:`run_roc` writes
-    them into a :class:`~illusion.io.FileSet`'s staging folder."""
+    Each detector's entry is its per-stage curve and, when ``per_run`` has it, its
+    ``"per_run"`` numbers. Each file is written atomically but the three are not one set:
+    :func:`run_roc` writes them into a :class:`~illusion.io.FileSet`'s staging folder."""
     from illusion.viz.plots import save_figure
 
+    per_run = per_run or {}
     out = Path(out)
-    write_json(out / "roc.json", {name: curve.to_dict() for name, curve in curves.items()})
+    doc = {}
+    for name, curve in curves.items():
+        doc[name] = curve.to_dict()
+        if name in per_run:
+            doc[name]["per_run"] = per_run[name].to_dict()
+    write_json(out / "roc.json", doc)
     written = [out / "roc.json"]
-    figure = figure_roc(curves, title=title, runs=runs)
+    figure = figure_roc(curves, title=title, runs=runs, per_run=per_run)
     for fmt in ("png", "svg"):
         save_figure(figure, out / f"roc.{fmt}")
         written.append(out / f"roc.{fmt}")
     return written
 
 
-def figure_roc(curves: dict[str, RocCurve], *, title: str, runs: int):
-    """Two panels of the curves, one per detector with its AUC in the legend, and the chance
-    diagonal: linear axes, and the false-alarm axis logarithmic (from ``1 / #negatives``)."""
+#: The colour of detector ``i`` in every panel of :func:`figure_roc`.
+COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
+
+
+def figure_roc(
+    curves: dict[str, RocCurve],
+    *,
+    title: str,
+    runs: int,
+    per_run: dict[str, PerRun] | None = None,
+):
+    """The study's figure, each panel titled by its view.
+
+    Top, side by side: the per-stage ROC (every stage of every run pooled) and, with
+    ``per_run``, the per-run ROC (each run's largest statistic over its first ``T`` stages),
+    the detector's own threshold marked on it (its per-run false alarm and detection within
+    ``T``); each detector's AUC in the legends, the chance diagonal in both. Bottom: the
+    per-stage ROC with the false-alarm axis logarithmic (from ``1 / #negatives``) and the
+    attacked runs' time to first alarm (Kaplan-Meier ``F(k) = P(K <= k)``, the stage axis
+    logarithmic, ``T`` dotted). Without ``per_run``, the two per-stage panels alone.
+    """
     from matplotlib.figure import Figure
 
     from illusion.viz.plots import literal
 
-    figure = Figure(figsize=(10.0, 4.6), layout="constrained")
-    linear, logarithmic = figure.subplots(1, 2)
+    per_run = per_run or {}
+    colours = {name: COLOURS[i % len(COLOURS)] for i, name in enumerate(curves)}
     smallest = min((1.0 / c.negatives for c in curves.values() if c.negatives), default=1e-3)
+    if not per_run:
+        figure = Figure(figsize=(10.0, 4.6), layout="constrained")
+        linear, logarithmic = figure.subplots(1, 2)
+    else:
+        figure = Figure(figsize=(10.0, 9.4), layout="constrained")
+        (linear, by_run), (logarithmic, first) = figure.subplots(2, 2)
     for axes, log in ((linear, False), (logarithmic, True)):
-        _draw_curves(axes, curves, log, smallest)
+        _draw_curves(axes, curves, log, smallest, colours)
+        axes.set_title("per-stage ROC" + (", false alarm logarithmic" if log else ""), fontsize=10)
+    if per_run:
+        _draw_per_run(by_run, per_run, colours)
+        _draw_first_alarm(first, per_run, colours)
     figure.suptitle(
-        literal(f"{title}: per-stage ROC, {runs} honest vs {runs} attacked runs"), fontsize=11
+        literal(f"{title}: {runs} honest vs {runs} attacked runs (run i of each: one seed)"),
+        fontsize=11,
     )
     return figure
 
 
-def _draw_curves(axes, curves: dict[str, RocCurve], log: bool, smallest: float) -> None:
-    """One panel: each detector's curve (AUC in its label) and the diagonal ``d = f``."""
+def _draw_curves(
+    axes, curves: dict[str, RocCurve], log: bool, smallest: float, colours: dict[str, str]
+) -> None:
+    """One panel: each detector's per-stage curve (AUC in its label) and the diagonal."""
     from illusion.viz.plots import literal
 
-    chance = np.geomspace(smallest, 1.0, 200) if log else np.array([0.0, 1.0])
-    axes.plot(chance, chance, color="#9e9e9e", linestyle="--", linewidth=1.0, label="chance")
+    _chance(axes, np.geomspace(smallest, 1.0, 200) if log else np.array([0.0, 1.0]))
     for name, curve in curves.items():
         if curve.auc is None:
-            axes.plot([], [], label=literal(f"{name} (no statistic in an arm)"))
+            label = literal(f"{name} (no statistic in an arm)")
+            axes.plot([], [], color=colours[name], label=label)
             continue
         fa, det = curve.false_alarm, curve.detection
         if log:
             keep = fa > 0
             fa, det = fa[keep], det[keep]
         label = literal(f"{name} (AUC {curve.auc:.3f})")
-        axes.plot(fa, det, linewidth=1.5, label=label)  # the trapezoids' polygon
+        axes.plot(fa, det, color=colours[name], linewidth=1.5, label=label)  # the trapezoids
     axes.set_xlabel("false alarm (per stage, honest runs)")
     axes.set_ylabel("detection (per stage, attacked runs)")
+    _unit_axes(axes, log, smallest)
+
+
+def _chance(axes, x: np.ndarray) -> None:
+    axes.plot(x, x, color="#9e9e9e", linestyle="--", linewidth=1.0, label="chance")
+
+
+def _unit_axes(axes, log: bool, smallest: float = 1e-3, legend: str = "lower right") -> None:
+    """Shares on both axes, the false-alarm axis logarithmic from ``smallest`` or linear."""
     axes.set_ylim(-0.02, 1.02)
     if log:
         axes.set_xscale("log")
@@ -539,4 +672,61 @@ def _draw_curves(axes, curves: dict[str, RocCurve], log: bool, smallest: float) 
         axes.set_xlim(-0.02, 1.02)
         axes.set_aspect("equal")
     axes.grid(True, alpha=0.3)
-    axes.legend(loc="lower right", fontsize=8)
+    axes.legend(loc=legend, fontsize=8)
+
+
+def _draw_per_run(axes, per_run: dict[str, PerRun], colours: dict[str, str]) -> None:
+    """The per-run ROC of each detector, its own threshold's point marked."""
+    from illusion.viz.plots import literal
+
+    within = next(iter(per_run.values())).stages
+    _chance(axes, np.array([0.0, 1.0]))
+    for name, numbers in per_run.items():
+        curve, colour = numbers.curve, colours[name]
+        if curve.auc is None:
+            axes.plot([], [], color=colour, label=literal(f"{name} (no statistic in an arm)"))
+        else:
+            label = literal(f"{name} (AUC {curve.auc:.3f})")
+            axes.plot(curve.false_alarm, curve.detection, color=colour, linewidth=1.5, label=label)
+        fa, det = numbers.false_alarm, numbers.detection
+        if fa.p is not None and det.p is not None:
+            label = literal(
+                f"{name} at its threshold: {det.alarmed}/{det.runs} caught, "
+                f"{fa.alarmed}/{fa.runs} false"
+            )
+            axes.plot(
+                [fa.p], [det.p], "o", color=colour, markersize=7, markeredgecolor="black",
+                zorder=5, label=label,
+            )  # fmt: skip
+    axes.set_title(f"per-run ROC: largest statistic over stages 1-{within}", fontsize=10)
+    axes.set_xlabel(f"false alarm (share of honest runs, within {within} stages)")
+    axes.set_ylabel(f"detection (share of attacked runs, within {within} stages)")
+    _unit_axes(axes, log=False, legend="best")
+
+
+def _draw_first_alarm(axes, per_run: dict[str, PerRun], colours: dict[str, str]) -> None:
+    """Each detector's Kaplan-Meier ``F(k)`` of the attacked runs' first alarm, ``T`` dotted."""
+    from illusion.viz.plots import literal
+
+    within = next(iter(per_run.values())).stages
+    end = max((n.first_alarm.end for n in per_run.values()), default=0)
+    right = max(end, within, 2) * 1.3
+    for name, numbers in per_run.items():
+        km = numbers.first_alarm
+        median = "median never" if km.median is None else f"median {km.median:g}"
+        label = literal(f"{name} ({median}; {km.censored} of {km.runs} censored)")
+        if km.runs == 0:
+            axes.plot([], [], color=colours[name], label=literal(f"{name} (no statistic)"))
+            continue
+        x = np.concatenate([[1.0], km.stage, [max(km.end, 1)]])
+        y = np.concatenate([[0.0], km.alarmed, [km.alarmed[-1] if km.alarmed.size else 0.0]])
+        axes.step(x, y, where="post", color=colours[name], linewidth=1.5, label=label)
+    axes.axvline(within, color="#616161", linestyle=":", linewidth=1.0, label=f"T = {within}")
+    axes.set_xscale("log")
+    axes.set_xlim(0.9, right)
+    axes.set_ylim(-0.02, 1.02)
+    axes.set_title("time to first alarm (attacked runs, Kaplan-Meier)", fontsize=10)
+    axes.set_xlabel("stage k")
+    axes.set_ylabel("share of attacked runs alarmed by stage k")
+    axes.grid(True, alpha=0.3)
+    axes.legend(loc="best", fontsize=8)
