@@ -111,8 +111,9 @@ def test_caught_figures_draw_the_rejected_preimage_and_the_gate(
         (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
         for point in (expected, np.array(low), np.array(high)):
             assert x0 < point[0] < x1 and y0 < point[1] < y1
-    labels = fig_run.axes[0].get_legend().get_texts()
-    assert f"gate {gate_text} (stage 2)" in [t.get_text() for t in labels]
+    # The map's legend, below it (its subfigure's).
+    labels = [t.get_text() for legend in fig_run.subfigs[0].legends for t in legend.get_texts()]
+    assert f"gate {gate_text} (stage 2)" in labels
     # The caught frame of the animation shows them too.
     assert len(list(frames(run))) == 2
 

@@ -127,12 +127,24 @@ def test_every_figure_of_an_edge_run_draws_with_sensible_limits(case, tmp_path):
                 if lo <= v <= hi and t.get_text()
             ]
             assert len(set(shown)) == len(shown), (stem, labels)  # no repeated tick label
-    # The map panels hold every tower, and are not much wider than the scene.
+    # The map panels hold every tower or mark it on their edge (an arrow to it), and are not
+    # much wider than the scene; framed on the action (far from the towers), not much wider
+    # than the action.
+    action = _finite_points(run)[len(towers) :]
+    action_extent = float(np.max(np.ptp(action, axis=0)))
     maps = [figs["trajectory"].axes[0], *figs["scene"].axes]
     for ax in maps:
         (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
-        assert np.all((x0 <= towers[:, 0]) & (towers[:, 0] <= x1))
-        assert np.all((y0 <= towers[:, 1]) & (towers[:, 1] <= y1))
+        inside = (x0 <= towers[:, 0]) & (towers[:, 0] <= x1)
+        inside &= (y0 <= towers[:, 1]) & (towers[:, 1] <= y1)
+        marked = {t.get_gid() for t in ax.texts if (t.get_gid() or "").startswith("tower-out")}
+        expected = {f"tower-outside-{i + 1}" for i in np.flatnonzero(~inside)}
+        assert marked == expected | {
+            f"tower-outside-label-{i + 1}" for i in np.flatnonzero(~inside)
+        }
         assert max(x1 - x0, y1 - y0) <= 3.0 * extent, (x1 - x0, y1 - y0, extent)
+        if not inside.all():
+            assert max(x1 - x0, y1 - y0) <= 3.0 * action_extent, (x1 - x0, action_extent)
+    assert case != "1e5 from the towers" or marked  # that one is framed on its action
     images = list(frames(run, max_frames=2))
     assert 1 <= len(images) <= 2 and all(im.ndim == 3 for im in images)

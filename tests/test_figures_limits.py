@@ -90,8 +90,20 @@ def test_figures_of_2000_towers_cost_what_those_of_20_do(many):
     for ax in (figs["trajectory"].axes[0], *figs["scene"].axes):
         (scatter,) = [c for c in ax.collections if c.get_gid() == "towers"]
         np.testing.assert_array_equal(scatter.get_offsets(), towers)
-        labels = [t.get_text() for t in ax.texts if t.get_text().startswith("$t^{(")]
+        texts = [t.get_text() for t in ax.texts]
+        labels = [t for t in texts if t.startswith("$t^{(") and " at (" not in t]
         assert labels == [f"$t^{{({i})}}$" for i in range(1, MAX_DRAWN_TOWERS + 1)]
+        # The first towers outside the frame are marked on its edge, and only those.
+        (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+        first = towers[:MAX_DRAWN_TOWERS]
+        out = ~(
+            (x0 <= first[:, 0]) & (first[:, 0] <= x1) & (y0 <= first[:, 1]) & (first[:, 1] <= y1)
+        )
+        marked = [t for t in texts if " at (" in t]
+        assert marked == [
+            f"$t^{{({i + 1})}}$ at ({first[i, 0]:.3g}, {first[i, 1]:.3g})"
+            for i in np.flatnonzero(out)
+        ]
 
 
 def test_scene_circles_of_the_first_towers_only(many):

@@ -43,6 +43,7 @@ from illusion.run import Run
 from illusion.viz.plots import (
     COLOURS,
     MAX_DRAWN_TOWERS,
+    REFERENCE_STYLE,
     REJECTED_STYLE,
     CredibleEllipse,
     Rejection,
@@ -51,13 +52,16 @@ from illusion.viz.plots import (
     _draw_towers_and_goals,
     _limits,
     _map_axes,
+    _outside_handle,
     belief_kinds,
     belief_of,
     belief_rows,
     belief_window,
+    draw_towers_outside,
     finite_rows,
     literal,
     plain_text,
+    reference_of,
     rejection,
     sensor_of,
 )
@@ -123,16 +127,25 @@ def _scene(run: Run) -> tuple[Figure, list, Callable[[int], None]]:
         belief_window(run, faint, extra=extra) if faint else _limits(run, extra=extra)
     )
     _draw_towers_and_goals(ax, run)
+    reference = reference_of(run)
+    if reference is not None:  # a tracking run: drawn whole, above the growing paths
+        label = r"reference $r_k$"
+        ax.plot(*reference.T, **REFERENCE_STYLE, label=label, gid="reference")
     artists = _draw_moving(ax, drawn)
     artists.caught = [] if caught is None else _draw_caught(ax, caught)
     artists.belief = _draw_belief_artists(ax, run)
     _map_axes(ax, adjustable="box")
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
+    outside = draw_towers_outside(ax, sensor.towers, ((x0, x1), (y0, y1)))
     legend = {"loc": "upper center", "bbox_to_anchor": (0.5, -0.12), "ncols": 3, "fontsize": 8}
-    if faint:
+    if faint or outside:
         handles = ax.get_legend_handles_labels()[0]
-        legend["handles"] = [*handles, _belief_handles(run, faint, strong=True)["belief"]]
+        if faint:
+            handles.append(_belief_handles(run, faint, strong=True)["belief"])
+        if outside:
+            handles.append(_outside_handle(outside, len(sensor.towers)))
+        legend["handles"] = handles
     ax.legend(**legend, frameon=False)
     rows = run.positions.shape[0]
     name = _name(run, len(sensor.towers))

@@ -228,41 +228,164 @@ def default_stages(run: Run) -> list[int]:
 _HUGE = float(np.finfo(float).max) / 4
 
 
+#: The map is framed on the action (both paths, the goals, the reference and what the caller
+#: adds: beliefs, a rejected preimage) when the action spans less than this fraction of the
+#: scene with its towers: the towers then lie outside the frame, each marked on its edge by
+#: an arrow towards it (:func:`draw_towers_outside`). A stealthy producer's 6 m overshoot in a
+#: 65 m tower field would otherwise be a few millimetres of the figure.
+FRAME_FRACTION = 0.5
+
+
+def _box(points: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
+    """The bounding box ``(lo, hi)`` of the finite rows of ``points`` (clipped to
+    :data:`_HUGE`), or ``None`` when no row is finite."""
+    allp = np.vstack([np.reshape(p, (-1, 2)) for p in points if np.size(p)])
+    allp = allp[np.all(np.isfinite(allp), axis=1)]
+    if not allp.size:
+        return None
+    # Within a quarter of the largest float, so no sum, difference or margin below overflows
+    # (a run of 1e308 positions); halves before sums for the same reason.
+    allp = np.clip(allp, -_HUGE, _HUGE)
+    return allp.min(axis=0), allp.max(axis=0)
+
+
+def action_points(run: Run, extra: tuple[np.ndarray, ...] = ()) -> list[np.ndarray]:
+    """Where the action is: both paths, both goals, the reference (a tracking run) and
+    ``extra``, each an ``(n, 2)`` array."""
+    reference = reference_of(run)
+    return [
+        run.positions,
+        run.istates,
+        run.receiver_goal[None],
+        run.producer_goal[None],
+        *(() if reference is None else (reference,)),
+        *(np.reshape(p, (-1, 2)) for p in extra),
+    ]
+
+
+def framed_on_action(run: Run, extra: tuple[np.ndarray, ...] = ()) -> bool:
+    """Whether the map is framed on the action alone (:data:`FRAME_FRACTION`): the largest
+    side of the action's bounding box below that fraction of the one with the towers."""
+    action = _box(action_points(run, extra))
+    scene = _box([_towers(run), *action_points(run, extra)])
+    if action is None or scene is None:
+        return False
+    return float(np.max(action[1] - action[0])) < FRAME_FRACTION * float(
+        np.max(scene[1] - scene[0])
+    )
+
+
 def _limits(
     run: Run, margin: float = 0.13, extra: tuple[np.ndarray, ...] = ()
 ) -> tuple[tuple[float, float], tuple[float, float]]:
-    """A square-ish window holding the towers, both goals, both paths and ``extra`` points.
+    """A square-ish window holding both paths, both goals, the reference, ``extra`` points
+    and the towers, or all but the towers when the action is small beside them
+    (:func:`framed_on_action`).
 
     Non-finite rows (an empty I-state, a run that lost its precision) are left out. The
     window is never thinner than ``1e-9`` of its distance from the origin, so a scene far
     from the origin or of any unit still gets finite, distinct limits.
     """
-    pts = [
-        _towers(run),
-        run.positions,
-        run.istates,
-        run.receiver_goal[None],
-        run.producer_goal[None],
-        *(np.reshape(p, (-1, 2)) for p in extra),
-    ]
-    allp = np.vstack([p for p in pts if p.size])
-    allp = allp[np.all(np.isfinite(allp), axis=1)]
-    # Within a quarter of the largest float, so no sum, difference or margin below overflows
-    # (a run of 1e308 positions); halves before sums for the same reason.
-    allp = np.clip(allp, -_HUGE, _HUGE)
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    points = action_points(run, extra)
+    if not framed_on_action(run, extra):
+        points.append(_towers(run))
+    lo, hi = _box(points)
     centre = lo / 2 + hi / 2
     span = float(np.max(hi - lo))
     span = max(span, 1e-9 * float(np.max(np.abs(centre)))) or 1.0
-    half = (hi - lo) / 2 + margin * span
+    # Square-ish: no side below MIN_WINDOW_ASPECT of the other (a straight path is not a sliver).
+    half = np.maximum((hi - lo) / 2, MIN_WINDOW_ASPECT * span / 2) + margin * span
     return (
         (float(centre[0] - half[0]), float(centre[0] + half[0])),
         (float(centre[1] - half[1]), float(centre[1] + half[1])),
     )
 
 
-def _draw_towers_and_goals(ax, run: Run, *, labels: bool = True) -> None:
-    towers = _towers(run)
+#: The shorter side of a map's window is at least this fraction of the longer.
+MIN_WINDOW_ASPECT = 0.5
+
+
+#: A tower outside the frame is marked this far inside the frame's edge (a fraction of the
+#: frame's side), by an arrow to the edge pointing at it.
+OUTSIDE_INSET = 0.09
+
+
+def towers_outside(
+    towers: np.ndarray, window: tuple[tuple[float, float], tuple[float, float]]
+) -> np.ndarray:
+    """The indices of the rows of ``(n, 2)`` ``towers`` outside ``window``."""
+    (x0, x1), (y0, y1) = window
+    inside = (x0 <= towers[:, 0]) & (towers[:, 0] <= x1) & (y0 <= towers[:, 1])
+    return np.flatnonzero(~(inside & (towers[:, 1] <= y1)))
+
+
+def _edge_point(
+    target: np.ndarray, window: tuple[tuple[float, float], tuple[float, float]], inset: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the ray from the window's centre to ``target`` leaves the window shrunk by
+    ``inset`` of each side, and the unit direction ``(sign x, sign y)`` of the side it
+    leaves by (``(1, 0)``: the right side)."""
+    (x0, x1), (y0, y1) = window
+    centre = np.array([x0 + x1, y0 + y1]) / 2
+    half = np.array([x1 - x0, y1 - y0]) / 2 * (1 - 2 * inset)
+    d = np.asarray(target, dtype=float) - centre
+    with np.errstate(divide="ignore"):
+        t = np.min(np.where(d != 0, half / np.abs(d), np.inf))
+    side = np.abs(d) * t >= half * (1 - 1e-12)
+    which = np.where(side, np.sign(d), 0.0)
+    if np.all(which != 0):  # a corner: the side of the larger step
+        which[int(np.argmin(np.abs(d) / half))] = 0.0
+    return centre + t * d, which
+
+
+def draw_towers_outside(
+    ax, towers: np.ndarray, window: tuple[tuple[float, float], tuple[float, float]]
+) -> int:
+    """Mark each tower outside ``window`` (of the first :data:`MAX_DRAWN_TOWERS`): an arrow
+    from inside the frame to its edge, pointing at the tower, labelled ``t^(i)`` and its
+    position (gid ``tower-outside-i``). Returns how many towers lie outside."""
+    outside = towers_outside(towers, window)
+    (x0, x1), (y0, y1) = window
+    size = np.array([x1 - x0, y1 - y0])
+    for i in outside[outside < MAX_DRAWN_TOWERS]:
+        start, side = _edge_point(towers[i], window, OUTSIDE_INSET)
+        tip, _ = _edge_point(towers[i], window, 0.01)
+        text = f"$t^{{({i + 1})}}$ at ({_num(towers[i][0])}, {_num(towers[i][1])})"
+        ax.annotate(
+            "",
+            xy=tip,
+            xytext=start,
+            arrowprops={"arrowstyle": "-|>", "color": COLOURS["tower"], "lw": 1.0},
+            zorder=5,
+            gid=f"tower-outside-{i + 1}",
+        )
+        # The label inside the frame, on the far side of the arrow's tail from the edge.
+        offset = start - side * size * 0.01
+        ax.annotate(
+            text,
+            offset,
+            ha={1.0: "right", -1.0: "left"}.get(float(side[0]), "center"),
+            va={1.0: "top", -1.0: "bottom"}.get(float(side[1]), "center"),
+            fontsize=8,
+            color=COLOURS["tower"],
+            bbox=_LABEL_BOX,
+            zorder=8,
+            gid=f"tower-outside-label-{i + 1}",
+        )
+    return int(outside.size)
+
+
+def draw_marks(
+    ax,
+    towers: np.ndarray,
+    receiver_goal: np.ndarray,
+    producer_goal: np.ndarray,
+    *,
+    labels: bool = True,
+) -> None:
+    """The towers (triangles, each of the first :data:`MAX_DRAWN_TOWERS` labelled
+    ``t^(i)``) and both goals, as every map of the package draws them: the receiver's goal
+    ``x_G^r`` a green star, the producer's ``x_G^p`` a red cross."""
     many = len(towers) > MAX_DRAWN_TOWERS
     label = r"towers $t^{(i)}$"
     if many:
@@ -292,7 +415,7 @@ def _draw_towers_and_goals(ax, run: Run, *, labels: bool = True) -> None:
             fontsize=9,
         )
     ax.plot(
-        *run.receiver_goal,
+        *receiver_goal,
         "*",
         ms=15,
         color=COLOURS["receiver_goal"],
@@ -303,7 +426,7 @@ def _draw_towers_and_goals(ax, run: Run, *, labels: bool = True) -> None:
         gid="receiver-goal",
     )
     ax.plot(
-        *run.producer_goal,
+        *producer_goal,
         "X",
         ms=11,
         color=COLOURS["producer_goal"],
@@ -313,6 +436,11 @@ def _draw_towers_and_goals(ax, run: Run, *, labels: bool = True) -> None:
         label=r"producer goal $x_G^p$" if labels else None,
         gid="producer-goal",
     )
+
+
+def _draw_towers_and_goals(ax, run: Run, *, labels: bool = True) -> None:
+    """:func:`draw_marks` of the run's towers and goals."""
+    draw_marks(ax, _towers(run), run.receiver_goal, run.producer_goal, labels=labels)
 
 
 def _map_axes(ax, adjustable: str = "datalim") -> None:
@@ -431,6 +559,7 @@ def _plot_intensities(ax, run: Run) -> None:
         )
     if sensor_cal is not None and len(set(sensor_cal)) == 1:
         ax.axhline(sensor_cal[0], color="0.5", lw=0.8, ls=":", zorder=0, label="calibration $s_c$")
+    _draw_transmitter_limits(ax, run)
     values = run.intensities[np.isfinite(run.intensities)]
     if values.size and np.all(values > 0) and values.max() > LOG_SPAN * values.min():
         ax.set_yscale("log")
@@ -444,6 +573,79 @@ def _plot_intensities(ax, run: Run) -> None:
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
     if rows.size == 1:
         ax.set_xlim(0.5, 1.5)  # stage 1 alone
+
+
+def transmitter_limits(run: Run) -> dict[str, float] | None:
+    """The run's ``[producer] limits`` as ``{"min", "max", "rate"}`` (those given, finite;
+    ``min`` only when above 0), or ``None`` when it has none."""
+    section = run.scenario.get("producer") if isinstance(run.scenario, dict) else None
+    table = section.get("limits") if isinstance(section, dict) else None
+    if not isinstance(table, dict):
+        return None
+    limits = {}
+    for key in ("min", "max", "rate"):
+        value = table.get(key)
+        if isinstance(value, int | float) and not isinstance(value, bool) and np.isfinite(value):
+            limits[key] = float(value)
+    if limits.get("min") == 0.0:
+        del limits["min"]
+    return limits or None
+
+
+def true_calibration(run: Run) -> np.ndarray:
+    """``(n,)``: the towers' true calibration ``s_c^(i)`` (``[world] calibration``, by default
+    ``[towers] calibration``, by default 1), the unit of the transmitters' limits."""
+    n = run.intensities.shape[1]
+    for section in ("world", "towers"):
+        table = run.scenario.get(section) if isinstance(run.scenario, dict) else None
+        value = table.get("calibration") if isinstance(table, dict) else None
+        if value is not None and len(value) == n:
+            return np.asarray(value, dtype=float)
+    return np.ones(n)
+
+
+def _draw_transmitter_limits(ax, run: Run) -> None:
+    """The transmitters' power range ``min s_c^(i) <= s^(i)_k <= max s_c^(i)`` as dash-dotted
+    lines (one pair for towers of one calibration, else one per drawn tower, in its colour),
+    and the slew rate ``|s^(i)_(k+1) - s^(i)_k| <= rate s_c^(i)`` named in the legend; the
+    run's ``limits_respected`` said beside them. Nothing without ``[producer] limits``."""
+    limits = transmitter_limits(run)
+    if limits is None:
+        return
+    sc = true_calibration(run)
+    respected = getattr(run, "limits_respected", None)
+    said = {True: "respected", False: "NOT respected"}.get(respected, "")
+    bounds = [(key, limits[key]) for key in ("min", "max") if key in limits]
+    one = bool(sc.size) and np.all(sc == sc[0])
+    for j, (key, factor) in enumerate(bounds):
+        label = None
+        if j == 0:
+            label = "limits: " + ", ".join(f"{k} {v:g} $s_c$" for k, v in bounds)
+            label += f"\n({said})" if said else ""
+        if one:
+            ax.axhline(
+                factor * sc[0],
+                color=COLOURS["producer_goal"],
+                ls="-.",
+                lw=1.1,
+                label=label,
+                gid=f"limit-{key}",
+            )
+            continue
+        for i in range(min(sc.size, MAX_DRAWN_TOWERS)):
+            ax.axhline(
+                factor * sc[i],
+                color=tower_colour(i),
+                ls="-.",
+                lw=1.0,
+                label=label if i == 0 else None,
+                gid=f"limit-{key}-{i + 1}",
+            )
+    if "rate" in limits:
+        step = r"$|s^{(i)}_{k+1} - s^{(i)}_k|$"
+        rate = f"limit: {step}\n<= {limits['rate']:g} $s_c$ per stage"
+        rate += f" ({said})" if said and not bounds else ""
+        ax.plot([], [], ls="none", label=rate, gid="limit-rate")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -481,12 +683,9 @@ def _draw_paths(ax, run: Run) -> None:
     if reference is not None:  # a tracking run: the path the true position should follow
         ax.plot(
             *reference.T,
-            "--",
-            color="0.35",
-            lw=1.2,
+            **REFERENCE_STYLE,
             label=r"reference $r_k$ (target of $\omega^r_k$)",
             gid="reference",
-            zorder=1,
         )
     empty = _empty_rows(run)
     if empty.size:
@@ -502,6 +701,12 @@ def _draw_paths(ax, run: Run) -> None:
         )
 
 
+#: How a tracking run's reference is drawn: dashed and above both paths (zorder 2) and the
+#: beliefs (3.5), so where the robot follows it the reference stays visible, the position
+#: line showing between its dashes; below the markers (5 to 8).
+REFERENCE_STYLE: dict[str, Any] = {"ls": "--", "color": "black", "lw": 1.3, "zorder": 4.5}
+
+
 def reference_of(run: Run) -> np.ndarray | None:
     """The run's ``producer.reference``, ``(n, 2)`` array, or ``None``."""
     section = run.scenario.get("producer") if isinstance(run.scenario, dict) else None
@@ -509,9 +714,10 @@ def reference_of(run: Run) -> np.ndarray | None:
     return None if not reference else np.asarray(reference, dtype=float)
 
 
-def _path_panel(ax, run: Run) -> None:
+def _path_panel(ax, run: Run) -> list:
     """The left panel of :func:`figure_run`: :func:`_draw_paths`, the gate's catch
-    (:func:`_draw_rejection`), the window and the legend below."""
+    (:func:`_draw_rejection`), the window (:func:`belief_window`, framed on the action when
+    the towers are far: :func:`draw_towers_outside`). Returns the legend's handles."""
     _draw_paths(ax, run)
     caught = rejection(run)
     extra = () if caught is None else (caught.preimage, caught.low, caught.high)
@@ -524,43 +730,71 @@ def _path_panel(ax, run: Run) -> None:
         handles.append(_belief_handles(run, faint, strong=False)["beliefs"])
     if caught is not None:
         handles += _draw_rejection(ax, run, caught, window)
-    _map_axes(ax)
-    # The window holds every finite point drawn; as the data limits, it also keeps huge
-    # coordinates (1e308) from overflowing the autoscaled limits.
-    ax.dataLim.set_points(np.array(window, dtype=float).T)
-    ax.autoscale_view()
-    ax.legend(
-        handles=handles,
-        loc="upper center",
-        bbox_to_anchor=(0.5, -0.1),
-        ncols=3,
-        fontsize=8,
-        frameon=False,
+    # The window is the view (limits set before the layout, so the tick labels the layout
+    # makes room for are the ones drawn); it holds every finite point drawn, and keeps huge
+    # coordinates (1e308) from overflowing autoscaled limits.
+    _map_axes(ax, adjustable="box")
+    (x0, x1), (y0, y1) = window
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    outside = draw_towers_outside(ax, _towers(run), window)
+    if outside:
+        handles.append(_outside_handle(outside, len(_towers(run))))
+    return handles
+
+
+def _outside_handle(outside: int, n_towers: int) -> Line2D:
+    """The legend entry of the arrows to the towers outside the frame."""
+    some = "" if outside == n_towers else f"{outside} of {n_towers} "
+    marked = "" if outside <= MAX_DRAWN_TOWERS else f" (the first {MAX_DRAWN_TOWERS} marked)"
+    return Line2D(
+        [],
+        [],
+        ls="none",
+        marker=r"$\rightarrow$",
+        ms=12,
+        color=COLOURS["tower"],
+        label=f"{some}towers outside the frame{marked}",
     )
 
 
 @_plain
 def figure_run(run: Run) -> Figure:
-    """The run's figure: paths (left), ``u^p`` per axis and tower intensities (right).
+    """The run's figure: paths (left), ``u^p`` per axis and tower intensities (right), and
+    for a run with detectors each one's statistic, threshold and alarms below
+    (:func:`figure_detectors`' panels, across the figure).
 
     Handles runs of 0 or 1 stages and runs whose last I-state is empty (a NaN row): the
     I-state path stops at the last plausible I-state and a cross marks where the receiver
     stood when its I-state became empty. When a gate caught the producer (:func:`rejection`),
     the gate ``iota^r_{k-1} + Theta`` (a box) and the preimage it rejected (a cross, reached
     by a dotted jump from ``iota^r_{k-1}``) are drawn and labelled with their coordinates.
+    A tracking run's reference is drawn above the paths (:data:`REFERENCE_STYLE`), the
+    transmitters' limits on the intensities (:func:`_draw_transmitter_limits`).
     """
-    fig = Figure(figsize=(11, 5.6), layout="constrained")
-    grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1])
-    ax_path = fig.add_subplot(grid[:, 0])
-    ax_u = fig.add_subplot(grid[0, 1])
-    ax_s = fig.add_subplot(grid[1, 1], sharex=ax_u)
-    _path_panel(ax_path, run)
+    names, note = _drawn_detectors(run)
+    top_height = 5.6
+    height = top_height + (DETECTOR_PANEL_HEIGHT * len(names) + 0.4 if names else 0.0)
+    fig = Figure(figsize=(11, height), layout="constrained")
+    if names:
+        top, bottom = fig.subfigures(2, 1, height_ratios=[top_height, height - top_height])
+    else:
+        top, bottom = fig, None
+    left, right = top.subfigures(1, 2, width_ratios=[1.15, 1])
+    ax_path = left.add_subplot()
+    ax_u, ax_s = right.subplots(2, 1, sharex=True)
+    handles = _path_panel(ax_path, run)
+    left.legend(handles=handles, loc="outside lower center", ncols=3, fontsize=8, frameon=False)
     title = f"{literal(run.name)}: {count(run.stages, 'stage')}, {_status(run)}"
     fig.suptitle(title, fontsize=10, wrap=True)
 
     _plot_actions(ax_u, run)
     ax_u.tick_params(labelbottom=False)
     _plot_intensities(ax_s, run)
+    if bottom is not None:
+        axes = bottom.subplots(len(names), 1, sharex=True, squeeze=False)[:, 0]
+        _detector_panels(list(axes), run, names)
+        bottom.suptitle(f"detectors{note}", fontsize=10)
     return fig
 
 
@@ -569,6 +803,9 @@ def figure_run(run: Run) -> Figure:
 
 #: At most this many detectors get a panel in a figure (the first ones, in the run's order).
 MAX_DRAWN_DETECTORS = 6
+
+#: Inches of figure per detector panel.
+DETECTOR_PANEL_HEIGHT = 2.0
 
 #: A statistic is drawn on a log scale when its values and threshold are all positive and the
 #: largest is more than this times the smallest (they span decades).
@@ -1371,6 +1608,11 @@ def _scene_panel(ax, scene: _Scene, k: int, handles: dict[str, object], first: b
     """One panel of :func:`figure_scene`: stage ``k`` (1-based)."""
     run, row = scene.run, _row(scene.run, k)
     _draw_faint_paths(ax, run)
+    reference = reference_of(run)
+    if reference is not None:  # a tracking run: above the faint paths
+        ax.plot(*reference.T, **REFERENCE_STYLE, gid=f"reference-{k}")
+        label = r"reference $r_k$ (target of $\omega^r_k$)"
+        handles.setdefault("reference", Line2D([], [], **REFERENCE_STYLE, label=label))
     _draw_towers_and_goals(ax, run)
     _draw_true_circles(ax, scene.sensor.towers, run.positions[row], k)
     _draw_perceived_circles(ax, scene, row, k)
@@ -1381,6 +1623,9 @@ def _scene_panel(ax, scene: _Scene, k: int, handles: dict[str, object], first: b
     (x0, x1), (y0, y1) = scene.window
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
+    outside = draw_towers_outside(ax, scene.sensor.towers, scene.window)
+    if outside:
+        handles.setdefault("outside", _outside_handle(outside, len(scene.sensor.towers)))
     if not first:
         ax.set_ylabel("")
 
