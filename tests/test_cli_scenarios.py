@@ -108,11 +108,13 @@ def test_each_description_is_the_first_sentence_of_the_leading_comment():
             if not line.startswith("#") or line.strip() == "#":
                 break
             comment.append(line[1:].strip())
-        joined = " ".join(comment)
-        assert item.description, item.name
-        assert joined.startswith(item.description), item.name
-        assert item.description[-1] in ".?!", item.name
+        joined = " ".join(" ".join(comment).split())
         assert "\n" not in item.description
+        if not joined:  # no opening comment: said from its tables
+            assert item.description.startswith(("varies ", "receiver ", "producer ", "(no "))
+            continue
+        assert joined.startswith(item.description), item.name
+        assert item.description == joined or item.description[-1] in ".?!", item.name
 
 
 def test_descriptions_by_hand():
@@ -131,10 +133,12 @@ def test_descriptions_by_hand():
         "0.5 dB of noise, the rest"
     )
     # A comment after a key is not the file's leading comment.
-    assert describe('name = "x"\n# late\n[receiver]\nmodel = "advanced"\n') == (
-        "receiver advanced, producer ?"
+    assert describe('name = "x"\n# late\n[receiver]\nmodel = "advanced"\n') == ("receiver advanced")
+    assert describe('[producer]\npolicy = "lqr"\n') == "producer lqr"
+    assert describe('[receiver]\nmodel = "kalman"\n[producer]\npolicy = "stealth"\n') == (
+        "receiver kalman, producer stealth"
     )
-    assert describe('[producer]\npolicy = "lqr"\n') == "receiver simple, producer lqr"
+    assert describe('name = "x"\n') == "(no opening comment)"
     assert describe(
         'scenario = "a.toml"\n[grid]\n"receiver.gain" = [1]\n[random]\nn = 2\n"x.y" = {}\n',
         kind="sweep",
@@ -438,7 +442,7 @@ def test_a_file_added_to_the_folders_is_listed(tmp_path, monkeypatch, capsys):
     (folder / "notes.txt").write_text("", encoding="utf-8")
     monkeypatch.setattr(shipped, "shipped_folder", lambda: folder)
     assert [(i.name, i.kind, i.description) for i in shipped_files()] == [
-        ("tracking", "scenario", "receiver simple, producer mpc"),
+        ("tracking", "scenario", "producer mpc"),
         ("sweeps/tracking", "sweep", "Tracking over gains."),
     ]
     (folder / "another.toml").write_text("# Another one.\n", encoding="utf-8")

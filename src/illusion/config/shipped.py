@@ -225,8 +225,9 @@ def describe(text: str, kind: Kind = "scenario") -> str:
     """One line that says what a shipped file is: the first sentence of its leading comment
     (:func:`leading_comment`, :func:`first_sentence`).
 
-    A file without one is described from its tables: ``receiver MODEL, producer POLICY`` for a
-    scenario, ``varies FIELDS of BASE`` for a sweep; a file that is not valid TOML says so.
+    A file without one is described from its tables: ``receiver MODEL, producer POLICY`` (as
+    far as the file sets them) for a scenario, ``varies FIELDS of BASE`` for a sweep; a file
+    that is not valid TOML says so.
     """
     sentence = first_sentence(leading_comment(text))
     if sentence:
@@ -244,9 +245,12 @@ def describe(text: str, kind: Kind = "scenario") -> str:
             if key != "n"
         ]
         return f"varies {', '.join(fields) or 'nothing'} of {data.get('scenario', '?')}"
-    receiver = data.get("receiver") if isinstance(data.get("receiver"), dict) else {}
-    producer = data.get("producer") if isinstance(data.get("producer"), dict) else {}
-    return f"receiver {receiver.get('model', 'simple')}, producer {producer.get('policy', '?')}"
+    said = [
+        f"{section} {data[section][key]}"
+        for section, key in (("receiver", "model"), ("producer", "policy"))
+        if isinstance(data.get(section), dict) and key in data[section]
+    ]
+    return ", ".join(said) or "(no opening comment)"
 
 
 # ---------------------------------------------------------------------------------------------
