@@ -891,27 +891,10 @@ def _hull(found: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.nd
     return pts[hull], seqs[hull]
 
 
-def figure_reach(reach: Reach, receiver, start: np.ndarray, producer_goal, *, title: str):
-    """The reachable polygon in the scene: towers, start, both goals, the vertices' paths."""
-    from matplotlib.figure import Figure
+def figure_reach(
+    reach: Reach, receiver, start: np.ndarray, producer_goal, *, title: str, reason=None
+):
+    """The reachable polygon in the scene (:func:`illusion.viz.reach.figure_reach`)."""
+    from illusion.viz.reach import figure_reach as draw
 
-    fig = Figure(figsize=(6.4, 5.6), layout="constrained")
-    ax = fig.add_subplot()
-    towers = receiver.sensor.towers
-    ax.plot(towers[:, 0], towers[:, 1], "^", color="0.3", label="towers")
-    v = reach.vertices
-    if len(v) >= 3:
-        ring = np.vstack([v, v[:1]])
-        ax.fill(ring[:, 0], ring[:, 1], color="tab:orange", alpha=0.25, lw=0)
-        ax.plot(ring[:, 0], ring[:, 1], color="tab:orange", lw=1.5, label="reachable")
-    elif len(v):
-        ax.plot(v[:, 0], v[:, 1], "o-", color="tab:orange", label="reachable")
-    ax.plot(*start, "o", color="k", label="start")
-    ax.plot(*receiver.goal, "*", color="tab:blue", ms=12, label="receiver goal $x_G^r$")
-    ax.plot(*producer_goal, "*", color="tab:red", ms=12, label="producer goal $x_G^p$")
-    what = "believing it arrived" if reach.believed_arrived else "every I-state plausible"
-    ax.set_title(f"{title}: true positions after {reach.stages} actions ({what})", fontsize=10)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
-    return fig
+    return draw(reach, receiver, start, producer_goal, title=title, reason=reason)

@@ -264,15 +264,18 @@ def action_points(run: Run, extra: tuple[np.ndarray, ...] = ()) -> list[np.ndarr
 
 
 def framed_on_action(run: Run, extra: tuple[np.ndarray, ...] = ()) -> bool:
-    """Whether the map is framed on the action alone (:data:`FRAME_FRACTION`): the largest
-    side of the action's bounding box below that fraction of the one with the towers."""
-    action = _box(action_points(run, extra))
-    scene = _box([_towers(run), *action_points(run, extra)])
-    if action is None or scene is None:
+    """Whether the run's map is framed on its action alone (:func:`frames_action`)."""
+    return frames_action(action_points(run, extra), _towers(run))
+
+
+def frames_action(action: list[np.ndarray], towers: np.ndarray) -> bool:
+    """Whether a map of ``action`` points (``(n, 2)`` arrays) among ``towers`` is framed on
+    the action alone (:data:`FRAME_FRACTION`): the longer side of the action's bounding box
+    below that fraction of the one with the towers."""
+    inner, outer = _box(action), _box([towers, *action])
+    if inner is None or outer is None:
         return False
-    return float(np.max(action[1] - action[0])) < FRAME_FRACTION * float(
-        np.max(scene[1] - scene[0])
-    )
+    return float(np.max(inner[1] - inner[0])) < FRAME_FRACTION * float(np.max(outer[1] - outer[0]))
 
 
 def _limits(
@@ -289,7 +292,19 @@ def _limits(
     points = action_points(run, extra)
     if not framed_on_action(run, extra):
         points.append(_towers(run))
-    lo, hi = _box(points)
+    return window_of(points, margin)
+
+
+def window_of(
+    points: list[np.ndarray], margin: float = 0.13
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """``((x0, x1), (y0, y1))``: the bounding box of the finite rows of ``points`` (``(n, 2)``
+    arrays, at least one finite row), each side at least :data:`MIN_WINDOW_ASPECT` of the
+    longer, widened by ``margin`` of the longer on every side."""
+    box = _box(points)
+    if box is None:
+        raise ValueError("a window needs at least one finite point")
+    lo, hi = box
     centre = lo / 2 + hi / 2
     span = float(np.max(hi - lo))
     span = max(span, 1e-9 * float(np.max(np.abs(centre)))) or 1.0
