@@ -321,7 +321,11 @@ class _Console:
 
         key = id(event.notice)
         if event.phase == "begin":
-            tqdm.write(one_line(event.notice.message), file=self.file)
+            line = one_line(event.notice.message)
+            if _bars_shown(tqdm, self.file):
+                tqdm.write(line, file=self.file)  # above the bars, which are drawn again
+            else:  # tqdm.write would draw a bar still within its delay
+                print(line, file=self.file)
             self.file.flush()
             if event.notice.total:
                 self.bars[key] = tqdm(
@@ -337,6 +341,17 @@ class _Console:
             bar.update(event.done - bar.n)
         elif event.phase == "end" and key in self.bars:
             self.bars.pop(key).close()
+
+
+def _bars_shown(tqdm: Any, file: Any) -> bool:
+    """Whether a tqdm bar on ``file`` is on screen (drawn once its delay passed)."""
+    for bar in list(getattr(tqdm, "_instances", ())):
+        drawn = getattr(bar, "last_print_t", 0.0) >= getattr(bar, "start_t", 0.0) + getattr(
+            bar, "delay", 0.0
+        )
+        if getattr(bar, "fp", None) is file and drawn:
+            return True
+    return False
 
 
 @contextmanager

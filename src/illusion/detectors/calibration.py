@@ -1085,14 +1085,17 @@ def _write_disk(
         return
     tmp = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+        except OSError as exc:  # the folder: said once (a full disk, a folder that is a file)
+            _unwritable(path, exc)
+            return
+        os.replace(tmp, path)  # a folder standing at the entry's name: already warned about
         tmp = None
-    except OSError as exc:
-        _unwritable(path, exc)
+    except OSError:
         return
     finally:
         if tmp is not None:
