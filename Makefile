@@ -9,7 +9,7 @@ BIN := $(VENV)/bin
 SYSTEM_PACKAGES := python3-venv
 TEST_SYSTEM_PACKAGES := chromium ffmpeg
 
-.PHONY: install install-dev demo test test-system-packages lint bench clean
+.PHONY: install install-dev demo test test-system-packages lint docs bench clean
 
 $(BIN)/python:
 	@PYTHON=$(PYTHON) sh .ci/system-packages $(SYSTEM_PACKAGES)
@@ -47,6 +47,12 @@ test: test-system-packages install-dev
 lint: install-dev
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+
+# The documentation site (docs/: Markdown pages through MyST, the API reference from the
+# docstrings), built as the test suite builds it: every warning an error, every reference
+# checked. Open out/docs/index.html.
+docs: install-dev
+	$(BIN)/python -m sphinx -W --keep-going -n -q -b html -d out/docs/.doctrees docs out/docs
 
 # The speed benchmark (README, Performance): installs the peers of the bench extra. Its
 # harness is benchmarks/ at the repository's root (not in the wheel), run from here.

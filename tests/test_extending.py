@@ -1,7 +1,7 @@
-"""The README's "How to add ...": a toy receiver, sensor law, producer and detector, each a few
-lines through the public API only (``illusion`` and ``illusion.registry``), used from a
-scenario like the built-in parts, and checked against numbers computed another way: the
-frozen paper runs (``tests/frozen``) and hand calculations.
+"""The docs' "How to add ..." (docs/architecture.md): a toy receiver, sensor law, producer and
+detector, each a few lines through the public API only (``illusion`` and
+``illusion.registry``), used from a scenario like the built-in parts, and checked against
+numbers computed another way: the frozen paper runs (``tests/frozen``) and hand calculations.
 """
 
 from __future__ import annotations
@@ -241,14 +241,15 @@ def test_observers_see_every_stage_as_plain_data():
     assert last.istate.why in run.reason and last.producer_action is None
 
 
-# --- the README's snippets are the code that runs -------------------------------------------
+# --- the documented snippets are the code that runs ----------------------------------------
 
 
 def _readme_snippets() -> dict[str, str]:
-    """The python block of each README section "### How to add a ..."."""
-    text = (Path(__file__).parent.parent / "README.md").read_text(encoding="utf-8")
+    """The python block of each section "## How to add a ..." of docs/architecture.md."""
+    page = Path(__file__).parent.parent / "docs" / "architecture.md"
+    text = page.read_text(encoding="utf-8")
     out = {}
-    for part in text.split("\n### How to add a ")[1:]:
+    for part in text.split("\n## How to add a ")[1:]:
         title = part.split("\n", 1)[0]
         body = part.split("```python\n", 1)[1].split("```", 1)[0]
         out[title] = body
@@ -266,7 +267,7 @@ def test_the_readme_snippets_add_their_parts():
     }
     try:
         for title, code in snippets.items():
-            exec(compile(code, f"README: How to add a {title}", "exec"), {})
+            exec(compile(code, f"docs/architecture.md: How to add a {title}", "exec"), {})
             assert names[title][1] in registry.names(names[title][0])
         data = _paper_lqr(
             receiver={"model": "toy-disk", "radius": 1e3},

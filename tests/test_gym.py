@@ -86,13 +86,13 @@ def test_an_alarm_ends_the_episode_only_with_stop_on_alarm():
             assert info["outcome"] == "terminated" and steps > 1
 
 
-def test_the_readme_example_runs(capsys):
+def test_the_documented_example_runs(capsys):
     from pathlib import Path
 
-    readme = (Path(__file__).parent.parent / "README.md").read_text(encoding="utf-8")
-    section = readme[readme.index("## A Gymnasium environment") :]
+    page = (Path(__file__).parent.parent / "docs" / "gym.md").read_text(encoding="utf-8")
+    section = page[page.index("# A Gymnasium environment") :]
     block = section.split("```python\n", 1)[1].split("```", 1)[0]
-    exec(compile(block, "README", "exec"), {})
+    exec(compile(block, "docs/gym.md", "exec"), {})
     lines = capsys.readouterr().out.splitlines()
     assert [line.split()[:2] for line in lines] == [
         ["expert", "terminated"],
