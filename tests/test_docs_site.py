@@ -127,7 +127,8 @@ def test_the_scenario_reference_has_every_field_and_part(site):
     assert not missing
     for kind in registry.KINDS:
         for part in registry.components(kind):
-            assert part.name in text and part.summary.split("(")[0].strip()[:30] in text
+            summary = part.summary.replace("`", "")
+            assert part.name in text and summary.split("(")[0].strip()[:30] in text
             for own in part.own_fields:
                 assert f"{registry.KINDS[kind].split('.')[0]}.{own}" in text, (part.name, own)
 

@@ -222,7 +222,7 @@ def scenario_reference_lines() -> list[str]:
         rows = [
             [
                 literal(p.name),
-                p.summary.replace("|", "\\|"),
+                _summary_text(p.summary),
                 ", ".join(literal(u) for u in p.uses),
                 ", ".join(literal(r) for r in p.requires),
                 ", ".join(literal(f) for f in p.own_fields),
@@ -249,6 +249,13 @@ def _section_model(annotation: Any) -> type[BaseModel] | None:
         if found is not None:
             return found
     return None
+
+
+def _summary_text(text: str) -> str:
+    """A part's one-line summary as reStructuredText: its single-backtick names literal."""
+    import re
+
+    return re.sub(r"(?<!`)`([^`]+)`(?!`)", r"``\1``", text).replace("|", "\\|")
 
 
 def _plain_doc(text: str) -> str:
