@@ -31,6 +31,7 @@ SUMMARY_KEYS = (
     "seed",
     "producer_goal_reached",
     "tracking_rms",
+    "tracking_lag",
     "limits_respected",
     "final_position",
     "final_istate",
@@ -220,6 +221,20 @@ class Run:
         return float(np.sqrt(np.mean(np.sum((self.positions - ref[index]) ** 2, axis=1))))
 
     @property
+    def tracking_lag(self) -> Any:
+        """Where the robot fell behind a ``producer.reference`` it did not follow (a
+        :class:`~illusion.producers.tracking.Lag`: the robot off the path at the path's end,
+        or at more than half its stages), ``None`` when it followed it or there is none
+        (:func:`illusion.producers.tracking.lag`)."""
+        section = self.scenario.get("producer") if isinstance(self.scenario, dict) else None
+        reference = section.get("reference") if isinstance(section, dict) else None
+        if not reference:
+            return None
+        from illusion.producers.tracking import lag
+
+        return lag(self.positions, np.asarray(reference, dtype=float), self.goal_radius)
+
+    @property
     def limits_respected(self) -> bool | None:
         """Whether every recorded intensity keeps ``producer.limits`` (scaled by the towers'
         true calibration, ``[world] calibration`` else ``[towers] calibration``), by the one
@@ -322,6 +337,7 @@ class Run:
             "seed": self.seed,
             "producer_goal_reached": self.producer_goal_reached,
             "tracking_rms": self.tracking_rms,
+            "tracking_lag": None if self.tracking_lag is None else self.tracking_lag.to_json(),
             "limits_respected": self.limits_respected,
             "final_position": _point(self.final_position),
             "final_istate": None if self.final_istate is None else _point(self.final_istate),
@@ -465,18 +481,54 @@ class Run:
         return f"<Run {self.name!r}: {self.headline()}>"
 
     def headline(self) -> str:
-        """The run in one line: stages, outcome, whether the producer's goal was reached.
+        """The run in one line, leading with what happened to the attack.
 
-        E.g. ``31 stages, terminated; producer goal error 0.00482669 (reached: < goal radius
-        0.01); belief error 0.00434654; illusion`` -- or ``(NOT reached: >= goal radius 0.01)``
-        for a run that terminated (the receiver believes it arrived) away from ``x_G^p``; with
-        detectors, each one's alarms (``; alarms: chi-square 4 (first at stage 2)``).
+        * ``terminated``: ``31 stages, terminated; producer goal error 0.00482669 (reached: <
+          goal radius 0.01); belief error 0.00434654; illusion`` -- or ``(NOT reached: >= goal
+          radius 0.01)`` for a run that terminated (the receiver believes it arrived) away from
+          ``x_G^p``; ``no illusion`` when the receiver's belief is the truth. A detector that
+          alarmed caught the attack even if the run went on: ``56 stages, terminated, but
+          caught at stage 2 by chi-square and window; ...`` (no ``illusion`` then: it was
+          seen).
+        * ``detected`` (``[run] stop_on_alarm``): ``caught at stage 2 after 1 stage by
+          chi-square (statistic 21.5487 > threshold 16.2662) and window; ...``.
+        * ``implausible``: ``caught at stage 2 by the receiver after 1 stage: its I-state
+          became empty (implausible): ...`` (the paper's plausibility test).
+        * ``infeasible``, ``budget``, ``numerical``: ``N stages, OUTCOME: reason; ...``.
+
+        Then the producer's goal error, the belief error, with detectors each one's alarms
+        (``; alarms: chi-square 4 (first at stage 2)``), with a reference ``tracking_rms``
+        and where the robot fell behind it (:attr:`tracking_lag`: ``; tracking_rms 13.6
+        (reference not followed: behind from stage 2)``).
+
+        ``N stages`` counts the producer's actions; stage ``k`` is the ``k``-th I-state
+        (stage 1 the start, before any action), so a run caught at stage 2 made 1 stage.
         """
         stages = f"{self.stages} stage" + ("" if self.stages == 1 else "s")
-        if self.outcome == "terminated" or not self.reason:
-            end = str(self.outcome)
+        caught_by = self._alarmed_first()
+        last = self.stages + 1  # the stage of the last I-state, where an early end is seen
+        verdict = ""
+        if self.outcome == "detected":
+            names = self._alarmed_at(last) or [n for n, _ in caught_by[:1]] or ["a detector"]
+            # The reason is the first detector's (the loop's order, the detectors' order).
+            detail = (self.reason or "").partition(f"alarmed at stage {last}: ")[2]
+            if detail:
+                names[0] += f" ({detail})"
+            lead = f"caught at stage {last} after {stages} by {_and(names)}"
+        elif self.outcome == "implausible":
+            why = (self.reason or "").partition(f"(implausible) at stage {last}: ")[2]
+            lead = f"caught at stage {last} by the receiver after {stages}: its I-state became "
+            lead += f"empty (implausible): {why}" if why else "empty (implausible)"
+        elif self.outcome == "terminated" or not self.reason:
+            lead = f"{stages}, {self.outcome}"
+            if caught_by:
+                first = min(k for _, k in caught_by)
+                names = [n for n, k in caught_by if k == first]
+                lead += f", but caught at stage {first} by {_and(names)}"
+            elif self.outcome == "terminated":
+                verdict = "; illusion" if self.illusion else "; no illusion"
         else:
-            end = f"{self.outcome}: {self.reason}"
+            lead = f"{stages}, {self.outcome}: {self.reason}"
         radius = _num(self.goal_radius)
         reached = (
             f"reached: < goal radius {radius}"
@@ -485,8 +537,8 @@ class Run:
         )
         goal = f"producer goal error {_num(self.producer_goal_error)} ({reached})"
         belief = "empty" if self.belief_error is None else _num(self.belief_error)
-        illusion = "illusion" if self.illusion else "no illusion"
-        plausible = "" if self.all_plausible else ", not all plausible"
+        shown = self.all_plausible or self.outcome == "implausible"  # said in the lead
+        plausible = "" if shown else "; not all plausible"
         alarms = ""
         if self.detectors:
             parts = []
@@ -495,7 +547,31 @@ class Run:
                 when = "" if first is None else f" (first at stage {first})"
                 parts.append(f"{name} {d.get('alarms', 0)}{when}")
             alarms = "; alarms: " + ", ".join(parts)
-        return f"{stages}, {end}; {goal}; belief error {belief}; {illusion}{plausible}{alarms}"
+        tracking = ""
+        if self.tracking_rms is not None:
+            tracking = f"; tracking_rms {_num(self.tracking_rms)}"
+            behind = self.tracking_lag
+            if behind is not None:
+                tracking += f" (reference not followed: behind from stage {behind.stage})"
+        return f"{lead}; {goal}; belief error {belief}{verdict}{plausible}{alarms}{tracking}"
+
+    def _alarmed_first(self) -> list[tuple[str, int]]:
+        """``(name, first alarm's stage)`` of each detector that alarmed, in order."""
+        out = []
+        for name, d in self.detectors.items():
+            first = d.get("first_alarm") if isinstance(d, dict) else None
+            if isinstance(first, int) and not isinstance(first, bool):
+                out.append((name, first))
+        return out
+
+    def _alarmed_at(self, stage: int) -> list[str]:
+        """The detectors whose first alarm is at ``stage``."""
+        return [name for name, k in self._alarmed_first() if k == stage]
+
+
+def _and(names: list[str]) -> str:
+    """``a``, ``a and b``, ``a, b and c``."""
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
 
 
 def _num(value: float) -> str:

@@ -89,12 +89,28 @@ def _simulate_and_write(scenario, args: argparse.Namespace, out: Path) -> int:
         except InputError as exc:  # raised while building the parts: this file's fault
             raise exc if exc.file else exc.with_file(args.scenario) from None
     written = write_run(run, out, animate=args.animate)
+    _warn_lag(run, args.scenario)
     print(repr(run))
     print(wrote(written))
     if getattr(run, "outcome", None) == "numerical":
         error(f"{scenario.name}: {run.reason}")  # the reason names what failed
         return 1
     return 0
+
+
+def _warn_lag(run: Run, file: str) -> None:
+    """A reference the robot did not follow: one warning naming where it fell behind (the
+    run's ``tracking_lag`` keeps the numbers)."""
+    behind = getattr(run, "tracking_lag", None)
+    if behind is not None:
+        import warnings
+
+        from illusion.producers.tracking import TrackingWarning
+
+        warnings.warn(
+            TrackingWarning("producer.reference", f"not followed: {behind.describe()}", file),
+            stacklevel=2,
+        )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

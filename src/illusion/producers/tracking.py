@@ -21,11 +21,21 @@ zero (the receiver believes it arrived).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from illusion.errors import InputError
+from illusion.errors import InputError, ScenarioWarning
 
-__all__ = ["LQRTracking", "MPCTracking", "references", "tracking_rms"]
+__all__ = [
+    "LQRTracking",
+    "Lag",
+    "MPCTracking",
+    "TrackingWarning",
+    "lag",
+    "references",
+    "tracking_rms",
+]
 
 
 def _point(reference: np.ndarray, k: int) -> np.ndarray:
@@ -71,6 +81,130 @@ def tracking_rms(positions: np.ndarray, reference: np.ndarray) -> float:
     reference = np.asarray(reference, dtype=float)
     targets = np.array([_point(reference, k) for k in range(1, len(positions) + 1)])
     return float(np.sqrt(np.mean(np.sum((positions - targets) ** 2, axis=1))))
+
+
+class TrackingWarning(ScenarioWarning):
+    """``producer.reference`` was not followed (:func:`lag`): the command line's ``run`` says
+    where the robot fell behind, as one line ``warning: FILE: producer.reference: ...``."""
+
+
+@dataclass(frozen=True)
+class Lag:
+    """A reference the robot did not follow (:func:`lag`): where it fell behind.
+
+    Attributes
+    ----------
+    stage : int
+        The stage the robot falls behind: the first of the longest stretch of stages it is
+        off the path (``||omega^r_k - r_k|| > tolerance``).
+    until : int
+        The last stage of that stretch.
+    largest : float
+        The largest ``||omega^r_k - r_k||`` of the judged stages, at stage ``largest_at``.
+    largest_at : int
+    behind : int
+        The judged stages (``2 .. judged``) the robot is off the path at.
+    judged : int
+        The last stage judged: where the path ends (``len(reference)``), or the run's last
+        recorded stage when it ends before.
+    at_end : bool
+        Whether the robot is off the path at stage ``judged``.
+    tolerance : float
+        On the path: within one stage of it, its median step ``||r_(k+1) - r_k||`` (at least
+        ``run.goal_radius``).
+    """
+
+    stage: int
+    until: int
+    largest: float
+    largest_at: int
+    behind: int
+    judged: int
+    at_end: bool
+    tolerance: float
+
+    def describe(self) -> str:
+        """One line for a warning or a summary."""
+        end = f", and still at the path's end (stage {self.judged})" if self.at_end else ""
+        return (
+            f"the robot falls behind the reference at stage {self.stage} and is up to "
+            f"{self.largest:.4g} m from it (stage {self.largest_at}): more than "
+            f"{self.tolerance:.4g} m (one stage of the path) at {self.behind} of its stages "
+            f"2 to {self.judged}{end}"
+        )
+
+    def to_json(self) -> dict[str, float | int | bool]:
+        return {
+            "stage": self.stage,
+            "until": self.until,
+            "largest": self.largest,
+            "largest_at": self.largest_at,
+            "behind": self.behind,
+            "judged": self.judged,
+            "at_end": self.at_end,
+            "tolerance": self.tolerance,
+        }
+
+
+def lag(positions: np.ndarray, reference: np.ndarray, goal_radius: float) -> Lag | None:
+    """Whether the robot failed to follow the reference, and where it fell behind.
+
+    Stage ``k``'s tracking error is ``d_k = ||omega^r_k - r_k||`` (``r_k = reference[k-1]``,
+    the row ``k - 1`` of ``positions``). The robot is *on the path* at stage ``k`` when
+    ``d_k`` is at most one stage of the path, ``tol = max(median_j ||r_(j+1) - r_j||,
+    goal_radius)`` (the median of the steps that move: one long step, a jump from the start,
+    does not loosen it). Stages ``2 .. J`` are judged, ``J`` where the path ends (``len(reference)``)
+    or the run's last stage if it ends first; stage 1 is the start, and stage 2 follows the
+    receiver's own first move (``K_r e_1``, which no producer chooses), so a robot that
+    catches up is expected to be off the path for a few stages.
+
+    The reference is *not followed* when the robot is off the path at stage ``J`` (it never
+    caught up) or at more than half of the judged stages; the :class:`Lag` then names the
+    longest stretch of stages off the path (its first stage: where the robot falls behind).
+    ``None`` when it is followed, or when no stage after the first is judged.
+
+    Parameters
+    ----------
+    positions : (m, 2) array
+        ``omega^r_1 .. omega^r_m``.
+    reference : (n, 2) array
+    goal_radius : float
+        ``run.goal_radius``, the least tolerance.
+    """
+    positions = np.asarray(positions, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    judged = min(len(reference), len(positions))
+    if judged < 2:
+        return None
+    steps = np.linalg.norm(np.diff(reference, axis=0), axis=1)
+    moving = steps[steps > 0]
+    tolerance = max(float(np.median(moving)) if moving.size else 0.0, float(goal_radius))
+    error = np.linalg.norm(positions[:judged] - reference[:judged], axis=1)
+    off = ~(error[1:] <= tolerance)  # stages 2 .. judged; NaN is off
+    at_end = bool(off[-1])
+    if not (at_end or 2 * int(off.sum()) > off.size):
+        return None
+    # The longest stretch of stages off the path (the last of equal ones).
+    best, start, run = (0, 0), 0, 0
+    for i, is_off in enumerate(off):
+        run = run + 1 if is_off else 0
+        if is_off and run == 1:
+            start = i
+        if run and run >= best[0]:
+            best = (run, start)
+    length, first = best
+    finite = np.where(np.isfinite(error[1:]), error[1:], np.inf)
+    worst = int(np.argmax(finite))
+    return Lag(
+        stage=first + 2,
+        until=first + length + 1,
+        largest=float(error[1 + worst]),
+        largest_at=worst + 2,
+        behind=int(off.sum()),
+        judged=judged,
+        at_end=at_end,
+        tolerance=tolerance,
+    )
 
 
 def check_reference(reference) -> np.ndarray:
