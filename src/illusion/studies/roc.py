@@ -97,6 +97,7 @@ __all__ = [
     "RocRun",
     "RocStudy",
     "figure_roc",
+    "per_run_of",
     "read_statistics",
     "roc_curve",
     "roc_study",
@@ -588,8 +589,24 @@ def write_roc(
     return written
 
 
-#: The colour of detector ``i`` in every panel of :func:`figure_roc`.
+#: The colour, line style and marker of detector ``i`` in every panel of :func:`figure_roc`:
+#: two detectors whose curves coincide (every run caught at stage 2 by both) both show.
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2")
+LINES = ("-", (0, (5, 2)), "-.", (0, (1, 1)))
+MARKERS = ("o", "s", "D", "^", "v", "P", "X")
+
+
+def _styles(names) -> dict[str, dict[str, Any]]:
+    """``{name: {"color", "linestyle", "marker", "markersize"}}``, by the detector's index."""
+    return {
+        name: {
+            "color": COLOURS[i % len(COLOURS)],
+            "linestyle": LINES[i % len(LINES)],
+            "marker": MARKERS[i % len(MARKERS)],
+            "markersize": max(10.0 - 2.5 * i, 5.0),  # a later point inside an earlier one
+        }
+        for i, name in enumerate(names)
+    }
 
 
 def figure_roc(
@@ -614,7 +631,7 @@ def figure_roc(
     from illusion.viz.plots import literal
 
     per_run = per_run or {}
-    colours = {name: COLOURS[i % len(COLOURS)] for i, name in enumerate(curves)}
+    colours = _styles([*curves, *(n for n in per_run if n not in curves)])
     smallest = min((1.0 / c.negatives for c in curves.values() if c.negatives), default=1e-3)
     if not per_run:
         figure = Figure(figsize=(10.0, 4.6), layout="constrained")
@@ -636,7 +653,7 @@ def figure_roc(
 
 
 def _draw_curves(
-    axes, curves: dict[str, RocCurve], log: bool, smallest: float, colours: dict[str, str]
+    axes, curves: dict[str, RocCurve], log: bool, smallest: float, colours: dict[str, dict]
 ) -> None:
     """One panel: each detector's per-stage curve (AUC in its label) and the diagonal."""
     from illusion.viz.plots import literal
@@ -645,14 +662,14 @@ def _draw_curves(
     for name, curve in curves.items():
         if curve.auc is None:
             label = literal(f"{name} (no statistic in an arm)")
-            axes.plot([], [], color=colours[name], label=label)
+            axes.plot([], [], **_line(colours[name]), label=label)
             continue
         fa, det = curve.false_alarm, curve.detection
         if log:
             keep = fa > 0
             fa, det = fa[keep], det[keep]
         label = literal(f"{name} (AUC {curve.auc:.3f})")
-        axes.plot(fa, det, color=colours[name], linewidth=1.5, label=label)  # the trapezoids
+        axes.plot(fa, det, **_line(colours[name]), linewidth=1.5, label=label)  # the trapezoids
     axes.set_xlabel("false alarm (per stage, honest runs)")
     axes.set_ylabel("detection (per stage, attacked runs)")
     _unit_axes(axes, log, smallest)
@@ -675,55 +692,72 @@ def _unit_axes(axes, log: bool, smallest: float = 1e-3, legend: str = "lower rig
     axes.legend(loc=legend, fontsize=8)
 
 
-def _draw_per_run(axes, per_run: dict[str, PerRun], colours: dict[str, str]) -> None:
+def _line(style: dict[str, Any]) -> dict[str, Any]:
+    """A detector's colour and line style (its marker is for points)."""
+    return {"color": style["color"], "linestyle": style["linestyle"]}
+
+
+def _draw_per_run(axes, per_run: dict[str, PerRun], colours: dict[str, dict]) -> None:
     """The per-run ROC of each detector, its own threshold's point marked."""
     from illusion.viz.plots import literal
 
     within = next(iter(per_run.values())).stages
     _chance(axes, np.array([0.0, 1.0]))
     for name, numbers in per_run.items():
-        curve, colour = numbers.curve, colours[name]
+        curve, style = numbers.curve, colours[name]
         if curve.auc is None:
-            axes.plot([], [], color=colour, label=literal(f"{name} (no statistic in an arm)"))
+            axes.plot([], [], **_line(style), label=literal(f"{name} (no statistic in an arm)"))
         else:
             label = literal(f"{name} (AUC {curve.auc:.3f})")
-            axes.plot(curve.false_alarm, curve.detection, color=colour, linewidth=1.5, label=label)
+            fa, det = curve.false_alarm, curve.detection
+            axes.plot(fa, det, **_line(style), linewidth=1.5, label=label)
         fa, det = numbers.false_alarm, numbers.detection
         if fa.p is not None and det.p is not None:
             label = literal(
                 f"{name} at its threshold: {det.alarmed}/{det.runs} caught, "
                 f"{fa.alarmed}/{fa.runs} false"
             )
-            axes.plot(
-                [fa.p], [det.p], "o", color=colour, markersize=7, markeredgecolor="black",
-                zorder=5, label=label,
-            )  # fmt: skip
+            point = {"color": style["color"], "markeredgecolor": "black"}
+            point["markersize"] = style["markersize"]
+            axes.plot([fa.p], [det.p], style["marker"], **point, zorder=5, label=label)
     axes.set_title(f"per-run ROC: largest statistic over stages 1-{within}", fontsize=10)
     axes.set_xlabel(f"false alarm (share of honest runs, within {within} stages)")
     axes.set_ylabel(f"detection (share of attacked runs, within {within} stages)")
     _unit_axes(axes, log=False, legend="best")
 
 
-def _draw_first_alarm(axes, per_run: dict[str, PerRun], colours: dict[str, str]) -> None:
+#: The first-alarm panel's stage axis is logarithmic beyond this many stages, linear within.
+LOG_STAGES = 30
+
+
+def _draw_first_alarm(axes, per_run: dict[str, PerRun], colours: dict[str, dict]) -> None:
     """Each detector's Kaplan-Meier ``F(k)`` of the attacked runs' first alarm, ``T`` dotted."""
+    from matplotlib.ticker import MaxNLocator, NullFormatter, ScalarFormatter
+
     from illusion.viz.plots import literal
 
     within = next(iter(per_run.values())).stages
     end = max((n.first_alarm.end for n in per_run.values()), default=0)
-    right = max(end, within, 2) * 1.3
+    right = max(end, within, 2)
     for name, numbers in per_run.items():
         km = numbers.first_alarm
         median = "median never" if km.median is None else f"median {km.median:g}"
         label = literal(f"{name} ({median}; {km.censored} of {km.runs} censored)")
         if km.runs == 0:
-            axes.plot([], [], color=colours[name], label=literal(f"{name} (no statistic)"))
+            axes.plot([], [], **_line(colours[name]), label=literal(f"{name} (no statistic)"))
             continue
         x = np.concatenate([[1.0], km.stage, [max(km.end, 1)]])
         y = np.concatenate([[0.0], km.alarmed, [km.alarmed[-1] if km.alarmed.size else 0.0]])
-        axes.step(x, y, where="post", color=colours[name], linewidth=1.5, label=label)
+        axes.step(x, y, where="post", **_line(colours[name]), linewidth=1.5, label=label)
     axes.axvline(within, color="#616161", linestyle=":", linewidth=1.0, label=f"T = {within}")
-    axes.set_xscale("log")
-    axes.set_xlim(0.9, right)
+    if right > LOG_STAGES:  # stage 2 and stage 300 both readable
+        axes.set_xscale("log")
+        axes.set_xlim(0.9, right * 1.3)
+        axes.xaxis.set_major_formatter(ScalarFormatter())
+        axes.xaxis.set_minor_formatter(NullFormatter())
+    else:
+        axes.set_xlim(0.5, right + 0.5)
+        axes.xaxis.set_major_locator(MaxNLocator(integer=True))
     axes.set_ylim(-0.02, 1.02)
     axes.set_title("time to first alarm (attacked runs, Kaplan-Meier)", fontsize=10)
     axes.set_xlabel("stage k")
