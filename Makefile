@@ -52,7 +52,7 @@ lint: install-dev
 # docstrings), built as the test suite builds it: every warning an error, every reference
 # checked. Open out/docs/index.html.
 docs: install-dev
-	$(BIN)/python -m sphinx -W --keep-going -n -q -b html -d out/docs/.doctrees docs out/docs
+	$(BIN)/python -m sphinx -E -W --keep-going -n -q -b html -d out/docs/.doctrees docs out/docs
 
 # The speed benchmark (README, Performance): installs the peers of the bench extra. Its
 # harness is benchmarks/ at the repository's root (not in the wheel), run from here.

@@ -70,26 +70,20 @@ _SCALARS = {float: "number", int: "integer", str: "string", bool: "boolean", Any
 
 
 def type_text(annotation: Any) -> str:
-    """A pydantic field's annotation in the words of a TOML file."""
+    """A pydantic field's annotation in the words of a TOML file: ``number``,
+    ``[number, number]``, ``array of numbers``, ``table``."""
     origin = typing.get_origin(annotation)
     args = typing.get_args(annotation)
     if origin is typing.Annotated:
         return type_text(args[0])
     if origin in (typing.Union, types.UnionType):
         kept = [a for a in args if a is not type(None)]
-        text = " or ".join(dict.fromkeys(type_text(a) for a in kept))
-        return text
+        return " or ".join(dict.fromkeys(type_text(a) for a in kept))
     if origin is tuple:
         if len(args) == 2 and args[1] is Ellipsis:
-            return f"array of {type_text(args[0])}"
-        parts = [type_text(a) for a in args]
-        if len(set(parts)) == 1:
-            return (
-                f"{len(parts)} {parts[0]}s"
-                if not parts[0].startswith("[")
-                else (f"{len(parts)} x {parts[0]}")
-            )
-        return "[" + ", ".join(parts) + "]"
+            item = type_text(args[0])
+            return f"array of {item}s" if item in _SCALARS.values() else f"array of {item}"
+        return "[" + ", ".join(type_text(a) for a in args) + "]"
     if origin is dict or annotation is dict:
         return "table"
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
@@ -142,19 +136,38 @@ def literal(text: str) -> str:
     return f"``{text}``" if text else ""
 
 
+def _names_part(key: str) -> str | None:
+    """The registry kind whose part the dotted ``key`` names (``receiver.model``: receiver;
+    ``receiver.law``, the receiver's model of the law: law), else None."""
+    from illusion import registry
+
+    named = {section_key: kind for kind, section_key in registry.KINDS.items()}
+    return named.get(key, "law" if key == "receiver.law" else None)
+
+
 def field_rows(model: type[BaseModel], prefix: str, skip: tuple[str, ...] = ()) -> list[list[str]]:
-    """One row per field of ``model``: the dotted key, type, default, bounds, description."""
+    """One row per field of ``model``: the dotted key, type, default, bounds, description
+    (for a key that names a part, the registered names)."""
+    from illusion import registry
+
     rows = []
     for name, info in model.model_fields.items():
         if name in skip or info.exclude:
             continue
+        description = info.description or ""
+        kind = _names_part(f"{prefix}{name}")
+        if kind is not None:
+            names = ", ".join(f"``{n}``" for n in registry.names(kind))
+            description = (f"{description}; " if description else "") + (
+                f"a registered {kind}: {names} (see :ref:`the {kind} parts <parts-{kind}>`)"
+            )
         rows.append(
             [
                 literal(f"{prefix}{name}"),
                 type_text(info.annotation),
                 literal(default_text(info)),
                 literal(bounds_text(info)),
-                (info.description or "").replace("|", "\\|"),
+                description.replace("|", "\\|"),
             ]
         )
     return rows
@@ -218,6 +231,7 @@ def scenario_reference_lines() -> list[str]:
     ]
     for kind, key in registry.KINDS.items():
         parts = registry.components(kind)
+        lines += [f".. _parts-{kind}:", ""]
         lines += heading(f"{kind} (``{key}``)", "~")
         rows = [
             [
