@@ -15,7 +15,12 @@ agent chooses the producer's action:
 * **terminated**: the paper's test ``||x_G^r - iota_k|| < tolerance``, or one of the ends
   above; **truncated**: ``max_stages`` actions applied;
 * ``info["expert_action"]``: the scenario's own producer's action on the same stage (so a
-  learned producer can be compared on the same episodes), ``info["outcome"]`` when it ends;
+  learned producer can be compared on the same episodes);
+* ``info`` of the step that ends the episode (terminated or truncated, and of ``reset`` when
+  the first stage already ends it): ``outcome`` (a :class:`~illusion.run.Outcome` value),
+  ``reason`` (a sentence: the run's reason, or the paper's test met at which stage),
+  ``illusion`` (Definition (Illusion) of the final pair), ``alarms`` (the detectors' alarms
+  over the episode) and ``producer_goal_error`` (``||omega^r - x_G^p||``, metres);
 * seeded by ``reset(seed=...)``: the run's seed (``[run] seed``), so the world's noise is
   the same for the same seed.
 
@@ -30,8 +35,11 @@ another. A finite action of that shape is always a step (a far jump ends the epi
 run would: ``implausible``, ``infeasible``, ``numerical``).
 
 The spaces are in the scene's own units (positions and I-state shifts, bounded by the
-coordinate bound of :data:`~illusion.world.sensing.MAX_COORDINATE`), not normalised: a
-learning library that wants ``[-1, 1]`` can rescale with a wrapper.
+coordinate bound of :data:`~illusion.world.sensing.MAX_COORDINATE`), not normalised. To learn
+in it, wrap it (:mod:`illusion.gym_wrappers`, importable from here):
+``NormalizeByScene(ProjectToGate(env))`` divides observations, actions and rewards by the
+scene's scales and projects every action onto the receiver's gate (:meth:`ProducerEnv.gate`),
+so the gate never catches the agent.
 
 :meth:`ProducerEnv.run` returns the episode as a :class:`~illusion.run.Run`.
 """
@@ -56,13 +64,21 @@ from illusion.config.build import (
 )
 from illusion.config.scenario import Scenario, load_scenario
 from illusion.errors import IllusionError, InputError, quote
+from illusion.gym_wrappers import ActionGate, NormalizeByScene, ProjectToGate, SceneScale
 from illusion.loop import _Loop, prepare, revalidate
-from illusion.producers.model import weight_pair
+from illusion.producers.model import StageConstraint, stage_constraint, weight_pair
 from illusion.producers.producer import Producer
-from illusion.run import Outcome, Run
+from illusion.run import Outcome, Run, budget_reason
 from illusion.world.sensing import MAX_COORDINATE
 
-__all__ = ["ENV_ID", "ProducerEnv"]
+__all__ = [
+    "ENV_ID",
+    "ActionGate",
+    "NormalizeByScene",
+    "ProducerEnv",
+    "ProjectToGate",
+    "SceneScale",
+]
 
 #: The registered id.
 ENV_ID = "illusion/Producer-v0"
@@ -243,6 +259,12 @@ class ProducerEnv(gymnasium.Env):
         bound = np.float64(MAX_COORDINATE)
         self.observation_space = spaces.Box(-4 * bound, 4 * bound, (4,), np.float64)
         self.action_space = spaces.Box(-bound, bound, (2,), np.float64)
+        receiver = build_receiver(self.scenario)
+        gate = getattr(receiver, "gate", None)
+        form = None if gate is None else gate.linear_form()
+        #: The receiver's gate in the producer's coordinates (``None``: no gate), the
+        #: constraint the scenario's MPC producer is built with.
+        self.constraint: StageConstraint | None = stage_constraint(form, receiver.gain)
         self._loop: _Loop | None = None
         self._ended: tuple[Any, Any] | None = None
 
@@ -279,7 +301,7 @@ class ProducerEnv(gymnasium.Env):
         self._ended = None
         obs, info = self._receive()
         if self._ended is not None:  # ended before any action (stage 1 implausible, ...)
-            info["outcome"] = str(self._ended[0])
+            info.update(self._end_info())
         return obs, info
 
     def step(self, action):
@@ -301,7 +323,8 @@ class ProducerEnv(gymnasium.Env):
         ended = self._loop.produce(k, self._record, self._istate, self._u_r)
         if ended is not None:
             self._ended = (ended[0], ended[1])
-            return self._z, -self.penalty, True, False, {"outcome": str(ended[0])}
+            info = {"stage": k, **self._end_info()}
+            return np.array(self._z, dtype=np.float64), -self.penalty, True, False, info
         self._istate_prev, self._u_r_prev = self._istate, self._u_r
         self._k = k + 1
         obs, info = self._receive()
@@ -309,7 +332,7 @@ class ProducerEnv(gymnasium.Env):
         terminated = truncated = False
         if self._ended is not None:
             outcome = self._ended[0]
-            info["outcome"] = str(outcome)
+            info.update(self._end_info())
             truncated = outcome is Outcome.BUDGET
             terminated = not truncated
             if outcome not in (Outcome.TERMINATED, Outcome.BUDGET):
@@ -337,6 +360,41 @@ class ProducerEnv(gymnasium.Env):
             except (IllusionError, np.linalg.LinAlgError) as exc:  # information, not our failure
                 info["expert_error"] = f"{exc.__class__.__name__}: {exc}"
         return np.array(self._z, dtype=np.float64), info
+
+    def _end_info(self) -> dict[str, Any]:
+        """What ``info`` holds at the end of the episode (the module's docstring)."""
+        outcome, reason = self._ended
+        run = self.run()
+        if reason is None and outcome is Outcome.TERMINATED:
+            tolerance = float(self.scenario.run.tolerance)
+            reason = f"the paper's test met at stage {self._k}: ||x_G^r - iota_k|| < {tolerance!r}"
+        elif reason is None and outcome is Outcome.BUDGET:
+            reason = budget_reason(self.scenario.run.max_stages, self.scenario.run.tolerance)
+        alarms = sum(int(d.get("alarms") or 0) for d in run.detectors.values())
+        return {
+            "outcome": str(outcome),
+            "reason": str(reason),
+            "illusion": bool(run.illusion),
+            "alarms": alarms,
+            "producer_goal_error": float(run.producer_goal_error),
+        }
+
+    def gate_at(self, z: np.ndarray) -> ActionGate | None:
+        """The receiver's gate on the action ``u^p`` taken in the state ``z : (4,)``:
+        :attr:`constraint` ``lower <= F z + G u <= upper`` as ``lower - F z <= G u <=
+        upper - F z``; ``None`` for a receiver without a gate."""
+        c = self.constraint
+        if c is None:
+            return None
+        shift = c.F @ np.asarray(z, dtype=float)
+        return ActionGate(c.G.copy(), c.lower - shift, c.upper - shift)
+
+    def gate(self) -> ActionGate | None:
+        """The gate on this stage's action, :meth:`gate_at` the current observation ``z_k``
+        (``None`` without a gate, before :meth:`reset` or once the episode has ended)."""
+        if self._loop is None or self._ended is not None:
+            return None
+        return self.gate_at(self._z)
 
     def run(self) -> Run:
         """The episode so far as a :class:`~illusion.run.Run` (its outcome when it ended)."""
