@@ -389,6 +389,19 @@ def test_the_degenerate_runs_are_written_and_drawn(tmp_path):
         case: n.to_dict() for case, n in numbers.items()
     }
     assert all(p.stat().st_size > 0 for p in written)
+    # both views titled as such; each detector's own threshold marked where its shares are
+    from illusion.studies.roc import figure_roc
+
+    figure = figure_roc(curves, title="degenerate", runs=2, per_run=numbers)
+    titles = [axes.get_title() for axes in figure.axes]
+    assert titles[:2] == ["per-stage ROC", "per-run ROC: largest statistic over stages 1-3"]
+    marked = [
+        (line.get_xdata()[0], line.get_ydata()[0])
+        for line in figure.axes[1].get_lines()
+        if line.get_linestyle() == "None"
+    ]
+    shares = [(n.false_alarm.p, n.detection.p) for n in numbers.values()]
+    assert marked == [s for s in shares if None not in s]
 
 
 @settings(max_examples=40, deadline=None)
