@@ -9,7 +9,7 @@ BIN := $(VENV)/bin
 SYSTEM_PACKAGES := python3-venv
 TEST_SYSTEM_PACKAGES := chromium ffmpeg
 
-.PHONY: install install-dev demo test test-system-packages lint docs bench clean
+.PHONY: install install-dev demo test test-system-packages lint docs bench example-rl clean
 
 $(BIN)/python:
 	@PYTHON=$(PYTHON) sh .ci/system-packages $(SYSTEM_PACKAGES)
@@ -58,6 +58,16 @@ docs: install-dev
 # harness is benchmarks/ at the repository's root (not in the wheel), run from here.
 bench: $(VENV)/.installed-bench
 	$(BIN)/python -m benchmarks --out out/bench
+
+# The training example (examples/train_gym.py, docs: the Gymnasium page): installs the rl
+# extra (Stable-Baselines3 and torch, about 2.9 GB of wheels with torch's CUDA libraries)
+# into .venv, trains PPO on paper-mpc and compares it with the scenario's own producer.
+$(VENV)/.installed-rl: pyproject.toml | $(BIN)/python
+	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[rl]'
+	touch $@ $(VENV)/.installed
+
+example-rl: $(VENV)/.installed-rl
+	$(BIN)/python examples/train_gym.py --out out/example-rl/result.json
 
 clean:
 	rm -rf out .pytest_cache
