@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import sys
@@ -424,3 +425,26 @@ def test_without_censoring_the_median_is_the_sample_median():
         strict=True,
     ):
         assert value == np.quantile(stages, level, method="inverted_cdf")
+
+
+def test_a_first_alarm_beyond_the_run_is_damage(tmp_path, capsys):
+    """A first alarm the store accepts (digits) but the run does not have: exit 2, one line
+    naming the line of results.csv; roc.json of the first, sound pass is kept."""
+    out = tmp_path / "roc"
+    argv = ["roc", "noise-naive", "--runs", "1", "--out", str(out), "--workers", "1", "--quiet"]
+    assert main(argv) == 0
+    kept = (out / "roc.json").read_bytes()
+    lines = (out / "results.csv").read_text(encoding="utf-8").splitlines(keepends=True)
+    header = next(csv.reader([lines[0]]))
+    column = header.index("detectors.chi-square.first_alarm")
+    cells = next(csv.reader([lines[2]]))  # case 1, attacked: caught at stage 2
+    assert cells[column] == "2"
+    cells[column] = "9999"
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerow(cells)
+    (out / "results.csv").write_text(lines[0] + lines[1] + buffer.getvalue(), encoding="utf-8")
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "line 3: detectors.chi-square.first_alarm is '9999'" in err
+    assert (out / "roc.json").read_bytes() == kept
