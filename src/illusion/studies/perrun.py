@@ -264,7 +264,8 @@ class PerRun:
     curve : RocCurve
         The per-run ROC of the runs' largest statistic over their first ``T`` stages.
     honest_peak, attacked_peak : (runs,) arrays
-        Those largest statistics, of the runs tested (the curve's negatives and positives).
+        Those largest statistics, of the runs tested (the curve's negatives and positives;
+        NaN for a run whose alarm within ``T`` has no statistic, which the loop never writes).
     """
 
     stages: int
