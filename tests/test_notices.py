@@ -7,9 +7,11 @@ that records its own call), never a duration.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import warnings
@@ -18,6 +20,8 @@ from pathlib import Path
 import numba
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from illusion import load_scenario, notices, simulate
 from illusion.cli import main
@@ -120,6 +124,7 @@ def test_the_command_line_prints_the_compile_line_before_the_kernel_runs(
     # --quiet: no line
     notices.forget()
     seen.clear()
+    capsys.readouterr()  # the first run's bar, closed after the kernel
     assert main(["run", "paper-lqr", "--out", str(tmp_path / "quiet"), "--quiet"]) == 0
     assert seen == [""]
     assert "compiling" not in capsys.readouterr().err
@@ -390,3 +395,144 @@ def test_a_failing_step_still_ends_its_notice():
             advance(1)
             _ = 1 / 0
     assert [e[0] for e in log] == ["begin", "advance", "end"]
+
+
+# --- the summary line: what happened to the attack, first -------------------------------------
+
+
+def _token_illusion(line: str) -> bool:
+    """Whether the line states ``illusion`` (or ``no illusion``) as a verdict."""
+    return bool(re.search(r"; (no )?illusion(;|>|$)", line))
+
+
+@pytest.fixture(scope="module")
+def naive_runs():
+    """noise-naive as shipped (terminated, the detectors alarming) and stopped at its first
+    alarm (``detected``)."""
+    d = load_scenario("noise-naive").to_dict()
+    going_on = simulate(scenario_from_dict(d, warn=False))
+    d["run"]["stop_on_alarm"] = True
+    stopped = simulate(scenario_from_dict(d, warn=False))
+    return going_on, stopped
+
+
+def test_a_run_stopped_at_an_alarm_leads_with_who_caught_it(naive_runs):
+    _, run = naive_runs
+    assert run.outcome == "detected" and run.stages == 1
+    k = run.stages + 1  # the stage of the I-state after the producer's first action
+    alarmed = [n for n, d in run.detectors.items() if d["first_alarm"] == k]
+    assert alarmed == ["chi-square", "window"]
+    statistic = run.statistics["chi-square"][k - 1]
+    threshold = run.detectors["chi-square"]["threshold"]
+    assert statistic > threshold
+    line = repr(run)
+    assert line.startswith(
+        f"<Run 'noise-naive': caught at stage 2 after 1 stage by chi-square (statistic "
+        f"{statistic:.6g} > threshold {threshold:.6g}) and window; producer goal error "
+    )
+    assert not _token_illusion(line) and run.illusion  # the belief was off, and it was seen
+
+
+def test_a_run_that_terminates_after_an_alarm_says_it_was_caught(naive_runs):
+    run, _ = naive_runs
+    assert run.outcome == "terminated" and run.illusion
+    first = {n: d["first_alarm"] for n, d in run.detectors.items()}
+    assert first == {"chi-square": 2, "window": 2}
+    line = repr(run)
+    assert line.startswith(
+        f"<Run 'noise-naive': {run.stages} stages, terminated, but caught at stage 2 by "
+        "chi-square and window; "
+    )
+    assert not _token_illusion(line)
+    counts = ", ".join(
+        f"{n} {d['alarms']} (first at stage {d['first_alarm']})" for n, d in run.detectors.items()
+    )
+    assert line.endswith(f"; alarms: {counts}>")
+
+
+@pytest.fixture(scope="module")
+def paper_run():
+    return simulate(load_scenario("paper-lqr"))
+
+
+def test_an_attack_nobody_caught_keeps_the_papers_line(paper_run):
+    run = paper_run
+    assert repr(run) == (
+        "<Run 'paper-lqr': 31 stages, terminated; producer goal error 0.00482669 (reached: < "
+        "goal radius 0.01); belief error 0.00434654; illusion>"
+    )
+    stealth = simulate(load_scenario("noise-stealth"))
+    assert all(d["alarms"] == 0 for d in stealth.detectors.values())
+    assert "; illusion; alarms: chi-square 0, window 0>" in repr(stealth)
+
+
+def _as(run, outcome: str, reason: str | None):
+    return dataclasses.replace(run, outcome=outcome, reason=reason, terminated=False)
+
+
+@pytest.mark.parametrize(
+    ("outcome", "reason", "lead"),
+    [
+        (
+            "infeasible",
+            "the producer's problem is infeasible at stage 5: no point",
+            "4 stages, infeasible: the producer's problem is infeasible at stage 5: no point;",
+        ),
+        (
+            "budget",
+            "max_stages (4) reached before ||e|| < 0.005",
+            "4 stages, budget: max_stages (4) reached before ||e|| < 0.005;",
+        ),
+        (
+            "numerical",
+            "precision lost at stage 5: cancellation",
+            "4 stages, numerical: precision lost at stage 5: cancellation;",
+        ),
+        (
+            "implausible",
+            "the receiver's I-state became empty (implausible) at stage 5: outside the gate",
+            "caught at stage 5 by the receiver after 4 stages: its I-state became empty "
+            "(implausible): outside the gate;",
+        ),
+    ],
+)
+def test_every_other_outcome_states_its_end_and_no_illusion_verdict(outcome, reason, lead):
+    """Early ends, on a run of 4 stages (their lines made from a real run's record): the
+    outcome and its reason lead, and none calls the final belief an illusion."""
+    d = load_scenario("paper-lqr").to_dict()
+    d["run"]["max_stages"] = 4
+    run = _as(simulate(scenario_from_dict(d, warn=False)), outcome, reason)
+    line = run.headline()
+    assert line.startswith(lead), line
+    assert not _token_illusion(line)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    outcome=st.sampled_from(["terminated", "detected", "budget", "infeasible", "numerical"]),
+    firsts=st.lists(st.one_of(st.none(), st.integers(2, 5)), min_size=0, max_size=3),
+)
+def test_illusion_is_a_verdict_only_of_a_terminated_run_no_detector_caught(
+    paper_run, outcome, firsts
+):
+    detectors = {
+        f"d{i}": {
+            "kind": "chi-square",
+            "threshold": 1.0,
+            "first_alarm": f,
+            "alarms": int(f is not None),
+        }
+        for i, f in enumerate(firsts)
+    }
+    run = dataclasses.replace(
+        paper_run,
+        outcome=outcome,
+        terminated=outcome == "terminated",
+        reason=None if outcome == "terminated" else "why",
+        detectors=detectors,
+    )
+    caught = any(f is not None for f in firsts)
+    line = run.headline()
+    assert _token_illusion(line) == (outcome == "terminated" and not caught)
+    if caught and outcome in ("terminated", "detected"):
+        assert "caught at stage" in line

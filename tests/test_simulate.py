@@ -284,4 +284,7 @@ def test_plural_agreement_in_the_summary_line(paper_lqr):
     paper_lqr["run"]["max_stages"] = 2
     assert "2 stages, budget" in repr(simulate(scenario_from_dict(paper_lqr)))
     caught = simulate(load_scenario(SCENARIOS / "paper-lqr-vs-advanced.toml"))
-    assert repr(caught).startswith("<Run 'paper-lqr-vs-advanced': 1 stage, implausible: ")
+    assert repr(caught).startswith(
+        "<Run 'paper-lqr-vs-advanced': caught at stage 2 by the receiver after 1 stage: its "
+        "I-state became empty (implausible): the preimage "
+    )
