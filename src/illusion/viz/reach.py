@@ -11,7 +11,7 @@ with its reason, rather than left as blank axes.
 from __future__ import annotations
 
 import textwrap
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -28,8 +28,15 @@ from illusion.viz.plots import (
     window_of,
 )
 
-if TYPE_CHECKING:
-    from illusion.studies.reach import Reach
+
+class Reach(Protocol):
+    """What is drawn of a reachable set (:class:`illusion.studies.reach.Reach`; named
+    structurally, so that this module does not import the study)."""
+
+    stages: int
+    vertices: np.ndarray
+    believed_arrived: bool
+
 
 #: The reachable set's colour: the I-state's (the producer forces the true position by
 #: keeping the I-state plausible), filled light.
