@@ -536,3 +536,17 @@ def test_illusion_is_a_verdict_only_of_a_terminated_run_no_detector_caught(
     assert _token_illusion(line) == (outcome == "terminated" and not caught)
     if caught and outcome in ("terminated", "detected"):
         assert "caught at stage" in line
+
+
+def test_a_console_within_a_console_prints_each_line_once():
+    import io
+
+    out = io.StringIO()
+    with notices.console(file=out), notices.console(file=out):
+        with notices.task("compile", "compiling something"):
+            pass
+    assert out.getvalue() == "compiling something\n"
+    quiet = io.StringIO()
+    with notices.console(quiet=True, file=quiet), notices.task("compile", "compiling"):
+        pass
+    assert quiet.getvalue() == ""

@@ -357,8 +357,11 @@ def _bars_shown(tqdm: Any, file: Any) -> bool:
 @contextmanager
 def console(quiet: bool = False, file: Any = None) -> Iterator[None]:
     """The command line's listener while the block runs: each notice as one line on stderr
-    (``file``), a progress bar for a calibration's honest runs; nothing with ``quiet``."""
-    if quiet:
+    (``file``), a progress bar for a calibration's honest runs; nothing with ``quiet``.
+    Within another :func:`console` block it adds nothing (each line is printed once)."""
+    with _LOCK:
+        shown = any(isinstance(listener, _Console) for listener in _LISTENERS)
+    if quiet or shown:  # one console: a command inside another's block prints each line once
         yield
         return
     import sys
