@@ -8,6 +8,7 @@ cross-reference checked).
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -102,6 +103,12 @@ nitpick_ignore: list[tuple[str, str]] = [
     ("py:meth", "self.action"),  # gym_wrappers.py: ~illusion.gym_wrappers.ProjectToGate.action
     ("py:meth", "threshold_from"),  # detectors/calibration.py: a detector's, qualify
 ]
+
+# ``ILLUSION_DOCS_ALL_REFS=1 make docs`` lists every reference the two lists above let pass
+# (the objects of other projects still pass): what is left to fix in the docstrings.
+if os.environ.get("ILLUSION_DOCS_ALL_REFS"):
+    nitpick_ignore = []
+    nitpick_ignore_regex = nitpick_ignore_regex[:1]
 
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"  # the docstrings give the types (with shapes); hints would repeat
