@@ -100,10 +100,12 @@ def test_the_checker_finds_a_clipped_label():
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_no_text_of_a_shipped_scenarios_figures_leaves_the_figure(name):
-    """Every figure of each shipped scenario's run (before: noise-sight's trajectory drew its
-    x_2 label 6 pixels left of the canvas)."""
+    """Every figure of each shipped scenario's run and its animation's last frame (before:
+    noise-sight's trajectory drew its x_2 label 6 pixels left of the canvas)."""
     run = simulate(load_scenario(name))
-    for stem, fig in figures(run).items():
+    animation, _, update = animation_scene(run)
+    update(len(run.positions) - 1)  # the last frame: the longest title
+    for stem, fig in {**figures(run), "animation": animation}.items():
         assert len(drawn_texts(fig)) > 10, stem
         assert outside_figure(fig) == [], stem
 
