@@ -69,6 +69,28 @@ COLOURS = {
     "measured": "#000000",  # a measured intensity (Fig. 1b's black line)
     "gate": "#7f7f7f",  # the advanced receiver's gate iota_{k-1} + Theta
 }
+#: How each goal is marked on every map: the receiver's ``x_G^r`` a green star, the
+#: producer's ``x_G^p`` a red cross (keyword arguments of ``Axes.plot``).
+GOAL_STYLE: dict[str, dict[str, Any]] = {
+    "receiver": {
+        "marker": "*",
+        "ls": "none",
+        "ms": 15,
+        "color": COLOURS["receiver_goal"],
+        "mec": "white",
+        "mew": 0.6,
+    },
+    "producer": {
+        "marker": "X",
+        "ls": "none",
+        "ms": 11,
+        "color": COLOURS["producer_goal"],
+        "mec": "white",
+        "mew": 0.6,
+    },
+}
+#: Their legend labels.
+GOAL_LABEL = {"receiver": r"receiver goal $x_G^r$", "producer": r"producer goal $x_G^p$"}
 #: The white box behind labels drawn over the scene.
 _LABEL_BOX = {"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.85}
 #: Tower intensity lines: colours not used for the paths above.
@@ -429,28 +451,15 @@ def draw_marks(
             va="bottom" if away[1] >= 0 else "top",
             fontsize=9,
         )
-    ax.plot(
-        *receiver_goal,
-        "*",
-        ms=15,
-        color=COLOURS["receiver_goal"],
-        mec="white",
-        mew=0.6,
-        zorder=6,
-        label=r"receiver goal $x_G^r$" if labels else None,
-        gid="receiver-goal",
-    )
-    ax.plot(
-        *producer_goal,
-        "X",
-        ms=11,
-        color=COLOURS["producer_goal"],
-        mec="white",
-        mew=0.6,
-        zorder=6,
-        label=r"producer goal $x_G^p$" if labels else None,
-        gid="producer-goal",
-    )
+    for goal, who in ((receiver_goal, "receiver"), (producer_goal, "producer")):
+        style = GOAL_STYLE[who]
+        ax.plot(
+            *goal,
+            **style,
+            zorder=6,
+            label=GOAL_LABEL[who] if labels else None,
+            gid=f"{who}-goal",
+        )
 
 
 def _draw_towers_and_goals(ax, run: Run, *, labels: bool = True) -> None:
