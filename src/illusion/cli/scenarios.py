@@ -31,7 +31,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "kind, description); `show NAME` prints one as shipped, `copy NAME [DEST]` writes a "
         "copy to edit.",
     )
-    actions = p.add_subparsers(dest="action", metavar="ACTION", title="actions")
+    actions = p.add_subparsers(
+        dest="action",
+        metavar="ACTION",
+        title="actions",
+        help="list (without an action too), show NAME, copy NAME [DEST]",
+    )
     actions.add_parser(
         "list",
         help="one line per shipped file: name, kind, description (the default)",
