@@ -153,10 +153,10 @@ def lag(positions: np.ndarray, reference: np.ndarray, goal_radius: float) -> Lag
     the row ``k - 1`` of ``positions``). The robot is *on the path* at stage ``k`` when
     ``d_k`` is at most one stage of the path, ``tol = max(median_j ||r_(j+1) - r_j||,
     goal_radius)`` (the median of the steps that move: one long step, a jump from the start,
-    does not loosen it). Stages ``2 .. J`` are judged, ``J`` where the path ends (``len(reference)``)
-    or the run's last stage if it ends first; stage 1 is the start, and stage 2 follows the
-    receiver's own first move (``K_r e_1``, which no producer chooses), so a robot that
-    catches up is expected to be off the path for a few stages.
+    does not loosen it). Stages ``2 .. J`` are judged, ``J`` where the path ends
+    (``len(reference)``) or the run's last stage if it ends first; stage 1 is the start, and
+    stage 2 follows the receiver's own first move (``K_r e_1``, which no producer chooses),
+    so a robot that catches up is expected to be off the path for a few stages.
 
     The reference is *not followed* when the robot is off the path at stage ``J`` (it never
     caught up) or at more than half of the judged stages; the :class:`Lag` then names the
