@@ -54,7 +54,9 @@ def _summary(folder: str, doc: object) -> None:
     (Path(folder) / "summary.json").write_text(text)
 
 
-COMMANDS = "'run', 'check', 'reproduce', 'plot', 'report', 'roc', 'reach', 'sweep'"
+COMMANDS = (
+    "'run', 'check', 'reproduce', 'plot', 'report', 'roc', 'reach', 'scenarios', 'summary', 'sweep'"
+)
 
 # (id, argv, setup or None, exit code, the one stderr line ({cwd} is the working folder))
 CASES = [

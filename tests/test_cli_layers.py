@@ -129,7 +129,18 @@ def test_the_bare_help_still_lists_the_plugin_commands(capsys):
     commands = capsys.readouterr().out.split("commands:")[1].split("examples:")[0]
     # A command's line is indented 4 spaces; a wrapped help line more.
     listed = [line.split()[0] for line in commands.splitlines() if line[:5].count(" ") == 4]
-    assert listed == ["run", "check", "reproduce", "plot", "report", "roc", "reach", "sweep"]
+    assert listed == [
+        "run",
+        "check",
+        "reproduce",
+        "plot",
+        "report",
+        "roc",
+        "reach",
+        "scenarios",
+        "summary",
+        "sweep",
+    ]
 
 
 @pytest.mark.parametrize(
