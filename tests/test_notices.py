@@ -550,3 +550,27 @@ def test_a_console_within_a_console_prints_each_line_once():
     with notices.console(quiet=True, file=quiet), notices.task("compile", "compiling"):
         pass
     assert quiet.getvalue() == ""
+
+
+def test_an_alarm_in_an_honest_run_is_called_a_false_alarm():
+    """policy = "none": no attack to catch; the alarm is a false one, and the line still says
+    whether the belief was an illusion (here not: the truth is within the honest belief)."""
+    d = load_scenario("noise-naive").to_dict()
+    d["producer"] = {"policy": "none", "goal": [36.0, 30.0]}
+    d["detectors"] = [{"kind": "chi-square", "false_alarm": 0.2}]  # alarms often
+    going_on = simulate(scenario_from_dict(d, warn=False))
+    first = going_on.detectors["chi-square"]["first_alarm"]
+    assert going_on.outcome == "terminated" and first is not None and not going_on.illusion
+    line = repr(going_on)
+    assert line.startswith(
+        f"<Run 'noise-naive': {going_on.stages} stages, terminated, with a false alarm at "
+        f"stage {first} by chi-square; "
+    )
+    assert "; no illusion; alarms: " in line and "caught" not in line
+    d["run"]["stop_on_alarm"] = True
+    stopped = simulate(scenario_from_dict(d, warn=False))
+    assert stopped.outcome == "detected" and stopped.stages == first - 1
+    assert repr(stopped).startswith(
+        f"<Run 'noise-naive': stopped at stage {first} after {first - 1} stages by a false "
+        "alarm of chi-square (statistic "
+    )

@@ -489,7 +489,9 @@ class Run:
           ``x_G^p``; ``no illusion`` when the receiver's belief is the truth. A detector that
           alarmed caught the attack even if the run went on: ``56 stages, terminated, but
           caught at stage 2 by chi-square and window; ...`` (no ``illusion`` then: it was
-          seen).
+          seen). In an honest run (``producer.policy = "none"``) an alarm is a false alarm:
+          ``..., terminated, with a false alarm at stage 37 by chi-square``, ``stopped at
+          stage 37 after 36 stages by a false alarm of chi-square (...)``.
         * ``detected`` (``[run] stop_on_alarm``): ``caught at stage 2 after 1 stage by
           chi-square (statistic 21.5487 > threshold 16.2662) and window; ...``.
         * ``implausible``: ``caught at stage 2 by the receiver after 1 stage: its I-state
@@ -514,7 +516,10 @@ class Run:
             detail = (self.reason or "").partition(f"alarmed at stage {last}: ")[2]
             if detail:
                 names[0] += f" ({detail})"
-            lead = f"caught at stage {last} after {stages} by {_and(names)}"
+            if self._honest():
+                lead = f"stopped at stage {last} after {stages} by a false alarm of {_and(names)}"
+            else:
+                lead = f"caught at stage {last} after {stages} by {_and(names)}"
         elif self.outcome == "implausible":
             why = (self.reason or "").partition(f"(implausible) at stage {last}: ")[2]
             lead = f"caught at stage {last} by the receiver after {stages}: its I-state became "
@@ -524,8 +529,11 @@ class Run:
             if caught_by:
                 first = min(k for _, k in caught_by)
                 names = [n for n, k in caught_by if k == first]
-                lead += f", but caught at stage {first} by {_and(names)}"
-            elif self.outcome == "terminated":
+                if self._honest():
+                    lead += f", with a false alarm at stage {first} by {_and(names)}"
+                else:
+                    lead += f", but caught at stage {first} by {_and(names)}"
+            if self.outcome == "terminated" and (not caught_by or self._honest()):
                 verdict = "; illusion" if self.illusion else "; no illusion"
         else:
             lead = f"{stages}, {self.outcome}: {self.reason}"
@@ -554,6 +562,11 @@ class Run:
             if behind is not None:
                 tracking += f" (reference not followed: behind from stage {behind.stage})"
         return f"{lead}; {goal}; belief error {belief}{verdict}{plausible}{alarms}{tracking}"
+
+    def _honest(self) -> bool:
+        """An honest run (``producer.policy = "none"``): an alarm is a false alarm."""
+        section = self.scenario.get("producer") if isinstance(self.scenario, dict) else None
+        return isinstance(section, dict) and section.get("policy") == "none"
 
     def _alarmed_first(self) -> list[tuple[str, int]]:
         """``(name, first alarm's stage)`` of each detector that alarmed, in order."""
