@@ -128,6 +128,7 @@ html_title = "illusion"
 html_theme_options = {
     "page_width": "1280px",
     "sidebar_width": "250px",
+    "body_max_width": "none",
     "description": "Sensor-induced illusions on robotic agents",
 }
 html_static_path: list[str] = []
