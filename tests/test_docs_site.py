@@ -26,11 +26,13 @@ from .conftest import ROOT
 
 DOCS = ROOT / "docs"
 
-#: Pages whose Python blocks another test runs (with the files and checks they need).
+#: Pages whose first Python blocks another test runs (with the files and checks they need):
+#: page -> (the test, how many of the page's blocks, from the first, it runs). The page's
+#: other blocks are run here.
 RUN_ELSEWHERE = {
-    "tutorial.md": "tests/test_tutorial.py",
-    "architecture.md": "tests/test_extending.py",
-    "gym.md": "tests/test_gym.py",
+    "tutorial.md": ("tests/test_tutorial.py", 2),
+    "architecture.md": ("tests/test_extending.py", 4),
+    "gym.md": ("tests/test_gym.py", 1),
 }
 
 
@@ -168,15 +170,19 @@ def _pages_with_python() -> list[str]:
 
 
 def test_every_page_snippet_is_run_somewhere():
-    # The pages whose blocks another test runs still have them (else that test runs nothing).
-    for page, test in RUN_ELSEWHERE.items():
-        assert python_blocks((DOCS / page).read_text("utf-8")), (page, test)
+    # The pages whose blocks another test runs still have them, and that test reads the page.
+    for page, (test, n) in RUN_ELSEWHERE.items():
+        assert len(python_blocks((DOCS / page).read_text("utf-8"))) >= n, (page, test)
         assert page in (ROOT / test).read_text("utf-8"), (page, test)
 
 
-@pytest.mark.parametrize("page", [p for p in _pages_with_python() if p not in RUN_ELSEWHERE])
+def _blocks_run_here(page: str) -> list[str]:
+    blocks = python_blocks((DOCS / page).read_text(encoding="utf-8"))
+    return blocks[RUN_ELSEWHERE.get(page, ("", 0))[1] :]
+
+
+@pytest.mark.parametrize("page", [p for p in _pages_with_python() if _blocks_run_here(p)])
 def test_the_page_snippets_run(page, tmp_path, monkeypatch):
     monkeypatch.setenv("MPLBACKEND", "Agg")
-    text = (DOCS / page).read_text(encoding="utf-8")
-    assert python_blocks(text)
+    text = "".join(f"```python\n{block}```\n" for block in _blocks_run_here(page))
     _run_blocks(page, text, tmp_path, monkeypatch)  # raises if a block does not run
