@@ -2,7 +2,7 @@
 scenario's own producer (the expert).
 
     make example-rl                     # installs the ``rl`` extra into .venv, then runs this
-    python examples/train_gym.py --scenario paper-mpc --steps 100000 --seed 0
+    python examples/train_gym.py --scenario paper-mpc --steps 300000 --seed 0
 
 The agent acts in ``NormalizeByScene(ProjectToGate(env))`` (:mod:`illusion.gym_wrappers`):
 observations, actions and rewards divided by the scene's scales, every action projected onto
@@ -151,8 +151,13 @@ def report(
 
 
 def train(scenario: str, steps: int, seed: int, train_stages: int) -> Policy:
-    """PPO (Stable-Baselines3, its default hyper-parameters, one torch thread) for ``steps``
-    environment steps on :func:`make_env` cut at ``train_stages``; the deterministic policy.
+    """PPO (Stable-Baselines3) for ``steps`` environment steps on :func:`make_env` cut at
+    ``train_stages``; the deterministic policy.
+
+    The actor is linear (``net_arch = dict(pi=[], vf=[64, 64])``: the expert of a linear
+    model with a quadratic cost is a saturated linear feedback), the critic a small MLP;
+    every other hyper-parameter is Stable-Baselines3's default; one torch thread. Progress is
+    printed every tenth of the steps.
 
     Raises
     ------
@@ -162,14 +167,38 @@ def train(scenario: str, steps: int, seed: int, train_stages: int) -> Policy:
     try:
         import torch
         from stable_baselines3 import PPO
+        from stable_baselines3.common.callbacks import BaseCallback
     except ImportError:
         raise SystemExit(
             "error: this example needs the rl extra (Stable-Baselines3): "
             "make example-rl, or pip install -e '.[rl]'"
         ) from None
+
+    class Progress(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.start, self.next = time.perf_counter(), steps // 10
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next:
+                self.next += steps // 10
+                print(
+                    f"  trained {self.num_timesteps:,}/{steps:,} steps "
+                    f"({time.perf_counter() - self.start:.0f} s)",
+                    flush=True,
+                )
+            return True
+
     torch.set_num_threads(1)  # small networks: one thread is faster, and repeatable
-    model = PPO("MlpPolicy", make_env(scenario, train_stages), seed=seed, verbose=0)
-    model.learn(total_timesteps=steps)
+    model = PPO(
+        "MlpPolicy",
+        make_env(scenario, train_stages),
+        seed=seed,
+        verbose=0,
+        policy_kwargs={"net_arch": {"pi": [], "vf": [64, 64]}},
+    )
+    print(f"training PPO on {scenario} for {steps:,} steps (seed {seed})", flush=True)
+    model.learn(total_timesteps=steps, callback=Progress())
 
     def policy(obs: np.ndarray) -> np.ndarray:
         return model.predict(obs, deterministic=True)[0]
@@ -196,7 +225,7 @@ def main(argv: Sequence[str] | None = None, policy: Policy | None = None) -> dic
     ``--out``; the result as a dict."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenario", default="paper-mpc")
-    parser.add_argument("--steps", type=int, default=100_000, help="training steps")
+    parser.add_argument("--steps", type=int, default=300_000, help="training steps")
     parser.add_argument("--seed", type=int, default=0, help="the learner's seed")
     parser.add_argument("--train-stages", type=int, default=200, help="training episodes' cut")
     parser.add_argument("--eval-seeds", type=int, default=10, help="evaluation seeds 0..N-1")

@@ -249,8 +249,10 @@ class NormalizeByScene(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs)
       (an action outside the box is scaled too, not clipped);
     * reward ``r / c_0`` (the penalty of an early end divided too).
 
-    ``info`` keeps the raw values: ``raw_observation`` (``z_k``), ``raw_action`` (``u^p``
-    sent on, metres), ``raw_reward``; and ``expert_action`` is joined by
+    ``info`` keeps the raw values: ``raw_observation`` (``z_k``), ``raw_action`` (``s_u a``,
+    metres, as handed to the wrapped environment: before a :class:`ProjectToGate` inside,
+    whose ``projected_action`` is what was applied), ``raw_reward``; and ``expert_action`` is
+    joined by
     ``normalized_expert_action = expert_action / s_u``. ``scale`` holds the
     :class:`SceneScale`.
 
