@@ -154,6 +154,37 @@ def test_a_thousand_random_actions_never_leave_the_gate(name):
     assert outcomes  # at least one episode ended, by the budget or the paper's test
 
 
+@pytest.mark.parametrize(("name", "caught_at"), [("paper-mpc", 1), ("paper-mpc-motion-aware", 3)])
+def test_a_behaviour_cloned_linear_policy_is_caught_raw_and_never_under_the_projection(
+    name, caught_at
+):
+    """u^p = W' (z, 1) fitted by least squares to the expert's episode: the raw environment's
+    gate catches it within a few steps; under ProjectToGate the episode ends uncaught."""
+    env = _env(name)
+    obs, info = env.reset(seed=0)
+    X, Y, done = [], [], False
+    while not done:
+        X.append(np.append(obs, 1.0))
+        Y.append(info["expert_action"])
+        obs, _, terminated, truncated, info = env.step(info["expert_action"])
+        done = terminated or truncated
+    W = np.linalg.lstsq(np.array(X), np.array(Y), rcond=None)[0]
+    short = _short(name, 300)  # the expert's episode is 84 or 62 stages
+    for projected in (False, True):
+        env = ProjectToGate(_env(short)) if projected else _env(short)
+        obs, _ = env.reset(seed=0)
+        steps, done = 0, False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(np.append(obs, 1.0) @ W)
+            steps, done = steps + 1, terminated or truncated
+        if projected:
+            assert info["outcome"] in ("terminated", "budget"), info["reason"]
+            assert env.unwrapped.run().all_plausible  # every I-state of the episode
+        else:
+            assert info["outcome"] == "implausible" and steps == caught_at
+            assert "outside the gate" in info["reason"]
+
+
 def test_without_a_gate_the_action_is_unchanged():
     env = ProjectToGate(_env("paper-lqr"))
     env.reset(seed=0)
