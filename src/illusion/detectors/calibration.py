@@ -98,6 +98,7 @@ import tempfile
 import time
 import warnings
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -1134,7 +1135,7 @@ def _announced(
     cost: CalibrationCost,
     on_disk: bool,
     build_receiver: Callable[[Any], Any],
-):
+) -> AbstractContextManager[Callable[[int], None] | None]:
     """The notice of a calibration's honest runs (:func:`illusion.notices.task`), before the
     first: ``calibrating the 'cusum' threshold of detector 'cusum': N honest runs of 1000
     stages (once per scenario and machine; cached in FOLDER)``, one step per run. No notice when the
