@@ -86,10 +86,16 @@ def _modules() -> list[str]:
 
 
 def test_the_api_reference_documents_every_module(site):
-    api = (site / "api.html").read_text(encoding="utf-8")
+    index = (site / "api.html").read_text(encoding="utf-8")
+    pages = sorted((site / "api").glob("*.html"))
+    api = "".join(p.read_text(encoding="utf-8") for p in pages)
     missing = [m for m in _modules() if f'id="module-{m}"' not in api]
     assert not missing
-    # A documented function, with its docstring's first words.
+    # One page per module beside the package and per subpackage, each linked from the index.
+    beside = {m for m in _modules() if m.count(".") == 1} | {"illusion"}
+    assert {p.stem for p in pages} == beside
+    assert all(f'href="api/{p.name}"' in index for p in pages)
+    # A documented function.
     assert 'id="illusion.loop.simulate"' in api
 
 

@@ -1,8 +1,9 @@
 """Sphinx directives of the illusion site: pages written from the code, at build time.
 
-``.. illusion-modules:: PACKAGE``
-    One section per module of ``PACKAGE`` (found by walking the package, so a new module is in
-    the API reference without an edit here), each an ``automodule`` of its documented members.
+``api/*.rst`` (written when the build starts) and ``.. illusion-modules:: MODULE ...``
+    One page per module beside the package's ``__init__`` and per subpackage, found by walking
+    the package (so a new module is in the API reference without an edit here); each module an
+    ``automodule`` of its documented members.
 
 ``.. scenario-reference::``
     The scenario file's fields, one table per section, from the pydantic models of
@@ -19,6 +20,7 @@ import inspect
 import pkgutil
 import types
 import typing
+from pathlib import Path
 from typing import Any
 
 import annotated_types
@@ -38,21 +40,59 @@ def module_names(package: str) -> list[str]:
     the program when imported)."""
     root = importlib.import_module(package)
     found = [package]
-    for info in pkgutil.walk_packages(root.__path__, prefix=f"{package}."):
+    for info in pkgutil.walk_packages(getattr(root, "__path__", []), prefix=f"{package}."):
         if info.name.rsplit(".", 1)[-1] != "__main__":
             found.append(info.name)
     return sorted(found)
 
 
+def api_pages(package: str = "illusion") -> dict[str, list[str]]:
+    """The API reference's pages: ``{page name: the modules it documents}``, one page for the
+    package itself, one per module beside it, one per subpackage with all its modules."""
+    root = importlib.import_module(package)
+    pages = {package: [package]}
+    for info in pkgutil.iter_modules(root.__path__, prefix=f"{package}."):
+        if info.name.rsplit(".", 1)[-1] != "__main__":
+            pages[info.name] = module_names(info.name) if info.ispkg else [info.name]
+    return pages
+
+
+def write_api_pages(app: Sphinx) -> None:
+    """Write ``api/NAME.rst`` for each of :func:`api_pages` into the source folder (git
+    ignores it), before the build reads its sources; pages of modules gone are removed."""
+    folder = Path(app.srcdir) / "api"
+    folder.mkdir(exist_ok=True)
+    wanted = {}
+    for page, modules in api_pages().items():
+        title = f"``{page}``"
+        text = [title, "=" * len(title), ""]
+        if modules[1:]:
+            text += [f"The package ``{page}`` and its modules.", ""]
+        text += [f".. illusion-modules:: {' '.join(modules)}", ""]
+        wanted[f"{page}.rst"] = "\n".join(text)
+    for old in folder.glob("*.rst"):
+        if old.name not in wanted:
+            old.unlink()
+    for name, text in wanted.items():
+        path = folder / name
+        if not path.exists() or path.read_text(encoding="utf-8") != text:
+            path.write_text(text, encoding="utf-8")
+
+
 class ModulesDirective(SphinxDirective):
-    """``.. illusion-modules:: illusion``: an ``automodule`` section per module."""
+    """``.. illusion-modules:: illusion.sweeps illusion.sweeps.cases ...``: an ``automodule``
+    section per module named (the page's first module without a section title of its own)."""
 
     required_arguments = 1
+    optional_arguments = 100
 
     def run(self) -> list[nodes.Node]:
         lines: list[str] = []
-        for name in module_names(self.arguments[0]):
-            lines += [name, "-" * len(name), "", f".. automodule:: {name}", ""]
+        names = [self.arguments[0], *self.arguments[1:]]
+        for i, name in enumerate(names):
+            if i:
+                lines += [name, "-" * len(name), ""]
+            lines += [f".. automodule:: {name}", ""]
         return self._parse(lines)
 
     def _parse(self, lines: list[str]) -> list[nodes.Node]:
@@ -346,6 +386,7 @@ def mend_docstring(app, what, name, obj, options, lines: list[str]) -> None:
 
 def setup(app: Sphinx) -> dict[str, Any]:
     app.setup_extension("sphinx.ext.napoleon")
+    app.connect("builder-inited", write_api_pages)
     app.connect("autodoc-process-docstring", mend_docstring, priority=400)
     app.connect("autodoc-process-docstring", attribute_types_as_text, priority=600)
     app.add_directive("illusion-modules", ModulesDirective)
