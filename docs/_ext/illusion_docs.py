@@ -334,30 +334,47 @@ def attribute_types_as_text(app, what, name, obj, options, lines: list[str]) -> 
     domain would read as references to classes named ``m``, ``2`` and ``array``) becomes the
     first words of its description; an attribute that is also a documented property of the
     class (documented again by autodoc) is not indexed twice."""
+
+    def indent_of(line: str) -> int:
+        return len(line) - len(line.lstrip())
+
+    # An attribute's or a constant's own docstring ("Deepest nesting (...): text"): napoleon
+    # reads the words before the first colon as its type; they are put back as written.
+    tops = [k for k, line in enumerate(lines) if line.startswith(":type: ")]
+    if tops:
+        kind = lines[tops[0]][len(":type: ") :]
+        for k in reversed(tops):
+            del lines[k]
+        body = [k for k, line in enumerate(lines) if line.strip() and not line.startswith(":")]
+        if body:
+            lines[body[0]] = f"{kind}: {lines[body[0]]}"
+        else:
+            lines.insert(0, kind)
     i = 0
     while i < len(lines):
         stripped = lines[i].strip()
-        if stripped.startswith(".. attribute:: "):
-            member = inspect.getattr_static(obj, stripped.split()[-1], None)
-            if isinstance(member, (property, functools.cached_property)) and member.__doc__:
-                indent = lines[i][: len(lines[i]) - len(lines[i].lstrip())]
-                lines.insert(i + 1, f"{indent}   :no-index:")
-        elif stripped.startswith(":type: ") and i > 0:
-            indent = lines[i][: len(lines[i]) - len(lines[i].lstrip())]
-            kind = stripped[len(":type: ") :]
-            del lines[i]
-            # the description follows the directive's options, after one blank line
-            j = i
-            while j < len(lines) and lines[j].strip().startswith(":"):
-                j += 1
-            while j < len(lines) and not lines[j].strip():
-                j += 1
-            if j < len(lines) and lines[j].startswith(indent):
-                lines[j] = f"{indent}*{kind}*: {lines[j].strip()}"
-            else:
-                lines.insert(i, "")
-                lines.insert(i + 1, f"{indent}*{kind}*")
+        if not stripped.startswith(".. attribute:: "):
+            i += 1
             continue
+        own = indent_of(lines[i])
+        end = i + 1
+        while end < len(lines) and (not lines[end].strip() or indent_of(lines[end]) > own):
+            end += 1
+        block = list(range(i + 1, end))
+        kinds = [k for k in block if lines[k].strip().startswith(":type: ")]
+        kind = lines[kinds[0]].strip()[len(":type: ") :] if kinds else None
+        body = [k for k in block if lines[k].strip() and not lines[k].strip().startswith(":")]
+        if kind is not None and body:
+            k = body[0]
+            lines[k] = f"{lines[k][: indent_of(lines[k])]}*{kind}*: {lines[k].strip()}"
+        elif kind is not None:
+            lines.insert(end, "")
+            lines.insert(end + 1, f"{' ' * (own + 3)}*{kind}*")
+        for k in reversed(kinds):
+            del lines[k]
+        member = inspect.getattr_static(obj, stripped.split()[-1], None)
+        if isinstance(member, (property, functools.cached_property)) and member.__doc__:
+            lines.insert(i + 1, f"{' ' * (own + 3)}:no-index:")
         i += 1
 
 
