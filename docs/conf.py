@@ -65,9 +65,11 @@ nitpick_ignore_regex: list[tuple[str, str]] = [
 # exist; each is a change request to its module (the fully qualified target, e.g.
 # ``~illusion.errors.InfeasibleError``). Remove an entry once its docstrings are fixed.
 nitpick_ignore: list[tuple[str, str]] = [
-    ("py:attr", "BoundedSet.excess"),  # receivers/setvalued.py: no such attribute
+    ("py:attr", "BoundedSet.excess"),  # receivers/setvalued.py: a parameter, not an attribute
     ("py:attr", "calibration_field"),  # detectors/calibration.py: a detector's, qualify
-    ("py:attr", "env"),  # gym_wrappers.py: gymnasium's Wrapper.env, not documented here
+    # gym_wrappers.py: the docstrings of gymnasium's Wrapper.reset and .step, which the
+    # wrappers' methods inherit, refer to gymnasium's own objects (no inventory offline).
+    ("py:attr", "env"),
     ("py:attr", "stage"),  # io.py FileSet: no attribute of that name
     ("py:class", "IState"),  # faults.py: ~illusion.istate.IState
     ("py:class", "InfeasibleError"),  # producer.py, stealth.py, qp.py: ~illusion.errors.
@@ -98,9 +100,9 @@ nitpick_ignore: list[tuple[str, str]] = [
     ("py:meth", "Producer.act"),  # limits.py, stealth.py: ~illusion.producers.producer.
     ("py:meth", "Run.load"),  # viz/report.py: ~illusion.run.Run.load
     ("py:meth", "detector_input"),  # detectors/calibration.py: a detector's, qualify
-    ("py:meth", "env.step"),  # gym_wrappers.py: gymnasium's, not documented here
+    ("py:meth", "env.step"),  # gymnasium's, as above
     ("py:meth", "illusion.receivers.Receiver.intensity_for"),  # receivers.paper.Receiver's
-    ("py:meth", "self.action"),  # gym_wrappers.py: ~illusion.gym_wrappers.ProjectToGate.action
+    ("py:meth", "self.action"),  # gymnasium's, as above
     ("py:meth", "threshold_from"),  # detectors/calibration.py: a detector's, qualify
 ]
 
