@@ -1,6 +1,6 @@
 """Detection per run, as papers report it: how often and how soon a detector catches an attack.
 
-A per-stage ROC (:func:`illusion.studies.roc.roc_curve`) pools every stage of every run: a
+A per-stage ROC (:func:`illusion.studies.curve.roc_curve`) pools every stage of every run: a
 producer caught at stage 2 in every run, whose later stages look honest, has a per-stage AUC
 far below 1. Per run, for each detector, over the runs of the two arms of a ROC study
 (``n_h`` honest runs, ``n_a`` attacked runs), with ``T`` the stages of the window
@@ -15,7 +15,7 @@ far below 1. Per run, for each detector, over the runs of the two arms of a ROC 
   ``F(k) = P(K <= k)`` (:func:`first_alarm`, ``scipy.stats.ecdf`` on
   ``scipy.stats.CensoredData``): its median and quartiles, and the runs censored;
 * a *per-run ROC*: each run's largest statistic over its first ``T`` stages, honest runs
-  against attacked runs (:func:`illusion.studies.roc.roc_curve`), its AUC; the detector's own
+  against attacked runs (:func:`illusion.studies.curve.roc_curve`), its AUC; the detector's own
   threshold is the point ``(false alarm, detection)`` above.
 
 Stage ``k`` is the ``k``-th entry of a run's statistics (row ``k - 1``, as in ``run.json``;
@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from illusion.errors import UsageError
+from illusion.studies.curve import RocCurve, roc_curve
 
 __all__ = [
     "CONFIDENCE",
@@ -272,7 +273,7 @@ class PerRun:
     detection: Proportion
     false_alarm: Proportion
     first_alarm: FirstAlarm
-    curve: Any
+    curve: RocCurve
     honest_peak: np.ndarray
     attacked_peak: np.ndarray
 
@@ -312,8 +313,6 @@ def per_run(
     UsageError
         ``within`` is not a whole number of at least 1.
     """
-    from illusion.studies.roc import roc_curve
-
     within = check_within(within)
     peaks, shares = [], []
     for arm in (honest, attacked):
