@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import argparse
 
+#: :data:`illusion.sweeps.conditions.DEFAULT_BINS`, named here so that building the parser
+#: imports nothing beyond the standard library (a test checks that the two agree).
+DEFAULT_BINS = 4
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``summary`` to the ``illusion`` command line."""
-    from illusion.sweeps.conditions import DEFAULT_BINS
-
     p = subparsers.add_parser(
         "summary",
         help="the per-condition table of a sweep or study folder, finished or partial",

@@ -363,14 +363,6 @@ def detector_names(rows: list[dict[str, Any]]) -> list[str]:
     return names
 
 
-def to_json(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The rows with NaN as ``None`` (``summary.json["by"]``)."""
-    return [
-        {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()}
-        for r in rows
-    ]
-
-
 def _cell(value: Any) -> str:
     if isinstance(value, float):
         return repr(value) if math.isfinite(value) else ""

@@ -251,8 +251,7 @@ def _map_scales(results: Results) -> tuple[tuple[float, float], np.ndarray]:
     stages = results.stages[ran_all]
     stage_range = (np.nanmin(stages), np.nanmax(stages)) if stages.size else (0.0, 1.0)
     err_all = results.producer_goal_error[ran_all]
-    positive = err_all[np.isfinite(err_all) & (err_all > 0)]
-    return stage_range, positive
+    return stage_range, _positive(err_all)
 
 
 def _map_outcome(ax, row: _MapRow, kind: np.ndarray) -> None:
@@ -305,7 +304,8 @@ def _map_error(fig: Figure, ax, row: _MapRow, ran: np.ndarray, positive: np.ndar
 
     err = row.results.producer_goal_error[row.sel][ran]
     norm, colour = None, err
-    if positive.size:  # log colour; exact zeros drawn as the smallest positive error
+    if positive.size and positive.max() > positive.min():  # log colour; exact zeros drawn
+        # as the smallest positive error
         norm = LogNorm(positive.min(), positive.max())
         colour = np.maximum(err, positive.min())
     top = np.argsort(np.nan_to_num(colour, nan=np.inf), kind="stable")  # large on top
@@ -322,6 +322,13 @@ def _map_error(fig: Figure, ax, row: _MapRow, ran: np.ndarray, positive: np.ndar
     fig.colorbar(sc, ax=ax, label=r"$\|\omega^r - x_G^p\|$ at the end", shrink=0.85)
     _scene(ax, row.sweep, row.facet, row.results, row.sel)
     ax.set_title(f"{row.where}producer goal error", fontsize=9)
+
+
+def _positive(values: np.ndarray) -> np.ndarray:
+    """The finite values at least the smallest normal float (a log scale's range: a
+    subnormal error such as 2e-311 has no finite log-scale span; it is drawn as the
+    smallest, like an exact zero)."""
+    return values[np.isfinite(values) & (values >= np.finfo(float).tiny)]
 
 
 def _jitter(case: np.ndarray) -> np.ndarray:
@@ -360,7 +367,7 @@ def _figure_fields(results: Results, sweep: Sweep, panels) -> Figure:
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
     kind = outcome(results, sweep.goal_radius)
     err = results.producer_goal_error
-    positive = err[np.isfinite(err) & (err > 0)]
+    positive = _positive(err)
     floor = positive.min() if positive.size else 1.0
     shown = np.where(results.failed | ~np.isfinite(err), np.nan, np.maximum(err, floor))
     s = _point_size(len(results))
@@ -385,13 +392,16 @@ def _figure_fields(results: Results, sweep: Sweep, panels) -> Figure:
                     xv[pick], shown[pick], s=s, c=colour, linewidths=0, rasterized=True,
                     label=f"{name} ({int(pick.sum())})",
                 )  # fmt: skip
+        if not np.isfinite(shown).any():
+            _empty(ax, "no case ran" if results.failed.all() else "no finite producer goal error")
         if positive.size and positive.max() > positive.min():
             ax.set_yscale("log")
         ax.axhline(sweep.goal_radius, color=COLOURS["producer_goal"], ls="--", lw=1)
         ax.set_xlabel(literal(title))
         ax.set_ylabel(r"producer goal error $\|\omega^r - x_G^p\|$")
         ax.grid(True, alpha=0.3)
-    axes[0].legend(fontsize=7, framealpha=0.9)
+    if np.isfinite(shown).any():
+        axes[0].legend(fontsize=7, framealpha=0.9)
     for ax in axes[len(panels) :]:
         ax.set_visible(False)
     failed = int(results.failed.sum())
@@ -405,7 +415,7 @@ def _figure_fields(results: Results, sweep: Sweep, panels) -> Figure:
 
 
 def _log_bins(values: np.ndarray, n: int = 40):
-    positive = values[np.isfinite(values) & (values > 0)]
+    positive = _positive(values)
     if positive.size == 0 or positive.min() == positive.max():
         return n, False
     return np.geomspace(positive.min(), positive.max(), n), True
@@ -443,7 +453,8 @@ def _figure_distributions(results: Results, sweep: Sweep) -> Figure:
         finite = values[np.isfinite(values)]
         if finite.size:
             bins, log = _log_bins(finite)
-            ax.hist(finite[finite > 0] if log else finite, bins=bins, color="#7f7f7f")
+            shown = np.maximum(finite[finite > 0], bins[0]) if log else finite  # subnormal: lowest
+            ax.hist(shown, bins=bins, color="#7f7f7f")
             if log:
                 ax.set_xscale("log")
         else:

@@ -285,6 +285,8 @@ def summarise(
 
 
 def _by_json(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    from illusion.sweeps.conditions import to_json
-
-    return to_json(rows)
+    """The table's rows with NaN as ``None`` (strict JSON)."""
+    return [
+        {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+        for r in rows
+    ]
