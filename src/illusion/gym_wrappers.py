@@ -302,8 +302,11 @@ class ProjectToGate(gymnasium.ActionWrapper, gymnasium.utils.RecordConstructorAr
     its nearest point in it (:func:`project`), so the receiver's plausibility gate never
     empties the I-state. A receiver without a gate (the simple one, the filters) leaves the
     action as it is. What it does not keep: the transmitters' limits (an action they cannot
-    realise still ends the episode ``infeasible``) and the detectors (a gate-plausible action
-    can still raise an alarm).
+    realise still ends the episode ``infeasible``), the detectors (a gate-plausible action
+    can still raise an alarm), and a noisy world's reading (the gate holds for the I-state
+    the producer's model predicts, ``iota_k + u^p_k``, which is the receiver's in a noise-free
+    world, every shipped gated scenario; with measurement noise the realised I-state moves
+    by the noise and may still leave it).
 
     ``info`` gains ``agent_action`` (as asked) and ``projected_action`` (as sent), in the
     action's coordinates. A gate that holds for no action (an intersection of gates with no
