@@ -20,7 +20,7 @@ from decimal import Decimal, localcontext
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from illusion import CalibratedSensor, ScenarioError, load_scenario, received_intensity, simulate
@@ -111,11 +111,15 @@ def test_intensity_is_the_exact_law_to_a_few_roundings(law, s, d):
 
 @settings(max_examples=300, deadline=None, derandomize=True)
 @given(law=laws(), s=sources, d=lengths, fraction=st.floats(0.0, 1.0))
+# Found by this test (hypothesis 6.177.1): 2/n rounded once reached d^2 amplified by
+# ln(d^2 / d0^2), 3.8 eps here and 17 eps at d = 1e8 d0, beyond the fix's 16 eps budget.
+@example(law=LogDistanceLaw(10**0.5, 0.01), s=1.0, d=1.0, fraction=0.0)
+@example(law=LogDistanceLaw(10**0.5, 1e-3), s=1.0, d=1e5, fraction=0.0)
 def test_the_inverse_is_exact_to_the_laws_amplification(law, s, d, fraction):
     """``d^2`` of a reading ``r <= s``: ``s / r - 1``, ``s / r`` or ``d0^2 (s / r)^(2/n)``
     in decimal on the same ``r``. The quotient's rounding reaches ``d^2`` amplified by the
-    law's ``r |d(d^2)/dr| / (offset + d^2)`` (``2/n`` for log-distance): within ``3 eps a
-    (offset + d^2)``."""
+    law's ``r |d(d^2)/dr| / (offset + d^2)`` (``2/n`` for log-distance), and nothing grows
+    with the distance: within ``3 eps a (offset + d^2)``."""
     r = _one(law.intensity, s, d * d) if fraction == 0.0 else s * fraction
     assume(_normal(r) and r <= s)
     d2 = _one(law.squared_distance, s, r)

@@ -117,15 +117,17 @@ def why_not(receiver: Any, producer: Any, world: Any) -> str | None:
     return None
 
 
-def _law_code(law: Any) -> tuple[int, float, float] | None:
-    """``(kind, n, d0)`` of a law the kernel computes: 0 the paper's, 1 free space, 2
-    log-distance (its exponent and reference distance); ``None`` for another."""
+def _law_code(law: Any) -> tuple[int, float, float, float] | None:
+    """``(kind, n, d0, lo)`` of a law the kernel computes: 0 the paper's, 1 free space, 2
+    log-distance (its exponent, reference distance and the rest of ``2 / n``,
+    :attr:`~illusion.world.laws.LogDistanceLaw.inverse_exponent`); ``None`` for another."""
     if type(law) is CalibratedLaw:
-        return (0, 0.0, 0.0)
+        return (0, 0.0, 0.0, 0.0)
     if type(law) is FreeSpaceLaw:
-        return (1, 0.0, 0.0)
+        return (1, 0.0, 0.0, 0.0)
     if type(law) is LogDistanceLaw:
-        return (2, float(law.exponent), float(law.reference_distance))
+        lo = law.inverse_exponent[1]
+        return (2, float(law.exponent), float(law.reference_distance), lo)
     return None
 
 
@@ -246,7 +248,7 @@ def _attenuation(d2, n, d0):
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _intensity(law, source, d2):
     """``SignalLaw.intensity``: the reading of ``source`` at squared distance ``d2``."""
-    kind, n, d0 = law
+    kind, n, d0, _lo = law
     if kind == 0:
         return source / (1.0 + d2)
     if kind == 1:
@@ -257,21 +259,22 @@ def _intensity(law, source, d2):
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _squared_distance(law, source, r):
     """``SignalLaw.squared_distance``: the squared distance a reading ``r`` says."""
-    kind, n, d0 = law
+    kind, n, d0, lo = law
     if kind == 0:
         return source / r - 1.0
     if kind == 1:
         return source / r
     ratio = source / r
     if ratio >= 1.0 - ABOVE_SOURCE_RTOL:
-        return d0**2 * max(ratio, 1.0) ** (2.0 / n)
+        m = max(ratio, 1.0)
+        return d0**2 * (m ** (2.0 / n) * (1.0 + lo * math.log(m)))
     return ratio - 1.0
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _source_for(law, source, d2_true, d2_believed):
     """``SignalLaw.source_for``: eq. (Istate_to_intensity) in the law's terms."""
-    kind, n, d0 = law
+    kind, n, d0, _lo = law
     if kind == 0:
         return source * (1.0 + d2_true) / (1.0 + d2_believed)
     if kind == 1:

@@ -244,7 +244,7 @@ def restore(world: Any, saved: tuple) -> None:
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _slope(law, source, d2):
     """``SignalLaw.slope``: ``dr / d(d^2)``."""
-    kind, n, d0 = law
+    kind, n, d0, _lo = law
     if kind == 0:
         return -source / (1.0 + d2) ** 2
     if kind == 1:

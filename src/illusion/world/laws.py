@@ -15,8 +15,10 @@ Jacobians and the Fisher information need.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -189,6 +191,15 @@ class LogDistanceLaw(SignalLaw):
             ):
                 raise InputError(field_name, f"must be a finite number > 0, got {value!r}")
 
+    @functools.cached_property
+    def inverse_exponent(self) -> tuple[float, float]:
+        """``2 / n`` as ``(hi, lo)``: ``hi = fl(2 / n)`` and ``lo`` the rest, ``2 / n - hi``,
+        rounded once (computed exactly in rationals): :meth:`squared_distance` raises to
+        ``hi`` and corrects by ``lo``, so that ``d^2``'s round-off does not grow with
+        ``ln(d^2 / d0^2)`` (the condition number of ``m^p`` in ``p``)."""
+        hi = 2.0 / self.exponent
+        return hi, float(Fraction(2) / Fraction(self.exponent) - Fraction(hi))
+
     @property
     def amplification(self) -> float:
         """``max(1, 2 / n)``: ``d^2 = d0^2 (s / r)^(2/n)`` has ``r |d(d^2)/dr| = (2/n) d^2``,
@@ -230,7 +241,11 @@ class LogDistanceLaw(SignalLaw):
         trilateration as above calibration, like the paper's law does. A reading of ``s``
         itself says only "within ``d0``"; it comes back as ``d0^2``, the disc's edge."""
         ratio = source / r
-        d2 = self.reference_distance**2 * np.maximum(ratio, 1.0) ** (2.0 / self.exponent)
+        m = np.maximum(ratio, 1.0)
+        hi, lo = self.inverse_exponent
+        # m^(2/n) = m^hi m^lo with m^lo = 1 + lo ln m to within (lo ln m)^2: the rounding of
+        # 2/n alone would reach d^2 amplified by ln(d^2 / d0^2) (4.6 eps at d = 100 d0).
+        d2 = self.reference_distance**2 * (m**hi * (1.0 + lo * np.log(m)))
         return np.where(ratio >= 1.0 - ABOVE_SOURCE_RTOL, d2, ratio - 1.0)
 
     def flat(self, source, r):
