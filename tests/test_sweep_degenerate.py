@@ -140,6 +140,7 @@ def write_results(folder: Path, sweep: Sweep, rows: list[dict[str, str]]) -> Pat
 
 
 def exact(k: int, n: int) -> tuple[float, float]:
+    """scipy's Clopper-Pearson interval (a root found to brentq's 2e-12: compared to 1e-11)."""
     ci = binomtest(k, n).proportion_ci(0.95, method="exact")
     return ci.low, ci.high
 
@@ -151,8 +152,8 @@ def check_share(row: dict, key: str, k: int, n: int) -> None:
         return
     lo, hi = exact(k, n)
     assert row[key] == k / n
-    assert row[key + "_lo"] == pytest.approx(lo, abs=1e-12)
-    assert row[key + "_hi"] == pytest.approx(hi, abs=1e-12)
+    assert row[key + "_lo"] == pytest.approx(lo, abs=1e-11)
+    assert row[key + "_hi"] == pytest.approx(hi, abs=1e-11)
     assert 0.0 <= row[key + "_lo"] <= row[key] <= row[key + "_hi"] <= 1.0
 
 
@@ -173,7 +174,7 @@ def test_every_interval_contains_its_share_and_gives_error_bars_never_negative(k
             assert lo <= p <= hi
     if n:
         lo, hi = exact(k, n)
-        assert c.lo == pytest.approx(lo, abs=1e-12) and c.hi == pytest.approx(hi, abs=1e-12)
+        assert c.lo == pytest.approx(lo, abs=1e-11) and c.hi == pytest.approx(hi, abs=1e-11)
         assert (c.hi == 1.0) == (k == n) and (c.lo == 0.0) == (k == 0)
 
 
@@ -282,8 +283,8 @@ def test_the_table_of_any_rows_recounts(tmp_path_factory, data):
             if stages:
                 assert row["detectors.chi.alarm_rate"] == pytest.approx(alarms / stages, rel=1e-12)
                 lo, hi = exact(alarms, stages)
-                assert row["detectors.chi.alarm_rate_lo"] == pytest.approx(lo, abs=1e-12)
-                assert row["detectors.chi.alarm_rate_hi"] == pytest.approx(hi, abs=1e-12)
+                assert row["detectors.chi.alarm_rate_lo"] == pytest.approx(lo, abs=1e-11)
+                assert row["detectors.chi.alarm_rate_hi"] == pytest.approx(hi, abs=1e-11)
             assert math.isnan(row["detectors.never.alarm_rate"])
             alarmed = sum(int(r["detectors.chi.alarms"]) > 0 for r in count["rows"])
             if count["ran"]:
