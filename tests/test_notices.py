@@ -541,13 +541,15 @@ def test_illusion_is_a_verdict_only_of_a_terminated_run_no_detector_caught(
 def test_a_console_within_a_console_prints_each_line_once():
     import io
 
+    from illusion.cli.notices import console
+
     out = io.StringIO()
-    with notices.console(file=out), notices.console(file=out):
+    with console(file=out), console(file=out):
         with notices.task("compile", "compiling something"):
             pass
     assert out.getvalue() == "compiling something\n"
     quiet = io.StringIO()
-    with notices.console(quiet=True, file=quiet), notices.task("compile", "compiling"):
+    with console(quiet=True, file=quiet), notices.task("compile", "compiling"):
         pass
     assert quiet.getvalue() == ""
 

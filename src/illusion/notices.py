@@ -14,8 +14,8 @@ The library never prints. A notice goes
 * to the :mod:`logging` logger ``"illusion"`` at level ``INFO`` (silent unless the
   application configures logging: ``logging.basicConfig(level=logging.INFO)`` shows them).
 
-The command line installs :func:`console`: the notice as one line on stderr, and a progress
-bar (tqdm) for one with a total; nothing with ``--quiet``.
+The command line installs :func:`illusion.cli.notices.console`: the notice as one line on
+stderr, and a progress bar (tqdm) for one with a total; nothing with ``--quiet``.
 
 A cache folder that cannot be written is said once per folder and process, as a
 :class:`CacheWarning` (a :class:`~illusion.errors.ScenarioWarning`: the command line prints it
@@ -51,8 +51,8 @@ __all__ = [
     "Notice",
     "cache_unwritable",
     "compiling",
-    "console",
     "kernel_cache_folder",
+    "listeners",
     "listening",
     "numba_cache_fallback",
     "task",
@@ -132,6 +132,12 @@ def listening(listener: Listener) -> Iterator[Listener]:
     finally:
         with _LOCK:
             _LISTENERS.remove(listener)
+
+
+def listeners() -> tuple[Listener, ...]:
+    """The listeners installed now (:func:`listening`), in order."""
+    with _LOCK:
+        return tuple(_LISTENERS)
 
 
 def _emit(event: Event) -> None:
@@ -301,73 +307,6 @@ def numba_cache_fallback(source: str) -> str | None:
 def _uid() -> str:
     getuid = getattr(os, "getuid", None)
     return str(getuid()) if getuid is not None else os.environ.get("USERNAME", "user")
-
-
-# --- the command line's listener ---------------------------------------------------------------
-
-
-class _Console:
-    """Each notice as one line on stderr before its work, a tqdm bar for one with a total
-    (shown after a second, as the command line's other bars)."""
-
-    def __init__(self, file: Any) -> None:
-        self.file = file
-        self.bars: dict[int, Any] = {}
-
-    def __call__(self, event: Event) -> None:
-        from tqdm import tqdm
-
-        from illusion.errors import one_line
-
-        key = id(event.notice)
-        if event.phase == "begin":
-            line = one_line(event.notice.message)
-            if _bars_shown(tqdm, self.file):
-                tqdm.write(line, file=self.file)  # above the bars, which are drawn again
-            else:  # tqdm.write would draw a bar still within its delay
-                print(line, file=self.file)
-            self.file.flush()
-            if event.notice.total:
-                self.bars[key] = tqdm(
-                    total=event.notice.total,
-                    desc=event.notice.kind.replace("calibrate", "calibrating"),
-                    unit=f" {event.notice.unit}",
-                    delay=1.0,
-                    leave=False,
-                    file=self.file,
-                )
-        elif event.phase == "advance" and key in self.bars:
-            bar = self.bars[key]
-            bar.update(event.done - bar.n)
-        elif event.phase == "end" and key in self.bars:
-            self.bars.pop(key).close()
-
-
-def _bars_shown(tqdm: Any, file: Any) -> bool:
-    """Whether a tqdm bar on ``file`` is on screen (drawn once its delay passed)."""
-    for bar in list(getattr(tqdm, "_instances", ())):
-        drawn = getattr(bar, "last_print_t", 0.0) >= getattr(bar, "start_t", 0.0) + getattr(
-            bar, "delay", 0.0
-        )
-        if getattr(bar, "fp", None) is file and drawn:
-            return True
-    return False
-
-
-@contextmanager
-def console(quiet: bool = False, file: Any = None) -> Iterator[None]:
-    """The command line's listener while the block runs: each notice as one line on stderr
-    (``file``), a progress bar for a calibration's honest runs; nothing with ``quiet``.
-    Within another :func:`console` block it adds nothing (each line is printed once)."""
-    with _LOCK:
-        shown = any(isinstance(listener, _Console) for listener in _LISTENERS)
-    if quiet or shown:  # one console: a command inside another's block prints each line once
-        yield
-        return
-    import sys
-
-    with listening(_Console(file if file is not None else sys.stderr)):
-        yield
 
 
 def forget() -> None:

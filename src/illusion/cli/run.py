@@ -61,8 +61,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     Exit 0, also for a run that ends early (a result); 1 when it ended ``numerical``.
     """
+    from illusion.cli.notices import console
     from illusion.io import check_output_folder
-    from illusion.notices import console
 
     scenario = load(args.scenario, args.solver)
     out = check_output_folder(args.out)  # before the simulation: a usage error, exit 2
