@@ -227,6 +227,8 @@ def conditions(results: Results, sweep: Sweep, bins: int = DEFAULT_BINS) -> list
         for j, value in enumerate(f.values):
             out.append(Condition(f.path, value_text(value), index[k] == j))
     for f in sweep.random:
+        if f.path == SEED_PATH:  # a replicate, drawn or listed
+            continue
         for column in f.columns:
             values = results.fields.get(column)
             if values is None:
