@@ -281,3 +281,60 @@ def test_random_fields_are_binned_at_their_quantiles():
     assert not any(mask[[3, 9]].any() for _, mask in bins)
     ((label, mask),) = quantile_bins(np.full(7, 2.5), 4)
     assert label == "= 2.5" and mask.all()
+
+
+def test_grid_points_and_random_bins_are_rows(tmp_path, capsys):
+    """Two grid fields and a random start (the paper's LQR example, 2 x 2 points x 5 draws):
+    a row per value of each grid field, per point (``field = "grid"``), per quantile bin of
+    each start coordinate (``--bins 2``: halves at the median), each recounted from results.csv;
+    the console names a point's fields by their last path part."""
+    from tests.test_sweep import write_sweep
+
+    spec = {
+        "seed": 1,
+        "grid": {"receiver.gain": [0.3, 0.5], "run.max_stages": [20, 1000]},
+        "random": {"n": 5, "receiver.start": {"low": [0.0, 0.0], "high": [40.0, 40.0]}},
+    }
+    path = write_sweep(tmp_path / "spec", spec)
+    out = tmp_path / "out"
+    argv = ["sweep", str(path), "--out", str(out), "--workers", "1", "--quiet", "--bins", "2"]
+    assert main(argv) == 0
+    assert "gain=0.3|max_stages=20 " in capsys.readouterr().out
+    results = read_csv(out / "results.csv")
+    by = read_csv(out / "by.csv")
+    points = [r for r in by if r["field"] == "grid"]
+    assert [r["value"] for r in points] == [
+        f"receiver.gain={g}|run.max_stages={m}" for g in ("0.3", "0.5") for m in ("20", "1000")
+    ]
+    for row in points:
+        gain, stages = (part.split("=")[1] for part in row["value"].split("|"))
+        mine = [
+            r
+            for r in results
+            if float(r["receiver.gain"]) == float(gain) and int(r["run.max_stages"]) == int(stages)
+        ]
+        won = sum(
+            r["terminated"] == r["all_plausible"] == r["producer_goal_reached"] == "true"
+            for r in mine
+        )
+        assert (int(row["cases"]), float(row["success"])) == (5, won / 5)
+    for column in ("receiver.start.0", "receiver.start.1"):
+        values = np.array([float(r[column]) for r in results])
+        low, median, high = np.quantile(values, [0, 0.5, 1])
+        halves = [r for r in by if r["field"] == column]
+        assert [r["value"] for r in halves] == [
+            f"[{low:.6g}, {median:.6g})",
+            f"[{median:.6g}, {high:.6g}]",
+        ]
+        assert [int(r["cases"]) for r in halves] == [
+            int((values < median).sum()),
+            int((values >= median).sum()),
+        ]
+    assert {r["field"] for r in by} == {
+        "all",
+        "receiver.gain",
+        "run.max_stages",
+        "grid",
+        "receiver.start.0",
+        "receiver.start.1",
+    }

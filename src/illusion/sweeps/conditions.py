@@ -427,11 +427,24 @@ def _rate(p: float, lo: float, hi: float) -> str:
     return f"{p:.2g} [{lo:.2g}, {hi:.2g}]"
 
 
+def _short_point(row: dict[str, Any]) -> str:
+    """A row's value for the console: a grid point's fields by the last part of their paths
+    (``gain=0.3|max_stages=20``) where those are distinct; any other value as is."""
+    value = str(row["value"])
+    if row["field"] != GRID:
+        return value
+    parts = [part.partition("=") for part in value.split("|")]
+    short = [path.rpartition(".")[2] for path, _, _ in parts]
+    if len(set(short)) < len(short):
+        return value
+    return "|".join(f"{name}={v}" for name, (_, _, v) in zip(short, parts, strict=True))
+
+
 def _printed_columns(detectors: Sequence[str]) -> list[tuple[str, Any]]:
     """``(heading, cell of a row)`` of each printed column, in order."""
     out: list[tuple[str, Any]] = [
         ("field", lambda r: _cut(str(r["field"]), MAX_NAME)),
-        ("value", lambda r: _cut(str(r["value"]), MAX_VALUE)),
+        ("value", lambda r: _cut(_short_point(r), MAX_VALUE)),
         ("cases", lambda r: str(r["cases"]) + (f" ({r['failed']} failed)" if r["failed"] else "")),
         ("success", lambda r: _share(r["success"], r["success_lo"], r["success_hi"])),
     ]
