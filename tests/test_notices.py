@@ -212,8 +212,8 @@ def test_an_unwritable_numba_cache_dir_is_one_warning_and_the_run_works(tmp_path
     warned = [line for line in done.stderr.splitlines() if line.startswith("warning:")]
     assert warned == [
         f"warning: NUMBA_CACHE_DIR {blocker / 'numba'} cannot be written (Not a directory): "
-        f"numba caches the compiled kernels in {ROOT / 'src' / 'illusion' / '__pycache__'} "
-        "instead"
+        "numba caches the compiled kernels in the __pycache__ folders beside the package's "
+        "sources instead"
     ]
     doc = json.loads((tmp_path / "o" / "run.json").read_text())
     assert doc["stages"] == 31 and doc["outcome"] == "terminated"

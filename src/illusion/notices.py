@@ -280,10 +280,17 @@ def numba_cache_fallback(source: str) -> str | None:
             return None
         fallback = next((f for f in (in_tree, user_wide) if _writable(f) is None), None)
         if fallback is not None:
+            # Said once for every module with kernels (each has its own folder): where, in
+            # words that hold for all of them.
+            where = (
+                "the __pycache__ folders beside the package's sources"
+                if fallback == in_tree
+                else AppDirs(appname="numba", appauthor=False).user_cache_dir
+            )
             cache_unwritable(
                 configured,
                 f"NUMBA_CACHE_DIR {configured} cannot be written ({why}): numba caches the "
-                f"compiled kernels in {fallback} instead",
+                f"compiled kernels in {where} instead",
             )
             return fallback
     elif _writable(in_tree) is None or _writable(user_wide) is None:

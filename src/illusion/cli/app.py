@@ -191,7 +191,12 @@ def _dispatch(argv: list[str]) -> int:
         p.print_help()
         return 0
     empty_option(args)
-    return args.func(args)
+    from illusion.cli.notices import console
+
+    # Every command says a compilation or a calibration before it starts (nothing with
+    # --quiet); a command's own console block inside adds nothing.
+    with console(getattr(args, "quiet", False)):
+        return args.func(args)
 
 
 def main(argv: list[str] | None = None) -> int:

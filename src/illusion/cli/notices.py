@@ -10,9 +10,10 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from illusion.notices import Event, listeners, listening
+if TYPE_CHECKING:
+    from illusion.notices import Event
 
 __all__ = ["console"]
 
@@ -68,6 +69,8 @@ def console(quiet: bool = False, file: Any = None) -> Iterator[None]:
     """The command line's listener while the block runs: each notice as one line on stderr
     (``file``), a progress bar for a calibration's honest runs; nothing with ``quiet``.
     Within another :func:`console` block it adds nothing (each line is printed once)."""
+    from illusion.notices import listeners, listening  # the CLI's modules: stdlib at the top
+
     shown = any(isinstance(listener, _Console) for listener in listeners())
     if quiet or shown:  # one console: a command inside another's block prints each line once
         yield

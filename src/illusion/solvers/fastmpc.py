@@ -39,7 +39,12 @@ import numpy as np
 import scipy.linalg
 
 from illusion.errors import InputError, NumericalError
+from illusion.notices import numba_cache_fallback
 from illusion.producers.model import StageConstraint, check_horizon, weight_pair
+
+# Before the kernels below are decorated: a cache folder numba cannot write falls back with
+# one warning (illusion.notices), never an import that fails.
+numba_cache_fallback(__file__)
 
 #: Up to this many decision variables per block, the condensed (dense Cholesky) step is
 #: faster than the Riccati recursion; beyond it the Riccati step's O(N) cost wins.
