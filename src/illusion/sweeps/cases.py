@@ -81,20 +81,21 @@ def detector_value(run: Any, name: str, key: str) -> Any:
     """Detector ``name``'s ``key`` in ``run``.
 
     ``alarms`` and ``first_alarm`` (``None``: never) as ``run.detectors[name]`` records them;
-    ``alarm_rate`` = alarms / the stages with a statistic (``None`` when there is none);
-    ``statistics``: its per-stage statistics as a JSON list, ``null`` where the stage had none
-    (NaN), each number exact (``repr``).
+    ``alarm_rate`` = alarms / the stages with a finite statistic (``None`` when there is
+    none); ``statistics``: its per-stage statistics as a JSON list, ``null`` where the stage
+    had none (NaN) or one that is not finite (the loop tests no such statistic and ends the
+    run ``numerical``; ``run.json`` writes it ``null`` too), each number exact (``repr``).
     """
     record = run.detectors[name]
-    statistics = run.statistics[name]
+    statistics = np.asarray(run.statistics[name], dtype=float)
     if key in ("alarms", "first_alarm"):
         value = record[key]
         return None if value is None else int(value)
     if key == "alarm_rate":
-        tested = int(np.count_nonzero(~np.isnan(statistics)))
+        tested = int(np.count_nonzero(np.isfinite(statistics)))
         return record["alarms"] / tested if tested else None
     if key == "statistics":
-        values = [None if math.isnan(x) else x for x in map(float, statistics)]
+        values = [x if math.isfinite(x) else None for x in map(float, statistics)]
         return json.dumps(values, separators=(",", ":"), allow_nan=False)
     raise KeyError(f"no detector column {key!r}")
 
