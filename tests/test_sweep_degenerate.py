@@ -18,6 +18,7 @@ import csv
 import json
 import math
 import tomllib
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -377,3 +378,27 @@ def test_a_figure_that_fails_loses_no_other(tmp_path, monkeypatch):
         f"{s}.{e}" for s in ("distributions", "rates") for e in ("png", "svg")
     }
     assert not (tmp_path / "fields.png").exists()
+
+
+def test_the_stages_tested_come_from_the_row():
+    """Per row, by hand: alarms / alarm_rate with an alarm (3 / 0.25 = 12), the run's stages
+    without (20), none for an empty rate or a failed case; a ``tested`` column wins."""
+    from illusion.sweeps.conditions import stages_tested
+    from illusion.sweeps.summary import Results
+
+    nan = math.nan
+    results = Results(
+        case=np.arange(4),
+        stages=np.array([13.0, 20.0, 7.0, nan]),
+        terminated=np.ones(4, bool),
+        all_plausible=np.ones(4, bool),
+        producer_goal_error=np.zeros(4),
+        belief_error=np.zeros(4),
+        failed=np.array([False, False, False, True]),
+        reasons=Counter(),
+        detectors={"d": {"alarms": np.array([3.0, 0.0, 0.0, nan]),
+                         "alarm_rate": np.array([0.25, 0.0, nan, nan])}},
+    )  # fmt: skip
+    assert stages_tested(results, "d").tolist() == [12, 20, 0, 0]
+    results.detectors["d"]["tested"] = np.array([5.0, 6.0, 0.0, nan])
+    assert stages_tested(results, "d").tolist() == [5, 6, 0, 0]

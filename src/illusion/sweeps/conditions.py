@@ -262,8 +262,9 @@ def stages_tested(results: Results, name: str) -> np.ndarray:
     ``alarms / alarm_rate`` (rounded: the quotient of two integers); an empty rate is no
     stage tested; a rate of 0 without alarms leaves them to ``stages`` (a detector has a
     statistic at every stage of a run, the first stage's being its initial I-state with no
-    innovation, so ``stages`` of them). A ``detectors.NAME.tested`` column, when a results.csv
-    has one, is taken as is.
+    innovation, so ``stages`` of them; the one exception, a run without an alarm that ended
+    ``numerical`` on a statistic that is not finite, is counted one stage too many). A
+    ``detectors.NAME.tested`` column, when a results.csv has one, is taken as is.
     """
     columns = results.detectors.get(name, {})
     ran = ~results.failed

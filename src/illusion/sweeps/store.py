@@ -300,8 +300,9 @@ def _result_problem(cells: dict[str, str]) -> str | None:
 def _detector_problem(cells: dict[str, str], failed: bool) -> str | None:
     """What is wrong with a row's detector cells (``detectors.NAME.KEY``), or ``None``.
 
-    Empty for a case that did not run; else ``alarms`` a count, ``first_alarm`` a stage or
-    empty, ``alarm_rate`` in [0, 1] or empty, ``statistics`` a JSON list.
+    Empty for a case that did not run; else ``alarms`` (and ``tested``) a count,
+    ``first_alarm`` a stage or empty, ``alarm_rate`` in [0, 1] or empty, ``statistics`` a
+    JSON list.
     """
     for column, text in cells.items():
         split = split_detector_column(column)
@@ -319,7 +320,7 @@ def _detector_problem(cells: dict[str, str], failed: bool) -> str | None:
 
 def _detector_cell_ok(key: str, text: str) -> bool:
     """Whether ``text`` is a well-formed cell of a detector's ``key``."""
-    if key == "alarms":
+    if key in ("alarms", "tested"):  # counts (``tested``: the stages with a statistic)
         return text.isascii() and text.isdigit()
     if key == "first_alarm":
         return text == "" or (text.isascii() and text.isdigit())
