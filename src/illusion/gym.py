@@ -361,6 +361,18 @@ class ProducerEnv(gymnasium.Env):
                 info["expert_error"] = f"{exc.__class__.__name__}: {exc}"
         return np.array(self._z, dtype=np.float64), info
 
+    @staticmethod
+    def check_action(action: Any) -> np.ndarray:
+        """``u^p`` from ``action`` as :meth:`step` takes it: a fresh ``(2,)`` float64 array
+        (:func:`_action`; the wrappers check their actions with it).
+
+        Raises
+        ------
+        InputError
+            At ``action``: not 2 finite numbers.
+        """
+        return _action(action)
+
     def _end_info(self) -> dict[str, Any]:
         """What ``info`` holds at the end of the episode (the module's docstring)."""
         outcome, reason = self._ended

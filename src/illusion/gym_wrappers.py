@@ -175,11 +175,15 @@ def project(gate: ActionGate, action: np.ndarray) -> np.ndarray:
     return min(inside, key=lambda c: float((c - a) @ (c - a)))
 
 
-def _producer_env(env: gymnasium.Env) -> Any:
-    from illusion.gym import ProducerEnv
+#: What the wrappers ask of the environment they wrap (:class:`illusion.gym.ProducerEnv`;
+#: read by name, so that this module does not import :mod:`illusion.gym`, which imports it).
+_PRODUCER_ENV_API = ("scenario", "Q", "gate", "gate_at", "check_action")
 
+
+def _producer_env(env: gymnasium.Env) -> Any:
+    """``env.unwrapped``, an ``illusion/Producer-v0`` (:class:`illusion.gym.ProducerEnv`)."""
     base = env.unwrapped
-    if not isinstance(base, ProducerEnv):
+    if not all(hasattr(base, name) for name in _PRODUCER_ENV_API):
         raise InputError(
             "env",
             f"expected an illusion/Producer-v0 environment (or a wrapper of one), got "
@@ -265,6 +269,7 @@ class NormalizeByScene(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs)
     def __init__(self, env: gymnasium.Env) -> None:
         gymnasium.utils.RecordConstructorArgs.__init__(self)
         gymnasium.Wrapper.__init__(self, env)
+        self._base = _producer_env(env)
         self.scale = SceneScale.of(env)
         raw = env.observation_space
         self.observation_space = spaces.Box(
@@ -284,9 +289,7 @@ class NormalizeByScene(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs)
         return obs / self.scale.length, self._info(info, obs)
 
     def step(self, action: Any):
-        from illusion.gym import _action
-
-        u = _action(action) * self.scale.action
+        u = self._base.check_action(action) * self.scale.action
         obs, reward, terminated, truncated, info = self.env.step(u)
         info = self._info(info, obs)
         info["raw_action"], info["raw_reward"] = u, reward
@@ -351,9 +354,7 @@ class ProjectToGate(gymnasium.ActionWrapper, gymnasium.utils.RecordConstructorAr
 
     def action(self, action: Any) -> np.ndarray:
         """``action`` projected onto :meth:`gate` (checked first as the environment does)."""
-        from illusion.gym import _action
-
-        a = _action(action)
+        a = self._base.check_action(action)
         self._error = None
         gate = self.gate()
         if gate is None:
