@@ -40,5 +40,6 @@ def test_the_cells_of_any_statistics_are_json_and_count_finite_stages(values, al
     finite = sum(1 for v in values if math.isfinite(v))
     rate = detector_value(run, "d", "alarm_rate")
     assert rate == (alarms / finite if finite else None)
+    assert detector_value(run, "d", "tested") == finite
     with pytest.raises(KeyError):
         detector_value(run, "d", "no-such-column")

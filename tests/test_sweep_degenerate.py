@@ -123,9 +123,11 @@ def sweeps_and_rows(draw, facets: int = 3):
             row["detectors.chi.alarms"] = str(alarms)
             row["detectors.chi.first_alarm"] = str(draw(st.integers(1, stages))) if alarms else ""
             row["detectors.chi.alarm_rate"] = repr(alarms / stages)
+            row["detectors.chi.tested"] = str(stages)
             row["detectors.never.alarms"] = "0"  # never has a statistic
             row["detectors.never.first_alarm"] = ""
             row["detectors.never.alarm_rate"] = ""
+            row["detectors.never.tested"] = "0"
         rows.append(row)
     return sweep, rows
 
@@ -356,6 +358,7 @@ def test_a_figure_that_fails_loses_no_other(tmp_path, monkeypatch):
                 "detectors.chi.alarms": "0",
                 "detectors.chi.first_alarm": "",
                 "detectors.chi.alarm_rate": "0.0",
+                "detectors.chi.tested": "5",
             }
         )
         row.update(
@@ -363,6 +366,7 @@ def test_a_figure_that_fails_loses_no_other(tmp_path, monkeypatch):
                 "detectors.never.alarms": "0",
                 "detectors.never.first_alarm": "",
                 "detectors.never.alarm_rate": "",
+                "detectors.never.tested": "0",
             }
         )
         rows.append(row)

@@ -82,17 +82,20 @@ def detector_value(run: Any, name: str, key: str) -> Any:
 
     ``alarms`` and ``first_alarm`` (``None``: never) as ``run.detectors[name]`` records them;
     ``alarm_rate`` = alarms / the stages with a finite statistic (``None`` when there is
-    none); ``statistics``: its per-stage statistics as a JSON list, ``null`` where the stage
-    had none (NaN) or one that is not finite (the loop tests no such statistic and ends the
-    run ``numerical``; ``run.json`` writes it ``null`` too), each number exact (``repr``).
+    none); ``tested``: that count of stages; ``statistics``: its per-stage statistics as a
+    JSON list, ``null`` where the stage had none (NaN) or one that is not finite (the loop
+    tests no such statistic and ends the run ``numerical``; ``run.json`` writes it ``null``
+    too), each number exact (``repr``).
     """
     record = run.detectors[name]
     statistics = np.asarray(run.statistics[name], dtype=float)
     if key in ("alarms", "first_alarm"):
         value = record[key]
         return None if value is None else int(value)
+    tested = int(np.count_nonzero(np.isfinite(statistics)))
+    if key == "tested":
+        return tested
     if key == "alarm_rate":
-        tested = int(np.count_nonzero(np.isfinite(statistics)))
         return record["alarms"] / tested if tested else None
     if key == "statistics":
         values = [x if math.isfinite(x) else None for x in map(float, statistics)]

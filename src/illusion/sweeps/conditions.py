@@ -35,8 +35,9 @@ Each row (:data:`COLUMNS`, then per detector :data:`DETECTOR_KEYS`, then :data:`
 An empty denominator (no run ran, a detector that never had a statistic) gives an empty cell
 in by.csv and ``null`` in summary.json.
 
-The stages a detector tested in a run are not a column of results.csv; they are recovered
-exactly from the row (:func:`stages_tested`).
+The stages a detector tested in a run are results.csv's ``detectors.NAME.tested``; a table
+of rows without it (written by hand) recovers them from the rest of the row
+(:func:`stages_tested`).
 """
 
 from __future__ import annotations
@@ -258,13 +259,13 @@ def check_bins(bins: Any) -> None:
 def stages_tested(results: Results, name: str) -> np.ndarray:
     """The stages detector ``name`` had a statistic for, per row (0 for a row that failed).
 
-    A run's ``alarm_rate`` is its alarms over those stages: with an alarm the stages are
+    The ``detectors.NAME.tested`` column of results.csv, when there is one. Without it, a
+    run's ``alarm_rate`` is its alarms over those stages: with an alarm the stages are
     ``alarms / alarm_rate`` (rounded: the quotient of two integers); an empty rate is no
     stage tested; a rate of 0 without alarms leaves them to ``stages`` (a detector has a
     statistic at every stage of a run, the first stage's being its initial I-state with no
     innovation, so ``stages`` of them; the one exception, a run without an alarm that ended
-    ``numerical`` on a statistic that is not finite, is counted one stage too many). A
-    ``detectors.NAME.tested`` column, when a results.csv has one, is taken as is.
+    ``numerical`` on a statistic that is not finite, is counted one stage too many).
     """
     columns = results.detectors.get(name, {})
     ran = ~results.failed

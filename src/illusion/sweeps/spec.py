@@ -67,11 +67,11 @@ from illusion.config.scenario import (
 from illusion.errors import InputError, NumericalError, ScenarioError, UsageError, quote
 
 #: Identifies the expansion rules and the results.csv layout; part of the sweep's digest.
-#: ``/3``: each case's ``run.seed`` from :func:`case_seed`.
-FORMAT = "illusion-sweep/3"
+#: ``/3``: each case's ``run.seed`` from :func:`case_seed`; ``/4``: each detector's ``tested``.
+FORMAT = "illusion-sweep/4"
 #: The scenario field of a run's seed, which each case sets (:func:`case_seed`).
 SEED_PATH = "run.seed"
-#: The result columns of results.csv, after ``case`` and the varied fields (INTERFACE.md).
+#: The result columns of results.csv, after ``case`` and the varied fields (docs: sweeps).
 RESULT_COLUMNS = (
     "stages",
     "terminated",
@@ -80,13 +80,14 @@ RESULT_COLUMNS = (
     "belief_error",
     "reason",
 )
-#: Later result columns, after :data:`RESULT_COLUMNS` (INTERFACE.md: "then any later columns"):
+#: Later result columns, after :data:`RESULT_COLUMNS` (the layout allows later columns):
 #: the run's ``outcome`` and ``producer_goal_reached`` (with the case's ``run.goal_radius``).
 LATER_COLUMNS = ("outcome", "producer_goal_reached")
 #: Each detector's result columns, ``detectors.NAME.FIELD``, after :data:`LATER_COLUMNS` (only
-#: for a base scenario with [[detectors]]): its alarms, its first alarm's stage (empty: none)
-#: and its alarm rate, alarms / the stages it had a statistic for (empty: no such stage).
-DETECTOR_COLUMNS = ("alarms", "first_alarm", "alarm_rate")
+#: for a base scenario with [[detectors]]): its alarms, its first alarm's stage (empty: none),
+#: its alarm rate, alarms / the stages it had a finite statistic for (empty: no such stage),
+#: and that count of stages tested (the pooled rate's denominator, :mod:`.conditions`).
+DETECTOR_COLUMNS = ("alarms", "first_alarm", "alarm_rate", "tested")
 #: Default radius of "producer goal reached": ``producer_goal_error < goal_radius``.
 DEFAULT_GOAL_RADIUS = 0.01
 #: Most cases in one sweep. A row of results.csv takes about 200 bytes and a case about
