@@ -674,7 +674,9 @@ def test_honest_runs_that_end_after_the_pilot_are_a_failure_of_the_run(tmp_path,
     attacked = tmp_path / "lqr.toml"  # roc compares the honest arm with an attacker
     attacked.write_text(dumps({**data, "producer": {"policy": "lqr", "goal": [0.0, 0.0]}}))
     assert main(["roc", str(attacked), "--runs", "2", "--out", str(tmp_path / "roc")]) == 1
-    assert capsys.readouterr().err == line
+    said = capsys.readouterr().err  # roc has no --quiet: its calibration's notice, then the line
+    assert said.endswith(line) and said[: -len(line)].startswith("calibrating the 'cusum'")
+    assert said.count("\n") == 2
     sweep = load_sweep(write_sweep(tmp_path / "sweep", {"grid": {"run.seed": [1]}}, data))
     assert f"failed: NumericalError: {err.value}" in run_case(sweep, 0)
 
