@@ -485,3 +485,34 @@ def test_the_certificate_accepts_the_minimiser_of_every_polygon(far):
         solver._certify(best, f / solver._scale, lo, hi)
         x = solver.solve(f, lo, hi)
         assert cost(H, f, x) - cost(H, f, best) <= 1e-9 * cost_size(H, f, best)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rows=st.integers(1, 4),
+    seed=st.integers(0, 2**32 - 1),
+    upper=st.sampled_from([0.0, 1.0, np.inf]),
+)
+def test_a_qp_whose_minimiser_is_zero_on_a_bound_is_solved(rows, seed, upper):
+    """``min 1/2 x'Hx`` (no linear term) with ``0 <= C x <= upper``: the unconstrained
+    minimiser 0 is feasible, so it is the answer, on a bound at 0 of every row. The certificate
+    once divided 0 by 0 there (x, f and the bound all 0) and called it a violation of NaN
+    (the gym's gate projection found it: one row ``0.54 x + 0.84 y = 0``, action 0)."""
+    from illusion.solvers.qp import make_qp_solver
+
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(2, 2))
+    H = M @ M.T + 0.1 * np.eye(2)
+    C = rng.normal(size=(rows, 2))
+    lo, hi = np.zeros(rows), np.full(rows, upper)
+    dependent = upper == 0.0 and rows > 2  # more equality rows than unknowns
+    for backend in ("daqp", "osqp", "cvxopt"):
+        solver = make_qp_solver(backend, H, C)
+        if dependent:  # right, or an explicit numerical outcome (cvxopt: Rank(A) < p)
+            try:
+                x = solver.solve(np.zeros(2), lo, hi)
+            except NumericalError:
+                continue
+        else:
+            x = solver.solve(np.zeros(2), lo, hi)
+        assert np.all(np.abs(x) <= 1e-12), (backend, x)

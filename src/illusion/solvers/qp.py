@@ -377,8 +377,9 @@ class _DenseQP:
         gap_lo, gap_hi = v - lo, hi - v
         scale_lo = size + np.abs(lo_f)
         scale_hi = size + np.abs(hi_f)
-        violation = np.max(np.maximum(-gap_lo / scale_lo, -gap_hi / scale_hi), initial=0.0)
-        active = np.minimum(gap_lo / scale_lo, gap_hi / scale_hi) <= ACTIVE_RTOL
+        rel_lo, rel_hi = _relative(gap_lo, scale_lo), _relative(gap_hi, scale_hi)
+        violation = np.max(np.maximum(-rel_lo, -rel_hi), initial=0.0)
+        active = np.minimum(rel_lo, rel_hi) <= ACTIVE_RTOL
         if not polished and active.any() and not violation <= FEASIBILITY_RTOL:
             # Back-ends stop at their own (often absolute) tolerances: polish on the active
             # set they found, one KKT solve, and keep the polished point if it certifies.
@@ -651,6 +652,15 @@ class _DenseQP:
             f"the primal active-set method found no minimiser in {limit} iterations "
             f"({ACTIVE_SET_ITERATIONS_PER_ROW} per variable and equality row)"
         )
+
+
+def _relative(gap: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``gap / scale`` per row, where a row of scale 0 (``x``, the linear term and the bound
+    all 0: nothing to round) is exact: 0 for a gap of 0, ``+-inf`` for any other (never
+    ``0 / 0``, which read a trivially feasible QP as violated)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        exact = np.where(gap > 0, np.inf, np.where(gap < 0, -np.inf, 0.0))
+        return np.where(scale > 0, gap / scale, exact)
 
 
 def _qr_of(rows: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
