@@ -12,7 +12,9 @@ The pipeline, one module per step::
         | a rerun skips the finished cases; DIR/sweep.json pins the definition
         v
     summary.summarise: DIR/summary.json        plots.write_plots: maps and distributions
+    conditions.table: DIR/by.csv (and summary.json's "by"), one row per condition
 
+``folder.read_folder`` reads a finished or partial folder back (``illusion summary``).
 ``illusion.sweeps.command`` holds the command (``illusion sweep``) and
 :func:`illusion.sweeps.command.run_sweep`.
 """
