@@ -252,7 +252,7 @@ def _sensor(scenario):
 
 
 def test_theta_read_literally_is_a_single_point():
-    """PAPER-NOTES item 1: Theta = [1 1] x [1 1] taken literally leaves the producer one
+    """docs/paper-notes.md, item 1: Theta = [1 1] x [1 1] taken literally leaves the producer one
     action, u = (1, 1), at every stage; e = (20 - k, 10 - k) never reaches 0, and the run
     stops at its stage budget. (We read Theta as [-1, 1]^2.)"""
     data = load_scenario(SCENARIOS / "paper-mpc.toml").to_dict()

@@ -378,33 +378,9 @@ def attribute_types_as_text(app, what, name, obj, options, lines: list[str]) -> 
         i += 1
 
 
-#: Docstrings whose reStructuredText does not parse, mended at build time until their
-#: modules are: ``{object: [(old, new), ...]}``. Each entry is a change request for the module
-#: (the fix is the ``new`` text); an entry that no longer matches is dropped silently.
-DOCSTRING_FIXES: dict[str, list[tuple[str, str]]] = {
-    # An indented formula after a paragraph is a block quote whose deeper third line is an
-    # "Unexpected indentation": "PAPER-NOTES item 4)," ends with "::", a literal block.
-    "illusion.solvers.condensed": [("PAPER-NOTES item 4),", "PAPER-NOTES item 4)::")],
-    # "|s_(k+1)^(i) - s_k^(i)|" in an indented block is read as a substitution reference:
-    # the paragraph before it ends with "::", a literal block.
-    "illusion.producers.limits": [
-        ("per tower ``i`` and stage ``k``,", "per tower ``i`` and stage ``k``::")
-    ],
-}
-
-
-def mend_docstring(app, what, name, obj, options, lines: list[str]) -> None:
-    """Apply :data:`DOCSTRING_FIXES` to ``name``'s docstring (before napoleon reads it)."""
-    for old, new in DOCSTRING_FIXES.get(name, ()):
-        for i, line in enumerate(lines):
-            if old in line:
-                lines[i] = line.replace(old, new)
-
-
 def setup(app: Sphinx) -> dict[str, Any]:
     app.setup_extension("sphinx.ext.napoleon")
     app.connect("builder-inited", write_api_pages)
-    app.connect("autodoc-process-docstring", mend_docstring, priority=400)
     app.connect("autodoc-process-docstring", attribute_types_as_text, priority=600)
     app.add_directive("illusion-modules", ModulesDirective)
     app.add_directive("scenario-reference", ScenarioReferenceDirective)

@@ -1,7 +1,7 @@
 """Transmitter limits (``[producer] limits``) and the MPC producer that keeps them.
 
 Real transmitters have a power range and a slew rate. In units of the towers' TRUE
-calibration ``s_c`` (``[world] calibration``) the limits are, per tower ``i`` and stage ``k``,
+calibration ``s_c`` (``[world] calibration``) the limits are, per tower ``i`` and stage ``k``::
 
     min s_c^(i) <= s_k^(i) <= max s_c^(i),        |s_(k+1)^(i) - s_k^(i)| <= rate s_c^(i),
 

@@ -1,7 +1,7 @@
 """The producer's linear model, eq. (lin_model_AB), and stage constraints on its actions.
 
 The producer's state is ``w' = (omega^r, e)`` with ``e = x_G^r - iota^r`` (eq. lin_model).
-With the producer goal ``x_G^p`` anywhere (PAPER-NOTES item 7) we use the shifted state
+With the producer goal ``x_G^p`` anywhere (docs/paper-notes.md, item 7) we use the shifted state
 ``z = (omega^r - x_G^p, e)``: the dynamics are unchanged because ``A`` acts on ``omega^r``
 only through a translation, so ``z = 0`` is the equilibrium the producer regulates to.
 """
@@ -23,7 +23,8 @@ MPC_SOLVERS = ("auto", "riccati", "daqp", "osqp", "cvxopt")
 
 
 def producer_model(gain: float) -> tuple[np.ndarray, np.ndarray]:
-    """``A, B`` of eq. (lin_model_AB): ``w'_{k+1} = A w'_k + B u^p_k`` (PAPER-NOTES item 6).
+    """``A, B`` of eq. (lin_model_AB): ``w'_{k+1} = A w'_k + B u^p_k``
+    (docs/paper-notes.md, item 6).
 
     Parameters
     ----------

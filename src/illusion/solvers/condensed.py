@@ -1,7 +1,7 @@
 """The condensed C-OPT(k, N) back-end: eq. (C-OPT) as one dense QP per stage (Algorithm 1).
 
 At stage ``k`` the producer solves, over ``U = (u_k, ..., u_{k+N})`` (``N + 1`` actions,
-PAPER-NOTES item 4),
+docs/paper-notes.md, item 4)::
 
     min_U  1/2 sum_{i=k}^{k+N} z_{i+1}' Q z_{i+1} + u_i' R u_i          (C-OPT)
     s.t.   z_{i+1} = A z_i + B u_i,  starting from z_k,
