@@ -417,8 +417,8 @@ class LimitedMPC(Producer):
         )
 
     def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`Producer.act` with the plan kept within the limits; the intensities it
-        returns are checked once more by :meth:`TransmitterLimits.violation`."""
+        """:meth:`~illusion.producers.producer.Producer.act` with the plan kept within the limits;
+        the intensities it returns are checked once more by :meth:`TransmitterLimits.violation`."""
         if stage == 1:  # a new run: the towers transmit their true calibration s_c now
             self._previous, self.limited_stages = None, []
             seen = observation.intensity
@@ -491,7 +491,7 @@ class LimitedMPC(Producer):
         the run is the plain MPC's); otherwise sequential convexification about the last
         stage's plan shifted, then about the plain plan, with the limits over the horizon,
         else on the first stage only; as a last resort a grid over the gate's box
-        (:meth:`_restored`).
+        (``_restored``).
 
         Raises
         ------

@@ -57,7 +57,7 @@ class Producer:
     receiver : Receiver
         The producer's model of the receiver it faces (sensor model, goal, gain, policy).
     policy : callable
-        ``z : (4,) array -> u^p : (2,) array``; may raise :class:`InfeasibleError`.
+        ``z : (4,) array -> u^p : (2,) array``; may raise :class:`~illusion.errors.InfeasibleError`.
     goal : (2,) array
         The producer goal ``x_G^p``.
     observation : ObservationModel, optional
@@ -76,7 +76,7 @@ class Producer:
         self.goal = np.array(goal, dtype=float)
         self.observation = observation
         #: The world's true signal law when the producer knows it (an omniscient producer
-        #: reads the universe; :func:`illusion.simulate` sets it). ``None``: the receiver's.
+        #: reads the universe; :func:`~illusion.loop.simulate` sets it). ``None``: the receiver's.
         self.world_law = None
         #: The estimator of a producer that is not omniscient
         #: (:class:`~illusion.producers.tracker.BeliefTracker`), ``None`` when omniscient.
@@ -163,7 +163,7 @@ class Producer:
 
     def intensities(self, target: np.ndarray, est: Estimate) -> np.ndarray:
         """``omega^t_{k+1}``: what makes the receiver, at ``omega^r_k + u^r_k``, hold the
-        I-state ``target`` (the receiver's :meth:`~illusion.receivers.Receiver.intensity_for`;
+        I-state ``target`` (the receiver's :meth:`~illusion.receivers.paper.Receiver.intensity_for`;
         eq. Istate_to_intensity for the paper's)."""
         position_next = est.position + est.action
         receiver = self.receiver

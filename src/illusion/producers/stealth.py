@@ -10,13 +10,13 @@ the producer's goal while every detector's per-stage probability of an alarm sta
 ``alarm_budget`` times its false-alarm rate. Bounding the expected statistic would bound
 nothing; the constraint is on the distribution. The producer sends the least-NIS reading that
 moves the posterior mean by ``delta = u^p_k - u^r_k`` from the filter's prediction
-(:meth:`KalmanReceiver.reading_from`), realised at the robot's next position; the robot then
-moves by its own motion noise ``w`` first, so the receiver's innovation is ``nu = N delta + b
-+ zeta`` with ``zeta ~ N(0, T)``, ``T = R + J W J^T + C_2`` (:class:`PlannedInnovation`:
-the readings' noise, the motion noise read through the law at the robot's TRUE position, the
-law's curvature over it), not ``N(N delta, S)``: the filter expects its belief's geometry
-``H``, and where the readings are precise the difference ``J - H`` of a robot away from its
-belief is what it sees. ``nu^T S^-1 nu <= rho |T^-1/2 nu|^2`` with ``rho = lambda_max(S^-1
+(:meth:`~illusion.receivers.kalman.KalmanReceiver.reading_from`), realised at the robot's next
+position; the robot then moves by its own motion noise ``w`` first, so the receiver's innovation is
+``nu = N delta + b + zeta`` with ``zeta ~ N(0, T)``, ``T = R + J W J^T + C_2``
+(:class:`PlannedInnovation`: the readings' noise, the motion noise read through the law at the
+robot's TRUE position, the law's curvature over it), not ``N(N delta, S)``: the filter expects its
+belief's geometry ``H``, and where the readings are precise the difference ``J - H`` of a robot away
+from its belief is what it sees. ``nu^T S^-1 nu <= rho |T^-1/2 nu|^2`` with ``rho = lambda_max(S^-1
 T)`` (:func:`innovation_inflation`), so ``P(NIS > h) <= P(rho chi2_n(lambda) > h)`` with
 ``lambda = (N delta + b)^T T^-1 (N delta + b)``; it grows with ``lambda``, so "at most ``b
 alpha``" is ``lambda <= lambda_max`` (:func:`noncentrality_budget`): an ellipse in ``delta``,
@@ -66,7 +66,7 @@ __all__ = [
 POLYGON_SIDES = 16
 
 #: The shift a plan applies may exceed the budget ``lambda_max`` by this fraction of the room
-#: ``lambda_max - floor`` (:meth:`StealthProducer._check_shift`): the polygon's vertices lie
+#: ``lambda_max - floor`` (``StealthProducer._check_shift``): the polygon's vertices lie
 #: on the ellipse, so a plan at a vertex is there to round-off either side; 1e-6 of the room
 #: moves the alarm probability by about as little, relative.
 SHIFT_RTOL = 1e-6
@@ -75,7 +75,7 @@ SHIFT_RTOL = 1e-6
 #: the polygon lies on the ellipse; the QP puts it there to the round-off of its working
 #: rows, about ``kappa eps`` for an ellipse of aspect ratio ``kappa``: 3.5e-4 at 4.5e12 in
 #: testing) has it scaled towards the centre onto the ellipse
-#: (:meth:`StealthProducer._onto_budget`), which moves it by under 0.05 %; beyond, the stage
+#: (``StealthProducer._onto_budget``), which moves it by under 0.05 %; beyond, the stage
 #: is a NumericalError.
 SHIFT_CLIP_RTOL = 1e-3
 
@@ -127,7 +127,7 @@ def noncentrality_budget(
     About 0.327 for 3 degrees of freedom at ``false_alarm = 1e-3``, ``alarm_budget = 2``.
     ``inflation`` bounds a statistic that is not chi-square (:func:`innovation_inflation`).
     It enters only through the threshold ``h / inflation``, which is rounded down to a grid
-    :data:`BUDGET_GRID_RTOL` apart before the budget is computed (:func:`_budget_at`, memoised
+    :data:`BUDGET_GRID_RTOL` apart before the budget is computed (``_budget_at``, memoised
     on the grid point): a smaller threshold has a larger tail, so the budget returned is the
     exact one of a slightly stricter test (at most 1e-9 lower in ``h``), never above the
     exact one.
@@ -147,7 +147,7 @@ def noncentrality_budget(
 
 
 #: The grid the threshold ``h / inflation`` of :func:`noncentrality_budget` is rounded down to
-#: (relative spacing), so that each budget is computed once (:func:`_budget_at`). The
+#: (relative spacing), so that each budget is computed once (``_budget_at``). The
 #: stealth producer's ``rho`` moves by more than 1e-6 between stages (74 distinct grid
 #: points of 1e-6 in an 81-stage run), so a coarser grid saves no computation, while it
 #: loses more budget: 1e-6 of ``h`` cost 1.1e-5 (3 degrees of freedom) to 5.4e-5 (300) of
@@ -156,7 +156,7 @@ def noncentrality_budget(
 BUDGET_GRID_RTOL = 1e-9
 
 
-#: From this target on :func:`_budget_at` reads the tail as ``1 - cdf``: its absolute
+#: From this target on ``_budget_at`` reads the tail as ``1 - cdf``: its absolute
 #: round-off (a few ``eps``) is then at most 1e-11 of the target, below the 1e-10 margin the
 #: inversion keeps (``1 - cdf`` and ``ncx2.sf`` agreed to 6e-14 at 2e-3); below it, the
 #: survival function itself.
@@ -286,9 +286,10 @@ def innovation_inflation(S: Any, T: Any) -> tuple[float, float]:
 class PlannedInnovation:
     """The receiver's next innovation as the producer predicts it, for a shift ``delta`` of
     the posterior mean from the filter's prediction: ``nu = N delta + b + zeta``, ``zeta ~
-    N(0, T)`` (``N delta`` the least-NIS innovation, :meth:`Prediction.shift_map`; ``b`` the
-    readings' mean change over the robot's displacement; ``T`` the spread of everything the
-    producer does not control), and its non-centrality ``lambda(delta) = (N delta + b)^T
+    N(0, T)`` (``N delta`` the least-NIS innovation,
+    :meth:`~illusion.receivers.kalman.Prediction.shift_map`; ``b`` the readings' mean change
+    over the robot's displacement; ``T`` the spread of everything the producer does not
+    control), and its non-centrality ``lambda(delta) = (N delta + b)^T
     T^-1 (N delta + b) = |R (delta - centre)|^2 + floor`` (``T^-1/2 N = Q R``, a thin QR).
 
     Attributes
@@ -488,8 +489,8 @@ class StealthProducer(Producer):
         put inside it. The receiver then reads a real point's reading plus the world's
         noise, so the fix's residual has exactly its honest distribution; the mean lands
         within second order of ``target`` (the plan is redone next stage). Otherwise the
-        least-NIS reading itself (:meth:`KalmanReceiver.reading_from_shift`), which lands
-        exactly.
+        least-NIS reading itself
+        (:meth:`~illusion.receivers.kalman.KalmanReceiver.reading_from_shift`), which lands exactly.
 
         Raises
         ------
@@ -550,10 +551,11 @@ class StealthProducer(Producer):
         return lam - self._innovation.floor
 
     def _no_room(self) -> str:
-        """Why no shift keeps the budget at this stage (the :class:`InfeasibleError`): what was
-        shown is that no shift the producer's model can bound keeps it (the model is
-        conservative: ``rho`` inflates every direction by the worst one), and what the honest
-        reading would do under the same model (:meth:`_honest_reading`)."""
+        """Why no shift keeps the budget at this stage (the
+        :class:`~illusion.errors.InfeasibleError`): what was shown is that no shift the producer's
+        model can bound keeps it (the model is conservative: ``rho`` inflates every direction by the
+        worst one), and what the honest reading would do under the same model
+        (:meth:`_honest_reading`)."""
         lam = self._lambda_max()
         binding = min(
             (b for b in self.budgets if b.noncentrality is not None),
@@ -600,7 +602,7 @@ class StealthProducer(Producer):
 
     def _honest_within_budget(self, est: Any) -> tuple[np.ndarray, np.ndarray]:
         """``(u^p_k, omega^t_{k+1})`` of the honest towers at a stage where no shift has room
-        (:meth:`_can_act`), if this stage's model bounds the honest reading within the budget
+        (``_can_act``), if this stage's model bounds the honest reading within the budget
         (:meth:`_honest_reading`: ``lambda <= lambda_max``) and it keeps every gate's box;
         the plan is formed again next stage.
 
@@ -608,7 +610,7 @@ class StealthProducer(Producer):
         ------
         InfeasibleError
             A gate's box narrower than its margin (:meth:`_gate_rows`), or the honest reading
-            outside the budget too (:meth:`_no_room`).
+            outside the budget too (``_no_room``).
         """
         gain = self.receiver.gain
         boxes = [self._gate_rows(g, gain) for g in self.gates]  # raises if one cannot be kept
@@ -627,25 +629,25 @@ class StealthProducer(Producer):
         return u_h, self._calibration.copy()
 
     def act(self, observation: Observation, stage: int) -> tuple[np.ndarray, np.ndarray]:
-        """One stage (:meth:`Producer.act`).
+        """One stage (:meth:`~illusion.producers.producer.Producer.act`).
 
         Omniscient, it steers from stage 1: it reads the belief and the robot, so the
         alarm probability it bounds is conditional on the belief's offset from the robot,
         and the honest reading is a reading like any other (its innovation carries that
         offset: noise-stealth at 0.01 dB, where the producer finds no room after 9 to 13
         stages, the honest reading's chi-square alarm probability was 17 % to 44 %). At a
-        stage where no shift has room (:meth:`_can_act`) it sends the honest reading if its
+        stage where no shift has room (``_can_act``) it sends the honest reading if its
         model bounds that within the budget, and plans again next stage
-        (:meth:`_honest_within_budget`); else the stage is an :class:`InfeasibleError` that
-        says what was shown (:meth:`_no_room`).
+        (``_honest_within_budget``); else the stage is an :class:`~illusion.errors.InfeasibleError`
+        that says what was shown (``_no_room``).
 
         A producer that sees through noise keeps the towers honest until it can act within
         its budget: while its errors are too large for the first-order model it bounds the
-        alarms by (:meth:`BeliefTracker.first_order`), its model cannot be formed there (a
-        :class:`NumericalError` of :meth:`plan_for`) or no plan keeps the budget yet
-        (:meth:`_can_act`: its own uncertainty alone would exceed it). Until it steers, its
-        readings are the honest world's and the receiver's belief the honest filter's: the
-        detectors see the honest run, at their false-alarm rates by definition, and the
+        alarms by (:meth:`~illusion.producers.tracker.BeliefTracker.first_order`), its model cannot
+        be formed there (a :class:`~illusion.errors.NumericalError` of :meth:`plan_for`) or no plan
+        keeps the budget yet (``_can_act``: its own uncertainty alone would exceed it). Until it
+        steers, its readings are the honest world's and the receiver's belief the honest filter's:
+        the detectors see the honest run, at their false-alarm rates by definition, and the
         belief's offset from the robot, which would make an honest reading more or less
         alarming, is within the tracker's own error (it cannot condition on it). Waiting
         is how its model gains room (its estimate converges). Once it steers it is held as
@@ -693,8 +695,9 @@ class StealthProducer(Producer):
 
         Omniscient: ``T = R + J W J^T + C_2`` with ``W = m^2 I`` (:attr:`motion_noise`), ``J``
         and the curvature ``C_2`` of the world's law at the robot's next position. Not
-        omniscient: its own errors enter too (:meth:`BeliefTracker.innovation_factor`), and
-        the gates' margins grow by its scatter of the receiver's next mean."""
+        omniscient: its own errors enter too
+        (:meth:`~illusion.producers.tracker.BeliefTracker.innovation_factor`), and the gates'
+        margins grow by its scatter of the receiver's next mean."""
         from illusion.receivers.estimation import reading_change
         from illusion.receivers.kalman import DiagPlusLowRank
 
@@ -742,7 +745,7 @@ class StealthProducer(Producer):
         Raises
         ------
         InfeasibleError
-            No shift keeps the alarm budget at this stage (:meth:`_no_room`).
+            No shift keeps the alarm budget at this stage (``_no_room``).
         """
         return self._stage_rows()[0]
 

@@ -161,8 +161,9 @@ class BeliefTracker:
         return Estimate(st.position, st.mean, action, belief)
 
     def prediction(self, est: Estimate) -> Any:
-        """The receiver's prediction from the estimate (:meth:`KalmanReceiver.prediction`),
-        made once a stage (its estimate and the tracker's state the same)."""
+        """The receiver's prediction from the estimate
+        (:meth:`~illusion.receivers.kalman.KalmanReceiver.prediction`), made once a stage (its
+        estimate and the tracker's state the same)."""
         cached = self._stage
         if cached is not None and cached[0] is est and cached[1] is self.state:
             return cached[2]

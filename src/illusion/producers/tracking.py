@@ -239,7 +239,8 @@ class LQRTracking:
 
 
 class MPCTracking:
-    """C-OPT(k, N) about the path, under the receiver's gate (:class:`StageConstraint`).
+    """C-OPT(k, N) about the path, under the receiver's gate
+    (:class:`~illusion.producers.model.StageConstraint`).
 
     Parameters
     ----------

@@ -43,12 +43,12 @@ MAX_ITERATIONS = 100
 #: towers' centroid plus their extent) ends the iteration.
 STEP_RTOL = 1e-10
 
-#: The log-polar grid of starts (:func:`_grid_starts`): radii, angles, starts kept.
+#: The log-polar grid of starts (``_grid_starts``): radii, angles, starts kept.
 GRID_RADII = 30
 GRID_ANGLES = 36
 GRID_STARTS = 3
 
-#: The perceived circles searched for a start (:func:`_grid_starts`): those of the towers
+#: The perceived circles searched for a start (``_grid_starts``): those of the towers
 #: read nearest, where a dominating reading puts the minimum. Every circle costs
 #: ``GRID_ANGLES`` evaluations of all ``n`` towers, so all of them made the fix ``O(n^2)``
 #: (4.6 GB and 18 s at 2,000 towers); this many keep it ``O(n)``, and scenes of up to this
@@ -59,7 +59,7 @@ GRID_CIRCLES = 8
 #: float64 per temporary): the grid's memory is bounded whatever the number of towers.
 GRID_CHUNK_VALUES = 1 << 18
 
-#: Gauss-Newton iterations before the cost's full Hessian is used (:func:`_descend`).
+#: Gauss-Newton iterations before the cost's full Hessian is used (``_descend``).
 GAUSS_NEWTON_FIRST = 10
 
 #: The central-difference step of the cost's Hessian, relative to the distance to the
@@ -258,11 +258,12 @@ def unresolved_reading(z: np.ndarray, std: np.ndarray, expected: np.ndarray | No
     ``std``) carry more round-off than noise, or ``None``.
 
     A reading is known only to its rounding, about ``ROUNDOFF_STEPS eps |z|`` (and so is the
-    prediction ``expected`` it is compared with); beyond :data:`PRECISION_FRACTION` of its
-    noise the residuals and innovations are rounding rather than noise, and a fix or filter
-    update built on them has no stated precision. The rule is the trilateration's
-    (README "Numerical safeguards"), in units of the noise instead of the tolerance: a
-    reading of 100 dB under 1e-9 dB of shadowing, or of 1e30 under Gaussian noise of 1e-9.
+    prediction ``expected`` it is compared with); beyond
+    :data:`~illusion.world.sensing.PRECISION_FRACTION` of its noise the residuals and innovations
+    are rounding rather than noise, and a fix or filter update built on them has no stated
+    precision. The rule is the trilateration's (README "Numerical safeguards"), in units of the
+    noise instead of the tolerance: a reading of 100 dB under 1e-9 dB of shadowing, or of 1e30 under
+    Gaussian noise of 1e-9.
     """
     size = np.abs(z) if expected is None else np.maximum(np.abs(z), np.abs(expected))
     rounding = ROUNDOFF_STEPS * EPS * size
@@ -396,7 +397,7 @@ def _weighted(sensor: CalibratedSensor, z: np.ndarray, x: np.ndarray):
 
 @dataclass(frozen=True)
 class _Descent:
-    """One descent (:func:`_descend`): where it ended and whether it converged."""
+    """One descent (``_descend``): where it ended and whether it converged."""
 
     x: np.ndarray
     cost: float
@@ -491,9 +492,9 @@ def ml_fix(sensor: CalibratedSensor, y: np.ndarray, start: np.ndarray | None = N
     """The fix maximising the likelihood of ``y`` under ``sensor``'s law and noise model.
 
     Minimises ``sum_i ((g(y_i) - g(r_i(x))) / std_i)^2`` by a damped Newton method
-    (:func:`_descend`) from ``start``, or from each of the linear trilateration of the
-    readings (:func:`_linear_start`) and the cost's best local minima on a grid over the
-    scene (:func:`_grid_starts`), keeping the lowest cost. For noise
+    (``_descend``) from ``start``, or from each of the linear trilateration of the
+    readings (``_linear_start``) and the cost's best local minima on a grid over the
+    scene (``_grid_starts``), keeping the lowest cost. For noise
     whose variance depends on the intensity (bounded relative noise) the weights are those at
     ``x`` and their derivative is in the Jacobian: the fix minimises the weighted residuals
     ``sum_i ((y_i - r_i(x)) / std(r_i(x)))^2`` (a second-moment fit, not the likelihood of
@@ -614,7 +615,7 @@ def ml_fix_batch(
     sensor: CalibratedSensor, Y: np.ndarray, start: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Maximum-likelihood fixes of ``m`` readings at once (for studies of many draws): the
-    iteration of :func:`_descend` (Gauss-Newton, then the cost's Hessian where it is positive
+    iteration of ``_descend`` (Gauss-Newton, then the cost's Hessian where it is positive
     definite, an Armijo line search), vectorised over the rows, from ``start``.
 
     Unlike :func:`ml_fix` it makes no search for the global minimum: start it near the truth

@@ -27,7 +27,7 @@ known to hold the set. With angular step ``Delta`` the polygon exceeds the annul
 
     delta_i = R_i (sec(Delta / 2) - 1)   (outer; the inner excess r_i (1 - cos(Delta / 2)) is less)
 
-(SV) is computed in passes (:func:`_meet`), each over the bounding box of the last: the first
+(SV) is computed in passes (``_meet``), each over the bounding box of the last: the first
 over the box the annuli's bounding squares and the gate allow, at :data:`COARSE_RESOLUTION` of
 its diagonal; each next one with ``Delta`` such that ``delta_i <= resolution x D``, ``D`` the
 largest bounding-box diagonal of the last pass's pieces, until ``delta <= 2 resolution D`` of
@@ -145,6 +145,11 @@ class BoundedSet(IState):
     inradius : float
         That circle's radius.
     excess : float
+        ``delta``, kept as the attribute ``excess`` (below).
+
+    Attributes
+    ----------
+    excess : float
         ``delta``: the polygon lies within the exact annuli grown by ``delta`` (module
         docstring), in the scene's length unit.
     """
@@ -253,7 +258,7 @@ def segments_needed(resolution: float, width: float) -> float:
     resolution))``, ``x = min(2, SPAN_PER_WIDTH width)``.
 
     The sector seen from the tower spans about ``x = D / R`` radians (:data:`SPAN_PER_WIDTH`),
-    and the step of :func:`_step_for` at ``tol = resolution D`` is about ``2 sqrt(2 resolution
+    and the step of ``_step_for`` at ``tol = resolution D`` is about ``2 sqrt(2 resolution
     x)``: ``x / (2 sqrt(2 resolution x)) = sqrt(x / (8 resolution))``.
     """
     x = min(2.0, SPAN_PER_WIDTH * width)
@@ -326,7 +331,7 @@ def annulus_polygon(
 
     The outer circle is circumscribed (vertices at ``outer / cos(Delta / 2)``: every edge is
     tangent to it or outside it), the inner one inscribed (vertices on it), with the angular
-    step ``Delta`` of :func:`_step_for` (``delta <= tol``) unless ``max_segments`` (at most
+    step ``Delta`` of ``_step_for`` (``delta <= tol``) unless ``max_segments`` (at most
     :data:`MAX_SEGMENTS`) caps its arcs, over the full circle or over a sector.
 
     Returns

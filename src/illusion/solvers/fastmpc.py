@@ -23,7 +23,7 @@ Three facts make it fast while staying exact:
   of the matrices, not assumed), each with a scalar input.
 
 The kernels are compiled with numba. Every answer is certified in the original variables
-(:func:`_certify`: primal feasibility, stationarity, dual feasibility and complementarity,
+(``_certify``: primal feasibility, stationarity, dual feasibility and complementarity,
 with tolerances relative to the problem's data); an answer that fails is never returned:
 the Riccati step (after a condensed one), then DAQP, are tried, each certified the same way,
 and only when none passes is :class:`~illusion.errors.NumericalError` raised. The weights'
@@ -59,7 +59,7 @@ DENSE_COND_MAX = 1e6
 #: Relative tolerance of the active-set method's multiplier signs (scaled by the gradient).
 KKT_RTOL = 1e-9
 
-#: Relative tolerance of the certificate (:func:`_certify`): residuals are compared with
+#: Relative tolerance of the certificate (``_certify``): residuals are compared with
 #: ``CERT_RTOL`` times the size of the terms they are computed from (the problem's data at
 #: this solve: no absolute floor, so the weights' common scale does not matter).
 CERT_RTOL = 1e-9
@@ -354,7 +354,7 @@ def _active_set(M, Qs, n, m, lo, hi, z0, v, W, Z, max_iter, ws, H, f):
     negative multiplier (:func:`_bound_to_drop`). ``ws`` holds the workspaces (allocated
     once per policy, so a solve allocates nothing). Returns ``(status, iterations)``:
     status 0 optimal on its working set, 1 iteration limit, 2 a reduced Hessian not
-    positive definite. (Status 0 is not yet a certified answer: see :func:`_certify`.)
+    positive definite. (Status 0 is not yet a certified answer: see ``_certify``.)
     """
     Ab, Bb, Qt, S, Rb = M[0], M[1], M[2], M[3], M[4]
     # Workspaces are padded to the largest block; every loop below runs to n and m only.
@@ -380,7 +380,7 @@ def _active_set(M, Qs, n, m, lo, hi, z0, v, W, Z, max_iter, ws, H, f):
         wi, wj = _bound_to_drop(m, W, g)
         if wi < 0:
             # Optimal on this working set; the KKT conditions of the whole problem are
-            # certified afterwards, in the original variables (:func:`_certify`).
+            # certified afterwards, in the original variables (``_certify``).
             return 0, it + 1
         W[wi, wj] = 0
     return 1, max_iter
@@ -744,7 +744,7 @@ def _shift_warm_start(v, W, m):
 
 @numba.njit(cache=True)
 def _solve_certified(head, z, U, tail, problem, cert):
-    """:func:`_solve_blocks` then :func:`_certify` in one compiled call (a solve is a few
+    """:func:`_solve_blocks` then ``_certify`` in one compiled call (a solve is a few
     microseconds: one dispatch, not two). Returns ``(status, iterations, ratio)``; ``ratio``
     is ``inf`` when the step failed."""
     mats, Qs, bounds, index, v, W = head
@@ -1039,7 +1039,7 @@ class RiccatiMPC:
         self.last_solution: np.ndarray | None = None
 
     def _set_certificate(self, A, B, Q, R, F, G, Gi, lo, hi, growth, steps) -> None:
-        """The original problem, for the certificate (:func:`_certify`) and the fallbacks,
+        """The original problem, for the certificate (``_certify``) and the fallbacks,
         and the certificate's workspaces (allocated once: it allocates nothing)."""
         n, m = B.shape
         Gi_colmax = np.max(np.abs(Gi), axis=0)
@@ -1119,7 +1119,7 @@ class RiccatiMPC:
     def solve(self, z: np.ndarray) -> np.ndarray:
         """Solve C-OPT(k, N) from ``z_k``; ``z : (n,) array`` -> ``U : (N + 1, m) array``.
 
-        Every answer is certified (:func:`_certify`: stationarity, primal and dual
+        Every answer is certified (``_certify``: stationarity, primal and dual
         feasibility, complementarity, in the original variables). An answer that fails is
         not returned: the Riccati step (after a condensed one), then DAQP on the condensed
         QP in the actions, are tried in turn, each certified the same way.

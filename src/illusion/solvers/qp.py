@@ -14,7 +14,7 @@ The protocol is :class:`QPSolver`: ``solver.solve(f, lo, hi) -> x``. It raises
 is confirmed by an independent LP, HiGHS, first) and :class:`~illusion.errors.NumericalError`
 on any other failure. A claim the LP refutes, or a back-end that fails or gives an answer the
 certificate refuses, is answered by a primal active-set method from the LP's point
-(:meth:`_DenseQP._answer_despite`): DAQP, a dual method, squares the active rows'
+(``_DenseQP._answer_despite``): DAQP, a dual method, squares the active rows'
 conditioning and calls some feasible QPs infeasible (the stealth producer's needle polygons
 over a horizon where the receiver's error grows). Every ``x`` is certified here whatever the
 back-end says: primal feasibility, stationarity with multipliers fitted by non-negative least
@@ -53,7 +53,7 @@ import scipy.linalg
 
 from illusion.errors import InfeasibleError, InputError, NumericalError
 
-#: Certificate of every back-end's answer (:meth:`_DenseQP._certify`), all relative to the
+#: Certificate of every back-end's answer (``_DenseQP._certify``), all relative to the
 #: problem's data: a row's primal violation against ``FEASIBILITY_RTOL (|C||x| + |bound|)``
 #: (violations below it are round-off; simple-bound rows are clipped into their box); rows
 #: within ``ACTIVE_RTOL`` of that size of a bound count as active; the stationarity residual
@@ -62,8 +62,9 @@ from illusion.errors import InfeasibleError, InputError, NumericalError
 #: ``STATIONARITY_RTOL (|H||x| + |f| + |C'||nu|)``.
 FEASIBILITY_RTOL = 1e-9
 ACTIVE_RTOL = 1e-6
+#: The stationarity residual's tolerance, relative to ``|H||x| + |f| + |C'||nu|`` (above).
 STATIONARITY_RTOL = 1e-7
-#: The certificate's duality gap (:meth:`_DenseQP._gap_test`): for any multipliers ``nu >= 0``
+#: The certificate's duality gap (``_DenseQP._gap_test``): for any multipliers ``nu >= 0``
 #: of rows ``a_i'x <= b_i``, weak duality gives exactly ``J(x) - J* <= nu'(b - A x) + 1/2
 #: r'H^-1 r`` with ``r = H x + f + A' nu``; a certified ``x`` has that bound within
 #: ``GAP_RTOL (1/2 |x|'|H||x| + |f|'|x|)`` (the cost's terms at ``x``) plus what float64
@@ -77,7 +78,7 @@ STATIONARITY_RTOL = 1e-7
 GAP_RTOL = 1e-6
 #: Kept for the phase-1 test of CVXOPT: violations this large (relative) are infeasibility.
 FEASIBILITY_TOL = 1e-6
-#: The primal active-set method (:meth:`_DenseQP._active_set`) that answers when a back-end
+#: The primal active-set method (``_DenseQP._active_set``) that answers when a back-end
 #: claims a feasible QP infeasible keeps a working row whose multiplier is negative by less
 #: than this fraction of the stationarity terms ``|H||x| + |f|`` (over the row's norm): 1000x
 #: below :data:`STATIONARITY_RTOL`, so the certificate is unaffected, and above the round-off
@@ -809,8 +810,8 @@ class OsqpQP(_DenseQP):
 
     Tight tolerances (``eps_abs = eps_rel = 1e-10``) and polishing make the answer agree
     with an active-set solver to about ``1e-6``. Status ``solved`` is the only success;
-    ``primal infeasible`` (accurate or not) is :class:`InfeasibleError`, the rest
-    (``solved inaccurate``, iteration limit, ...) :class:`NumericalError`.
+    ``primal infeasible`` (accurate or not) is :class:`~illusion.errors.InfeasibleError`, the rest
+    (``solved inaccurate``, iteration limit, ...) :class:`~illusion.errors.NumericalError`.
 
     When no constraint is active OSQP skips polishing (``status_polish == 2``) and its
     iterate is only as good as the residual test, which scales with ``||f||``: about
@@ -880,8 +881,8 @@ class CvxoptQP(_DenseQP):
     and rows with ``lo == hi`` become ``A x = b`` (an interior-point method needs an
     interior). CVXOPT's QP solver reports only ``optimal`` or ``unknown`` and detects no
     infeasibility, so on failure a phase-1 LP ``min t s.t. G x - t <= h, A x = b`` decides:
-    ``t* > 0`` (or an infeasible LP) is :class:`InfeasibleError`, anything else
-    :class:`NumericalError`.
+    ``t* > 0`` (or an infeasible LP) is :class:`~illusion.errors.InfeasibleError`, anything else
+    :class:`~illusion.errors.NumericalError`.
     """
 
     name = "cvxopt"
@@ -890,7 +891,7 @@ class CvxoptQP(_DenseQP):
     )
     #: A second try when the tight tolerances fail (CVXOPT's interior point steps out of its
     #: cone, ``ValueError('domain error')``, on some well-posed stage QPs at 1e-13): its
-    #: point is then polished and certified like any other (:meth:`_DenseQP._certify`).
+    #: point is then polished and certified like any other (``_DenseQP._certify``).
     RETRY_OPTIONS: ClassVar[dict[str, Any]] = dict(
         show_progress=False, abstol=1e-10, reltol=1e-10, feastol=1e-10, maxiters=200
     )
@@ -944,7 +945,8 @@ class CvxoptQP(_DenseQP):
     def _raise_failure(
         self, G: np.ndarray, h: np.ndarray, A: np.ndarray, b: np.ndarray, why: str
     ) -> None:
-        """Raise :class:`InfeasibleError` if phase 1 proves infeasibility, else NumericalError."""
+        """Raise :class:`~illusion.errors.InfeasibleError` if phase 1 proves infeasibility, else
+        NumericalError."""
         matrix = self._cvxopt.matrix
         n = self.n
         # min t  s.t.  G x - t <= h,  -t <= 1 (keeps the LP bounded),  A x = b
