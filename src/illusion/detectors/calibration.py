@@ -5,11 +5,11 @@ is built with its threshold pending; :func:`calibrate` (called by
 :func:`illusion.config.build.build_detectors`, which has the scenario) sets it:
 
 1. **Honest runs.** The scenario's receiver and world, with the towers transmitting their true
-   calibration every stage (the ``none`` producer, :class:`~illusion.producers.stealth.
-   HonestProducer`): world -> readings -> the receiver's ITF -> its policy -> world. Each run
-   lasts :data:`RUN_STAGES` stages with no termination test (an honest robot that reached its
-   goal goes on being measured there), so the runs are long and mostly stationary. Run ``i``
-   has the seed :func:`calibration_seed` ``(i)``, drawn from
+   calibration every stage (the ``none`` producer,
+   :class:`~illusion.producers.stealth.HonestProducer`): world -> readings -> the receiver's
+   ITF -> its policy -> world. Each run lasts :data:`RUN_STAGES` stages with no termination test (an
+   honest robot that reached its goal goes on being measured there), so the runs are long and mostly
+   stationary. Run ``i`` has the seed :func:`calibration_seed` ``(i)``, drawn from
    ``SeedSequence([CALIBRATION_ENTROPY, i])``: never a run's own seed stream, and not the
    scenario's ``[run] seed`` either, so that every run of a study (the seeds of a sweep, of
    ``illusion roc``) is tested against one threshold, computed once. The stages are those of
@@ -22,14 +22,17 @@ is built with its threshold pending; :func:`calibrate` (called by
    loop diverges ends ``numerical`` at its coordinate bound, and so do its honest runs).
    This module runs them itself because the loop builds the detectors (the loop is above
    this layer).
-2. **Pooling.** The detector's per-stage input (:meth:`detector_input`: the NIS, the fix's
+2. **Pooling.** The detector's per-stage input
+   (:meth:`~illusion.detectors.innovation.CusumDetector.detector_input`: the NIS, the fix's
    residual) of the first ``K`` runs, ``K`` the fewest that give
    ``S = ceil(CALIBRATION_ALARMS / false_alarm)`` tested stages (about
    :data:`CALIBRATION_ALARMS` honest alarms in the sample, so the rate is estimated to about
    ``1 / sqrt(CALIBRATION_ALARMS)`` relative).
-3. **Threshold.** The detector's :meth:`threshold_from` the pooled inputs: for the CUSUM the
-   smallest ``h`` whose replayed recursion (with restarts, each run from ``g = 0``) alarms at
-   a per-stage rate ``<= false_alarm`` (bisection); for the residual the empirical quantile.
+3. **Threshold.** The detector's
+   :meth:`~illusion.detectors.innovation.CusumDetector.threshold_from` the pooled inputs: for
+   the CUSUM the smallest ``h`` whose replayed recursion (with restarts, each run from ``g = 0``)
+   alarms at a per-stage rate ``<= false_alarm`` (bisection); for the residual the empirical
+   quantile.
 4. **Cost** (:func:`calibration_cost`, refused by :func:`check_calibration` before any
    calibration run, so ``illusion check`` refuses what ``illusion run`` would). The work is
    counted in *evaluations* of the sensor model (one vectorised evaluation of the law at a
@@ -50,7 +53,7 @@ is built with its threshold pending; :func:`calibrate` (called by
    What the pilot shows is bad input (:class:`~illusion.errors.InputError`, exit 2), found
    by :func:`check_calibration` before any calibration run, which ``illusion check`` and
    ``illusion run`` both call: they refuse alike. What only the honest runs show (they end
-   too early after the pilot's stages, within :func:`_run_limit` runs; their work passes
+   too early after the pilot's stages, within ``_run_limit`` runs; their work passes
    :data:`OVERRUN` times the budget) is a failure of the run, a
    :class:`~illusion.errors.NumericalError` (``the calibration could not be carried out:
    ...``; ``illusion run`` exits 1, a sweep's case is a failed row).
@@ -64,8 +67,8 @@ is built with its threshold pending; :func:`calibrate` (called by
    source (so an editable install never reuses a threshold computed by older code), with the
    source of any part from outside the package the honest runs use (unreadable: no disk
    cache). An entry is trusted only after its file and every field it holds are checked
-   (:func:`_read_entry`: a regular file of this user, at most its largest legitimate size;
-   :func:`_entry_problem`: its format, its full key, runs and stages that are a
+   (``_read_entry``: a regular file of this user, at most its largest legitimate size;
+   ``_entry_problem``: its format, its full key, runs and stages that are a
    calibration's, a threshold that is finite, within what the statistic can take and at most
    the largest honest value recorded with it, its checksum); a bad one is recomputed and
    replaced (atomically, never written through a link) with one
@@ -661,7 +664,7 @@ def honest_run(
 ) -> tuple[np.ndarray, str | None]:
     """One honest run of at most ``stages`` stages with ``[run] seed = seed``: the detector
     inputs of its tested stages (``(m,) array``) and why it ended early, in the words of
-    :func:`illusion.loop.simulate`'s reason (``None`` when it did not); see :func:`_run`."""
+    :func:`illusion.loop.simulate`'s reason (``None`` when it did not); see ``_run``."""
     return _run(scenario, seed, stages, detector_input, build_receiver, build_world, None)
 
 
@@ -700,7 +703,7 @@ def honest_inputs(
     ------
     NumericalError
         ``the calibration could not be carried out: ...``: when the honest runs end too early
-        to give them within :func:`_run_limit` runs (the receiver's honest loop leaves the
+        to give them within ``_run_limit`` runs (the receiver's honest loop leaves the
         scene after the pilot's stages, say), or when their work passes the limit. Neither
         is known before the runs (what the pilot shows is refused by
         :func:`check_calibration`, as bad input).
@@ -830,9 +833,10 @@ def check_calibration(
         At ``false_alarm`` below :data:`MIN_FALSE_ALARM`; at ``kind`` (``calibrate`` for a
         detector that asks for the simulation there) when honest run 0 ends within the
         pilot's stages (the receiver's own closed loop leaves the scene, say: no calibration
-        run can be made); at the detector's :attr:`calibration_field` (``calibrate``,
-        ``false_alarm``) when the projected work exceeds :data:`CALIBRATION_BUDGET`, with
-        the numbers.
+        run can be made); at the detector's
+        :attr:`~illusion.detectors.innovation.CusumDetector.calibration_field` (``calibrate``,
+        ``false_alarm``) when the projected work exceeds :data:`CALIBRATION_BUDGET`, with the
+        numbers.
     """
     alpha = float(detector.false_alarm)
     if not alpha >= MIN_FALSE_ALARM:

@@ -64,7 +64,7 @@ def roc_curve(
     the trapezoid rule over the points, which is ``(#{p > n} + #{p = n} / 2) / (#p #n)`` over
     all pairs.
 
-    Unless ``every_threshold``, only the curve's corners are kept (:func:`_corners`): a
+    Unless ``every_threshold``, only the curve's corners are kept (``_corners``): a
     threshold inside a run of steps that move along the false-alarm axis alone (or the
     detection axis alone) adds a point on a straight segment, so leaving it out changes
     neither the curve nor its area (the paper's LQR against chi-square, 50 runs per arm:

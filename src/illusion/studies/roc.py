@@ -59,9 +59,10 @@ are null when no run of the arm had a statistic within ``T`` stages, and the per
 ``summary.json`` (over both arms).
 
 The runs are built from the scenario in the worker processes, whose parts come from the
-registry's entry points: a part registered at run time in Python (:func:`illusion.register`)
-exists in this process only, so a study of it runs in this process (``workers=1``); on a pool
-or on Dask its runs would be failed rows ("unknown detector kind").
+registry's entry points: a part registered at run time in Python
+(:func:`~illusion.registry.register`) exists in this process only, so a study of it runs in this
+process (``workers=1``); on a pool or on Dask its runs would be failed rows ("unknown detector
+kind").
 """
 
 from __future__ import annotations

@@ -113,7 +113,7 @@ def failed_row(sweep: Sweep, i: int, reason: str) -> list[str]:
 def run_batch(sweep: Sweep, ids: list[int]) -> list[list[str]]:
     """The rows of the cases ``ids`` (one task of an executor).
 
-    Where it applies (:class:`_Starts`) the cases share one validated scenario and one
+    Where it applies (``_Starts``) the cases share one validated scenario and one
     receiver and producer, and each runs in the compiled loop; every other case, and every
     case the compiled loop hands back, is :func:`run_case`. The rows are the same."""
     starts = _Starts.of(sweep, ids[0]) if ids else None

@@ -24,7 +24,7 @@ are failed rows), ``--workers`` (at most
 results.csv) and the rows already in it. Exit codes: 0 done; 2 bad input or usage, including
 a folder held by another sweep (:class:`~illusion.errors.UsageError`) and a damaged or
 hand-edited output folder (:class:`~illusion.errors.DamagedOutputError`, naming the file and
-line); 1 the machinery failed while running (:class:`SweepError`); 130
+line); 1 the machinery failed while running (:class:`~illusion.sweeps.executors.SweepError`); 130
 interrupted (Ctrl-C or SIGTERM). Every error is one line.
 
 Python::

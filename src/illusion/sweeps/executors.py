@@ -249,8 +249,9 @@ class LocalPool:
     sweep : Sweep
     workers : int
     task : callable, optional
-        ``task(sweep, ids) -> rows``, run in a worker for each batch: :func:`run_batch`
-        unless given (a module-level function, so that ``spawn`` can import it).
+        ``task(sweep, ids) -> rows``, run in a worker for each batch:
+        :func:`~illusion.sweeps.cases.run_batch` unless given (a module-level function, so that
+        ``spawn`` can import it).
     """
 
     def __init__(self, sweep: Sweep, workers: int, task=run_batch) -> None:
@@ -283,9 +284,9 @@ class LocalPool:
     def run(self, batches: Iterable[list[int]]) -> Iterator[list[list[str]]]:
         """Yield each task's rows as it finishes; rerun the cases of a broken pool.
 
-        Each turn submits what may run (:meth:`_submit_next`), waits for tasks to finish
-        (:meth:`_finished`) and yields their rows; after a loss the pool is restarted and the
-        lost cases queued again (:meth:`_requeue`).
+        Each turn submits what may run (``_submit_next``), waits for tasks to finish
+        (``_finished``) and yields their rows; after a loss the pool is restarted and the
+        lost cases queued again (``_requeue``).
         """
         flight = _Flight(source=iter(batches))
         window = self.workers * IN_FLIGHT_PER_WORKER

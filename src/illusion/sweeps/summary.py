@@ -67,7 +67,8 @@ class Results:
     fields: dict[str, np.ndarray] = field(default_factory=dict)
     reached: np.ndarray | None = None
     outcomes: Counter | None = None
-    #: ``{NAME: {KEY: array}}`` of the detector columns (:data:`DETECTOR_COLUMNS`), NaN where
+    #: ``{NAME: {KEY: array}}`` of the detector columns
+    #: (:data:`~illusion.sweeps.spec.DETECTOR_COLUMNS`), NaN where
     #: empty.
     detectors: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
 
@@ -173,7 +174,8 @@ def _complete_lines(handle):
 
 
 def _detector_columns(names) -> list[str]:
-    """The detector columns of a header whose key is one of :data:`DETECTOR_COLUMNS`."""
+    """The detector columns of a header whose key is one of
+    :data:`~illusion.sweeps.spec.DETECTOR_COLUMNS`."""
     return [c for c in names if (split_detector_column(c) or ("", ""))[1] in DETECTOR_COLUMNS]
 
 

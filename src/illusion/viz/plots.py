@@ -794,7 +794,7 @@ def figure_run(run: Run) -> Figure:
     the gate ``iota^r_{k-1} + Theta`` (a box) and the preimage it rejected (a cross, reached
     by a dotted jump from ``iota^r_{k-1}``) are drawn and labelled with their coordinates.
     A tracking run's reference is drawn above the paths (:data:`REFERENCE_STYLE`), the
-    transmitters' limits on the intensities (:func:`_draw_transmitter_limits`).
+    transmitters' limits on the intensities (``_draw_transmitter_limits``).
     """
     names, note = _drawn_detectors(run)
     top_height = 5.6
@@ -1442,10 +1442,10 @@ def _belief_corners(shape: CredibleEllipse | SetOutline) -> np.ndarray:
 def belief_window(
     run: Run, rows: list[int], extra: tuple[np.ndarray, ...] = ()
 ) -> tuple[tuple[float, float], tuple[float, float]]:
-    """:func:`_limits` of the run and ``extra``, widened to hold the beliefs of ``rows``, but by
+    """``_limits`` of the run and ``extra``, widened to hold the beliefs of ``rows``, but by
     at most :data:`BELIEF_REACH` of the window's span on each side (a belief much larger than
     the scene would shrink the scene to nothing: it is drawn clipped). Without beliefs, exactly
-    :func:`_limits`."""
+    ``_limits``."""
     window = _limits(run, extra=extra)
     shapes = [s for s in (belief_of(run, j) for j in rows) if s is not None]
     if not shapes:

@@ -297,7 +297,8 @@ def _read_json(path: Path) -> Any:
 
 
 def load_run(path: Path) -> Run:
-    """:meth:`Run.load`, with input nested too deeply for Python read as bad input too."""
+    """:meth:`~illusion.run.Run.load`, with input nested too deeply for Python read as bad input
+    too."""
     try:
         return Run.load(path)
     except RecursionError:
