@@ -51,59 +51,14 @@ nitpick_ignore_regex: list[tuple[str, str]] = [
         r"|logging|os|pathlib|typing|enum|json|functools|concurrent|multiprocessing|signal)"
         r"(\..*)?",
     ),
-    # Roles whose target is split over two lines of the docstring (the target then holds a
-    # newline): faults.py, ``Fix.undetermined``; detectors/calibration.py, ``HonestProducer``.
-    (r"py:attr", r"illusion\.world\.sensing\.Fix\.\s+undetermined"),
-    (r"py:class", r"illusion\.producers\.stealth\.\s+HonestProducer"),
-    # Roles to private helpers (``_certify``, ``StealthProducer._no_room``), which the API
-    # reference leaves out. To be written as literals (``_certify``) in the docstrings; until
-    # then they are text, as they would be as literals.
-    (r"py:.*", r"(.*\.)?_[A-Za-z]\w*(\..*)?"),
 ]
-# Roles whose target exists under another path (the docstring names it unqualified from a
-# module that does not define it, or through a package that re-exports it), or does not
-# exist; each is a change request to its module (the fully qualified target, e.g.
-# ``~illusion.errors.InfeasibleError``). Remove an entry once its docstrings are fixed.
+# Roles that are not ours: the docstrings of gymnasium's Wrapper.reset and .step, which the
+# wrappers' methods in gym_wrappers.py inherit, refer to gymnasium's own objects (no
+# inventory offline).
 nitpick_ignore: list[tuple[str, str]] = [
-    ("py:attr", "BoundedSet.excess"),  # receivers/setvalued.py: a parameter, not an attribute
-    ("py:attr", "calibration_field"),  # detectors/calibration.py: a detector's, qualify
-    # gym_wrappers.py: the docstrings of gymnasium's Wrapper.reset and .step, which the
-    # wrappers' methods inherit, refer to gymnasium's own objects (no inventory offline).
     ("py:attr", "env"),
-    ("py:attr", "stage"),  # io.py FileSet: no attribute of that name
-    ("py:class", "IState"),  # faults.py: ~illusion.istate.IState
-    ("py:class", "InfeasibleError"),  # producer.py, stealth.py, qp.py: ~illusion.errors.
-    ("py:class", "NumericalError"),  # stealth.py, qp.py: ~illusion.errors.NumericalError
-    ("py:class", "ScenarioError"),  # config/scenario.py: ~illusion.errors.ScenarioError
-    ("py:class", "ScenarioWarning"),  # config/scenario.py: ~illusion.errors.ScenarioWarning
-    ("py:class", "StageConstraint"),  # tracking.py: ~illusion.producers.model.StageConstraint
-    ("py:class", "SweepError"),  # sweeps/command.py: ~illusion.sweeps.executors.SweepError
-    ("py:class", "x"),  # cli/console.py: ``x`` meant as a literal
-    ("py:data", "CALIBRATION_RANGE"),  # world/sensing.py: ~illusion.config.scenario.
-    ("py:data", "DETECTOR_COLUMNS"),  # sweeps/summary.py: ~illusion.sweeps.spec.
-    ("py:data", "MAX_COORDINATE"),  # config/scenario.py: ~illusion.world.sensing.
-    ("py:data", "PRECISION_FRACTION"),  # faults, loop, estimation: ~illusion.world.sensing.
-    ("py:data", "SMALLEST_NORMAL"),  # world/sensing.py: ~illusion.world.laws.SMALLEST_NORMAL
-    ("py:data", "STATIONARITY_RTOL"),  # solvers/qp.py: no such constant
-    ("py:data", "illusion.loop.PRECISION_FRACTION"),  # plausibility.py: world.sensing's
-    ("py:func", "illusion.register"),  # studies/roc.py: ~illusion.registry.register
-    ("py:func", "illusion.simulate"),  # producer.py: ~illusion.loop.simulate
-    ("py:func", "main"),  # cli/__init__.py: ~illusion.cli.app.main
-    ("py:func", "run_batch"),  # sweeps/executors.py: ~illusion.sweeps.cases.run_batch
-    ("py:meth", "BeliefTracker.first_order"),  # stealth.py: ~illusion.producers.tracker.
-    ("py:meth", "BeliefTracker.innovation_factor"),  # stealth.py: the same
-    ("py:meth", "KalmanReceiver.itf"),  # fastnoise.py: ~illusion.receivers.kalman.
-    ("py:meth", "KalmanReceiver.prediction"),  # producers/tracker.py: the same
-    ("py:meth", "KalmanReceiver.reading_from"),  # fastnoise.py, stealth.py: the same
-    ("py:meth", "KalmanReceiver.reading_from_shift"),  # stealth.py: the same
-    ("py:meth", "Prediction.shift_map"),  # stealth.py: ~illusion.receivers.kalman.Prediction.
-    ("py:meth", "Producer.act"),  # limits.py, stealth.py: ~illusion.producers.producer.
-    ("py:meth", "Run.load"),  # viz/report.py: ~illusion.run.Run.load
-    ("py:meth", "detector_input"),  # detectors/calibration.py: a detector's, qualify
-    ("py:meth", "env.step"),  # gymnasium's, as above
-    ("py:meth", "illusion.receivers.Receiver.intensity_for"),  # receivers.paper.Receiver's
-    ("py:meth", "self.action"),  # gymnasium's, as above
-    ("py:meth", "threshold_from"),  # detectors/calibration.py: a detector's, qualify
+    ("py:meth", "env.step"),
+    ("py:meth", "self.action"),
 ]
 
 # ``ILLUSION_DOCS_ALL_REFS=1 make docs`` lists every reference the two lists above let pass

@@ -1,6 +1,6 @@
 """The closed loop of :mod:`illusion.loop`, compiled, for the paper's family of runs.
 
-The reference loop (:class:`illusion.loop._Loop`) is the specification: readable Python, one
+The reference loop (``illusion.loop._Loop``) is the specification: readable Python, one
 small numpy call per step. For the runs of the paper itself, whose parts are all plain data,
 this module runs the same stages in one compiled kernel (numba):
 
@@ -9,7 +9,7 @@ this module runs the same stages in one compiled kernel (numba):
 * the receiver: ``simple``, ``advanced`` or ``motion-aware`` (a point I-state, the exact
   trilateration of Prop. (circles) with its round-off bound, the box gate with its slack);
 * the producer: omniscient, the LQR law ``-K_p z`` or the ``riccati`` C-OPT solver (its own
-  compiled, certified solve, :func:`illusion.solvers.fastmpc._solve_certified`);
+  compiled, certified solve, ``illusion.solvers.fastmpc._solve_certified``);
 * no detectors and no observers (nothing outside the kernel reads a stage).
 
 Each stage does exactly what the reference loop does, in the same order and the same
@@ -502,7 +502,7 @@ def simulate_family(
     scenario: Any, receiver: Any, producer: Any, world: Any, *, values: bool = True
 ):
     """The run by the compiled kernel as a :class:`~illusion.run.Run` (the same fields as
-    the reference loop's :meth:`~illusion.loop._Loop.record`), or ``None`` when the run is
+    the reference loop's ``illusion.loop._Loop.record``), or ``None`` when the run is
     outside the family or the kernel deferred (the caller then runs the reference loop; the
     producer's warm start is reset first). ``values = False`` leaves out
     :attr:`~illusion.run.Run.istate_values` (the I-states as :class:`~illusion.istate.Point`

@@ -11,11 +11,12 @@ This module makes stages ``2, 3, ..`` of such a run in one numba kernel:
   ``world`` stream (numba's generator gives numpy's draws and advances the same state);
 * the receiver's extended Kalman filter: the prediction, the linearisation
   (:func:`~illusion.receivers.estimation.linearise`), the gain and the Joseph update, as
-  :meth:`KalmanReceiver.itf` computes them;
+  :meth:`~illusion.receivers.kalman.KalmanReceiver.itf` computes them;
 * the paper's termination test on the mean, the budget, the receiver's policy;
 * the producer: the honest towers, or the LQR law ``-K_p z`` or the certified riccati C-OPT
   on the filter's mean, with the least-NIS reading that puts the filter's next mean at the
-  target (:meth:`KalmanReceiver.reading_from`) realised at the robot's next position;
+  target (:meth:`~illusion.receivers.kalman.KalmanReceiver.reading_from`) realised at the robot's
+  next position;
 * the robot's step with its motion noise from the ``motion`` stream.
 
 Stage 1 (the maximum-likelihood fix, a global search) is the reference loop's own. The

@@ -94,7 +94,7 @@ def measurement_fault(y: Any, shape: tuple[int, ...], k: int) -> str | None:
 
 
 def istate_of(receiver: Any, istate_prev, u_r_prev, y, k: int) -> tuple[IState, str | None]:
-    """A custom ITF's answer as an :class:`IState`, or what is wrong with it.
+    """A custom ITF's answer as an :class:`~illusion.istate.IState`, or what is wrong with it.
 
     ``None`` is the empty I-state (its reason from the receiver's ``why_empty`` when it has
     one); a ``(2,)`` point must be finite (otherwise the run ends ``numerical``, not
@@ -134,16 +134,16 @@ def precision_lost(
 ) -> str | None:
     """Why the receiver's fix is too imprecise for the run's tests, or ``None``.
 
-    Readings whose preimage is more than one point (:attr:`~illusion.world.sensing.Fix.
-    undetermined`: a log-distance reading within ``d0`` whose disc leaves two points or an
-    arc) give the point receiver no I-state to act on. A fix float64 does not resolve
-    (:attr:`~illusion.world.sensing.Fix.lost`: a reading
+    Readings whose preimage is more than one point
+    (:attr:`~illusion.world.sensing.Fix.undetermined`: a log-distance reading within ``d0``
+    whose disc leaves two points or an arc) give the point receiver no I-state to act on. A fix
+    float64 does not resolve (:attr:`~illusion.world.sensing.Fix.lost`: a reading
     that underflowed, a distance that overflows, a law that loses every digit) has lost it.
     Otherwise the round-off bound of the trilateration is compared with
-    :data:`PRECISION_FRACTION` of the termination tolerance and of the gate's largest width
-    (when the receiver has a gate). The reason names the law when it amplifies round-off
-    (:meth:`~illusion.world.laws.SignalLaw.conditioning`) and says where the I-state and the
-    robot (``omega^r``, ``position``) are now against where the run started (``start``): a
+    :data:`~illusion.world.sensing.PRECISION_FRACTION` of the termination tolerance and of the
+    gate's largest width (when the receiver has a gate). The reason names the law when it amplifies
+    round-off (:meth:`~illusion.world.laws.SignalLaw.conditioning`) and says where the I-state and
+    the robot (``omega^r``, ``position``) are now against where the run started (``start``): a
     scene placed far from its towers, or a closed loop that carried them away
     (:func:`why_far`).
     """

@@ -305,7 +305,7 @@ class ProducerEnv(gymnasium.Env):
         return obs, info
 
     def step(self, action):
-        """Stage ``k``'s producer action ``u^p_k = action`` (checked: :func:`_action`), the
+        """Stage ``k``'s producer action ``u^p_k = action`` (checked: ``_action``), the
         receiver's half of stage ``k + 1``: ``(z_(k+1), reward, terminated, truncated, info)``.
 
         Raises
@@ -364,7 +364,7 @@ class ProducerEnv(gymnasium.Env):
     @staticmethod
     def check_action(action: Any) -> np.ndarray:
         """``u^p`` from ``action`` as :meth:`step` takes it: a fresh ``(2,)`` float64 array
-        (:func:`_action`; the wrappers check their actions with it).
+        (``_action``; the wrappers check their actions with it).
 
         Raises
         ------

@@ -152,7 +152,7 @@ def write_with(path: str | Path, writer: Callable[[IO[bytes]], None]) -> None:
 class FileSet:
     """A command's output files, committed together into ``folder``.
 
-    Use as a context manager; write each file into :attr:`stage` (a folder beside the
+    Use as a context manager; write each file into ``stage`` (a folder beside the
     outputs) under its final name. On a clean exit the set is committed; on an exception the
     staging folder is removed and ``folder`` is left as it was.
 

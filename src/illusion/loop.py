@@ -224,8 +224,8 @@ def simulate(
     detector's alarm with ``[run] stop_on_alarm``), ``budget`` (``max_stages`` actions
     applied), or ``numerical``: a state, an action or an intensity is not finite, the
     producer's solver failed, or the trilateration's round-off bound exceeds
-    :data:`PRECISION_FRACTION` of the tolerance or of the gate's width (then the receiver is
-    too far from its towers for this float arithmetic, and an empty I-state would be
+    :data:`~illusion.world.sensing.PRECISION_FRACTION` of the tolerance or of the gate's width (then
+    the receiver is too far from its towers for this float arithmetic, and an empty I-state would be
     round-off, not an illusion caught).
 
     Parameters

@@ -23,7 +23,7 @@ CORRESPONDENCE_ATOL = 1e-6
 
 #: Two positions of a run closer than this fraction of its termination tolerance are the same
 #: point: twice the precision the simulator guarantees for a fix
-#: (:data:`illusion.loop.PRECISION_FRACTION`, 1e-3 of the tolerance), so round-off never
+#: (:data:`~illusion.world.sensing.PRECISION_FRACTION`, 1e-3 of the tolerance), so round-off never
 #: reads as an illusion (at the paper's tolerance 0.005 it is 1e-5).
 CORRESPONDENCE_RTOL = 2e-3
 

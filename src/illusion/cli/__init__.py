@@ -1,6 +1,7 @@
 """The `illusion` command line (entry point ``illusion.cli:entry``, or ``python -m illusion.cli``).
 
-* :mod:`illusion.cli.app` -- the parser, the error boundary (exit codes), :func:`main`;
+* :mod:`illusion.cli.app` -- the parser, the error boundary (exit codes),
+  :func:`~illusion.cli.app.main`;
 * :mod:`illusion.cli.console` -- what it prints: one line per message, help without markup;
 * one module per command, each with ``register(subparsers)``: :mod:`~illusion.cli.run`,
   :mod:`~illusion.cli.check`, :mod:`~illusion.cli.reproduce`, :mod:`~illusion.cli.report`

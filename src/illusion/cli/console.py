@@ -50,7 +50,8 @@ _RST = (
 
 
 def plain(text: str) -> str:
-    """Help text without reStructuredText markup (``x`` and :class:`x` become x)."""
+    """Help text without reStructuredText markup (roles such as ``:class:`x``` and literals become
+    their text)."""
     for pattern, repl in _RST:
         text = pattern.sub(repl, text)
     return text

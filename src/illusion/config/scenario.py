@@ -14,8 +14,9 @@ each bound is a module constant, named in the message that refuses a value:
 * :data:`MAX_TOWERS`, :data:`MAX_STAGES`, :data:`MAX_TRAJECTORY_VALUES`: memory and time.
 * :data:`MAX_HORIZON`, :data:`MAX_HORIZON_CONDENSED`: the cost of C-OPT(k, N) per stage;
   :data:`MAX_MPC_STEPS`, :data:`MAX_CONDENSED_STEPS`: the cost of a whole MPC run.
-* :data:`MAX_COORDINATE`, :data:`CALIBRATION_RANGE`, :data:`MAX_GAIN`, :data:`MAX_WEIGHT`:
-  the derived quantities ``1 + d^2``, ``s_c (1 + d^2)``, ``Co`` stay finite in float64.
+* :data:`~illusion.world.sensing.MAX_COORDINATE`, :data:`CALIBRATION_RANGE`, :data:`MAX_GAIN`,
+  :data:`MAX_WEIGHT`: the derived quantities ``1 + d^2``, ``s_c (1 + d^2)``, ``Co`` stay finite in
+  float64.
 * :data:`MAX_NESTING`: arrays and tables nested deeper than the schema are refused in one line.
 
 Fields the chosen model does not use (``disturbance`` with the simple receiver, ``horizon``
@@ -1146,7 +1147,7 @@ class Scenario(_Section):
         return scenario
 
     def field_warnings(self, file: str | None = None) -> tuple[ScenarioWarning, ...]:
-        """One :class:`ScenarioWarning` per field of :meth:`ignored_fields`."""
+        """One :class:`~illusion.errors.ScenarioWarning` per field of :meth:`ignored_fields`."""
         why = {f"{sec}.{key}": text for sec, key, text in self._not_applying()}
         return tuple(ScenarioWarning(path, why[path], file) for path in self.ignored_fields())
 
@@ -1306,7 +1307,7 @@ def scenario_from_dict(
     name : str, optional
         The scenario's ``name`` when ``data`` has none (e.g. the file's stem).
     warn : bool
-        Emit one :class:`ScenarioWarning` (``warnings.warn``) per field of
+        Emit one :class:`~illusion.errors.ScenarioWarning` (``warnings.warn``) per field of
         :meth:`Scenario.ignored_fields`. Pass ``False`` where many scenarios are built from one
         base (a sweep's cases) or a scenario is re-validated.
 
@@ -1337,7 +1338,8 @@ def scenario_from_dict(
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """Parse a TOML file; a missing, unreadable or invalid file is a :class:`ScenarioError`."""
+    """Parse a TOML file; a missing, unreadable or invalid file is a
+    :class:`~illusion.errors.ScenarioError`."""
     file = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")

@@ -28,7 +28,8 @@ from illusion.world.noise import NO_NOISE, NoiseModel
 
 #: Largest magnitude of a coordinate (tower positions, receiver start and goal, producer
 #: goal) and of a bound of ``Theta``. Then every distance is below ``3e9``, ``1 + d^2`` below
-#: ``1e19`` and ``s_c (1 + d^2)`` below ``1e119`` (see :data:`CALIBRATION_RANGE`), all finite
+#: ``1e19`` and ``s_c (1 + d^2)`` below ``1e119`` (see
+#: :data:`~illusion.config.scenario.CALIBRATION_RANGE`), all finite
 #: in float64, and a position keeps an absolute precision of ``eps * 1e9 = 2e-7``.
 MAX_COORDINATE = 1e9
 
@@ -393,9 +394,9 @@ class CalibratedSensor:
 
         Returns ``None`` when some ``r^(i) > s_c^(i)`` (or is not positive and finite): no
         point of the plane has a negative squared distance, the preimage is empty. Also
-        ``None`` when a reading is below :data:`SMALLEST_NORMAL` or the squared distance it
-        says overflows (:meth:`why_no_radii` and :meth:`lost_precision` tell which). A reading
-        at a tower itself comes back as ``s_c (1 + 1e-16)``; ratios within
+        ``None`` when a reading is below :data:`~illusion.world.laws.SMALLEST_NORMAL` or the squared
+        distance it says overflows (:meth:`why_no_radii` and :meth:`lost_precision` tell which). A
+        reading at a tower itself comes back as ``s_c (1 + 1e-16)``; ratios within
         :data:`CALIBRATION_RTOL` of ``s_c`` count as distance 0.
         """
         y = np.asarray(y, dtype=float)
@@ -456,10 +457,10 @@ class CalibratedSensor:
     def lost_precision(self, y: np.ndarray) -> str | None:
         """Why float64 does not resolve the preimage of the readings ``y`` (``(n_towers,)
         array``), or ``None``: the law loses every digit (:func:`law_loses_precision`), a
-        reading or the attenuation ``r / s_c`` it says is below :data:`SMALLEST_NORMAL` (it
-        underflowed: an exact reading is positive, and the law's attenuation at that
-        distance is not a normal number), or the squared distance a reading says overflows.
-        Naming the tower (1-based)."""
+        reading or the attenuation ``r / s_c`` it says is below
+        :data:`~illusion.world.laws.SMALLEST_NORMAL` (it underflowed: an exact reading is positive,
+        and the law's attenuation at that distance is not a normal number), or the squared distance
+        a reading says overflows. Naming the tower (1-based)."""
         if self._law_lost is not None:
             return self._law_lost
         y = np.asarray(y, dtype=float)
@@ -505,7 +506,7 @@ class CalibratedSensor:
         flat its solutions are every ``d <= d_i`` (``d_i`` the edge of the flat region, what
         :meth:`~illusion.world.laws.SignalLaw.squared_distance` gives), so reading ``i``'s
         preimage is the disc ``{x : ||x - t^(i)|| <= d_i}``. The preimage of ``y`` is the
-        intersection of the readings' preimages (:meth:`_flat_preimage`):
+        intersection of the readings' preimages (``_flat_preimage``):
 
             (h^r)^{-1}(y) = (cap_{i not flat} circle_i) cap (cap_{j flat} disc_j),
 
