@@ -377,3 +377,26 @@ def test_figures_returns_the_figures_by_name(caught):
     assert list(figs) == ["trajectory", "scene", "signals", "sensor-model"]
     assert all(isinstance(f, Figure) for f in figs.values())
     assert "paper-lqr" in caught._repr_html_() and "<table>" in caught._repr_html_()
+
+
+@pytest.mark.parametrize("policy", ["mpc", "none"])
+def test_run_figure_title_says_a_detectors_alarm_as_the_summary_line_does(policy):
+    """The title of a run that went on past an alarm says it was caught (or, honest, that the
+    alarm was false), as the summary line leads with it: the figure once said only
+    "56 stages, terminated" of a naive producer caught at stage 2. The stage is the loop's
+    own record (``detectors[NAME]["first_alarm"]``), found here independently."""
+    from illusion import load_scenario
+
+    d = load_scenario("noise-naive").applied_dict()
+    d["run"]["max_stages"] = 6
+    if policy == "none":
+        d["producer"] = {"policy": "none", "goal": d["producer"]["goal"]}
+        d["detectors"] = [{"kind": "chi-square", "false_alarm": 0.5}]  # alarms often
+    run = simulate(scenario_from_dict(d))
+    firsts = {n: r["first_alarm"] for n, r in run.detectors.items() if r["first_alarm"]}
+    assert firsts, "the scene must alarm for this test to mean anything"
+    stage = min(firsts.values())
+    names = " and ".join(n for n, k in firsts.items() if k == stage)
+    title = figure_run(run).get_suptitle()
+    seen = "with a false alarm" if policy == "none" else "but caught"
+    assert title.endswith(f", {seen} at stage {stage} by {names}"), title

@@ -563,6 +563,22 @@ class Run:
                 tracking += f" (reference not followed: behind from stage {behind.stage})"
         return f"{lead}; {goal}; belief error {belief}{verdict}{plausible}{alarms}{tracking}"
 
+    @property
+    def first_alarm(self) -> tuple[int, list[str]] | None:
+        """``(k, names)``: the stage of the run's first alarm and the detectors that alarmed
+        first there (in the detectors' order); ``None`` without an alarm. In an honest run
+        (``producer.policy = "none"``, :attr:`honest`) it is a false alarm."""
+        alarmed = self._alarmed_first()
+        if not alarmed:
+            return None
+        first = min(k for _, k in alarmed)
+        return first, [n for n, k in alarmed if k == first]
+
+    @property
+    def honest(self) -> bool:
+        """Whether no producer acted (``producer.policy = "none"``): its alarms are false."""
+        return self._honest()
+
     def _honest(self) -> bool:
         """An honest run (``producer.policy = "none"``): an alarm is a false alarm."""
         section = self.scenario.get("producer") if isinstance(self.scenario, dict) else None

@@ -475,10 +475,19 @@ def _map_axes(ax, adjustable: str = "datalim") -> None:
 
 
 def _status(run: Run) -> str:
-    """``terminated`` or ``ended early: REASON`` (the reason as text, never as TeX)."""
+    """``terminated`` or ``ended early: REASON`` (the reason as text, never as TeX), then
+    what a detector saw, as the summary line leads with it: ``, but caught at stage 2 by
+    chi-square`` (``, with a false alarm at stage 37 by ...`` in an honest run)."""
     if run.terminated:
-        return "terminated"
-    return f"ended early: {literal(run.reason)}" if run.reason else "ended early"
+        status = "terminated"
+    else:
+        status = f"ended early: {literal(run.reason)}" if run.reason else "ended early"
+    first = run.first_alarm
+    if first is None or run.outcome == "detected":  # a detected run's reason says it
+        return status
+    stage, names = first
+    seen = "with a false alarm" if run.honest else "but caught"
+    return f"{status}, {seen} at stage {stage} by {literal(' and '.join(names))}"
 
 
 def _empty_rows(run: Run) -> np.ndarray:
