@@ -24,7 +24,7 @@ from illusion.errors import (
 from illusion.sweeps import spec
 from illusion.sweeps.command import load_sweep, run_case, sweep_from_dict
 
-from .conftest import PAPER_LQR
+from .conftest import PAPER_LQR, SCENARIOS
 from .test_sweep import write_sweep
 from .tomlwrite import dumps
 
@@ -503,3 +503,18 @@ def test_a_random_field_run_refuses_at_some_draws_is_left_to_the_draws(tmp_path)
     random = {"n": 3, "detectors.0.false_alarm": {"low": 1e-5, "high": 1e-3}}
     sweep = load_sweep(write_sweep(tmp_path, {"seed": 1, "random": random}, STEALTH))
     assert len(sweep) == 3
+
+
+def test_a_shipped_sweeps_name_runs_that_sweep(tmp_path, monkeypatch):
+    """``illusion sweep sight``: a shipped sweep's name (as ``illusion scenarios`` lists it)
+    is that file, its base found beside it; a file of that name in the current folder wins."""
+    from illusion.sweeps.command import _load_sweep_argument
+
+    shipped = load_sweep(SCENARIOS / "sweeps" / "sight.toml")
+    monkeypatch.chdir(tmp_path)
+    for name in ("sight", "sweeps/sight", "sight.toml"):
+        sweep = _load_sweep_argument(name)
+        assert sweep.definition() == shipped.definition() and len(sweep) == 120, name
+    own = write_sweep(tmp_path, {"grid": {"receiver.gain": [0.3]}})
+    own.rename(tmp_path / "sight")
+    assert len(_load_sweep_argument("sight")) == 1

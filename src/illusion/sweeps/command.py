@@ -322,7 +322,9 @@ def register(subparsers) -> None:
         help="many runs of a scenario with fields varied (grid and random), resumable",
         description="Run a sweep file's cases; rerunning on the same --out resumes.",
     )
-    p.add_argument("sweep", help="the sweep file (TOML)")
+    p.add_argument(
+        "sweep", help="the sweep file (TOML), or a shipped sweep's name (illusion scenarios)"
+    )
     p.add_argument("--out", required=True, help="folder for results.csv, summary.json, figures")
     p.add_argument(
         "--workers",
@@ -357,11 +359,22 @@ def register(subparsers) -> None:
 
 
 def _load_sweep_argument(name: str) -> Sweep:
-    """``load_sweep(name)``; a shipped scenario's name (``paper-mpc``) is said to be one."""
+    """``load_sweep(name)``: a file, else a shipped sweep's name (``sight``, as
+    ``illusion scenarios`` lists it); a shipped scenario's name (``paper-mpc``) is said to be
+    one. A file of that name wins over the shipped one."""
     from illusion.config.scenario import shipped_name
+    from illusion.config.shipped import find_shipped
 
     path = Path(name)
-    stem = None if path.exists() else shipped_name(path)
+    if path.exists():
+        return load_sweep(path)
+    try:
+        shipped = find_shipped(name)
+    except InputError:
+        shipped = None
+    if shipped is not None and shipped.kind == "sweep":
+        return load_sweep(shipped.path)
+    stem = shipped_name(path)
     if stem is not None:
         raise ScenarioError(
             "",
