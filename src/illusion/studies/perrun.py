@@ -46,6 +46,7 @@ import numpy as np
 
 from illusion.errors import UsageError
 from illusion.studies.curve import RocCurve, roc_curve
+from illusion.sweeps.conditions import clopper_pearson as sweeps_clopper_pearson
 
 __all__ = [
     "CONFIDENCE",
@@ -131,17 +132,13 @@ def clopper_pearson(
     """The exact (Clopper-Pearson) interval of a binomial proportion ``alarmed / runs``.
 
     ``[B(a/2; k, n - k + 1), B(1 - a/2; k + 1, n - k)]`` with ``B(q; x, y)`` the beta
-    quantile, ``a = 1 - confidence``, ``0`` at ``k = 0`` and ``1`` at ``k = n``: SciPy's
-    ``binomtest(k, n).proportion_ci(method="exact")``. ``None`` when ``runs`` is 0.
+    quantile, ``a = 1 - confidence``, ``0`` at ``k = 0`` and ``1`` at ``k = n``: the sweeps'
+    :func:`illusion.sweeps.conditions.clopper_pearson` as a pair. ``None`` when ``runs`` is 0.
     """
     if runs == 0:
         return None
-    from scipy.stats import binomtest
-
-    ci = binomtest(int(alarmed), int(runs)).proportion_ci(
-        confidence_level=confidence, method="exact"
-    )
-    return float(ci.low), float(ci.high)
+    ci = sweeps_clopper_pearson(int(alarmed), int(runs), confidence)
+    return ci.lo, ci.hi
 
 
 @dataclass(frozen=True)

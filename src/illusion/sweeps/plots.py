@@ -47,6 +47,7 @@ from illusion.sweeps.conditions import (
     alarms_of,
     clopper_pearson,
     error_bars,
+    grid_index,
     is_start,
     stages_tested,
 )
@@ -90,17 +91,9 @@ def numeric_columns(sweep: Sweep) -> tuple[str, ...]:
     return tuple(c for f in sweep.fields for c in f.columns)
 
 
-_is_start = is_start
-
-
 def facet_fields(sweep: Sweep) -> tuple[Field, ...]:
     """The grid fields that make facets of the map: all but the start's own."""
-    return tuple(f for f in sweep.grid if not _is_start(f))
-
-
-def _grid_point(sweep: Sweep, case: np.ndarray) -> np.ndarray:
-    """The grid point (row-major index over ``sweep.grid``) of each case id."""
-    return case // sweep.draws
+    return tuple(f for f in sweep.grid if not is_start(f))
 
 
 def _facets(sweep: Sweep, results: Results) -> list[tuple[str, dict[str, Any], np.ndarray]]:
@@ -108,9 +101,8 @@ def _facets(sweep: Sweep, results: Results) -> list[tuple[str, dict[str, Any], n
     fields = facet_fields(sweep)
     if not fields:
         return [("", {}, np.ones(len(results), dtype=bool))]
-    shape = sweep.grid_shape
-    index = np.array(np.unravel_index(_grid_point(sweep, results.case), shape))
-    keep = [k for k, f in enumerate(sweep.grid) if not _is_start(f)]
+    index = grid_index(sweep, results.case)
+    keep = [k for k, f in enumerate(sweep.grid) if not is_start(f)]
     sub = index[keep]
     out = []
     for point in np.ndindex(*(len(f.values) for f in fields)):
@@ -342,7 +334,7 @@ def field_panels(sweep: Sweep) -> list[tuple[str, Field, str | None]]:
     panels = []
     mapped = map_columns(sweep)
     for f in sweep.fields:
-        if (mapped and _is_start(f)) or f.path == SEED_PATH:  # the seed: a replicate
+        if (mapped and is_start(f)) or f.path == SEED_PATH:  # the seed: a replicate
             continue
         if f.table == "grid":
             panels.append((f.path, f, None))
@@ -371,15 +363,11 @@ def _figure_fields(results: Results, sweep: Sweep, panels) -> Figure:
     floor = positive.min() if positive.size else 1.0
     shown = np.where(results.failed | ~np.isfinite(err), np.nan, np.maximum(err, floor))
     s = _point_size(len(results))
-    grid_index = (
-        np.array(np.unravel_index(_grid_point(sweep, results.case), sweep.grid_shape))
-        if sweep.grid
-        else None
-    )
+    index_of = grid_index(sweep, results.case) if sweep.grid else None
     for ax, (title, f, column) in zip(axes, panels, strict=False):
         if column is None:  # a grid field: its values' positions, spread apart
             k = [g.path for g in sweep.grid].index(f.path)
-            xv = grid_index[k] + _jitter(results.case)
+            xv = index_of[k] + _jitter(results.case)
             ax.set_xticks(range(len(f.values)))
             ax.set_xticklabels([literal(_text(v)) for v in f.values], fontsize=7, rotation=20)
         else:
@@ -483,7 +471,7 @@ def rate_fields(sweep: Sweep) -> tuple[Field, ...]:
     """The grid fields :func:`figure_rates` draws: not the seed, not the start."""
     if not sweep.detector_names:
         return ()
-    return tuple(f for f in sweep.grid if f.path != "run.seed" and not _is_start(f))
+    return tuple(f for f in sweep.grid if f.path != "run.seed" and not is_start(f))
 
 
 def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float, float]:
@@ -516,7 +504,7 @@ def figure_rates(results: Results, sweep: Sweep) -> Figure | None:
 def _figure_rates(results: Results, sweep: Sweep, fields: tuple[Field, ...]) -> Figure:
     fig = Figure(figsize=(11, 0.8 + 3.6 * len(fields)), layout="constrained")
     axes = fig.subplots(len(fields), 2, squeeze=False)
-    index = np.array(np.unravel_index(_grid_point(sweep, results.case), sweep.grid_shape))
+    index = grid_index(sweep, results.case)
     reached = results.goal_reached(sweep.goal_radius)
     ran = ~results.failed
     detectors = {d["name"]: d for d in sweep.base.get("detectors") or ()}
