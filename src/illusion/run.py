@@ -526,9 +526,9 @@ class Run:
             lead += f"empty (implausible): {why}" if why else "empty (implausible)"
         elif self.outcome == "terminated" or not self.reason:
             lead = f"{stages}, {self.outcome}"
-            if caught_by:
-                first = min(k for _, k in caught_by)
-                names = [n for n, k in caught_by if k == first]
+            alarm = self.first_alarm
+            if alarm is not None:
+                first, names = alarm
                 if self._honest():
                     lead += f", with a false alarm at stage {first} by {_and(names)}"
                 else:
